@@ -1,0 +1,247 @@
+//! Feature-only demonstrations with missing entries (SPEC §1).
+
+use std::collections::HashMap;
+
+use crate::error::{Error, Result};
+
+/// `N` feature sequences `Z^n = (z^n_0 .. z^n_T)`, each entry possibly missing.
+///
+/// A missing entry is marginalised out: it contributes nothing to `l(z|ξ)`; a step whose
+/// entries are all missing contributes nothing at all. Internally every step carries the
+/// set of its observed entries (interned, so sequences sharing a pattern share its
+/// factorisations).
+///
+/// ```
+/// use apcd::Demonstrations;
+/// // Two sequences of three steps with two features; the second misses a step and an entry.
+/// let demos = Demonstrations::new(2, vec![
+///     vec![vec![Some(0.0), Some(1.0)], vec![Some(0.5), Some(1.5)], vec![Some(1.0), Some(2.0)]],
+///     vec![vec![Some(0.1), Some(0.9)], vec![None, None], vec![Some(1.1), None]],
+/// ])?;
+/// assert_eq!(demos.len(), 2);
+/// assert_eq!(demos.steps(), 3);
+/// assert_eq!(demos.get(1, 2, 1), None);
+/// # Ok::<(), apcd::Error>(())
+/// ```
+#[derive(Debug, Clone, PartialEq)]
+pub struct Demonstrations {
+    feature_dim: usize,
+    steps: usize,
+    sequences: usize,
+    /// `values[(n·steps + t)·p + i]`; missing entries hold 0.
+    values: Vec<f64>,
+    /// Interned observation pattern of each `(n, t)`.
+    pattern: Vec<u32>,
+    /// The observed entry indices of each pattern.
+    patterns: Vec<Vec<usize>>,
+}
+
+impl Demonstrations {
+    /// Builds demonstrations from rows of optional values: `sequences[n][t][i]` is entry
+    /// `i` of `z^n_t`, `None` where missing.
+    ///
+    /// # Errors
+    /// No sequences ([`Error::NoSequences`]); sequences of different lengths or no steps
+    /// ([`Error::SequenceLength`]); a row of the wrong width ([`Error::FeatureWidth`]);
+    /// a NaN or infinite value ([`Error::FeatureNotFinite`]).
+    pub fn new(feature_dim: usize, sequences: Vec<Vec<Vec<Option<f64>>>>) -> Result<Self> {
+        let steps = sequences.first().ok_or(Error::NoSequences)?.len();
+        let mut flat = Vec::with_capacity(sequences.len() * steps * feature_dim);
+        for (n, seq) in sequences.iter().enumerate() {
+            if seq.len() != steps || steps == 0 {
+                return Err(Error::SequenceLength {
+                    sequence: n,
+                    expected: steps.max(1),
+                    found: seq.len(),
+                });
+            }
+            for (t, row) in seq.iter().enumerate() {
+                if row.len() != feature_dim {
+                    return Err(Error::FeatureWidth {
+                        sequence: n,
+                        step: t,
+                        expected: feature_dim,
+                        found: row.len(),
+                    });
+                }
+                flat.extend(row.iter().copied());
+            }
+        }
+        Self::from_options(feature_dim, steps, sequences.len(), flat)
+    }
+
+    /// Builds demonstrations from a dense array in `(sequence, step, feature)` order
+    /// (C order, as a NumPy array of shape `(N, T+1, p)`), NaN marking a missing entry.
+    ///
+    /// # Errors
+    /// As [`Demonstrations::new`]; an infinite value is an error, NaN is "missing".
+    pub fn from_nan_array(
+        sequences: usize,
+        steps: usize,
+        feature_dim: usize,
+        data: &[f64],
+    ) -> Result<Self> {
+        if sequences == 0 {
+            return Err(Error::NoSequences);
+        }
+        if steps == 0 {
+            return Err(Error::SequenceLength {
+                sequence: 0,
+                expected: 1,
+                found: 0,
+            });
+        }
+        assert_eq!(
+            data.len(),
+            sequences * steps * feature_dim,
+            "data length must be sequences·steps·feature_dim"
+        );
+        let flat = data
+            .iter()
+            .map(|&x| if x.is_nan() { None } else { Some(x) })
+            .collect();
+        Self::from_options(feature_dim, steps, sequences, flat)
+    }
+
+    fn from_options(
+        feature_dim: usize,
+        steps: usize,
+        sequences: usize,
+        flat: Vec<Option<f64>>,
+    ) -> Result<Self> {
+        let mut values = Vec::with_capacity(flat.len());
+        let mut pattern = Vec::with_capacity(sequences * steps);
+        let mut patterns: Vec<Vec<usize>> = Vec::new();
+        let mut index: HashMap<Vec<usize>, u32> = HashMap::new();
+        let mut observed = Vec::with_capacity(feature_dim);
+        for (row_index, row) in flat.chunks(feature_dim.max(1)).enumerate() {
+            observed.clear();
+            for (i, v) in row.iter().enumerate() {
+                match v {
+                    Some(x) if !x.is_finite() => {
+                        return Err(Error::FeatureNotFinite {
+                            sequence: row_index / steps,
+                            step: row_index % steps,
+                            entry: i,
+                        })
+                    }
+                    Some(x) => {
+                        observed.push(i);
+                        values.push(*x);
+                    }
+                    None => values.push(0.0),
+                }
+            }
+            let id = *index.entry(observed.clone()).or_insert_with(|| {
+                patterns.push(observed.clone());
+                (patterns.len() - 1) as u32
+            });
+            pattern.push(id);
+        }
+        Ok(Self {
+            feature_dim,
+            steps,
+            sequences,
+            values,
+            pattern,
+            patterns,
+        })
+    }
+
+    /// `N`, the number of sequences.
+    pub fn len(&self) -> usize {
+        self.sequences
+    }
+
+    /// Always `false`: demonstrations hold at least one sequence.
+    pub fn is_empty(&self) -> bool {
+        self.sequences == 0
+    }
+
+    /// `T + 1`, the number of steps of every sequence.
+    pub fn steps(&self) -> usize {
+        self.steps
+    }
+
+    /// `p`, the width of a row.
+    pub fn feature_dim(&self) -> usize {
+        self.feature_dim
+    }
+
+    /// Entry `i` of `z^n_t`, `None` where missing.
+    pub fn get(&self, n: usize, t: usize, i: usize) -> Option<f64> {
+        let obs = &self.patterns[self.pattern[n * self.steps + t] as usize];
+        obs.contains(&i).then(|| self.row(n, t)[i])
+    }
+
+    /// The row `z^n_t`, with 0 in missing entries (see [`Demonstrations::observed`]).
+    pub fn row(&self, n: usize, t: usize) -> &[f64] {
+        let p = self.feature_dim;
+        let start = (n * self.steps + t) * p;
+        &self.values[start..start + p]
+    }
+
+    /// The indices of the observed entries of `z^n_t`.
+    pub fn observed(&self, n: usize, t: usize) -> &[usize] {
+        &self.patterns[self.pattern_id(n, t)]
+    }
+
+    /// The interned id of the observation pattern of `z^n_t`.
+    pub(crate) fn pattern_id(&self, n: usize, t: usize) -> usize {
+        self.pattern[n * self.steps + t] as usize
+    }
+
+    /// The observed entry indices of pattern `id`.
+    pub(crate) fn pattern(&self, id: usize) -> &[usize] {
+        &self.patterns[id]
+    }
+
+    /// The number of distinct observation patterns.
+    pub(crate) fn pattern_count(&self) -> usize {
+        self.patterns.len()
+    }
+
+    /// The demonstrations as nested rows of optional values (the inverse of
+    /// [`Demonstrations::new`]).
+    pub fn to_rows(&self) -> Vec<Vec<Vec<Option<f64>>>> {
+        (0..self.sequences)
+            .map(|n| {
+                (0..self.steps)
+                    .map(|t| (0..self.feature_dim).map(|i| self.get(n, t, i)).collect())
+                    .collect()
+            })
+            .collect()
+    }
+
+    /// The sub-collection of the given sequences, in the given order.
+    ///
+    /// # Panics
+    /// If an index is out of range.
+    pub fn select(&self, which: &[usize]) -> Result<Self> {
+        let rows = self.to_rows();
+        Self::new(
+            self.feature_dim,
+            which.iter().map(|&n| rows[n].clone()).collect(),
+        )
+    }
+
+    /// Checks that the demonstrations fit a model with `feature_dim` features and
+    /// `horizon + 1` steps.
+    pub fn check_fits(&self, feature_dim: usize, horizon: usize) -> Result<()> {
+        if self.feature_dim != feature_dim {
+            return Err(Error::DemonstrationMismatch {
+                what: "feature dimension".into(),
+                expected: feature_dim,
+                found: self.feature_dim,
+            });
+        }
+        if self.steps != horizon + 1 {
+            return Err(Error::DemonstrationMismatch {
+                what: "number of steps (horizon + 1)".into(),
+                expected: horizon + 1,
+                found: self.steps,
+            });
+        }
+        Ok(())
+    }
+}

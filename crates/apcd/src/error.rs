@@ -1,0 +1,169 @@
+//! The library's error type.
+//!
+//! Every variant names *what* went wrong (a model field such as `"emission.R"`, or a
+//! demonstration) and, where it applies, the time *step*, so that a message can be traced
+//! back to the offending entry of a model file.
+
+use std::fmt;
+
+/// A time step of a per-step parameter, or `None` for a parameter that is the same at
+/// every step.
+pub type Step = Option<usize>;
+
+/// Writes `" at step t"` for `Some(t)` and nothing for `None`.
+pub(crate) struct AtStep(pub Step);
+
+impl fmt::Display for AtStep {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self.0 {
+            Some(t) => write!(f, " at step {t}"),
+            None => Ok(()),
+        }
+    }
+}
+
+/// Errors returned when a model or data set is built, or when a recursion fails.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum Error {
+    /// A matrix or vector has the wrong shape.
+    #[error("{what}{}: expected {expected_rows}x{expected_cols}, found {rows}x{cols}", AtStep(*step))]
+    Shape {
+        /// The field, e.g. `"transition.F"`.
+        what: String,
+        /// The step of a per-step field.
+        step: Step,
+        /// Expected number of rows.
+        expected_rows: usize,
+        /// Expected number of columns.
+        expected_cols: usize,
+        /// Number of rows found.
+        rows: usize,
+        /// Number of columns found.
+        cols: usize,
+    },
+    /// A per-step field has the wrong number of entries.
+    #[error("{what}: expected {expected} per-step entries, found {found}")]
+    StepCount {
+        /// The field.
+        what: String,
+        /// The number of entries required (`T` for the transition, `T+1` otherwise).
+        expected: usize,
+        /// The number given.
+        found: usize,
+    },
+    /// A NaN or infinite number where a finite one is required.
+    #[error("{what}{}: contains a non-finite number", AtStep(*step))]
+    NotFinite {
+        /// The field.
+        what: String,
+        /// The step.
+        step: Step,
+    },
+    /// A covariance that is not symmetric.
+    #[error("{what}{}: not symmetric (largest asymmetry {asymmetry:.3e})", AtStep(*step))]
+    NotSymmetric {
+        /// The field.
+        what: String,
+        /// The step.
+        step: Step,
+        /// `max |A_ij - A_ji|`.
+        asymmetry: f64,
+    },
+    /// A matrix that must be positive definite is not.
+    #[error("{what}{}: not positive definite", AtStep(*step))]
+    NotPositiveDefinite {
+        /// The field or the quantity inside a recursion.
+        what: String,
+        /// The step.
+        step: Step,
+    },
+    /// A covariance that must be positive semidefinite has a negative eigenvalue.
+    #[error(
+        "{what}{}: not positive semidefinite (smallest eigenvalue {min_eigenvalue:.3e})",
+        AtStep(*step)
+    )]
+    NotPositiveSemidefinite {
+        /// The field.
+        what: String,
+        /// The step.
+        step: Step,
+        /// The smallest eigenvalue found.
+        min_eigenvalue: f64,
+    },
+    /// A set of demonstrations with no sequence in it.
+    #[error("demonstrations: no sequences")]
+    NoSequences,
+    /// A model dimension or horizon that is zero.
+    #[error("{what}: must be at least 1")]
+    ZeroDimension {
+        /// The dimension, e.g. `"state_dim"`.
+        what: String,
+    },
+    /// A demonstration whose length does not match the model horizon.
+    #[error("demonstrations: sequence {sequence} has {found} steps, the model needs horizon + 1 = {expected}")]
+    SequenceLength {
+        /// The sequence (0-based).
+        sequence: usize,
+        /// `T + 1`.
+        expected: usize,
+        /// The number of steps given.
+        found: usize,
+    },
+    /// A demonstration row whose width does not match the feature dimension.
+    #[error("demonstrations: sequence {sequence} at step {step} has {found} features, expected {expected}")]
+    FeatureWidth {
+        /// The sequence (0-based).
+        sequence: usize,
+        /// The step.
+        step: usize,
+        /// The model's feature dimension.
+        expected: usize,
+        /// The width given.
+        found: usize,
+    },
+    /// A non-finite feature value (missing entries are `None`, not NaN).
+    #[error(
+        "demonstrations: sequence {sequence} at step {step}, feature {entry}: not a finite number"
+    )]
+    FeatureNotFinite {
+        /// The sequence (0-based).
+        sequence: usize,
+        /// The step.
+        step: usize,
+        /// The feature entry.
+        entry: usize,
+    },
+    /// Demonstrations built for other dimensions than the model's.
+    #[error("demonstrations: {what} is {found}, the model has {expected}")]
+    DemonstrationMismatch {
+        /// `"feature dimension"` or `"number of steps"`.
+        what: String,
+        /// The model's value.
+        expected: usize,
+        /// The demonstrations' value.
+        found: usize,
+    },
+    /// A value that must be a probability or a valid index is not.
+    #[error("{what}{}: {message}", AtStep(*step))]
+    Invalid {
+        /// The field.
+        what: String,
+        /// The step.
+        step: Step,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+impl Error {
+    pub(crate) fn not_pd(what: impl Into<String>, step: Step) -> Self {
+        Error::NotPositiveDefinite {
+            what: what.into(),
+            step,
+        }
+    }
+}
+
+/// The library's result type.
+pub type Result<T, E = Error> = std::result::Result<T, E>;

@@ -1,0 +1,22 @@
+//! Exact APCDs for linear-Gaussian models (SPEC §3).
+//!
+//! With linear-Gaussian dynamics, prior and emission, every APCD step is linear-Gaussian:
+//! `π_t(u|x) = N(u; K*_t x + k*_t, Σ*_t)`, and `Q_t`, `V_t` are quadratics. The entry
+//! points are [`natural`] (N-APCD) and [`vanilla`] (V-APCD).
+
+mod backward;
+mod emission;
+mod model;
+mod natural;
+mod policy;
+mod vanilla;
+
+pub use backward::Quadratic;
+pub use model::{
+    Emission, InitialState, LinearGaussianModel, LinearGaussianParams, Prior, Transition,
+};
+pub use natural::{natural, NaturalSolution};
+pub use policy::{
+    Gaussian, LinearGaussianPolicy, LinearGaussianStep, MixturePolicy, VanillaComponent,
+};
+pub use vanilla::{vanilla, vanilla_component, VanillaSolution};

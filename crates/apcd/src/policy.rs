@@ -1,0 +1,33 @@
+//! The interface every learned (or prior) policy offers.
+
+use rand::Rng;
+
+/// A time-varying stochastic policy `π_t(u|x)`, `t = 0..T`.
+pub trait Policy {
+    /// The state type (`DVector<f64>` for linear-Gaussian models).
+    type State: ?Sized;
+    /// The action type.
+    type Action;
+
+    /// `T`: the policy acts at steps `t = 0..=T`.
+    fn horizon(&self) -> usize;
+
+    /// The action a deterministic controller takes: the mean action for Gaussian and
+    /// mixture policies, the most likely one for finite action spaces.
+    fn action(&self, t: usize, x: &Self::State) -> Self::Action;
+
+    /// `log π_t(u|x)` (a density for continuous actions, a probability for finite ones).
+    fn log_density(&self, t: usize, x: &Self::State, u: &Self::Action) -> f64;
+
+    /// Draws `u ~ π_t(·|x)` from the given generator.
+    fn sample(&self, t: usize, x: &Self::State, rng: &mut dyn Rng) -> Self::Action;
+}
+
+/// `log Σ_i exp(a_i)`, `−∞` for an empty or all-`−∞` input.
+pub fn log_sum_exp(a: &[f64]) -> f64 {
+    let max = a.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    if max == f64::NEG_INFINITY {
+        return f64::NEG_INFINITY;
+    }
+    max + a.iter().map(|&x| (x - max).exp()).sum::<f64>().ln()
+}
