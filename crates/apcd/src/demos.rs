@@ -41,10 +41,15 @@ impl Demonstrations {
     /// `i` of `z^n_t`, `None` where missing.
     ///
     /// # Errors
-    /// No sequences ([`Error::NoSequences`]); sequences of different lengths or no steps
+    /// No sequences ([`Error::NoSequences`]); no features ([`Error::ZeroDimension`]); sequences of different lengths or no steps
     /// ([`Error::SequenceLength`]); a row of the wrong width ([`Error::FeatureWidth`]);
     /// a NaN or infinite value ([`Error::FeatureNotFinite`]).
     pub fn new(feature_dim: usize, sequences: Vec<Vec<Vec<Option<f64>>>>) -> Result<Self> {
+        if feature_dim == 0 {
+            return Err(Error::ZeroDimension {
+                what: "feature_dim".into(),
+            });
+        }
         let steps = sequences.first().ok_or(Error::NoSequences)?.len();
         let mut flat = Vec::with_capacity(sequences.len() * steps * feature_dim);
         for (n, seq) in sequences.iter().enumerate() {
@@ -84,6 +89,11 @@ impl Demonstrations {
         if sequences == 0 {
             return Err(Error::NoSequences);
         }
+        if feature_dim == 0 {
+            return Err(Error::ZeroDimension {
+                what: "feature_dim".into(),
+            });
+        }
         if steps == 0 {
             return Err(Error::SequenceLength {
                 sequence: 0,
@@ -114,7 +124,7 @@ impl Demonstrations {
         let mut patterns: Vec<Vec<usize>> = Vec::new();
         let mut index: HashMap<Vec<usize>, u32> = HashMap::new();
         let mut observed = Vec::with_capacity(feature_dim);
-        for (row_index, row) in flat.chunks(feature_dim.max(1)).enumerate() {
+        for (row_index, row) in flat.chunks(feature_dim).enumerate() {
             observed.clear();
             for (i, v) in row.iter().enumerate() {
                 match v {

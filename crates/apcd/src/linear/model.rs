@@ -202,7 +202,8 @@ impl LinearGaussianModel {
     /// Validates the parameters and builds the model.
     ///
     /// # Errors
-    /// A zero dimension ([`Error::ZeroDimension`]), a per-step field with the wrong number
+    /// A zero dimension ([`Error::ZeroDimension`]; a horizon of 0, one step without
+    /// transitions, is allowed), a per-step field with the wrong number
     /// of entries ([`Error::StepCount`]; `T` for the transition, `T + 1` for prior and
     /// emission), a wrong shape ([`Error::Shape`]), a NaN or infinity
     /// ([`Error::NotFinite`]), an asymmetric covariance ([`Error::NotSymmetric`]), `S_t`
@@ -217,12 +218,7 @@ impl LinearGaussianModel {
             feature_dim: p,
             ..
         } = params;
-        for (what, v) in [
-            ("horizon", t_h),
-            ("state_dim", n),
-            ("action_dim", m),
-            ("feature_dim", p),
-        ] {
+        for (what, v) in [("state_dim", n), ("action_dim", m), ("feature_dim", p)] {
             if v == 0 {
                 return Err(Error::ZeroDimension {
                     what: what.to_string(),
