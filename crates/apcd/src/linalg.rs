@@ -135,8 +135,3 @@ pub(crate) fn symmetrize(a: &mut DMatrix<f64>) {
         }
     }
 }
-
-/// `log det A` from the Cholesky factor of `A`.
-pub(crate) fn chol_log_det(c: &Cholesky<f64, Dyn>) -> f64 {
-    2.0 * c.l_dirty().diagonal().iter().map(|d| d.ln()).sum::<f64>()
-}

@@ -1,11 +1,15 @@
 //! The backward steps shared by both linear-Gaussian APCDs (SPEC §3.2–3.3).
+//!
+//! [`Backward`] holds the value `V_{t+1}` and the current `Q_t`; each step is one method
+//! whose doc states its equation. It is generic over dimension types (see `dims`), so the
+//! same code runs on fixed-size and dynamic matrices.
 
-use nalgebra::{Cholesky, DMatrix, DVector};
+use nalgebra::{Cholesky, DMatrix, DVector, DefaultAllocator, Dim, OMatrix, OVector, U1};
 
-use super::model::PriorTerms;
+use super::dims::{Alloc, Dims};
 use super::policy::LinearGaussianStep;
+use super::typed::TypedPrior;
 use crate::error::{Error, Result};
-use crate::linalg::symmetrize;
 
 /// A quadratic `½ xᵀ H x + gᵀ x (+ const)`: a value function `V_t` or a Q-function `Q_t`.
 #[derive(Debug, Clone, PartialEq)]
@@ -23,118 +27,158 @@ impl Quadratic {
     }
 }
 
-/// Natural backward step (SPEC §3.2, natural row):
-///
-/// `Q2 = r2 + Fᵀ V2 F`,  `Q1 = r1 + Fᵀ (V2 f + V1)`,
-///
-/// with `V2, V1` the value at `t + 1` and `(r2, r1)` the (averaged) emission term at `t`.
-pub(crate) fn natural_q(
-    r2: &DMatrix<f64>,
-    r1: &DVector<f64>,
-    f_mat: &DMatrix<f64>,
-    f_off: &DVector<f64>,
-    next: &Quadratic,
-) -> Quadratic {
-    let v2f = &next.hessian * f_mat;
-    let mut q2 = f_mat.tr_mul(&v2f);
-    q2 += r2;
-    symmetrize(&mut q2);
-    let v = &next.hessian * f_off + &next.gradient;
-    let q1 = f_mat.tr_mul(&v) + r1;
-    Quadratic {
-        hessian: q2,
-        gradient: q1,
+/// `A ← (A + Aᵀ)/2`.
+#[inline]
+pub(crate) fn symmetrize<R: Dim>(a: &mut OMatrix<f64, R, R>)
+where
+    DefaultAllocator: nalgebra::allocator::Allocator<R, R>,
+{
+    let n = a.nrows();
+    for j in 0..n {
+        for i in j + 1..n {
+            let v = 0.5 * (a[(i, j)] + a[(j, i)]);
+            a[(i, j)] = v;
+            a[(j, i)] = v;
+        }
     }
 }
 
-/// Vanilla backward step (SPEC §3.2, vanilla row), in the symmetric form valid for
-/// singular `V2`: with `Q = L Lᵀ`, `W = V2 L` and `H = I + Lᵀ V2 L`,
-///
-/// `M V2 = V2 − W H⁻¹ Wᵀ`,  `M v = v − W H⁻¹ Lᵀ v`  (`M = (I + V2 Q)⁻¹`),
-///
-/// `Q2 = r2 + Fᵀ (M V2) F`,  `Q1 = r1 + Fᵀ M (V2 f + V1)`.
-///
-/// With `Q = 0` (`L` has no columns) this is the natural step.
-pub(crate) fn vanilla_q(
-    r2: &DMatrix<f64>,
-    r1: &DVector<f64>,
-    f_mat: &DMatrix<f64>,
-    f_off: &DVector<f64>,
-    noise_factor: &DMatrix<f64>,
-    next: &Quadratic,
-    step: usize,
-) -> Result<Quadratic> {
-    if noise_factor.ncols() == 0 {
-        return Ok(natural_q(r2, r1, f_mat, f_off, next));
-    }
-    let l = noise_factor;
-    let w = &next.hessian * l;
-    let mut h = l.tr_mul(&w);
-    for i in 0..h.nrows() {
-        h[(i, i)] += 1.0;
-    }
-    symmetrize(&mut h);
-    let chol =
-        Cholesky::new(h).ok_or_else(|| Error::not_pd("I + Lᵀ V2 L (vanilla step)", Some(step)))?;
-    // M V2 = V2 − W H⁻¹ Wᵀ.
-    let hinv_wt = chol.solve(&w.transpose());
-    let mut mv2 = &next.hessian - &w * &hinv_wt;
-    symmetrize(&mut mv2);
-    // M v = v − W H⁻¹ Lᵀ v, v = V2 f + V1.
-    let v = &next.hessian * f_off + &next.gradient;
-    let mv = &v - &w * chol.solve(&l.tr_mul(&v));
-    let mut q2 = f_mat.tr_mul(&(&mv2 * f_mat));
-    q2 += r2;
-    symmetrize(&mut q2);
-    let q1 = f_mat.tr_mul(&mv) + r1;
-    Ok(Quadratic {
-        hessian: q2,
-        gradient: q1,
-    })
+/// State of a backward pass: `V_{t+1}` and `Q_t`.
+pub(crate) struct Backward<N: Dim, M: Dim, D: Dim, P: Dim>
+where
+    DefaultAllocator: Alloc<N, M, D, P>,
+{
+    dims: Dims<N, M, D, P>,
+    /// `V2`, `V1` of the last step computed (`t + 1` while computing step `t`).
+    v2: OMatrix<f64, N, N>,
+    v1: OVector<f64, N>,
+    /// `Q2`, `Q1` of the current step.
+    q2: OMatrix<f64, D, D>,
+    q1: OVector<f64, D>,
 }
 
-/// Policy and value update (SPEC §3.3), the "Bayesian" policy `π = ρ·exp(V − Q)`:
-///
-/// `Σ* = (S⁻¹ + Quu)⁻¹`,  `K* = Σ* (S⁻¹ K − Qux)`,  `k* = Σ* (S⁻¹ k − Qu)`,
-///
-/// `V2 = Qxx + Kᵀ S⁻¹ K − K*ᵀ Σ*⁻¹ K*`,  `V1 = Qx + Kᵀ S⁻¹ k − K*ᵀ Σ*⁻¹ k*`.
-///
-/// `V2` is the Schur complement of the positive semidefinite Hessian of
-/// `Q(x,u) − log ρ(u|x)` in `(x, u)`, so it stays positive semidefinite; it is
-/// re-symmetrised at every step.
-pub(crate) fn policy_and_value(
-    q: &Quadratic,
-    prior: &PriorTerms,
-    state_dim: usize,
-    step: usize,
-) -> Result<(LinearGaussianStep, Quadratic)> {
-    let n = state_dim;
-    let m = q.hessian.nrows() - n;
-    let quu = q.hessian.view((n, n), (m, m));
-    let qux = q.hessian.view((n, 0), (m, n));
-    let qxx = q.hessian.view((0, 0), (n, n));
-    let mut precision = &prior.s_inv + quu;
-    symmetrize(&mut precision);
-    let chol = Cholesky::new(precision)
-        .ok_or_else(|| Error::not_pd("policy precision S⁻¹ + Quu", Some(step)))?;
-    // B = S⁻¹K − Qux, b = S⁻¹k − Qu; K* = Σ*B, k* = Σ*b.
-    let b_mat = &prior.s_inv_gain - qux;
-    let b_vec = &prior.s_inv_offset - q.gradient.rows(n, m);
-    let gain = chol.solve(&b_mat);
-    let offset = chol.solve(&b_vec);
-    let mut cov = chol.inverse();
-    symmetrize(&mut cov);
-    // K*ᵀ Σ*⁻¹ K* = K*ᵀ B and K*ᵀ Σ*⁻¹ k* = K*ᵀ b.
-    let mut v2 = qxx + &prior.gain_quad - gain.tr_mul(&b_mat);
-    symmetrize(&mut v2);
-    let v1 = q.gradient.rows(0, n) + &prior.gain_lin - gain.tr_mul(&b_vec);
-    let policy = LinearGaussianStep::new(gain, offset, cov)
-        .ok_or_else(|| Error::not_pd("policy covariance Σ*", Some(step)))?;
-    Ok((
-        policy,
-        Quadratic {
-            hessian: v2,
-            gradient: v1,
-        },
-    ))
+impl<N: Dim, M: Dim, D: Dim, P: Dim> Backward<N, M, D, P>
+where
+    DefaultAllocator: Alloc<N, M, D, P>,
+{
+    pub fn new(dims: Dims<N, M, D, P>) -> Self {
+        Self {
+            dims,
+            v2: OMatrix::zeros_generic(dims.n, dims.n),
+            v1: OVector::zeros_generic(dims.n, U1),
+            q2: OMatrix::zeros_generic(dims.d, dims.d),
+            q1: OVector::zeros_generic(dims.d, U1),
+        }
+    }
+
+    /// The final step (SPEC §2): there is no `V_{T+1}`, so `Q2 = r2`, `Q1 = r1`.
+    pub fn terminal_q(&mut self, r2: &OMatrix<f64, D, D>, r1: &OVector<f64, D>) {
+        self.q2.copy_from(r2);
+        self.q1.copy_from(r1);
+    }
+
+    /// Natural backward step (SPEC §3.2, natural row):
+    ///
+    /// `Q2 = r2 + Fᵀ V2 F`,  `Q1 = r1 + Fᵀ (V2 f + V1)`,
+    ///
+    /// with `V2, V1` the value at `t + 1` and `(r2, r1)` the (averaged) emission term at `t`.
+    pub fn natural_q(
+        &mut self,
+        r2: &OMatrix<f64, D, D>,
+        r1: &OVector<f64, D>,
+        f: &OMatrix<f64, N, D>,
+        f_off: &OVector<f64, N>,
+    ) {
+        let v2f = &self.v2 * f;
+        self.q2 = f.tr_mul(&v2f) + r2;
+        symmetrize(&mut self.q2);
+        let v = &self.v2 * f_off + &self.v1;
+        self.q1 = f.tr_mul(&v) + r1;
+    }
+
+    /// Vanilla backward step (SPEC §3.2, vanilla row), in the symmetric form valid for
+    /// singular `V2`: with `Q = L Lᵀ`, `W = V2 L` and `H = I + Lᵀ V2 L`,
+    ///
+    /// `M V2 = V2 − W H⁻¹ Wᵀ`,  `M v = v − W H⁻¹ Lᵀ v`  (`M = (I + V2 Q)⁻¹`),
+    ///
+    /// `Q2 = r2 + Fᵀ (M V2) F`,  `Q1 = r1 + Fᵀ M (V2 f + V1)`.
+    ///
+    /// With `Q = 0` (`noise_factor` is `None`) this is the natural step.
+    #[allow(clippy::too_many_arguments)]
+    pub fn vanilla_q(
+        &mut self,
+        r2: &OMatrix<f64, D, D>,
+        r1: &OVector<f64, D>,
+        f: &OMatrix<f64, N, D>,
+        f_off: &OVector<f64, N>,
+        noise_factor: Option<&OMatrix<f64, N, N>>,
+        step: usize,
+    ) -> Result<()> {
+        let Some(l) = noise_factor else {
+            self.natural_q(r2, r1, f, f_off);
+            return Ok(());
+        };
+        let n = self.dims.n;
+        let w = &self.v2 * l;
+        let mut h = l.tr_mul(&w) + OMatrix::<f64, N, N>::identity_generic(n, n);
+        symmetrize(&mut h);
+        let chol = Cholesky::new(h)
+            .ok_or_else(|| Error::not_pd("I + Lᵀ V2 L (vanilla step)", Some(step)))?;
+        let mut mv2 = &self.v2 - &w * chol.solve(&w.transpose());
+        symmetrize(&mut mv2);
+        let v = &self.v2 * f_off + &self.v1;
+        let mv = &v - &w * chol.solve(&l.tr_mul(&v));
+        self.q2 = f.tr_mul(&(mv2 * f)) + r2;
+        symmetrize(&mut self.q2);
+        self.q1 = f.tr_mul(&mv) + r1;
+        Ok(())
+    }
+
+    /// Policy and value update (SPEC §3.3), the "Bayesian" policy `π = ρ·exp(V − Q)`:
+    ///
+    /// `Σ* = (S⁻¹ + Quu)⁻¹`,  `K* = Σ* (S⁻¹ K − Qux)`,  `k* = Σ* (S⁻¹ k − Qu)`,
+    ///
+    /// `V2 = Qxx + Kᵀ S⁻¹ K − K*ᵀ Σ*⁻¹ K*`,  `V1 = Qx + Kᵀ S⁻¹ k − K*ᵀ Σ*⁻¹ k*`.
+    ///
+    /// `V2` is the Schur complement of the positive semidefinite Hessian of
+    /// `Q(x,u) − log ρ(u|x)` in `(x, u)`, so it stays positive semidefinite; it is
+    /// re-symmetrised at every step. The new value replaces `V_{t+1}` in `self`.
+    pub fn policy_and_value(
+        &mut self,
+        prior: &TypedPrior<N, M>,
+        step: usize,
+    ) -> Result<(LinearGaussianStep, Quadratic)> {
+        let Dims { n, m, .. } = self.dims;
+        let nv = n.value();
+        let mut prec = &prior.s_inv + self.q2.generic_view((nv, nv), (m, m));
+        symmetrize(&mut prec);
+        let chol = Cholesky::new(prec)
+            .ok_or_else(|| Error::not_pd("policy precision S⁻¹ + Quu", Some(step)))?;
+        // B = S⁻¹K − Qux, b = S⁻¹k − Qu; K* = Σ*B, k* = Σ*b.
+        let b_mat = &prior.s_inv_gain - self.q2.generic_view((nv, 0), (m, n));
+        let b_vec = &prior.s_inv_offset - self.q1.generic_view((nv, 0), (m, U1));
+        let gain = chol.solve(&b_mat);
+        let offset = chol.solve(&b_vec);
+        let mut cov = chol.inverse();
+        symmetrize(&mut cov);
+        // K*ᵀ Σ*⁻¹ K* = K*ᵀ B and K*ᵀ Σ*⁻¹ k* = K*ᵀ b.
+        self.v2 = self.q2.generic_view((0, 0), (n, n)) + &prior.gain_quad - gain.tr_mul(&b_mat);
+        symmetrize(&mut self.v2);
+        self.v1 = self.q1.generic_view((0, 0), (n, U1)) + &prior.gain_lin - gain.tr_mul(&b_vec);
+        let cov_chol = Cholesky::new(cov.clone())
+            .ok_or_else(|| Error::not_pd("policy covariance Σ*", Some(step)))?
+            .unpack();
+        let mv = m.value();
+        let policy = LinearGaussianStep::from_parts(
+            DMatrix::from_column_slice(mv, nv, gain.as_slice()),
+            DVector::from_column_slice(offset.as_slice()),
+            DMatrix::from_column_slice(mv, mv, cov.as_slice()),
+            DMatrix::from_column_slice(mv, mv, cov_chol.as_slice()),
+        );
+        let value = Quadratic {
+            hessian: DMatrix::from_column_slice(nv, nv, self.v2.as_slice()),
+            gradient: DVector::from_column_slice(self.v1.as_slice()),
+        };
+        Ok((policy, value))
+    }
 }

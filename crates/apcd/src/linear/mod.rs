@@ -5,10 +5,12 @@
 //! points are [`natural`] (N-APCD) and [`vanilla`] (V-APCD).
 
 mod backward;
+pub(crate) mod dims;
 mod emission;
 mod model;
 mod natural;
 mod policy;
+mod typed;
 mod vanilla;
 
 pub use backward::Quadratic;

@@ -302,8 +302,12 @@ impl LinearGaussianModel {
         self.prior_chol.at(t)
     }
 
-    pub(crate) fn prior_terms(&self, t: usize) -> &PriorTerms {
-        self.prior_terms.at(t)
+    pub(crate) fn prior_terms_steps(&self) -> &Steps<PriorTerms> {
+        &self.prior_terms
+    }
+
+    pub(crate) fn noise_factor_steps(&self) -> &Steps<DMatrix<f64>> {
+        &self.noise_factor
     }
 
     /// Whether `Q_t = 0` at every step (deterministic dynamics).

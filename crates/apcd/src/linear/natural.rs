@@ -1,11 +1,13 @@
 //! The natural APCD (N-APCD, I-projection) for linear-Gaussian models (SPEC §2, §3.1–3.3).
 
-use nalgebra::{DMatrix, DVector};
+use nalgebra::{DefaultAllocator, Dim, OMatrix, OVector, U1};
 
-use super::backward::{natural_q, policy_and_value, Quadratic};
+use super::backward::{Backward, Quadratic};
+use super::dims::{dispatch, Alloc, Dims};
 use super::emission::EmissionTable;
 use super::model::LinearGaussianModel;
 use super::policy::LinearGaussianPolicy;
+use super::typed::TypedModel;
 use crate::demos::Demonstrations;
 use crate::error::Result;
 
@@ -19,10 +21,13 @@ pub struct NaturalSolution {
 }
 
 /// Per-step accumulator for the emission term averaged over sequences.
-struct PatternSum {
+struct PatternSum<P: Dim>
+where
+    DefaultAllocator: nalgebra::allocator::Allocator<P>,
+{
     id: usize,
     count: usize,
-    sum: Vec<f64>,
+    sum: OVector<f64, P>,
 }
 
 /// The emission term averaged over the `N` sequences at step `t` (SPEC §3.1):
@@ -32,49 +37,59 @@ struct PatternSum {
 /// where `o` is the set of entries observed in `z^n_t`; a missing step adds zero but still
 /// counts in `N`. Sequences sharing an observation pattern are summed first, so the cost
 /// per sequence is one vector addition.
-fn averaged_emission_term(
-    table: &mut EmissionTable<'_>,
+fn averaged_emission_term<N: Dim, M: Dim, D: Dim, P: Dim>(
+    table: &mut EmissionTable<'_, N, M, D, P>,
     demos: &Demonstrations,
     t: usize,
-    d: usize,
-    groups: &mut Vec<PatternSum>,
-) -> Result<(DMatrix<f64>, DVector<f64>)> {
-    groups.clear();
-    let p = demos.feature_dim();
+    groups: &mut Vec<PatternSum<P>>,
+    r2: &mut OMatrix<f64, D, D>,
+    r1: &mut OVector<f64, D>,
+) -> Result<()>
+where
+    DefaultAllocator: Alloc<N, M, D, P>,
+{
+    let p_dim = table.dims().p;
+    let mut used = 0;
     for n in 0..demos.len() {
         let id = demos.pattern_id(n, t);
-        let g = match groups.iter().position(|g| g.id == id) {
-            Some(i) => &mut groups[i],
+        let i = match groups[..used].iter().position(|g| g.id == id) {
+            Some(i) => i,
             None => {
-                groups.push(PatternSum {
-                    id,
-                    count: 0,
-                    sum: vec![0.0; p],
-                });
-                groups.last_mut().expect("just pushed")
+                if used == groups.len() {
+                    groups.push(PatternSum {
+                        id,
+                        count: 0,
+                        sum: OVector::zeros_generic(p_dim, U1),
+                    });
+                }
+                let g = &mut groups[used];
+                g.id = id;
+                g.count = 0;
+                g.sum.fill(0.0);
+                used += 1;
+                used - 1
             }
         };
+        let g = &mut groups[i];
         g.count += 1;
         for (s, z) in g.sum.iter_mut().zip(demos.row(n, t)) {
             *s += z;
         }
     }
     let inv_n = 1.0 / demos.len() as f64;
-    let mut r2 = DMatrix::zeros(d, d);
-    let mut r1 = DVector::zeros(d);
-    for g in groups.iter() {
+    r2.fill(0.0);
+    r1.fill(0.0);
+    for g in groups[..used].iter() {
         let Some(f) = table.get(t, g.id)? else {
             continue;
         };
         let c = g.count as f64;
-        // Σ_n (z_o − g_o) over the group = sum_o − count·g_o.
-        let resid = DVector::from_fn(f.observed.len(), |i, _| {
-            g.sum[f.observed[i]] - c * f.offset_o[i]
-        });
-        r2 += &f.r2 * (c * inv_n);
-        r1 -= &f.gt_rinv * resid * inv_n;
+        // Σ_n (z_o − g_o) over the group = sum − count·g (missing entries are zero in both).
+        let resid = &g.sum - &f.offset * c;
+        *r2 += &f.r2 * (c * inv_n);
+        r1.gemv(-inv_n, &f.gt_rinv, &resid, 1.0);
     }
-    Ok((r2, r1))
+    Ok(())
 }
 
 /// Learns the natural APCD (N-APCD) from `N ≥ 1` demonstrations (SPEC §2, §3):
@@ -112,25 +127,40 @@ fn averaged_emission_term(
 /// # Ok::<(), apcd::Error>(())
 /// ```
 pub fn natural(model: &LinearGaussianModel, demos: &Demonstrations) -> Result<NaturalSolution> {
+    demos.check_fits(model.feature_dim(), model.horizon())?;
+    dispatch!(
+        model.state_dim(),
+        model.action_dim(),
+        model.feature_dim(),
+        natural_impl(model, demos)
+    )
+}
+
+fn natural_impl<N: Dim, M: Dim, D: Dim, P: Dim>(
+    dims: Dims<N, M, D, P>,
+    model: &LinearGaussianModel,
+    demos: &Demonstrations,
+) -> Result<NaturalSolution>
+where
+    DefaultAllocator: Alloc<N, M, D, P>,
+{
     let horizon = model.horizon();
-    demos.check_fits(model.feature_dim(), horizon)?;
-    let n = model.state_dim();
-    let d = n + model.action_dim();
-    let tr = &model.params().transition;
-    let mut table = EmissionTable::new(model, demos);
+    let tm = TypedModel::new(dims, model);
+    let mut table = EmissionTable::new(dims, model, demos);
     let mut groups = Vec::new();
+    let mut r2 = OMatrix::zeros_generic(dims.d, dims.d);
+    let mut r1 = OVector::zeros_generic(dims.d, U1);
+    let mut pass = Backward::new(dims);
     let mut policy = Vec::with_capacity(horizon + 1);
     let mut value: Vec<Quadratic> = Vec::with_capacity(horizon + 1);
     for t in (0..=horizon).rev() {
-        let (r2, r1) = averaged_emission_term(&mut table, demos, t, d, &mut groups)?;
-        let q = match value.last() {
-            None => Quadratic {
-                hessian: r2,
-                gradient: r1,
-            },
-            Some(next) => natural_q(&r2, &r1, tr.matrix.at(t), tr.offset.at(t), next),
-        };
-        let (step, v) = policy_and_value(&q, model.prior_terms(t), n, t)?;
+        averaged_emission_term(&mut table, demos, t, &mut groups, &mut r2, &mut r1)?;
+        if t == horizon {
+            pass.terminal_q(&r2, &r1);
+        } else {
+            pass.natural_q(&r2, &r1, tm.f.at(t), tm.f_off.at(t));
+        }
+        let (step, v) = pass.policy_and_value(tm.prior.at(t), t)?;
         policy.push(step);
         value.push(v);
     }

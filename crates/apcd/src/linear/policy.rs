@@ -34,6 +34,23 @@ impl LinearGaussianStep {
         })
     }
 
+    /// A step from its parts and the lower Cholesky factor of `Σ` (not checked).
+    pub(crate) fn from_parts(
+        gain: DMatrix<f64>,
+        offset: DVector<f64>,
+        cov: DMatrix<f64>,
+        chol: DMatrix<f64>,
+    ) -> Self {
+        let log_det = 2.0 * chol.diagonal().iter().map(|d| d.ln()).sum::<f64>();
+        Self {
+            gain,
+            offset,
+            cov,
+            chol,
+            log_det,
+        }
+    }
+
     /// `K_t`.
     pub fn gain(&self) -> &DMatrix<f64> {
         &self.gain

@@ -1,14 +1,16 @@
 //! The vanilla APCD (V-APCD, M-projection) for linear-Gaussian models (SPEC §2, §3.2–3.5).
 
-use nalgebra::{Cholesky, DMatrix, DVector};
+use nalgebra::{Cholesky, DMatrix, DVector, DefaultAllocator, Dim, DimMin, OMatrix, OVector, U1};
 
-use super::backward::{policy_and_value, vanilla_q, Quadratic};
+use super::backward::{symmetrize, Backward, Quadratic};
+use super::dims::{dispatch, typed, typed_v, Alloc, Dims};
 use super::emission::{EmissionFactor, EmissionTable};
 use super::model::LinearGaussianModel;
 use super::policy::{Gaussian, LinearGaussianPolicy, MixturePolicy, VanillaComponent};
+use super::typed::TypedModel;
 use crate::demos::Demonstrations;
 use crate::error::{Error, Result};
-use crate::linalg::{chol_log_det, symmetrize, LN_2PI};
+use crate::linalg::LN_2PI;
 
 /// The V-APCD for a set of demonstrations: the mixture policy and, through it, every
 /// component's policy, value quadratics, smoothing marginals and `log p(Z^n)`.
@@ -82,12 +84,28 @@ pub fn vanilla_component(
     demos: &Demonstrations,
     seq: usize,
 ) -> Result<VanillaComponent> {
+    demos.check_fits(model.feature_dim(), model.horizon())?;
+    assert!(seq < demos.len(), "sequence {seq} out of range");
+    dispatch!(
+        model.state_dim(),
+        model.action_dim(),
+        model.feature_dim(),
+        vanilla_component_impl(model, demos, seq)
+    )
+}
+
+fn vanilla_component_impl<N: DimMin<N, Output = N>, M: Dim, D: Dim, P: Dim>(
+    dims: Dims<N, M, D, P>,
+    model: &LinearGaussianModel,
+    demos: &Demonstrations,
+    seq: usize,
+) -> Result<VanillaComponent>
+where
+    DefaultAllocator: Alloc<N, M, D, P>,
+{
     let horizon = model.horizon();
-    demos.check_fits(model.feature_dim(), horizon)?;
-    let n = model.state_dim();
-    let d = n + model.action_dim();
-    let tr = &model.params().transition;
-    let mut table = EmissionTable::new(model, demos);
+    let tm = TypedModel::new(dims, model);
+    let mut table = EmissionTable::new(dims, model, demos);
     let with_seq = |e: Error| match e {
         Error::NotPositiveDefinite { what, step } => Error::NotPositiveDefinite {
             what: format!("{what} (sequence {seq})"),
@@ -97,31 +115,36 @@ pub fn vanilla_component(
     };
 
     // Backward pass: Q*_t, V*_t, π*_t.
+    let mut pass = Backward::new(dims);
+    let zero2 = OMatrix::zeros_generic(dims.d, dims.d);
+    let mut r1 = OVector::zeros_generic(dims.d, U1);
     let mut policy = Vec::with_capacity(horizon + 1);
     let mut value: Vec<Quadratic> = Vec::with_capacity(horizon + 1);
     for t in (0..=horizon).rev() {
-        let z = demos.row(seq, t);
-        let (r2, r1) = match table.get(t, demos.pattern_id(seq, t))? {
-            Some(f) => (f.r2.clone(), f.r1(z)),
-            None => (DMatrix::zeros(d, d), DVector::zeros(d)),
+        let r2 = match table.get(t, demos.pattern_id(seq, t))? {
+            Some(f) => {
+                emission_r1(f, demos.row(seq, t), &mut r1);
+                &f.r2
+            }
+            None => {
+                r1.fill(0.0);
+                &zero2
+            }
         };
-        let q = match value.last() {
-            None => Quadratic {
-                hessian: r2,
-                gradient: r1,
-            },
-            Some(next) => vanilla_q(
-                &r2,
+        if t == horizon {
+            pass.terminal_q(r2, &r1);
+        } else {
+            pass.vanilla_q(
+                r2,
                 &r1,
-                tr.matrix.at(t),
-                tr.offset.at(t),
-                model.noise_factor(t),
-                next,
+                tm.f.at(t),
+                tm.f_off.at(t),
+                tm.noise_factor.at(t).as_ref(),
                 t,
             )
-            .map_err(with_seq)?,
-        };
-        let (step, v) = policy_and_value(&q, model.prior_terms(t), n, t).map_err(with_seq)?;
+            .map_err(with_seq)?;
+        }
+        let (step, v) = pass.policy_and_value(tm.prior.at(t), t).map_err(with_seq)?;
         policy.push(step);
         value.push(v);
     }
@@ -129,21 +152,19 @@ pub fn vanilla_component(
     value.reverse();
 
     // Forward filter of the prior closed loop, and the smoothing marginals.
-    let init = &model.params().initial;
-    let mut mean = init.mean.clone();
-    let mut cov = init.cov.clone();
-    symmetrize(&mut cov);
+    let mut filter = Filter::new(&tm);
     let mut marginals = Vec::with_capacity(horizon + 1);
     let mut log_likelihood = 0.0;
     for t in 0..=horizon {
-        marginals.push(smoothing_marginal(&mean, &cov, &value[t], t).map_err(with_seq)?);
-        let (mut m_xi, mut p_xi) = prior_joint(model, t, &mean, &cov);
+        marginals.push(filter.smoothing_marginal(&value[t], t).map_err(with_seq)?);
+        filter.prior_joint(&tm, t);
         if let Some(f) = table.get(t, demos.pattern_id(seq, t))? {
-            log_likelihood += condition_on_features(f, demos.row(seq, t), &mut m_xi, &mut p_xi, t)
+            log_likelihood += filter
+                .condition_on_features(f, demos.row(seq, t), t)
                 .map_err(with_seq)?;
         }
         if t < horizon {
-            (mean, cov) = predict(tr.matrix.at(t), tr.offset.at(t), tr.cov.at(t), &m_xi, &p_xi);
+            filter.predict(tm.f.at(t), tm.f_off.at(t), tm.q.at(t));
         }
     }
     Ok(VanillaComponent {
@@ -154,106 +175,139 @@ pub fn vanilla_component(
     })
 }
 
-/// The joint of `ξ_t = (x_t, u_t)` under the prior, given `x_t ~ N(m⁻, P⁻)` (SPEC §3.5):
-///
-/// `m_ξ = (m⁻, K m⁻ + k)`,  `P_ξ = [[P⁻, P⁻Kᵀ], [K P⁻, K P⁻ Kᵀ + S]]`.
-fn prior_joint(
-    model: &LinearGaussianModel,
-    t: usize,
-    mean: &DVector<f64>,
-    cov: &DMatrix<f64>,
-) -> (DVector<f64>, DMatrix<f64>) {
-    let pr = &model.params().prior;
-    let k = pr.gain.at(t);
-    let n = mean.len();
-    let m = k.nrows();
-    let mut m_xi = DVector::zeros(n + m);
-    m_xi.rows_mut(0, n).copy_from(mean);
-    m_xi.rows_mut(n, m).copy_from(&(k * mean + pr.offset.at(t)));
-    let kp = k * cov;
-    let mut p_xi = DMatrix::zeros(n + m, n + m);
-    p_xi.view_mut((0, 0), (n, n)).copy_from(cov);
-    p_xi.view_mut((n, 0), (m, n)).copy_from(&kp);
-    p_xi.view_mut((0, n), (n, m)).copy_from(&kp.transpose());
-    let mut uu = &kp * k.transpose() + pr.cov.at(t);
-    symmetrize(&mut uu);
-    p_xi.view_mut((n, n), (m, m)).copy_from(&uu);
-    (m_xi, p_xi)
+/// `r1 = −G_oᵀ R_oo⁻¹ (z_o − g_o)` (SPEC §3.1) into `r1`.
+fn emission_r1<D: Dim, P: Dim>(f: &EmissionFactor<D, P>, z: &[f64], r1: &mut OVector<f64, D>)
+where
+    DefaultAllocator: nalgebra::allocator::Allocator<P, D>
+        + nalgebra::allocator::Allocator<P, P>
+        + nalgebra::allocator::Allocator<D, P>
+        + nalgebra::allocator::Allocator<D, D>
+        + nalgebra::allocator::Allocator<D>
+        + nalgebra::allocator::Allocator<P>,
+{
+    let resid =
+        OVector::<f64, P>::from_column_slice_generic(f.offset.shape_generic().0, U1, z) - &f.offset;
+    r1.gemv(-1.0, &f.gt_rinv, &resid, 0.0);
 }
 
-/// Conditions `ξ_t ~ N(m_ξ, P_ξ)` on the observed entries of `z_t` (SPEC §3.5), in place,
-/// and returns the prediction-error term `log N(z_o; G_o m_ξ + g_o, G_o P_ξ G_oᵀ + R_oo)`.
-///
-/// The covariance update uses the Joseph form
-/// `P⁺ = (I − K G_o) P (I − K G_o)ᵀ + K R_oo Kᵀ`, `K = P G_oᵀ Σ_y⁻¹`,
-/// which keeps `P⁺` symmetric positive semidefinite over long horizons.
-fn condition_on_features(
-    f: &EmissionFactor,
-    z: &[f64],
-    m_xi: &mut DVector<f64>,
-    p_xi: &mut DMatrix<f64>,
-    step: usize,
-) -> Result<f64> {
-    let y = f.residual(z) - &f.g_o * &*m_xi;
-    let pg = &*p_xi * f.g_o.transpose();
-    let mut s_y = &f.g_o * &pg + &f.r_oo;
-    symmetrize(&mut s_y);
-    let chol: Cholesky<f64, _> = Cholesky::new(s_y)
-        .ok_or_else(|| Error::not_pd("innovation covariance G P Gᵀ + R", Some(step)))?;
-    // K = P Gᵀ Σ_y⁻¹.
-    let gain = chol.solve(&pg.transpose()).transpose();
-    let w = chol
-        .l_dirty()
-        .solve_lower_triangular(&y)
-        .expect("positive diagonal");
-    let log_term = -0.5 * (w.norm_squared() + chol_log_det(&chol) + y.len() as f64 * LN_2PI);
-    *m_xi += &gain * y;
-    let d = m_xi.len();
-    let mut a = DMatrix::identity(d, d);
-    a -= &gain * &f.g_o;
-    let mut p = &a * &*p_xi * a.transpose() + &gain * &f.r_oo * gain.transpose();
-    symmetrize(&mut p);
-    *p_xi = p;
-    Ok(log_term)
+/// The forward filter of the prior closed loop on the augmented `ξ_t = (x_t, u_t)`
+/// (SPEC §3.5).
+struct Filter<N: Dim, M: Dim, D: Dim, P: Dim>
+where
+    DefaultAllocator: Alloc<N, M, D, P>,
+{
+    dims: Dims<N, M, D, P>,
+    /// Predicted `x_t ~ N(m⁻, P⁻)` given `z_0..z_{t−1}`.
+    mean: OVector<f64, N>,
+    cov: OMatrix<f64, N, N>,
+    /// `ξ_t ~ N(m_ξ, P_ξ)`.
+    m_xi: OVector<f64, D>,
+    p_xi: OMatrix<f64, D, D>,
 }
 
-/// Prediction through the dynamics: `m⁻_{t+1} = F m_ξ + f`, `P⁻_{t+1} = F P_ξ Fᵀ + Q`.
-fn predict(
-    f_mat: &DMatrix<f64>,
-    f_off: &DVector<f64>,
-    q: &DMatrix<f64>,
-    m_xi: &DVector<f64>,
-    p_xi: &DMatrix<f64>,
-) -> (DVector<f64>, DMatrix<f64>) {
-    let mean = f_mat * m_xi + f_off;
-    let mut cov = f_mat * p_xi * f_mat.transpose() + q;
-    symmetrize(&mut cov);
-    (mean, cov)
-}
-
-/// The smoothing marginal `p(x_t | Z) ∝ N(x; m⁻, P⁻) exp(−½xᵀV2x − V1ᵀx)` (SPEC §3.5):
-///
-/// `C = (I + P⁻ V2)⁻¹ P⁻`,  `μ = (I + P⁻ V2)⁻¹ (m⁻ − P⁻ V1)`,
-///
-/// valid for singular `P⁻` (`I + P⁻V2` has eigenvalues ≥ 1).
-fn smoothing_marginal(
-    mean: &DVector<f64>,
-    cov: &DMatrix<f64>,
-    value: &Quadratic,
-    step: usize,
-) -> Result<Gaussian> {
-    let n = mean.len();
-    let mut a = cov * &value.hessian;
-    for i in 0..n {
-        a[(i, i)] += 1.0;
+impl<N: DimMin<N, Output = N>, M: Dim, D: Dim, P: Dim> Filter<N, M, D, P>
+where
+    DefaultAllocator: Alloc<N, M, D, P>,
+{
+    fn new(tm: &TypedModel<N, M, D, P>) -> Self {
+        let dims = tm.dims;
+        Self {
+            dims,
+            mean: tm.m0.clone(),
+            cov: tm.p0.clone(),
+            m_xi: OVector::zeros_generic(dims.d, U1),
+            p_xi: OMatrix::zeros_generic(dims.d, dims.d),
+        }
     }
-    let lu = a.lu();
-    let mut c = lu
-        .solve(cov)
-        .ok_or_else(|| Error::not_pd("I + P⁻ V2 (smoothing)", Some(step)))?;
-    symmetrize(&mut c);
-    let mu = lu
-        .solve(&(mean - cov * &value.gradient))
-        .ok_or_else(|| Error::not_pd("I + P⁻ V2 (smoothing)", Some(step)))?;
-    Ok(Gaussian { mean: mu, cov: c })
+
+    /// The joint of `ξ_t = (x_t, u_t)` under the prior, given `x_t ~ N(m⁻, P⁻)`:
+    ///
+    /// `m_ξ = (m⁻, K m⁻ + k)`,  `P_ξ = [[P⁻, P⁻Kᵀ], [K P⁻, K P⁻ Kᵀ + S]]`.
+    fn prior_joint(&mut self, tm: &TypedModel<N, M, D, P>, t: usize) {
+        let Dims { n, m, .. } = self.dims;
+        let nv = n.value();
+        let k = tm.k.at(t);
+        self.m_xi
+            .generic_view_mut((0, 0), (n, U1))
+            .copy_from(&self.mean);
+        self.m_xi
+            .generic_view_mut((nv, 0), (m, U1))
+            .copy_from(&(k * &self.mean + tm.k_off.at(t)));
+        let kp = k * &self.cov;
+        let mut uu = &kp * k.transpose() + tm.s.at(t);
+        symmetrize(&mut uu);
+        self.p_xi
+            .generic_view_mut((0, 0), (n, n))
+            .copy_from(&self.cov);
+        self.p_xi.generic_view_mut((nv, 0), (m, n)).copy_from(&kp);
+        self.p_xi
+            .generic_view_mut((0, nv), (n, m))
+            .tr_copy_from(&kp);
+        self.p_xi.generic_view_mut((nv, nv), (m, m)).copy_from(&uu);
+    }
+
+    /// Conditions `ξ_t ~ N(m_ξ, P_ξ)` on the observed entries of `z_t` (SPEC §3.5) and
+    /// returns the prediction-error term
+    /// `log N(z_o; G_o m_ξ + g_o, Σ_y)`, `Σ_y = G_o P_ξ G_oᵀ + R_oo`:
+    ///
+    /// `m_ξ ← m_ξ + P_ξ G_oᵀ Σ_y⁻¹ (z_o − G_o m_ξ − g_o)`,  `P_ξ ← P_ξ − P_ξ G_oᵀ Σ_y⁻¹ G_o P_ξ`,
+    ///
+    /// the covariance update formed as `P_ξ − UᵀU`, `U = L_y⁻¹ G_o P_ξ`, and re-symmetrised.
+    /// (Missing entries are embedded with zero rows and an identity noise block, see
+    /// `emission`: they contribute nothing.)
+    fn condition_on_features(
+        &mut self,
+        f: &EmissionFactor<D, P>,
+        z: &[f64],
+        step: usize,
+    ) -> Result<f64> {
+        let p = self.dims.p;
+        let mut y = OVector::<f64, P>::from_column_slice_generic(p, U1, z) - &f.offset;
+        y.gemv(-1.0, &f.g, &self.m_xi, 1.0);
+        let pg = &self.p_xi * f.g.transpose();
+        let mut s_y = &f.g * &pg + &f.r;
+        symmetrize(&mut s_y);
+        let chol = Cholesky::new(s_y)
+            .ok_or_else(|| Error::not_pd("innovation covariance G P Gᵀ + R", Some(step)))?;
+        let l = chol.l_dirty();
+        let u = l
+            .solve_lower_triangular(&pg.transpose())
+            .expect("positive diagonal");
+        let w = l.solve_lower_triangular(&y).expect("positive diagonal");
+        let log_det: f64 = 2.0 * (0..p.value()).map(|i| l[(i, i)].ln()).sum::<f64>();
+        let log_term = -0.5 * (w.norm_squared() + log_det + f.observed as f64 * LN_2PI);
+        self.m_xi.gemv_tr(1.0, &u, &w, 1.0);
+        self.p_xi.gemm_tr(-1.0, &u, &u, 1.0);
+        symmetrize(&mut self.p_xi);
+        Ok(log_term)
+    }
+
+    /// Prediction through the dynamics: `m⁻_{t+1} = F m_ξ + f`, `P⁻_{t+1} = F P_ξ Fᵀ + Q`.
+    fn predict(&mut self, f: &OMatrix<f64, N, D>, f_off: &OVector<f64, N>, q: &OMatrix<f64, N, N>) {
+        self.mean = f * &self.m_xi + f_off;
+        self.cov = f * &self.p_xi * f.transpose() + q;
+        symmetrize(&mut self.cov);
+    }
+
+    /// The smoothing marginal `p(x_t | Z) ∝ N(x; m⁻, P⁻) exp(−½xᵀV2x − V1ᵀx)`:
+    ///
+    /// `C = (I + P⁻ V2)⁻¹ P⁻`,  `μ = (I + P⁻ V2)⁻¹ (m⁻ − P⁻ V1)`,
+    ///
+    /// valid for singular `P⁻` (`I + P⁻V2` has eigenvalues ≥ 1).
+    fn smoothing_marginal(&self, value: &Quadratic, step: usize) -> Result<Gaussian> {
+        let n = self.dims.n;
+        let v2 = typed(&value.hessian, n, n);
+        let v1 = typed_v(&value.gradient, n);
+        let a = &self.cov * v2 + OMatrix::<f64, N, N>::identity_generic(n, n);
+        let lu = a.lu();
+        let fail = || Error::not_pd("I + P⁻ V2 (smoothing)", Some(step));
+        let mut c = lu.solve(&self.cov).ok_or_else(fail)?;
+        symmetrize(&mut c);
+        let mu = lu.solve(&(&self.mean - &self.cov * v1)).ok_or_else(fail)?;
+        let nv = n.value();
+        Ok(Gaussian {
+            mean: DVector::from_column_slice(mu.as_slice()),
+            cov: DMatrix::from_column_slice(nv, nv, c.as_slice()),
+        })
+    }
 }

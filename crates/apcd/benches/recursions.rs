@@ -1,0 +1,115 @@
+//! Benchmarks of the linear-Gaussian recursions (issue targets in BENCHMARKS.md).
+//!
+//! `cargo bench -p apcd --bench recursions`
+
+use apcd::linear::{
+    natural, vanilla_component, Emission, InitialState, LinearGaussianModel, LinearGaussianParams,
+    Prior, Transition,
+};
+use apcd::{Demonstrations, Steps};
+use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
+use nalgebra::{DMatrix, DVector};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+
+/// A chain of `n/2` unit masses in `n/2` dimensions driven by `m` forces, `p` position
+/// features: the paper's planar mass for `n = 4, m = 2, p = 2`.
+fn mass_model(n: usize, m: usize, p: usize, horizon: usize) -> LinearGaussianModel {
+    let dt: f64 = 2e-3;
+    let k = n / 2;
+    let mut f = DMatrix::zeros(n, n + m);
+    for i in 0..k {
+        f[(i, i)] = 1.0;
+        f[(i, k + i)] = dt;
+        f[(k + i, k + i)] = 1.0;
+    }
+    for j in 0..m {
+        let i = j % k;
+        f[(i, n + j)] = dt * dt / 2.0;
+        f[(k + i, n + j)] = dt;
+    }
+    let mut q = DMatrix::zeros(n, n);
+    for i in 0..k {
+        q[(i, i)] = dt.powi(3) / 3.0;
+        q[(i, k + i)] = dt * dt / 2.0;
+        q[(k + i, i)] = dt * dt / 2.0;
+        q[(k + i, k + i)] = dt;
+    }
+    let mut g = DMatrix::zeros(p, n + m);
+    for i in 0..p {
+        g[(i, i % n)] = 1.0;
+    }
+    LinearGaussianModel::new(LinearGaussianParams {
+        horizon,
+        state_dim: n,
+        action_dim: m,
+        feature_dim: p,
+        initial: InitialState {
+            mean: DVector::zeros(n),
+            cov: DMatrix::identity(n, n) * 0.1,
+        },
+        transition: Transition {
+            matrix: Steps::Constant(f),
+            offset: Steps::Constant(DVector::zeros(n)),
+            cov: Steps::Constant(q),
+        },
+        prior: Prior {
+            gain: Steps::Constant(DMatrix::zeros(m, n)),
+            offset: Steps::Constant(DVector::zeros(m)),
+            cov: Steps::Constant(DMatrix::identity(m, m) * 1e4),
+        },
+        emission: Emission {
+            matrix: Steps::Constant(g),
+            offset: Steps::Constant(DVector::zeros(p)),
+            cov: Steps::Constant(DMatrix::identity(p, p) * 0.1),
+        },
+    })
+    .unwrap()
+}
+
+fn demos(seqs: usize, horizon: usize, p: usize) -> Demonstrations {
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let data: Vec<f64> = (0..seqs * (horizon + 1) * p)
+        .map(|_| <StandardNormal as Distribution<f64>>::sample(&StandardNormal, &mut rng))
+        .collect();
+    Demonstrations::from_nan_array(seqs, horizon + 1, p, &data).unwrap()
+}
+
+fn bench(c: &mut Criterion) {
+    let mut g = c.benchmark_group("paper_size_T1000_n4_m2_p2");
+    let model = mass_model(4, 2, 2, 1000);
+    for seqs in [1usize, 50] {
+        let d = demos(seqs, 1000, 2);
+        g.bench_with_input(BenchmarkId::new("natural", seqs), &d, |b, d| {
+            b.iter(|| natural(&model, d).unwrap())
+        });
+    }
+    let d1 = demos(1, 1000, 2);
+    g.bench_function("vanilla_per_sequence", |b| {
+        b.iter(|| vanilla_component(&model, &d1, 0).unwrap())
+    });
+    g.finish();
+
+    let mut g = c.benchmark_group("large_T1000_n20_m5_p10");
+    let model = mass_model(20, 5, 10, 1000);
+    let d = demos(1, 1000, 10);
+    g.bench_function("natural_1", |b| b.iter(|| natural(&model, &d).unwrap()));
+    g.bench_function("vanilla_per_sequence", |b| {
+        b.iter(|| vanilla_component(&model, &d, 0).unwrap())
+    });
+    g.finish();
+
+    let mut g = c.benchmark_group("long_T100000_n4_m2_p2");
+    g.sample_size(10);
+    let model = mass_model(4, 2, 2, 100_000);
+    let d = demos(1, 100_000, 2);
+    g.bench_function("natural_1", |b| b.iter(|| natural(&model, &d).unwrap()));
+    g.bench_function("vanilla_per_sequence", |b| {
+        b.iter(|| vanilla_component(&model, &d, 0).unwrap())
+    });
+    g.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
