@@ -1,1 +1,134 @@
-fn main() {}
+//! `apcd`: learn policies from feature-only demonstrations (SPEC §6).
+//!
+//! Every subcommand is a module with an `Args` struct (clap derive) and a
+//! `run(&Args) -> anyhow::Result<()>`; `main` parses the command line, dispatches, and
+//! turns any error into one line `apcd: error: <message>` on standard error and exit code
+//! 1. Usage errors keep clap's exit code 2 but are also printed as one line.
+
+mod learn;
+
+use std::process::ExitCode;
+
+use clap::{CommandFactory, Parser, Subcommand};
+
+const LONG_ABOUT: &str = "\
+Imitation learning from feature-only demonstrations with a posteriori control
+distributions (APCD): a student that knows its own linear-Gaussian model learns a
+time-varying stochastic policy from recorded features (no states, no actions).
+
+Files (see SPEC §6):
+  model           JSON: horizon, state_dim, action_dim, feature_dim, initial {mean, cov},
+                  transition {F, f, Q}, prior {K, k, S}, emission {G, g, R}; each matrix
+                  or vector is one value or {\"per_step\": [...]}; f, k, g, K default to 0.
+  demonstrations  .json {\"sequences\": [[row_0, ..., row_T], ...]}, null = missing;
+                  .npy float64/float32 array (N, T+1, p), NaN = missing;
+                  .csv with header sequence,step,z0,...; empty field = missing.
+  policy          JSON written by `apcd learn`.
+
+Errors are reported as one line `apcd: error: <message>` naming the file, the field and
+the step, with exit code 1 (2 for command-line usage errors).";
+
+/// The command line.
+#[derive(Debug, Parser)]
+#[command(
+    name = "apcd",
+    version,
+    about = "Learn policies from feature-only demonstrations (APCD)",
+    long_about = LONG_ABOUT,
+    propagate_version = true
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+/// The subcommands.
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Learn a policy (natural or vanilla APCD) from a model and demonstrations.
+    #[command(long_about = learn::LONG_ABOUT)]
+    Learn(learn::Args),
+}
+
+fn run(cli: &Cli) -> anyhow::Result<()> {
+    match &cli.command {
+        Command::Learn(args) => learn::run(args),
+    }
+}
+
+/// One line: the lines of a multi-line message joined.
+fn one_line(s: &str) -> String {
+    s.lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+/// The error and its causes joined by ": ", leaving out a cause whose text the message
+/// already contains (the format errors include their sources' text).
+fn error_line(e: &anyhow::Error) -> String {
+    let mut msg = String::new();
+    for cause in e.chain() {
+        let text = cause.to_string();
+        if msg.is_empty() {
+            msg = text;
+        } else if !msg.contains(&text) {
+            msg.push_str(": ");
+            msg.push_str(&text);
+        }
+    }
+    one_line(&msg)
+}
+
+/// A clap usage error as one line: clap's message without the usage block and the
+/// "For more information" tip, then a pointer to `--help`.
+fn usage_error_line(e: &clap::Error) -> String {
+    let rendered = e.render().to_string();
+    let mut parts = Vec::new();
+    for line in rendered.lines() {
+        let l = line.trim();
+        if l.starts_with("Usage:") || l.starts_with("For more information") {
+            break;
+        }
+        if !l.is_empty() {
+            parts.push(l.strip_prefix("error: ").unwrap_or(l).to_string());
+        }
+    }
+    format!("{} (see 'apcd --help')", parts.join(" "))
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => {
+            use clap::error::ErrorKind;
+            match e.kind() {
+                // Help and version go to standard output with exit code 0.
+                ErrorKind::DisplayHelp | ErrorKind::DisplayVersion => e.exit(),
+                ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand => {
+                    let names: Vec<String> = Cli::command()
+                        .get_subcommands()
+                        .map(|c| c.get_name().to_string())
+                        .collect();
+                    eprintln!(
+                        "apcd: error: no command given (commands: {}; see 'apcd --help')",
+                        names.join(", ")
+                    );
+                    return ExitCode::from(2);
+                }
+                _ => {
+                    eprintln!("apcd: error: {}", usage_error_line(&e));
+                    return ExitCode::from(2);
+                }
+            }
+        }
+    };
+    match run(&cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("apcd: error: {}", error_line(&e));
+            ExitCode::from(1)
+        }
+    }
+}

@@ -1,1 +1,73 @@
+//! # apcd-formats — the files of apcd
+//!
+//! Reading and writing the files of SPEC §6 for the [`apcd`] library (which never opens a
+//! file itself):
+//!
+//! - **models** (JSON): [`read_model`] → [`Model`], dispatched on an optional `"kind"`
+//!   (`"linear_gaussian"`, the default; `"discrete"` is reserved); [`encode_model`],
+//!   [`write_model`];
+//! - **demonstrations**, by file extension ([`DemoFormat`]): JSON
+//!   `{"sequences": [[row_0, …, row_T], …]}` with `null` for missing, `.npy` float64 or
+//!   float32 of shape `(N, T+1, p)` with NaN for missing, CSV with header
+//!   `sequence,step,z0,…` and empty fields for missing; [`read_demonstrations_for`],
+//!   [`read_feature_table`], [`encode_demonstrations`], [`write_demonstrations`];
+//! - **policies** (JSON): [`PolicyFile`] from an N-APCD or V-APCD solution,
+//!   [`write_policy`], [`read_policy`];
+//! - [`write_atomic`]: a file is either written completely or not at all.
+//!
+//! Every error is a [`FormatError`] whose message is one line naming the file, the field
+//! and the step (or the CSV line), e.g.
+//! `model.json: transition.F at step 3: expected 4x6, found 4x5`.
+//!
+//! ```
+//! use std::path::Path;
+//! use apcd_formats::{parse_feature_table, parse_model, DemoFormat, Model, PolicyFile};
+//!
+//! let model = parse_model(br#"{
+//!     "horizon": 2, "state_dim": 1, "action_dim": 1, "feature_dim": 1,
+//!     "initial": {"mean": [0], "cov": [[1]]},
+//!     "transition": {"F": [[1, 1]], "Q": [[0.01]]},
+//!     "prior": {"S": [[1]]},
+//!     "emission": {"G": [[1, 0]], "R": [[0.1]]}
+//! }"#, Path::new("model.json"))?;
+//! let Model::LinearGaussian(model) = model else { unreachable!() };
+//! let table = parse_feature_table(
+//!     b"sequence,step,z0\n0,0,0\n0,1,\n0,2,2\n",
+//!     DemoFormat::Csv,
+//!     Path::new("demos.csv"),
+//!     None,
+//! )?;
+//! let demos = table.to_demonstrations().unwrap();
+//! let sol = apcd::linear::natural(&model, &demos).unwrap();
+//! let json = PolicyFile::natural(&sol)?.to_json();
+//! assert!(json.starts_with(r#"{"method":"natural","horizon":2,"state_dim":1,"action_dim":1,"steps":["#));
+//!
+//! let err = parse_model(b"{\"horizon\": 2}", Path::new("model.json")).unwrap_err();
+//! assert_eq!(err.to_string(), "model.json: state_dim: missing required field");
+//! # Ok::<(), apcd_formats::FormatError>(())
+//! ```
+#![warn(missing_docs)]
 
+mod atomic;
+mod demos;
+mod error;
+mod fields;
+mod json;
+mod model;
+mod policy;
+
+pub use atomic::{write_atomic, write_atomic_with};
+pub use demos::{
+    encode_demonstrations, encode_feature_table, parse_feature_table, read_demonstrations,
+    read_demonstrations_for, read_feature_table, write_demonstrations, DemoFormat, DemoShape,
+    FeatureTable,
+};
+pub use error::{FormatError, Location, Result};
+pub use model::{
+    encode_model, parse_model, read_linear_gaussian_model, read_model, write_model, Model,
+    KIND_DISCRETE, KIND_LINEAR_GAUSSIAN,
+};
+pub use policy::{
+    parse_policy, read_policy, write_policy, NaturalPolicyFile, NaturalStep, PolicyFile,
+    VanillaComponentFile, VanillaPolicyFile, VanillaStep,
+};

@@ -1,0 +1,184 @@
+//! Demonstrations as a NumPy `.npy` array of shape `(N, T+1, p)`, float64 or float32, NaN
+//! for a missing entry.
+
+use std::path::Path;
+
+use ndarray::{Array3, ArrayD};
+use ndarray_npy::{ReadNpyError, ReadNpyExt, WriteNpyExt};
+
+use super::{DemoShape, FeatureTable};
+use crate::error::{FormatError, Location, Result};
+
+fn invalid(path: &Path, message: impl Into<String>) -> FormatError {
+    FormatError::invalid(path, Location::File, message)
+}
+
+fn npy_error(path: &Path, e: ReadNpyError) -> FormatError {
+    let message = match e {
+        ReadNpyError::WrongDescriptor(d) => {
+            format!("expected float64 or float32 data, found dtype {d}")
+        }
+        ReadNpyError::Io(e) => format!("not a readable .npy file: {e}"),
+        e => format!("not a valid .npy file: {e}"),
+    };
+    invalid(path, message)
+}
+
+fn read_array(bytes: &[u8], path: &Path) -> Result<ArrayD<f64>> {
+    match ArrayD::<f64>::read_npy(bytes) {
+        Ok(a) => Ok(a),
+        Err(ReadNpyError::WrongDescriptor(_)) => match ArrayD::<f32>::read_npy(bytes) {
+            Ok(a) => Ok(a.mapv(f64::from)),
+            Err(e) => Err(npy_error(path, e)),
+        },
+        Err(e) => Err(npy_error(path, e)),
+    }
+}
+
+fn shape_text(shape: &[usize]) -> String {
+    let parts: Vec<String> = shape.iter().map(usize::to_string).collect();
+    if parts.len() == 1 {
+        format!("({},)", parts[0])
+    } else {
+        format!("({})", parts.join(", "))
+    }
+}
+
+pub(super) fn parse(bytes: &[u8], path: &Path, expect: Option<DemoShape>) -> Result<FeatureTable> {
+    let a = read_array(bytes, path)?;
+    let shape = a.shape().to_vec();
+    let &[n_seq, steps, p] = shape.as_slice() else {
+        return Err(invalid(
+            path,
+            format!(
+                "expected a 3-dimensional array of shape (N, T+1, p), found shape {}",
+                shape_text(&shape)
+            ),
+        ));
+    };
+    if let Some(e) = expect {
+        if steps != e.steps() || p != e.feature_dim {
+            return Err(invalid(
+                path,
+                format!(
+                    "array of shape {}: the model needs (N, {}, {}) (horizon + 1 = {} steps, feature_dim {})",
+                    shape_text(&shape),
+                    e.steps(),
+                    e.feature_dim,
+                    e.steps(),
+                    e.feature_dim
+                ),
+            ));
+        }
+    }
+    // `iter` visits the array in logical (C) order whatever the memory layout.
+    let values: Vec<f64> = a.iter().copied().collect();
+    let mut sequences = Vec::with_capacity(n_seq);
+    for n in 0..n_seq {
+        let mut rows = Vec::with_capacity(steps);
+        for t in 0..steps {
+            let start = (n * steps + t) * p;
+            let row = values[start..start + p]
+                .iter()
+                .enumerate()
+                .map(|(i, &x)| {
+                    if x.is_nan() {
+                        Ok(None)
+                    } else if x.is_finite() {
+                        Ok(Some(x))
+                    } else {
+                        Err(FormatError::invalid(
+                            path,
+                            Location::Demo {
+                                sequence: Some(n),
+                                step: Some(t),
+                                feature: Some(i),
+                            },
+                            format!("not a finite number ({x}); a missing entry is NaN"),
+                        ))
+                    }
+                })
+                .collect::<Result<Vec<_>>>()?;
+            rows.push(row);
+        }
+        sequences.push(rows);
+    }
+    Ok(FeatureTable::new(p, sequences))
+}
+
+/// A float64 array of shape `(N, T+1, p)` in C order, NaN for missing entries.
+pub(super) fn encode(table: &FeatureTable) -> Vec<u8> {
+    let n = table.len();
+    let steps = table.steps().unwrap_or(0);
+    let p = table.feature_dim();
+    let data: Vec<f64> = table
+        .sequences()
+        .iter()
+        .flatten()
+        .flatten()
+        .map(|v| v.unwrap_or(f64::NAN))
+        .collect();
+    let a = Array3::from_shape_vec((n, steps, p), data).expect("a rectangular table");
+    let mut out = Vec::new();
+    a.write_npy(&mut out)
+        .expect("writing to memory cannot fail");
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ndarray::{Array2, ShapeBuilder};
+
+    fn npy<T: ndarray_npy::WritableElement, D: ndarray::Dimension>(
+        a: &ndarray::Array<T, D>,
+    ) -> Vec<u8> {
+        let mut out = Vec::new();
+        a.write_npy(&mut out).unwrap();
+        out
+    }
+
+    fn read(bytes: &[u8]) -> Result<FeatureTable> {
+        parse(bytes, Path::new("d.npy"), None)
+    }
+
+    #[test]
+    fn float32_and_fortran_order_are_read() {
+        let a = Array3::from_shape_vec((1, 2, 2), vec![1.5f32, f32::NAN, -2.0, 0.25]).unwrap();
+        let t = read(&npy(&a)).unwrap();
+        assert_eq!(
+            t.sequences()[0],
+            vec![vec![Some(1.5), None], vec![Some(-2.0), Some(0.25)]]
+        );
+        // The same logical array stored in Fortran order.
+        let mut f = Array3::<f64>::zeros((1, 2, 2).f());
+        f.assign(&a.mapv(f64::from));
+        assert!(!f.is_standard_layout());
+        assert_eq!(read(&npy(&f)).unwrap(), t);
+    }
+
+    #[test]
+    fn bad_arrays_are_reported() {
+        let a = Array2::<f64>::zeros((2, 3));
+        assert_eq!(
+            read(&npy(&a)).unwrap_err().to_string(),
+            "d.npy: expected a 3-dimensional array of shape (N, T+1, p), found shape (2, 3)"
+        );
+        let a = Array3::<i64>::zeros((1, 2, 2));
+        assert_eq!(
+            read(&npy(&a)).unwrap_err().to_string(),
+            "d.npy: expected float64 or float32 data, found dtype '<i8'"
+        );
+        let a = Array3::from_shape_vec((2, 2, 1), vec![0.0, 1.0, 2.0, f64::NEG_INFINITY]).unwrap();
+        assert_eq!(
+            read(&npy(&a)).unwrap_err().to_string(),
+            "d.npy: sequence 1 at step 1, feature 0: not a finite number (-inf); a missing entry is NaN"
+        );
+        let e = read(b"not an npy file").unwrap_err().to_string();
+        assert!(e.starts_with("d.npy: not a valid .npy file"), "{e}");
+        let mut truncated = npy(&Array3::<f64>::zeros((2, 2, 2)));
+        truncated.truncate(truncated.len() - 3);
+        let e = read(&truncated).unwrap_err().to_string();
+        assert!(e.starts_with("d.npy: not a"), "{e}");
+    }
+}
