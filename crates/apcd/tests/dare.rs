@@ -286,7 +286,9 @@ fn natural_v2(
     let demos = Demonstrations::new(p, vec![vec![vec![Some(0.0); p]; horizon + 1]]).expect("demos");
     let sol = natural(&model, &demos).expect("natural APCD");
     assert_eq!(sol.value.len(), horizon + 1);
-    sol.value.into_iter().map(|q| q.hessian).collect()
+    (0..sol.value.len())
+        .map(|t| sol.value.at(t).hessian)
+        .collect()
 }
 
 /// The result of running the natural APCD to convergence.

@@ -33,14 +33,14 @@ fn assert_same_policy(a: &NaturalSolution, b: &VanillaComponent, ctx: &str) {
         );
         assert_close(sa.cov(), sb.cov(), TOL, &format!("{ctx}: cov at {t}"));
         assert_close(
-            &a.value[t].hessian,
-            &b.value[t].hessian,
+            &a.value.at(t).hessian,
+            &b.value.at(t).hessian,
             TOL,
             &format!("{ctx}: V2 at {t}"),
         );
         assert_close_v(
-            &a.value[t].gradient,
-            &b.value[t].gradient,
+            &a.value.at(t).gradient,
+            &b.value.at(t).gradient,
             TOL,
             &format!("{ctx}: V1 at {t}"),
         );
@@ -120,8 +120,8 @@ fn natural_on_sequences_equals_natural_on_their_mean() {
                 &ctx,
             );
             assert_close(a.policy.step(t).cov(), b.policy.step(t).cov(), TOL, &ctx);
-            assert_close(&a.value[t].hessian, &b.value[t].hessian, TOL, &ctx);
-            assert_close_v(&a.value[t].gradient, &b.value[t].gradient, TOL, &ctx);
+            assert_close(&a.value.at(t).hessian, &b.value.at(t).hessian, TOL, &ctx);
+            assert_close_v(&a.value.at(t).gradient, &b.value.at(t).gradient, TOL, &ctx);
         }
     }
 }

@@ -277,7 +277,9 @@ struct Policy {
 fn n_apcd(model: &Model, rows: &Rows) -> Policy {
     let demos = Demonstrations::new(model.p, rows.clone()).expect("demonstrations");
     let sol = natural(&model.library(), &demos).expect("natural APCD");
-    let steps = sol.policy.steps();
+    let steps: Vec<_> = (0..=sol.policy.horizon())
+        .map(|t| sol.policy.step(t))
+        .collect();
     assert_eq!(steps.len(), model.horizon + 1);
     Policy {
         gain: steps.iter().map(|s| s.gain().clone()).collect(),

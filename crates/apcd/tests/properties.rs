@@ -78,7 +78,7 @@ proptest! {
         let sol = natural(&model, &demos).unwrap();
         for t in 0..=o.horizon {
             check_spd(sol.policy.step(t).cov(), &format!("Σ* at {t}"))?;
-            check_psd(&sol.value[t].hessian, &format!("V2 at {t}"))?;
+            check_psd(&sol.value.at(t).hessian, &format!("V2 at {t}"))?;
         }
     }
 
@@ -92,9 +92,9 @@ proptest! {
             prop_assert!(c.log_likelihood.is_finite());
             for t in 0..=o.horizon {
                 check_spd(c.policy.step(t).cov(), &format!("Σ* at {t}"))?;
-                check_psd(&c.value[t].hessian, &format!("V2 at {t}"))?;
-                check_psd(&c.marginals[t].cov, &format!("C at {t}"))?;
-                prop_assert!(c.marginals[t].mean.iter().all(|v| v.is_finite()));
+                check_psd(&c.value.at(t).hessian, &format!("V2 at {t}"))?;
+                check_psd(&c.marginals.at(t).cov, &format!("C at {t}"))?;
+                prop_assert!(c.marginals.at(t).mean.iter().all(|v| v.is_finite()));
             }
         }
     }

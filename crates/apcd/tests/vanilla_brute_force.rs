@@ -29,17 +29,27 @@ fn check_component(o: ModelOptions, seed: u64, missing: f64) {
         assert_close(s.gain(), &gain, TOL, &format!("{ctx}: gain at {t}"));
         assert_close_v(s.offset(), &offset, TOL, &format!("{ctx}: offset at {t}"));
         assert_close(s.cov(), &cov, TOL, &format!("{ctx}: cov at {t}"));
-        assert_close(&c.value[t].hessian, &v2, TOL, &format!("{ctx}: V2 at {t}"));
-        assert_close_v(&c.value[t].gradient, &v1, TOL, &format!("{ctx}: V1 at {t}"));
+        assert_close(
+            &c.value.at(t).hessian,
+            &v2,
+            TOL,
+            &format!("{ctx}: V2 at {t}"),
+        );
+        assert_close_v(
+            &c.value.at(t).gradient,
+            &v1,
+            TOL,
+            &format!("{ctx}: V1 at {t}"),
+        );
         let (mu, cm) = &marginals[t];
         assert_close_v(
-            &c.marginals[t].mean,
+            &c.marginals.at(t).mean,
             mu,
             TOL,
             &format!("{ctx}: state mean at {t}"),
         );
         assert_close(
-            &c.marginals[t].cov,
+            &c.marginals.at(t).cov,
             cm,
             TOL,
             &format!("{ctx}: state cov at {t}"),

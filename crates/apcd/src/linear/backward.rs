@@ -4,10 +4,11 @@
 //! whose doc states its equation. It is generic over dimension types (see `dims`), so the
 //! same code runs on fixed-size and dynamic matrices.
 
-use nalgebra::{Cholesky, DMatrix, DVector, DefaultAllocator, Dim, OMatrix, OVector, U1};
+use nalgebra::{DMatrix, DVector, DefaultAllocator, Dim, OMatrix, OVector, U1};
 
 use super::dims::{Alloc, Dims};
-use super::policy::LinearGaussianStep;
+use super::policy::{LinearGaussianPolicy, ValueFunctions};
+use super::solve::{solve_two, Chol};
 use super::typed::TypedPrior;
 use crate::error::{Error, Result};
 
@@ -96,14 +97,14 @@ where
         self.q1 = f.tr_mul(&v) + r1;
     }
 
-    /// Vanilla backward step (SPEC §3.2, vanilla row), in the symmetric form valid for
-    /// singular `V2`: with `Q = L Lᵀ`, `W = V2 L` and `H = I + Lᵀ V2 L`,
+    /// Vanilla backward step (SPEC §3.2, vanilla row):
     ///
-    /// `M V2 = V2 − W H⁻¹ Wᵀ`,  `M v = v − W H⁻¹ Lᵀ v`  (`M = (I + V2 Q)⁻¹`),
+    /// `M = (I + V2 Q)⁻¹`,  `Q2 = r2 + Fᵀ (M V2) F`,  `Q1 = r1 + Fᵀ M (V2 f + V1)`.
     ///
-    /// `Q2 = r2 + Fᵀ (M V2) F`,  `Q1 = r1 + Fᵀ M (V2 f + V1)`.
-    ///
-    /// With `Q = 0` (`noise_factor` is `None`) this is the natural step.
+    /// `M V2 = (V2⁻¹ + Q)⁻¹` only when `V2` is invertible, which it often is not
+    /// (position-only features), so `M V2` and `M v` are obtained by solving
+    /// `(I + V2 Q) [X | y] = [V2 | v]` (`I + V2 Q` has real eigenvalues ≥ 1); `M V2` is
+    /// then re-symmetrised. With `Q = 0` (`deterministic`) this is the natural step.
     #[allow(clippy::too_many_arguments)]
     pub fn vanilla_q(
         &mut self,
@@ -111,23 +112,22 @@ where
         r1: &OVector<f64, D>,
         f: &OMatrix<f64, N, D>,
         f_off: &OVector<f64, N>,
-        noise_factor: Option<&OMatrix<f64, N, N>>,
+        q: &OMatrix<f64, N, N>,
+        deterministic: bool,
         step: usize,
     ) -> Result<()> {
-        let Some(l) = noise_factor else {
+        if deterministic {
             self.natural_q(r2, r1, f, f_off);
             return Ok(());
-        };
+        }
         let n = self.dims.n;
-        let w = &self.v2 * l;
-        let mut h = l.tr_mul(&w) + OMatrix::<f64, N, N>::identity_generic(n, n);
-        symmetrize(&mut h);
-        let chol = Cholesky::new(h)
-            .ok_or_else(|| Error::not_pd("I + Lᵀ V2 L (vanilla step)", Some(step)))?;
-        let mut mv2 = &self.v2 - &w * chol.solve(&w.transpose());
+        let mut a = &self.v2 * q + OMatrix::<f64, N, N>::identity_generic(n, n);
+        let mut mv2 = self.v2.clone();
+        let mut mv = &self.v2 * f_off + &self.v1;
+        if !solve_two(&mut a, &mut mv2, &mut mv) {
+            return Err(Error::not_pd("I + V2 Q (vanilla step)", Some(step)));
+        }
         symmetrize(&mut mv2);
-        let v = &self.v2 * f_off + &self.v1;
-        let mv = &v - &w * chol.solve(&l.tr_mul(&v));
         self.q2 = f.tr_mul(&(mv2 * f)) + r2;
         symmetrize(&mut self.q2);
         self.q1 = f.tr_mul(&mv) + r1;
@@ -147,38 +147,37 @@ where
         &mut self,
         prior: &TypedPrior<N, M>,
         step: usize,
-    ) -> Result<(LinearGaussianStep, Quadratic)> {
+        policy: &mut LinearGaussianPolicy,
+        value: &mut ValueFunctions,
+    ) -> Result<()> {
         let Dims { n, m, .. } = self.dims;
         let nv = n.value();
         let mut prec = &prior.s_inv + self.q2.generic_view((nv, nv), (m, m));
         symmetrize(&mut prec);
-        let chol = Cholesky::new(prec)
+        let chol = Chol::new(prec)
             .ok_or_else(|| Error::not_pd("policy precision S⁻¹ + Quu", Some(step)))?;
         // B = S⁻¹K − Qux, b = S⁻¹k − Qu; K* = Σ*B, k* = Σ*b.
         let b_mat = &prior.s_inv_gain - self.q2.generic_view((nv, 0), (m, n));
         let b_vec = &prior.s_inv_offset - self.q1.generic_view((nv, 0), (m, U1));
-        let gain = chol.solve(&b_mat);
-        let offset = chol.solve(&b_vec);
-        let mut cov = chol.inverse();
-        symmetrize(&mut cov);
+        let gain = chol.solve(b_mat.clone());
+        let offset = chol.solve(b_vec.clone());
+        let cov = chol.inverse();
         // K*ᵀ Σ*⁻¹ K* = K*ᵀ B and K*ᵀ Σ*⁻¹ k* = K*ᵀ b.
         self.v2 = self.q2.generic_view((0, 0), (n, n)) + &prior.gain_quad - gain.tr_mul(&b_mat);
         symmetrize(&mut self.v2);
         self.v1 = self.q1.generic_view((0, 0), (n, U1)) + &prior.gain_lin - gain.tr_mul(&b_vec);
-        let cov_chol = Cholesky::new(cov.clone())
+        let cov_chol = Chol::new(cov.clone())
             .ok_or_else(|| Error::not_pd("policy covariance Σ*", Some(step)))?
-            .unpack();
-        let mv = m.value();
-        let policy = LinearGaussianStep::from_parts(
-            DMatrix::from_column_slice(mv, nv, gain.as_slice()),
-            DVector::from_column_slice(offset.as_slice()),
-            DMatrix::from_column_slice(mv, mv, cov.as_slice()),
-            DMatrix::from_column_slice(mv, mv, cov_chol.as_slice()),
+            .l()
+            .clone();
+        policy.set(
+            step,
+            gain.as_slice(),
+            offset.as_slice(),
+            cov.as_slice(),
+            cov_chol.as_slice(),
         );
-        let value = Quadratic {
-            hessian: DMatrix::from_column_slice(nv, nv, self.v2.as_slice()),
-            gradient: DVector::from_column_slice(self.v1.as_slice()),
-        };
-        Ok((policy, value))
+        value.set(step, self.v2.as_slice(), self.v1.as_slice());
+        Ok(())
     }
 }

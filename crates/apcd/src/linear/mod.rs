@@ -10,6 +10,7 @@ mod emission;
 mod model;
 mod natural;
 mod policy;
+mod solve;
 mod typed;
 mod vanilla;
 
@@ -19,6 +20,7 @@ pub use model::{
 };
 pub use natural::{natural, NaturalSolution};
 pub use policy::{
-    Gaussian, LinearGaussianPolicy, LinearGaussianStep, MixturePolicy, VanillaComponent,
+    Gaussian, LinearGaussianPolicy, LinearGaussianStep, Marginals, MixturePolicy, ValueFunctions,
+    VanillaComponent,
 };
 pub use vanilla::{vanilla, vanilla_component, VanillaSolution};

@@ -2,11 +2,11 @@
 
 use nalgebra::{DefaultAllocator, Dim, OMatrix, OVector, U1};
 
-use super::backward::{Backward, Quadratic};
+use super::backward::Backward;
 use super::dims::{dispatch, Alloc, Dims};
 use super::emission::EmissionTable;
 use super::model::LinearGaussianModel;
-use super::policy::LinearGaussianPolicy;
+use super::policy::{LinearGaussianPolicy, ValueFunctions};
 use super::typed::TypedModel;
 use crate::demos::Demonstrations;
 use crate::error::Result;
@@ -17,7 +17,7 @@ pub struct NaturalSolution {
     /// `π•_t(u|x) = N(u; K*_t x + k*_t, Σ*_t)`, `t = 0..=T`.
     pub policy: LinearGaussianPolicy,
     /// `V•_t(x) = ½ xᵀ V2 x + V1ᵀ x (+ const)`, `t = 0..=T`.
-    pub value: Vec<Quadratic>,
+    pub value: ValueFunctions,
 }
 
 /// Per-step accumulator for the emission term averaged over sequences.
@@ -151,8 +151,9 @@ where
     let mut r2 = OMatrix::zeros_generic(dims.d, dims.d);
     let mut r1 = OVector::zeros_generic(dims.d, U1);
     let mut pass = Backward::new(dims);
-    let mut policy = Vec::with_capacity(horizon + 1);
-    let mut value: Vec<Quadratic> = Vec::with_capacity(horizon + 1);
+    let mut policy =
+        LinearGaussianPolicy::zeros(model.state_dim(), model.action_dim(), horizon + 1);
+    let mut value = ValueFunctions::zeros(model.state_dim(), horizon + 1);
     for t in (0..=horizon).rev() {
         averaged_emission_term(&mut table, demos, t, &mut groups, &mut r2, &mut r1)?;
         if t == horizon {
@@ -160,14 +161,7 @@ where
         } else {
             pass.natural_q(&r2, &r1, tm.f.at(t), tm.f_off.at(t));
         }
-        let (step, v) = pass.policy_and_value(tm.prior.at(t), t)?;
-        policy.push(step);
-        value.push(v);
+        pass.policy_and_value(tm.prior.at(t), t, &mut policy, &mut value)?;
     }
-    policy.reverse();
-    value.reverse();
-    Ok(NaturalSolution {
-        policy: LinearGaussianPolicy::new(policy),
-        value,
-    })
+    Ok(NaturalSolution { policy, value })
 }

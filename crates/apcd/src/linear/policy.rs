@@ -1,6 +1,6 @@
 //! Linear-Gaussian policies and the V-APCD mixture policy.
 
-use nalgebra::{Cholesky, DMatrix, DVector, SymmetricEigen};
+use nalgebra::{Cholesky, DMatrix, DMatrixView, DVector, DVectorView, SymmetricEigen};
 use rand::Rng;
 use rand_distr::{Distribution, StandardNormal};
 
@@ -16,7 +16,6 @@ pub struct LinearGaussianStep {
     cov: DMatrix<f64>,
     /// Lower Cholesky factor of `Σ`.
     chol: DMatrix<f64>,
-    log_det: f64,
 }
 
 impl LinearGaussianStep {
@@ -24,13 +23,11 @@ impl LinearGaussianStep {
     /// positive definite.
     pub fn new(gain: DMatrix<f64>, offset: DVector<f64>, cov: DMatrix<f64>) -> Option<Self> {
         let chol = Cholesky::new(cov.clone())?.unpack();
-        let log_det = 2.0 * chol.diagonal().iter().map(|d| d.ln()).sum::<f64>();
         Some(Self {
             gain,
             offset,
             cov,
             chol,
-            log_det,
         })
     }
 
@@ -41,13 +38,11 @@ impl LinearGaussianStep {
         cov: DMatrix<f64>,
         chol: DMatrix<f64>,
     ) -> Self {
-        let log_det = 2.0 * chol.diagonal().iter().map(|d| d.ln()).sum::<f64>();
         Self {
             gain,
             offset,
             cov,
             chol,
-            log_det,
         }
     }
 
@@ -78,53 +73,139 @@ impl LinearGaussianStep {
 
     /// `log N(u; K x + k, Σ)`.
     pub fn log_density(&self, x: &DVector<f64>, u: &DVector<f64>) -> f64 {
-        let r = u - self.mean(x);
-        let w = self
-            .chol
-            .solve_lower_triangular(&r)
-            .expect("positive Cholesky diagonal");
-        -0.5 * (w.norm_squared() + self.log_det + r.len() as f64 * LN_2PI)
+        gaussian_log_density(&(u - self.mean(x)), self.chol.as_view())
     }
 
     /// `K x + k + L e`, `e ~ N(0, I)`, `Σ = L Lᵀ`.
     pub fn sample(&self, x: &DVector<f64>, rng: &mut dyn Rng) -> DVector<f64> {
-        let e = DVector::from_fn(self.offset.len(), |_, _| {
-            <StandardNormal as Distribution<f64>>::sample(&StandardNormal, rng)
-        });
-        self.mean(x) + &self.chol * e
+        self.mean(x) + &self.chol * standard_normal(self.offset.len(), rng)
     }
 }
 
 /// A time-varying linear-Gaussian policy `π_t(u|x) = N(u; K*_t x + k*_t, Σ*_t)`,
 /// as both APCDs return for linear-Gaussian models (SPEC §3).
+///
+/// The steps are stored contiguously (one allocation per field for the whole horizon);
+/// [`LinearGaussianPolicy::gain`] and friends return views, [`LinearGaussianPolicy::step`]
+/// an owned copy of one step.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LinearGaussianPolicy {
-    steps: Vec<LinearGaussianStep>,
+    n: usize,
+    m: usize,
+    steps: usize,
+    gains: Vec<f64>,
+    offsets: Vec<f64>,
+    covs: Vec<f64>,
+    /// Lower Cholesky factors of the covariances.
+    chols: Vec<f64>,
 }
 
 impl LinearGaussianPolicy {
     /// A policy from its steps `t = 0..=T`.
     ///
     /// # Panics
-    /// If `steps` is empty.
+    /// If `steps` is empty or the steps' dimensions differ.
     pub fn new(steps: Vec<LinearGaussianStep>) -> Self {
         assert!(!steps.is_empty(), "a policy has at least one step");
-        Self { steps }
+        let (m, n) = steps[0].gain.shape();
+        let mut p = Self::zeros(n, m, steps.len());
+        for (t, s) in steps.iter().enumerate() {
+            assert_eq!(
+                s.gain.shape(),
+                (m, n),
+                "all steps must share the dimensions"
+            );
+            p.set(
+                t,
+                s.gain.as_slice(),
+                s.offset.as_slice(),
+                s.cov.as_slice(),
+                s.chol.as_slice(),
+            );
+        }
+        p
     }
 
-    /// The steps `t = 0..=T`.
-    pub fn steps(&self) -> &[LinearGaussianStep] {
-        &self.steps
+    /// A policy of `steps` steps, all zero (to be filled with [`Self::set`]).
+    pub(crate) fn zeros(n: usize, m: usize, steps: usize) -> Self {
+        Self {
+            n,
+            m,
+            steps,
+            gains: vec![0.0; steps * m * n],
+            offsets: vec![0.0; steps * m],
+            covs: vec![0.0; steps * m * m],
+            chols: vec![0.0; steps * m * m],
+        }
     }
 
-    /// Step `t`.
-    pub fn step(&self, t: usize) -> &LinearGaussianStep {
-        &self.steps[t]
+    /// Writes step `t` from column-major slices (`chol`: lower Cholesky factor of `cov`).
+    pub(crate) fn set(
+        &mut self,
+        t: usize,
+        gain: &[f64],
+        offset: &[f64],
+        cov: &[f64],
+        chol: &[f64],
+    ) {
+        let (mn, mm) = (self.m * self.n, self.m * self.m);
+        self.gains[t * mn..(t + 1) * mn].copy_from_slice(gain);
+        self.offsets[t * self.m..(t + 1) * self.m].copy_from_slice(offset);
+        self.covs[t * mm..(t + 1) * mm].copy_from_slice(cov);
+        self.chols[t * mm..(t + 1) * mm].copy_from_slice(chol);
+    }
+
+    /// `T`: the policy acts at `t = 0..=T`.
+    pub fn horizon(&self) -> usize {
+        self.steps - 1
+    }
+
+    /// `n`.
+    pub fn state_dim(&self) -> usize {
+        self.n
+    }
+
+    /// `m`.
+    pub fn action_dim(&self) -> usize {
+        self.m
+    }
+
+    /// `K*_t` (`m × n`).
+    pub fn gain(&self, t: usize) -> DMatrixView<'_, f64> {
+        let mn = self.m * self.n;
+        DMatrixView::from_slice(&self.gains[t * mn..(t + 1) * mn], self.m, self.n)
+    }
+
+    /// `k*_t`.
+    pub fn offset(&self, t: usize) -> DVectorView<'_, f64> {
+        DVectorView::from_slice(&self.offsets[t * self.m..(t + 1) * self.m], self.m)
+    }
+
+    /// `Σ*_t`.
+    pub fn cov(&self, t: usize) -> DMatrixView<'_, f64> {
+        let mm = self.m * self.m;
+        DMatrixView::from_slice(&self.covs[t * mm..(t + 1) * mm], self.m, self.m)
+    }
+
+    /// The lower Cholesky factor of `Σ*_t`.
+    pub fn cov_cholesky(&self, t: usize) -> DMatrixView<'_, f64> {
+        let mm = self.m * self.m;
+        DMatrixView::from_slice(&self.chols[t * mm..(t + 1) * mm], self.m, self.m)
+    }
+
+    /// Step `t` as an owned [`LinearGaussianStep`].
+    pub fn step(&self, t: usize) -> LinearGaussianStep {
+        LinearGaussianStep::from_parts(
+            self.gain(t).into_owned(),
+            self.offset(t).into_owned(),
+            self.cov(t).into_owned(),
+            self.cov_cholesky(t).into_owned(),
+        )
     }
 
     /// `K*_t x + k*_t`.
     pub fn mean_action(&self, t: usize, x: &DVector<f64>) -> DVector<f64> {
-        self.steps[t].mean(x)
+        self.gain(t) * x + self.offset(t)
     }
 }
 
@@ -133,7 +214,7 @@ impl Policy for LinearGaussianPolicy {
     type Action = DVector<f64>;
 
     fn horizon(&self) -> usize {
-        self.steps.len() - 1
+        self.steps - 1
     }
 
     fn action(&self, t: usize, x: &DVector<f64>) -> DVector<f64> {
@@ -141,11 +222,145 @@ impl Policy for LinearGaussianPolicy {
     }
 
     fn log_density(&self, t: usize, x: &DVector<f64>, u: &DVector<f64>) -> f64 {
-        self.steps[t].log_density(x, u)
+        gaussian_log_density(&(u - self.mean_action(t, x)), self.cov_cholesky(t))
     }
 
     fn sample(&self, t: usize, x: &DVector<f64>, rng: &mut dyn Rng) -> DVector<f64> {
-        self.steps[t].sample(x, rng)
+        self.mean_action(t, x) + self.cov_cholesky(t) * standard_normal(self.m, rng)
+    }
+}
+
+/// `log N(r; 0, L Lᵀ)` for a lower Cholesky factor `L`.
+fn gaussian_log_density(r: &DVector<f64>, chol: DMatrixView<'_, f64>) -> f64 {
+    let w = chol
+        .solve_lower_triangular(r)
+        .expect("positive Cholesky diagonal");
+    let log_det = 2.0 * chol.diagonal().iter().map(|d| d.ln()).sum::<f64>();
+    -0.5 * (w.norm_squared() + log_det + r.len() as f64 * LN_2PI)
+}
+
+/// A vector of `k` independent standard normal draws.
+fn standard_normal(k: usize, rng: &mut dyn Rng) -> DVector<f64> {
+    DVector::from_fn(k, |_, _| {
+        <StandardNormal as Distribution<f64>>::sample(&StandardNormal, rng)
+    })
+}
+
+/// Quadratics `½ xᵀ H_t x + g_tᵀ x` for `t = 0..=T`, stored contiguously: the value
+/// functions `V_t` of a backward pass.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ValueFunctions {
+    n: usize,
+    hessians: Vec<f64>,
+    gradients: Vec<f64>,
+}
+
+impl ValueFunctions {
+    pub(crate) fn zeros(n: usize, steps: usize) -> Self {
+        Self {
+            n,
+            hessians: vec![0.0; steps * n * n],
+            gradients: vec![0.0; steps * n],
+        }
+    }
+
+    pub(crate) fn set(&mut self, t: usize, hessian: &[f64], gradient: &[f64]) {
+        let nn = self.n * self.n;
+        self.hessians[t * nn..(t + 1) * nn].copy_from_slice(hessian);
+        self.gradients[t * self.n..(t + 1) * self.n].copy_from_slice(gradient);
+    }
+
+    /// The number of steps, `T + 1`.
+    pub fn len(&self) -> usize {
+        self.gradients.len() / self.n
+    }
+
+    /// Always `false`: a pass has at least one step.
+    pub fn is_empty(&self) -> bool {
+        self.gradients.is_empty()
+    }
+
+    /// `H_t` (`V2` at step `t`).
+    pub fn hessian(&self, t: usize) -> DMatrixView<'_, f64> {
+        DMatrixView::from_slice(self.hessian_slice(t), self.n, self.n)
+    }
+
+    /// `g_t` (`V1` at step `t`).
+    pub fn gradient(&self, t: usize) -> DVectorView<'_, f64> {
+        DVectorView::from_slice(self.gradient_slice(t), self.n)
+    }
+
+    /// `H_t`, column-major.
+    pub(crate) fn hessian_slice(&self, t: usize) -> &[f64] {
+        let nn = self.n * self.n;
+        &self.hessians[t * nn..(t + 1) * nn]
+    }
+
+    /// `g_t`.
+    pub(crate) fn gradient_slice(&self, t: usize) -> &[f64] {
+        &self.gradients[t * self.n..(t + 1) * self.n]
+    }
+
+    /// Step `t` as an owned [`Quadratic`].
+    pub fn at(&self, t: usize) -> Quadratic {
+        Quadratic {
+            hessian: self.hessian(t).into_owned(),
+            gradient: self.gradient(t).into_owned(),
+        }
+    }
+}
+
+/// Gaussians `N(μ_t, C_t)` for `t = 0..=T`, stored contiguously: the smoothing marginals
+/// of a V-APCD component.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Marginals {
+    n: usize,
+    means: Vec<f64>,
+    covs: Vec<f64>,
+}
+
+impl Marginals {
+    pub(crate) fn zeros(n: usize, steps: usize) -> Self {
+        Self {
+            n,
+            means: vec![0.0; steps * n],
+            covs: vec![0.0; steps * n * n],
+        }
+    }
+
+    pub(crate) fn set(&mut self, t: usize, mean: &[f64], cov: &[f64]) {
+        let nn = self.n * self.n;
+        self.means[t * self.n..(t + 1) * self.n].copy_from_slice(mean);
+        self.covs[t * nn..(t + 1) * nn].copy_from_slice(cov);
+    }
+
+    /// The number of steps, `T + 1`.
+    pub fn len(&self) -> usize {
+        self.means.len() / self.n
+    }
+
+    /// Always `false`.
+    pub fn is_empty(&self) -> bool {
+        self.means.is_empty()
+    }
+
+    /// `μ_t`.
+    pub fn mean(&self, t: usize) -> DVectorView<'_, f64> {
+        DVectorView::from_slice(&self.means[t * self.n..(t + 1) * self.n], self.n)
+    }
+
+    /// `C_t`.
+    pub fn cov(&self, t: usize) -> DMatrixView<'_, f64> {
+        let nn = self.n * self.n;
+        DMatrixView::from_slice(&self.covs[t * nn..(t + 1) * nn], self.n, self.n)
+    }
+
+    /// Step `t` as an owned [`Gaussian`].
+    pub fn at(&self, t: usize) -> Gaussian {
+        Gaussian {
+            mean: self.mean(t).into_owned(),
+            cov: self.cov(t).into_owned(),
+        }
     }
 }
 
@@ -245,9 +460,9 @@ pub struct VanillaComponent {
     /// `π*^n_t(u|x) = p(u_t | x_t, z_t..z_T)`.
     pub policy: LinearGaussianPolicy,
     /// `V*_t(x) = l(z_t..z_T | x_t = x)` up to a constant, `t = 0..=T`.
-    pub value: Vec<Quadratic>,
+    pub value: ValueFunctions,
     /// `p(x_t | Z^n) = N(μ_t, C_t)` under the prior closed loop, `t = 0..=T`.
-    pub marginals: Vec<Gaussian>,
+    pub marginals: Marginals,
     /// `log p(Z^n)` under the prior closed loop.
     pub log_likelihood: f64,
 }
@@ -281,7 +496,11 @@ impl MixturePolicy {
         );
         let densities = components
             .iter()
-            .map(|c| c.marginals.iter().map(LogDensity::new).collect())
+            .map(|c| {
+                (0..steps)
+                    .map(|t| LogDensity::new(&c.marginals.at(t)))
+                    .collect()
+            })
             .collect();
         Self {
             components,
@@ -310,10 +529,10 @@ impl MixturePolicy {
     /// The mixture mean `Σ_n w_{n,t}(x) (K*_n x + k*_n)`.
     pub fn mean_action(&self, t: usize, x: &DVector<f64>) -> DVector<f64> {
         let lw = self.log_weights(t, x);
-        let mut u = DVector::zeros(self.components[0].policy.step(t).offset().len());
+        let mut u = DVector::zeros(self.components[0].policy.action_dim());
         for (c, w) in self.components.iter().zip(lw) {
             if w > f64::NEG_INFINITY {
-                u += c.policy.step(t).mean(x) * w.exp();
+                u += c.policy.mean_action(t, x) * w.exp();
             }
         }
         u
@@ -338,7 +557,7 @@ impl Policy for MixturePolicy {
             .components
             .iter()
             .zip(lw)
-            .map(|(c, w)| w + c.policy.step(t).log_density(x, u))
+            .map(|(c, w)| w + c.policy.log_density(t, x, u))
             .collect();
         log_sum_exp(&terms)
     }
@@ -355,6 +574,6 @@ impl Policy for MixturePolicy {
                 break;
             }
         }
-        self.components[pick].policy.step(t).sample(x, rng)
+        self.components[pick].policy.sample(t, x, rng)
     }
 }

@@ -1,7 +1,7 @@
 //! A linear-Gaussian model's parameters copied into matrices of dimension types
 //! `N, M, D, P` (see `dims`), once per call of a recursion.
 
-use nalgebra::{DMatrix, DefaultAllocator, Dim, OMatrix, OVector};
+use nalgebra::{DefaultAllocator, Dim, OMatrix, OVector};
 
 use super::dims::{typed, typed_v, Alloc, Dims};
 use super::model::LinearGaussianModel;
@@ -37,8 +37,8 @@ where
     pub f: Steps<OMatrix<f64, N, D>>,
     pub f_off: Steps<OVector<f64, N>>,
     pub q: Steps<OMatrix<f64, N, N>>,
-    /// `L` with `Q = L Lᵀ`, zero-padded to `n × n`; `None` where `Q = 0`.
-    pub noise_factor: Steps<Option<OMatrix<f64, N, N>>>,
+    /// Whether `Q_t = 0` (deterministic step).
+    pub deterministic: Steps<bool>,
     pub k: Steps<OMatrix<f64, M, N>>,
     pub k_off: Steps<OVector<f64, M>>,
     pub s: Steps<OMatrix<f64, M, M>>,
@@ -54,20 +54,12 @@ where
     pub fn new(dims: Dims<N, M, D, P>, model: &LinearGaussianModel) -> Self {
         let Dims { n, m, d, .. } = dims;
         let pr = model.params();
-        let nn = model.state_dim();
-        let noise_factor = model.noise_factor_steps().map(|l| {
-            (l.ncols() > 0).then(|| {
-                let mut padded = DMatrix::zeros(nn, nn);
-                padded.columns_mut(0, l.ncols()).copy_from(l);
-                typed(&padded, n, n)
-            })
-        });
         Self {
             dims,
             f: pr.transition.matrix.map(|a| typed(a, n, d)),
             f_off: pr.transition.offset.map(|v| typed_v(v, n)),
             q: pr.transition.cov.map(|a| typed(a, n, n)),
-            noise_factor,
+            deterministic: model.noise_factor_steps().map(|l| l.ncols() == 0),
             k: pr.prior.gain.map(|a| typed(a, m, n)),
             k_off: pr.prior.offset.map(|v| typed_v(v, m)),
             s: pr.prior.cov.map(|a| typed(a, m, m)),

@@ -1,12 +1,15 @@
 //! The vanilla APCD (V-APCD, M-projection) for linear-Gaussian models (SPEC §2, §3.2–3.5).
 
-use nalgebra::{Cholesky, DMatrix, DVector, DefaultAllocator, Dim, DimMin, OMatrix, OVector, U1};
+use nalgebra::{DefaultAllocator, Dim, OMatrix, OVector, U1};
 
-use super::backward::{symmetrize, Backward, Quadratic};
-use super::dims::{dispatch, typed, typed_v, Alloc, Dims};
+use super::backward::{symmetrize, Backward};
+use super::dims::{dispatch, Alloc, Dims};
 use super::emission::{EmissionFactor, EmissionTable};
 use super::model::LinearGaussianModel;
-use super::policy::{Gaussian, LinearGaussianPolicy, MixturePolicy, VanillaComponent};
+use super::policy::{
+    LinearGaussianPolicy, Marginals, MixturePolicy, ValueFunctions, VanillaComponent,
+};
+use super::solve::{solve_two, Chol};
 use super::typed::TypedModel;
 use crate::demos::Demonstrations;
 use crate::error::{Error, Result};
@@ -94,7 +97,7 @@ pub fn vanilla_component(
     )
 }
 
-fn vanilla_component_impl<N: DimMin<N, Output = N>, M: Dim, D: Dim, P: Dim>(
+fn vanilla_component_impl<N: Dim, M: Dim, D: Dim, P: Dim>(
     dims: Dims<N, M, D, P>,
     model: &LinearGaussianModel,
     demos: &Demonstrations,
@@ -118,8 +121,9 @@ where
     let mut pass = Backward::new(dims);
     let zero2 = OMatrix::zeros_generic(dims.d, dims.d);
     let mut r1 = OVector::zeros_generic(dims.d, U1);
-    let mut policy = Vec::with_capacity(horizon + 1);
-    let mut value: Vec<Quadratic> = Vec::with_capacity(horizon + 1);
+    let mut policy =
+        LinearGaussianPolicy::zeros(model.state_dim(), model.action_dim(), horizon + 1);
+    let mut value = ValueFunctions::zeros(model.state_dim(), horizon + 1);
     for t in (0..=horizon).rev() {
         let r2 = match table.get(t, demos.pattern_id(seq, t))? {
             Some(f) => {
@@ -139,24 +143,24 @@ where
                 &r1,
                 tm.f.at(t),
                 tm.f_off.at(t),
-                tm.noise_factor.at(t).as_ref(),
+                tm.q.at(t),
+                *tm.deterministic.at(t),
                 t,
             )
             .map_err(with_seq)?;
         }
-        let (step, v) = pass.policy_and_value(tm.prior.at(t), t).map_err(with_seq)?;
-        policy.push(step);
-        value.push(v);
+        pass.policy_and_value(tm.prior.at(t), t, &mut policy, &mut value)
+            .map_err(with_seq)?;
     }
-    policy.reverse();
-    value.reverse();
 
     // Forward filter of the prior closed loop, and the smoothing marginals.
     let mut filter = Filter::new(&tm);
-    let mut marginals = Vec::with_capacity(horizon + 1);
+    let mut marginals = Marginals::zeros(model.state_dim(), horizon + 1);
     let mut log_likelihood = 0.0;
     for t in 0..=horizon {
-        marginals.push(filter.smoothing_marginal(&value[t], t).map_err(with_seq)?);
+        filter
+            .smoothing_marginal(&value, t, &mut marginals)
+            .map_err(with_seq)?;
         filter.prior_joint(&tm, t);
         if let Some(f) = table.get(t, demos.pattern_id(seq, t))? {
             log_likelihood += filter
@@ -168,7 +172,7 @@ where
         }
     }
     Ok(VanillaComponent {
-        policy: LinearGaussianPolicy::new(policy),
+        policy,
         value,
         marginals,
         log_likelihood,
@@ -205,7 +209,7 @@ where
     p_xi: OMatrix<f64, D, D>,
 }
 
-impl<N: DimMin<N, Output = N>, M: Dim, D: Dim, P: Dim> Filter<N, M, D, P>
+impl<N: Dim, M: Dim, D: Dim, P: Dim> Filter<N, M, D, P>
 where
     DefaultAllocator: Alloc<N, M, D, P>,
 {
@@ -267,14 +271,13 @@ where
         let pg = &self.p_xi * f.g.transpose();
         let mut s_y = &f.g * &pg + &f.r;
         symmetrize(&mut s_y);
-        let chol = Cholesky::new(s_y)
+        let chol = Chol::new(s_y)
             .ok_or_else(|| Error::not_pd("innovation covariance G P Gᵀ + R", Some(step)))?;
-        let l = chol.l_dirty();
-        let u = l
-            .solve_lower_triangular(&pg.transpose())
-            .expect("positive diagonal");
-        let w = l.solve_lower_triangular(&y).expect("positive diagonal");
-        let log_det: f64 = 2.0 * (0..p.value()).map(|i| l[(i, i)].ln()).sum::<f64>();
+        let mut u = pg.transpose();
+        chol.lower_solve_mut(&mut u);
+        let mut w = y;
+        chol.lower_solve_mut(&mut w);
+        let log_det = chol.log_det();
         let log_term = -0.5 * (w.norm_squared() + log_det + f.observed as f64 * LN_2PI);
         self.m_xi.gemv_tr(1.0, &u, &w, 1.0);
         self.p_xi.gemm_tr(-1.0, &u, &u, 1.0);
@@ -294,20 +297,23 @@ where
     /// `C = (I + P⁻ V2)⁻¹ P⁻`,  `μ = (I + P⁻ V2)⁻¹ (m⁻ − P⁻ V1)`,
     ///
     /// valid for singular `P⁻` (`I + P⁻V2` has eigenvalues ≥ 1).
-    fn smoothing_marginal(&self, value: &Quadratic, step: usize) -> Result<Gaussian> {
+    fn smoothing_marginal(
+        &self,
+        value: &ValueFunctions,
+        step: usize,
+        out: &mut Marginals,
+    ) -> Result<()> {
         let n = self.dims.n;
-        let v2 = typed(&value.hessian, n, n);
-        let v1 = typed_v(&value.gradient, n);
-        let a = &self.cov * v2 + OMatrix::<f64, N, N>::identity_generic(n, n);
-        let lu = a.lu();
-        let fail = || Error::not_pd("I + P⁻ V2 (smoothing)", Some(step));
-        let mut c = lu.solve(&self.cov).ok_or_else(fail)?;
+        let v2 = OMatrix::<f64, N, N>::from_column_slice_generic(n, n, value.hessian_slice(step));
+        let v1 = OVector::<f64, N>::from_column_slice_generic(n, U1, value.gradient_slice(step));
+        let mut a = &self.cov * v2 + OMatrix::<f64, N, N>::identity_generic(n, n);
+        let mut c = self.cov.clone();
+        let mut mu = &self.mean - &self.cov * v1;
+        if !solve_two(&mut a, &mut c, &mut mu) {
+            return Err(Error::not_pd("I + P⁻ V2 (smoothing)", Some(step)));
+        }
         symmetrize(&mut c);
-        let mu = lu.solve(&(&self.mean - &self.cov * v1)).ok_or_else(fail)?;
-        let nv = n.value();
-        Ok(Gaussian {
-            mean: DVector::from_column_slice(mu.as_slice()),
-            cov: DMatrix::from_column_slice(nv, nv, c.as_slice()),
-        })
+        out.set(step, mu.as_slice(), c.as_slice());
+        Ok(())
     }
 }
