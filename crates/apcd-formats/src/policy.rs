@@ -2,7 +2,7 @@
 
 use std::path::Path;
 
-use nalgebra::{DMatrix, DVector};
+use nalgebra::{DMatrixView, DVectorView};
 use serde::{Deserialize, Serialize};
 
 use apcd::linear::{NaturalSolution, VanillaSolution};
@@ -115,14 +115,14 @@ impl Conv {
         }
     }
 
-    fn m(&self, field: &'static str, a: &DMatrix<f64>) -> Result<Vec<Vec<f64>>> {
+    fn m(&self, field: &'static str, a: DMatrixView<'_, f64>) -> Result<Vec<Vec<f64>>> {
         if !a.iter().all(|x| x.is_finite()) {
             return Err(self.err(field));
         }
         Ok(a.row_iter().map(|r| r.iter().copied().collect()).collect())
     }
 
-    fn v(&self, field: &'static str, v: &DVector<f64>) -> Result<Vec<f64>> {
+    fn v(&self, field: &'static str, v: DVectorView<'_, f64>) -> Result<Vec<f64>> {
         if !v.iter().all(|x| x.is_finite()) {
             return Err(self.err(field));
         }
@@ -136,30 +136,26 @@ impl PolicyFile {
     /// # Errors
     /// [`FormatError::NonFinitePolicy`] if the solution holds a NaN or an infinity.
     pub fn natural(sol: &NaturalSolution) -> Result<Self> {
-        let steps = sol.policy.steps();
-        let first = &steps[0];
-        let steps = steps
-            .iter()
-            .zip(&sol.value)
-            .enumerate()
-            .map(|(t, (s, v))| {
+        let (p, val) = (&sol.policy, &sol.value);
+        let steps = (0..=p.horizon())
+            .map(|t| {
                 let c = Conv {
                     component: None,
                     step: t,
                 };
                 Ok(NaturalStep {
-                    gain: c.m("gain", s.gain())?,
-                    offset: c.v("offset", s.offset())?,
-                    cov: c.m("cov", s.cov())?,
-                    value_hessian: c.m("value_hessian", &v.hessian)?,
-                    value_gradient: c.v("value_gradient", &v.gradient)?,
+                    gain: c.m("gain", p.gain(t))?,
+                    offset: c.v("offset", p.offset(t))?,
+                    cov: c.m("cov", p.cov(t))?,
+                    value_hessian: c.m("value_hessian", val.hessian(t))?,
+                    value_gradient: c.v("value_gradient", val.gradient(t))?,
                 })
             })
             .collect::<Result<Vec<_>>>()?;
         Ok(PolicyFile::Natural(NaturalPolicyFile {
             horizon: steps.len() - 1,
-            state_dim: first.gain().ncols(),
-            action_dim: first.gain().nrows(),
+            state_dim: p.state_dim(),
+            action_dim: p.action_dim(),
             steps,
         }))
     }
@@ -171,31 +167,26 @@ impl PolicyFile {
     /// [`FormatError::NonFinitePolicy`] if the solution holds a NaN or an infinity.
     pub fn vanilla(sol: &VanillaSolution) -> Result<Self> {
         let comps = sol.components();
-        let first = comps[0].policy.step(0);
+        let first = &comps[0].policy;
         let components = comps
             .iter()
             .enumerate()
             .map(|(n, comp)| {
-                let steps = comp
-                    .policy
-                    .steps()
-                    .iter()
-                    .zip(&comp.value)
-                    .zip(&comp.marginals)
-                    .enumerate()
-                    .map(|(t, ((s, v), g))| {
+                let (p, val, g) = (&comp.policy, &comp.value, &comp.marginals);
+                let steps = (0..=p.horizon())
+                    .map(|t| {
                         let c = Conv {
                             component: Some(n),
                             step: t,
                         };
                         Ok(VanillaStep {
-                            gain: c.m("gain", s.gain())?,
-                            offset: c.v("offset", s.offset())?,
-                            cov: c.m("cov", s.cov())?,
-                            state_mean: c.v("state_mean", &g.mean)?,
-                            state_cov: c.m("state_cov", &g.cov)?,
-                            value_hessian: c.m("value_hessian", &v.hessian)?,
-                            value_gradient: c.v("value_gradient", &v.gradient)?,
+                            gain: c.m("gain", p.gain(t))?,
+                            offset: c.v("offset", p.offset(t))?,
+                            cov: c.m("cov", p.cov(t))?,
+                            state_mean: c.v("state_mean", g.mean(t))?,
+                            state_cov: c.m("state_cov", g.cov(t))?,
+                            value_hessian: c.m("value_hessian", val.hessian(t))?,
+                            value_gradient: c.v("value_gradient", val.gradient(t))?,
                         })
                     })
                     .collect::<Result<Vec<_>>>()?;
@@ -214,8 +205,8 @@ impl PolicyFile {
             .collect::<Result<Vec<_>>>()?;
         Ok(PolicyFile::Vanilla(VanillaPolicyFile {
             horizon: comp_horizon(&components),
-            state_dim: first.gain().ncols(),
-            action_dim: first.gain().nrows(),
+            state_dim: first.state_dim(),
+            action_dim: first.action_dim(),
             components,
         }))
     }
@@ -390,9 +381,9 @@ mod tests {
         let c = &sol.components()[1];
         assert_eq!(v.components[1].log_likelihood, c.log_likelihood);
         let s = &v.components[1].steps[2];
-        assert_eq!(s.state_mean[1], c.marginals[2].mean[1]);
-        assert_eq!(s.state_cov[0][1], c.marginals[2].cov[(0, 1)]);
-        assert_eq!(s.value_gradient[0], c.value[2].gradient[0]);
+        assert_eq!(s.state_mean[1], c.marginals.mean(2)[1]);
+        assert_eq!(s.state_cov[0][1], c.marginals.cov(2)[(0, 1)]);
+        assert_eq!(s.value_gradient[0], c.value.gradient(2)[0]);
         assert_eq!(parse_policy(text.as_bytes(), Path::new("p")).unwrap(), file);
         let e = parse_policy(b"{\"method\": \"other\"}", Path::new("p")).unwrap_err();
         assert!(
@@ -408,7 +399,7 @@ mod tests {
             component: Some(1),
             step: 4,
         };
-        let e = c.m("cov", &dmatrix![f64::NAN]).unwrap_err();
+        let e = c.m("cov", dmatrix![f64::NAN].as_view()).unwrap_err();
         assert_eq!(
             e.to_string(),
             "learned policy: cov at step 4 of component 1: not a finite number"
