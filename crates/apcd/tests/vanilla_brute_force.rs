@@ -23,7 +23,7 @@ fn check_component(o: ModelOptions, seed: u64, missing: f64) {
         "{ctx}: log p(Z) {} vs brute force {ll}",
         c.log_likelihood
     );
-    for t in 0..=o.horizon {
+    for (t, (mu, cm)) in marginals.iter().enumerate() {
         let (gain, offset, cov, v2, v1) = brute_force_conditional(&model, &demos, 0, t);
         let s = c.policy.step(t);
         assert_close(s.gain(), &gain, TOL, &format!("{ctx}: gain at {t}"));
@@ -41,7 +41,6 @@ fn check_component(o: ModelOptions, seed: u64, missing: f64) {
             TOL,
             &format!("{ctx}: V1 at {t}"),
         );
-        let (mu, cm) = &marginals[t];
         assert_close_v(
             &c.marginals.at(t).mean,
             mu,

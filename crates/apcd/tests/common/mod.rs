@@ -322,6 +322,18 @@ pub fn condition(
     (mean, (&cov + cov.transpose()) * 0.5, ll)
 }
 
+/// `(K, k, Σ, V2, V1)` of a brute-force conditional policy and value.
+pub type Conditional = (
+    DMatrix<f64>,
+    DVector<f64>,
+    DMatrix<f64>,
+    DMatrix<f64>,
+    DVector<f64>,
+);
+
+/// Per step `(μ_t, C_t)`, and `log p(Z)`.
+pub type MarginalsAndEvidence = (Vec<(DVector<f64>, DMatrix<f64>)>, f64);
+
 /// Brute-force `p(u_t | x_t = x, z_t..z_T)` for one sequence, as `(K, k, Σ)`, and the
 /// value `V_t(x) = l(z_t..z_T | x_t = x)` as `(V2, V1)` up to a constant: obtained by
 /// unrolling the prior closed loop from a known `x_t` and conditioning.
@@ -330,13 +342,7 @@ pub fn brute_force_conditional(
     demos: &Demonstrations,
     seq: usize,
     t: usize,
-) -> (
-    DMatrix<f64>,
-    DVector<f64>,
-    DMatrix<f64>,
-    DMatrix<f64>,
-    DVector<f64>,
-) {
+) -> Conditional {
     let n = model.state_dim();
     let m = model.action_dim();
     let zero = DMatrix::zeros(n, n);
@@ -378,7 +384,7 @@ pub fn brute_force_marginals(
     model: &LinearGaussianModel,
     demos: &Demonstrations,
     seq: usize,
-) -> (Vec<(DVector<f64>, DMatrix<f64>)>, f64) {
+) -> MarginalsAndEvidence {
     let init = &model.params().initial;
     let j = unroll(model, 0, &init.mean, &init.cov);
     let (b, val) = observed_features(&j, demos, seq, 0);
