@@ -45,12 +45,12 @@ impl Demonstrations {
     /// ([`Error::SequenceLength`]); a row of the wrong width ([`Error::FeatureWidth`]);
     /// a NaN or infinite value ([`Error::FeatureNotFinite`]).
     pub fn new(feature_dim: usize, sequences: Vec<Vec<Vec<Option<f64>>>>) -> Result<Self> {
+        let steps = sequences.first().ok_or(Error::NoSequences)?.len();
         if feature_dim == 0 {
             return Err(Error::ZeroDimension {
                 what: "feature_dim".into(),
             });
         }
-        let steps = sequences.first().ok_or(Error::NoSequences)?.len();
         let mut flat = Vec::with_capacity(sequences.len() * steps * feature_dim);
         for (n, seq) in sequences.iter().enumerate() {
             if seq.len() != steps || steps == 0 {

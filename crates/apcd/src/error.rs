@@ -100,8 +100,9 @@ pub enum Error {
         /// The dimension, e.g. `"state_dim"`.
         what: String,
     },
-    /// A demonstration whose length does not match the model horizon.
-    #[error("demonstrations: sequence {sequence} has {found} steps, the model needs horizon + 1 = {expected}")]
+    /// A demonstration whose length does not match the others' (or the model's
+    /// `horizon + 1`).
+    #[error("demonstrations: sequence {sequence} has {found} steps, expected {expected}")]
     SequenceLength {
         /// The sequence (0-based).
         sequence: usize,
