@@ -21,7 +21,7 @@ demonstrations, and write it as JSON (to standard output, or atomically to --out
                       \"steps\": [{gain, offset, cov, state_mean, state_cov,
                                  value_hessian, value_gradient}, ... T+1]}, ... N]}
 
-The model is JSON (SPEC §6); the demonstrations are .json, .npy or .csv (by extension)
+The model is JSON (see the README); the demonstrations are .json, .npy or .csv (by extension)
 with T+1 steps of feature_dim features per sequence, missing entries allowed. On success
 one summary line goes to standard error. On bad input (unreadable file, wrong shapes or
 step counts, a covariance that is not positive (semi)definite, no sequences, ...) nothing

@@ -16,7 +16,7 @@ Imitation learning from feature-only demonstrations with a posteriori control
 distributions (APCD): a student that knows its own linear-Gaussian model learns a
 time-varying stochastic policy from recorded features (no states, no actions).
 
-Files (see SPEC §6):
+Files (the README describes them in full):
   model           JSON: horizon, state_dim, action_dim, feature_dim, initial {mean, cov},
                   transition {F, f, Q}, prior {K, k, S}, emission {G, g, R}; each matrix
                   or vector is one value or {\"per_step\": [...]}; f, k, g, K default to 0.
