@@ -7,5 +7,7 @@
 //! the `apcd` library: it builds the set-up, runs the sweep in parallel and reports.
 #![warn(missing_docs)]
 
+pub mod figures;
+pub mod report;
 pub mod setup;
 pub mod subsets;
