@@ -155,6 +155,18 @@ pub enum Error {
         /// What is wrong.
         message: String,
     },
+    /// The risk-sensitive (LQER) recursion broke down ("neurotic breakdown", SPEC §4):
+    /// `N = I − λ W_t P_{t+1}` has an eigenvalue `≤ 0` at `step`, so `E[exp(λ/2 · J)]` is
+    /// infinite for every policy; a smaller risk parameter `λ` is needed.
+    #[error(
+        "neurotic breakdown at step {step}: N = I − λ W P has eigenvalue {min_eigenvalue:.3e} ≤ 0 (risk parameter too large)"
+    )]
+    NeuroticBreakdown {
+        /// The step `t` whose gain `L_t` could not be computed.
+        step: usize,
+        /// The smallest eigenvalue of `N`.
+        min_eigenvalue: f64,
+    },
 }
 
 impl Error {

@@ -57,6 +57,7 @@ mod demos;
 mod error;
 mod linalg;
 pub mod linear;
+pub mod lqr;
 mod policy;
 mod steps;
 
