@@ -223,16 +223,37 @@ impl Demonstrations {
             .collect()
     }
 
-    /// The sub-collection of the given sequences, in the given order.
+    /// The sub-collection of the given sequences, in the given order (repeats allowed).
+    ///
+    /// # Errors
+    /// [`Error::NoSequences`] if `which` is empty.
     ///
     /// # Panics
     /// If an index is out of range.
     pub fn select(&self, which: &[usize]) -> Result<Self> {
-        let rows = self.to_rows();
-        Self::new(
-            self.feature_dim,
-            which.iter().map(|&n| rows[n].clone()).collect(),
-        )
+        if which.is_empty() {
+            return Err(Error::NoSequences);
+        }
+        let row = self.steps * self.feature_dim;
+        let mut values = Vec::with_capacity(which.len() * row);
+        let mut pattern = Vec::with_capacity(which.len() * self.steps);
+        for &n in which {
+            assert!(
+                n < self.sequences,
+                "sequence {n} out of range ({} sequences)",
+                self.sequences
+            );
+            values.extend_from_slice(&self.values[n * row..(n + 1) * row]);
+            pattern.extend_from_slice(&self.pattern[n * self.steps..(n + 1) * self.steps]);
+        }
+        Ok(Self {
+            feature_dim: self.feature_dim,
+            steps: self.steps,
+            sequences: which.len(),
+            values,
+            pattern,
+            patterns: self.patterns.clone(),
+        })
     }
 
     /// Checks that the demonstrations fit a model with `feature_dim` features and
@@ -253,5 +274,35 @@ impl Demonstrations {
             });
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn select_equals_rebuilding_from_rows() {
+        let demos = Demonstrations::new(
+            2,
+            vec![
+                vec![vec![Some(1.0), None], vec![Some(2.0), Some(3.0)]],
+                vec![vec![None, None], vec![Some(4.0), Some(5.0)]],
+                vec![vec![Some(6.0), Some(7.0)], vec![None, Some(8.0)]],
+            ],
+        )
+        .unwrap();
+        let picked = demos.select(&[2, 0, 2]).unwrap();
+        let rows = demos.to_rows();
+        let want = Demonstrations::new(2, vec![rows[2].clone(), rows[0].clone(), rows[2].clone()])
+            .unwrap();
+        assert_eq!(picked.to_rows(), want.to_rows());
+        for n in 0..3 {
+            for t in 0..2 {
+                assert_eq!(picked.observed(n, t), want.observed(n, t));
+                assert_eq!(picked.row(n, t), want.row(n, t));
+            }
+        }
+        assert_eq!(demos.select(&[]), Err(Error::NoSequences));
     }
 }
