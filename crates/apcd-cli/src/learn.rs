@@ -6,13 +6,19 @@ use std::path::PathBuf;
 use anyhow::{bail, Context};
 use clap::ValueEnum;
 
-use apcd::linear::{natural, vanilla};
-use apcd_formats::{read_demonstrations_for, read_model, write_atomic, Model, PolicyFile};
+use apcd::discrete::{self, DiscreteModel};
+use apcd::linear::{natural, vanilla, LinearGaussianModel};
+use apcd_formats::{
+    read_demonstrations_for, read_model, read_symbol_demonstrations_for, write_atomic,
+    DiscretePolicyFile, Model, PolicyFile,
+};
 
 pub const LONG_ABOUT: &str = "\
 Learn a time-varying policy pi_t(u|x), t = 0..T, from a model and feature-only
 demonstrations, and write it as JSON (to standard output, or atomically to --out).
+The model's \"kind\" (linear_gaussian, the default, or discrete) selects the formats.
 
+Linear-Gaussian models:
   --method natural   N-APCD (I-projection): one linear-Gaussian policy
                      {\"method\": \"natural\", \"horizon\", \"state_dim\", \"action_dim\",
                       \"steps\": [{gain, offset, cov, value_hessian, value_gradient}, ... T+1]}
@@ -20,12 +26,23 @@ demonstrations, and write it as JSON (to standard output, or atomically to --out
                      {\"method\": \"vanilla\", ..., \"components\": [{log_likelihood,
                       \"steps\": [{gain, offset, cov, state_mean, state_cov,
                                  value_hessian, value_gradient}, ... T+1]}, ... N]}
+  demonstrations: .json, .npy or .csv (by extension) with T+1 steps of feature_dim
+  features per sequence, missing entries allowed.
 
-The model is JSON (see the README); the demonstrations are .json, .npy or .csv (by extension)
-with T+1 steps of feature_dim features per sequence, missing entries allowed. On success
-one summary line goes to standard error. On bad input (unreadable file, wrong shapes or
-step counts, a covariance that is not positive (semi)definite, no sequences, ...) nothing
-is written and one line `apcd: error: ...` names the file, the field and the step.";
+Discrete models ({\"kind\": \"discrete\", \"states\": X, \"actions\": U, \"features\": Z, ...}):
+  --method natural   {\"method\": \"natural\", \"kind\": \"discrete\",
+                      \"steps\": [{probabilities [X][U], value [X]}, ... T+1]}
+  --method vanilla   {\"method\": \"vanilla\", \"kind\": \"discrete\", \"steps\": (the mixture),
+                      \"components\": [{log_likelihood, \"steps\": [{probabilities,
+                                      state_posterior [X], value}, ... T+1]}, ... N]}
+  value is V_t(x), null where infinite (the demonstrations are impossible from x; the
+  policy there is the prior). Demonstrations: .json {\"sequences\": [[z_0, ..., z_T], ...]}
+  with integer symbols and null for missing, or .csv with header sequence,step,z.
+
+On success one summary line goes to standard error. On bad input (unreadable file, wrong
+shapes or step counts, a covariance that is not positive (semi)definite, a distribution
+that does not sum to 1, no sequences, ...) nothing is written and one line
+`apcd: error: ...` names the file, the field and the step.";
 
 /// Which a posteriori control distribution to learn.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -70,49 +87,107 @@ fn plural(n: usize, word: &str) -> String {
     }
 }
 
+/// A learned policy, ready to be written, and what the summary line says about it.
+struct Learned {
+    json: String,
+    /// `""` for linear-Gaussian models, `" (discrete)"` for discrete ones.
+    kind: &'static str,
+    horizon: usize,
+    sequences: usize,
+    /// Anything else worth reporting (e.g. `", …"`).
+    note: String,
+}
+
 pub fn run(args: &Args) -> anyhow::Result<()> {
-    let model = match read_model(&args.model)? {
-        Model::LinearGaussian(m) => m,
+    let learned = match read_model(&args.model)? {
+        Model::LinearGaussian(m) => learn_linear_gaussian(args, &m)?,
+        Model::Discrete(m) => learn_discrete(args, &m)?,
         other => bail!(
             "{}: `apcd learn` cannot learn from a \"{}\" model",
             args.model.display(),
             other.kind()
         ),
     };
-    let demos = read_demonstrations_for(&args.demos, model.feature_dim(), model.horizon())?;
-    let what = || {
-        format!(
-            "{} APCD of {} from {}",
-            args.method.name(),
-            args.model.display(),
-            args.demos.display()
-        )
-    };
-    let policy = match args.method {
-        Method::Natural => PolicyFile::natural(&natural(&model, &demos).with_context(what)?),
-        Method::Vanilla => PolicyFile::vanilla(&vanilla(&model, &demos).with_context(what)?),
-    }
-    .with_context(what)?;
-    let json = policy.to_json();
     let target = match &args.out {
         Some(path) => {
-            write_atomic(path, json.as_bytes())?;
+            write_atomic(path, learned.json.as_bytes())?;
             path.display().to_string()
         }
         None => {
             let mut out = std::io::stdout().lock();
-            out.write_all(json.as_bytes())
+            out.write_all(learned.json.as_bytes())
                 .and_then(|()| out.flush())
                 .context("cannot write the policy to standard output")?;
             "stdout".to_string()
         }
     };
     eprintln!(
-        "apcd: {} APCD, horizon {}, {} -> {}",
+        "apcd: {} APCD{}, horizon {}, {}{} -> {}",
         args.method.name(),
-        model.horizon(),
-        plural(demos.len(), "sequence"),
+        learned.kind,
+        learned.horizon,
+        plural(learned.sequences, "sequence"),
+        learned.note,
         target
     );
     Ok(())
+}
+
+/// `"natural APCD of model.json from demos.csv"`, the context of a learning error.
+fn what(args: &Args) -> impl Fn() -> String + '_ {
+    move || {
+        format!(
+            "{} APCD of {} from {}",
+            args.method.name(),
+            args.model.display(),
+            args.demos.display()
+        )
+    }
+}
+
+fn learn_linear_gaussian(args: &Args, model: &LinearGaussianModel) -> anyhow::Result<Learned> {
+    let demos = read_demonstrations_for(&args.demos, model.feature_dim(), model.horizon())?;
+    let what = what(args);
+    let policy = match args.method {
+        Method::Natural => PolicyFile::natural(&natural(model, &demos).with_context(&what)?),
+        Method::Vanilla => PolicyFile::vanilla(&vanilla(model, &demos).with_context(&what)?),
+    }
+    .with_context(&what)?;
+    Ok(Learned {
+        json: policy.to_json(),
+        kind: "",
+        horizon: model.horizon(),
+        sequences: demos.len(),
+        note: String::new(),
+    })
+}
+
+fn learn_discrete(args: &Args, model: &DiscreteModel) -> anyhow::Result<Learned> {
+    let demos = read_symbol_demonstrations_for(&args.demos, model.features(), model.horizon())?;
+    let what = what(args);
+    let (policy, impossible) = match args.method {
+        Method::Natural => {
+            let sol = discrete::natural(model, &demos).with_context(&what)?;
+            (DiscretePolicyFile::natural(&sol), sol.impossible.count())
+        }
+        Method::Vanilla => {
+            let sol = discrete::vanilla(model, &demos).with_context(&what)?;
+            (DiscretePolicyFile::vanilla(&sol), sol.impossible.count())
+        }
+    };
+    let policy = policy.with_context(&what)?;
+    let note = match impossible {
+        0 => String::new(),
+        k => format!(
+            ", prior policy at {k} (step, state) {} the demonstrations make impossible",
+            if k == 1 { "pair" } else { "pairs" }
+        ),
+    };
+    Ok(Learned {
+        json: policy.to_json(),
+        kind: " (discrete)",
+        horizon: model.horizon(),
+        sequences: demos.len(),
+        note,
+    })
 }

@@ -4,13 +4,17 @@
 //! file itself):
 //!
 //! - **models** (JSON): [`read_model`] → [`Model`], dispatched on an optional `"kind"`
-//!   (`"linear_gaussian"`, the default; `"discrete"` is reserved); [`encode_model`],
-//!   [`write_model`];
+//!   (`"linear_gaussian"`, the default, or `"discrete"`: tabular models, see
+//!   [`read_discrete_model`]); [`encode_model`], [`write_model`],
+//!   [`encode_discrete_model`], [`write_discrete_model`];
 //! - **demonstrations**, by file extension ([`DemoFormat`]): JSON
 //!   `{"sequences": [[row_0, …, row_T], …]}` with `null` for missing, `.npy` float64 or
 //!   float32 of shape `(N, T+1, p)` with NaN for missing, CSV with header
 //!   `sequence,step,z0,…` and empty fields for missing; [`read_demonstrations_for`],
 //!   [`read_feature_table`], [`encode_demonstrations`], [`write_demonstrations`];
+//! - **demonstrations of symbols** (discrete kind): JSON `{"sequences": [[z_0, …], …]}`
+//!   with `null` for missing, CSV `sequence,step,z`; [`read_symbol_demonstrations_for`],
+//!   [`encode_symbol_demonstrations`]; discrete policies: [`DiscretePolicyFile`];
 //! - **policies** (JSON): [`PolicyFile`] from an N-APCD or V-APCD solution,
 //!   [`write_policy`], [`read_policy`];
 //! - [`write_atomic`]: a file is either written completely or not at all.
@@ -50,6 +54,7 @@
 
 mod atomic;
 mod demos;
+mod discrete;
 mod error;
 mod fields;
 mod json;
@@ -61,6 +66,14 @@ pub use demos::{
     encode_demonstrations, encode_feature_table, parse_feature_table, read_demonstrations,
     read_demonstrations_for, read_feature_table, write_demonstrations, DemoFormat, DemoShape,
     FeatureTable,
+};
+pub use discrete::{
+    encode_discrete_model, encode_symbol_demonstrations, parse_discrete_policy,
+    parse_symbol_demonstrations, read_discrete_model, read_discrete_policy,
+    read_symbol_demonstrations, read_symbol_demonstrations_for, write_discrete_model,
+    write_discrete_policy, write_symbol_demonstrations, DiscreteComponentFile,
+    DiscreteComponentStep, DiscreteKind, DiscreteNaturalFile, DiscretePolicyFile, DiscreteStep,
+    DiscreteVanillaFile, SymbolShape,
 };
 pub use error::{FormatError, Location, Result};
 pub use model::{

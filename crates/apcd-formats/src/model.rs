@@ -4,6 +4,7 @@ use std::path::Path;
 
 use nalgebra::{DMatrix, DVector};
 
+use apcd::discrete::DiscreteModel;
 use apcd::linear::{
     Emission, InitialState, LinearGaussianModel, LinearGaussianParams, Prior, Transition,
 };
@@ -16,7 +17,7 @@ use crate::json::{self, Json};
 
 /// The `"kind"` of a linear-Gaussian model (also the default when `"kind"` is absent).
 pub const KIND_LINEAR_GAUSSIAN: &str = "linear_gaussian";
-/// The `"kind"` reserved for discrete (tabular) models, not supported yet.
+/// The `"kind"` of a discrete (tabular) model (see [`crate::read_discrete_model`]).
 pub const KIND_DISCRETE: &str = "discrete";
 
 /// The fields whose values are vectors (a single index into them is an entry, not a row).
@@ -25,9 +26,14 @@ const VECTOR_FIELDS: &[&str] = &["initial.mean", "transition.f", "prior.k", "emi
 /// A model read from a file: one variant per model kind.
 #[derive(Debug, Clone)]
 #[non_exhaustive]
+// A model is read once per command; boxing the linear-Gaussian variant would only change
+// every `match` on it.
+#[allow(clippy::large_enum_variant)]
 pub enum Model {
     /// `"kind": "linear_gaussian"` (or no `"kind"`): SPEC §3.
     LinearGaussian(LinearGaussianModel),
+    /// `"kind": "discrete"`: finite state, action and feature spaces.
+    Discrete(DiscreteModel),
 }
 
 impl Model {
@@ -35,6 +41,7 @@ impl Model {
     pub fn kind(&self) -> &'static str {
         match self {
             Model::LinearGaussian(_) => KIND_LINEAR_GAUSSIAN,
+            Model::Discrete(_) => KIND_DISCRETE,
         }
     }
 
@@ -42,13 +49,15 @@ impl Model {
     pub fn horizon(&self) -> usize {
         match self {
             Model::LinearGaussian(m) => m.horizon(),
+            Model::Discrete(m) => m.horizon(),
         }
     }
 
-    /// `p`, the number of features per step.
+    /// `p`, the number of features per step (1 for a discrete model: one symbol per step).
     pub fn feature_dim(&self) -> usize {
         match self {
             Model::LinearGaussian(m) => m.feature_dim(),
+            Model::Discrete(_) => 1,
         }
     }
 }
@@ -56,8 +65,8 @@ impl Model {
 /// Reads a model file (SPEC §6) and validates the model.
 ///
 /// The optional top-level `"kind"` selects the model kind: absent or
-/// `"linear_gaussian"` for a linear-Gaussian model; `"discrete"` is reserved and answered
-/// with [`FormatError::UnsupportedKind`]. Besides the fields of SPEC §6 a model may carry a
+/// `"linear_gaussian"` for a linear-Gaussian model, `"discrete"` for a discrete one (see
+/// [`crate::read_discrete_model`] for its fields). Besides the fields of SPEC §6 a model may carry a
 /// top-level `"description"` string; any other unknown field is an error (a misspelt
 /// optional field would otherwise silently be zero).
 ///
@@ -80,6 +89,14 @@ pub fn read_model(path: &Path) -> Result<Model> {
 pub fn read_linear_gaussian_model(path: &Path) -> Result<LinearGaussianModel> {
     match read_model(path)? {
         Model::LinearGaussian(m) => Ok(m),
+        other => Err(FormatError::invalid(
+            path,
+            Location::field("kind"),
+            format!(
+                "expected a \"{KIND_LINEAR_GAUSSIAN}\" model, found \"{}\"",
+                other.kind()
+            ),
+        )),
     }
 }
 
@@ -87,7 +104,8 @@ pub fn read_linear_gaussian_model(path: &Path) -> Result<LinearGaussianModel> {
 pub fn parse_model(bytes: &[u8], path: &Path) -> Result<Model> {
     let root = json::parse(bytes).map_err(|e| FormatError::Json {
         path: path.to_path_buf(),
-        location: location_of_path(&e.path, VECTOR_FIELDS),
+        location: crate::discrete::tensor_location(&e.path)
+            .unwrap_or_else(|| location_of_path(&e.path, VECTOR_FIELDS)),
         message: e.message,
     })?;
     let obj = Obj::new(&root, "", path)?;
@@ -112,10 +130,7 @@ pub fn parse_model(bytes: &[u8], path: &Path) -> Result<Model> {
                     source,
                 })
         }
-        KIND_DISCRETE => Err(FormatError::UnsupportedKind {
-            path: path.to_path_buf(),
-            kind: kind.to_string(),
-        }),
+        KIND_DISCRETE => crate::discrete::discrete_model(&obj, path).map(Model::Discrete),
         other => Err(FormatError::invalid(
             path,
             Location::field("kind"),
@@ -359,7 +374,9 @@ mod tests {
 
     #[test]
     fn reads_a_model_with_defaults() {
-        let Model::LinearGaussian(m) = parse(&text()).unwrap();
+        let Model::LinearGaussian(m) = parse(&text()).unwrap() else {
+            panic!("a linear-Gaussian model")
+        };
         let p = m.params();
         assert_eq!(
             (p.horizon, p.state_dim, p.action_dim, p.feature_dim),
@@ -379,14 +396,8 @@ mod tests {
     fn kinds() {
         let with_kind = |k: &str| text().replacen('{', &format!("{{\"kind\": {k},"), 1);
         assert!(parse(&with_kind("\"linear_gaussian\"")).is_ok());
-        assert_eq!(
-            err(&with_kind("\"discrete\"")),
-            "m.json: kind: \"discrete\" models are not supported yet"
-        );
-        assert!(matches!(
-            parse(&with_kind("\"discrete\"")),
-            Err(FormatError::UnsupportedKind { .. })
-        ));
+        // A linear-Gaussian model's fields are not those of a discrete one.
+        assert!(err(&with_kind("\"discrete\"")).starts_with("m.json: state_dim: unknown field"));
         assert_eq!(
             err(&with_kind("\"tabular\"")),
             "m.json: kind: unknown model kind \"tabular\" (expected \"linear_gaussian\" or \"discrete\")"
@@ -494,7 +505,9 @@ mod tests {
 
     #[test]
     fn encode_round_trips_exactly() {
-        let Model::LinearGaussian(m) = parse(&text()).unwrap();
+        let Model::LinearGaussian(m) = parse(&text()).unwrap() else {
+            panic!("a linear-Gaussian model")
+        };
         let mut params = m.params().clone();
         params.emission.offset =
             Steps::PerStep(vec![dvector![0.1], dvector![1.0 / 3.0], dvector![-2e-7]]);
@@ -502,7 +515,9 @@ mod tests {
         let s = encode_model(&params, Some("test model"));
         assert!(s.contains("\"description\": \"test model\""));
         assert!(!s.contains("\"K\""), "zero K is left out:\n{s}");
-        let Model::LinearGaussian(back) = parse(&s).unwrap();
+        let Model::LinearGaussian(back) = parse(&s).unwrap() else {
+            panic!("a linear-Gaussian model")
+        };
         assert_eq!(back.params(), &params);
         assert_eq!(encode_model(back.params(), Some("test model")), s);
     }

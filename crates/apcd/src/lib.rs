@@ -54,6 +54,7 @@
 #![warn(missing_docs)]
 
 mod demos;
+pub mod discrete;
 mod error;
 mod linalg;
 pub mod linear;

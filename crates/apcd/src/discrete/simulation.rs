@@ -1,0 +1,138 @@
+//! Simulation of the discrete closed loop.
+
+use rand::Rng;
+
+use super::demos::SymbolDemonstrations;
+use super::model::DiscreteModel;
+use super::policy::sample_probabilities;
+use crate::error::Result;
+use crate::policy::Policy;
+
+/// One run of the closed loop, steps `t = 0..=T`: `x_t`, `u_t` and the emitted `z_t`.
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+pub struct Trajectory {
+    /// `x_0..x_T`.
+    pub states: Vec<usize>,
+    /// `u_0..u_T`.
+    pub actions: Vec<usize>,
+    /// `z_0..z_T`.
+    pub features: Vec<usize>,
+}
+
+impl Trajectory {
+    /// The features as a demonstration sequence (every step observed).
+    pub fn demonstration(&self) -> Vec<Option<usize>> {
+        self.features.iter().map(|&z| Some(z)).collect()
+    }
+
+    /// `log p(x_{0:T}, u_{0:T}, z_{0:T}; π)` of the closed loop
+    /// `p(x_0) Π_t π_t(u_t|x_t) ε_t(z_t|x_t,u_t) Π_{t<T} τ_t(x_{t+1}|x_t,u_t)`.
+    ///
+    /// # Panics
+    /// If the trajectory does not have `T + 1` steps or an index is out of range.
+    pub fn log_probability<P>(&self, model: &DiscreteModel, policy: &P) -> f64
+    where
+        P: Policy<State = usize, Action = usize> + ?Sized,
+    {
+        let steps = model.horizon() + 1;
+        assert!(
+            self.states.len() == steps
+                && self.actions.len() == steps
+                && self.features.len() == steps,
+            "a trajectory of the model has horizon + 1 steps"
+        );
+        let mut l = model.initial()[self.states[0]].ln();
+        for t in 0..steps {
+            let (x, u, z) = (self.states[t], self.actions[t], self.features[t]);
+            l += policy.log_density(t, &x, &u) + model.emission_row(t, x, u)[z].ln();
+            if t + 1 < steps {
+                l += model.transition_row(t, x, u)[self.states[t + 1]].ln();
+            }
+        }
+        l
+    }
+}
+
+/// Runs the closed loop of `model` under `policy` once:
+///
+/// `x_0 ~ p(x_0)`,  `u_t ~ π_t(·|x_t)`,  `z_t ~ ε_t(·|x_t,u_t)`,  `x_{t+1} ~ τ_t(·|x_t,u_t)`.
+///
+/// Use [`DiscreteModel::prior_policy`] for the prior closed loop, or a learned policy.
+///
+/// # Panics
+/// If the policy's horizon is shorter than the model's, or it returns an action out of
+/// range.
+///
+/// ```
+/// use apcd::discrete::{natural, simulate, DiscreteModel, DiscreteParams, SymbolDemonstrations};
+/// use apcd::Steps;
+/// use rand::SeedableRng;
+///
+/// let model = DiscreteModel::new(DiscreteParams {
+///     horizon: 5, states: 2, actions: 2, features: 2,
+///     initial: vec![1.0, 0.0],
+///     transition: Steps::Constant(vec![1.0, 0.0, 0.0, 1.0, 0.0, 1.0, 1.0, 0.0]),
+///     prior: Steps::Constant(vec![0.5; 4]),
+///     emission: Steps::Constant(vec![0.9, 0.1, 0.9, 0.1, 0.1, 0.9, 0.1, 0.9]),
+/// })?;
+/// let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+/// let run = simulate(&model, &model.prior_policy(), &mut rng);
+/// assert_eq!(run.states.len(), 6);
+/// assert_eq!(run.states[0], 0);
+/// // Learn from the run's features and replay the learned policy.
+/// let demos = SymbolDemonstrations::new(2, vec![run.demonstration()])?;
+/// let sol = natural(&model, &demos)?;
+/// let replay = simulate(&model, &sol.policy, &mut rng);
+/// assert!(replay.log_probability(&model, &sol.policy).is_finite());
+/// # Ok::<(), apcd::Error>(())
+/// ```
+pub fn simulate<P>(model: &DiscreteModel, policy: &P, rng: &mut dyn Rng) -> Trajectory
+where
+    P: Policy<State = usize, Action = usize> + ?Sized,
+{
+    assert!(
+        policy.horizon() >= model.horizon(),
+        "the policy's horizon {} is shorter than the model's {}",
+        policy.horizon(),
+        model.horizon()
+    );
+    let steps = model.horizon() + 1;
+    let mut run = Trajectory {
+        states: Vec::with_capacity(steps),
+        actions: Vec::with_capacity(steps),
+        features: Vec::with_capacity(steps),
+    };
+    let mut x = sample_probabilities(model.initial(), rng);
+    for t in 0..steps {
+        let u = policy.sample(t, &x, rng);
+        assert!(u < model.actions(), "the policy returned action {u}");
+        let z = sample_probabilities(model.emission_row(t, x, u), rng);
+        run.states.push(x);
+        run.actions.push(u);
+        run.features.push(z);
+        if t + 1 < steps {
+            x = sample_probabilities(model.transition_row(t, x, u), rng);
+        }
+    }
+    run
+}
+
+/// `count` independent runs of the closed loop under `policy`, as demonstrations of their
+/// features (every step observed).
+///
+/// # Errors
+/// [`crate::Error::NoSequences`] for `count = 0`.
+pub fn sample_demonstrations<P>(
+    model: &DiscreteModel,
+    policy: &P,
+    count: usize,
+    rng: &mut dyn Rng,
+) -> Result<SymbolDemonstrations>
+where
+    P: Policy<State = usize, Action = usize> + ?Sized,
+{
+    let sequences = (0..count)
+        .map(|_| simulate(model, policy, rng).demonstration())
+        .collect();
+    SymbolDemonstrations::new(model.features(), sequences)
+}
