@@ -1,4 +1,4 @@
-//! `apcd`: learn policies from feature-only demonstrations (SPEC §6).
+//! `apcd`: learn policies from feature-only demonstrations (SPEC §6) and simulate them.
 //!
 //! Every subcommand is a module with an `Args` struct (clap derive) and a
 //! `run(&Args) -> anyhow::Result<()>`; `main` parses the command line, dispatches, and
@@ -6,6 +6,7 @@
 //! 1. Usage errors keep clap's exit code 2 but are also printed as one line.
 
 mod learn;
+mod rollout;
 
 use std::process::ExitCode;
 
@@ -24,6 +25,9 @@ Files (the README describes them in full):
                   .npy float64/float32 array (N, T+1, p), NaN = missing;
                   .csv with header sequence,step,z0,...; empty field = missing.
   policy          JSON written by `apcd learn`.
+  rollout         written by `apcd rollout`: states (R, T+1, n), actions (R, T+1, m),
+                  features (R, T+1, p) as float64 arrays, in one .npz or a directory of
+                  .npy files.
 
 Errors are reported as one line `apcd: error: <message>` naming the file, the field and
 the step, with exit code 1 (2 for command-line usage errors).";
@@ -48,11 +52,15 @@ enum Command {
     /// Learn a policy (natural or vanilla APCD) from a model and demonstrations.
     #[command(long_about = learn::LONG_ABOUT)]
     Learn(learn::Args),
+    /// Simulate a learned policy in its model (states, actions, features as .npy).
+    #[command(long_about = rollout::LONG_ABOUT)]
+    Rollout(rollout::Args),
 }
 
 fn run(cli: &Cli) -> anyhow::Result<()> {
     match &cli.command {
         Command::Learn(args) => learn::run(args),
+        Command::Rollout(args) => rollout::run(args),
     }
 }
 

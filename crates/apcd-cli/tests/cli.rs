@@ -448,9 +448,13 @@ fn missing_arguments_and_commands_are_usage_errors() {
     check_error(dir.path(), &["teach"], 2, &["'teach'"]);
     let out = apcd(&[], dir.path());
     assert_eq!(out.status.code(), Some(2));
-    assert_eq!(
-        stderr(&out),
-        "apcd: error: no command given (commands: learn; see 'apcd --help')\n"
+    // The command list grows with the commands (`learn`, `rollout`, …).
+    let msg = stderr(&out);
+    assert!(
+        msg.starts_with("apcd: error: no command given (commands: learn")
+            && msg.ends_with("; see 'apcd --help')\n")
+            && msg.lines().count() == 1,
+        "{msg}"
     );
 }
 

@@ -16,7 +16,10 @@
 //!   with `null` for missing, CSV `sequence,step,z`; [`read_symbol_demonstrations_for`],
 //!   [`encode_symbol_demonstrations`]; discrete policies: [`DiscretePolicyFile`];
 //! - **policies** (JSON): [`PolicyFile`] from an N-APCD or V-APCD solution,
-//!   [`write_policy`], [`read_policy`];
+//!   [`write_policy`], [`read_policy`], and back into the library's policies for a model
+//!   with [`PolicyFile::to_policy`] / [`read_policy_for`];
+//! - **rollouts** (`.npz` or a directory of `.npy` files): [`write_rollout`],
+//!   [`read_rollout`];
 //! - [`write_atomic`]: a file is either written completely or not at all.
 //!
 //! Every error is a [`FormatError`] whose message is one line naming the file, the field
@@ -60,6 +63,7 @@ mod fields;
 mod json;
 mod model;
 mod policy;
+mod rollout;
 
 pub use atomic::{write_atomic, write_atomic_with};
 pub use demos::{
@@ -81,6 +85,10 @@ pub use model::{
     KIND_DISCRETE, KIND_LINEAR_GAUSSIAN,
 };
 pub use policy::{
-    parse_policy, read_policy, write_policy, NaturalPolicyFile, NaturalStep, PolicyFile,
-    VanillaComponentFile, VanillaPolicyFile, VanillaStep,
+    parse_policy, read_policy, read_policy_for, write_policy, LoadedPolicy, NaturalPolicyFile,
+    NaturalStep, PolicyFile, VanillaComponentFile, VanillaPolicyFile, VanillaStep,
+};
+pub use rollout::{
+    encode_npy, encode_rollout_npz, read_rollout, write_rollout, RolloutArrays, RolloutLayout,
+    ROLLOUT_ARRAYS,
 };

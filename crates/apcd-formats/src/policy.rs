@@ -2,10 +2,13 @@
 
 use std::path::Path;
 
-use nalgebra::{DMatrixView, DVectorView};
+use nalgebra::{DMatrix, DMatrixView, DVector, DVectorView, SymmetricEigen};
 use serde::{Deserialize, Serialize};
 
-use apcd::linear::{NaturalSolution, VanillaSolution};
+use apcd::linear::{
+    Gaussian, LinearGaussianModel, LinearGaussianPolicy, LinearGaussianStep, Marginals,
+    MixturePolicy, NaturalSolution, Quadratic, ValueFunctions, VanillaComponent, VanillaSolution,
+};
 
 use crate::atomic::write_atomic;
 use crate::error::{FormatError, Location, Result};
@@ -266,6 +269,311 @@ pub fn read_policy(path: &Path) -> Result<PolicyFile> {
     parse_policy(&bytes, path)
 }
 
+/// A policy file read back into the library's policies ([`PolicyFile::to_policy`]).
+#[derive(Debug, Clone)]
+pub enum LoadedPolicy {
+    /// An N-APCD file: `π•_t(u|x) = N(u; K*_t x + k*_t, Σ*_t)`.
+    Natural(LinearGaussianPolicy),
+    /// A V-APCD file: the mixture of its components.
+    Vanilla(MixturePolicy),
+}
+
+impl LoadedPolicy {
+    /// `"natural"` or `"vanilla"`.
+    pub fn method(&self) -> &'static str {
+        match self {
+            LoadedPolicy::Natural(_) => "natural",
+            LoadedPolicy::Vanilla(_) => "vanilla",
+        }
+    }
+
+    /// The number of mixture components (1 for a natural policy).
+    pub fn components(&self) -> usize {
+        match self {
+            LoadedPolicy::Natural(_) => 1,
+            LoadedPolicy::Vanilla(m) => m.components().len(),
+        }
+    }
+}
+
+/// Relative tolerance for the symmetry of covariances read back (as for model files).
+const SYMMETRY_RTOL: f64 = 1e-9;
+
+/// Reads the fields of one component (or of a natural policy) back, with errors naming
+/// the field, the step and the component.
+struct Back<'a> {
+    path: &'a Path,
+    /// `"components[n]."` for a vanilla component, `""` otherwise.
+    prefix: String,
+    n: usize,
+    m: usize,
+}
+
+impl Back<'_> {
+    fn err(&self, field: &str, step: Option<usize>, message: impl Into<String>) -> FormatError {
+        FormatError::invalid(
+            self.path,
+            Location::Field {
+                field: format!("{}{field}", self.prefix),
+                step,
+                detail: None,
+            },
+            message,
+        )
+    }
+
+    fn matrix(
+        &self,
+        field: &str,
+        t: usize,
+        rows: &[Vec<f64>],
+        shape: (usize, usize),
+        dims: &str,
+    ) -> Result<DMatrix<f64>> {
+        let (r, c) = shape;
+        let found_cols = rows.first().map_or(0, Vec::len);
+        if let Some(i) = rows.iter().position(|row| row.len() != found_cols) {
+            return Err(self.err(
+                field,
+                Some(t),
+                format!(
+                    "ragged matrix: row {i} has {} entries, row 0 has {found_cols}",
+                    rows[i].len()
+                ),
+            ));
+        }
+        if rows.len() != r || found_cols != c {
+            return Err(self.err(
+                field,
+                Some(t),
+                format!(
+                    "expected {r}x{c} ({dims} of the model), found {}x{found_cols}",
+                    rows.len()
+                ),
+            ));
+        }
+        let flat: Vec<f64> = rows.iter().flatten().copied().collect();
+        Ok(DMatrix::from_row_slice(r, c, &flat))
+    }
+
+    fn vector(
+        &self,
+        field: &str,
+        t: usize,
+        v: &[f64],
+        len: usize,
+        dim: &str,
+    ) -> Result<DVector<f64>> {
+        if v.len() != len {
+            return Err(self.err(
+                field,
+                Some(t),
+                format!(
+                    "expected {len} entries ({dim} of the model), found {}",
+                    v.len()
+                ),
+            ));
+        }
+        Ok(DVector::from_column_slice(v))
+    }
+
+    fn symmetric(&self, field: &str, t: usize, a: &DMatrix<f64>) -> Result<()> {
+        let scale = a.amax().max(1.0);
+        for i in 0..a.nrows() {
+            for j in 0..i {
+                let d = (a[(i, j)] - a[(j, i)]).abs();
+                if d > SYMMETRY_RTOL * scale {
+                    return Err(self.err(
+                        field,
+                        Some(t),
+                        format!("not symmetric (largest asymmetry {d:.3e})"),
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// `gain`, `offset`, `cov` of step `t` as a policy step (`cov` symmetric positive
+    /// definite).
+    fn policy_step(
+        &self,
+        t: usize,
+        gain: &[Vec<f64>],
+        offset: &[f64],
+        cov: &[Vec<f64>],
+    ) -> Result<LinearGaussianStep> {
+        let (n, m) = (self.n, self.m);
+        let gain = self.matrix("gain", t, gain, (m, n), "action_dim x state_dim")?;
+        let offset = self.vector("offset", t, offset, m, "action_dim")?;
+        let cov = self.matrix("cov", t, cov, (m, m), "action_dim x action_dim")?;
+        self.symmetric("cov", t, &cov)?;
+        let cov = (&cov + cov.transpose()) * 0.5;
+        LinearGaussianStep::new(gain, offset, cov)
+            .ok_or_else(|| self.err("cov", Some(t), "not positive definite"))
+    }
+
+    fn value(&self, t: usize, hessian: &[Vec<f64>], gradient: &[f64]) -> Result<Quadratic> {
+        let n = self.n;
+        Ok(Quadratic {
+            hessian: self.matrix("value_hessian", t, hessian, (n, n), "state_dim x state_dim")?,
+            gradient: self.vector("value_gradient", t, gradient, n, "state_dim")?,
+        })
+    }
+
+    /// `state_mean`, `state_cov` (symmetric positive semidefinite) of step `t`.
+    fn marginal(&self, t: usize, mean: &[f64], cov: &[Vec<f64>]) -> Result<Gaussian> {
+        let n = self.n;
+        let mean = self.vector("state_mean", t, mean, n, "state_dim")?;
+        let cov = self.matrix("state_cov", t, cov, (n, n), "state_dim x state_dim")?;
+        self.symmetric("state_cov", t, &cov)?;
+        let cov = (&cov + cov.transpose()) * 0.5;
+        let eig = SymmetricEigen::new(cov.clone()).eigenvalues;
+        let tol = 100.0 * n as f64 * f64::EPSILON * eig.amax();
+        if eig.min() < -tol {
+            return Err(self.err(
+                "state_cov",
+                Some(t),
+                format!(
+                    "not positive semidefinite (smallest eigenvalue {:.3e})",
+                    eig.min()
+                ),
+            ));
+        }
+        Ok(Gaussian { mean, cov })
+    }
+
+    fn step_count(&self, found: usize, horizon: usize) -> Result<()> {
+        if found != horizon + 1 {
+            return Err(self.err(
+                "steps",
+                None,
+                format!(
+                    "expected {} steps (horizon {horizon} + 1), found {found}",
+                    horizon + 1
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
+impl PolicyFile {
+    /// The policy of the file as the library's policy, for acting in `model`:
+    /// a [`LinearGaussianPolicy`] for `"natural"`, the [`MixturePolicy`] of the components
+    /// for `"vanilla"` (the inverse of [`PolicyFile::natural`] and
+    /// [`PolicyFile::vanilla`]: numbers read back bit for bit).
+    ///
+    /// # Errors
+    /// [`FormatError::Invalid`] naming `path`, the field, the step and (for vanilla) the
+    /// component, if the horizon or a dimension differs from the model's (a policy learned
+    /// for another model), a step count is not `horizon + 1`, a matrix or vector has the
+    /// wrong shape, a `cov` is not symmetric positive definite, a `state_cov` not
+    /// symmetric positive semidefinite, or a vanilla file has no components.
+    ///
+    /// ```
+    /// # use std::path::Path;
+    /// # use apcd_formats::{parse_model, parse_policy, LoadedPolicy, Model, PolicyFile};
+    /// # let Model::LinearGaussian(model) = parse_model(br#"{
+    /// #     "horizon": 1, "state_dim": 1, "action_dim": 1, "feature_dim": 1,
+    /// #     "initial": {"mean": [0], "cov": [[1]]},
+    /// #     "transition": {"F": [[1, 1]], "Q": [[0.01]]},
+    /// #     "prior": {"S": [[1]]},
+    /// #     "emission": {"G": [[1, 0]], "R": [[0.1]]}
+    /// # }"#, Path::new("model.json"))? else { unreachable!() };
+    /// let file = parse_policy(br#"{"method": "natural", "horizon": 1, "state_dim": 1,
+    ///     "action_dim": 1, "steps": [
+    ///     {"gain": [[-0.5]], "offset": [0.1], "cov": [[0.2]], "value_hessian": [[1]], "value_gradient": [0]},
+    ///     {"gain": [[0]], "offset": [0], "cov": [[1]], "value_hessian": [[1]], "value_gradient": [0]}]}"#,
+    ///     Path::new("policy.json"))?;
+    /// let LoadedPolicy::Natural(policy) = file.to_policy(&model, Path::new("policy.json"))? else {
+    ///     unreachable!()
+    /// };
+    /// assert_eq!(policy.gain(0)[(0, 0)], -0.5);
+    /// # Ok::<(), apcd_formats::FormatError>(())
+    /// ```
+    pub fn to_policy(&self, model: &LinearGaussianModel, path: &Path) -> Result<LoadedPolicy> {
+        let (horizon, n, m) = match self {
+            PolicyFile::Natural(p) => (p.horizon, p.state_dim, p.action_dim),
+            PolicyFile::Vanilla(p) => (p.horizon, p.state_dim, p.action_dim),
+        };
+        for (field, found, want) in [
+            ("horizon", horizon, model.horizon()),
+            ("state_dim", n, model.state_dim()),
+            ("action_dim", m, model.action_dim()),
+        ] {
+            if found != want {
+                return Err(FormatError::invalid(
+                    path,
+                    Location::field(field),
+                    format!(
+                        "{found} does not match the model's {field} {want} (a policy for another model?)"
+                    ),
+                ));
+            }
+        }
+        let back = |prefix: String| Back { path, prefix, n, m };
+        match self {
+            PolicyFile::Natural(p) => {
+                let b = back(String::new());
+                b.step_count(p.steps.len(), horizon)?;
+                let steps = p
+                    .steps
+                    .iter()
+                    .enumerate()
+                    .map(|(t, s)| {
+                        b.value(t, &s.value_hessian, &s.value_gradient)?;
+                        b.policy_step(t, &s.gain, &s.offset, &s.cov)
+                    })
+                    .collect::<Result<Vec<_>>>()?;
+                Ok(LoadedPolicy::Natural(LinearGaussianPolicy::new(steps)))
+            }
+            PolicyFile::Vanilla(p) => {
+                if p.components.is_empty() {
+                    return Err(FormatError::invalid(
+                        path,
+                        Location::field("components"),
+                        "a vanilla policy needs at least one component",
+                    ));
+                }
+                let components = p
+                    .components
+                    .iter()
+                    .enumerate()
+                    .map(|(c, comp)| {
+                        let b = back(format!("components[{c}]."));
+                        b.step_count(comp.steps.len(), horizon)?;
+                        let mut steps = Vec::with_capacity(comp.steps.len());
+                        let mut values = Vec::with_capacity(comp.steps.len());
+                        let mut marginals = Vec::with_capacity(comp.steps.len());
+                        for (t, s) in comp.steps.iter().enumerate() {
+                            steps.push(b.policy_step(t, &s.gain, &s.offset, &s.cov)?);
+                            values.push(b.value(t, &s.value_hessian, &s.value_gradient)?);
+                            marginals.push(b.marginal(t, &s.state_mean, &s.state_cov)?);
+                        }
+                        Ok(VanillaComponent {
+                            policy: LinearGaussianPolicy::new(steps),
+                            value: ValueFunctions::from_quadratics(&values),
+                            marginals: Marginals::from_gaussians(&marginals),
+                            log_likelihood: comp.log_likelihood,
+                        })
+                    })
+                    .collect::<Result<Vec<_>>>()?;
+                Ok(LoadedPolicy::Vanilla(MixturePolicy::new(components)))
+            }
+        }
+    }
+}
+
+/// Reads a policy file and converts it for `model` ([`read_policy`], then
+/// [`PolicyFile::to_policy`]).
+///
+/// # Errors
+/// As both.
+pub fn read_policy_for(path: &Path, model: &LinearGaussianModel) -> Result<LoadedPolicy> {
+    read_policy(path)?.to_policy(model, path)
+}
+
 /// Writes a policy file atomically (see [`PolicyFile::to_json`] and [`write_atomic`]).
 ///
 /// # Errors
@@ -282,7 +590,7 @@ mod tests {
         Transition,
     };
     use apcd::{Demonstrations, Steps};
-    use nalgebra::{dmatrix, dvector};
+    use nalgebra::{dmatrix, dvector, DMatrix};
 
     fn model() -> LinearGaussianModel {
         LinearGaussianModel::new(LinearGaussianParams {
@@ -390,6 +698,128 @@ mod tests {
             e.to_string()
                 .starts_with("p: invalid JSON: unknown variant"),
             "{e}"
+        );
+    }
+
+    #[test]
+    fn policies_read_back_bit_for_bit() {
+        use apcd::linear::BatchPolicy;
+        let (model, path) = (model(), Path::new("p.json"));
+        let sol = natural(&model, &demos()).unwrap();
+        let text = PolicyFile::natural(&sol).unwrap().to_json();
+        let file = parse_policy(text.as_bytes(), path).unwrap();
+        let LoadedPolicy::Natural(p) = file.to_policy(&model, path).unwrap() else {
+            panic!()
+        };
+        for t in 0..=3 {
+            assert_eq!(p.gain(t), sol.policy.gain(t));
+            assert_eq!(p.offset(t), sol.policy.offset(t));
+            assert_eq!(p.cov(t), sol.policy.cov(t));
+        }
+        let sol = vanilla(&model, &demos()).unwrap();
+        let text = PolicyFile::vanilla(&sol).unwrap().to_json();
+        let loaded = parse_policy(text.as_bytes(), path)
+            .unwrap()
+            .to_policy(&model, path)
+            .unwrap();
+        assert_eq!((loaded.method(), loaded.components()), ("vanilla", 2));
+        let LoadedPolicy::Vanilla(mix) = loaded else {
+            panic!()
+        };
+        for (a, b) in mix.components().iter().zip(sol.components()) {
+            assert_eq!(a.marginals, b.marginals);
+            assert_eq!(a.value, b.value);
+            assert_eq!(a.log_likelihood, b.log_likelihood);
+            assert_eq!(a.policy.gain(2), b.policy.gain(2));
+        }
+        let xs = dmatrix![0.1, -0.2, 0.3; 0.0, 0.5, -1.0];
+        let (mut u1, mut u2) = (DMatrix::zeros(1, 3), DMatrix::zeros(1, 3));
+        BatchPolicy::mean_actions(&mix, 1, &xs, &mut u1);
+        BatchPolicy::mean_actions(&sol.policy, 1, &xs, &mut u2);
+        assert_eq!(u1, u2);
+    }
+
+    #[test]
+    fn reading_back_checks_against_the_model() {
+        let (model, path) = (model(), Path::new("p.json"));
+        let sol = natural(&model, &demos()).unwrap();
+        let good = PolicyFile::natural(&sol).unwrap();
+        let err = |f: &PolicyFile| f.to_policy(&model, path).unwrap_err().to_string();
+        let mut f = good.clone();
+        if let PolicyFile::Natural(p) = &mut f {
+            p.horizon = 5;
+        }
+        assert_eq!(
+            err(&f),
+            "p.json: horizon: 5 does not match the model's horizon 3 (a policy for another model?)"
+        );
+        let mut f = good.clone();
+        if let PolicyFile::Natural(p) = &mut f {
+            p.steps.pop();
+        }
+        assert_eq!(
+            err(&f),
+            "p.json: steps: expected 4 steps (horizon 3 + 1), found 3"
+        );
+        let mut f = good.clone();
+        if let PolicyFile::Natural(p) = &mut f {
+            p.steps[2].gain[0].pop();
+        }
+        assert_eq!(
+            err(&f),
+            "p.json: gain at step 2: expected 1x2 (action_dim x state_dim of the model), found 1x1"
+        );
+        let mut f = good.clone();
+        if let PolicyFile::Natural(p) = &mut f {
+            p.steps[1].cov = vec![vec![-1.0]];
+        }
+        assert_eq!(err(&f), "p.json: cov at step 1: not positive definite");
+        let mut f = good.clone();
+        if let PolicyFile::Natural(p) = &mut f {
+            p.steps[0].value_gradient.push(0.0);
+        }
+        assert_eq!(
+            err(&f),
+            "p.json: value_gradient at step 0: expected 2 entries (state_dim of the model), found 3"
+        );
+
+        let vsol = vanilla(&model, &demos()).unwrap();
+        let vgood = PolicyFile::vanilla(&vsol).unwrap();
+        let mut f = vgood.clone();
+        if let PolicyFile::Vanilla(p) = &mut f {
+            p.components[1].steps[3].state_cov[0][1] += 1.0;
+        }
+        assert!(
+            err(&f).starts_with("p.json: components[1].state_cov at step 3: not symmetric"),
+            "{}",
+            err(&f)
+        );
+        let mut f = vgood.clone();
+        if let PolicyFile::Vanilla(p) = &mut f {
+            p.components[0].steps[1].state_cov = vec![vec![1.0, 0.0], vec![0.0, -1.0]];
+        }
+        assert!(
+            err(&f).starts_with(
+                "p.json: components[0].state_cov at step 1: not positive semidefinite"
+            ),
+            "{}",
+            err(&f)
+        );
+        let mut f = vgood.clone();
+        if let PolicyFile::Vanilla(p) = &mut f {
+            p.components.clear();
+        }
+        assert_eq!(
+            err(&f),
+            "p.json: components: a vanilla policy needs at least one component"
+        );
+        let mut f = vgood;
+        if let PolicyFile::Vanilla(p) = &mut f {
+            p.state_dim = 3;
+        }
+        assert_eq!(
+            err(&f),
+            "p.json: state_dim: 3 does not match the model's state_dim 2 (a policy for another model?)"
         );
     }
 

@@ -10,6 +10,7 @@ mod emission;
 mod model;
 mod natural;
 mod policy;
+mod simulate;
 mod solve;
 mod typed;
 mod vanilla;
@@ -22,5 +23,9 @@ pub use natural::{natural, NaturalSolution};
 pub use policy::{
     Gaussian, LinearGaussianPolicy, LinearGaussianStep, Marginals, MixturePolicy, ValueFunctions,
     VanillaComponent,
+};
+pub use simulate::{
+    simulate, tracking_costs, ActionDraws, ActionMode, BatchPolicy, Noise, PerColumn, Rollout,
+    Simulator,
 };
 pub use vanilla::{vanilla, vanilla_component, VanillaSolution};

@@ -5,6 +5,7 @@ use rand::Rng;
 use rand_distr::{Distribution, StandardNormal};
 
 use super::backward::Quadratic;
+use super::simulate::{affine, matvec_acc};
 use crate::linalg::LN_2PI;
 use crate::policy::{log_sum_exp, Policy};
 
@@ -204,8 +205,131 @@ impl LinearGaussianPolicy {
     }
 
     /// `K*_t x + k*_t`.
+    ///
+    /// # Panics
+    /// If `x` is not of length `n`.
     pub fn mean_action(&self, t: usize, x: &DVector<f64>) -> DVector<f64> {
-        self.gain(t) * x + self.offset(t)
+        assert_eq!(
+            x.len(),
+            self.n,
+            "state of length {}, expected {}",
+            x.len(),
+            self.n
+        );
+        let mut u = DVector::zeros(self.m);
+        affine(
+            self.gain_slice(t),
+            self.m,
+            self.n,
+            x.as_slice(),
+            self.offset_slice(t),
+            u.as_mut_slice(),
+        );
+        u
+    }
+
+    /// The mean actions of a block of states, `U = K*_t X + k*_t 1ᵀ`: column `r` of the
+    /// `n × R` matrix `X` is one state, column `r` of `out` (resized to `m × R` if needed)
+    /// its action. Column by column the same arithmetic as
+    /// [`LinearGaussianPolicy::mean_action`], so the results are identical.
+    ///
+    /// ```
+    /// # use apcd::linear::{LinearGaussianPolicy, LinearGaussianStep};
+    /// # use nalgebra::{dmatrix, dvector, DMatrix};
+    /// let step = LinearGaussianStep::new(dmatrix![1.0, 2.0], dvector![0.5], dmatrix![1.0]).unwrap();
+    /// let policy = LinearGaussianPolicy::new(vec![step]);
+    /// let xs = dmatrix![1.0, 0.0, 2.0; 0.0, 1.0, 1.0];
+    /// let mut us = DMatrix::zeros(1, 3);
+    /// policy.mean_actions(0, &xs, &mut us);
+    /// assert_eq!(us, dmatrix![1.5, 2.5, 4.5]);
+    /// ```
+    ///
+    /// # Panics
+    /// If `X` does not have `n` rows.
+    pub fn mean_actions(&self, t: usize, xs: &DMatrix<f64>, out: &mut DMatrix<f64>) {
+        assert_eq!(
+            xs.nrows(),
+            self.n,
+            "states of dimension {}, expected {}",
+            xs.nrows(),
+            self.n
+        );
+        resize(out, self.m, xs.ncols());
+        block_affine(
+            self.gain_slice(t),
+            self.m,
+            self.n,
+            xs.as_slice(),
+            self.offset_slice(t),
+            out.as_mut_slice(),
+        );
+    }
+
+    /// Sampled actions of a block of states from standard normal draws `E` (`m × R`,
+    /// column-major in `normals`): `U = K*_t X + k*_t 1ᵀ + chol(Σ*_t) E`, the same draw as
+    /// [`Policy::sample`] makes from the same normals.
+    ///
+    /// # Panics
+    /// If `X` does not have `n` rows or `normals` is not of length `m·R`.
+    pub fn sample_actions(
+        &self,
+        t: usize,
+        xs: &DMatrix<f64>,
+        normals: &[f64],
+        out: &mut DMatrix<f64>,
+    ) {
+        let m = self.m;
+        assert_eq!(normals.len(), m * xs.ncols(), "action draws must be m x R");
+        self.mean_actions(t, xs, out);
+        let chol = self.chol_slice(t);
+        for (u, e) in out
+            .as_mut_slice()
+            .chunks_exact_mut(m)
+            .zip(normals.chunks_exact(m))
+        {
+            matvec_acc(chol, m, m, e, u);
+        }
+    }
+
+    fn gain_slice(&self, t: usize) -> &[f64] {
+        let mn = self.m * self.n;
+        &self.gains[t * mn..(t + 1) * mn]
+    }
+
+    fn offset_slice(&self, t: usize) -> &[f64] {
+        &self.offsets[t * self.m..(t + 1) * self.m]
+    }
+
+    fn chol_slice(&self, t: usize) -> &[f64] {
+        let mm = self.m * self.m;
+        &self.chols[t * mm..(t + 1) * mm]
+    }
+}
+
+/// Resizes `out` to `rows × cols` unless it has that shape.
+fn resize(out: &mut DMatrix<f64>, rows: usize, cols: usize) {
+    if out.shape() != (rows, cols) {
+        *out = DMatrix::zeros(rows, cols);
+    }
+}
+
+/// `out[:, r] = A xs[:, r] + b` for every column, with literal dimensions for common sizes
+/// (the kernels unroll).
+fn block_affine(a: &[f64], rows: usize, cols: usize, xs: &[f64], b: &[f64], out: &mut [f64]) {
+    #[inline(always)]
+    fn run(a: &[f64], rows: usize, cols: usize, xs: &[f64], b: &[f64], out: &mut [f64]) {
+        for (u, x) in out.chunks_exact_mut(rows).zip(xs.chunks_exact(cols)) {
+            affine(a, rows, cols, x, b, u);
+        }
+    }
+    match (rows, cols) {
+        (1, 1) => run(a, 1, 1, xs, b, out),
+        (1, 2) => run(a, 1, 2, xs, b, out),
+        (1, 3) => run(a, 1, 3, xs, b, out),
+        (2, 2) => run(a, 2, 2, xs, b, out),
+        (2, 4) => run(a, 2, 4, xs, b, out),
+        (3, 6) => run(a, 3, 6, xs, b, out),
+        _ => run(a, rows, cols, xs, b, out),
     }
 }
 
@@ -256,6 +380,24 @@ pub struct ValueFunctions {
 }
 
 impl ValueFunctions {
+    /// The value functions `V_t(x) = ½ xᵀ H_t x + g_tᵀ x`, `t = 0..steps.len()−1`.
+    ///
+    /// # Panics
+    /// If `steps` is empty or the quadratics' dimensions differ.
+    pub fn from_quadratics(steps: &[Quadratic]) -> Self {
+        assert!(!steps.is_empty(), "value functions have at least one step");
+        let n = steps[0].gradient.len();
+        let mut v = Self::zeros(n, steps.len());
+        for (t, q) in steps.iter().enumerate() {
+            assert!(
+                q.hessian.shape() == (n, n) && q.gradient.len() == n,
+                "all steps must share the dimension"
+            );
+            v.set(t, q.hessian.as_slice(), q.gradient.as_slice());
+        }
+        v
+    }
+
     pub(crate) fn zeros(n: usize, steps: usize) -> Self {
         Self {
             n,
@@ -320,6 +462,24 @@ pub struct Marginals {
 }
 
 impl Marginals {
+    /// The Gaussians `N(μ_t, C_t)`, `t = 0..steps.len()−1`.
+    ///
+    /// # Panics
+    /// If `steps` is empty or the Gaussians' dimensions differ.
+    pub fn from_gaussians(steps: &[Gaussian]) -> Self {
+        assert!(!steps.is_empty(), "marginals have at least one step");
+        let n = steps[0].mean.len();
+        let mut g = Self::zeros(n, steps.len());
+        for (t, s) in steps.iter().enumerate() {
+            assert!(
+                s.cov.shape() == (n, n) && s.mean.len() == n,
+                "all steps must share the dimension"
+            );
+            g.set(t, s.mean.as_slice(), s.cov.as_slice());
+        }
+        g
+    }
+
     pub(crate) fn zeros(n: usize, steps: usize) -> Self {
         Self {
             n,
@@ -377,11 +537,13 @@ pub struct Gaussian {
 /// `μ + range(C)` the density of the non-degenerate part, `−∞` off it.
 #[derive(Debug, Clone)]
 pub(crate) enum LogDensity {
-    /// `C` positive definite: lower Cholesky factor and `log det C`.
+    /// `C` positive definite: lower Cholesky factor `L`, the reciprocals of its diagonal
+    /// and `−½ (log det C + n log 2π)`.
     Full {
         mean: DVector<f64>,
         chol: DMatrix<f64>,
-        log_det: f64,
+        inv_diag: DVector<f64>,
+        constant: f64,
     },
     /// `C` singular: eigenvectors and eigenvalues of its range, eigenvectors of its null space.
     Degenerate {
@@ -397,10 +559,12 @@ impl LogDensity {
         if let Some(c) = Cholesky::new(g.cov.clone()) {
             let chol = c.unpack();
             let log_det = 2.0 * chol.diagonal().iter().map(|d| d.ln()).sum::<f64>();
+            let n = chol.nrows();
             return LogDensity::Full {
                 mean: g.mean.clone(),
+                inv_diag: chol.diagonal().map(|d| 1.0 / d),
                 chol,
-                log_det,
+                constant: -0.5 * (log_det + n as f64 * LN_2PI),
             };
         }
         let n = g.cov.nrows();
@@ -419,17 +583,42 @@ impl LogDensity {
         }
     }
 
-    pub fn eval(&self, x: &DVector<f64>) -> f64 {
+    /// `log N(x; μ, C)` for `x` of length `n`, with `scratch` of length `n`.
+    ///
+    /// `C` positive definite: `−½ (‖L⁻¹(x − μ)‖² + log det C + n log 2π)`, by forward
+    /// substitution (multiplying by the precomputed reciprocals of `L`'s diagonal). `C` singular: `−∞` if `x − μ` has a component in the null space larger
+    /// than `10⁻⁹ (1 + ‖x‖ + ‖μ‖)`, else `−½ Σ_i (y_i²/λ_i + log λ_i + log 2π)` with
+    /// `y = Uᵀ(x − μ)` over the range's eigenpairs `(λ_i, U_i)`.
+    #[inline(always)]
+    pub fn eval_slice(&self, n: usize, x: &[f64], scratch: &mut [f64]) -> f64 {
+        let x = &x[..n];
+        let r = &mut scratch[..n];
         match self {
             LogDensity::Full {
                 mean,
                 chol,
-                log_det,
+                inv_diag,
+                constant,
             } => {
-                let w = chol
-                    .solve_lower_triangular(&(x - mean))
-                    .expect("positive Cholesky diagonal");
-                -0.5 * (w.norm_squared() + log_det + x.len() as f64 * LN_2PI)
+                let l = chol.as_slice();
+                let inv_diag = inv_diag.as_slice();
+                let mut local = [0.0f64; 8];
+                let r: &mut [f64] = if n <= local.len() { &mut local[..n] } else { r };
+                for ((ri, xi), mi) in r.iter_mut().zip(x).zip(mean.as_slice()) {
+                    *ri = xi - mi;
+                }
+                for i in 0..n {
+                    let c = r[i] * inv_diag[i];
+                    r[i] = c;
+                    for j in i + 1..n {
+                        r[j] -= c * l[j + n * i];
+                    }
+                }
+                let mut ss = 0.0;
+                for ri in r.iter() {
+                    ss += ri * ri;
+                }
+                constant - 0.5 * ss
             }
             LogDensity::Degenerate {
                 mean,
@@ -437,19 +626,182 @@ impl LogDensity {
                 eigenvalues,
                 null,
             } => {
-                let r = x - mean;
-                let off = null.tr_mul(&r).norm();
-                if off > 1e-9 * (1.0 + x.norm() + mean.norm()) {
+                let mean = mean.as_slice();
+                for ((ri, xi), mi) in r.iter_mut().zip(x).zip(mean) {
+                    *ri = xi - mi;
+                }
+                let dot = |col: &[f64], r: &[f64]| -> f64 {
+                    let mut d = 0.0;
+                    for (a, b) in col.iter().zip(r) {
+                        d += a * b;
+                    }
+                    d
+                };
+                let norm = |v: &[f64]| dot(v, v).sqrt();
+                let mut off2 = 0.0;
+                for col in null.as_slice().chunks_exact(n) {
+                    let y = dot(col, r);
+                    off2 += y * y;
+                }
+                if off2.sqrt() > 1e-9 * (1.0 + norm(x) + norm(mean)) {
                     return f64::NEG_INFINITY;
                 }
-                let y = range.tr_mul(&r);
                 let mut s = 0.0;
-                for i in 0..y.len() {
-                    s += y[i] * y[i] / eigenvalues[i] + eigenvalues[i].ln() + LN_2PI;
+                for (col, &lambda) in range.as_slice().chunks_exact(n).zip(eigenvalues.iter()) {
+                    let y = dot(col, r);
+                    s += y * y / lambda + lambda.ln() + LN_2PI;
                 }
                 -0.5 * s
             }
         }
+    }
+
+    /// [`LogDensity::eval_slice`] for `R` states given as the rows of `xt` (`n × R`
+    /// row-major: entry `i` of state `r` at `xt[i·R + r]`) into `out[..R]`, with `res` of
+    /// length `n·R` as scratch.
+    ///
+    /// For positive definite `C` the forward substitution runs on whole rows (vectorised
+    /// across the states); every entry goes through the same operations, in the same
+    /// order, as in [`LogDensity::eval_slice`], so the results are identical.
+    fn eval_rows(&self, n: usize, xt: &[f64], res: &mut [f64], out: &mut [f64]) {
+        let runs = out.len();
+        match self {
+            LogDensity::Full {
+                mean,
+                chol,
+                inv_diag,
+                constant,
+            } => {
+                let l = chol.as_slice();
+                let res = &mut res[..n * runs];
+                for ((row, x), &mi) in res
+                    .chunks_exact_mut(runs)
+                    .zip(xt.chunks_exact(runs))
+                    .zip(mean.iter())
+                {
+                    for (v, &xv) in row.iter_mut().zip(x) {
+                        *v = xv - mi;
+                    }
+                }
+                for i in 0..n {
+                    let (head, tail) = res.split_at_mut((i + 1) * runs);
+                    let ri = &mut head[i * runs..];
+                    let inv = inv_diag[i];
+                    for v in ri.iter_mut() {
+                        *v *= inv;
+                    }
+                    for (j, rj) in (i + 1..n).zip(tail.chunks_exact_mut(runs)) {
+                        let lji = l[j + n * i];
+                        for (a, &c) in rj.iter_mut().zip(ri.iter()) {
+                            *a -= c * lji;
+                        }
+                    }
+                }
+                out.fill(0.0);
+                for row in res.chunks_exact(runs) {
+                    for (o, &v) in out.iter_mut().zip(row) {
+                        *o += v * v;
+                    }
+                }
+                for o in out.iter_mut() {
+                    *o = constant - 0.5 * *o;
+                }
+            }
+            LogDensity::Degenerate { .. } => {
+                let mut x = vec![0.0; n];
+                let mut scratch = vec![0.0; n];
+                for (r, o) in out.iter_mut().enumerate() {
+                    for (i, xi) in x.iter_mut().enumerate() {
+                        *xi = xt[i * runs + r];
+                    }
+                    *o = self.eval_slice(n, &x, &mut scratch);
+                }
+            }
+        }
+    }
+}
+
+/// `dst[i·cols + c] = src[c·rows + i]`: a column-major `rows × cols` block as rows.
+fn transpose_into(src: &[f64], rows: usize, cols: usize, dst: &mut Vec<f64>) {
+    dst.clear();
+    dst.resize(rows * cols, 0.0);
+    for (c, col) in src.chunks_exact(rows).enumerate() {
+        for (i, &v) in col.iter().enumerate() {
+            dst[i * cols + c] = v;
+        }
+    }
+}
+
+/// [`weights_from_log`] for `R` sets of `N` log-weights stored as rows (`lw[c·R + r]` is
+/// component `c` of set `r`), in place, with the same arithmetic per set.
+fn weights_from_log_rows(lw: &mut [f64], nc: usize, runs: usize) {
+    let mut max = vec![f64::NEG_INFINITY; runs];
+    for row in lw.chunks_exact(runs) {
+        for (m, &v) in max.iter_mut().zip(row) {
+            *m = m.max(v);
+        }
+    }
+    let mut sum = vec![0.0; runs];
+    for row in lw.chunks_exact_mut(runs) {
+        for ((w, &m), s) in row.iter_mut().zip(&max).zip(sum.iter_mut()) {
+            let d = *w - m;
+            *w = if d < NEGLIGIBLE_LOG_WEIGHT {
+                0.0
+            } else {
+                d.exp()
+            };
+            *s += *w;
+        }
+    }
+    let inv: Vec<f64> = sum.iter().map(|s| 1.0 / s).collect();
+    let uniform = 1.0 / nc as f64;
+    for row in lw.chunks_exact_mut(runs) {
+        for ((w, &i), &m) in row.iter_mut().zip(&inv).zip(&max) {
+            *w = if m == f64::NEG_INFINITY {
+                uniform
+            } else {
+                *w * i
+            };
+        }
+    }
+}
+
+/// Log-weights below the largest by more than this are given weight zero:
+/// `e^{−72} ≈ 5·10⁻³²`, far below the rounding of the sum they would be added to.
+const NEGLIGIBLE_LOG_WEIGHT: f64 = -72.0;
+
+/// Turns unnormalised log-weights into weights, in place:
+/// `w_n = exp(lw_n − max) / Σ_k exp(lw_k − max)` (one `exp` per component, none for those
+/// below the largest by more than 72); uniform if all are `−∞`.
+fn weights_from_log(lw: &mut [f64]) {
+    let max = lw.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    if max == f64::NEG_INFINITY {
+        let u = 1.0 / lw.len() as f64;
+        lw.iter_mut().for_each(|w| *w = u);
+        return;
+    }
+    let mut sum = 0.0;
+    for w in lw.iter_mut() {
+        let d = *w - max;
+        *w = if d < NEGLIGIBLE_LOG_WEIGHT {
+            0.0
+        } else {
+            d.exp()
+        };
+        sum += *w;
+    }
+    let inv = 1.0 / sum;
+    lw.iter_mut().for_each(|w| *w *= inv);
+}
+
+/// Normalises log-weights with log-sum-exp; uniform if all are `−∞`.
+fn normalize_log_weights(lw: &mut [f64]) {
+    let lse = log_sum_exp(lw);
+    if lse == f64::NEG_INFINITY {
+        let u = -(lw.len() as f64).ln();
+        lw.iter_mut().for_each(|w| *w = u);
+    } else {
+        lw.iter_mut().for_each(|w| *w -= lse);
     }
 }
 
@@ -515,27 +867,201 @@ impl MixturePolicy {
 
     /// `log w_{n,t}(x)` for every component `n` (log-sum-exp normalised).
     pub fn log_weights(&self, t: usize, x: &DVector<f64>) -> Vec<f64> {
-        let mut lw: Vec<f64> = self.densities.iter().map(|d| d[t].eval(x)).collect();
-        let lse = log_sum_exp(&lw);
-        if lse == f64::NEG_INFINITY {
-            let u = -(lw.len() as f64).ln();
-            lw.iter_mut().for_each(|w| *w = u);
-        } else {
-            lw.iter_mut().for_each(|w| *w -= lse);
-        }
+        let n = x.len();
+        let mut scratch = vec![0.0; n];
+        let mut lw: Vec<f64> = self
+            .densities
+            .iter()
+            .map(|d| d[t].eval_slice(n, x.as_slice(), &mut scratch))
+            .collect();
+        normalize_log_weights(&mut lw);
         lw
     }
 
     /// The mixture mean `Σ_n w_{n,t}(x) (K*_n x + k*_n)`.
+    ///
+    /// The weights are formed as `exp(lw_n − max_k lw_k)` normalised by their sum;
+    /// components whose weight is below `e^{−72}` of the largest are skipped.
     pub fn mean_action(&self, t: usize, x: &DVector<f64>) -> DVector<f64> {
-        let lw = self.log_weights(t, x);
-        let mut u = DVector::zeros(self.components[0].policy.action_dim());
-        for (c, w) in self.components.iter().zip(lw) {
-            if w > f64::NEG_INFINITY {
-                u += c.policy.mean_action(t, x) * w.exp();
+        let (n, m) = self.dims();
+        assert_eq!(x.len(), n, "state of length {}, expected {n}", x.len());
+        let mut scratch = vec![0.0; n];
+        let mut w: Vec<f64> = self
+            .densities
+            .iter()
+            .map(|d| d[t].eval_slice(n, x.as_slice(), &mut scratch))
+            .collect();
+        weights_from_log(&mut w);
+        let mut u = DVector::zeros(m);
+        let mut tmp = vec![0.0; m];
+        self.mix_means(t, n, m, x.as_slice(), &w, &mut tmp, u.as_mut_slice());
+        u
+    }
+
+    /// `(n, m)`.
+    fn dims(&self) -> (usize, usize) {
+        let p = &self.components[0].policy;
+        (p.state_dim(), p.action_dim())
+    }
+
+    /// `u = Σ_n w_n (K_n x + k_n)` over the components of non-zero weight.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn mix_means(
+        &self,
+        t: usize,
+        n: usize,
+        m: usize,
+        x: &[f64],
+        w: &[f64],
+        tmp: &mut [f64],
+        u: &mut [f64],
+    ) {
+        u[..m].fill(0.0);
+        for (c, &e) in self.components.iter().zip(w) {
+            if e == 0.0 {
+                continue;
+            }
+            let p = &c.policy;
+            affine(p.gain_slice(t), m, n, x, p.offset_slice(t), tmp);
+            for (ui, vi) in u.iter_mut().zip(tmp.iter()) {
+                *ui += vi * e;
             }
         }
-        u
+    }
+
+    /// The weights of the `R` states given as the rows of `xt` (`n × R` row-major) into
+    /// `w` (`N × R` row-major: `w[c·R + r]` is `w_c` of state `r`), with the arithmetic of
+    /// [`MixturePolicy::mean_action`].
+    fn block_weights(&self, t: usize, n: usize, runs: usize, xt: &[f64], w: &mut Vec<f64>) {
+        let nc = self.components.len();
+        w.clear();
+        w.resize(nc * runs, 0.0);
+        let mut res = vec![0.0; n * runs];
+        for (d, row) in self.densities.iter().zip(w.chunks_exact_mut(runs)) {
+            d[t].eval_rows(n, xt, &mut res, row);
+        }
+        weights_from_log_rows(w, nc, runs);
+    }
+
+    /// The mixture means of a block of states: column `r` of `out` (resized to `m × R` if
+    /// needed) is `Σ_n w_{n,t}(x_r) (K*_n x_r + k*_n)` for column `x_r` of the `n × R`
+    /// matrix `xs`.
+    ///
+    /// The log-weights `log N(x_r; μ_{n,t}, C_{n,t})` of the whole block use the factors
+    /// prepared when the mixture was built (lower Cholesky factor, the reciprocals of its
+    /// diagonal and `log det C`, or the eigen-decomposition of a singular `C`), computed
+    /// row-wise across the block; per state they are turned into weights relative to the
+    /// largest (`exp(lw − max)`, normalised), and components of negligible weight are
+    /// skipped. Entry by entry this is the same arithmetic as
+    /// [`MixturePolicy::mean_action`], so the results are identical.
+    ///
+    /// # Panics
+    /// If `xs` does not have `n` rows.
+    pub fn mean_actions(&self, t: usize, xs: &DMatrix<f64>, out: &mut DMatrix<f64>) {
+        let (n, m) = self.dims();
+        assert_eq!(
+            xs.nrows(),
+            n,
+            "states of dimension {}, expected {n}",
+            xs.nrows()
+        );
+        let runs = xs.ncols();
+        resize(out, m, runs);
+        if runs == 0 {
+            return;
+        }
+        let mut xt = Vec::new();
+        transpose_into(xs.as_slice(), n, runs, &mut xt);
+        let mut w = Vec::new();
+        self.block_weights(t, n, runs, &xt, &mut w);
+        // Row-major m × R accumulators: u = Σ_c w_c ⊙ (K_c X + k_c 1ᵀ).
+        let mut ut = vec![0.0; m * runs];
+        let mut tmp = vec![0.0; m * runs];
+        for (c, wc) in self.components.iter().zip(w.chunks_exact(runs)) {
+            if wc.iter().all(|&v| v == 0.0) {
+                continue;
+            }
+            let p = &c.policy;
+            let (gain, offset) = (p.gain_slice(t), p.offset_slice(t));
+            for (i, row) in tmp.chunks_exact_mut(runs).enumerate() {
+                row.fill(offset[i]);
+                for (k, x) in xt.chunks_exact(runs).enumerate() {
+                    let a = gain[i + m * k];
+                    for (o, &xv) in row.iter_mut().zip(x) {
+                        *o += a * xv;
+                    }
+                }
+            }
+            for (urow, trow) in ut.chunks_exact_mut(runs).zip(tmp.chunks_exact(runs)) {
+                for ((u, &v), &e) in urow.iter_mut().zip(trow).zip(wc) {
+                    // Adding 0 for a zero weight (rather than skipping) keeps the loop
+                    // vectorised; it changes at most the sign of a zero.
+                    *u += if e != 0.0 { v * e } else { 0.0 };
+                }
+            }
+        }
+        for (r, col) in out.as_mut_slice().chunks_exact_mut(m).enumerate() {
+            for (i, u) in col.iter_mut().enumerate() {
+                *u = ut[i * runs + r];
+            }
+        }
+    }
+
+    /// Sampled actions of a block of states with common random numbers: for column `r`,
+    /// the component is the first `i` with `Σ_{k≤i} w_{k,t}(x_r) > s_r` (`s_r =
+    /// uniforms[r]`, the rule of [`Policy::sample`]), and the action is
+    /// `K*_i x_r + k*_i + chol(Σ*_i) e_r` with `e_r` column `r` of the `m × R` normals.
+    ///
+    /// # Panics
+    /// If `xs` does not have `n` rows, `normals` is not of length `m·R` or `uniforms` not
+    /// of length `R`.
+    pub fn sample_actions(
+        &self,
+        t: usize,
+        xs: &DMatrix<f64>,
+        normals: &[f64],
+        uniforms: &[f64],
+        out: &mut DMatrix<f64>,
+    ) {
+        let (n, m) = self.dims();
+        assert_eq!(
+            xs.nrows(),
+            n,
+            "states of dimension {}, expected {n}",
+            xs.nrows()
+        );
+        let runs = xs.ncols();
+        assert_eq!(normals.len(), m * runs, "action draws must be m x R");
+        assert_eq!(uniforms.len(), runs, "selection draws must be one per run");
+        resize(out, m, runs);
+        if runs == 0 {
+            return;
+        }
+        let mut xt = Vec::new();
+        transpose_into(xs.as_slice(), n, runs, &mut xt);
+        let mut w = Vec::new();
+        self.block_weights(t, n, runs, &xt, &mut w);
+        let nc = self.components.len();
+        for (r, (u, x)) in out
+            .as_mut_slice()
+            .chunks_exact_mut(m)
+            .zip(xs.as_slice().chunks_exact(n))
+            .enumerate()
+        {
+            let mut acc = 0.0;
+            let mut pick = nc - 1;
+            for i in 0..nc {
+                acc += w[i * runs + r];
+                if uniforms[r] < acc {
+                    pick = i;
+                    break;
+                }
+            }
+            let p = &self.components[pick].policy;
+            affine(p.gain_slice(t), m, n, x, p.offset_slice(t), u);
+            matvec_acc(p.chol_slice(t), m, m, &normals[r * m..(r + 1) * m], u);
+        }
     }
 }
 

@@ -1,0 +1,484 @@
+//! Rollout files, as written by `apcd rollout`: the states, actions and features of `R`
+//! simulated runs as float64 NumPy arrays of shapes `(R, T+1, n)`, `(R, T+1, m)` and
+//! `(R, T+1, p)`, named `states`, `actions` and `features`.
+//!
+//! Two layouts, by the name of the target ([`RolloutLayout::of`]):
+//!
+//! - a path ending in `.npz`: one NumPy `.npz` archive (a zip file of `states.npy`,
+//!   `actions.npy`, `features.npy`, stored uncompressed, as `numpy.savez` writes it;
+//!   `numpy.load(path)["states"]`), written atomically. It is written by this module
+//!   itself: `ndarray-npy`'s `npz` feature needs the `zip` crate, which this workspace
+//!   does not depend on. Each array must be under 4 GiB (no zip64);
+//! - any other path: a directory holding `states.npy`, `actions.npy` and `features.npy`
+//!   (created if missing; each file written atomically; other files left alone).
+//!
+//! The bytes depend only on the arrays (fixed zip timestamps), so the same rollout gives
+//! the same file.
+
+use std::fs;
+use std::path::Path;
+
+use ndarray::{Array3, ArrayView3};
+use ndarray_npy::{ReadNpyExt, WriteNpyExt};
+
+use apcd::linear::Rollout;
+
+use crate::atomic::write_atomic;
+use crate::error::{FormatError, Location, Result};
+
+/// The array names, in the order they are written.
+pub const ROLLOUT_ARRAYS: [&str; 3] = ["states", "actions", "features"];
+
+/// The three arrays of a rollout file, each `(R, T+1, dim)`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RolloutArrays {
+    /// `x_t` of run `r` at `[r, t, ..]`, shape `(R, T+1, n)`.
+    pub states: Array3<f64>,
+    /// `u_t`, shape `(R, T+1, m)`.
+    pub actions: Array3<f64>,
+    /// `z_t`, shape `(R, T+1, p)`.
+    pub features: Array3<f64>,
+}
+
+impl RolloutArrays {
+    /// The arrays of a simulated rollout (run-major, see [`Rollout::states_by_run`]).
+    pub fn from_rollout(r: &Rollout) -> Self {
+        let shape = |dim: usize| (r.runs(), r.horizon() + 1, dim);
+        let array = |dim: usize, data: Vec<f64>| {
+            Array3::from_shape_vec(shape(dim), data).expect("a rollout's arrays fit its shape")
+        };
+        Self {
+            states: array(r.state_dim(), r.states_by_run()),
+            actions: array(r.action_dim(), r.actions_by_run()),
+            features: array(r.feature_dim(), r.features_by_run()),
+        }
+    }
+
+    fn named(&self) -> [(&'static str, &Array3<f64>); 3] {
+        [
+            ("states", &self.states),
+            ("actions", &self.actions),
+            ("features", &self.features),
+        ]
+    }
+}
+
+/// How a rollout is stored.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RolloutLayout {
+    /// One `.npz` archive.
+    Npz,
+    /// A directory of three `.npy` files.
+    Directory,
+}
+
+impl RolloutLayout {
+    /// [`RolloutLayout::Npz`] for a path ending in `.npz` (any case), otherwise
+    /// [`RolloutLayout::Directory`].
+    pub fn of(path: &Path) -> Self {
+        match path.extension() {
+            Some(e) if e.eq_ignore_ascii_case("npz") => RolloutLayout::Npz,
+            _ => RolloutLayout::Directory,
+        }
+    }
+}
+
+/// A float64 `.npy` file of the array.
+pub fn encode_npy(a: ArrayView3<'_, f64>) -> Vec<u8> {
+    let mut out = Vec::with_capacity(128 + 8 * a.len());
+    a.write_npy(&mut out)
+        .expect("writing an array to memory does not fail");
+    out
+}
+
+/// The `.npz` archive of the arrays: a zip file of `states.npy`, `actions.npy` and
+/// `features.npy`, stored uncompressed with fixed timestamps (see [`write_rollout`]).
+///
+/// # Errors
+/// [`FormatError::Invalid`] naming `path` if an array or the archive exceeds the 4 GiB
+/// limits of a zip file without zip64.
+pub fn encode_rollout_npz(arrays: &RolloutArrays, path: &Path) -> Result<Vec<u8>> {
+    let entries: Vec<(String, Vec<u8>)> = arrays
+        .named()
+        .iter()
+        .map(|(name, a)| (format!("{name}.npy"), encode_npy(a.view())))
+        .collect();
+    zip_stored(&entries).ok_or_else(|| {
+        FormatError::invalid(
+            path,
+            Location::File,
+            "the arrays are too large for a .npz file (4 GiB limit); write to a directory instead",
+        )
+    })
+}
+
+/// Writes a rollout to `path` in the layout its name asks for ([`RolloutLayout::of`]) and
+/// returns that layout: the float64 arrays `states` `(R, T+1, n)`, `actions`
+/// `(R, T+1, m)` and `features` `(R, T+1, p)`, run-major.
+///
+/// - A path ending in `.npz`: one NumPy `.npz` archive (`numpy.load(path)["states"]`),
+///   entries stored uncompressed as `numpy.savez` writes them, written atomically. This
+///   crate writes the zip itself (`ndarray-npy`'s `npz` feature needs the `zip` crate,
+///   which the workspace does not depend on); each array must be under 4 GiB (no zip64).
+/// - Any other path: a directory (created if missing) receiving `states.npy`,
+///   `actions.npy` and `features.npy`, each written atomically; other files in it are
+///   left alone.
+///
+/// The bytes depend only on the arrays, so the same rollout gives the same files.
+///
+/// # Errors
+/// [`FormatError::Write`] if a file cannot be written (nothing is left behind: a
+/// directory this call created is removed again); [`FormatError::Invalid`] if the arrays
+/// are too large for a `.npz` file, or a directory target exists and is not a directory.
+pub fn write_rollout(path: &Path, rollout: &Rollout) -> Result<RolloutLayout> {
+    let arrays = RolloutArrays::from_rollout(rollout);
+    let layout = RolloutLayout::of(path);
+    match layout {
+        RolloutLayout::Npz => write_atomic(path, &encode_rollout_npz(&arrays, path)?)?,
+        RolloutLayout::Directory => write_directory(path, &arrays)?,
+    }
+    Ok(layout)
+}
+
+fn write_directory(path: &Path, arrays: &RolloutArrays) -> Result<()> {
+    let created = match fs::metadata(path) {
+        Ok(m) if m.is_dir() => false,
+        Ok(_) => {
+            return Err(FormatError::invalid(
+                path,
+                Location::File,
+                "exists and is not a directory (give a directory, or a name ending in .npz)",
+            ))
+        }
+        Err(_) => {
+            fs::create_dir(path).map_err(|source| FormatError::Write {
+                path: path.to_path_buf(),
+                source,
+            })?;
+            true
+        }
+    };
+    let result = arrays.named().iter().try_for_each(|(name, a)| {
+        write_atomic(&path.join(format!("{name}.npy")), &encode_npy(a.view()))
+    });
+    if result.is_err() && created {
+        let _ = fs::remove_dir_all(path);
+    }
+    result
+}
+
+/// Reads a rollout written by [`write_rollout`]: a `.npz` archive with uncompressed
+/// entries (as `numpy.savez` also writes), or a directory of `states.npy`,
+/// `actions.npy`, `features.npy`.
+///
+/// # Errors
+/// [`FormatError::Read`] for an unreadable file; [`FormatError::Invalid`] for a file that
+/// is not such an archive, a missing array, an array that is not float64 of three
+/// dimensions, or arrays whose run or step counts differ.
+pub fn read_rollout(path: &Path) -> Result<RolloutArrays> {
+    let read = |p: &Path| {
+        fs::read(p).map_err(|source| FormatError::Read {
+            path: p.to_path_buf(),
+            source,
+        })
+    };
+    let mut arrays = Vec::with_capacity(3);
+    match RolloutLayout::of(path) {
+        RolloutLayout::Npz => {
+            let bytes = read(path)?;
+            let entries =
+                unzip_stored(&bytes).map_err(|m| FormatError::invalid(path, Location::File, m))?;
+            for name in ROLLOUT_ARRAYS {
+                let file = format!("{name}.npy");
+                let (_, data) = entries.iter().find(|(n, _)| *n == file).ok_or_else(|| {
+                    FormatError::invalid(path, Location::File, format!("no array '{name}'"))
+                })?;
+                arrays.push(parse_npy(data, path, name)?);
+            }
+        }
+        RolloutLayout::Directory => {
+            for name in ROLLOUT_ARRAYS {
+                let file = path.join(format!("{name}.npy"));
+                arrays.push(parse_npy(&read(&file)?, &file, name)?);
+            }
+        }
+    }
+    let features = arrays.pop().expect("three arrays");
+    let actions = arrays.pop().expect("three arrays");
+    let states = arrays.pop().expect("three arrays");
+    let (r, s) = (states.shape()[0], states.shape()[1]);
+    for (name, a) in [("actions", &actions), ("features", &features)] {
+        if a.shape()[..2] != [r, s] {
+            return Err(FormatError::invalid(
+                path,
+                Location::field(name),
+                format!(
+                    "shape {:?} does not match the states' ({r}, {s}, ..)",
+                    a.shape()
+                ),
+            ));
+        }
+    }
+    Ok(RolloutArrays {
+        states,
+        actions,
+        features,
+    })
+}
+
+fn parse_npy(bytes: &[u8], path: &Path, name: &str) -> Result<Array3<f64>> {
+    Array3::<f64>::read_npy(bytes).map_err(|e| {
+        FormatError::invalid(
+            path,
+            Location::field(name),
+            format!("not a float64 array of 3 dimensions: {e}"),
+        )
+    })
+}
+
+// ---------------------------------------------------------------------------------------
+// A minimal zip writer and reader (stored entries, no zip64), enough for .npz files.
+// ---------------------------------------------------------------------------------------
+
+/// CRC-32 (IEEE 802.3, reflected polynomial `0xEDB88320`), as zip uses it.
+fn crc32(data: &[u8]) -> u32 {
+    static TABLE: std::sync::OnceLock<[u32; 256]> = std::sync::OnceLock::new();
+    let table = TABLE.get_or_init(|| {
+        let mut t = [0u32; 256];
+        for (i, e) in t.iter_mut().enumerate() {
+            let mut c = i as u32;
+            for _ in 0..8 {
+                c = if c & 1 != 0 {
+                    0xEDB8_8320 ^ (c >> 1)
+                } else {
+                    c >> 1
+                };
+            }
+            *e = c;
+        }
+        t
+    });
+    let mut c = !0u32;
+    for &b in data {
+        c = table[((c ^ b as u32) & 0xFF) as usize] ^ (c >> 8);
+    }
+    !c
+}
+
+const LOCAL_HEADER: u32 = 0x0403_4b50;
+const CENTRAL_HEADER: u32 = 0x0201_4b50;
+const END_OF_CENTRAL: u32 = 0x0605_4b50;
+/// 1980-01-01 00:00 in MS-DOS format, the earliest zip date: fixed, so the bytes depend
+/// only on the contents.
+const DOS_DATE: u16 = (1 << 5) | 1;
+const DOS_TIME: u16 = 0;
+
+/// A zip archive of the entries, stored (method 0); `None` beyond the 4 GiB limits.
+fn zip_stored(entries: &[(String, Vec<u8>)]) -> Option<Vec<u8>> {
+    let total: usize = entries
+        .iter()
+        .map(|(n, d)| 76 + 2 * n.len() + d.len())
+        .sum();
+    if total + 22 > u32::MAX as usize || entries.len() > u16::MAX as usize {
+        return None;
+    }
+    let mut out = Vec::with_capacity(total + 22);
+    let mut central = Vec::new();
+    for (name, data) in entries {
+        let (crc, size, offset) = (crc32(data), data.len() as u32, out.len() as u32);
+        let name_len = name.len() as u16;
+        // Local file header.
+        out.extend_from_slice(&LOCAL_HEADER.to_le_bytes());
+        for v in [20u16, 0, 0, DOS_TIME, DOS_DATE] {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+        for v in [crc, size, size] {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+        out.extend_from_slice(&name_len.to_le_bytes());
+        out.extend_from_slice(&0u16.to_le_bytes());
+        out.extend_from_slice(name.as_bytes());
+        out.extend_from_slice(data);
+        // Central directory entry.
+        central.extend_from_slice(&CENTRAL_HEADER.to_le_bytes());
+        for v in [20u16, 20, 0, 0, DOS_TIME, DOS_DATE] {
+            central.extend_from_slice(&v.to_le_bytes());
+        }
+        for v in [crc, size, size] {
+            central.extend_from_slice(&v.to_le_bytes());
+        }
+        for v in [name_len, 0, 0, 0, 0] {
+            central.extend_from_slice(&v.to_le_bytes());
+        }
+        central.extend_from_slice(&0u32.to_le_bytes());
+        central.extend_from_slice(&offset.to_le_bytes());
+        central.extend_from_slice(name.as_bytes());
+    }
+    let (cd_offset, cd_size) = (out.len() as u32, central.len() as u32);
+    out.extend_from_slice(&central);
+    out.extend_from_slice(&END_OF_CENTRAL.to_le_bytes());
+    let count = entries.len() as u16;
+    for v in [0u16, 0, count, count] {
+        out.extend_from_slice(&v.to_le_bytes());
+    }
+    out.extend_from_slice(&cd_size.to_le_bytes());
+    out.extend_from_slice(&cd_offset.to_le_bytes());
+    out.extend_from_slice(&0u16.to_le_bytes());
+    Some(out)
+}
+
+fn u16_at(b: &[u8], o: usize) -> Option<u16> {
+    Some(u16::from_le_bytes(b.get(o..o + 2)?.try_into().ok()?))
+}
+
+fn u32_at(b: &[u8], o: usize) -> Option<u32> {
+    Some(u32::from_le_bytes(b.get(o..o + 4)?.try_into().ok()?))
+}
+
+/// The entries `(name, data)` of a zip archive whose entries are stored uncompressed.
+fn unzip_stored(b: &[u8]) -> std::result::Result<Vec<(String, &[u8])>, String> {
+    let bad = || "not a valid .npz (zip) file".to_string();
+    // The end-of-central-directory record: the last signature, before a comment.
+    let eocd = (0..=b.len().saturating_sub(22))
+        .rev()
+        .take(22 + u16::MAX as usize)
+        .find(|&o| u32_at(b, o) == Some(END_OF_CENTRAL))
+        .ok_or_else(bad)?;
+    let count = u16_at(b, eocd + 10).ok_or_else(bad)? as usize;
+    let mut o = u32_at(b, eocd + 16).ok_or_else(bad)? as usize;
+    if o == u32::MAX as usize {
+        return Err("zip64 archives are not supported".into());
+    }
+    let mut entries = Vec::with_capacity(count);
+    for _ in 0..count {
+        if u32_at(b, o) != Some(CENTRAL_HEADER) {
+            return Err(bad());
+        }
+        let method = u16_at(b, o + 10).ok_or_else(bad)?;
+        let crc = u32_at(b, o + 16).ok_or_else(bad)?;
+        let csize = u32_at(b, o + 20).ok_or_else(bad)? as usize;
+        let usize_ = u32_at(b, o + 24).ok_or_else(bad)? as usize;
+        let name_len = u16_at(b, o + 28).ok_or_else(bad)? as usize;
+        let extra_len = u16_at(b, o + 30).ok_or_else(bad)? as usize;
+        let comment_len = u16_at(b, o + 32).ok_or_else(bad)? as usize;
+        let local = u32_at(b, o + 42).ok_or_else(bad)? as usize;
+        let name = b.get(o + 46..o + 46 + name_len).ok_or_else(bad)?;
+        let name = String::from_utf8_lossy(name).into_owned();
+        if method != 0 || csize != usize_ {
+            return Err(format!(
+                "entry '{name}' is compressed; only uncompressed .npz files (numpy.savez) are supported"
+            ));
+        }
+        if csize == u32::MAX as usize || local == u32::MAX as usize {
+            return Err("zip64 archives are not supported".into());
+        }
+        if u32_at(b, local) != Some(LOCAL_HEADER) {
+            return Err(bad());
+        }
+        let start = local
+            + 30
+            + u16_at(b, local + 26).ok_or_else(bad)? as usize
+            + u16_at(b, local + 28).ok_or_else(bad)? as usize;
+        let data = b.get(start..start + csize).ok_or_else(bad)?;
+        if crc32(data) != crc {
+            return Err(format!("entry '{name}' is corrupt (CRC mismatch)"));
+        }
+        entries.push((name, data));
+        o += 46 + name_len + extra_len + comment_len;
+    }
+    Ok(entries)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ndarray::Array3;
+
+    fn arrays() -> RolloutArrays {
+        let a = |d: usize, s: f64| {
+            Array3::from_shape_fn((3, 5, d), |(r, t, i)| s * (r * 100 + t * 10 + i) as f64)
+        };
+        RolloutArrays {
+            states: a(4, 1.0),
+            actions: a(2, -0.5),
+            features: a(2, 0.25),
+        }
+    }
+
+    #[test]
+    fn crc32_matches_the_standard_check_value() {
+        assert_eq!(crc32(b"123456789"), 0xCBF4_3926);
+        assert_eq!(crc32(b""), 0);
+    }
+
+    #[test]
+    fn npz_round_trips_and_is_deterministic() {
+        let a = arrays();
+        let bytes = encode_rollout_npz(&a, Path::new("r.npz")).unwrap();
+        assert_eq!(bytes, encode_rollout_npz(&a, Path::new("r.npz")).unwrap());
+        assert_eq!(&bytes[..4], b"PK\x03\x04");
+        let entries = unzip_stored(&bytes).unwrap();
+        let names: Vec<&str> = entries.iter().map(|(n, _)| n.as_str()).collect();
+        assert_eq!(names, ["states.npy", "actions.npy", "features.npy"]);
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("r.npz");
+        fs::write(&p, &bytes).unwrap();
+        assert_eq!(read_rollout(&p).unwrap(), a);
+        // Corruption is detected.
+        let mut broken = bytes.clone();
+        broken[200] ^= 1;
+        fs::write(&p, &broken).unwrap();
+        let e = read_rollout(&p).unwrap_err().to_string();
+        assert!(
+            e.contains("CRC mismatch") || e.contains("not a float64"),
+            "{e}"
+        );
+        fs::write(&p, b"not a zip").unwrap();
+        assert!(read_rollout(&p)
+            .unwrap_err()
+            .to_string()
+            .ends_with("r.npz: not a valid .npz (zip) file"));
+    }
+
+    #[test]
+    fn directories_hold_three_npy_files() {
+        let a = arrays();
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("run");
+        write_directory(&out, &a).unwrap();
+        let mut names: Vec<String> = fs::read_dir(&out)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        names.sort();
+        assert_eq!(names, ["actions.npy", "features.npy", "states.npy"]);
+        assert_eq!(read_rollout(&out).unwrap(), a);
+        // Rewriting an existing directory replaces the arrays.
+        write_directory(&out, &a).unwrap();
+        assert_eq!(read_rollout(&out).unwrap(), a);
+        // A file in the way is an error.
+        let file = dir.path().join("file");
+        fs::write(&file, b"x").unwrap();
+        let e = write_directory(&file, &a).unwrap_err().to_string();
+        assert!(
+            e.ends_with(
+                "file: exists and is not a directory (give a directory, or a name ending in .npz)"
+            ),
+            "{e}"
+        );
+        // A missing parent: an error and nothing created.
+        assert!(write_directory(&dir.path().join("no/such"), &a).is_err());
+        assert!(!dir.path().join("no").exists());
+    }
+
+    #[test]
+    fn layout_follows_the_name() {
+        assert_eq!(RolloutLayout::of(Path::new("a/b.npz")), RolloutLayout::Npz);
+        assert_eq!(RolloutLayout::of(Path::new("b.NPZ")), RolloutLayout::Npz);
+        assert_eq!(RolloutLayout::of(Path::new("b")), RolloutLayout::Directory);
+        assert_eq!(
+            RolloutLayout::of(Path::new("b.npy")),
+            RolloutLayout::Directory
+        );
+    }
+}
