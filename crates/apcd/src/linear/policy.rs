@@ -683,24 +683,22 @@ impl LogDensity {
                         *v = xv - mi;
                     }
                 }
+                // Row i is final once scaled: its square joins the sum in the order
+                // i = 0, 1, … as in `eval_slice`.
+                out.fill(0.0);
                 for i in 0..n {
                     let (head, tail) = res.split_at_mut((i + 1) * runs);
                     let ri = &mut head[i * runs..];
                     let inv = inv_diag[i];
-                    for v in ri.iter_mut() {
+                    for (v, o) in ri.iter_mut().zip(out.iter_mut()) {
                         *v *= inv;
+                        *o += *v * *v;
                     }
                     for (j, rj) in (i + 1..n).zip(tail.chunks_exact_mut(runs)) {
                         let lji = l[j + n * i];
                         for (a, &c) in rj.iter_mut().zip(ri.iter()) {
                             *a -= c * lji;
                         }
-                    }
-                }
-                out.fill(0.0);
-                for row in res.chunks_exact(runs) {
-                    for (o, &v) in out.iter_mut().zip(row) {
-                        *o += v * v;
                     }
                 }
                 for o in out.iter_mut() {
@@ -748,7 +746,7 @@ fn weights_from_log_rows(lw: &mut [f64], nc: usize, runs: usize) {
             *w = if d < NEGLIGIBLE_LOG_WEIGHT {
                 0.0
             } else {
-                d.exp()
+                exp_weight(d)
             };
             *s += *w;
         }
@@ -770,9 +768,53 @@ fn weights_from_log_rows(lw: &mut [f64], nc: usize, runs: usize) {
 /// `e^{−72} ≈ 5·10⁻³²`, far below the rounding of the sum they would be added to.
 const NEGLIGIBLE_LOG_WEIGHT: f64 = -72.0;
 
+/// `e^d` for `d ∈ [−72, 0]` (a relative log-weight), within a few ulp of `f64::exp`,
+/// written so that loops over it vectorise: `d = k ln 2 + r` with `k = round(d / ln 2)`
+/// (by the `1.5·2⁵²` rounding trick), `|r| ≤ ln 2 / 2`, `e^r` by its Taylor series to
+/// `r¹³` (truncation below `5·10⁻¹⁸`; Estrin's scheme), times `2^k` built from the
+/// exponent bits. Outside the domain the result is meaningless (callers give such weights
+/// 0 first).
+#[inline(always)]
+fn exp_weight(d: f64) -> f64 {
+    // 1.5·2⁵²: adding and subtracting it rounds to an integer.
+    const MAGIC: f64 = 6_755_399_441_055_744.0;
+    // ln 2 split as in fdlibm: `k·LN2_HI` is exact for |k| < 2¹¹.
+    const LN2_HI: f64 = f64::from_bits(0x3fe6_2e42_fee0_0000);
+    const LN2_LO: f64 = f64::from_bits(0x3dea_39ef_3579_3c76);
+    // a_j = 1/j!, j = 0..13, evaluated by Estrin's scheme (short dependency chains, so
+    // that the vectorised loop is not latency bound).
+    const A: [f64; 14] = [
+        1.0,
+        1.0,
+        0.5,
+        1.0 / 6.0,
+        1.0 / 24.0,
+        1.0 / 120.0,
+        1.0 / 720.0,
+        1.0 / 5_040.0,
+        1.0 / 40_320.0,
+        1.0 / 362_880.0,
+        1.0 / 3_628_800.0,
+        1.0 / 39_916_800.0,
+        1.0 / 479_001_600.0,
+        1.0 / 6_227_020_800.0,
+    ];
+    let t = d * std::f64::consts::LOG2_E + MAGIC;
+    let k = t - MAGIC;
+    let r = (d - k * LN2_HI) - k * LN2_LO;
+    let (r2, r4) = (r * r, r * r * (r * r));
+    let r8 = r4 * r4;
+    let q = |j: usize| A[j] + A[j + 1] * r;
+    let low = (q(0) + q(2) * r2) + (q(4) + q(6) * r2) * r4;
+    let high = (q(8) + q(10) * r2) + q(12) * r4;
+    let p = low + high * r8;
+    let ki = t.to_bits() as i64 - MAGIC.to_bits() as i64;
+    p * f64::from_bits(((ki + 1023) as u64) << 52)
+}
+
 /// Turns unnormalised log-weights into weights, in place:
-/// `w_n = exp(lw_n − max) / Σ_k exp(lw_k − max)` (one `exp` per component, none for those
-/// below the largest by more than 72); uniform if all are `−∞`.
+/// `w_n = exp(lw_n − max) / Σ_k exp(lw_k − max)` (one [`exp_weight`] per component, none
+/// for those below the largest by more than 72); uniform if all are `−∞`.
 fn weights_from_log(lw: &mut [f64]) {
     let max = lw.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     if max == f64::NEG_INFINITY {
@@ -786,7 +828,7 @@ fn weights_from_log(lw: &mut [f64]) {
         *w = if d < NEGLIGIBLE_LOG_WEIGHT {
             0.0
         } else {
-            d.exp()
+            exp_weight(d)
         };
         sum += *w;
     }
@@ -880,8 +922,9 @@ impl MixturePolicy {
 
     /// The mixture mean `Σ_n w_{n,t}(x) (K*_n x + k*_n)`.
     ///
-    /// The weights are formed as `exp(lw_n − max_k lw_k)` normalised by their sum;
-    /// components whose weight is below `e^{−72}` of the largest are skipped.
+    /// The weights are formed as `exp(lw_n − max_k lw_k)` normalised by their sum (the
+    /// exponential by a polynomial within 2 ulp of `f64::exp`, vectorisable in the batched
+    /// path); components whose weight is below `e^{−72}` of the largest are skipped.
     pub fn mean_action(&self, t: usize, x: &DVector<f64>) -> DVector<f64> {
         let (n, m) = self.dims();
         assert_eq!(x.len(), n, "state of length {}, expected {n}", x.len());
@@ -1101,5 +1144,33 @@ impl Policy for MixturePolicy {
             }
         }
         self.components[pick].policy.sample(t, x, rng)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn exp_weight_matches_exp_on_its_domain() {
+        let mut worst: f64 = 0.0;
+        let count = 200_000;
+        for i in 0..=count {
+            let d = NEGLIGIBLE_LOG_WEIGHT * i as f64 / count as f64;
+            let (got, want) = (exp_weight(d), d.exp());
+            worst = worst.max((got - want).abs() / want);
+        }
+        for d in [
+            0.0,
+            -1e-300,
+            -0.5 * std::f64::consts::LN_2,
+            -1.0,
+            -71.999999,
+        ] {
+            let (got, want) = (exp_weight(d), d.exp());
+            worst = worst.max((got - want).abs() / want);
+        }
+        assert!(worst <= 2.0 * f64::EPSILON, "relative error {worst:e}");
+        assert_eq!(exp_weight(0.0), 1.0);
     }
 }
