@@ -6,6 +6,7 @@
 //! 1. Usage errors keep clap's exit code 2 but are also printed as one line.
 
 mod learn;
+mod reproduce;
 mod rollout;
 
 use std::process::ExitCode;
@@ -55,12 +56,16 @@ enum Command {
     /// Simulate a learned policy in its model (states, actions, features as .npy).
     #[command(long_about = rollout::LONG_ABOUT)]
     Rollout(rollout::Args),
+    /// Reproduce the paper's experiment (LQER teacher, sweep, figures).
+    #[command(long_about = reproduce::LONG_ABOUT)]
+    Reproduce(reproduce::Args),
 }
 
 fn run(cli: &Cli) -> anyhow::Result<()> {
     match &cli.command {
         Command::Learn(args) => learn::run(args),
         Command::Rollout(args) => rollout::run(args),
+        Command::Reproduce(args) => reproduce::run(args),
     }
 }
 

@@ -596,13 +596,19 @@ fn kind_dispatch() {
     assert!(learn(dir.path(), "lg.json", "demos.csv", "natural")
         .status
         .success());
+    // A linear-Gaussian model relabelled "discrete" is read as a discrete model, and its
+    // first linear-Gaussian field is rejected by name.
     m["kind"] = json!("discrete");
     write_json(dir.path(), "m.json", &m);
     let msg = check_learn_error(dir.path(), "m.json", "demos.csv", &[]);
-    assert_eq!(
-        msg,
-        "apcd: error: m.json: kind: \"discrete\" models are not supported yet"
+    assert!(
+        msg.starts_with("apcd: error: m.json: action_dim: unknown field"),
+        "{msg}"
     );
+    m["kind"] = json!("tabular");
+    write_json(dir.path(), "k.json", &m);
+    let msg = check_learn_error(dir.path(), "k.json", "demos.csv", &[]);
+    assert!(msg.contains("kind") && msg.contains("tabular"), "{msg}");
 }
 
 #[test]

@@ -11,3 +11,4 @@ pub mod figures;
 pub mod report;
 pub mod setup;
 pub mod subsets;
+pub mod sweep;

@@ -98,11 +98,21 @@ pub struct Results {
 impl Results {
     /// The rows as CSV with a header line (the same columns as `results.json`).
     pub fn to_csv(&self) -> String {
-        let mut s = String::from("method,sigma2,n,subsets,ratio_mean,ratio_std,ratio_min,ratio_max,ce_ratio_mean\n");
+        let mut s = String::from(
+            "method,sigma2,n,subsets,ratio_mean,ratio_std,ratio_min,ratio_max,ce_ratio_mean\n",
+        );
         for r in &self.rows {
             s.push_str(&format!(
                 "{},{},{},{},{},{},{},{},{}\n",
-                r.method, r.sigma2, r.n, r.subsets, r.ratio_mean, r.ratio_std, r.ratio_min, r.ratio_max, r.ce_ratio_mean
+                r.method,
+                r.sigma2,
+                r.n,
+                r.subsets,
+                r.ratio_mean,
+                r.ratio_std,
+                r.ratio_min,
+                r.ratio_max,
+                r.ce_ratio_mean
             ));
         }
         s
@@ -117,7 +127,15 @@ impl Results {
         for r in &self.rows {
             s.push_str(&format!(
                 "{:<8} {:>8.0e} {:>4} {:>4} {:>11.4} {:>10.4} {:>10.4} {:>10.4} {:>10.4}\n",
-                r.method, r.sigma2, r.n, r.subsets, r.ratio_mean, r.ratio_std, r.ratio_min, r.ratio_max, r.ce_ratio_mean
+                r.method,
+                r.sigma2,
+                r.n,
+                r.subsets,
+                r.ratio_mean,
+                r.ratio_std,
+                r.ratio_min,
+                r.ratio_max,
+                r.ce_ratio_mean
             ));
         }
         s
@@ -138,7 +156,10 @@ mod tests {
         // Small λ: CE ≈ mean + (λ/4)·Var(J) (second-order expansion of the log-mean-exp).
         let var = sample_std(&costs).powi(2) * 3.0 / 4.0; // population variance
         let ce_small = certainty_equivalent(&costs, 1e-12);
-        assert!((ce_small - mean(&costs) - 0.25e-12 * var).abs() < 1e-3, "{ce_small}");
+        assert!(
+            (ce_small - mean(&costs) - 0.25e-12 * var).abs() < 1e-3,
+            "{ce_small}"
+        );
         // Equal costs: CE is that cost for any λ.
         assert!((certainty_equivalent(&[7.0; 5], 0.3) - 7.0).abs() < 1e-12);
     }
@@ -146,7 +167,17 @@ mod tests {
     #[test]
     fn rows_summarise() {
         let r = Row::new("natural", 1e4, 3, &[1.0, 2.0, 3.0], &[1.0, 1.0, 4.0]);
-        assert_eq!((r.subsets, r.ratio_mean, r.ratio_std, r.ratio_min, r.ratio_max, r.ce_ratio_mean), (3, 2.0, 1.0, 1.0, 3.0, 2.0));
+        assert_eq!(
+            (
+                r.subsets,
+                r.ratio_mean,
+                r.ratio_std,
+                r.ratio_min,
+                r.ratio_max,
+                r.ce_ratio_mean
+            ),
+            (3, 2.0, 1.0, 1.0, 3.0, 2.0)
+        );
         assert_eq!(Row::new("vanilla", 1.0, 50, &[1.5], &[1.2]).ratio_std, 0.0);
     }
 }

@@ -1,6 +1,8 @@
 //! The experiment's set-up (SPEC §5): a force-controlled planar unit mass.
 
-use apcd::linear::{Emission, InitialState, LinearGaussianModel, LinearGaussianParams, Prior, Transition};
+use apcd::linear::{
+    Emission, InitialState, LinearGaussianModel, LinearGaussianParams, Prior, Transition,
+};
 use apcd::Steps;
 use nalgebra::{dmatrix, DMatrix, DVector};
 
@@ -70,7 +72,8 @@ impl PaperSetup {
         let dt = self.dt;
         let s = &self.force_noise;
         let mut w = DMatrix::zeros(4, 4);
-        w.view_mut((0, 0), (2, 2)).copy_from(&(s * (dt.powi(3) / 3.0)));
+        w.view_mut((0, 0), (2, 2))
+            .copy_from(&(s * (dt.powi(3) / 3.0)));
         w.view_mut((0, 2), (2, 2)).copy_from(&(s * (dt * dt / 2.0)));
         w.view_mut((2, 0), (2, 2)).copy_from(&(s * (dt * dt / 2.0)));
         w.view_mut((2, 2), (2, 2)).copy_from(&(s * dt));
@@ -84,7 +87,12 @@ impl PaperSetup {
         (0..=self.horizon)
             .map(|t| {
                 let s = t as f64 * self.dt;
-                DVector::from_vec(vec![(2.0 * PI * s / 2.0).sin(), 0.5 * (4.0 * PI * s / 2.0).sin(), 0.0, 0.0])
+                DVector::from_vec(vec![
+                    (2.0 * PI * s / 2.0).sin(),
+                    0.5 * (4.0 * PI * s / 2.0).sin(),
+                    0.0,
+                    0.0,
+                ])
             })
             .collect()
     }
@@ -95,6 +103,20 @@ impl PaperSetup {
         g[(0, 0)] = 1.0;
         g[(1, 1)] = 1.0;
         g
+    }
+
+    /// The teacher's tracking problem (SPEC §4): the true dynamics, `Wx`, `Wu`, the
+    /// reference and `λ`.
+    pub fn teacher_problem(&self) -> apcd::lqr::TrackingProblem {
+        apcd::lqr::TrackingProblem {
+            a: Steps::Constant(self.a()),
+            b: Steps::Constant(self.b()),
+            noise_cov: Steps::Constant(self.process_noise()),
+            state_weight: self.state_weight.clone(),
+            action_weight: self.action_weight.clone(),
+            reference: self.reference(),
+            risk: self.risk,
+        }
     }
 
     /// The student's model for prior variance `σ²`: the true `A, B, W, R, x_0`, emission

@@ -18,7 +18,9 @@ pub fn binomial(n: usize, k: usize) -> f64 {
         return 0.0;
     }
     let k = k.min(n - k);
-    (0..k).fold(1.0, |acc, i| acc * (n - i) as f64 / (i + 1) as f64).round()
+    (0..k)
+        .fold(1.0, |acc, i| acc * (n - i) as f64 / (i + 1) as f64)
+        .round()
 }
 
 /// The least `P` with `Π_{i<P} (A−i)/(B−i) ≤ threshold` (capped at `B`, all subsets).
@@ -50,7 +52,10 @@ pub fn subset_count(pool: usize, n: usize, threshold: f64) -> usize {
 /// instead of drawn.
 pub fn draw_subsets(pool: usize, n: usize, count: usize, rng: &mut ChaCha8Rng) -> Vec<Vec<usize>> {
     let total = binomial(pool, n);
-    assert!(count as f64 <= total, "cannot draw {count} distinct subsets of {total}");
+    assert!(
+        count as f64 <= total,
+        "cannot draw {count} distinct subsets of {total}"
+    );
     if count as f64 == total {
         return all_subsets(pool, n);
     }
@@ -105,7 +110,10 @@ mod tests {
 
     #[test]
     fn counts_match_the_paper() {
-        let p: Vec<usize> = [1, 2, 3, 5, 10, 20, 50].iter().map(|&n| subset_count(50, n, 0.01)).collect();
+        let p: Vec<usize> = [1, 2, 3, 5, 10, 20, 50]
+            .iter()
+            .map(|&n| subset_count(50, n, 0.01))
+            .collect();
         assert_eq!(p, [50, 108, 75, 44, 21, 10, 1]);
     }
 
@@ -133,7 +141,17 @@ mod tests {
                 assert!(s.windows(2).all(|w| w[0] < w[1]) && s.iter().all(|&i| i < 50));
             }
         }
-        assert_eq!(all_subsets(4, 2), vec![vec![0, 1], vec![0, 2], vec![0, 3], vec![1, 2], vec![1, 3], vec![2, 3]]);
+        assert_eq!(
+            all_subsets(4, 2),
+            vec![
+                vec![0, 1],
+                vec![0, 2],
+                vec![0, 3],
+                vec![1, 2],
+                vec![1, 3],
+                vec![2, 3]
+            ]
+        );
         assert_eq!(all_subsets(3, 3), vec![vec![0, 1, 2]]);
     }
 

@@ -503,7 +503,10 @@ fn batched_components_equal_single_ones() {
         let all = vanilla(&model, &demos).unwrap();
         for (n, c) in all.components.iter().enumerate() {
             let one = vanilla_component(&model, &demos, n).unwrap();
-            assert!(close(c.log_likelihood, one.log_likelihood, 1e-12), "case {case}");
+            assert!(
+                close(c.log_likelihood, one.log_likelihood, 1e-12),
+                "case {case}"
+            );
             assert_eq!(c.impossible, one.impossible);
             for t in 0..=30 {
                 for x in 0..7 {

@@ -1,0 +1,135 @@
+//! `apcd reproduce --quick` end to end in a temporary directory: every output file, its
+//! shape and sanity, determinism across thread counts, and bad arguments.
+
+use std::path::Path;
+use std::process::Command;
+
+use serde_json::Value;
+
+fn apcd(args: &[&str], dir: &Path) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_apcd"))
+        .args(args)
+        .current_dir(dir)
+        .output()
+        .unwrap()
+}
+
+fn read_json(p: &Path) -> Value {
+    serde_json::from_slice(&std::fs::read(p).unwrap()).unwrap()
+}
+
+#[test]
+fn quick_reproduce_writes_every_output_and_is_deterministic() {
+    let dir = tempfile::tempdir().unwrap();
+    let one = apcd(
+        &["reproduce", "--quick", "--out", "one", "--threads", "1"],
+        dir.path(),
+    );
+    assert!(
+        one.status.success(),
+        "{}",
+        String::from_utf8_lossy(&one.stderr)
+    );
+    let two = apcd(
+        &["reproduce", "--quick", "--out", "two", "--threads", "2"],
+        dir.path(),
+    );
+    assert!(two.status.success());
+    let (a, b) = (dir.path().join("one"), dir.path().join("two"));
+    for f in ["teacher.json", "results.json", "results.csv"] {
+        assert_eq!(
+            std::fs::read(a.join(f)).unwrap(),
+            std::fs::read(b.join(f)).unwrap(),
+            "{f} differs across thread counts"
+        );
+    }
+    for f in ["figure2", "figure3", "figure4"] {
+        let png = std::fs::read(a.join(format!("{f}.png"))).unwrap();
+        assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+        let svg = std::fs::read_to_string(a.join(format!("{f}.svg"))).unwrap();
+        assert!(svg.contains("<svg"));
+    }
+    // teacher.json: T + 1 steps of a 2×4 gain and a 2-vector offset; u_T = 0.
+    let t = read_json(&a.join("teacher.json"));
+    let steps = t["steps"].as_array().unwrap();
+    assert_eq!(steps.len(), 1001);
+    assert_eq!(steps[0]["gain"].as_array().unwrap().len(), 2);
+    assert_eq!(steps[0]["gain"][0].as_array().unwrap().len(), 4);
+    assert_eq!(steps[0]["offset"].as_array().unwrap().len(), 2);
+    assert!(steps[1000]["gain"][0]
+        .as_array()
+        .unwrap()
+        .iter()
+        .all(|v| v.as_f64() == Some(0.0)));
+    // results.json: the teacher and 2 methods × 2 σ² × 3 N rows with the subset rule's P (≤ 4).
+    let r = read_json(&a.join("results.json"));
+    let mean = r["teacher"]["mean_cost"].as_f64().unwrap();
+    let ce = r["teacher"]["certainty_equivalent"].as_f64().unwrap();
+    assert!(mean > 0.0 && ce >= mean);
+    let rows = r["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 12);
+    for row in rows {
+        assert!(["natural", "vanilla"].contains(&row["method"].as_str().unwrap()));
+        assert!([1e2, 1e4].contains(&row["sigma2"].as_f64().unwrap()));
+        assert!([1, 3, 10].contains(&row["n"].as_u64().unwrap()));
+        assert_eq!(row["subsets"].as_u64(), Some(4));
+        for k in [
+            "ratio_mean",
+            "ratio_std",
+            "ratio_min",
+            "ratio_max",
+            "ce_ratio_mean",
+        ] {
+            let v = row[k].as_f64().unwrap();
+            assert!(v.is_finite() && v >= 0.0, "{k} = {v}");
+        }
+        assert!(row["ratio_min"].as_f64().unwrap() > 0.0);
+    }
+    let csv = std::fs::read_to_string(a.join("results.csv")).unwrap();
+    assert_eq!(
+        csv.lines().next().unwrap(),
+        "method,sigma2,n,subsets,ratio_mean,ratio_std,ratio_min,ratio_max,ce_ratio_mean"
+    );
+    assert_eq!(csv.lines().count(), 13);
+    // A summary table on standard output, one summary line on standard error.
+    let table = String::from_utf8(one.stdout).unwrap();
+    assert!(
+        table.contains("teacher: mean cost")
+            && table.contains("natural")
+            && table.contains("vanilla")
+    );
+    let err = String::from_utf8(one.stderr).unwrap();
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(
+        err.starts_with("apcd: reproduced 48 policies on 100 experiments"),
+        "{err}"
+    );
+}
+
+#[test]
+fn bad_arguments_are_one_line_errors_and_write_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    for (args, needle) in [
+        (vec!["--n", "0"], "N = 0"),
+        (vec!["--n", "60"], "N = 60"),
+        (vec!["--sigma2=-1"], "-1"),
+        (vec!["--max-subsets", "0"], "max-subsets"),
+        (vec!["--experiments", "1"], "experiments"),
+        (vec!["--threads", "0"], "threads"),
+    ] {
+        let mut a = vec!["reproduce", "--quick", "--out", "out"];
+        a.extend(args.iter());
+        let out = apcd(&a, dir.path());
+        assert_eq!(out.status.code(), Some(1), "{args:?}");
+        let err = String::from_utf8(out.stderr).unwrap();
+        assert_eq!(err.lines().count(), 1, "{err}");
+        assert!(
+            err.starts_with("apcd: error: ") && err.contains(needle),
+            "{args:?}: {err}"
+        );
+        assert!(
+            !dir.path().join("out").exists(),
+            "{args:?} created the output directory"
+        );
+    }
+}

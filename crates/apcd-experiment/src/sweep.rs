@@ -1,0 +1,401 @@
+//! The sweep of SPEC §5: both methods × `σ²` × `N` × `P` subsets, each learned policy scored
+//! by its mean action on the `M` experiments under the teacher's noise.
+//!
+//! Every task is deterministic (all randomness is drawn up front from the seed) and results
+//! are collected in a fixed order, so the output is bit-for-bit the same for any number of
+//! threads.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use apcd::linear::{
+    natural, vanilla_component, ActionMode, MixturePolicy, Noise, PerColumn, Rollout, Simulator,
+    VanillaComponent,
+};
+use apcd::lqr::{lqer, TrackingController};
+use apcd::{Demonstrations, Steps};
+use nalgebra::{DMatrix, DVector};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+
+use crate::figures::StudentFigure;
+use crate::report::{certainty_equivalent, mean, Results, Row, TeacherSummary};
+use crate::setup::PaperSetup;
+use crate::subsets::{draw_subsets, subset_count};
+
+/// The random stream of the subset draws for `N` (the experiments' noise uses stream 0).
+const SUBSET_STREAM: u64 = 1000;
+
+/// What to sweep.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SweepConfig {
+    /// The seed of every random draw (experiment noise and subsets).
+    pub seed: u64,
+    /// The prior variances `σ²`.
+    pub sigma2: Vec<f64>,
+    /// The numbers of demonstrations `N`.
+    pub n: Vec<usize>,
+    /// At most this many subsets per `N` (the first ones drawn); `None` for the rule's `P`.
+    pub max_subsets: Option<usize>,
+    /// `σ²` and `N` of the policies shown in figure 3 (if both are in the sweep).
+    pub highlight: (f64, usize),
+}
+
+impl SweepConfig {
+    /// The full sweep of SPEC §5: `σ² ∈ {10⁰, …, 10⁶}`, `N ∈ {1, 2, 3, 5, 10, 20, 50}`.
+    pub fn full(seed: u64) -> Self {
+        Self {
+            seed,
+            sigma2: (0..=6).map(|e| 10f64.powi(e)).collect(),
+            n: vec![1, 2, 3, 5, 10, 20, 50],
+            max_subsets: None,
+            highlight: (1e4, 3),
+        }
+    }
+
+    /// The quick sweep: `σ² ∈ {10², 10⁴}`, `N ∈ {1, 3, 10}`, at most 4 subsets each.
+    pub fn quick(seed: u64) -> Self {
+        Self {
+            seed,
+            sigma2: vec![1e2, 1e4],
+            n: vec![1, 3, 10],
+            max_subsets: Some(4),
+            highlight: (1e4, 3),
+        }
+    }
+}
+
+/// Errors of the experiment.
+#[derive(Debug, thiserror::Error)]
+pub enum ExperimentError {
+    /// A library error (a model that does not validate, a recursion that fails).
+    #[error("{context}: {source}")]
+    Library {
+        /// Where it happened.
+        context: String,
+        /// The library's error.
+        source: apcd::Error,
+    },
+    /// A configuration that cannot be run.
+    #[error("invalid configuration: {0}")]
+    Config(String),
+}
+
+fn lib<T>(context: impl FnOnce() -> String, r: apcd::Result<T>) -> Result<T, ExperimentError> {
+    r.map_err(|source| ExperimentError::Library {
+        context: context(),
+        source,
+    })
+}
+
+/// Everything the sweep produced.
+#[derive(Debug, Clone)]
+pub struct SweepOutput {
+    /// The LQER teacher.
+    pub teacher: TrackingController,
+    /// The teacher's rollouts on the `M` experiments.
+    pub teacher_rollout: Rollout,
+    /// The teacher's cost per experiment.
+    pub teacher_costs: Vec<f64>,
+    /// The subsets used for each `N` (experiment indices).
+    pub subsets: Vec<(usize, Vec<Vec<usize>>)>,
+    /// The summary rows.
+    pub results: Results,
+    /// Figure 3's data: for each method, the first subset at the highlighted `(σ², N)`.
+    pub highlight: Vec<StudentFigure>,
+}
+
+/// Per-experiment costs and positions of one policy.
+type Detail = (Vec<f64>, Vec<Vec<[f64; 2]>>);
+
+/// One learned policy's score.
+struct Score {
+    ratio: f64,
+    ce_ratio: f64,
+    /// Kept for the highlighted policies only.
+    detail: Option<Detail>,
+}
+
+/// The positions `(p_x, p_y)` of every run of a rollout.
+pub fn positions(rollout: &Rollout) -> Vec<Vec<[f64; 2]>> {
+    (0..rollout.runs())
+        .map(|r| {
+            let s = rollout.run_states(r);
+            (0..s.ncols()).map(|t| [s[(0, t)], s[(1, t)]]).collect()
+        })
+        .collect()
+}
+
+/// The recorded features of every run of a rollout.
+pub fn features(rollout: &Rollout) -> Vec<Vec<[f64; 2]>> {
+    (0..rollout.runs())
+        .map(|r| {
+            let z = rollout.run_features(r);
+            (0..z.ncols()).map(|t| [z[(0, t)], z[(1, t)]]).collect()
+        })
+        .collect()
+}
+
+/// Scores policies on the shared experiments.
+struct Evaluator<'a> {
+    setup: &'a PaperSetup,
+    sim: Simulator,
+    noise: Noise,
+    reference: Steps<DVector<f64>>,
+    teacher_mean: f64,
+    teacher_ce: f64,
+}
+
+impl Evaluator<'_> {
+    fn costs<P: apcd::linear::BatchPolicy + ?Sized>(
+        &self,
+        policy: &P,
+        rollout: &mut Rollout,
+    ) -> apcd::Result<Vec<f64>> {
+        self.sim
+            .run_into(policy, &self.noise, ActionMode::Mean, rollout)?;
+        apcd::linear::tracking_costs(
+            rollout,
+            &self.setup.state_weight,
+            &self.setup.action_weight,
+            &self.reference,
+        )
+    }
+
+    fn score<P: apcd::linear::BatchPolicy + ?Sized>(
+        &self,
+        policy: &P,
+        rollout: &mut Rollout,
+        keep: bool,
+    ) -> apcd::Result<Score> {
+        let costs = self.costs(policy, rollout)?;
+        let ratio = mean(&costs) / self.teacher_mean;
+        let ce_ratio = certainty_equivalent(&costs, self.setup.risk) / self.teacher_ce;
+        let detail = keep.then(|| (costs, positions(rollout)));
+        Ok(Score {
+            ratio,
+            ce_ratio,
+            detail,
+        })
+    }
+}
+
+/// Runs the sweep on the current rayon thread pool. `progress(done, total)` is called as
+/// policies are scored (from worker threads).
+///
+/// # Errors
+/// A model or recursion failure (naming `σ²` and the subset), or an unusable configuration.
+pub fn run(
+    setup: &PaperSetup,
+    cfg: &SweepConfig,
+    progress: &(dyn Fn(u64, u64) + Sync),
+) -> Result<SweepOutput, ExperimentError> {
+    if cfg.sigma2.is_empty() || cfg.n.is_empty() {
+        return Err(ExperimentError::Config("no σ² or no N to sweep".into()));
+    }
+    if let Some(&bad) = cfg.n.iter().find(|&&n| n == 0 || n > setup.demo_pool) {
+        return Err(ExperimentError::Config(format!(
+            "N = {bad} is not in 1..={}",
+            setup.demo_pool
+        )));
+    }
+    if let Some(&bad) = cfg.sigma2.iter().find(|s| !(s.is_finite() && **s > 0.0)) {
+        return Err(ExperimentError::Config(format!(
+            "σ² = {bad} is not a positive number"
+        )));
+    }
+    if setup.experiments < setup.demo_pool || setup.demo_pool == 0 {
+        return Err(ExperimentError::Config(format!(
+            "{} experiments cannot provide {} demonstrations",
+            setup.experiments, setup.demo_pool
+        )));
+    }
+    if cfg.max_subsets == Some(0) {
+        return Err(ExperimentError::Config("at most 0 subsets".into()));
+    }
+
+    // The teacher and the shared experiments.
+    let teacher = lib(|| "LQER teacher".into(), lqer(&setup.teacher_problem()))?;
+    let base = lib(|| "student model".into(), setup.student_model(1.0))?;
+    let sim = Simulator::new(&base);
+    let noise = Noise::for_model(&base, setup.experiments, cfg.seed);
+    let reference = Steps::PerStep(setup.reference());
+    let mut teacher_rollout = Rollout::new();
+    lib(
+        || "teacher rollout".into(),
+        sim.run_into(
+            &PerColumn(&teacher),
+            &noise,
+            ActionMode::Mean,
+            &mut teacher_rollout,
+        ),
+    )?;
+    let teacher_costs = lib(
+        || "teacher cost".into(),
+        apcd::linear::tracking_costs(
+            &teacher_rollout,
+            &setup.state_weight,
+            &setup.action_weight,
+            &reference,
+        ),
+    )?;
+    let teacher_summary = TeacherSummary {
+        mean_cost: mean(&teacher_costs),
+        certainty_equivalent: certainty_equivalent(&teacher_costs, setup.risk),
+    };
+    let pool: Vec<usize> = (0..setup.demo_pool).collect();
+    let demos = lib(
+        || "demonstrations".into(),
+        teacher_rollout.feature_demonstrations(&pool),
+    )?;
+    let eval = Evaluator {
+        setup,
+        sim,
+        noise,
+        reference,
+        teacher_mean: teacher_summary.mean_cost,
+        teacher_ce: teacher_summary.certainty_equivalent,
+    };
+
+    // One set of subsets per N, reused for every σ² and both methods.
+    let subsets: Vec<(usize, Vec<Vec<usize>>)> = cfg
+        .n
+        .iter()
+        .map(|&n| {
+            let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+            rng.set_stream(SUBSET_STREAM + n as u64);
+            let mut s = draw_subsets(
+                setup.demo_pool,
+                n,
+                subset_count(setup.demo_pool, n, 0.01),
+                &mut rng,
+            );
+            if let Some(k) = cfg.max_subsets {
+                s.truncate(k);
+            }
+            (n, s)
+        })
+        .collect();
+    let per_sigma: u64 = subsets.iter().map(|(_, s)| s.len() as u64).sum();
+    let total = 2 * per_sigma * cfg.sigma2.len() as u64;
+    let done = AtomicU64::new(0);
+    let tick = || progress(done.fetch_add(1, Ordering::Relaxed) + 1, total);
+    let used: Vec<usize> = {
+        let mut u: Vec<usize> = subsets
+            .iter()
+            .flat_map(|(_, s)| s.iter().flatten().copied())
+            .collect();
+        u.sort_unstable();
+        u.dedup();
+        u
+    };
+
+    let mut natural_rows = Vec::new();
+    let mut vanilla_rows = Vec::new();
+    let mut highlight = Vec::new();
+    for &sigma2 in &cfg.sigma2 {
+        let model = lib(
+            || format!("student model, σ² = {sigma2}"),
+            setup.student_model(sigma2),
+        )?;
+        let jobs: Vec<(usize, usize, &Vec<usize>)> = subsets
+            .iter()
+            .flat_map(|(n, ss)| ss.iter().enumerate().map(move |(i, s)| (*n, i, s)))
+            .collect();
+        let keep = |n: usize, i: usize| i == 0 && (sigma2, n) == cfg.highlight;
+
+        // N-APCD per subset.
+        let nat: Vec<Score> = jobs
+            .par_iter()
+            .map_init(Rollout::new, |rollout, &(n, i, s)| {
+                let ctx = || format!("N-APCD, σ² = {sigma2}, N = {n}, subset {i}");
+                let d = lib(ctx, demos.select(s))?;
+                let sol = lib(ctx, natural(&model, &d))?;
+                let score = lib(ctx, eval.score(&sol.policy, rollout, keep(n, i)));
+                tick();
+                score
+            })
+            .collect::<Result<_, _>>()?;
+
+        // V-APCD: every component once (it depends only on its sequence and σ²), then the
+        // mixtures per subset.
+        let comps: Vec<VanillaComponent> = used
+            .par_iter()
+            .map(|&seq| {
+                lib(
+                    || format!("V-APCD component {seq}, σ² = {sigma2}"),
+                    vanilla_component(&model, &demos, seq),
+                )
+            })
+            .collect::<Result<_, _>>()?;
+        let index_of = |seq: usize| used.binary_search(&seq).expect("sequence is used");
+        let van: Vec<Score> = jobs
+            .par_iter()
+            .map_init(Rollout::new, |rollout, &(n, i, s)| {
+                let mixture =
+                    MixturePolicy::new(s.iter().map(|&seq| comps[index_of(seq)].clone()).collect());
+                let score = lib(
+                    || format!("V-APCD, σ² = {sigma2}, N = {n}, subset {i}"),
+                    eval.score(&mixture, rollout, keep(n, i)),
+                );
+                tick();
+                score
+            })
+            .collect::<Result<_, _>>()?;
+
+        for (method, scores, rows) in [
+            ("vanilla", &van, &mut vanilla_rows),
+            ("natural", &nat, &mut natural_rows),
+        ] {
+            let mut k = 0;
+            for (n, ss) in &subsets {
+                let cell = &scores[k..k + ss.len()];
+                k += ss.len();
+                let ratios: Vec<f64> = cell.iter().map(|s| s.ratio).collect();
+                let ce: Vec<f64> = cell.iter().map(|s| s.ce_ratio).collect();
+                rows.push(Row::new(method, sigma2, *n, &ratios, &ce));
+                if let Some((costs, paths)) = &cell[0].detail {
+                    highlight.push(StudentFigure {
+                        method: method.to_string(),
+                        sigma2,
+                        demos: ss[0].clone(),
+                        reference: setup.reference(),
+                        paths: paths.clone(),
+                        student_costs: costs.clone(),
+                        teacher_costs: teacher_costs.clone(),
+                    });
+                }
+            }
+        }
+    }
+    let mut rows = natural_rows;
+    rows.extend(vanilla_rows);
+    Ok(SweepOutput {
+        teacher,
+        teacher_rollout,
+        teacher_costs,
+        subsets,
+        results: Results {
+            teacher: teacher_summary,
+            rows,
+        },
+        highlight,
+    })
+}
+
+/// The teacher's gains `L_t` and feed-forward terms `l_t` as matrices, for `teacher.json`
+/// and figure 2.
+pub fn teacher_steps(teacher: &TrackingController) -> Vec<(DMatrix<f64>, DVector<f64>)> {
+    teacher
+        .gains
+        .iter()
+        .cloned()
+        .zip(teacher.offsets.iter().cloned())
+        .collect()
+}
+
+/// The demonstrations of a sweep (the teacher's features of the first `pool` experiments).
+pub fn demonstrations(out: &SweepOutput, pool: usize) -> apcd::Result<Demonstrations> {
+    out.teacher_rollout
+        .feature_demonstrations(&(0..pool).collect::<Vec<_>>())
+}
