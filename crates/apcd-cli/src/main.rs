@@ -15,8 +15,9 @@ use clap::{CommandFactory, Parser, Subcommand};
 
 const LONG_ABOUT: &str = "\
 Imitation learning from feature-only demonstrations with a posteriori control
-distributions (APCD): a student that knows its own linear-Gaussian model learns a
-time-varying stochastic policy from recorded features (no states, no actions).
+distributions (APCD): a student that knows its own model (linear-Gaussian or discrete)
+learns a time-varying stochastic policy from recorded features (no states, no actions).
+`apcd reproduce` runs the paper's experiment end to end.
 
 Files (the README describes them in full):
   model           JSON: horizon, state_dim, action_dim, feature_dim, initial {mean, cov},
@@ -25,6 +26,10 @@ Files (the README describes them in full):
   demonstrations  .json {\"sequences\": [[row_0, ..., row_T], ...]}, null = missing;
                   .npy float64/float32 array (N, T+1, p), NaN = missing;
                   .csv with header sequence,step,z0,...; empty field = missing.
+  model (discrete) JSON {\"kind\": \"discrete\", horizon, states, actions, features,
+                  initial [X], transition [X][U][X'], prior [X][U], emission [X][U][Z]};
+                  its demonstrations: .json {\"sequences\": [[z_0, ...]]} or .csv
+                  sequence,step,z (symbols, null / empty = missing).
   policy          JSON written by `apcd learn`.
   rollout         written by `apcd rollout`: states (R, T+1, n), actions (R, T+1, m),
                   features (R, T+1, p) as float64 arrays, in one .npz or a directory of
