@@ -33,7 +33,8 @@ use crate::atomic::write_atomic;
 use crate::demos::DemoFormat;
 use crate::error::{FormatError, Location, Result};
 use crate::fields::{at, Obj};
-use crate::json::{self, Json, Seg};
+use crate::json::{Json, Seg};
+use crate::sequences::{at_line, demo_at, read_csv, read_json};
 
 /// The index names of each tensor of a discrete model file.
 fn index_names(field: &str) -> Option<&'static [&'static str]> {
@@ -338,37 +339,6 @@ pub struct SymbolShape {
     pub horizon: usize,
 }
 
-fn demo_at(sequence: usize, step: Option<usize>) -> Location {
-    Location::Demo {
-        sequence: Some(sequence),
-        step,
-        feature: None,
-    }
-}
-
-fn steps_word(n: usize) -> String {
-    if n == 1 {
-        "1 step".into()
-    } else {
-        format!("{n} steps")
-    }
-}
-
-/// Checks the number of steps of a sequence against the model's or the first sequence's.
-fn check_steps(found: usize, first: Option<usize>, expect: Option<SymbolShape>) -> Option<String> {
-    match (expect, first) {
-        (Some(e), _) if found != e.horizon + 1 => Some(format!(
-            "has {}, the model needs horizon + 1 = {}",
-            steps_word(found),
-            e.horizon + 1
-        )),
-        (None, Some(first)) if found != first => {
-            Some(format!("has {}, sequence 0 has {first}", steps_word(found)))
-        }
-        _ => None,
-    }
-}
-
 fn symbol_range(expect: Option<SymbolShape>) -> String {
     match expect {
         Some(e) => format!("an integer 0..={}", e.features - 1),
@@ -383,107 +353,48 @@ fn out_of_range(z: u64, features: usize) -> String {
     )
 }
 
+/// A symbol `< features` (with a model), as read from a file.
+fn symbol(
+    z: u64,
+    expect: Option<SymbolShape>,
+    error: impl Fn(String) -> FormatError,
+) -> Result<usize> {
+    match expect {
+        Some(e) if z >= e.features as u64 => Err(error(out_of_range(z, e.features))),
+        _ => usize::try_from(z).map_err(|_| error("symbol too large".into())),
+    }
+}
+
 fn parse_json(
     bytes: &[u8],
     path: &Path,
     expect: Option<SymbolShape>,
 ) -> Result<Vec<Vec<Option<usize>>>> {
-    let root = json::parse(bytes).map_err(|e| {
-        let index = |i: usize| match e.path.get(i) {
-            Some(Seg::Index(k)) => Some(*k),
-            _ => None,
-        };
-        let location = match e.path.first() {
-            Some(Seg::Key(k)) if k == "sequences" && index(1).is_some() => Location::Demo {
-                sequence: index(1),
-                step: index(2),
-                feature: None,
-            },
-            _ => crate::fields::location_of_path(&e.path, &[]),
-        };
-        FormatError::Json {
-            path: path.to_path_buf(),
-            location,
-            message: e.message,
-        }
-    })?;
-    let obj = Obj::new(&root, "", path)?;
-    obj.check_keys(&["sequences", "description"])?;
-    let list = obj.required("sequences")?;
-    let Json::Array(seqs) = list else {
-        return Err(FormatError::invalid(
-            path,
-            Location::field("sequences"),
-            format!("expected an array of sequences, found {}", list.describe()),
-        ));
-    };
-    let mut out: Vec<Vec<Option<usize>>> = Vec::with_capacity(seqs.len());
-    for (n, s) in seqs.iter().enumerate() {
-        let Json::Array(items) = s else {
-            return Err(FormatError::invalid(
+    let step = |_: &(), n: usize, t: usize, v: &Json| match v {
+        Json::Null => Ok(None),
+        Json::UInt(z) => symbol(*z, expect, |m| {
+            FormatError::invalid(path, demo_at(n, Some(t), None), m)
+        })
+        .map(Some),
+        other => {
+            let hint = if matches!(other, Json::Array(_)) {
+                " (discrete demonstrations hold one symbol per step, not a row)"
+            } else {
+                ""
+            };
+            Err(FormatError::invalid(
                 path,
-                demo_at(n, None),
+                demo_at(n, Some(t), None),
                 format!(
-                    "expected an array of symbols (one per step), found {}",
-                    s.describe()
+                    "expected a symbol ({}) or null, found {}{hint}",
+                    symbol_range(expect),
+                    other.describe()
                 ),
-            ));
-        };
-        if let Some(m) = check_steps(items.len(), out.first().map(Vec::len), expect) {
-            return Err(FormatError::invalid(path, demo_at(n, None), m));
+            ))
         }
-        let seq = items
-            .iter()
-            .enumerate()
-            .map(|(t, v)| match v {
-                Json::Null => Ok(None),
-                Json::UInt(z) => match expect {
-                    Some(e) if *z >= e.features as u64 => Err(FormatError::invalid(
-                        path,
-                        demo_at(n, Some(t)),
-                        out_of_range(*z, e.features),
-                    )),
-                    _ => usize::try_from(*z).map(Some).map_err(|_| {
-                        FormatError::invalid(path, demo_at(n, Some(t)), "symbol too large")
-                    }),
-                },
-                other => {
-                    let hint = if matches!(other, Json::Array(_)) {
-                        " (discrete demonstrations hold one symbol per step, not a row)"
-                    } else {
-                        ""
-                    };
-                    Err(FormatError::invalid(
-                        path,
-                        demo_at(n, Some(t)),
-                        format!(
-                            "expected a symbol ({}) or null, found {}{hint}",
-                            symbol_range(expect),
-                            other.describe()
-                        ),
-                    ))
-                }
-            })
-            .collect::<Result<Vec<_>>>()?;
-        out.push(seq);
-    }
-    Ok(out)
-}
-
-fn at_line(
-    path: &Path,
-    line: u64,
-    column: Option<&str>,
-    message: impl Into<String>,
-) -> FormatError {
-    FormatError::invalid(
-        path,
-        Location::Line {
-            line,
-            column: column.map(str::to_string),
-        },
-        message,
-    )
+    };
+    let steps = expect.map(|e| e.horizon + 1);
+    Ok(read_json(bytes, path, false, "symbols", steps, |_| (), step)?.1)
 }
 
 fn parse_csv(
@@ -491,162 +402,41 @@ fn parse_csv(
     path: &Path,
     expect: Option<SymbolShape>,
 ) -> Result<Vec<Vec<Option<usize>>>> {
-    let mut reader = csv::ReaderBuilder::new()
-        .has_headers(false)
-        .flexible(true)
-        .trim(csv::Trim::All)
-        .from_reader(bytes);
-    let mut records = reader.records();
-    let csv_error = |e: csv::Error| {
-        let line = e.position().map_or(0, |p| p.line());
-        let message = match e.kind() {
-            csv::ErrorKind::Utf8 { err, .. } => format!("not valid UTF-8 ({err})"),
-            _ => e.to_string(),
-        };
-        at_line(path, line, None, message)
-    };
-    let header = match records.next() {
-        Some(r) => r.map_err(csv_error)?,
-        None => {
+    let header = |names: &[&str]| {
+        if names != ["sequence", "step", "z"] {
             return Err(at_line(
                 path,
                 1,
                 None,
-                "empty file: expected a header sequence,step,z",
-            ))
-        }
-    };
-    let names: Vec<&str> = header.iter().collect();
-    if names != ["sequence", "step", "z"] {
-        return Err(at_line(
-            path,
-            1,
-            None,
-            format!(
-                "the header must be sequence,step,z (one feature symbol per step), found {:?}",
-                names.join(",")
-            ),
-        ));
-    }
-    let mut done: Vec<(String, Vec<Option<usize>>)> = Vec::new();
-    // (label, symbols, last line)
-    let mut current: Option<(String, Vec<Option<usize>>, u64)> = None;
-    let finish = |c: (String, Vec<Option<usize>>, u64),
-                  done: &mut Vec<(String, Vec<Option<usize>>)>|
-     -> Result<()> {
-        let (label, rows, line) = c;
-        if let Some(m) = check_steps(rows.len(), done.first().map(|(_, r)| r.len()), expect) {
-            return Err(at_line(
-                path,
-                line,
-                None,
-                format!("sequence {label:?} ends at step {}: {m}", rows.len() - 1),
+                format!(
+                    "the header must be sequence,step,z (one feature symbol per step), found {:?}",
+                    names.join(",")
+                ),
             ));
         }
-        done.push((label, rows));
         Ok(())
     };
-    for record in records {
-        let record = record.map_err(csv_error)?;
-        let line = record.position().map_or(0, |p| p.line());
-        if record.len() != 3 {
-            return Err(at_line(
-                path,
-                line,
-                None,
-                format!("has {} fields, the header has 3", record.len()),
-            ));
-        }
-        let label = &record[0];
-        if label.is_empty() {
-            return Err(at_line(
-                path,
-                line,
-                Some("sequence"),
-                "empty sequence label",
-            ));
-        }
-        let step: usize = record[1].parse().map_err(|_| {
-            at_line(
-                path,
-                line,
-                Some("step"),
-                format!("expected a step number (0, 1, ...), found {:?}", &record[1]),
-            )
-        })?;
-        if current.as_ref().is_none_or(|c| c.0 != label) {
-            if let Some(c) = current.take() {
-                finish(c, &mut done)?;
-            }
-            if done.iter().any(|(l, _)| l == label) {
-                return Err(at_line(
-                    path,
-                    line,
-                    Some("sequence"),
-                    format!(
-                        "sequence {label:?} continues after other sequences (the lines of a sequence must be together)"
-                    ),
-                ));
-            }
-            current = Some((label.to_string(), Vec::new(), line));
-        }
-        let c = current.as_mut().expect("just set");
-        let expected = c.1.len();
-        if step != expected {
-            return Err(at_line(
-                path,
-                line,
-                Some("step"),
-                format!("sequence {label:?}: expected step {expected}, found {step} (steps must be 0, 1, ... in order)"),
-            ));
-        }
-        if let Some(e) = expect {
-            if step > e.horizon {
-                return Err(at_line(
-                    path,
-                    line,
-                    Some("step"),
-                    format!(
-                        "sequence {label:?} has more than horizon + 1 = {} steps",
-                        e.horizon + 1
-                    ),
-                ));
-            }
-        }
+    let row = |_: &(), record: &csv::StringRecord, line: u64| {
         let field = &record[2];
-        let z = if field.is_empty() {
-            None
-        } else {
-            match field.parse::<u64>() {
-                Ok(z) => match expect {
-                    Some(e) if z >= e.features as u64 => {
-                        return Err(at_line(path, line, Some("z"), out_of_range(z, e.features)))
-                    }
-                    _ => Some(
-                        usize::try_from(z)
-                            .map_err(|_| at_line(path, line, Some("z"), "symbol too large"))?,
-                    ),
-                },
-                Err(_) => {
-                    return Err(at_line(
-                        path,
-                        line,
-                        Some("z"),
-                        format!(
-                            "expected a symbol ({}) or an empty field, found {field:?}",
-                            symbol_range(expect)
-                        ),
-                    ))
-                }
-            }
-        };
-        c.1.push(z);
-        c.2 = line;
-    }
-    if let Some(c) = current.take() {
-        finish(c, &mut done)?;
-    }
-    Ok(done.into_iter().map(|(_, rows)| rows).collect())
+        if field.is_empty() {
+            return Ok(None);
+        }
+        match field.parse::<u64>() {
+            Ok(z) => symbol(z, expect, |m| at_line(path, line, Some("z"), m)).map(Some),
+            Err(_) => Err(at_line(
+                path,
+                line,
+                Some("z"),
+                format!(
+                    "expected a symbol ({}) or an empty field, found {field:?}",
+                    symbol_range(expect)
+                ),
+            )),
+        }
+    };
+    let steps = expect.map(|e| e.horizon + 1);
+    let empty = "empty file: expected a header sequence,step,z";
+    Ok(read_csv(bytes, path, empty, steps, header, row)?.1)
 }
 
 /// Parses symbol demonstrations (JSON or CSV, see the module documentation); `path` is

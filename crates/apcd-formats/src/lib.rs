@@ -64,6 +64,7 @@ mod json;
 mod model;
 mod policy;
 mod rollout;
+mod sequences;
 
 pub use atomic::{write_atomic, write_atomic_with};
 pub use demos::{

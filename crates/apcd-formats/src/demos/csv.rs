@@ -4,205 +4,64 @@
 
 use std::path::Path;
 
-use super::{check_steps, DemoShape, FeatureTable};
-use crate::error::{FormatError, Location, Result};
+use super::{DemoShape, FeatureTable};
+use crate::error::Result;
 use crate::json::format_f64;
-
-fn at_line(
-    path: &Path,
-    line: u64,
-    column: Option<&str>,
-    message: impl Into<String>,
-) -> FormatError {
-    FormatError::invalid(
-        path,
-        Location::Line {
-            line,
-            column: column.map(str::to_string),
-        },
-        message,
-    )
-}
-
-/// A sequence being read.
-struct Current {
-    label: String,
-    rows: Vec<Vec<Option<f64>>>,
-    last_line: u64,
-}
+use crate::sequences::{at_line, read_csv};
 
 pub(super) fn parse(bytes: &[u8], path: &Path, expect: Option<DemoShape>) -> Result<FeatureTable> {
-    let mut reader = csv::ReaderBuilder::new()
-        .has_headers(false)
-        .flexible(true)
-        .trim(csv::Trim::All)
-        .from_reader(bytes);
-    let mut records = reader.records();
-    let csv_error = |e: csv::Error| {
-        let line = e.position().map_or(0, |p| p.line());
-        let message = match e.kind() {
-            csv::ErrorKind::Utf8 { err, .. } => format!("not valid UTF-8 ({err})"),
-            _ => e.to_string(),
-        };
-        at_line(path, line, None, message)
-    };
-
-    let header = match records.next() {
-        Some(r) => r.map_err(csv_error)?,
-        None => {
-            return Err(at_line(
-                path,
-                1,
-                None,
-                "empty file: expected a header sequence,step,z0,...",
-            ))
-        }
-    };
-    let names: Vec<&str> = header.iter().collect();
-    if names.len() < 2 || names[0] != "sequence" || names[1] != "step" {
-        return Err(at_line(
-            path,
-            1,
-            None,
-            format!(
-                "the header must start with sequence,step (then z0,z1,...), found {:?}",
-                names.join(",")
-            ),
-        ));
-    }
-    let p = names.len() - 2;
-    let columns: Vec<String> = (0..p).map(|i| format!("z{i}")).collect();
-    for (i, name) in names[2..].iter().enumerate() {
-        if *name != columns[i] {
+    let header = |names: &[&str]| -> Result<(usize, Vec<String>)> {
+        if names.len() < 2 || names[0] != "sequence" || names[1] != "step" {
             return Err(at_line(
                 path,
                 1,
                 None,
                 format!(
-                    "header column {} must be {}, found {name:?}",
-                    i + 3,
-                    columns[i]
+                    "the header must start with sequence,step (then z0,z1,...), found {:?}",
+                    names.join(",")
                 ),
             ));
         }
-    }
-    if let Some(e) = expect {
-        if p != e.feature_dim {
-            return Err(at_line(
-                path,
-                1,
-                None,
-                format!(
-                    "the header has {p} feature columns, the model has feature_dim {}",
-                    e.feature_dim
-                ),
-            ));
-        }
-    } else if p == 0 {
-        return Err(at_line(
-            path,
-            1,
-            None,
-            "the header has no feature column z0",
-        ));
-    }
-
-    let mut done: Vec<(String, Vec<Vec<Option<f64>>>)> = Vec::new();
-    let mut current: Option<Current> = None;
-    let finish = |c: Current, done: &mut Vec<(String, Vec<Vec<Option<f64>>>)>| -> Result<()> {
-        let first = done.first().map(|(_, rows)| rows.len());
-        check_steps(c.rows.len(), first, expect).map_err(|m| {
-            at_line(
-                path,
-                c.last_line,
-                None,
-                format!(
-                    "sequence {:?} ends at step {}: {m}",
-                    c.label,
-                    c.rows.len() - 1
-                ),
-            )
-        })?;
-        done.push((c.label, c.rows));
-        Ok(())
-    };
-
-    for record in records {
-        let record = record.map_err(csv_error)?;
-        let line = record.position().map_or(0, |p| p.line());
-        if record.len() != header.len() {
-            return Err(at_line(
-                path,
-                line,
-                None,
-                format!(
-                    "has {} fields, the header has {}",
-                    record.len(),
-                    header.len()
-                ),
-            ));
-        }
-        let label = &record[0];
-        if label.is_empty() {
-            return Err(at_line(
-                path,
-                line,
-                Some("sequence"),
-                "empty sequence label",
-            ));
-        }
-        let step: usize = record[1].parse().map_err(|_| {
-            at_line(
-                path,
-                line,
-                Some("step"),
-                format!("expected a step number (0, 1, ...), found {:?}", &record[1]),
-            )
-        })?;
-        if current.as_ref().is_none_or(|c| c.label != label) {
-            if let Some(c) = current.take() {
-                finish(c, &mut done)?;
-            }
-            if done.iter().any(|(l, _)| l == label) {
+        let p = names.len() - 2;
+        let columns: Vec<String> = (0..p).map(|i| format!("z{i}")).collect();
+        for (i, name) in names[2..].iter().enumerate() {
+            if *name != columns[i] {
                 return Err(at_line(
                     path,
-                    line,
-                    Some("sequence"),
+                    1,
+                    None,
                     format!(
-                        "sequence {label:?} continues after other sequences (the lines of a sequence must be together)"
+                        "header column {} must be {}, found {name:?}",
+                        i + 3,
+                        columns[i]
                     ),
                 ));
             }
-            current = Some(Current {
-                label: label.to_string(),
-                rows: Vec::new(),
-                last_line: line,
-            });
-        }
-        let c = current.as_mut().expect("just set");
-        let expected = c.rows.len();
-        if step != expected {
-            return Err(at_line(
-                path,
-                line,
-                Some("step"),
-                format!("sequence {label:?}: expected step {expected}, found {step} (steps must be 0, 1, ... in order)"),
-            ));
         }
         if let Some(e) = expect {
-            if step >= e.steps() {
+            if p != e.feature_dim {
                 return Err(at_line(
                     path,
-                    line,
-                    Some("step"),
+                    1,
+                    None,
                     format!(
-                        "sequence {label:?} has more than horizon + 1 = {} steps",
-                        e.steps()
+                        "the header has {p} feature columns, the model has feature_dim {}",
+                        e.feature_dim
                     ),
                 ));
             }
+        } else if p == 0 {
+            return Err(at_line(
+                path,
+                1,
+                None,
+                "the header has no feature column z0",
+            ));
         }
-        let row = (0..p)
+        Ok((p, columns))
+    };
+    let row = |(p, columns): &(usize, Vec<String>), record: &csv::StringRecord, line: u64| {
+        (0..*p)
             .map(|i| {
                 let field = &record[i + 2];
                 if field.is_empty() {
@@ -224,17 +83,17 @@ pub(super) fn parse(bytes: &[u8], path: &Path, expect: Option<DemoShape>) -> Res
                     )),
                 }
             })
-            .collect::<Result<Vec<_>>>()?;
-        c.rows.push(row);
-        c.last_line = line;
-    }
-    if let Some(c) = current.take() {
-        finish(c, &mut done)?;
-    }
-    Ok(FeatureTable::new(
-        p,
-        done.into_iter().map(|(_, rows)| rows).collect(),
-    ))
+            .collect::<Result<Vec<_>>>()
+    };
+    let ((p, _), sequences) = read_csv(
+        bytes,
+        path,
+        "empty file: expected a header sequence,step,z0,...",
+        expect.map(|e| e.steps()),
+        header,
+        row,
+    )?;
+    Ok(FeatureTable::new(p, sequences))
 }
 
 /// The header, then `n,t,z0,…` per step with sequences labelled `0..N-1`.

@@ -3,136 +3,90 @@
 
 use std::path::Path;
 
-use super::{check_steps, count, DemoShape, FeatureTable};
+use super::{DemoShape, FeatureTable};
 use crate::error::{FormatError, Location, Result};
-use crate::fields::{location_of_path, Obj};
-use crate::json::{self, Json, Seg};
+use crate::json::Json;
+use crate::sequences::{count, demo_at as at, read_json};
 
-fn at(sequence: usize, step: Option<usize>, feature: Option<usize>) -> Location {
-    Location::Demo {
-        sequence: Some(sequence),
-        step,
-        feature,
-    }
-}
-
-/// The location of a JSON parse failure: `sequence n at step t, feature i` inside
-/// `"sequences"`, the field otherwise.
-fn parse_location(path: &[Seg]) -> Location {
-    let index = |i: usize| match path.get(i) {
-        Some(Seg::Index(k)) => Some(*k),
-        _ => None,
-    };
-    match path.first() {
-        Some(Seg::Key(k)) if k == "sequences" && index(1).is_some() => Location::Demo {
-            sequence: index(1),
-            step: index(2),
-            feature: index(3),
-        },
-        _ => location_of_path(path, &[]),
-    }
-}
+/// The width of the rows, and the sequence and step of the row that set it (`None` for
+/// the model's).
+type Width = Option<(usize, Option<(usize, usize)>)>;
 
 pub(super) fn parse(bytes: &[u8], path: &Path, expect: Option<DemoShape>) -> Result<FeatureTable> {
-    let root = json::parse(bytes).map_err(|e| FormatError::Json {
-        path: path.to_path_buf(),
-        location: parse_location(&e.path),
-        message: e.message,
-    })?;
-    let obj = Obj::new(&root, "", path)?;
-    obj.check_keys(&["sequences", "description"])?;
-    let list = obj.required("sequences")?;
-    let Json::Array(seqs) = list else {
-        return Err(FormatError::invalid(
-            path,
-            Location::field("sequences"),
-            format!("expected an array of sequences, found {}", list.describe()),
-        ));
-    };
-
     // The width: the model's, or that of the first row that is not null.
-    let width = match expect {
-        Some(e) => Some((e.feature_dim, None)),
-        None => seqs.iter().enumerate().find_map(|(n, s)| match s {
-            Json::Array(rows) => rows.iter().enumerate().find_map(|(t, r)| match r {
-                Json::Array(entries) => Some((entries.len(), Some((n, t)))),
+    let prepare = |seqs: &[Json]| -> Width {
+        match expect {
+            Some(e) => Some((e.feature_dim, None)),
+            None => seqs.iter().enumerate().find_map(|(n, s)| match s {
+                Json::Array(rows) => rows.iter().enumerate().find_map(|(t, r)| match r {
+                    Json::Array(entries) => Some((entries.len(), Some((n, t)))),
+                    _ => None,
+                }),
                 _ => None,
             }),
-            _ => None,
-        }),
+        }
     };
-
-    let mut sequences = Vec::with_capacity(seqs.len());
-    for (n, s) in seqs.iter().enumerate() {
-        let Json::Array(rows) = s else {
-            return Err(FormatError::invalid(
-                path,
-                at(n, None, None),
-                format!(
-                    "expected an array of rows (one per step), found {}",
-                    s.describe()
-                ),
-            ));
-        };
-        check_steps(rows.len(), sequences.first().map(Vec::len), expect)
-            .map_err(|m| FormatError::invalid(path, at(n, None, None), m))?;
-        let mut out = Vec::with_capacity(rows.len());
-        for (t, row) in rows.iter().enumerate() {
-            out.push(match row {
-                Json::Null => {
-                    let Some((p, _)) = width else {
-                        return Err(FormatError::invalid(
-                            path,
-                            Location::field("sequences"),
-                            "cannot tell the number of features: every row is null",
-                        ));
-                    };
-                    vec![None; p]
-                }
-                Json::Array(entries) => {
-                    let (p, first) = width.expect("a row that is not null sets the width");
-                    if entries.len() != p {
-                        let msg = match first {
-                            None => format!(
-                                "has {}, the model has feature_dim {p}",
-                                count(entries.len(), "feature")
-                            ),
-                            Some((n0, t0)) => format!(
-                                "has {}, sequence {n0} at step {t0} has {p}",
-                                count(entries.len(), "feature")
-                            ),
-                        };
-                        return Err(FormatError::invalid(path, at(n, Some(t), None), msg));
-                    }
-                    entries
-                        .iter()
-                        .enumerate()
-                        .map(|(i, e)| match e {
-                            Json::Null => Ok(None),
-                            e => e.as_f64().map(Some).ok_or_else(|| {
-                                FormatError::invalid(
-                                    path,
-                                    at(n, Some(t), Some(i)),
-                                    format!("expected a number or null, found {}", e.describe()),
-                                )
-                            }),
-                        })
-                        .collect::<Result<Vec<_>>>()?
-                }
-                other => {
+    let step = |width: &Width, n: usize, t: usize, row: &Json| -> Result<Vec<Option<f64>>> {
+        match row {
+            Json::Null => {
+                let Some((p, _)) = *width else {
                     return Err(FormatError::invalid(
                         path,
-                        at(n, Some(t), None),
-                        format!(
-                            "expected a row (an array of numbers or nulls) or null, found {}",
-                            other.describe()
+                        Location::field("sequences"),
+                        "cannot tell the number of features: every row is null",
+                    ));
+                };
+                Ok(vec![None; p])
+            }
+            Json::Array(entries) => {
+                let (p, first) = width.expect("a row that is not null sets the width");
+                if entries.len() != p {
+                    let msg = match first {
+                        None => format!(
+                            "has {}, the model has feature_dim {p}",
+                            count(entries.len(), "feature")
                         ),
-                    ))
+                        Some((n0, t0)) => format!(
+                            "has {}, sequence {n0} at step {t0} has {p}",
+                            count(entries.len(), "feature")
+                        ),
+                    };
+                    return Err(FormatError::invalid(path, at(n, Some(t), None), msg));
                 }
-            });
+                entries
+                    .iter()
+                    .enumerate()
+                    .map(|(i, e)| match e {
+                        Json::Null => Ok(None),
+                        e => e.as_f64().map(Some).ok_or_else(|| {
+                            FormatError::invalid(
+                                path,
+                                at(n, Some(t), Some(i)),
+                                format!("expected a number or null, found {}", e.describe()),
+                            )
+                        }),
+                    })
+                    .collect()
+            }
+            other => Err(FormatError::invalid(
+                path,
+                at(n, Some(t), None),
+                format!(
+                    "expected a row (an array of numbers or nulls) or null, found {}",
+                    other.describe()
+                ),
+            )),
         }
-        sequences.push(out);
-    }
+    };
+    let (width, sequences) = read_json(
+        bytes,
+        path,
+        true,
+        "rows",
+        expect.map(|e| e.steps()),
+        prepare,
+        step,
+    )?;
     let p = width.map_or(0, |(p, _)| p);
     Ok(FeatureTable::new(p, sequences))
 }

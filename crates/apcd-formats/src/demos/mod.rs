@@ -235,40 +235,6 @@ pub fn write_demonstrations(path: &Path, demos: &Demonstrations) -> Result<()> {
     write_atomic(path, &encode_demonstrations(demos, format))
 }
 
-/// `"1 step"`, `"3 steps"`.
-fn count(n: usize, word: &str) -> String {
-    if n == 1 {
-        format!("1 {word}")
-    } else {
-        format!("{n} {word}s")
-    }
-}
-
-/// Checks the number of steps of sequence `n`, given that of sequence 0 or the model's.
-fn check_steps(
-    found: usize,
-    first: Option<usize>,
-    expect: Option<DemoShape>,
-) -> Result<(), String> {
-    if let Some(e) = expect {
-        if found != e.steps() {
-            return Err(format!(
-                "has {}, the model needs horizon + 1 = {}",
-                count(found, "step"),
-                e.steps()
-            ));
-        }
-    } else if let Some(first) = first {
-        if found != first {
-            return Err(format!(
-                "has {}, sequence 0 has {first}",
-                count(found, "step")
-            ));
-        }
-    }
-    Ok(())
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
