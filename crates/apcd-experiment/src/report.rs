@@ -150,9 +150,16 @@ mod tests {
     fn certainty_equivalent_is_stable_and_bounded() {
         let costs = [3.0e6, 3.1e6, 2.9e6, 5.0e6];
         let ce = certainty_equivalent(&costs, 1e-4);
-        // Jensen: mean ≤ CE ≤ max, and the naive formula overflows here.
+        // Jensen: mean ≤ CE ≤ max.
         assert!(ce >= mean(&costs) && ce <= 5.0e6);
-        assert!(((0.5e-4 * 5.0e6f64).exp()).is_infinite() || ce.is_finite());
+        // Costs where the naive exp(λJ/2) overflows: still finite and within [mean, max].
+        let big = [1.5e7, 2.0e7, 1.8e7];
+        assert!((0.5e-4 * 2.0e7f64).exp().is_infinite());
+        let ce_big = certainty_equivalent(&big, 1e-4);
+        assert!(
+            ce_big.is_finite() && ce_big >= mean(&big) && ce_big <= 2.0e7,
+            "{ce_big}"
+        );
         // Small λ: CE ≈ mean + (λ/4)·Var(J) (second-order expansion of the log-mean-exp).
         let var = sample_std(&costs).powi(2) * 3.0 / 4.0; // population variance
         let ce_small = certainty_equivalent(&costs, 1e-12);

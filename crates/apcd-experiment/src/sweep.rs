@@ -12,8 +12,8 @@ use apcd::linear::{
     VanillaComponent,
 };
 use apcd::lqr::{lqer, TrackingController};
-use apcd::{Demonstrations, Steps};
-use nalgebra::{DMatrix, DVector};
+use apcd::Steps;
+use nalgebra::DVector;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -381,21 +381,4 @@ pub fn run(
         },
         highlight,
     })
-}
-
-/// The teacher's gains `L_t` and feed-forward terms `l_t` as matrices, for `teacher.json`
-/// and figure 2.
-pub fn teacher_steps(teacher: &TrackingController) -> Vec<(DMatrix<f64>, DVector<f64>)> {
-    teacher
-        .gains
-        .iter()
-        .cloned()
-        .zip(teacher.offsets.iter().cloned())
-        .collect()
-}
-
-/// The demonstrations of a sweep (the teacher's features of the first `pool` experiments).
-pub fn demonstrations(out: &SweepOutput, pool: usize) -> apcd::Result<Demonstrations> {
-    out.teacher_rollout
-        .feature_demonstrations(&(0..pool).collect::<Vec<_>>())
 }

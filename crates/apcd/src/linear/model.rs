@@ -2,7 +2,7 @@
 
 use nalgebra::{Cholesky, DMatrix, DVector, Dyn};
 
-use crate::error::{Error, Result, Step};
+use crate::error::{Error, Result};
 use crate::linalg::{check_matrix, check_pd, check_psd, check_vector};
 use crate::steps::Steps;
 
@@ -160,11 +160,12 @@ fn per_step_vector(
     Ok(())
 }
 
-/// Builds the per-step prior terms; constant only if all three parameters are.
-fn prior_terms(prior: &Prior, steps: usize) -> Result<Steps<PriorTerms>> {
-    let one = |step: Step, t: usize| -> Result<PriorTerms> {
-        let chol = check_pd("prior.S", step, prior.cov.at(t))?;
-        let s_inv = chol.inverse();
+/// Builds the per-step prior terms from the factorised `S_t`; constant only if `K`, `k`
+/// and `S` all are. `S⁻¹` is formed once per entry of `S`, not once per step.
+fn prior_terms(prior: &Prior, chol: &Steps<Cholesky<f64, Dyn>>, steps: usize) -> Steps<PriorTerms> {
+    let s_inv = chol.map(|c| c.inverse());
+    let one = |t: usize| -> PriorTerms {
+        let s_inv = s_inv.at(t).clone();
         let gain = prior.gain.at(t);
         let offset = prior.offset.at(t);
         let s_inv_gain = &s_inv * gain;
@@ -172,29 +173,18 @@ fn prior_terms(prior: &Prior, steps: usize) -> Result<Steps<PriorTerms>> {
         let mut gain_quad = gain.transpose() * &s_inv_gain;
         crate::linalg::symmetrize(&mut gain_quad);
         let gain_lin = gain.transpose() * &s_inv_offset;
-        Ok(PriorTerms {
+        PriorTerms {
             s_inv,
             s_inv_gain,
             s_inv_offset,
             gain_quad,
             gain_lin,
-        })
+        }
     };
     if prior.gain.is_constant() && prior.offset.is_constant() && prior.cov.is_constant() {
-        Ok(Steps::Constant(one(None, 0)?))
+        Steps::Constant(one(0))
     } else {
-        let cov_step = |t: usize| {
-            if prior.cov.is_constant() {
-                None
-            } else {
-                Some(t)
-            }
-        };
-        Ok(Steps::PerStep(
-            (0..steps)
-                .map(|t| one(cov_step(t), t))
-                .collect::<Result<_>>()?,
-        ))
+        Steps::PerStep((0..steps).map(one).collect())
     }
 }
 
@@ -242,8 +232,8 @@ impl LinearGaussianModel {
         per_step_shape("prior.K", &pr.gain, t_h + 1, m, n)?;
         per_step_vector("prior.k", &pr.offset, t_h + 1, m)?;
         per_step_shape("prior.S", &pr.cov, t_h + 1, m, m)?;
-        let prior_terms = prior_terms(pr, t_h + 1)?;
         let prior_chol = pr.cov.try_map(|step, s| check_pd("prior.S", step, s))?;
+        let prior_terms = prior_terms(pr, &prior_chol, t_h + 1);
 
         let em = &params.emission;
         per_step_shape("emission.G", &em.matrix, t_h + 1, p, d)?;
