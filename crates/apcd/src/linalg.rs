@@ -1,6 +1,7 @@
 //! Small dense linear-algebra helpers with typed errors.
 
-use nalgebra::{Cholesky, DMatrix, DVector, Dyn, SymmetricEigen};
+use nalgebra::allocator::Allocator;
+use nalgebra::{Cholesky, DMatrix, DVector, DefaultAllocator, Dim, Dyn, OMatrix, SymmetricEigen};
 
 use crate::error::{Error, Result, Step};
 
@@ -97,7 +98,7 @@ pub(crate) fn check_psd(what: &str, step: Step, a: &DMatrix<f64>) -> Result<DMat
     let n = a.nrows();
     let eig = SymmetricEigen::new(symmetrized(a));
     let scale = eig.eigenvalues.amax();
-    let tol = 100.0 * n as f64 * f64::EPSILON * scale;
+    let tol = psd_tolerance(n, scale);
     let min = eig.eigenvalues.min();
     if min < -tol {
         return Err(Error::NotPositiveSemidefinite {
@@ -117,6 +118,13 @@ pub(crate) fn check_psd(what: &str, step: Step, a: &DMatrix<f64>) -> Result<DMat
     Ok(l)
 }
 
+/// Eigenvalues of an `n × n` symmetric positive semidefinite matrix whose largest
+/// eigenvalue is `scale` count as zero below `100·n·ε·scale` in magnitude: the one PSD
+/// tolerance of the library.
+pub(crate) fn psd_tolerance(n: usize, scale: f64) -> f64 {
+    100.0 * n as f64 * f64::EPSILON * scale
+}
+
 /// `(A + Aᵀ)/2`.
 pub(crate) fn symmetrized(a: &DMatrix<f64>) -> DMatrix<f64> {
     let mut s = a.clone();
@@ -124,11 +132,16 @@ pub(crate) fn symmetrized(a: &DMatrix<f64>) -> DMatrix<f64> {
     s
 }
 
-/// Replaces `A` by `(A + Aᵀ)/2` in place.
-pub(crate) fn symmetrize(a: &mut DMatrix<f64>) {
+/// Replaces `A` by `(A + Aᵀ)/2` in place: the one symmetrisation of the library, for
+/// dynamic and fixed-size matrices alike.
+#[inline]
+pub(crate) fn symmetrize<R: Dim>(a: &mut OMatrix<f64, R, R>)
+where
+    DefaultAllocator: Allocator<R, R>,
+{
     let n = a.nrows();
-    for i in 0..n {
-        for j in 0..i {
+    for j in 0..n {
+        for i in j + 1..n {
             let v = 0.5 * (a[(i, j)] + a[(j, i)]);
             a[(i, j)] = v;
             a[(j, i)] = v;

@@ -25,9 +25,27 @@ pub trait Policy {
 
 /// `log Σ_i exp(a_i)`, `−∞` for an empty or all-`−∞` input.
 pub fn log_sum_exp(a: &[f64]) -> f64 {
-    let max = a.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    log_sum_exp_iter(a.iter().copied())
+}
+
+/// [`log_sum_exp`] of an iterator, without allocating: `m + log Σ_i exp(a_i − m)`,
+/// `m = max_i a_i`. The one log-sum-exp of the library.
+pub(crate) fn log_sum_exp_iter(a: impl Iterator<Item = f64> + Clone) -> f64 {
+    let max = a.clone().fold(f64::NEG_INFINITY, f64::max);
     if max == f64::NEG_INFINITY {
         return f64::NEG_INFINITY;
     }
-    max + a.iter().map(|&x| (x - max).exp()).sum::<f64>().ln()
+    max + a.map(|x| (x - max).exp()).sum::<f64>().ln()
+}
+
+/// Normalises log-weights in place, `lw_i ← lw_i − log Σ_k exp(lw_k)`: the one weight
+/// normaliser in log space. Returns `false` (leaving `lw` unchanged) if every weight is
+/// `−∞`.
+pub(crate) fn normalize_log_weights(lw: &mut [f64]) -> bool {
+    let lse = log_sum_exp(lw);
+    if lse == f64::NEG_INFINITY {
+        return false;
+    }
+    lw.iter_mut().for_each(|w| *w -= lse);
+    true
 }

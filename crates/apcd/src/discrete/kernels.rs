@@ -314,15 +314,6 @@ pub(crate) fn policy_and_value(
     }
 }
 
-/// `log Σ_i exp(a_i)` (`−∞` for an empty or all-`−∞` input), without allocating.
-pub(crate) fn log_sum_exp_iter(a: impl Iterator<Item = f64> + Clone) -> f64 {
-    let m = a.clone().fold(NEG_INF, f64::max);
-    if m == NEG_INF {
-        return NEG_INF;
-    }
-    m + a.map(|x| (x - m).exp()).sum::<f64>().ln()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

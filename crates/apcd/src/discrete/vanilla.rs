@@ -5,11 +5,12 @@ use nalgebra::{DMatrix, DMatrixView};
 use super::demos::SymbolDemonstrations;
 use super::kernels::{
     add_soft_expectation_from_sums, log_propagate, log_propagate_from_sums, log_propagate_shifted,
-    log_sum_exp_iter, policy_and_value, row_sums, shifted_weights,
+    policy_and_value, row_sums, shifted_weights,
 };
 use super::model::DiscreteModel;
 use super::policy::{ImpossibleStates, StateMarginals, TabularPolicy, ValueTables};
 use crate::error::{Error, Result};
+use crate::policy::{log_sum_exp_iter, normalize_log_weights};
 
 /// One V-APCD component: the policy conditioned on one demonstration `Z^n`, with its
 /// value tables, smoothing marginals and evidence.
@@ -65,8 +66,8 @@ impl VanillaSolution {
             .iter()
             .map(|c| c.posterior.log_probabilities(t)[x])
             .collect();
-        let l = log_sum_exp_iter(lp.iter().copied());
-        (l > f64::NEG_INFINITY).then(|| lp.iter().map(|p| p - l).collect())
+        let mut lw = lp;
+        normalize_log_weights(&mut lw).then_some(lw)
     }
 
     /// The mixture of components computed separately (e.g. with [`vanilla_component`],

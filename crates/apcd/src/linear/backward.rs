@@ -4,45 +4,14 @@
 //! whose doc states its equation. It is generic over dimension types (see `dims`), so the
 //! same code runs on fixed-size and dynamic matrices.
 
-use nalgebra::{DMatrix, DVector, DefaultAllocator, Dim, OMatrix, OVector, U1};
+use nalgebra::{DefaultAllocator, Dim, OMatrix, OVector, U1};
 
 use super::dims::{Alloc, Dims};
 use super::policy::{LinearGaussianPolicy, ValueFunctions};
 use super::solve::{solve_two, Chol};
 use super::typed::TypedPrior;
 use crate::error::{Error, Result};
-
-/// A quadratic `½ xᵀ H x + gᵀ x (+ const)`: a value function `V_t` or a Q-function `Q_t`.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Quadratic {
-    /// `H` (`V2` or `Q2` in SPEC §3).
-    pub hessian: DMatrix<f64>,
-    /// `g` (`V1` or `Q1`).
-    pub gradient: DVector<f64>,
-}
-
-impl Quadratic {
-    /// `½ xᵀ H x + gᵀ x`.
-    pub fn eval(&self, x: &DVector<f64>) -> f64 {
-        0.5 * x.dot(&(&self.hessian * x)) + self.gradient.dot(x)
-    }
-}
-
-/// `A ← (A + Aᵀ)/2`.
-#[inline]
-pub(crate) fn symmetrize<R: Dim>(a: &mut OMatrix<f64, R, R>)
-where
-    DefaultAllocator: nalgebra::allocator::Allocator<R, R>,
-{
-    let n = a.nrows();
-    for j in 0..n {
-        for i in j + 1..n {
-            let v = 0.5 * (a[(i, j)] + a[(j, i)]);
-            a[(i, j)] = v;
-            a[(j, i)] = v;
-        }
-    }
-}
+use crate::linalg::symmetrize;
 
 /// State of a backward pass: `V_{t+1}` and `Q_t`.
 pub(crate) struct Backward<N: Dim, M: Dim, D: Dim, P: Dim>

@@ -7,6 +7,7 @@
 mod backward;
 pub(crate) mod dims;
 mod emission;
+mod kernels;
 mod model;
 mod natural;
 mod policy;
@@ -15,14 +16,13 @@ mod solve;
 mod typed;
 mod vanilla;
 
-pub use backward::Quadratic;
 pub use model::{
     Emission, InitialState, LinearGaussianModel, LinearGaussianParams, Prior, Transition,
 };
 pub use natural::{natural, NaturalSolution};
 pub use policy::{
-    Gaussian, LinearGaussianPolicy, LinearGaussianStep, Marginals, MixturePolicy, ValueFunctions,
-    VanillaComponent,
+    Gaussian, LinearGaussianPolicy, LinearGaussianStep, Marginals, MixturePolicy, Quadratic,
+    ValueFunctions, VanillaComponent,
 };
 pub use simulate::{
     simulate, tracking_costs, ActionDraws, ActionMode, BatchPolicy, Noise, PerColumn, Rollout,

@@ -103,7 +103,7 @@ where
     pub fn inverse(&self) -> OMatrix<f64, R, R> {
         let r = self.l.shape_generic().0;
         let mut inv = self.solve(OMatrix::identity_generic(r, r));
-        super::backward::symmetrize(&mut inv);
+        crate::linalg::symmetrize(&mut inv);
         inv
     }
 }

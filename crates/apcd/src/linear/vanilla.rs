@@ -2,7 +2,7 @@
 
 use nalgebra::{DefaultAllocator, Dim, OMatrix, OVector, U1};
 
-use super::backward::{symmetrize, Backward};
+use super::backward::Backward;
 use super::dims::{dispatch, Alloc, Dims};
 use super::emission::{EmissionFactor, EmissionTable};
 use super::model::LinearGaussianModel;
@@ -13,6 +13,7 @@ use super::solve::{solve_two, Chol};
 use super::typed::TypedModel;
 use crate::demos::Demonstrations;
 use crate::error::{Error, Result};
+use crate::linalg::symmetrize;
 use crate::linalg::LN_2PI;
 
 /// The V-APCD for a set of demonstrations: the mixture policy and, through it, every

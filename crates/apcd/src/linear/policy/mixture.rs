@@ -1,0 +1,502 @@
+//! The V-APCD mixture policy `π*_t(u|x) = Σ_n w_{n,t}(x) π*^n_t(u|x)` (see
+//! docs/derivation.md §3.5).
+
+use nalgebra::{Cholesky, DMatrix, DVector, SymmetricEigen};
+use rand::Rng;
+
+use super::super::kernels::{
+    affine, matvec_acc, resize, transpose_into, weights_from_log, weights_from_log_rows,
+};
+use super::{Gaussian, LinearGaussianPolicy, Marginals, ValueFunctions};
+use crate::linalg::{psd_tolerance, LN_2PI};
+use crate::policy::{log_sum_exp, normalize_log_weights, Policy};
+
+/// `log N(x; μ, C)` evaluator for a possibly singular `C`: on the support
+/// `μ + range(C)` the density of the non-degenerate part, `−∞` off it.
+#[derive(Debug, Clone)]
+pub(crate) enum LogDensity {
+    /// `C` positive definite: lower Cholesky factor `L`, the reciprocals of its diagonal
+    /// and `−½ (log det C + n log 2π)`.
+    Full {
+        mean: DVector<f64>,
+        chol: DMatrix<f64>,
+        inv_diag: DVector<f64>,
+        constant: f64,
+    },
+    /// `C` singular: eigenvectors and eigenvalues of its range, eigenvectors of its null space.
+    Degenerate {
+        mean: DVector<f64>,
+        range: DMatrix<f64>,
+        eigenvalues: DVector<f64>,
+        null: DMatrix<f64>,
+    },
+}
+
+impl LogDensity {
+    pub fn new(g: &Gaussian) -> Self {
+        if let Some(c) = Cholesky::new(g.cov.clone()) {
+            let chol = c.unpack();
+            let log_det = 2.0 * chol.diagonal().iter().map(|d| d.ln()).sum::<f64>();
+            let n = chol.nrows();
+            return LogDensity::Full {
+                mean: g.mean.clone(),
+                inv_diag: chol.diagonal().map(|d| 1.0 / d),
+                chol,
+                constant: -0.5 * (log_det + n as f64 * LN_2PI),
+            };
+        }
+        let n = g.cov.nrows();
+        let eig = SymmetricEigen::new(g.cov.clone());
+        let tol = psd_tolerance(n, eig.eigenvalues.amax().max(f64::MIN_POSITIVE));
+        let keep: Vec<usize> = (0..n).filter(|&i| eig.eigenvalues[i] > tol).collect();
+        let drop: Vec<usize> = (0..n).filter(|&i| eig.eigenvalues[i] <= tol).collect();
+        LogDensity::Degenerate {
+            mean: g.mean.clone(),
+            range: eig.eigenvectors.select_columns(&keep),
+            eigenvalues: DVector::from_iterator(
+                keep.len(),
+                keep.iter().map(|&i| eig.eigenvalues[i]),
+            ),
+            null: eig.eigenvectors.select_columns(&drop),
+        }
+    }
+
+    /// `log N(x; μ, C)` for `x` of length `n`, with `scratch` of length `n`.
+    ///
+    /// `C` positive definite: `−½ (‖L⁻¹(x − μ)‖² + log det C + n log 2π)`, by forward
+    /// substitution (multiplying by the precomputed reciprocals of `L`'s diagonal). `C` singular: `−∞` if `x − μ` has a component in the null space larger
+    /// than `10⁻⁹ (1 + ‖x‖ + ‖μ‖)`, else `−½ Σ_i (y_i²/λ_i + log λ_i + log 2π)` with
+    /// `y = Uᵀ(x − μ)` over the range's eigenpairs `(λ_i, U_i)`.
+    #[inline(always)]
+    pub fn eval_slice(&self, n: usize, x: &[f64], scratch: &mut [f64]) -> f64 {
+        let x = &x[..n];
+        let r = &mut scratch[..n];
+        match self {
+            LogDensity::Full {
+                mean,
+                chol,
+                inv_diag,
+                constant,
+            } => {
+                let l = chol.as_slice();
+                let inv_diag = inv_diag.as_slice();
+                let mut local = [0.0f64; 8];
+                let r: &mut [f64] = if n <= local.len() { &mut local[..n] } else { r };
+                for ((ri, xi), mi) in r.iter_mut().zip(x).zip(mean.as_slice()) {
+                    *ri = xi - mi;
+                }
+                for i in 0..n {
+                    let c = r[i] * inv_diag[i];
+                    r[i] = c;
+                    for j in i + 1..n {
+                        r[j] -= c * l[j + n * i];
+                    }
+                }
+                let mut ss = 0.0;
+                for ri in r.iter() {
+                    ss += ri * ri;
+                }
+                constant - 0.5 * ss
+            }
+            LogDensity::Degenerate {
+                mean,
+                range,
+                eigenvalues,
+                null,
+            } => {
+                let mean = mean.as_slice();
+                for ((ri, xi), mi) in r.iter_mut().zip(x).zip(mean) {
+                    *ri = xi - mi;
+                }
+                let dot = |col: &[f64], r: &[f64]| -> f64 {
+                    let mut d = 0.0;
+                    for (a, b) in col.iter().zip(r) {
+                        d += a * b;
+                    }
+                    d
+                };
+                let norm = |v: &[f64]| dot(v, v).sqrt();
+                let mut off2 = 0.0;
+                for col in null.as_slice().chunks_exact(n) {
+                    let y = dot(col, r);
+                    off2 += y * y;
+                }
+                if off2.sqrt() > 1e-9 * (1.0 + norm(x) + norm(mean)) {
+                    return f64::NEG_INFINITY;
+                }
+                let mut s = 0.0;
+                for (col, &lambda) in range.as_slice().chunks_exact(n).zip(eigenvalues.iter()) {
+                    let y = dot(col, r);
+                    s += y * y / lambda + lambda.ln() + LN_2PI;
+                }
+                -0.5 * s
+            }
+        }
+    }
+
+    /// [`LogDensity::eval_slice`] for `R` states given as the rows of `xt` (`n × R`
+    /// row-major: entry `i` of state `r` at `xt[i·R + r]`) into `out[..R]`, with `res` of
+    /// length `n·R` as scratch.
+    ///
+    /// For positive definite `C` the forward substitution runs on whole rows (vectorised
+    /// across the states); every entry goes through the same operations, in the same
+    /// order, as in [`LogDensity::eval_slice`], so the results are identical.
+    fn eval_rows(&self, n: usize, xt: &[f64], res: &mut [f64], out: &mut [f64]) {
+        let runs = out.len();
+        match self {
+            LogDensity::Full {
+                mean,
+                chol,
+                inv_diag,
+                constant,
+            } => {
+                let l = chol.as_slice();
+                let res = &mut res[..n * runs];
+                for ((row, x), &mi) in res
+                    .chunks_exact_mut(runs)
+                    .zip(xt.chunks_exact(runs))
+                    .zip(mean.iter())
+                {
+                    for (v, &xv) in row.iter_mut().zip(x) {
+                        *v = xv - mi;
+                    }
+                }
+                // Row i is final once scaled: its square joins the sum in the order
+                // i = 0, 1, … as in `eval_slice`.
+                out.fill(0.0);
+                for i in 0..n {
+                    let (head, tail) = res.split_at_mut((i + 1) * runs);
+                    let ri = &mut head[i * runs..];
+                    let inv = inv_diag[i];
+                    for (v, o) in ri.iter_mut().zip(out.iter_mut()) {
+                        *v *= inv;
+                        *o += *v * *v;
+                    }
+                    for (j, rj) in (i + 1..n).zip(tail.chunks_exact_mut(runs)) {
+                        let lji = l[j + n * i];
+                        for (a, &c) in rj.iter_mut().zip(ri.iter()) {
+                            *a -= c * lji;
+                        }
+                    }
+                }
+                for o in out.iter_mut() {
+                    *o = constant - 0.5 * *o;
+                }
+            }
+            LogDensity::Degenerate { .. } => {
+                let mut x = vec![0.0; n];
+                let mut scratch = vec![0.0; n];
+                for (r, o) in out.iter_mut().enumerate() {
+                    for (i, xi) in x.iter_mut().enumerate() {
+                        *xi = xt[i * runs + r];
+                    }
+                    *o = self.eval_slice(n, &x, &mut scratch);
+                }
+            }
+        }
+    }
+}
+
+/// One V-APCD component: the policy conditioned on one demonstration `Z^n`, with its
+/// value quadratics, smoothing marginals and evidence (SPEC §2, §3.5).
+#[derive(Debug, Clone)]
+pub struct VanillaComponent {
+    /// `π*^n_t(u|x) = p(u_t | x_t, z_t..z_T)`.
+    pub policy: LinearGaussianPolicy,
+    /// `V*_t(x) = l(z_t..z_T | x_t = x)` up to a constant, `t = 0..=T`.
+    pub value: ValueFunctions,
+    /// `p(x_t | Z^n) = N(μ_t, C_t)` under the prior closed loop, `t = 0..=T`.
+    pub marginals: Marginals,
+    /// `log p(Z^n)` under the prior closed loop.
+    pub log_likelihood: f64,
+}
+
+/// The V-APCD mixture `π*_t(u|x) = Σ_n w_{n,t}(x) π*^n_t(u|x)` with
+/// `w_{n,t}(x) ∝ p(x_t = x | Z^n)` (SPEC §2), evaluated in log space.
+///
+/// Where `x` lies off the support of every `p(x_t | Z^n)` (possible only when those
+/// marginals are singular) the weights fall back to uniform.
+#[derive(Debug, Clone)]
+pub struct MixturePolicy {
+    components: Vec<VanillaComponent>,
+    /// `densities[n][t]` evaluates `log p(x_t = x | Z^n)`.
+    densities: Vec<Vec<LogDensity>>,
+}
+
+impl MixturePolicy {
+    /// The mixture of the given components (all of the same horizon and dimensions).
+    ///
+    /// # Panics
+    /// If `components` is empty or their horizons differ.
+    pub fn new(components: Vec<VanillaComponent>) -> Self {
+        assert!(
+            !components.is_empty(),
+            "a mixture has at least one component"
+        );
+        let steps = components[0].marginals.len();
+        assert!(
+            components.iter().all(|c| c.marginals.len() == steps),
+            "mixture components must share the horizon"
+        );
+        let densities = components
+            .iter()
+            .map(|c| {
+                (0..steps)
+                    .map(|t| LogDensity::new(&c.marginals.at(t)))
+                    .collect()
+            })
+            .collect();
+        Self {
+            components,
+            densities,
+        }
+    }
+
+    /// The components, one per demonstration.
+    pub fn components(&self) -> &[VanillaComponent] {
+        &self.components
+    }
+
+    /// `log w_{n,t}(x)` for every component `n` (log-sum-exp normalised).
+    pub fn log_weights(&self, t: usize, x: &DVector<f64>) -> Vec<f64> {
+        let n = x.len();
+        let mut scratch = vec![0.0; n];
+        let mut lw: Vec<f64> = self
+            .densities
+            .iter()
+            .map(|d| d[t].eval_slice(n, x.as_slice(), &mut scratch))
+            .collect();
+        if !normalize_log_weights(&mut lw) {
+            // Off the support of every marginal: uniform weights.
+            let u = -(lw.len() as f64).ln();
+            lw.iter_mut().for_each(|w| *w = u);
+        }
+        lw
+    }
+
+    /// The mixture mean `Σ_n w_{n,t}(x) (K*_n x + k*_n)`.
+    ///
+    /// The weights are formed as `exp(lw_n − max_k lw_k)` normalised by their sum (the
+    /// exponential by a polynomial within 2 ulp of `f64::exp`, vectorisable in the batched
+    /// path); components whose weight is below `e^{−72}` of the largest are skipped.
+    pub fn mean_action(&self, t: usize, x: &DVector<f64>) -> DVector<f64> {
+        let (n, m) = self.dims();
+        assert_eq!(x.len(), n, "state of length {}, expected {n}", x.len());
+        let mut scratch = vec![0.0; n];
+        let mut w: Vec<f64> = self
+            .densities
+            .iter()
+            .map(|d| d[t].eval_slice(n, x.as_slice(), &mut scratch))
+            .collect();
+        weights_from_log(&mut w);
+        let mut u = DVector::zeros(m);
+        let mut tmp = vec![0.0; m];
+        self.mix_means(t, n, m, x.as_slice(), &w, &mut tmp, u.as_mut_slice());
+        u
+    }
+
+    /// `(n, m)`.
+    fn dims(&self) -> (usize, usize) {
+        let p = &self.components[0].policy;
+        (p.state_dim(), p.action_dim())
+    }
+
+    /// `u = Σ_n w_n (K_n x + k_n)` over the components of non-zero weight.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn mix_means(
+        &self,
+        t: usize,
+        n: usize,
+        m: usize,
+        x: &[f64],
+        w: &[f64],
+        tmp: &mut [f64],
+        u: &mut [f64],
+    ) {
+        u[..m].fill(0.0);
+        for (c, &e) in self.components.iter().zip(w) {
+            if e == 0.0 {
+                continue;
+            }
+            let p = &c.policy;
+            affine(p.gain_slice(t), m, n, x, p.offset_slice(t), tmp);
+            for (ui, vi) in u.iter_mut().zip(tmp.iter()) {
+                *ui += vi * e;
+            }
+        }
+    }
+
+    /// The weights of the `R` states given as the rows of `xt` (`n × R` row-major) into
+    /// `w` (`N × R` row-major: `w[c·R + r]` is `w_c` of state `r`), with the arithmetic of
+    /// [`MixturePolicy::mean_action`].
+    fn block_weights(&self, t: usize, n: usize, runs: usize, xt: &[f64], w: &mut Vec<f64>) {
+        let nc = self.components.len();
+        w.clear();
+        w.resize(nc * runs, 0.0);
+        let mut res = vec![0.0; n * runs];
+        for (d, row) in self.densities.iter().zip(w.chunks_exact_mut(runs)) {
+            d[t].eval_rows(n, xt, &mut res, row);
+        }
+        weights_from_log_rows(w, nc, runs);
+    }
+
+    /// The mixture means of a block of states: column `r` of `out` (resized to `m × R` if
+    /// needed) is `Σ_n w_{n,t}(x_r) (K*_n x_r + k*_n)` for column `x_r` of the `n × R`
+    /// matrix `xs`.
+    ///
+    /// The log-weights `log N(x_r; μ_{n,t}, C_{n,t})` of the whole block use the factors
+    /// prepared when the mixture was built (lower Cholesky factor, the reciprocals of its
+    /// diagonal and `log det C`, or the eigen-decomposition of a singular `C`), computed
+    /// row-wise across the block; per state they are turned into weights relative to the
+    /// largest (`exp(lw − max)`, normalised), and components of negligible weight are
+    /// skipped. Entry by entry this is the same arithmetic as
+    /// [`MixturePolicy::mean_action`], so the results are identical.
+    ///
+    /// # Panics
+    /// If `xs` does not have `n` rows.
+    pub fn mean_actions(&self, t: usize, xs: &DMatrix<f64>, out: &mut DMatrix<f64>) {
+        let (n, m) = self.dims();
+        assert_eq!(
+            xs.nrows(),
+            n,
+            "states of dimension {}, expected {n}",
+            xs.nrows()
+        );
+        let runs = xs.ncols();
+        resize(out, m, runs);
+        if runs == 0 {
+            return;
+        }
+        let mut xt = Vec::new();
+        transpose_into(xs.as_slice(), n, runs, &mut xt);
+        let mut w = Vec::new();
+        self.block_weights(t, n, runs, &xt, &mut w);
+        // Row-major m × R accumulators: u = Σ_c w_c ⊙ (K_c X + k_c 1ᵀ).
+        let mut ut = vec![0.0; m * runs];
+        let mut tmp = vec![0.0; m * runs];
+        for (c, wc) in self.components.iter().zip(w.chunks_exact(runs)) {
+            if wc.iter().all(|&v| v == 0.0) {
+                continue;
+            }
+            let p = &c.policy;
+            let (gain, offset) = (p.gain_slice(t), p.offset_slice(t));
+            for (i, row) in tmp.chunks_exact_mut(runs).enumerate() {
+                row.fill(offset[i]);
+                for (k, x) in xt.chunks_exact(runs).enumerate() {
+                    let a = gain[i + m * k];
+                    for (o, &xv) in row.iter_mut().zip(x) {
+                        *o += a * xv;
+                    }
+                }
+            }
+            for (urow, trow) in ut.chunks_exact_mut(runs).zip(tmp.chunks_exact(runs)) {
+                for ((u, &v), &e) in urow.iter_mut().zip(trow).zip(wc) {
+                    // Adding 0 for a zero weight (rather than skipping) keeps the loop
+                    // vectorised; it changes at most the sign of a zero.
+                    *u += if e != 0.0 { v * e } else { 0.0 };
+                }
+            }
+        }
+        for (r, col) in out.as_mut_slice().chunks_exact_mut(m).enumerate() {
+            for (i, u) in col.iter_mut().enumerate() {
+                *u = ut[i * runs + r];
+            }
+        }
+    }
+
+    /// Sampled actions of a block of states with common random numbers: for column `r`,
+    /// the component is the first `i` with `Σ_{k≤i} w_{k,t}(x_r) > s_r` (`s_r =
+    /// uniforms[r]`, the rule of [`Policy::sample`]), and the action is
+    /// `K*_i x_r + k*_i + chol(Σ*_i) e_r` with `e_r` column `r` of the `m × R` normals.
+    ///
+    /// # Panics
+    /// If `xs` does not have `n` rows, `normals` is not of length `m·R` or `uniforms` not
+    /// of length `R`.
+    pub fn sample_actions(
+        &self,
+        t: usize,
+        xs: &DMatrix<f64>,
+        normals: &[f64],
+        uniforms: &[f64],
+        out: &mut DMatrix<f64>,
+    ) {
+        let (n, m) = self.dims();
+        assert_eq!(
+            xs.nrows(),
+            n,
+            "states of dimension {}, expected {n}",
+            xs.nrows()
+        );
+        let runs = xs.ncols();
+        assert_eq!(normals.len(), m * runs, "action draws must be m x R");
+        assert_eq!(uniforms.len(), runs, "selection draws must be one per run");
+        resize(out, m, runs);
+        if runs == 0 {
+            return;
+        }
+        let mut xt = Vec::new();
+        transpose_into(xs.as_slice(), n, runs, &mut xt);
+        let mut w = Vec::new();
+        self.block_weights(t, n, runs, &xt, &mut w);
+        let nc = self.components.len();
+        for (r, (u, x)) in out
+            .as_mut_slice()
+            .chunks_exact_mut(m)
+            .zip(xs.as_slice().chunks_exact(n))
+            .enumerate()
+        {
+            let mut acc = 0.0;
+            let mut pick = nc - 1;
+            for i in 0..nc {
+                acc += w[i * runs + r];
+                if uniforms[r] < acc {
+                    pick = i;
+                    break;
+                }
+            }
+            let p = &self.components[pick].policy;
+            affine(p.gain_slice(t), m, n, x, p.offset_slice(t), u);
+            matvec_acc(p.chol_slice(t), m, m, &normals[r * m..(r + 1) * m], u);
+        }
+    }
+}
+
+impl Policy for MixturePolicy {
+    type State = DVector<f64>;
+    type Action = DVector<f64>;
+
+    fn horizon(&self) -> usize {
+        self.components[0].policy.horizon()
+    }
+
+    fn action(&self, t: usize, x: &DVector<f64>) -> DVector<f64> {
+        self.mean_action(t, x)
+    }
+
+    fn log_density(&self, t: usize, x: &DVector<f64>, u: &DVector<f64>) -> f64 {
+        let lw = self.log_weights(t, x);
+        let terms: Vec<f64> = self
+            .components
+            .iter()
+            .zip(lw)
+            .map(|(c, w)| w + c.policy.log_density(t, x, u))
+            .collect();
+        log_sum_exp(&terms)
+    }
+
+    fn sample(&self, t: usize, x: &DVector<f64>, rng: &mut dyn Rng) -> DVector<f64> {
+        let lw = self.log_weights(t, x);
+        let r: f64 = rand::RngExt::random(rng);
+        let mut acc = 0.0;
+        let mut pick = lw.len() - 1;
+        for (i, w) in lw.iter().enumerate() {
+            acc += w.exp();
+            if r < acc {
+                pick = i;
+                break;
+            }
+        }
+        self.components[pick].policy.sample(t, x, rng)
+    }
+}

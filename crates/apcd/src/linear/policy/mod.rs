@@ -1,0 +1,11 @@
+//! Linear-Gaussian policies ([`LinearGaussianPolicy`]), the V-APCD mixture
+//! ([`MixturePolicy`]) and the contiguous per-step storage of value functions and
+//! marginals.
+
+mod gaussian;
+mod mixture;
+mod storage;
+
+pub use gaussian::{LinearGaussianPolicy, LinearGaussianStep};
+pub use mixture::{MixturePolicy, VanillaComponent};
+pub use storage::{Gaussian, Marginals, Quadratic, ValueFunctions};

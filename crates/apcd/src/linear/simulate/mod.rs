@@ -1,0 +1,422 @@
+//! Closed-loop simulation of a linear-Gaussian model under a policy, with common random
+//! numbers: [`simulate`] (equations and example there), [`Simulator`], [`Noise`],
+//! [`BatchPolicy`], [`Rollout`], [`tracking_costs`].
+
+mod batch;
+mod noise;
+mod rollout;
+
+pub use batch::{ActionDraws, ActionMode, BatchPolicy, PerColumn};
+pub use noise::Noise;
+pub use rollout::{tracking_costs, Rollout};
+
+use nalgebra::{Cholesky, DMatrix};
+
+use super::kernels::{affine_noise, block, matvec_acc};
+use super::model::LinearGaussianModel;
+use crate::error::{Error, Result};
+use crate::linalg::{check_shape as shape, symmetrized};
+use crate::steps::Steps;
+
+/// A lower factor `L` (`n × n`, column-major) with `A = L Lᵀ`: the Cholesky factor if `A`
+/// is numerically positive definite, else the thin eigenvector factor padded with zero
+/// columns; `None` if `A = 0`.
+fn square_factor(a: &DMatrix<f64>, thin: &DMatrix<f64>) -> Option<Vec<f64>> {
+    if thin.ncols() == 0 {
+        return None;
+    }
+    if let Some(c) = Cholesky::new(symmetrized(a)) {
+        return Some(c.unpack().as_slice().to_vec());
+    }
+    let n = a.nrows();
+    let mut l = vec![0.0; n * n];
+    l[..thin.len()].copy_from_slice(thin.as_slice());
+    Some(l)
+}
+
+/// The model's parameters, flattened for the block step.
+#[derive(Debug, Clone)]
+struct Transition {
+    /// `F_t` (`n × d`, column-major).
+    f: Vec<f64>,
+    f_off: Vec<f64>,
+    /// The square factor of `Q_t`; `None` for `Q_t = 0`.
+    noise: Option<Vec<f64>>,
+}
+
+#[derive(Debug, Clone)]
+struct Emission {
+    /// `G_t` (`p × d`).
+    g: Vec<f64>,
+    g_off: Vec<f64>,
+    /// `chol(R_t)` (`p × p`).
+    noise: Vec<f64>,
+}
+
+/// A linear-Gaussian model prepared for simulation: the factors of SPEC §3's noise
+/// covariances computed once, to simulate many policies on the same [`Noise`].
+///
+/// A `Simulator` is `Send + Sync`: evaluate policies in parallel by sharing one simulator
+/// and one noise and giving every thread its own [`Rollout`] for [`Simulator::run_into`].
+#[derive(Debug, Clone)]
+pub struct Simulator {
+    horizon: usize,
+    n: usize,
+    m: usize,
+    p: usize,
+    m0: Vec<f64>,
+    l0: Option<Vec<f64>>,
+    transition: Steps<Transition>,
+    emission: Steps<Emission>,
+}
+
+/// Steps of a compound parameter: constant only if every part is constant.
+fn combine<T>(count: usize, constant: bool, mut make: impl FnMut(usize) -> T) -> Steps<T> {
+    if constant {
+        Steps::Constant(make(0))
+    } else {
+        Steps::PerStep((0..count).map(make).collect())
+    }
+}
+
+impl Simulator {
+    /// Prepares the model: `L_0`, the factors `L_t` of `Q_t` and `chol(R_t)` (see the
+    /// [`simulate`]).
+    pub fn new(model: &LinearGaussianModel) -> Self {
+        let pr = model.params();
+        let (tr, em) = (&pr.transition, &pr.emission);
+        let horizon = model.horizon();
+        let transition = combine(
+            horizon,
+            tr.matrix.is_constant() && tr.offset.is_constant() && tr.cov.is_constant(),
+            |t| Transition {
+                f: tr.matrix.at(t).as_slice().to_vec(),
+                f_off: tr.offset.at(t).as_slice().to_vec(),
+                noise: square_factor(tr.cov.at(t), model.noise_factor(t)),
+            },
+        );
+        let emission = combine(
+            horizon + 1,
+            em.matrix.is_constant() && em.offset.is_constant() && em.cov.is_constant(),
+            |t| Emission {
+                g: em.matrix.at(t).as_slice().to_vec(),
+                g_off: em.offset.at(t).as_slice().to_vec(),
+                noise: Cholesky::new(symmetrized(em.cov.at(t)))
+                    .expect("a validated model has positive definite R_t")
+                    .unpack()
+                    .as_slice()
+                    .to_vec(),
+            },
+        );
+        Self {
+            horizon,
+            n: model.state_dim(),
+            m: model.action_dim(),
+            p: model.feature_dim(),
+            m0: pr.initial.mean.as_slice().to_vec(),
+            l0: square_factor(&pr.initial.cov, model.initial_factor()),
+            transition,
+            emission,
+        }
+    }
+
+    /// `T`.
+    pub fn horizon(&self) -> usize {
+        self.horizon
+    }
+
+    /// Simulates `noise.runs()` runs of the policy (see [`Simulator::run_into`]).
+    ///
+    /// # Errors
+    /// As [`Simulator::run_into`].
+    pub fn run<P: BatchPolicy + ?Sized>(
+        &self,
+        policy: &P,
+        noise: &Noise,
+        mode: ActionMode,
+    ) -> Result<Rollout> {
+        let mut out = Rollout::new();
+        self.run_into(policy, noise, mode, &mut out)?;
+        Ok(out)
+    }
+
+    /// Simulates `R = noise.runs()` runs of the closed loop of the module docs into `out`
+    /// (reusing its storage): states, actions and features of every run at every step
+    /// `t = 0..T`.
+    ///
+    /// # Errors
+    /// [`Error::StepCount`] if the policy's or the noise's horizon is not the model's;
+    /// [`Error::Shape`] if the policy's dimensions ([`BatchPolicy::dims`]) or the noise's
+    /// do not match the model's, or the policy returns actions of the wrong shape.
+    pub fn run_into<P: BatchPolicy + ?Sized>(
+        &self,
+        policy: &P,
+        noise: &Noise,
+        mode: ActionMode,
+        out: &mut Rollout,
+    ) -> Result<()> {
+        let (n, m, p, horizon) = (self.n, self.m, self.p, self.horizon);
+        let runs = noise.runs();
+        if policy.horizon() != horizon {
+            return Err(Error::StepCount {
+                what: "policy".into(),
+                expected: horizon + 1,
+                found: policy.horizon() + 1,
+            });
+        }
+        if let Some((pn, pm)) = policy.dims() {
+            shape("policy gain", None, pm, pn, m, n)?;
+        }
+        if noise.horizon() != horizon {
+            return Err(Error::StepCount {
+                what: "noise".into(),
+                expected: horizon + 1,
+                found: noise.horizon() + 1,
+            });
+        }
+        shape("noise.initial", None, noise.state_dim(), runs, n, runs)?;
+        shape("noise.action", None, noise.action_dim(), runs, m, runs)?;
+        shape(
+            "noise.measurement",
+            None,
+            noise.feature_dim(),
+            runs,
+            p,
+            runs,
+        )?;
+
+        out.reshape(runs, horizon, n, m, p);
+        let steps = horizon + 1;
+        let (bn, bm, bp) = (n * runs, m * runs, p * runs);
+        let mut x = DMatrix::zeros(n, runs);
+        let mut u = DMatrix::zeros(m, runs);
+        initial_block(
+            n,
+            &self.m0,
+            self.l0.as_deref(),
+            &noise.initial,
+            x.as_mut_slice(),
+        );
+        out.states[..bn].copy_from_slice(x.as_slice());
+        for t in 0..steps {
+            match mode {
+                ActionMode::Mean => policy.mean_actions(t, &x, &mut u),
+                ActionMode::Sampled => policy.sample_actions(t, &x, noise.action_draws(t), &mut u),
+            }
+            shape("policy action", Some(t), u.nrows(), u.ncols(), m, runs)?;
+            out.actions[t * bm..(t + 1) * bm].copy_from_slice(u.as_slice());
+            let em = self.emission.at(t);
+            let step_emission = StepEmission {
+                g: &em.g,
+                g_off: &em.g_off,
+                noise: &em.noise,
+                draws: block(&noise.measurement, t, bp),
+                out: &mut out.features[t * bp..(t + 1) * bp],
+            };
+            let tr = if t < horizon {
+                let tr = self.transition.at(t);
+                Some(StepTransition {
+                    f: &tr.f,
+                    f_off: &tr.f_off,
+                    noise: tr.noise.as_deref(),
+                    draws: block(&noise.process, t, bn),
+                    next: &mut out.states[(t + 1) * bn..(t + 2) * bn],
+                })
+            } else {
+                None
+            };
+            dispatch_step(n, m, p, x.as_slice(), u.as_slice(), step_emission, tr);
+            if t < horizon {
+                x.as_mut_slice()
+                    .copy_from_slice(&out.states[(t + 1) * bn..(t + 2) * bn]);
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Closed-loop simulation of a linear-Gaussian model under a policy, with **common random
+/// numbers** (SPEC §5: "initial states, force noise and measurement noise are drawn once
+/// and reused for every policy evaluated").
+///
+/// For runs `r = 0..R−1` the model of SPEC §3 is driven by standard normal draws `e` that
+/// are fixed once in a [`Noise`] and enter through fixed factors of the covariances:
+///
+/// ```text
+/// x_0     = m_0 + L_0 e⁰                                  P_0 = L_0 L_0ᵀ
+/// u_t     = μ_t(x_t)                      (ActionMode::Mean: the policy's mean action)
+///         = μ_t(x_t) + chol(Σ_t) eᵘ_t     (ActionMode::Sampled, linear-Gaussian policy)
+/// z_t     = G_t ξ_t + g_t + chol(R_t) eᵛ_t,   t = 0..T     ξ_t = (x_t, u_t)
+/// x_{t+1} = F_t ξ_t + f_t + L_t eʷ_t,         t = 0..T−1   Q_t = L_t L_tᵀ
+/// ```
+///
+/// `chol(·)` is the lower Cholesky factor. `L_0` and `L_t` are the lower Cholesky factors of
+/// `P_0` and `Q_t` when those are numerically positive definite, otherwise the model's
+/// eigenvector factors ([`LinearGaussianModel::initial_factor`],
+/// [`LinearGaussianModel::noise_factor`]) padded with zero columns to `n × n`, so every
+/// draw is `n`-dimensional whatever the rank. A V-APCD mixture samples a component with a
+/// uniform draw `s_t ∈ [0, 1)` (the first `i` with `Σ_{k≤i} w_k(x_t) > s_t`) and then
+/// acts as that component does.
+///
+/// All `R` runs advance together: the states at step `t` are one `n × R` block `X_t`
+/// (column `r` is run `r`), the policy is evaluated on the whole block at once
+/// ([`BatchPolicy`]: `U_t = K_t X_t + k_t 1ᵀ` for a linear-Gaussian policy), and the
+/// dynamics and emission are one pass over the block.
+///
+/// ```
+/// use apcd::linear::{
+///     simulate, tracking_costs, ActionMode, Emission, InitialState, LinearGaussianModel,
+///     LinearGaussianParams, LinearGaussianPolicy, LinearGaussianStep, Noise, Prior, Transition,
+/// };
+/// use apcd::Steps;
+/// use nalgebra::{dmatrix, dvector, DVector};
+///
+/// // x' = x + u + w, z = x + v, T = 20.
+/// let model = LinearGaussianModel::new(LinearGaussianParams {
+///     horizon: 20, state_dim: 1, action_dim: 1, feature_dim: 1,
+///     initial: InitialState { mean: dvector![1.0], cov: dmatrix![0.1] },
+///     transition: Transition {
+///         matrix: Steps::Constant(dmatrix![1.0, 1.0]),
+///         offset: Steps::Constant(dvector![0.0]),
+///         cov: Steps::Constant(dmatrix![0.01]),
+///     },
+///     prior: Prior {
+///         gain: Steps::Constant(dmatrix![0.0]),
+///         offset: Steps::Constant(dvector![0.0]),
+///         cov: Steps::Constant(dmatrix![1.0]),
+///     },
+///     emission: Emission {
+///         matrix: Steps::Constant(dmatrix![1.0, 0.0]),
+///         offset: Steps::Constant(dvector![0.0]),
+///         cov: Steps::Constant(dmatrix![0.01]),
+///     },
+/// })?;
+/// // Two feedback policies u = −k x, compared on the same 50 noise realisations.
+/// let policy = |k: f64| {
+///     let step = LinearGaussianStep::new(dmatrix![-k], dvector![0.0], dmatrix![0.01]).unwrap();
+///     LinearGaussianPolicy::new(vec![step; 21])
+/// };
+/// let noise = Noise::for_model(&model, 50, 7);
+/// let slow = simulate(&model, &policy(0.2), &noise, ActionMode::Mean)?;
+/// let fast = simulate(&model, &policy(0.8), &noise, ActionMode::Mean)?;
+/// assert_eq!(slow.state(3, 0), fast.state(3, 0)); // the same initial states
+/// // J = Σ_t x_tᵀ Wx x_t + u_tᵀ Wu u_t per run (reference r_t = 0).
+/// let zero = Steps::Constant(DVector::zeros(1));
+/// let j_slow = tracking_costs(&slow, &dmatrix![1.0], &dmatrix![0.1], &zero)?;
+/// let j_fast = tracking_costs(&fast, &dmatrix![1.0], &dmatrix![0.1], &zero)?;
+/// let mean = |j: &[f64]| j.iter().sum::<f64>() / j.len() as f64;
+/// assert!(mean(&j_fast) < mean(&j_slow));
+/// # Ok::<(), apcd::Error>(())
+/// ```
+///
+/// To simulate many policies on one model, build a [`Simulator`] once; [`Noise`] documents
+/// the draws and their order.
+///
+/// # Errors
+/// As [`Simulator::run_into`].
+pub fn simulate<P: BatchPolicy + ?Sized>(
+    model: &LinearGaussianModel,
+    policy: &P,
+    noise: &Noise,
+    mode: ActionMode,
+) -> Result<Rollout> {
+    Simulator::new(model).run(policy, noise, mode)
+}
+
+/// `X_0 = m_0 1ᵀ + L_0 E⁰`.
+fn initial_block(n: usize, m0: &[f64], l0: Option<&[f64]>, draws: &[f64], x: &mut [f64]) {
+    for (col, e) in x.chunks_exact_mut(n).zip(draws.chunks_exact(n)) {
+        col.copy_from_slice(m0);
+        if let Some(l) = l0 {
+            matvec_acc(l, n, n, e, col);
+        }
+    }
+}
+
+struct StepTransition<'a> {
+    f: &'a [f64],
+    f_off: &'a [f64],
+    noise: Option<&'a [f64]>,
+    draws: &'a [f64],
+    /// `X_{t+1}` (`n × R`).
+    next: &'a mut [f64],
+}
+
+struct StepEmission<'a> {
+    g: &'a [f64],
+    g_off: &'a [f64],
+    noise: &'a [f64],
+    draws: &'a [f64],
+    /// `Z_t` (`p × R`).
+    out: &'a mut [f64],
+}
+
+/// Calls [`step_block`] with literal dimensions for common `(n, m, p)`, so that the
+/// inlined kernels unroll; other sizes run the same code with run-time dimensions.
+fn dispatch_step(
+    n: usize,
+    m: usize,
+    p: usize,
+    x: &[f64],
+    u: &[f64],
+    em: StepEmission<'_>,
+    tr: Option<StepTransition<'_>>,
+) {
+    match (n, m, p) {
+        (1, 1, 1) => step_block(1, 1, 1, x, u, em, tr),
+        (2, 1, 1) => step_block(2, 1, 1, x, u, em, tr),
+        (2, 1, 2) => step_block(2, 1, 2, x, u, em, tr),
+        (2, 2, 2) => step_block(2, 2, 2, x, u, em, tr),
+        (4, 2, 2) => step_block(4, 2, 2, x, u, em, tr),
+        (4, 2, 4) => step_block(4, 2, 4, x, u, em, tr),
+        _ => step_block(n, m, p, x, u, em, tr),
+    }
+}
+
+/// One step of every run: `Z_t = G Ξ_t + g 1ᵀ + chol(R) Eᵛ_t` and, before the horizon,
+/// `X_{t+1} = F Ξ_t + f 1ᵀ + L Eʷ_t`, with `Ξ_t = [X_t; U_t]`.
+#[inline(always)]
+fn step_block(
+    n: usize,
+    m: usize,
+    p: usize,
+    x: &[f64],
+    u: &[f64],
+    em: StepEmission<'_>,
+    mut tr: Option<StepTransition<'_>>,
+) {
+    let d = n + m;
+    let runs = x.len() / n;
+    let mut xi = [0.0f64; 16];
+    let mut xi_heap = Vec::new();
+    let xi: &mut [f64] = if d <= xi.len() {
+        &mut xi[..d]
+    } else {
+        xi_heap.resize(d, 0.0);
+        &mut xi_heap
+    };
+    for r in 0..runs {
+        xi[..n].copy_from_slice(&x[r * n..(r + 1) * n]);
+        xi[n..d].copy_from_slice(&u[r * m..(r + 1) * m]);
+        affine_noise(
+            em.g,
+            p,
+            d,
+            xi,
+            em.g_off,
+            Some((em.noise, &em.draws[r * p..(r + 1) * p])),
+            &mut em.out[r * p..(r + 1) * p],
+        );
+        if let Some(tr) = tr.as_mut() {
+            affine_noise(
+                tr.f,
+                n,
+                d,
+                xi,
+                tr.f_off,
+                tr.noise.map(|l| (l, &tr.draws[r * n..(r + 1) * n])),
+                &mut tr.next[r * n..(r + 1) * n],
+            );
+        }
+    }
+}

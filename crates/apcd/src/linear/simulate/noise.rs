@@ -1,0 +1,261 @@
+//! The common random numbers of the closed-loop simulation: [`Noise`].
+
+use nalgebra::DMatrixView;
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+
+use super::super::kernels::block;
+use super::super::model::LinearGaussianModel;
+use super::ActionDraws;
+
+/// The kinds of draws of a [`Noise`], in the order of their ChaCha stream numbers.
+const STREAM_INITIAL: u64 = 0;
+const STREAM_PROCESS: u64 = 1;
+const STREAM_ACTION: u64 = 2;
+const STREAM_MEASUREMENT: u64 = 3;
+const STREAM_SELECTION: u64 = 4;
+/// Streams per run (room for more kinds of draws).
+const STREAMS_PER_RUN: u64 = 8;
+
+/// The random numbers of `R` closed-loop runs of `T` transitions, drawn once and reused for
+/// every policy simulated with them (common random numbers).
+///
+/// Per run `r`:
+///
+/// | draws | shape | enters as |
+/// |---|---|---|
+/// | initial `e⁰` | `n` | `x_0 = m_0 + L_0 e⁰` |
+/// | process `eʷ_t`, `t = 0..T−1` | `n` each | `w_t = L_t eʷ_t` |
+/// | action `eᵘ_t`, `t = 0..T` | `m` each | `u_t = μ_t(x_t) + chol(Σ_t) eᵘ_t` (sampled mode) |
+/// | measurement `eᵛ_t`, `t = 0..T` | `p` each | `v_t = chol(R_t) eᵛ_t` |
+/// | selection `s_t`, `t = 0..T` | 1 each, uniform in `[0, 1)` | mixture component (sampled mode) |
+///
+/// **Draw order** ([`Noise::new`]): every (run, kind) pair has its own generator,
+/// `ChaCha8Rng::seed_from_u64(seed)` switched to stream `8·r + k` with `k = 0` initial,
+/// `1` process, `2` action, `3` measurement, `4` selection (`ChaCha8Rng::set_stream`).
+/// From it the draws are taken step by step (`t = 0, 1, …`) and, within a step, entry by
+/// entry (`i = 0..dim`): standard normals with `rand_distr::StandardNormal`, uniforms with
+/// `rand::RngExt::random::<f64>()`. Nothing depends on the number of threads or on the
+/// platform (ChaCha is specified bit for bit), and because every kind of every run has its
+/// own stream, the draws of a smaller experiment are a prefix of a larger one's: the noise
+/// of `R` runs and `T` steps is the first `R` runs and, in each kind, the first steps of
+/// the noise of `R' ≥ R` runs and `T' ≥ T` steps from the same seed and dimensions.
+///
+/// Storage is per step in `dim × R` blocks (column `r` is run `r`), as the simulation
+/// consumes it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Noise {
+    runs: usize,
+    horizon: usize,
+    state_dim: usize,
+    action_dim: usize,
+    feature_dim: usize,
+    /// `n × R`.
+    pub(super) initial: Vec<f64>,
+    /// `T` blocks `n × R`.
+    pub(super) process: Vec<f64>,
+    /// `T + 1` blocks `m × R`.
+    action: Vec<f64>,
+    /// `T + 1` blocks `p × R`.
+    pub(super) measurement: Vec<f64>,
+    /// `T + 1` blocks `1 × R`.
+    selection: Vec<f64>,
+}
+
+fn standard_normal(rng: &mut ChaCha8Rng) -> f64 {
+    <StandardNormal as Distribution<f64>>::sample(&StandardNormal, rng)
+}
+
+/// Fills `steps` blocks of `dim × runs` from the per-run streams of one kind.
+fn draw_blocks(
+    seed: u64,
+    kind: u64,
+    runs: usize,
+    steps: usize,
+    dim: usize,
+    mut draw: impl FnMut(&mut ChaCha8Rng) -> f64,
+) -> Vec<f64> {
+    let mut out = vec![0.0; steps * dim * runs];
+    let block = dim * runs;
+    for r in 0..runs {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        rng.set_stream(STREAMS_PER_RUN * r as u64 + kind);
+        for t in 0..steps {
+            let col = t * block + r * dim;
+            for v in &mut out[col..col + dim] {
+                *v = draw(&mut rng);
+            }
+        }
+    }
+    out
+}
+
+impl Noise {
+    /// The draws of `runs` runs of `horizon` transitions from `seed`, in the order
+    /// documented on [`Noise`].
+    ///
+    /// ```
+    /// use apcd::linear::Noise;
+    /// let a = Noise::new(100, 1000, 4, 2, 2, 42);
+    /// let b = Noise::new(50, 10, 4, 2, 2, 42);
+    /// // The same seed gives the same draws, and a smaller experiment is a prefix.
+    /// assert_eq!(a.process(3).column(7), b.process(3).column(7));
+    /// assert_eq!(a.initial().columns(0, 50), b.initial());
+    /// ```
+    pub fn new(
+        runs: usize,
+        horizon: usize,
+        state_dim: usize,
+        action_dim: usize,
+        feature_dim: usize,
+        seed: u64,
+    ) -> Self {
+        let steps = horizon + 1;
+        Self {
+            runs,
+            horizon,
+            state_dim,
+            action_dim,
+            feature_dim,
+            initial: draw_blocks(seed, STREAM_INITIAL, runs, 1, state_dim, standard_normal),
+            process: draw_blocks(
+                seed,
+                STREAM_PROCESS,
+                runs,
+                horizon,
+                state_dim,
+                standard_normal,
+            ),
+            action: draw_blocks(
+                seed,
+                STREAM_ACTION,
+                runs,
+                steps,
+                action_dim,
+                standard_normal,
+            ),
+            measurement: draw_blocks(
+                seed,
+                STREAM_MEASUREMENT,
+                runs,
+                steps,
+                feature_dim,
+                standard_normal,
+            ),
+            selection: draw_blocks(seed, STREAM_SELECTION, runs, steps, 1, |rng| {
+                rng.random::<f64>()
+            }),
+        }
+    }
+
+    /// [`Noise::new`] with the model's horizon and dimensions.
+    pub fn for_model(model: &LinearGaussianModel, runs: usize, seed: u64) -> Self {
+        Self::new(
+            runs,
+            model.horizon(),
+            model.state_dim(),
+            model.action_dim(),
+            model.feature_dim(),
+            seed,
+        )
+    }
+
+    /// All draws zero (selection draws `s_t = 0`: a mixture picks its first component of
+    /// non-zero weight): the simulation is then the noise-free recursion
+    /// `x_0 = m_0`, `x_{t+1} = F_t ξ_t + f_t`, `z_t = G_t ξ_t + g_t`.
+    pub fn zeros(
+        runs: usize,
+        horizon: usize,
+        state_dim: usize,
+        action_dim: usize,
+        feature_dim: usize,
+    ) -> Self {
+        let steps = horizon + 1;
+        Self {
+            runs,
+            horizon,
+            state_dim,
+            action_dim,
+            feature_dim,
+            initial: vec![0.0; state_dim * runs],
+            process: vec![0.0; horizon * state_dim * runs],
+            action: vec![0.0; steps * action_dim * runs],
+            measurement: vec![0.0; steps * feature_dim * runs],
+            selection: vec![0.0; steps * runs],
+        }
+    }
+
+    /// `R`, the number of runs.
+    pub fn runs(&self) -> usize {
+        self.runs
+    }
+
+    /// `T`, the number of transitions.
+    pub fn horizon(&self) -> usize {
+        self.horizon
+    }
+
+    /// `n`, the length of the initial and process draws.
+    pub fn state_dim(&self) -> usize {
+        self.state_dim
+    }
+
+    /// `m`, the length of the action draws.
+    pub fn action_dim(&self) -> usize {
+        self.action_dim
+    }
+
+    /// `p`, the length of the measurement draws.
+    pub fn feature_dim(&self) -> usize {
+        self.feature_dim
+    }
+
+    /// The initial draws `e⁰` (`n × R`).
+    pub fn initial(&self) -> DMatrixView<'_, f64> {
+        DMatrixView::from_slice(&self.initial, self.state_dim, self.runs)
+    }
+
+    /// The process draws `eʷ_t` (`n × R`), `t < T`.
+    ///
+    /// # Panics
+    /// If `t ≥ T`.
+    pub fn process(&self, t: usize) -> DMatrixView<'_, f64> {
+        DMatrixView::from_slice(
+            block(&self.process, t, self.state_dim * self.runs),
+            self.state_dim,
+            self.runs,
+        )
+    }
+
+    /// The action draws `eᵘ_t` (`m × R`), `t ≤ T`.
+    pub fn action(&self, t: usize) -> DMatrixView<'_, f64> {
+        DMatrixView::from_slice(self.action_slice(t), self.action_dim, self.runs)
+    }
+
+    /// The measurement draws `eᵛ_t` (`p × R`), `t ≤ T`.
+    pub fn measurement(&self, t: usize) -> DMatrixView<'_, f64> {
+        DMatrixView::from_slice(
+            block(&self.measurement, t, self.feature_dim * self.runs),
+            self.feature_dim,
+            self.runs,
+        )
+    }
+
+    /// The selection draws `s_t ∈ [0, 1)` of the `R` runs, `t ≤ T`.
+    pub fn selection(&self, t: usize) -> &[f64] {
+        block(&self.selection, t, self.runs)
+    }
+
+    /// The draws a policy consumes at step `t` in sampled mode.
+    pub fn action_draws(&self, t: usize) -> ActionDraws<'_> {
+        ActionDraws {
+            normals: self.action_slice(t),
+            uniforms: self.selection(t),
+        }
+    }
+
+    fn action_slice(&self, t: usize) -> &[f64] {
+        block(&self.action, t, self.action_dim * self.runs)
+    }
+}

@@ -1,0 +1,253 @@
+//! The trajectories of simulated runs ([`Rollout`]) and their tracking costs
+//! ([`tracking_costs`]).
+
+use nalgebra::{DMatrix, DMatrixView, DVector, DVectorView, Dyn};
+
+use super::super::kernels::quad_form;
+use crate::demos::Demonstrations;
+use crate::error::Result;
+use crate::linalg::check_shape as shape;
+use crate::steps::Steps;
+
+/// The trajectories of `R` simulated runs: states `x_t`, actions `u_t` and features `z_t`
+/// for `t = 0..T`.
+///
+/// Stored step-major, as the simulation produces them: [`Rollout::states`] is the
+/// row-major array of shape `(T+1, R, n)`, so entry `i` of `x_t` in run `r` is
+/// `states()[(t·R + r)·n + i]` and the states of step `t` are the `n × R` block
+/// [`Rollout::states_at`]. [`Rollout::run_states`] views one run as the `n × (T+1)`
+/// matrix `[x_0 … x_T]`, and [`Rollout::states_by_run`] copies the array into the
+/// run-major shape `(R, T+1, n)` of the files `apcd rollout` writes. Likewise for actions
+/// (`m`) and features (`p`).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Rollout {
+    runs: usize,
+    horizon: usize,
+    state_dim: usize,
+    action_dim: usize,
+    feature_dim: usize,
+    pub(super) states: Vec<f64>,
+    pub(super) actions: Vec<f64>,
+    pub(super) features: Vec<f64>,
+}
+
+impl Rollout {
+    /// An empty rollout, to be filled by [`Simulator::run_into`].
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    pub(super) fn reshape(&mut self, runs: usize, horizon: usize, n: usize, m: usize, p: usize) {
+        let steps = horizon + 1;
+        self.runs = runs;
+        self.horizon = horizon;
+        self.state_dim = n;
+        self.action_dim = m;
+        self.feature_dim = p;
+        self.states.resize(runs * steps * n, 0.0);
+        self.actions.resize(runs * steps * m, 0.0);
+        self.features.resize(runs * steps * p, 0.0);
+    }
+
+    /// `R`.
+    pub fn runs(&self) -> usize {
+        self.runs
+    }
+
+    /// `T` (each run has `T + 1` steps).
+    pub fn horizon(&self) -> usize {
+        self.horizon
+    }
+
+    /// `n`.
+    pub fn state_dim(&self) -> usize {
+        self.state_dim
+    }
+
+    /// `m`.
+    pub fn action_dim(&self) -> usize {
+        self.action_dim
+    }
+
+    /// `p`.
+    pub fn feature_dim(&self) -> usize {
+        self.feature_dim
+    }
+
+    /// All states, shape `(T+1, R, n)`, row-major.
+    pub fn states(&self) -> &[f64] {
+        &self.states
+    }
+
+    /// All actions, shape `(T+1, R, m)`, row-major.
+    pub fn actions(&self) -> &[f64] {
+        &self.actions
+    }
+
+    /// All features, shape `(T+1, R, p)`, row-major.
+    pub fn features(&self) -> &[f64] {
+        &self.features
+    }
+
+    fn step_block<'a>(&self, data: &'a [f64], t: usize, dim: usize) -> DMatrixView<'a, f64> {
+        let len = dim * self.runs;
+        DMatrixView::from_slice(&data[t * len..(t + 1) * len], dim, self.runs)
+    }
+
+    /// The states of step `t`: the `n × R` block `[x_t of run 0 … run R−1]`.
+    pub fn states_at(&self, t: usize) -> DMatrixView<'_, f64> {
+        self.step_block(&self.states, t, self.state_dim)
+    }
+
+    /// The actions of step `t` (`m × R`).
+    pub fn actions_at(&self, t: usize) -> DMatrixView<'_, f64> {
+        self.step_block(&self.actions, t, self.action_dim)
+    }
+
+    /// The features of step `t` (`p × R`).
+    pub fn features_at(&self, t: usize) -> DMatrixView<'_, f64> {
+        self.step_block(&self.features, t, self.feature_dim)
+    }
+
+    fn run_block<'a>(
+        &self,
+        data: &'a [f64],
+        r: usize,
+        dim: usize,
+    ) -> DMatrixView<'a, f64, Dyn, Dyn> {
+        assert!(r < self.runs, "run {r} out of range ({} runs)", self.runs);
+        DMatrixView::from_slice_with_strides_generic(
+            &data[r * dim..],
+            Dyn(dim),
+            Dyn(self.horizon + 1),
+            Dyn(1),
+            Dyn(dim * self.runs),
+        )
+    }
+
+    /// Run `r`'s states: the `n × (T+1)` matrix `[x_0 … x_T]` (a strided view).
+    pub fn run_states(&self, r: usize) -> DMatrixView<'_, f64, Dyn, Dyn> {
+        self.run_block(&self.states, r, self.state_dim)
+    }
+
+    /// Run `r`'s actions: the `m × (T+1)` matrix `[u_0 … u_T]`.
+    pub fn run_actions(&self, r: usize) -> DMatrixView<'_, f64, Dyn, Dyn> {
+        self.run_block(&self.actions, r, self.action_dim)
+    }
+
+    /// Run `r`'s features: the `p × (T+1)` matrix `[z_0 … z_T]`.
+    pub fn run_features(&self, r: usize) -> DMatrixView<'_, f64, Dyn, Dyn> {
+        self.run_block(&self.features, r, self.feature_dim)
+    }
+
+    fn entry<'a>(&self, data: &'a [f64], r: usize, t: usize, dim: usize) -> DVectorView<'a, f64> {
+        assert!(r < self.runs, "run {r} out of range ({} runs)", self.runs);
+        let o = (t * self.runs + r) * dim;
+        DVectorView::from_slice(&data[o..o + dim], dim)
+    }
+
+    /// `x_t` of run `r`.
+    pub fn state(&self, r: usize, t: usize) -> DVectorView<'_, f64> {
+        self.entry(&self.states, r, t, self.state_dim)
+    }
+
+    /// `u_t` of run `r`.
+    pub fn action(&self, r: usize, t: usize) -> DVectorView<'_, f64> {
+        self.entry(&self.actions, r, t, self.action_dim)
+    }
+
+    /// `z_t` of run `r`.
+    pub fn feature(&self, r: usize, t: usize) -> DVectorView<'_, f64> {
+        self.entry(&self.features, r, t, self.feature_dim)
+    }
+
+    /// `(T+1, R, dim)` → `(R, T+1, dim)`, row-major.
+    fn by_run(&self, data: &[f64], dim: usize) -> Vec<f64> {
+        let (runs, steps) = (self.runs, self.horizon + 1);
+        let mut out = vec![0.0; data.len()];
+        for (t, block) in data.chunks_exact(dim * runs.max(1)).enumerate().take(steps) {
+            for (r, v) in block.chunks_exact(dim).enumerate() {
+                let o = (r * steps + t) * dim;
+                out[o..o + dim].copy_from_slice(v);
+            }
+        }
+        out
+    }
+
+    /// The states as a row-major array of shape `(R, T+1, n)`: entry `i` of `x_t` in run
+    /// `r` at `(r·(T+1) + t)·n + i`.
+    pub fn states_by_run(&self) -> Vec<f64> {
+        self.by_run(&self.states, self.state_dim)
+    }
+
+    /// The actions as a row-major array of shape `(R, T+1, m)`.
+    pub fn actions_by_run(&self) -> Vec<f64> {
+        self.by_run(&self.actions, self.action_dim)
+    }
+
+    /// The features as a row-major array of shape `(R, T+1, p)`.
+    pub fn features_by_run(&self) -> Vec<f64> {
+        self.by_run(&self.features, self.feature_dim)
+    }
+
+    /// The feature sequences `(z_0 … z_T)` of the given runs as demonstrations (in that
+    /// order), e.g. a teacher's rollout as the student's data (SPEC §5).
+    ///
+    /// # Errors
+    /// [`Error::NoSequences`] for no runs.
+    ///
+    /// # Panics
+    /// If a run is out of range.
+    pub fn feature_demonstrations(&self, runs: &[usize]) -> Result<Demonstrations> {
+        let p = self.feature_dim;
+        let mut data = Vec::with_capacity(runs.len() * (self.horizon + 1) * p);
+        for &r in runs {
+            for t in 0..=self.horizon {
+                data.extend_from_slice(self.feature(r, t).as_slice());
+            }
+        }
+        Demonstrations::from_nan_array(runs.len(), self.horizon + 1, p, &data)
+    }
+}
+
+/// The per-run tracking cost of SPEC §4–5,
+///
+/// `J_r = Σ_{t=0}^{T} (x_t − r_t)ᵀ Wx (x_t − r_t) + u_tᵀ Wu u_t`,
+///
+/// for every run of the rollout (`reference` gives `r_t`; `Steps::Constant` for a fixed
+/// set point).
+///
+/// # Errors
+/// [`Error::Shape`] if `Wx` is not `n × n`, `Wu` not `m × m` or a reference not of length
+/// `n`; [`Error::StepCount`] if a per-step reference does not have `T + 1` entries.
+pub fn tracking_costs(
+    rollout: &Rollout,
+    wx: &DMatrix<f64>,
+    wu: &DMatrix<f64>,
+    reference: &Steps<DVector<f64>>,
+) -> Result<Vec<f64>> {
+    let (n, m, steps) = (rollout.state_dim, rollout.action_dim, rollout.horizon + 1);
+    shape("Wx", None, wx.nrows(), wx.ncols(), n, n)?;
+    shape("Wu", None, wu.nrows(), wu.ncols(), m, m)?;
+    reference.check_len("reference", steps)?;
+    for (step, r) in reference.entries() {
+        shape("reference", step, r.len(), 1, n, 1)?;
+    }
+    let (wx, wu) = (wx.as_slice(), wu.as_slice());
+    let mut e = vec![0.0; n];
+    let costs = (0..rollout.runs)
+        .map(|run| {
+            let mut j = 0.0;
+            for t in 0..steps {
+                let x = rollout.state(run, t);
+                let r = reference.at(t);
+                for i in 0..n {
+                    e[i] = x[i] - r[i];
+                }
+                j += quad_form(wx, &e) + quad_form(wu, rollout.action(run, t).as_slice());
+            }
+            j
+        })
+        .collect();
+    Ok(costs)
+}
