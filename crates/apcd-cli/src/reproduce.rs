@@ -91,28 +91,14 @@ fn config(args: &Args) -> anyhow::Result<(PaperSetup, SweepConfig)> {
         cfg.n = n.clone();
     }
     if let Some(k) = args.max_subsets {
-        if k == 0 {
-            bail!("--max-subsets must be at least 1");
-        }
         cfg.max_subsets = Some(k);
     }
     let mut setup = PaperSetup::default();
     if let Some(m) = args.experiments {
-        if m < 2 {
-            bail!("--experiments must be at least 2 (half of them provide demonstrations)");
-        }
         setup.experiments = m;
         setup.demo_pool = m / 2;
     }
-    if let Some(&n) = cfg.n.iter().find(|&&n| n == 0 || n > setup.demo_pool) {
-        bail!(
-            "--n: N = {n} is not in 1..={} (the demonstration experiments)",
-            setup.demo_pool
-        );
-    }
-    if let Some(&s) = cfg.sigma2.iter().find(|s| !(s.is_finite() && **s > 0.0)) {
-        bail!("--sigma2: {s} is not a positive number");
-    }
+    cfg.check(&setup)?;
     if args.threads == Some(0) {
         bail!("--threads must be at least 1");
     }

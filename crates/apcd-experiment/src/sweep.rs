@@ -7,12 +7,14 @@
 
 use std::sync::atomic::{AtomicU64, Ordering};
 
+use std::sync::Arc;
+
 use apcd::linear::{
-    natural, vanilla_component, ActionMode, MixturePolicy, Noise, PerColumn, Rollout, Simulator,
-    VanillaComponent,
+    natural, vanilla_component, ActionMode, LinearGaussianModel, MixturePolicy, Noise, PerColumn,
+    PreparedComponent, Rollout, Simulator,
 };
 use apcd::lqr::{lqer, TrackingController};
-use apcd::Steps;
+use apcd::{Demonstrations, Steps};
 use nalgebra::DVector;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -180,45 +182,59 @@ impl Evaluator<'_> {
     }
 }
 
-/// Runs the sweep on the current rayon thread pool. `progress(done, total)` is called as
-/// policies are scored (from worker threads).
-///
-/// # Errors
-/// A model or recursion failure (naming `σ²` and the subset), or an unusable configuration.
-pub fn run(
-    setup: &PaperSetup,
-    cfg: &SweepConfig,
-    progress: &(dyn Fn(u64, u64) + Sync),
-) -> Result<SweepOutput, ExperimentError> {
-    if cfg.sigma2.is_empty() || cfg.n.is_empty() {
-        return Err(ExperimentError::Config("no σ² or no N to sweep".into()));
+impl SweepConfig {
+    /// Checks that the sweep can run on `setup` (the one place these checks live; the
+    /// `apcd reproduce` command relies on them): at least 2 experiments with at least one
+    /// providing demonstrations, some `σ²` and `N`, every `N` in `1..=demo_pool`, every
+    /// `σ²` a positive number, at least one subset per `N`.
+    ///
+    /// # Errors
+    /// [`ExperimentError::Config`] naming the first offending value.
+    pub fn check(&self, setup: &PaperSetup) -> Result<(), ExperimentError> {
+        let bad = |msg: String| Err(ExperimentError::Config(msg));
+        if setup.experiments < setup.demo_pool || setup.demo_pool == 0 {
+            return bad(format!(
+                "{} experiments cannot provide {} demonstrations (at least 2 experiments, half of them demonstrations)",
+                setup.experiments, setup.demo_pool
+            ));
+        }
+        if self.sigma2.is_empty() || self.n.is_empty() {
+            return bad("no σ² or no N to sweep".into());
+        }
+        if let Some(&n) = self.n.iter().find(|&&n| n == 0 || n > setup.demo_pool) {
+            return bad(format!(
+                "N = {n} is not in 1..={} (the demonstration experiments)",
+                setup.demo_pool
+            ));
+        }
+        if let Some(&s) = self.sigma2.iter().find(|s| !(s.is_finite() && **s > 0.0)) {
+            return bad(format!("σ² = {s} is not a positive number"));
+        }
+        if self.max_subsets == Some(0) {
+            return bad("at most 0 subsets per N (max-subsets must be at least 1)".into());
+        }
+        Ok(())
     }
-    if let Some(&bad) = cfg.n.iter().find(|&&n| n == 0 || n > setup.demo_pool) {
-        return Err(ExperimentError::Config(format!(
-            "N = {bad} is not in 1..={}",
-            setup.demo_pool
-        )));
-    }
-    if let Some(&bad) = cfg.sigma2.iter().find(|s| !(s.is_finite() && **s > 0.0)) {
-        return Err(ExperimentError::Config(format!(
-            "σ² = {bad} is not a positive number"
-        )));
-    }
-    if setup.experiments < setup.demo_pool || setup.demo_pool == 0 {
-        return Err(ExperimentError::Config(format!(
-            "{} experiments cannot provide {} demonstrations",
-            setup.experiments, setup.demo_pool
-        )));
-    }
-    if cfg.max_subsets == Some(0) {
-        return Err(ExperimentError::Config("at most 0 subsets".into()));
-    }
+}
 
-    // The teacher and the shared experiments.
+/// The teacher, its rollouts on the shared experiments and the demonstration pool.
+struct Experiments<'a> {
+    teacher: TrackingController,
+    teacher_rollout: Rollout,
+    teacher_costs: Vec<f64>,
+    teacher_summary: TeacherSummary,
+    demos: Demonstrations,
+    eval: Evaluator<'a>,
+}
+
+/// The LQER teacher (docs/derivation.md §4), its mean-action rollouts on the `M`
+/// experiments drawn from `seed`, their costs, and the first `demo_pool` experiments'
+/// features as the demonstrations (§5).
+fn prepare_experiments(setup: &PaperSetup, seed: u64) -> Result<Experiments<'_>, ExperimentError> {
     let teacher = lib(|| "LQER teacher".into(), lqer(&setup.teacher_problem()))?;
     let base = lib(|| "student model".into(), setup.student_model(1.0))?;
     let sim = Simulator::new(&base);
-    let noise = Noise::for_model(&base, setup.experiments, cfg.seed);
+    let noise = Noise::for_model(&base, setup.experiments, seed);
     let reference = Steps::PerStep(setup.reference());
     let mut teacher_rollout = Rollout::new();
     lib(
@@ -256,10 +272,20 @@ pub fn run(
         teacher_mean: teacher_summary.mean_cost,
         teacher_ce: teacher_summary.certainty_equivalent,
     };
+    Ok(Experiments {
+        teacher,
+        teacher_rollout,
+        teacher_costs,
+        teacher_summary,
+        demos,
+        eval,
+    })
+}
 
-    // One set of subsets per N, reused for every σ² and both methods.
-    let subsets: Vec<(usize, Vec<Vec<usize>>)> = cfg
-        .n
+/// One set of subsets per `N` (stream `SUBSET_STREAM + N` of the seed), reused for every
+/// `σ²` and both methods.
+fn draw_all_subsets(setup: &PaperSetup, cfg: &SweepConfig) -> Vec<(usize, Vec<Vec<usize>>)> {
+    cfg.n
         .iter()
         .map(|&n| {
             let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
@@ -275,7 +301,130 @@ pub fn run(
             }
             (n, s)
         })
-        .collect();
+        .collect()
+}
+
+/// One learning task: `(N, subset index, subset)`.
+type Job<'a> = (usize, usize, &'a Vec<usize>);
+
+/// The N-APCD of every subset at one `σ²`, scored.
+fn score_natural(
+    exp: &Experiments<'_>,
+    model: &LinearGaussianModel,
+    sigma2: f64,
+    jobs: &[Job<'_>],
+    keep: &(dyn Fn(usize, usize) -> bool + Sync),
+    tick: &(dyn Fn() + Sync),
+) -> Result<Vec<Score>, ExperimentError> {
+    jobs.par_iter()
+        .map_init(Rollout::new, |rollout, &(n, i, s)| {
+            let ctx = || format!("N-APCD, σ² = {sigma2}, N = {n}, subset {i}");
+            let d = lib(ctx, exp.demos.select(s))?;
+            let sol = lib(ctx, natural(model, &d))?;
+            let score = lib(ctx, exp.eval.score(&sol.policy, rollout, keep(n, i)));
+            tick();
+            score
+        })
+        .collect()
+}
+
+/// The V-APCD component of every used sequence at one `σ²` (a component depends only on
+/// its sequence and `σ²`), prepared for mixing once and shared by every subset.
+fn prepare_components(
+    exp: &Experiments<'_>,
+    model: &LinearGaussianModel,
+    sigma2: f64,
+    used: &[usize],
+) -> Result<Vec<Arc<PreparedComponent>>, ExperimentError> {
+    used.par_iter()
+        .map(|&seq| {
+            lib(
+                || format!("V-APCD component {seq}, σ² = {sigma2}"),
+                vanilla_component(model, &exp.demos, seq),
+            )
+            .map(|c| Arc::new(PreparedComponent::new(c)))
+        })
+        .collect()
+}
+
+/// The V-APCD mixture of every subset at one `σ²`, scored.
+#[allow(clippy::too_many_arguments)]
+fn score_vanilla(
+    exp: &Experiments<'_>,
+    comps: &[Arc<PreparedComponent>],
+    used: &[usize],
+    sigma2: f64,
+    jobs: &[Job<'_>],
+    keep: &(dyn Fn(usize, usize) -> bool + Sync),
+    tick: &(dyn Fn() + Sync),
+) -> Result<Vec<Score>, ExperimentError> {
+    let index_of = |seq: usize| used.binary_search(&seq).expect("sequence is used");
+    jobs.par_iter()
+        .map_init(Rollout::new, |rollout, &(n, i, s)| {
+            let mixture = MixturePolicy::from_prepared(
+                s.iter().map(|&seq| comps[index_of(seq)].clone()).collect(),
+            );
+            let score = lib(
+                || format!("V-APCD, σ² = {sigma2}, N = {n}, subset {i}"),
+                exp.eval.score(&mixture, rollout, keep(n, i)),
+            );
+            tick();
+            score
+        })
+        .collect()
+}
+
+/// Appends one summary row per `N` (and figure 3's data for the highlighted cell) for one
+/// method at one `σ²`.
+#[allow(clippy::too_many_arguments)]
+fn collect_rows(
+    setup: &PaperSetup,
+    exp: &Experiments<'_>,
+    subsets: &[(usize, Vec<Vec<usize>>)],
+    method: &str,
+    sigma2: f64,
+    scores: &[Score],
+    rows: &mut Vec<Row>,
+    highlight: &mut Vec<StudentFigure>,
+) {
+    let mut k = 0;
+    for (n, ss) in subsets {
+        let cell = &scores[k..k + ss.len()];
+        k += ss.len();
+        let ratios: Vec<f64> = cell.iter().map(|s| s.ratio).collect();
+        let ce: Vec<f64> = cell.iter().map(|s| s.ce_ratio).collect();
+        rows.push(Row::new(method, sigma2, *n, &ratios, &ce));
+        if let Some((costs, paths)) = &cell[0].detail {
+            highlight.push(StudentFigure {
+                method: method.to_string(),
+                sigma2,
+                demos: ss[0].clone(),
+                reference: setup.reference(),
+                paths: paths.clone(),
+                student_costs: costs.clone(),
+                teacher_costs: exp.teacher_costs.clone(),
+            });
+        }
+    }
+}
+
+/// Runs the sweep on the current rayon thread pool. `progress(done, total)` is called as
+/// policies are scored (from worker threads).
+///
+/// Steps: [`SweepConfig::check`], the teacher and experiments, the subsets per `N`, then
+/// per `σ²` the N-APCD of every subset, the V-APCD components once, the mixtures of every
+/// subset, and the summary rows.
+///
+/// # Errors
+/// A model or recursion failure (naming `σ²` and the subset), or an unusable configuration.
+pub fn run(
+    setup: &PaperSetup,
+    cfg: &SweepConfig,
+    progress: &(dyn Fn(u64, u64) + Sync),
+) -> Result<SweepOutput, ExperimentError> {
+    cfg.check(setup)?;
+    let exp = prepare_experiments(setup, cfg.seed)?;
+    let subsets = draw_all_subsets(setup, cfg);
     let per_sigma: u64 = subsets.iter().map(|(_, s)| s.len() as u64).sum();
     let total = 2 * per_sigma * cfg.sigma2.len() as u64;
     let done = AtomicU64::new(0);
@@ -289,6 +438,10 @@ pub fn run(
         u.dedup();
         u
     };
+    let jobs: Vec<Job<'_>> = subsets
+        .iter()
+        .flat_map(|(n, ss)| ss.iter().enumerate().map(move |(i, s)| (*n, i, s)))
+        .collect();
 
     let mut natural_rows = Vec::new();
     let mut vanilla_rows = Vec::new();
@@ -298,85 +451,35 @@ pub fn run(
             || format!("student model, σ² = {sigma2}"),
             setup.student_model(sigma2),
         )?;
-        let jobs: Vec<(usize, usize, &Vec<usize>)> = subsets
-            .iter()
-            .flat_map(|(n, ss)| ss.iter().enumerate().map(move |(i, s)| (*n, i, s)))
-            .collect();
         let keep = |n: usize, i: usize| i == 0 && (sigma2, n) == cfg.highlight;
-
-        // N-APCD per subset.
-        let nat: Vec<Score> = jobs
-            .par_iter()
-            .map_init(Rollout::new, |rollout, &(n, i, s)| {
-                let ctx = || format!("N-APCD, σ² = {sigma2}, N = {n}, subset {i}");
-                let d = lib(ctx, demos.select(s))?;
-                let sol = lib(ctx, natural(&model, &d))?;
-                let score = lib(ctx, eval.score(&sol.policy, rollout, keep(n, i)));
-                tick();
-                score
-            })
-            .collect::<Result<_, _>>()?;
-
-        // V-APCD: every component once (it depends only on its sequence and σ²), then the
-        // mixtures per subset.
-        let comps: Vec<VanillaComponent> = used
-            .par_iter()
-            .map(|&seq| {
-                lib(
-                    || format!("V-APCD component {seq}, σ² = {sigma2}"),
-                    vanilla_component(&model, &demos, seq),
-                )
-            })
-            .collect::<Result<_, _>>()?;
-        let index_of = |seq: usize| used.binary_search(&seq).expect("sequence is used");
-        let van: Vec<Score> = jobs
-            .par_iter()
-            .map_init(Rollout::new, |rollout, &(n, i, s)| {
-                let mixture =
-                    MixturePolicy::new(s.iter().map(|&seq| comps[index_of(seq)].clone()).collect());
-                let score = lib(
-                    || format!("V-APCD, σ² = {sigma2}, N = {n}, subset {i}"),
-                    eval.score(&mixture, rollout, keep(n, i)),
-                );
-                tick();
-                score
-            })
-            .collect::<Result<_, _>>()?;
-
+        let nat = score_natural(&exp, &model, sigma2, &jobs, &keep, &tick)?;
+        let comps = prepare_components(&exp, &model, sigma2, &used)?;
+        let van = score_vanilla(&exp, &comps, &used, sigma2, &jobs, &keep, &tick)?;
         for (method, scores, rows) in [
             ("vanilla", &van, &mut vanilla_rows),
             ("natural", &nat, &mut natural_rows),
         ] {
-            let mut k = 0;
-            for (n, ss) in &subsets {
-                let cell = &scores[k..k + ss.len()];
-                k += ss.len();
-                let ratios: Vec<f64> = cell.iter().map(|s| s.ratio).collect();
-                let ce: Vec<f64> = cell.iter().map(|s| s.ce_ratio).collect();
-                rows.push(Row::new(method, sigma2, *n, &ratios, &ce));
-                if let Some((costs, paths)) = &cell[0].detail {
-                    highlight.push(StudentFigure {
-                        method: method.to_string(),
-                        sigma2,
-                        demos: ss[0].clone(),
-                        reference: setup.reference(),
-                        paths: paths.clone(),
-                        student_costs: costs.clone(),
-                        teacher_costs: teacher_costs.clone(),
-                    });
-                }
-            }
+            collect_rows(
+                setup,
+                &exp,
+                &subsets,
+                method,
+                sigma2,
+                scores,
+                rows,
+                &mut highlight,
+            );
         }
     }
     let mut rows = natural_rows;
     rows.extend(vanilla_rows);
     Ok(SweepOutput {
-        teacher,
-        teacher_rollout,
-        teacher_costs,
+        teacher: exp.teacher,
+        teacher_rollout: exp.teacher_rollout,
+        teacher_costs: exp.teacher_costs,
         subsets,
         results: Results {
-            teacher: teacher_summary,
+            teacher: exp.teacher_summary,
             rows,
         },
         highlight,

@@ -137,8 +137,10 @@ pub(crate) fn transpose_into(src: &[f64], rows: usize, cols: usize, dst: &mut Ve
     }
 }
 
-/// [`weights_from_log`] for `R` sets of `N` log-weights stored as rows (`lw[c·R + r]` is
-/// component `c` of set `r`), in place, with the same arithmetic per set.
+/// Turns `R` sets of `N` unnormalised log-weights stored as rows (`lw[c·R + r]` is
+/// component `c` of set `r`) into weights, in place: per set
+/// `w_c = exp(lw_c − max) / Σ_k exp(lw_k − max)` (one [`exp_weight`] per component, none
+/// for those below the largest by more than 72); uniform if all are `−∞`.
 pub(crate) fn weights_from_log_rows(lw: &mut [f64], nc: usize, runs: usize) {
     let mut max = vec![f64::NEG_INFINITY; runs];
     for row in lw.chunks_exact(runs) {
@@ -217,30 +219,6 @@ pub(crate) fn exp_weight(d: f64) -> f64 {
     let p = low + high * r8;
     let ki = t.to_bits() as i64 - MAGIC.to_bits() as i64;
     p * f64::from_bits(((ki + 1023) as u64) << 52)
-}
-
-/// Turns unnormalised log-weights into weights, in place:
-/// `w_n = exp(lw_n − max) / Σ_k exp(lw_k − max)` (one [`exp_weight`] per component, none
-/// for those below the largest by more than 72); uniform if all are `−∞`.
-pub(crate) fn weights_from_log(lw: &mut [f64]) {
-    let max = lw.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    if max == f64::NEG_INFINITY {
-        let u = 1.0 / lw.len() as f64;
-        lw.iter_mut().for_each(|w| *w = u);
-        return;
-    }
-    let mut sum = 0.0;
-    for w in lw.iter_mut() {
-        let d = *w - max;
-        *w = if d < NEGLIGIBLE_LOG_WEIGHT {
-            0.0
-        } else {
-            exp_weight(d)
-        };
-        sum += *w;
-    }
-    let inv = 1.0 / sum;
-    lw.iter_mut().for_each(|w| *w *= inv);
 }
 
 #[cfg(test)]

@@ -21,8 +21,8 @@ pub use model::{
 };
 pub use natural::{natural, NaturalSolution};
 pub use policy::{
-    Gaussian, LinearGaussianPolicy, LinearGaussianStep, Marginals, MixturePolicy, Quadratic,
-    ValueFunctions, VanillaComponent,
+    Gaussian, LinearGaussianPolicy, LinearGaussianStep, Marginals, MixturePolicy,
+    PreparedComponent, Quadratic, ValueFunctions, VanillaComponent,
 };
 pub use simulate::{
     simulate, tracking_costs, ActionDraws, ActionMode, BatchPolicy, Noise, PerColumn, Rollout,

@@ -1,5 +1,7 @@
 //! The vanilla APCD (V-APCD, M-projection) for linear-Gaussian models (SPEC §2, §3.2–3.5).
 
+use std::sync::Arc;
+
 use nalgebra::{DefaultAllocator, Dim, OMatrix, OVector, U1};
 
 use super::backward::Backward;
@@ -7,7 +9,8 @@ use super::dims::{dispatch, Alloc, Dims};
 use super::emission::{EmissionFactor, EmissionTable};
 use super::model::LinearGaussianModel;
 use super::policy::{
-    LinearGaussianPolicy, Marginals, MixturePolicy, ValueFunctions, VanillaComponent,
+    LinearGaussianPolicy, Marginals, MixturePolicy, PreparedComponent, ValueFunctions,
+    VanillaComponent,
 };
 use super::solve::{solve_two, Chol};
 use super::typed::TypedModel;
@@ -26,7 +29,7 @@ pub struct VanillaSolution {
 
 impl VanillaSolution {
     /// The per-demonstration components.
-    pub fn components(&self) -> &[VanillaComponent] {
+    pub fn components(&self) -> &[Arc<PreparedComponent>] {
         self.policy.components()
     }
 }

@@ -1,11 +1,15 @@
 //! The V-APCD mixture policy `π*_t(u|x) = Σ_n w_{n,t}(x) π*^n_t(u|x)` (see
 //! docs/derivation.md §3.5).
 
+use std::sync::Arc;
+
 use nalgebra::{Cholesky, DMatrix, DVector, SymmetricEigen};
+
 use rand::Rng;
 
 use super::super::kernels::{
-    affine, matvec_acc, resize, transpose_into, weights_from_log, weights_from_log_rows,
+    affine, exp_weight, matvec_acc, resize, transpose_into, weights_from_log_rows,
+    NEGLIGIBLE_LOG_WEIGHT,
 };
 use super::{Gaussian, LinearGaussianPolicy, Marginals, ValueFunctions};
 use crate::linalg::{psd_tolerance, LN_2PI};
@@ -211,6 +215,74 @@ pub struct VanillaComponent {
     pub log_likelihood: f64,
 }
 
+/// States per group of the blocked mixture kernel ([`MixturePolicy::mean_actions`]).
+const LANES: usize = 4;
+
+/// A V-APCD component prepared for mixing: the component and the factors of its
+/// marginals' log-densities `log p(x_t = x | Z^n)` (lower Cholesky factor, reciprocals of
+/// its diagonal and `−½ (log det C + n log 2π)`, or the eigen-decomposition of a singular
+/// `C`), computed once. Shared through [`Arc`] by every mixture it belongs to, e.g. the
+/// subsets of a sweep ([`MixturePolicy::from_prepared`]); it dereferences to its
+/// [`VanillaComponent`].
+#[derive(Debug, Clone)]
+pub struct PreparedComponent {
+    component: VanillaComponent,
+    /// `densities[t]` evaluates `log p(x_t = x | Z^n)`.
+    densities: Vec<LogDensity>,
+    /// If every marginal is positive definite: per step, `μ_t` (`n`), `L_t` (`n × n`,
+    /// column-major), `1 / diag L_t` (`n`), the constant, contiguously (stride
+    /// `n² + 2n + 1`), for the blocked kernel.
+    packed: Option<Vec<f64>>,
+}
+
+impl PreparedComponent {
+    /// Prepares the log-density factors of every step of `component`.
+    pub fn new(component: VanillaComponent) -> Self {
+        let steps = component.marginals.len();
+        let densities: Vec<LogDensity> = (0..steps)
+            .map(|t| LogDensity::new(&component.marginals.at(t)))
+            .collect();
+        let packed = densities
+            .iter()
+            .map(|d| match d {
+                LogDensity::Full {
+                    mean,
+                    chol,
+                    inv_diag,
+                    constant,
+                } => Some(
+                    mean.iter()
+                        .chain(chol.iter())
+                        .chain(inv_diag.iter())
+                        .chain(std::iter::once(constant))
+                        .copied()
+                        .collect::<Vec<f64>>(),
+                ),
+                LogDensity::Degenerate { .. } => None,
+            })
+            .collect::<Option<Vec<Vec<f64>>>>()
+            .map(|v| v.concat());
+        Self {
+            component,
+            densities,
+            packed,
+        }
+    }
+
+    /// The component.
+    pub fn component(&self) -> &VanillaComponent {
+        &self.component
+    }
+}
+
+impl std::ops::Deref for PreparedComponent {
+    type Target = VanillaComponent;
+
+    fn deref(&self) -> &VanillaComponent {
+        &self.component
+    }
+}
+
 /// The V-APCD mixture `π*_t(u|x) = Σ_n w_{n,t}(x) π*^n_t(u|x)` with
 /// `w_{n,t}(x) ∝ p(x_t = x | Z^n)` (SPEC §2), evaluated in log space.
 ///
@@ -218,9 +290,7 @@ pub struct VanillaComponent {
 /// marginals are singular) the weights fall back to uniform.
 #[derive(Debug, Clone)]
 pub struct MixturePolicy {
-    components: Vec<VanillaComponent>,
-    /// `densities[n][t]` evaluates `log p(x_t = x | Z^n)`.
-    densities: Vec<Vec<LogDensity>>,
+    components: Vec<Arc<PreparedComponent>>,
 }
 
 impl MixturePolicy {
@@ -229,6 +299,19 @@ impl MixturePolicy {
     /// # Panics
     /// If `components` is empty or their horizons differ.
     pub fn new(components: Vec<VanillaComponent>) -> Self {
+        Self::from_prepared(
+            components
+                .into_iter()
+                .map(|c| Arc::new(PreparedComponent::new(c)))
+                .collect(),
+        )
+    }
+
+    /// The mixture of components prepared once ([`PreparedComponent`]) and shared.
+    ///
+    /// # Panics
+    /// If `components` is empty or their horizons differ.
+    pub fn from_prepared(components: Vec<Arc<PreparedComponent>>) -> Self {
         assert!(
             !components.is_empty(),
             "a mixture has at least one component"
@@ -238,22 +321,12 @@ impl MixturePolicy {
             components.iter().all(|c| c.marginals.len() == steps),
             "mixture components must share the horizon"
         );
-        let densities = components
-            .iter()
-            .map(|c| {
-                (0..steps)
-                    .map(|t| LogDensity::new(&c.marginals.at(t)))
-                    .collect()
-            })
-            .collect();
-        Self {
-            components,
-            densities,
-        }
+        Self { components }
     }
 
-    /// The components, one per demonstration.
-    pub fn components(&self) -> &[VanillaComponent] {
+    /// The components, one per demonstration (each dereferences to its
+    /// [`VanillaComponent`]).
+    pub fn components(&self) -> &[Arc<PreparedComponent>] {
         &self.components
     }
 
@@ -262,9 +335,9 @@ impl MixturePolicy {
         let n = x.len();
         let mut scratch = vec![0.0; n];
         let mut lw: Vec<f64> = self
-            .densities
+            .components
             .iter()
-            .map(|d| d[t].eval_slice(n, x.as_slice(), &mut scratch))
+            .map(|c| c.densities[t].eval_slice(n, x.as_slice(), &mut scratch))
             .collect();
         if !normalize_log_weights(&mut lw) {
             // Off the support of every marginal: uniform weights.
@@ -282,17 +355,11 @@ impl MixturePolicy {
     pub fn mean_action(&self, t: usize, x: &DVector<f64>) -> DVector<f64> {
         let (n, m) = self.dims();
         assert_eq!(x.len(), n, "state of length {}, expected {n}", x.len());
-        let mut scratch = vec![0.0; n];
-        let mut w: Vec<f64> = self
-            .densities
-            .iter()
-            .map(|d| d[t].eval_slice(n, x.as_slice(), &mut scratch))
-            .collect();
-        weights_from_log(&mut w);
-        let mut u = DVector::zeros(m);
-        let mut tmp = vec![0.0; m];
-        self.mix_means(t, n, m, x.as_slice(), &w, &mut tmp, u.as_mut_slice());
-        u
+        // One state is a block of one: the same arithmetic as `mean_actions`.
+        let xs = DMatrix::from_column_slice(n, 1, x.as_slice());
+        let mut out = DMatrix::zeros(m, 1);
+        self.mean_actions(t, &xs, &mut out);
+        DVector::from_column_slice(out.as_slice())
     }
 
     /// `(n, m)`.
@@ -301,28 +368,116 @@ impl MixturePolicy {
         (p.state_dim(), p.action_dim())
     }
 
-    /// `u = Σ_n w_n (K_n x + k_n)` over the components of non-zero weight.
-    #[inline(always)]
-    #[allow(clippy::too_many_arguments)]
-    fn mix_means(
+    /// [`MixturePolicy::mean_actions`] for fixed `(N, M)` when every marginal is positive
+    /// definite: the block is taken [`LANES`] states at a time, and for each group the
+    /// log-weights of all components, their maximum, the weights
+    /// `w_c = exp(lw_c − max) / Σ_k exp(lw_k − max)` and the mean
+    /// `u = Σ_c w_c (K_c x + k_c)` stay in local arrays (registers): one pass over the
+    /// components' factors per group instead of one pass per component over the block.
+    fn blocked_means<const N: usize, const M: usize>(
         &self,
         t: usize,
-        n: usize,
-        m: usize,
-        x: &[f64],
-        w: &[f64],
-        tmp: &mut [f64],
-        u: &mut [f64],
+        xs: &[f64],
+        out: &mut [f64],
+        lw: &mut Vec<f64>,
     ) {
-        u[..m].fill(0.0);
-        for (c, &e) in self.components.iter().zip(w) {
-            if e == 0.0 {
-                continue;
+        let nc = self.components.len();
+        let stride = N * N + 2 * N + 1;
+        let runs = xs.len() / N;
+        lw.clear();
+        lw.resize(nc * LANES, 0.0);
+        let uniform = 1.0 / nc as f64;
+        for start in (0..runs).step_by(LANES) {
+            let lanes = LANES.min(runs - start);
+            let mut x = [[0.0f64; LANES]; N];
+            for k in 0..lanes {
+                for (i, xi) in x.iter_mut().enumerate() {
+                    xi[k] = xs[(start + k) * N + i];
+                }
             }
-            let p = &c.policy;
-            affine(p.gain_slice(t), m, n, x, p.offset_slice(t), tmp);
-            for (ui, vi) in u.iter_mut().zip(tmp.iter()) {
-                *ui += vi * e;
+            // log N(x; μ_c, L_c L_cᵀ) by forward substitution, and the running maximum.
+            let mut max = [f64::NEG_INFINITY; LANES];
+            for (c, lwc) in self.components.iter().zip(lw.chunks_exact_mut(LANES)) {
+                let d = &c.packed.as_deref().expect("positive definite marginals")
+                    [t * stride..(t + 1) * stride];
+                let (mean, rest) = d.split_at(N);
+                let (l, rest) = rest.split_at(N * N);
+                let (inv_diag, constant) = (&rest[..N], rest[N]);
+                let mut r = [[0.0f64; LANES]; N];
+                for i in 0..N {
+                    for k in 0..LANES {
+                        r[i][k] = x[i][k] - mean[i];
+                    }
+                }
+                let mut ss = [0.0f64; LANES];
+                for i in 0..N {
+                    for k in 0..LANES {
+                        r[i][k] *= inv_diag[i];
+                        ss[k] += r[i][k] * r[i][k];
+                    }
+                    for j in i + 1..N {
+                        let lji = l[j + N * i];
+                        for k in 0..LANES {
+                            r[j][k] -= r[i][k] * lji;
+                        }
+                    }
+                }
+                for k in 0..LANES {
+                    lwc[k] = constant - 0.5 * ss[k];
+                    max[k] = max[k].max(lwc[k]);
+                }
+            }
+            // Weights relative to the largest, and their sum.
+            let mut sum = [0.0f64; LANES];
+            for lwc in lw.chunks_exact_mut(LANES) {
+                for k in 0..LANES {
+                    let d = lwc[k] - max[k];
+                    lwc[k] = if d < NEGLIGIBLE_LOG_WEIGHT {
+                        0.0
+                    } else {
+                        exp_weight(d)
+                    };
+                    sum[k] += lwc[k];
+                }
+            }
+            let mut inv = [0.0f64; LANES];
+            for k in 0..LANES {
+                inv[k] = 1.0 / sum[k];
+            }
+            // u = Σ_c w_c (K_c x + k_c), skipping components of zero weight in every lane.
+            let mut u = [[0.0f64; LANES]; M];
+            for (c, lwc) in self.components.iter().zip(lw.chunks_exact(LANES)) {
+                if lwc.iter().all(|&e| e == 0.0) {
+                    continue;
+                }
+                let p = &c.policy;
+                let (gain, offset) = (p.gain_slice(t), p.offset_slice(t));
+                let mut w = [0.0f64; LANES];
+                for k in 0..LANES {
+                    w[k] = if max[k] == f64::NEG_INFINITY {
+                        uniform
+                    } else {
+                        lwc[k] * inv[k]
+                    };
+                }
+                for (i, ui) in u.iter_mut().enumerate() {
+                    let mut v = [offset[i]; LANES];
+                    for (j, xj) in x.iter().enumerate() {
+                        let a = gain[i + M * j];
+                        for k in 0..LANES {
+                            v[k] += a * xj[k];
+                        }
+                    }
+                    for k in 0..LANES {
+                        // Adding 0 for a zero weight keeps the loop vectorised.
+                        ui[k] += if w[k] != 0.0 { v[k] * w[k] } else { 0.0 };
+                    }
+                }
+            }
+            for k in 0..lanes {
+                for (i, ui) in u.iter().enumerate() {
+                    out[(start + k) * M + i] = ui[k];
+                }
             }
         }
     }
@@ -335,8 +490,8 @@ impl MixturePolicy {
         w.clear();
         w.resize(nc * runs, 0.0);
         let mut res = vec![0.0; n * runs];
-        for (d, row) in self.densities.iter().zip(w.chunks_exact_mut(runs)) {
-            d[t].eval_rows(n, xt, &mut res, row);
+        for (c, row) in self.components.iter().zip(w.chunks_exact_mut(runs)) {
+            c.densities[t].eval_rows(n, xt, &mut res, row);
         }
         weights_from_log_rows(w, nc, runs);
     }
@@ -351,7 +506,9 @@ impl MixturePolicy {
     /// row-wise across the block; per state they are turned into weights relative to the
     /// largest (`exp(lw − max)`, normalised), and components of negligible weight are
     /// skipped. Entry by entry this is the same arithmetic as
-    /// [`MixturePolicy::mean_action`], so the results are identical.
+    /// [`MixturePolicy::mean_action`] (a block of one), so the results are identical.
+    /// For the fixed sizes with positive definite marginals the register-blocked kernel
+    /// `blocked_means` does the same computation group by group.
     ///
     /// # Panics
     /// If `xs` does not have `n` rows.
@@ -367,6 +524,19 @@ impl MixturePolicy {
         resize(out, m, runs);
         if runs == 0 {
             return;
+        }
+        if self.components.iter().all(|c| c.packed.is_some()) {
+            let mut lw = Vec::new();
+            let (x, o) = (xs.as_slice(), out.as_mut_slice());
+            macro_rules! blocked {
+                ($(($nn:literal, $mm:literal)),*) => {
+                    match (n, m) {
+                        $(($nn, $mm) => return self.blocked_means::<$nn, $mm>(t, x, o, &mut lw),)*
+                        _ => {}
+                    }
+                };
+            }
+            blocked!((1, 1), (2, 1), (2, 2), (3, 1), (4, 2), (6, 3));
         }
         let mut xt = Vec::new();
         transpose_into(xs.as_slice(), n, runs, &mut xt);

@@ -7,5 +7,5 @@ mod mixture;
 mod storage;
 
 pub use gaussian::{LinearGaussianPolicy, LinearGaussianStep};
-pub use mixture::{MixturePolicy, VanillaComponent};
+pub use mixture::{MixturePolicy, PreparedComponent, VanillaComponent};
 pub use storage::{Gaussian, Marginals, Quadratic, ValueFunctions};

@@ -234,20 +234,25 @@ pub fn tracking_costs(
         shape("reference", step, r.len(), 1, n, 1)?;
     }
     let (wx, wu) = (wx.as_slice(), wu.as_slice());
+    // Step-major, as the rollout is stored (a run-major walk strides over the whole
+    // block at every step); per run the terms are added in the order t = 0, 1, …
+    let runs = rollout.runs;
+    let mut costs = vec![0.0; runs];
     let mut e = vec![0.0; n];
-    let costs = (0..rollout.runs)
-        .map(|run| {
-            let mut j = 0.0;
-            for t in 0..steps {
-                let x = rollout.state(run, t);
-                let r = reference.at(t);
-                for i in 0..n {
-                    e[i] = x[i] - r[i];
-                }
-                j += quad_form(wx, &e) + quad_form(wu, rollout.action(run, t).as_slice());
+    for t in 0..steps {
+        let r = reference.at(t).as_slice();
+        let xs = &rollout.states[t * runs * n..(t + 1) * runs * n];
+        let us = &rollout.actions[t * runs * m..(t + 1) * runs * m];
+        for ((j, x), u) in costs
+            .iter_mut()
+            .zip(xs.chunks_exact(n))
+            .zip(us.chunks_exact(m))
+        {
+            for i in 0..n {
+                e[i] = x[i] - r[i];
             }
-            j
-        })
-        .collect();
+            *j += quad_form(wx, &e) + quad_form(wu, u);
+        }
+    }
     Ok(costs)
 }
