@@ -83,6 +83,17 @@ fn vanilla_matches_conditioning_constant_full_rank() {
     }
 }
 
+/// The paper's size `(n, m, p) = (4, 2, 2)`, which runs on the fixed-size path.
+#[test]
+fn vanilla_matches_conditioning_at_the_papers_size() {
+    for seed in 40..44 {
+        check_component(opts(4, 2, 2, 3, seed % 2 == 1, 4, 4), seed, 0.0);
+    }
+    for seed in 44..46 {
+        check_component(opts(4, 2, 2, 3, false, 2, 4), seed, 0.3);
+    }
+}
+
 #[test]
 fn vanilla_matches_conditioning_time_varying() {
     for seed in 10..16 {

@@ -94,8 +94,45 @@ where
     OVector::from_column_slice_generic(r, U1, v.as_slice())
 }
 
-/// Calls `$f(dims, args…)` with fixed-size dimensions for common `(n, m, p)` and `Dyn`
-/// dimensions otherwise.
+/// **The table of fixed sizes** `(n, m, p)`: the one list every fixed-size dispatch of the
+/// library is generated from. `size_table!((n, m, p) fixed dynamic)` is a `match` calling
+/// `fixed!(N, M, P)` (literals) for the listed sizes and `dynamic!(n, m, p)` otherwise;
+/// `size_table!((n, m) fixed dynamic)` matches the `(n, m)` of the entries (state and
+/// action dimensions only), calling `fixed!(N, M)` or `dynamic!(n, m)`.
+macro_rules! size_table {
+    ($($rest:tt)*) => {
+        $crate::linear::dims::size_match!(
+            { $($rest)* }
+            (1, 1, 1) (2, 1, 1) (2, 1, 2) (2, 2, 2) (3, 1, 1) (4, 2, 2) (4, 2, 4) (6, 3, 3)
+        )
+    };
+}
+pub(crate) use size_table;
+
+/// The `match` of [`size_table`] over its entries.
+macro_rules! size_match {
+    ({ ($n:expr, $m:expr, $p:expr) $fixed:ident $dynamic:ident }
+     $(($nn:literal, $mm:literal, $pp:literal))*) => {
+        match ($n, $m, $p) {
+            $(($nn, $mm, $pp) => $fixed!($nn, $mm, $pp),)*
+            (n, m, p) => $dynamic!(n, m, p),
+        }
+    };
+    ({ ($n:expr, $m:expr) $fixed:ident $dynamic:ident }
+     $(($nn:literal, $mm:literal, $pp:literal))*) => {{
+        // Entries sharing `(n, m)` repeat a pattern.
+        #[allow(unreachable_patterns, unused_variables)]
+        let r = match ($n, $m) {
+            $(($nn, $mm) => $fixed!($nn, $mm),)*
+            (n, m) => $dynamic!(n, m),
+        };
+        r
+    }};
+}
+pub(crate) use size_match;
+
+/// Calls `$f(dims, args…)` with fixed-size dimensions for the sizes of [`size_table`] and
+/// `Dyn` dimensions otherwise.
 macro_rules! dispatch {
     ($n:expr, $m:expr, $p:expr, $f:ident($($arg:expr),* $(,)?)) => {{
         use nalgebra::{Const, Dyn};
@@ -105,17 +142,29 @@ macro_rules! dispatch {
                 $f(Dims { n: Const::<$nn>, m: Const::<$mm>, d: Const::<{ $nn + $mm }>, p: Const::<$pp> }, $($arg),*)
             };
         }
-        match ($n, $m, $p) {
-            (1, 1, 1) => fixed!(1, 1, 1),
-            (2, 1, 1) => fixed!(2, 1, 1),
-            (2, 1, 2) => fixed!(2, 1, 2),
-            (2, 2, 2) => fixed!(2, 2, 2),
-            (3, 1, 1) => fixed!(3, 1, 1),
-            (4, 2, 2) => fixed!(4, 2, 2),
-            (4, 2, 4) => fixed!(4, 2, 4),
-            (6, 3, 3) => fixed!(6, 3, 3),
-            (n, m, p) => $f(Dims { n: Dyn(n), m: Dyn(m), d: Dyn(n + m), p: Dyn(p) }, $($arg),*),
+        macro_rules! dynamic {
+            ($nv:expr, $mv:expr, $pv:expr) => {
+                $f(Dims { n: Dyn($nv), m: Dyn($mv), d: Dyn($nv + $mv), p: Dyn($pv) }, $($arg),*)
+            };
         }
+        $crate::linear::dims::size_table!(($n, $m, $p) fixed dynamic)
     }};
 }
 pub(crate) use dispatch;
+
+/// `Dims` of `Dyn` dimensions: the path every size outside [`size_table`] takes, forced
+/// for any size by the tests that compare it with the fixed-size path.
+#[cfg(test)]
+pub(crate) fn dyn_dims(
+    n: usize,
+    m: usize,
+    p: usize,
+) -> Dims<nalgebra::Dyn, nalgebra::Dyn, nalgebra::Dyn, nalgebra::Dyn> {
+    use nalgebra::Dyn;
+    Dims {
+        n: Dyn(n),
+        m: Dyn(m),
+        d: Dyn(n + m),
+        p: Dyn(p),
+    }
+}

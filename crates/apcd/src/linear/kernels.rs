@@ -99,8 +99,8 @@ pub(crate) fn resize(out: &mut DMatrix<f64>, rows: usize, cols: usize) {
     }
 }
 
-/// `out[:, r] = A xs[:, r] + b` for every column, with literal dimensions for common sizes
-/// (the kernels unroll).
+/// `out[:, r] = A xs[:, r] + b` for every column, with literal dimensions for the gains
+/// (`m × n`) of the table of fixed sizes (the kernels unroll).
 pub(crate) fn block_affine(
     a: &[f64],
     rows: usize,
@@ -115,15 +115,18 @@ pub(crate) fn block_affine(
             affine(a, rows, cols, x, b, u);
         }
     }
-    match (rows, cols) {
-        (1, 1) => run(a, 1, 1, xs, b, out),
-        (1, 2) => run(a, 1, 2, xs, b, out),
-        (1, 3) => run(a, 1, 3, xs, b, out),
-        (2, 2) => run(a, 2, 2, xs, b, out),
-        (2, 4) => run(a, 2, 4, xs, b, out),
-        (3, 6) => run(a, 3, 6, xs, b, out),
-        _ => run(a, rows, cols, xs, b, out),
+    // `rows × cols` is `m × n` (a gain): the `(n, m)` of the table of fixed sizes.
+    macro_rules! fixed {
+        ($nn:literal, $mm:literal) => {
+            run(a, $mm, $nn, xs, b, out)
+        };
     }
+    macro_rules! dynamic {
+        ($nv:expr, $mv:expr) => {
+            run(a, $mv, $nv, xs, b, out)
+        };
+    }
+    super::dims::size_table!((cols, rows) fixed dynamic)
 }
 
 /// `dst[i·cols + c] = src[c·rows + i]`: a column-major `rows × cols` block as rows.

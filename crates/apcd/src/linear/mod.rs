@@ -29,3 +29,6 @@ pub use simulate::{
     Simulator,
 };
 pub use vanilla::{vanilla, vanilla_component, VanillaSolution};
+
+#[cfg(test)]
+mod fixed_vs_dyn;

@@ -136,7 +136,7 @@ pub fn natural(model: &LinearGaussianModel, demos: &Demonstrations) -> Result<Na
     )
 }
 
-fn natural_impl<N: Dim, M: Dim, D: Dim, P: Dim>(
+pub(super) fn natural_impl<N: Dim, M: Dim, D: Dim, P: Dim>(
     dims: Dims<N, M, D, P>,
     model: &LinearGaussianModel,
     demos: &Demonstrations,

@@ -101,7 +101,7 @@ pub fn vanilla_component(
     )
 }
 
-fn vanilla_component_impl<N: Dim, M: Dim, D: Dim, P: Dim>(
+pub(super) fn vanilla_component_impl<N: Dim, M: Dim, D: Dim, P: Dim>(
     dims: Dims<N, M, D, P>,
     model: &LinearGaussianModel,
     demos: &Demonstrations,

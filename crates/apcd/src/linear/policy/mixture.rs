@@ -528,15 +528,17 @@ impl MixturePolicy {
         if self.components.iter().all(|c| c.packed.is_some()) {
             let mut lw = Vec::new();
             let (x, o) = (xs.as_slice(), out.as_mut_slice());
-            macro_rules! blocked {
-                ($(($nn:literal, $mm:literal)),*) => {
-                    match (n, m) {
-                        $(($nn, $mm) => return self.blocked_means::<$nn, $mm>(t, x, o, &mut lw),)*
-                        _ => {}
-                    }
+            macro_rules! fixed {
+                ($nn:literal, $mm:literal) => {
+                    return self.blocked_means::<$nn, $mm>(t, x, o, &mut lw)
                 };
             }
-            blocked!((1, 1), (2, 1), (2, 2), (3, 1), (4, 2), (6, 3));
+            macro_rules! dynamic {
+                ($nv:expr, $mv:expr) => {
+                    ()
+                };
+            }
+            super::super::dims::size_table!((n, m) fixed dynamic);
         }
         let mut xt = Vec::new();
         transpose_into(xs.as_slice(), n, runs, &mut xt);

@@ -155,6 +155,19 @@ impl Simulator {
         mode: ActionMode,
         out: &mut Rollout,
     ) -> Result<()> {
+        self.run_into_impl(policy, noise, mode, out, false)
+    }
+
+    /// [`Simulator::run_into`]; with `force_dyn` the step kernels run with run-time
+    /// dimensions whatever the size (for the tests comparing the two paths).
+    pub(crate) fn run_into_impl<P: BatchPolicy + ?Sized>(
+        &self,
+        policy: &P,
+        noise: &Noise,
+        mode: ActionMode,
+        out: &mut Rollout,
+        force_dyn: bool,
+    ) -> Result<()> {
         let (n, m, p, horizon) = (self.n, self.m, self.p, self.horizon);
         let runs = noise.runs();
         if policy.horizon() != horizon {
@@ -225,7 +238,16 @@ impl Simulator {
             } else {
                 None
             };
-            dispatch_step(n, m, p, x.as_slice(), u.as_slice(), step_emission, tr);
+            dispatch_step(
+                force_dyn,
+                n,
+                m,
+                p,
+                x.as_slice(),
+                u.as_slice(),
+                step_emission,
+                tr,
+            );
             if t < horizon {
                 x.as_mut_slice()
                     .copy_from_slice(&out.states[(t + 1) * bn..(t + 2) * bn]);
@@ -351,9 +373,12 @@ struct StepEmission<'a> {
     out: &'a mut [f64],
 }
 
-/// Calls [`step_block`] with literal dimensions for common `(n, m, p)`, so that the
-/// inlined kernels unroll; other sizes run the same code with run-time dimensions.
+/// Calls [`step_block`] with literal dimensions for the sizes of the table of fixed sizes
+/// (`dims::size_table`), so that the inlined kernels unroll; other sizes (and every size
+/// with `force_dyn`) run the same code with run-time dimensions.
+#[allow(clippy::too_many_arguments)]
 fn dispatch_step(
+    force_dyn: bool,
     n: usize,
     m: usize,
     p: usize,
@@ -362,15 +387,20 @@ fn dispatch_step(
     em: StepEmission<'_>,
     tr: Option<StepTransition<'_>>,
 ) {
-    match (n, m, p) {
-        (1, 1, 1) => step_block(1, 1, 1, x, u, em, tr),
-        (2, 1, 1) => step_block(2, 1, 1, x, u, em, tr),
-        (2, 1, 2) => step_block(2, 1, 2, x, u, em, tr),
-        (2, 2, 2) => step_block(2, 2, 2, x, u, em, tr),
-        (4, 2, 2) => step_block(4, 2, 2, x, u, em, tr),
-        (4, 2, 4) => step_block(4, 2, 4, x, u, em, tr),
-        _ => step_block(n, m, p, x, u, em, tr),
+    macro_rules! fixed {
+        ($nn:literal, $mm:literal, $pp:literal) => {
+            step_block($nn, $mm, $pp, x, u, em, tr)
+        };
     }
+    macro_rules! dynamic {
+        ($nv:expr, $mv:expr, $pv:expr) => {
+            step_block($nv, $mv, $pv, x, u, em, tr)
+        };
+    }
+    if force_dyn {
+        return step_block(n, m, p, x, u, em, tr);
+    }
+    super::dims::size_table!((n, m, p) fixed dynamic)
 }
 
 /// One step of every run: `Z_t = G Ξ_t + g 1ᵀ + chol(R) Eᵛ_t` and, before the horizon,

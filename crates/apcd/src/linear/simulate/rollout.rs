@@ -234,12 +234,34 @@ pub fn tracking_costs(
         shape("reference", step, r.len(), 1, n, 1)?;
     }
     let (wx, wu) = (wx.as_slice(), wu.as_slice());
-    // Step-major, as the rollout is stored (a run-major walk strides over the whole
-    // block at every step); per run the terms are added in the order t = 0, 1, …
-    let runs = rollout.runs;
-    let mut costs = vec![0.0; runs];
+    let mut costs = vec![0.0; rollout.runs];
+    macro_rules! fixed {
+        ($nn:literal, $mm:literal) => {
+            add_costs::<$nn, $mm>(rollout, wx, wu, reference, &mut costs)
+        };
+    }
+    macro_rules! dynamic {
+        ($nv:expr, $mv:expr) => {
+            add_costs_dyn(rollout, wx, wu, reference, &mut costs)
+        };
+    }
+    super::super::dims::size_table!((n, m) fixed dynamic);
+    Ok(costs)
+}
+
+/// Adds every step's `(x_t − r_t)ᵀ Wx (x_t − r_t) + u_tᵀ Wu u_t` to the runs' costs,
+/// step-major as the rollout is stored (a run-major walk strides over the whole block at
+/// every step); per run the terms are added in the order `t = 0, 1, …`.
+fn add_costs_dyn(
+    rollout: &Rollout,
+    wx: &[f64],
+    wu: &[f64],
+    reference: &Steps<DVector<f64>>,
+    costs: &mut [f64],
+) {
+    let (n, m, runs) = (rollout.state_dim, rollout.action_dim, rollout.runs);
     let mut e = vec![0.0; n];
-    for t in 0..steps {
+    for t in 0..=rollout.horizon {
         let r = reference.at(t).as_slice();
         let xs = &rollout.states[t * runs * n..(t + 1) * runs * n];
         let us = &rollout.actions[t * runs * m..(t + 1) * runs * m];
@@ -254,5 +276,37 @@ pub fn tracking_costs(
             *j += quad_form(wx, &e) + quad_form(wu, u);
         }
     }
-    Ok(costs)
+}
+
+/// [`add_costs_dyn`] for fixed `n = N`, `m = M` (the same operations in the same order).
+fn add_costs<const N: usize, const M: usize>(
+    rollout: &Rollout,
+    wx: &[f64],
+    wu: &[f64],
+    reference: &Steps<DVector<f64>>,
+    costs: &mut [f64],
+) {
+    let runs = rollout.runs;
+    let (wx, wu) = (&wx[..N * N], &wu[..M * M]);
+    for t in 0..=rollout.horizon {
+        let r: &[f64; N] = reference
+            .at(t)
+            .as_slice()
+            .try_into()
+            .expect("r_t of length n");
+        let xs = &rollout.states[t * runs * N..(t + 1) * runs * N];
+        let us = &rollout.actions[t * runs * M..(t + 1) * runs * M];
+        for ((j, x), u) in costs
+            .iter_mut()
+            .zip(xs.chunks_exact(N))
+            .zip(us.chunks_exact(M))
+        {
+            let mut e = [0.0; N];
+            for i in 0..N {
+                e[i] = x[i] - r[i];
+            }
+            let u: &[f64; M] = u.try_into().expect("u_t of length m");
+            *j += quad_form(wx, &e) + quad_form(wu, u);
+        }
+    }
 }
