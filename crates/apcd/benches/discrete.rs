@@ -54,6 +54,7 @@ fn demos(model: &DiscreteModel) -> SymbolDemonstrations {
     let seqs = (0..N)
         .map(|_| {
             simulate(model, &prior, &mut rng)
+                .unwrap()
                 .features
                 .into_iter()
                 .map(|z| (rng.random::<f64>() >= 0.1).then_some(z))

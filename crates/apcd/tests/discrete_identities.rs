@@ -456,7 +456,7 @@ fn simulation_follows_the_closed_loop() {
     let draws = 100_000;
     let mut counts = std::collections::HashMap::new();
     for _ in 0..draws {
-        let run = simulate(&model, &prior, &mut rng);
+        let run = simulate(&model, &prior, &mut rng).unwrap();
         assert!(
             table.contains_key(&run),
             "an impossible trajectory was drawn"
@@ -524,4 +524,29 @@ fn batched_components_equal_single_ones() {
             }
         }
     }
+}
+
+/// As the linear simulation, a policy of another horizon is a typed error, not a panic.
+#[test]
+fn simulating_a_policy_of_another_horizon_is_a_step_count_error() {
+    let mut r = rng(91);
+    let mut shape = small_shape(&mut r, 0.0);
+    let model = random_model(&mut r, shape);
+    shape.horizon += 1;
+    let longer = random_model(&mut r, shape);
+    match simulate(&model, &longer.prior_policy(), &mut r) {
+        Err(Error::StepCount {
+            what,
+            expected,
+            found,
+        }) => {
+            assert_eq!(what, "policy");
+            assert_eq!(
+                (expected, found),
+                (model.horizon() + 1, model.horizon() + 2)
+            );
+        }
+        other => panic!("expected a step-count error, got {other:?}"),
+    }
+    assert!(simulate(&model, &model.prior_policy(), &mut r).is_ok());
 }

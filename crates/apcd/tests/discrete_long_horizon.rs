@@ -146,7 +146,7 @@ fn near_zero_probabilities_over_ten_thousand_steps() {
         let mut rng = rng(100 + seed);
         let prior = model.prior_policy();
         let mut seqs: Vec<Vec<Option<usize>>> = (0..2)
-            .map(|_| simulate(&model, &prior, &mut rng).demonstration())
+            .map(|_| simulate(&model, &prior, &mut rng).unwrap().demonstration())
             .collect();
         // Some missing steps.
         for s in &mut seqs {
@@ -173,7 +173,7 @@ fn a_demonstration_through_rare_events_keeps_full_precision() {
             .collect(),
     )
     .unwrap();
-    let run = simulate(&model, &teacher, &mut rng);
+    let run = simulate(&model, &teacher, &mut rng).unwrap();
     let mut z = run.demonstration();
     for t in (500..HORIZON).step_by(1000) {
         // The least likely symbol of the true state and action.

@@ -62,7 +62,7 @@
 //! assert_eq!(nat.policy.action(2, &1), 2); // head right
 //! assert_eq!(van.policy.action(2, &1), 2);
 //! let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
-//! let run = simulate(&model, &nat.policy, &mut rng);
+//! let run = simulate(&model, &nat.policy, &mut rng)?;
 //! assert_eq!(run.states.len(), 7);
 //! # Ok::<(), apcd::Error>(())
 //! ```

@@ -5,7 +5,7 @@ use rand::Rng;
 use super::demos::SymbolDemonstrations;
 use super::model::DiscreteModel;
 use super::policy::sample_probabilities;
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::policy::Policy;
 
 /// One run of the closed loop, steps `t = 0..=T`: `x_t`, `u_t` and the emitted `z_t`.
@@ -59,8 +59,9 @@ impl Trajectory {
 ///
 /// Use [`DiscreteModel::prior_policy`] for the prior closed loop, or a learned policy.
 ///
-/// # Panics
-/// If the policy's horizon is shorter than the model's, or it returns an action out of
+/// # Errors
+/// [`Error::StepCount`] if the policy's horizon is not the model's (as the linear
+/// [`crate::linear::simulate`]); [`Error::Invalid`] if the policy returns an action out of
 /// range.
 ///
 /// ```
@@ -76,26 +77,27 @@ impl Trajectory {
 ///     emission: Steps::Constant(vec![0.9, 0.1, 0.9, 0.1, 0.1, 0.9, 0.1, 0.9]),
 /// })?;
 /// let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
-/// let run = simulate(&model, &model.prior_policy(), &mut rng);
+/// let run = simulate(&model, &model.prior_policy(), &mut rng)?;
 /// assert_eq!(run.states.len(), 6);
 /// assert_eq!(run.states[0], 0);
 /// // Learn from the run's features and replay the learned policy.
 /// let demos = SymbolDemonstrations::new(2, vec![run.demonstration()])?;
 /// let sol = natural(&model, &demos)?;
-/// let replay = simulate(&model, &sol.policy, &mut rng);
+/// let replay = simulate(&model, &sol.policy, &mut rng)?;
 /// assert!(replay.log_probability(&model, &sol.policy).is_finite());
 /// # Ok::<(), apcd::Error>(())
 /// ```
-pub fn simulate<P>(model: &DiscreteModel, policy: &P, rng: &mut dyn Rng) -> Trajectory
+pub fn simulate<P>(model: &DiscreteModel, policy: &P, rng: &mut dyn Rng) -> Result<Trajectory>
 where
     P: Policy<State = usize, Action = usize> + ?Sized,
 {
-    assert!(
-        policy.horizon() >= model.horizon(),
-        "the policy's horizon {} is shorter than the model's {}",
-        policy.horizon(),
-        model.horizon()
-    );
+    if policy.horizon() != model.horizon() {
+        return Err(Error::StepCount {
+            what: "policy".into(),
+            expected: model.horizon() + 1,
+            found: policy.horizon() + 1,
+        });
+    }
     let steps = model.horizon() + 1;
     let mut run = Trajectory {
         states: Vec::with_capacity(steps),
@@ -105,7 +107,13 @@ where
     let mut x = sample_probabilities(model.initial(), rng);
     for t in 0..steps {
         let u = policy.sample(t, &x, rng);
-        assert!(u < model.actions(), "the policy returned action {u}");
+        if u >= model.actions() {
+            return Err(Error::Invalid {
+                what: "policy action".into(),
+                step: Some(t),
+                message: format!("{u} is not one of the {} actions", model.actions()),
+            });
+        }
         let z = sample_probabilities(model.emission_row(t, x, u), rng);
         run.states.push(x);
         run.actions.push(u);
@@ -114,14 +122,14 @@ where
             x = sample_probabilities(model.transition_row(t, x, u), rng);
         }
     }
-    run
+    Ok(run)
 }
 
 /// `count` independent runs of the closed loop under `policy`, as demonstrations of their
 /// features (every step observed).
 ///
 /// # Errors
-/// [`crate::Error::NoSequences`] for `count = 0`.
+/// [`crate::Error::NoSequences`] for `count = 0`; as [`simulate`].
 pub fn sample_demonstrations<P>(
     model: &DiscreteModel,
     policy: &P,
@@ -132,7 +140,7 @@ where
     P: Policy<State = usize, Action = usize> + ?Sized,
 {
     let sequences = (0..count)
-        .map(|_| simulate(model, policy, rng).demonstration())
-        .collect();
+        .map(|_| simulate(model, policy, rng).map(|run| run.demonstration()))
+        .collect::<Result<_>>()?;
     SymbolDemonstrations::new(model.features(), sequences)
 }

@@ -107,6 +107,7 @@ pub fn sampled_demos(
     let seqs = (0..n)
         .map(|_| {
             simulate(model, &prior, rng)
+                .unwrap()
                 .features
                 .into_iter()
                 .map(|z| (rng.random::<f64>() >= missing).then_some(z))
