@@ -259,22 +259,41 @@ impl Demonstrations {
     /// Checks that the demonstrations fit a model with `feature_dim` features and
     /// `horizon + 1` steps.
     pub fn check_fits(&self, feature_dim: usize, horizon: usize) -> Result<()> {
-        if self.feature_dim != feature_dim {
-            return Err(Error::DemonstrationMismatch {
-                what: "feature dimension".into(),
-                expected: feature_dim,
-                found: self.feature_dim,
-            });
-        }
-        if self.steps != horizon + 1 {
-            return Err(Error::DemonstrationMismatch {
-                what: "number of steps (horizon + 1)".into(),
-                expected: horizon + 1,
-                found: self.steps,
-            });
-        }
-        Ok(())
+        check_fit(
+            "feature dimension",
+            feature_dim,
+            self.feature_dim,
+            horizon,
+            self.steps,
+        )
     }
+}
+
+/// The fit check shared by the linear and discrete demonstrations: `width` (the feature
+/// dimension or the number of feature symbols, named `what`) must be `expected`, and the
+/// number of steps `horizon + 1`.
+pub(crate) fn check_fit(
+    what: &str,
+    expected: usize,
+    width: usize,
+    horizon: usize,
+    steps: usize,
+) -> Result<()> {
+    if width != expected {
+        return Err(Error::DemonstrationMismatch {
+            what: what.into(),
+            expected,
+            found: width,
+        });
+    }
+    if steps != horizon + 1 {
+        return Err(Error::DemonstrationMismatch {
+            what: "number of steps (horizon + 1)".into(),
+            expected: horizon + 1,
+            found: steps,
+        });
+    }
+    Ok(())
 }
 
 #[cfg(test)]

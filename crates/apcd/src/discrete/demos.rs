@@ -199,21 +199,13 @@ impl SymbolDemonstrations {
     /// # Errors
     /// [`Error::DemonstrationMismatch`].
     pub fn check_fits(&self, features: usize, horizon: usize) -> Result<()> {
-        if self.features != features {
-            return Err(Error::DemonstrationMismatch {
-                what: "number of feature symbols".into(),
-                expected: features,
-                found: self.features,
-            });
-        }
-        if self.steps != horizon + 1 {
-            return Err(Error::DemonstrationMismatch {
-                what: "number of steps (horizon + 1)".into(),
-                expected: horizon + 1,
-                found: self.steps,
-            });
-        }
-        Ok(())
+        crate::demos::check_fit(
+            "number of feature symbols",
+            features,
+            self.features,
+            horizon,
+            self.steps,
+        )
     }
 }
 

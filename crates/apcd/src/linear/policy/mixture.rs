@@ -374,6 +374,8 @@ impl MixturePolicy {
     /// `w_c = exp(lw_c − max) / Σ_k exp(lw_k − max)` and the mean
     /// `u = Σ_c w_c (K_c x + k_c)` stay in local arrays (registers): one pass over the
     /// components' factors per group instead of one pass per component over the block.
+    // Lane loops are indexed: the same `k` runs over several arrays of a group.
+    #[allow(clippy::needless_range_loop)]
     fn blocked_means<const N: usize, const M: usize>(
         &self,
         t: usize,
