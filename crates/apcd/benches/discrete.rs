@@ -1,4 +1,4 @@
-//! Benchmarks of the discrete (tabular) recursions, issue 4's size:
+//! Benchmarks of the discrete (tabular) recursions at the size of BENCHMARKS.md's discrete section:
 //! `|X| = 100`, `|U| = 10`, `|Z| = 20`, `T = 1000`, `N = 10`.
 //!
 //! `cargo bench -p apcd --bench discrete`

@@ -1,4 +1,4 @@
-//! Benchmarks of the linear-Gaussian recursions (issue targets in BENCHMARKS.md).
+//! Benchmarks of the linear-Gaussian recursions (targets and results in BENCHMARKS.md).
 //!
 //! `cargo bench -p apcd --bench recursions`
 
