@@ -390,28 +390,7 @@ fn components_of(
         }
     }
 
-    // Evidence: log p(Z) = log Σ_x p(x_0) exp(−V*_0(x)).
-    let mut evidence = Vec::with_capacity(b);
-    for p in &passes {
-        let l = log_sum_exp_iter(
-            model
-                .log_initial()
-                .iter()
-                .zip(&p.v[..nx])
-                .map(|(a, v)| a - v),
-        );
-        if l == f64::NEG_INFINITY {
-            let seq = p.seq;
-            return Err(
-                impossible_sequence(model, demos, seq).unwrap_or_else(|| Error::Invalid {
-                    what: format!("demonstrations: sequence {seq}"),
-                    step: None,
-                    message: "impossible under the model (p(Z) = 0)".into(),
-                }),
-            );
-        }
-        evidence.push(l);
-    }
+    let evidence = evidence_of(model, demos, &passes)?;
 
     // Forward filter and smoothing marginals.
     let mut posts: Vec<Vec<f64>> = vec![vec![0.0; steps * nx]; b];
@@ -420,16 +399,11 @@ fn components_of(
     }
     for t in 0..=horizon {
         for (p, post) in passes.iter().zip(&mut posts) {
-            let v_t = &p.v[t * nx..(t + 1) * nx];
-            let post_t = &mut post[t * nx..(t + 1) * nx];
-            for ((o, &at), &vt) in post_t.iter_mut().zip(&p.a).zip(v_t) {
-                // −∞ where α = 0 or V = ∞ (never ∞ − ∞: α ≤ 0 in log space, V ≥ 0).
-                *o = at - vt;
-            }
-            // Σ_x α_t(x) exp(−V*_t(x)) = p(Z) at every step; normalising by the step's
-            // own sum keeps the rounding of the long sums α, V out of the marginal.
-            let norm = log_sum_exp_iter(post_t.iter().copied());
-            post_t.iter_mut().for_each(|o| *o -= norm);
+            smoothing_marginal(
+                &p.a,
+                &p.v[t * nx..(t + 1) * nx],
+                &mut post[t * nx..(t + 1) * nx],
+            );
         }
         if t == horizon {
             break;
@@ -466,7 +440,67 @@ fn components_of(
         }
     }
 
-    Ok(passes
+    Ok(assemble(nx, nu, passes, posts, evidence))
+}
+
+/// The evidence of every pass: `log p(Z) = log Σ_x p(x_0) exp(−V*_0(x))`
+/// (docs/derivation.md §3.5).
+///
+/// # Errors
+/// A sequence impossible under the model (`p(Z) = 0`), naming it.
+fn evidence_of(
+    model: &DiscreteModel,
+    demos: &SymbolDemonstrations,
+    passes: &[Pass],
+) -> Result<Vec<f64>> {
+    let nx = model.states();
+    let mut evidence = Vec::with_capacity(passes.len());
+    for p in passes {
+        let l = log_sum_exp_iter(
+            model
+                .log_initial()
+                .iter()
+                .zip(&p.v[..nx])
+                .map(|(a, v)| a - v),
+        );
+        if l == f64::NEG_INFINITY {
+            let seq = p.seq;
+            return Err(
+                impossible_sequence(model, demos, seq).unwrap_or_else(|| Error::Invalid {
+                    what: format!("demonstrations: sequence {seq}"),
+                    step: None,
+                    message: "impossible under the model (p(Z) = 0)".into(),
+                }),
+            );
+        }
+        evidence.push(l);
+    }
+    Ok(evidence)
+}
+
+/// The smoothing marginal of one step, `log p(x_t = x | Z) = log α_t(x) − V*_t(x) −
+/// log Σ_x α_t(x) exp(−V*_t(x))` (docs/derivation.md §3.5), into `post_t`.
+///
+/// The sum is `p(Z)` at every step; normalising by the step's own sum keeps the rounding
+/// of the long sums `α`, `V` out of the marginal.
+fn smoothing_marginal(log_alpha: &[f64], v_t: &[f64], post_t: &mut [f64]) {
+    for ((o, &at), &vt) in post_t.iter_mut().zip(log_alpha).zip(v_t) {
+        // −∞ where α = 0 or V = ∞ (never ∞ − ∞: α ≤ 0 in log space, V ≥ 0).
+        *o = at - vt;
+    }
+    let norm = log_sum_exp_iter(post_t.iter().copied());
+    post_t.iter_mut().for_each(|o| *o -= norm);
+}
+
+/// The components from the finished passes, their smoothing marginals and evidence.
+fn assemble(
+    nx: usize,
+    nu: usize,
+    passes: Vec<Pass>,
+    posts: Vec<Vec<f64>>,
+    evidence: Vec<f64>,
+) -> Vec<VanillaComponent> {
+    passes
         .into_iter()
         .zip(posts)
         .zip(evidence)
@@ -477,7 +511,7 @@ fn components_of(
             log_likelihood,
             impossible: p.impossible,
         })
-        .collect())
+        .collect()
 }
 
 /// The mixture of components that fit the model (checked by the callers).
