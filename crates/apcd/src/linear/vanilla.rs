@@ -1,18 +1,22 @@
 //! The vanilla APCD (V-APCD, M-projection) for linear-Gaussian models (SPEC §2, §3.2–3.5).
 
+use std::sync::Arc;
+
 use nalgebra::{DefaultAllocator, Dim, OMatrix, OVector, U1};
 
-use super::backward::{symmetrize, Backward};
+use super::backward::Backward;
 use super::dims::{dispatch, Alloc, Dims};
 use super::emission::{EmissionFactor, EmissionTable};
 use super::model::LinearGaussianModel;
 use super::policy::{
-    LinearGaussianPolicy, Marginals, MixturePolicy, ValueFunctions, VanillaComponent,
+    LinearGaussianPolicy, Marginals, MixturePolicy, PreparedComponent, ValueFunctions,
+    VanillaComponent,
 };
 use super::solve::{solve_two, Chol};
 use super::typed::TypedModel;
 use crate::demos::Demonstrations;
 use crate::error::{Error, Result};
+use crate::linalg::symmetrize;
 use crate::linalg::LN_2PI;
 
 /// The V-APCD for a set of demonstrations: the mixture policy and, through it, every
@@ -25,7 +29,7 @@ pub struct VanillaSolution {
 
 impl VanillaSolution {
     /// The per-demonstration components.
-    pub fn components(&self) -> &[VanillaComponent] {
+    pub fn components(&self) -> &[Arc<PreparedComponent>] {
         self.policy.components()
     }
 }
@@ -97,7 +101,7 @@ pub fn vanilla_component(
     )
 }
 
-fn vanilla_component_impl<N: Dim, M: Dim, D: Dim, P: Dim>(
+pub(super) fn vanilla_component_impl<N: Dim, M: Dim, D: Dim, P: Dim>(
     dims: Dims<N, M, D, P>,
     model: &LinearGaussianModel,
     demos: &Demonstrations,
