@@ -56,6 +56,7 @@
 mod demos;
 pub mod discrete;
 mod error;
+pub mod evaluation;
 mod linalg;
 pub mod linear;
 pub mod lqr;

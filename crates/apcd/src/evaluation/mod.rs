@@ -1,0 +1,25 @@
+//! Evaluating and tuning learned policies on demonstrations (docs/derivation.md §7).
+//!
+//! - [`closed_loop`]: the exact `log p(Z; π)` of a demonstration under the closed loop of a
+//!   linear-Gaussian policy (a Kalman filter on the augmented `ξ_t = (x_t, u_t)`, missing
+//!   entries marginalised), the prior evidence `log p(Z)` (the same filter under `ρ`), the
+//!   posterior mean of `x_0` given the first features, and noise-free closed loops;
+//! - [`particle`]: a seeded bootstrap particle-filter estimate of `log p(Z; π)` with its
+//!   standard error, for any policy (V-APCD mixtures);
+//! - [`tune`]: maximising `Σ_n log p(Z^n)` over log-scale scalars (`σ²`, factors on `R_t`
+//!   and `Q_t`);
+//! - [`cv`]: held-out scores of a learned policy and leave-one-out / K-fold
+//!   cross-validation with tuning inside each fold.
+
+pub mod closed_loop;
+pub mod cv;
+pub mod particle;
+pub mod tune;
+
+pub use closed_loop::{
+    closed_loop_log_likelihood, feature_path, feature_rmse, log_evidence,
+    noise_free_closed_loop, observed_steps, posterior_initial_mean, prior_policy,
+};
+pub use cv::{cross_validate, evaluate, CvSettings, DemoScore, EvalPolicy, HeldOut, Method};
+pub use particle::{particle_log_likelihood, ParticleEstimate, ParticleSettings};
+pub use tune::{apply_params, tune, TuneParam, TuneResult, TuneSettings};
