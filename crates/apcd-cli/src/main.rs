@@ -5,9 +5,12 @@
 //! turns any error into one line `apcd: error: <message>` on standard error and exit code
 //! 1. Usage errors keep clap's exit code 2 but are also printed as one line.
 
+mod cv;
+mod evaluate;
 mod learn;
 mod reproduce;
 mod rollout;
+mod tune;
 
 use std::process::ExitCode;
 
@@ -64,6 +67,15 @@ enum Command {
     /// Reproduce the paper's experiment (LQER teacher, sweep, figures).
     #[command(long_about = reproduce::LONG_ABOUT)]
     Reproduce(reproduce::Args),
+    /// Tune sigma2 and noise factors by the evidence of the demonstrations.
+    #[command(long_about = tune::LONG_ABOUT)]
+    Tune(tune::Args),
+    /// Score a learned policy on (held-out) demonstrations.
+    #[command(long_about = evaluate::LONG_ABOUT)]
+    Evaluate(evaluate::Args),
+    /// Cross-validate learning (leave-one-out or K-fold, tuning inside each fold).
+    #[command(long_about = cv::LONG_ABOUT)]
+    Cv(cv::Args),
 }
 
 fn run(cli: &Cli) -> anyhow::Result<()> {
@@ -71,6 +83,9 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
         Command::Learn(args) => learn::run(args),
         Command::Rollout(args) => rollout::run(args),
         Command::Reproduce(args) => reproduce::run(args),
+        Command::Tune(args) => tune::run(args),
+        Command::Evaluate(args) => evaluate::run(args),
+        Command::Cv(args) => cv::run(args),
     }
 }
 

@@ -7,9 +7,9 @@
 mod common;
 
 use apcd::evaluation::{
-    closed_loop_log_likelihood, cross_validate, feature_path, log_evidence,
-    noise_free_closed_loop, particle_log_likelihood, posterior_initial_mean, prior_policy, tune,
-    CvSettings, Method, ParticleSettings, TuneParam, TuneSettings,
+    closed_loop_log_likelihood, cross_validate, feature_path, log_evidence, noise_free_closed_loop,
+    particle_log_likelihood, posterior_initial_mean, prior_policy, tune, CvSettings, Method,
+    ParticleSettings, TuneParam, TuneSettings,
 };
 use apcd::linear::{
     vanilla_component, Emission, InitialState, LinearGaussianModel, LinearGaussianParams,
@@ -121,18 +121,54 @@ fn random_policy(r: &mut ChaCha8Rng, n: usize, m: usize, horizon: usize) -> Line
     LinearGaussianPolicy::new(
         (0..=horizon)
             .map(|_| {
-                LinearGaussianStep::new(randn(r, m, n, 0.4), randv(r, m, 0.5), random_psd(r, m, m, 0.5))
-                    .unwrap()
+                LinearGaussianStep::new(
+                    randn(r, m, n, 0.4),
+                    randv(r, m, 0.5),
+                    random_psd(r, m, m, 0.5),
+                )
+                .unwrap()
             })
             .collect(),
     )
 }
 
 const OPTIONS: [ModelOptions; 4] = [
-    ModelOptions { n: 2, m: 1, p: 2, horizon: 4, time_varying: true, q_rank: 2, p0_rank: 2 },
-    ModelOptions { n: 3, m: 2, p: 2, horizon: 5, time_varying: false, q_rank: 1, p0_rank: 0 },
-    ModelOptions { n: 2, m: 2, p: 3, horizon: 3, time_varying: true, q_rank: 0, p0_rank: 1 },
-    ModelOptions { n: 1, m: 1, p: 1, horizon: 6, time_varying: false, q_rank: 1, p0_rank: 1 },
+    ModelOptions {
+        n: 2,
+        m: 1,
+        p: 2,
+        horizon: 4,
+        time_varying: true,
+        q_rank: 2,
+        p0_rank: 2,
+    },
+    ModelOptions {
+        n: 3,
+        m: 2,
+        p: 2,
+        horizon: 5,
+        time_varying: false,
+        q_rank: 1,
+        p0_rank: 0,
+    },
+    ModelOptions {
+        n: 2,
+        m: 2,
+        p: 3,
+        horizon: 3,
+        time_varying: true,
+        q_rank: 0,
+        p0_rank: 1,
+    },
+    ModelOptions {
+        n: 1,
+        m: 1,
+        p: 1,
+        horizon: 6,
+        time_varying: false,
+        q_rank: 1,
+        p0_rank: 1,
+    },
 ];
 
 #[test]
@@ -167,7 +203,10 @@ fn prior_evidence_is_the_joint_density_and_the_vanilla_component_evidence() {
         let ev = log_evidence(&model, &demos).unwrap();
         for (s, e) in ev.iter().enumerate() {
             let want = joint_log_density(&zs, &demos, s);
-            assert!((e - want).abs() <= 1e-8 * (1.0 + want.abs()), "{o:?}: {e} vs {want}");
+            assert!(
+                (e - want).abs() <= 1e-8 * (1.0 + want.abs()),
+                "{o:?}: {e} vs {want}"
+            );
             let c = vanilla_component(&model, &demos, s).unwrap();
             assert!((e - c.log_likelihood).abs() <= 1e-8 * (1.0 + want.abs()));
         }
@@ -207,7 +246,15 @@ fn mean_path_and_initial_posterior_match_the_joint() {
 
 #[test]
 fn particle_estimate_agrees_with_the_exact_value_within_its_standard_error() {
-    let o = ModelOptions { n: 2, m: 1, p: 2, horizon: 5, time_varying: true, q_rank: 2, p0_rank: 2 };
+    let o = ModelOptions {
+        n: 2,
+        m: 1,
+        p: 2,
+        horizon: 5,
+        time_varying: true,
+        q_rank: 2,
+        p0_rank: 2,
+    };
     let mut r = rng(400);
     let model = random_model(&mut r, o);
     let policy = random_policy(&mut r, o.n, o.m, o.horizon);
@@ -224,9 +271,17 @@ fn particle_estimate_agrees_with_the_exact_value_within_its_standard_error() {
         .collect();
     let demos = Demonstrations::new(o.p, vec![rows]).unwrap();
     let exact = closed_loop_log_likelihood(&model, &policy, &demos, 0).unwrap();
-    let settings = ParticleSettings { particles: 2000, replicas: 16, seed: 1 };
+    let settings = ParticleSettings {
+        particles: 2000,
+        replicas: 16,
+        seed: 1,
+    };
     let est = particle_log_likelihood(&model, &policy, &demos, 0, settings).unwrap();
-    assert!(est.standard_error > 0.0 && est.standard_error < 0.05, "se {}", est.standard_error);
+    assert!(
+        est.standard_error > 0.0 && est.standard_error < 0.05,
+        "se {}",
+        est.standard_error
+    );
     assert!(
         (est.log_likelihood - exact).abs() <= 3.0 * est.standard_error,
         "estimate {} ± {} vs exact {exact}",
@@ -262,7 +317,10 @@ fn closed_form_model(horizon: usize, sigma2: f64, r: f64, q: f64, r2: f64) -> Li
         state_dim: 1,
         action_dim: 1,
         feature_dim: 2,
-        initial: InitialState { mean: DVector::zeros(1), cov: DMatrix::zeros(1, 1) },
+        initial: InitialState {
+            mean: DVector::zeros(1),
+            cov: DMatrix::zeros(1, 1),
+        },
         transition: Transition {
             matrix: Steps::Constant(DMatrix::zeros(1, 2)),
             offset: Steps::Constant(DVector::zeros(1)),
@@ -317,14 +375,29 @@ fn tuning_finds_the_closed_form_maximisers() {
 
     let one = tune(&model, &demos, &[TuneParam::Sigma2], &settings).unwrap();
     let got = one.values[0].1;
-    assert!((got / want_sigma2 - 1.0).abs() < 1e-3, "sigma2 {got} vs {want_sigma2}");
+    assert!(
+        (got / want_sigma2 - 1.0).abs() < 1e-3,
+        "sigma2 {got} vs {want_sigma2}"
+    );
     assert!(one.at_bound.is_empty());
 
-    let both = tune(&model, &demos, &[TuneParam::ProcessScale, TuneParam::Sigma2], &settings).unwrap();
+    let both = tune(
+        &model,
+        &demos,
+        &[TuneParam::ProcessScale, TuneParam::Sigma2],
+        &settings,
+    )
+    .unwrap();
     assert_eq!(both.values[0].0, TuneParam::ProcessScale);
     let (c, s2) = (both.values[0].1, both.values[1].1);
-    assert!((c / want_c - 1.0).abs() < 1e-3, "process_scale {c} vs {want_c}");
-    assert!((s2 / want_sigma2 - 1.0).abs() < 1e-3, "sigma2 {s2} vs {want_sigma2}");
+    assert!(
+        (c / want_c - 1.0).abs() < 1e-3,
+        "process_scale {c} vs {want_c}"
+    );
+    assert!(
+        (s2 / want_sigma2 - 1.0).abs() < 1e-3,
+        "sigma2 {s2} vs {want_sigma2}"
+    );
     // The reported evidence is the tuned model's, and the maximum.
     let ev: f64 = log_evidence(&both.model, &demos).unwrap().iter().sum();
     assert!((ev - both.log_evidence).abs() < 1e-9 * ev.abs());
@@ -346,7 +419,11 @@ fn tuning_finds_the_closed_form_maximisers() {
     let model = closed_form_model(horizon, 1.0, r, q, r2);
     let fs = tune(&model, &first_only, &[TuneParam::FeatureScale], &settings).unwrap();
     let want_fs = (sum0 / (demos.len() * (horizon + 1)) as f64 - 1.0) / r;
-    assert!((fs.values[0].1 / want_fs - 1.0).abs() < 1e-3, "feature_scale {} vs {want_fs}", fs.values[0].1);
+    assert!(
+        (fs.values[0].1 / want_fs - 1.0).abs() < 1e-3,
+        "feature_scale {} vs {want_fs}",
+        fs.values[0].1
+    );
 }
 
 #[test]
@@ -354,10 +431,22 @@ fn tuning_reports_the_bound_and_rejects_bad_requests() {
     // Features of pure noise with variance below R: the evidence grows as σ² → 0.
     let demos = closed_form_demos(501, 3, 10, 0.1, 0.1);
     let model = closed_form_model(10, 1.0, 0.5, 2.0, 0.3);
-    let res = tune(&model, &demos, &[TuneParam::Sigma2], &TuneSettings::default()).unwrap();
+    let res = tune(
+        &model,
+        &demos,
+        &[TuneParam::Sigma2],
+        &TuneSettings::default(),
+    )
+    .unwrap();
     assert_eq!(res.at_bound, vec![TuneParam::Sigma2]);
     assert!(tune(&model, &demos, &[], &TuneSettings::default()).is_err());
-    assert!(tune(&model, &demos, &[TuneParam::Sigma2, TuneParam::Sigma2], &TuneSettings::default()).is_err());
+    assert!(tune(
+        &model,
+        &demos,
+        &[TuneParam::Sigma2, TuneParam::Sigma2],
+        &TuneSettings::default()
+    )
+    .is_err());
 }
 
 /// A point mass on a line, position observed, demonstrations drawn from the prior
@@ -369,9 +458,16 @@ fn point_mass(horizon: usize, sigma2: f64) -> LinearGaussianModel {
         state_dim: 2,
         action_dim: 1,
         feature_dim: 1,
-        initial: InitialState { mean: DVector::zeros(2), cov: DMatrix::identity(2, 2) * 0.1 },
+        initial: InitialState {
+            mean: DVector::zeros(2),
+            cov: DMatrix::identity(2, 2) * 0.1,
+        },
         transition: Transition {
-            matrix: Steps::Constant(DMatrix::from_row_slice(2, 3, &[1.0, dt, 0.5 * dt * dt, 0.0, 1.0, dt])),
+            matrix: Steps::Constant(DMatrix::from_row_slice(
+                2,
+                3,
+                &[1.0, dt, 0.5 * dt * dt, 0.0, 1.0, dt],
+            )),
             offset: Steps::Constant(DVector::zeros(2)),
             cov: Steps::Constant(DMatrix::identity(2, 2) * 1e-4),
         },
@@ -393,8 +489,10 @@ fn point_mass(horizon: usize, sigma2: f64) -> LinearGaussianModel {
 fn draw(model: &LinearGaussianModel, n: usize, seed: u64) -> Demonstrations {
     let noise = apcd::linear::Noise::for_model(model, n, seed);
     let prior = prior_policy(model);
-    let roll = apcd::linear::simulate(model, &prior, &noise, apcd::linear::ActionMode::Sampled).unwrap();
-    roll.feature_demonstrations(&(0..n).collect::<Vec<_>>()).unwrap()
+    let roll =
+        apcd::linear::simulate(model, &prior, &noise, apcd::linear::ActionMode::Sampled).unwrap();
+    roll.feature_demonstrations(&(0..n).collect::<Vec<_>>())
+        .unwrap()
 }
 
 #[test]
@@ -415,13 +513,22 @@ fn cross_validation_prefers_the_true_sigma2() {
     for h in &cv {
         assert_eq!(h.fold, h.demo % 4);
         let s2 = h.tuned[0].1;
-        assert!((s2 / true_sigma2).ln().abs() < 0.3_f64.ln_1p(), "fold {}: sigma2 {s2}", h.fold);
+        assert!(
+            (s2 / true_sigma2).ln().abs() < 0.3_f64.ln_1p(),
+            "fold {}: sigma2 {s2}",
+            h.fold
+        );
         assert!(h.score.log_likelihood.is_finite() && h.score.log_likelihood_se == 0.0);
         assert_eq!(h.score.steps, 41);
     }
     // Held out, the evidence of the demonstrations is highest at the true σ² among
     // candidates a decade either side.
-    let held = |s2: f64| -> f64 { log_evidence(&point_mass(40, s2), &demos).unwrap().iter().sum() };
+    let held = |s2: f64| -> f64 {
+        log_evidence(&point_mass(40, s2), &demos)
+            .unwrap()
+            .iter()
+            .sum()
+    };
     assert!(held(true_sigma2) > held(true_sigma2 * 10.0));
     assert!(held(true_sigma2) > held(true_sigma2 / 10.0));
 }

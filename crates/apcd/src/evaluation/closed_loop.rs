@@ -32,8 +32,7 @@ fn augment(x: &Belief, gain: &DMatrix<f64>, offset: &DVector<f64>, cov: &DMatrix
     c.view_mut((0, 0), (n, n)).copy_from(&x.cov);
     c.view_mut((0, n), (n, m)).copy_from(&pk);
     c.view_mut((n, 0), (m, n)).copy_from(&pk.transpose());
-    c.view_mut((n, n), (m, m))
-        .copy_from(&(gain * &pk + cov));
+    c.view_mut((n, n), (m, m)).copy_from(&(gain * &pk + cov));
     symmetrize(&mut c);
     Belief { mean, cov: c }
 }
@@ -68,9 +67,7 @@ fn condition(
     let pg = &xi.cov * g.transpose();
     let mut s = &g * &pg + r;
     symmetrize(&mut s);
-    let chol = s
-        .cholesky()
-        .ok_or_else(|| Error::not_pd(what(), Some(t)))?;
+    let chol = s.cholesky().ok_or_else(|| Error::not_pd(what(), Some(t)))?;
     let log_det = 2.0 * chol.l().diagonal().iter().map(|v| v.ln()).sum::<f64>();
     let sy = chol.solve(&y);
     let term = -0.5 * (k as f64 * LN_2PI + log_det + y.dot(&sy));
@@ -94,8 +91,16 @@ fn predict(xi: &Belief, model: &LinearGaussianModel, t: usize) -> Belief {
 fn check_policy(model: &LinearGaussianModel, policy: &LinearGaussianPolicy) -> Result<()> {
     let checks = [
         ("policy horizon", model.horizon(), policy.horizon()),
-        ("policy state dimension", model.state_dim(), policy.state_dim()),
-        ("policy action dimension", model.action_dim(), policy.action_dim()),
+        (
+            "policy state dimension",
+            model.state_dim(),
+            policy.state_dim(),
+        ),
+        (
+            "policy action dimension",
+            model.action_dim(),
+            policy.action_dim(),
+        ),
     ];
     for (what, expected, found) in checks {
         if expected != found {
@@ -141,7 +146,14 @@ pub fn closed_loop_log_likelihood(
         let offset = policy.offset(t).into_owned();
         let cov = policy.cov(t).into_owned();
         let mut xi = augment(&x, &gain, &offset, &cov);
-        total += condition(&mut xi, model, t, demos.observed(seq, t), demos.row(seq, t), &what)?;
+        total += condition(
+            &mut xi,
+            model,
+            t,
+            demos.observed(seq, t),
+            demos.row(seq, t),
+            &what,
+        )?;
         if t < model.horizon() {
             x = predict(&xi, model, t);
         }
@@ -195,9 +207,21 @@ pub fn posterior_initial_mean(
         mean: p.initial.mean.clone(),
         cov: p.initial.cov.clone(),
     };
-    let mut xi = augment(&x, p.prior.gain.at(0), p.prior.offset.at(0), p.prior.cov.at(0));
+    let mut xi = augment(
+        &x,
+        p.prior.gain.at(0),
+        p.prior.offset.at(0),
+        p.prior.cov.at(0),
+    );
     let what = || format!("initial-state posterior (sequence {seq})");
-    condition(&mut xi, model, 0, demos.observed(seq, 0), demos.row(seq, 0), &what)?;
+    condition(
+        &mut xi,
+        model,
+        0,
+        demos.observed(seq, 0),
+        demos.row(seq, 0),
+        &what,
+    )?;
     Ok(xi.mean.rows(0, model.state_dim()).into_owned())
 }
 

@@ -8,8 +8,8 @@ use crate::linear::{natural, vanilla, LinearGaussianModel, LinearGaussianPolicy,
 use crate::policy::Policy;
 
 use super::closed_loop::{
-    closed_loop_log_likelihood, feature_path, feature_rmse, noise_free_closed_loop,
-    observed_steps, posterior_initial_mean,
+    closed_loop_log_likelihood, feature_path, feature_rmse, noise_free_closed_loop, observed_steps,
+    posterior_initial_mean,
 };
 use super::particle::{particle_log_likelihood, ParticleSettings};
 use super::tune::{tune, TuneParam, TuneSettings};
@@ -155,7 +155,9 @@ pub fn cross_validate(
         return Err(Error::Invalid {
             what: "cross-validation".into(),
             step: None,
-            message: format!("needs 2 <= folds <= demonstrations, found {k} folds and {n} demonstrations"),
+            message: format!(
+                "needs 2 <= folds <= demonstrations, found {k} folds and {n} demonstrations"
+            ),
         });
     }
     let in_fold = |f: usize| -> Vec<usize> { (0..n).filter(|i| i % k == f).collect() };
@@ -166,7 +168,11 @@ pub fn cross_validate(
         let train_demos = demos.select(&train)?;
         let test_demos = demos.select(&test)?;
         let fold_err = |e: Error| match e {
-            Error::Invalid { what, step, message } => Error::Invalid {
+            Error::Invalid {
+                what,
+                step,
+                message,
+            } => Error::Invalid {
                 what: format!("fold {fold}: {what}"),
                 step,
                 message,
@@ -214,5 +220,8 @@ pub fn cross_validate(
             });
         }
     }
-    Ok(out.into_iter().map(|h| h.expect("every demonstration is in a fold")).collect())
+    Ok(out
+        .into_iter()
+        .map(|h| h.expect("every demonstration is in a fold"))
+        .collect())
 }

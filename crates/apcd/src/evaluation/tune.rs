@@ -251,7 +251,11 @@ pub fn tune(
         })
         .collect();
     let mut fx = obj.eval(&x);
-    let sweeps = if params.len() == 1 { 1 } else { settings.sweeps.max(1) };
+    let sweeps = if params.len() == 1 {
+        1
+    } else {
+        settings.sweeps.max(1)
+    };
     for _ in 0..sweeps {
         let before = fx;
         for k in 0..params.len() {

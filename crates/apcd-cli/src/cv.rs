@@ -1,0 +1,130 @@
+//! `apcd cv`: leave-one-out or K-fold cross-validation of learning (with tuning).
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Context};
+
+use apcd::evaluation::{cross_validate, CvSettings, DemoScore, Method, TuneSettings};
+use apcd_formats::{read_demonstrations_for, read_model, Model};
+
+use crate::evaluate::{emit, score_json, summary, ParticleArgs};
+use crate::learn::Method as LearnMethod;
+
+pub const LONG_ABOUT: &str = "\
+Cross-validate learning: for each fold (leave-one-out by default; --folds K puts
+demonstration n in fold n mod K), tune the --tune scalars (as `apcd tune`) on the other
+folds' demonstrations, learn the --method APCD from them, and score the fold's
+demonstrations as `apcd evaluate` does.
+
+Report (JSON, atomically to --out):
+{\"method\", \"folds\", \"tune\": [names],
+ \"demos\": [{log_likelihood, log_likelihood_se, rmse_mean_path, rmse_from_start, steps,
+             \"demo\", \"fold\", \"tuned\": {name: value}}, ... one per demonstration],
+ \"mean_log_likelihood_per_step\", \"mean_rmse\" (mean rmse_from_start),
+ \"mean_rmse_mean_path\"}";
+
+/// `apcd cv` options.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The model file (JSON, linear-Gaussian).
+    #[arg(long, value_name = "FILE")]
+    pub model: PathBuf,
+    /// The demonstrations (.json, .npy or .csv), at least 2.
+    #[arg(long, value_name = "FILE")]
+    pub demos: PathBuf,
+    /// The method: natural (N-APCD) or vanilla (V-APCD).
+    #[arg(long, value_enum)]
+    pub method: LearnMethod,
+    /// Comma-separated scalars tuned in each fold: sigma2, feature_scale, process_scale.
+    #[arg(long, value_name = "LIST")]
+    pub tune: Option<String>,
+    /// K folds (default: leave-one-out).
+    #[arg(long, value_name = "K")]
+    pub folds: Option<usize>,
+    /// Where to write the report (atomically).
+    #[arg(long, value_name = "FILE")]
+    pub out: PathBuf,
+    #[command(flatten)]
+    pub particles: ParticleArgs,
+}
+
+pub fn run(args: &Args) -> anyhow::Result<()> {
+    let particles = args.particles.settings()?;
+    let tune = match &args.tune {
+        Some(list) => crate::tune::parse_params(list, "--tune")?,
+        None => Vec::new(),
+    };
+    let model = match read_model(&args.model)? {
+        Model::LinearGaussian(m) => m,
+        other => bail!(
+            "{}: `apcd cv` needs a linear-Gaussian model, found \"{}\"",
+            args.model.display(),
+            other.kind()
+        ),
+    };
+    let demos = read_demonstrations_for(&args.demos, model.feature_dim(), model.horizon())?;
+    if let Some(k) = args.folds {
+        if k < 2 || k > demos.len() {
+            bail!(
+                "--folds {k}: must be between 2 and the number of demonstrations ({})",
+                demos.len()
+            );
+        }
+    }
+    if demos.len() < 2 {
+        bail!(
+            "{}: cross-validation needs at least 2 demonstrations, found 1",
+            args.demos.display()
+        );
+    }
+    let method = match args.method {
+        LearnMethod::Natural => Method::Natural,
+        LearnMethod::Vanilla => Method::Vanilla,
+    };
+    let settings = CvSettings {
+        method,
+        tune: tune.clone(),
+        tune_settings: TuneSettings::default(),
+        folds: args.folds,
+        particles,
+    };
+    let held = cross_validate(&model, &demos, &settings).with_context(|| {
+        format!(
+            "cross-validating on {} with {}",
+            args.demos.display(),
+            args.model.display()
+        )
+    })?;
+    let folds = args.folds.unwrap_or(demos.len());
+    let refs: Vec<&DemoScore> = held.iter().map(|h| &h.score).collect();
+    let (ll, rmse, rmse_mean) = summary(&refs);
+    let method_name = match method {
+        Method::Natural => "natural",
+        Method::Vanilla => "vanilla",
+    };
+    let report = serde_json::json!({
+        "method": method_name,
+        "folds": folds,
+        "tune": tune.iter().map(|p| p.name()).collect::<Vec<_>>(),
+        "demos": held.iter().map(|h| {
+            let mut extra = serde_json::Map::new();
+            extra.insert("demo".into(), serde_json::json!(h.demo));
+            extra.insert("fold".into(), serde_json::json!(h.fold));
+            let mut tuned = serde_json::Map::new();
+            for (p, v) in &h.tuned {
+                tuned.insert(p.name().into(), serde_json::json!(v));
+            }
+            extra.insert("tuned".into(), serde_json::Value::Object(tuned));
+            score_json(&h.score, extra)
+        }).collect::<Vec<_>>(),
+        "mean_log_likelihood_per_step": ll,
+        "mean_rmse": rmse,
+        "mean_rmse_mean_path": rmse_mean,
+    });
+    let target = emit(Some(&args.out), &report)?;
+    eprintln!(
+        "apcd: {folds}-fold cross-validation of the {method_name} APCD on {} demonstrations: held-out log-likelihood {ll:.4} per step, RMSE from start {rmse:.4}, mean path {rmse_mean:.4} -> {target}",
+        demos.len()
+    );
+    Ok(())
+}

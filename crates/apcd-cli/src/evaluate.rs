@@ -1,0 +1,182 @@
+//! `apcd evaluate`: score a learned policy on (held-out) demonstrations.
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Context};
+
+use apcd::evaluation::{evaluate, DemoScore, EvalPolicy, ParticleSettings};
+use apcd_formats::{read_demonstrations_for, read_model, read_policy_for, LoadedPolicy, Model};
+
+pub const LONG_ABOUT: &str = "\
+Score a policy written by `apcd learn` on demonstrations (typically ones it was not
+learned from). For each demonstration:
+
+  log_likelihood     log p(Z; pi) under the policy's closed loop in the model: exact (a
+                     Kalman filter on xi = (x, u), missing entries marginalised) for a
+                     natural policy; a bootstrap particle-filter estimate for a vanilla
+                     mixture (--particles per replica, --replicas, --seed)
+  log_likelihood_se  its standard error (0 when exact)
+  rmse_mean_path     RMSE between the demonstration and the features of the noise-free
+                     closed loop from the model's initial mean m_0 (mean actions; for a
+                     natural policy the mean rollout)
+  rmse_from_start    the same from E[x_0 | z_0], the posterior mean of the initial state
+                     given the demonstration's first features
+  steps              the number of steps with an observed feature
+
+Report (JSON, atomically to --out, else standard output):
+{\"demos\": [{log_likelihood, log_likelihood_se, rmse_mean_path, rmse_from_start, steps}, ...],
+ \"mean_log_likelihood_per_step\": sum log p / sum steps,
+ \"mean_rmse\": mean rmse_from_start, \"mean_rmse_mean_path\": mean rmse_mean_path,
+ \"method\", \"exact\"}";
+
+/// `apcd evaluate` options.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The model file (JSON, linear-Gaussian).
+    #[arg(long, value_name = "FILE")]
+    pub model: PathBuf,
+    /// The policy file written by `apcd learn`.
+    #[arg(long, value_name = "FILE")]
+    pub policy: PathBuf,
+    /// The demonstrations to score (.json, .npy or .csv).
+    #[arg(long, value_name = "FILE")]
+    pub demos: PathBuf,
+    /// Write the report to FILE (atomically) instead of standard output.
+    #[arg(long, value_name = "FILE")]
+    pub out: Option<PathBuf>,
+    #[command(flatten)]
+    pub particles: ParticleArgs,
+}
+
+/// The particle filter's settings (vanilla policies).
+#[derive(Debug, Clone, clap::Args)]
+pub struct ParticleArgs {
+    /// Particles per replica of the particle filter (vanilla policies).
+    #[arg(long, value_name = "P", default_value_t = 1000)]
+    pub particles: usize,
+    /// Independent replicas of the particle filter (at least 2; the standard error).
+    #[arg(long, value_name = "R", default_value_t = 8)]
+    pub replicas: usize,
+    /// The seed of the particle filter.
+    #[arg(long, value_name = "S", default_value_t = 0)]
+    pub seed: u64,
+}
+
+impl ParticleArgs {
+    pub fn settings(&self) -> anyhow::Result<ParticleSettings> {
+        if self.particles == 0 {
+            bail!("--particles: must be at least 1");
+        }
+        if self.replicas < 2 {
+            bail!("--replicas: must be at least 2 (the standard error needs two)");
+        }
+        Ok(ParticleSettings {
+            particles: self.particles,
+            replicas: self.replicas,
+            seed: self.seed,
+        })
+    }
+}
+
+/// One demonstration's scores as JSON (extra fields appended).
+pub fn score_json(
+    s: &DemoScore,
+    extra: serde_json::Map<String, serde_json::Value>,
+) -> serde_json::Value {
+    let mut o = serde_json::Map::new();
+    o.insert("log_likelihood".into(), serde_json::json!(s.log_likelihood));
+    o.insert(
+        "log_likelihood_se".into(),
+        serde_json::json!(s.log_likelihood_se),
+    );
+    o.insert("rmse_mean_path".into(), serde_json::json!(s.rmse_mean_path));
+    o.insert(
+        "rmse_from_start".into(),
+        serde_json::json!(s.rmse_from_start),
+    );
+    o.insert("steps".into(), serde_json::json!(s.steps));
+    o.extend(extra);
+    serde_json::Value::Object(o)
+}
+
+/// The summary fields: `mean_log_likelihood_per_step` (Σ log p / Σ steps), `mean_rmse`
+/// (mean `rmse_from_start`), `mean_rmse_mean_path`.
+pub fn summary(scores: &[&DemoScore]) -> (f64, f64, f64) {
+    let ll: f64 = scores.iter().map(|s| s.log_likelihood).sum();
+    let steps: usize = scores.iter().map(|s| s.steps).sum();
+    let k = scores.len() as f64;
+    (
+        ll / steps.max(1) as f64,
+        scores.iter().map(|s| s.rmse_from_start).sum::<f64>() / k,
+        scores.iter().map(|s| s.rmse_mean_path).sum::<f64>() / k,
+    )
+}
+
+/// Writes `json` atomically to `out`, or to standard output.
+pub fn emit(out: Option<&PathBuf>, json: &serde_json::Value) -> anyhow::Result<String> {
+    let text = format!("{json:#}\n");
+    match out {
+        Some(path) => {
+            apcd_formats::write_atomic(path, text.as_bytes())?;
+            Ok(path.display().to_string())
+        }
+        None => {
+            use std::io::Write;
+            let mut o = std::io::stdout().lock();
+            o.write_all(text.as_bytes())
+                .and_then(|()| o.flush())
+                .context("cannot write the report to standard output")?;
+            Ok("stdout".into())
+        }
+    }
+}
+
+pub fn run(args: &Args) -> anyhow::Result<()> {
+    let particles = args.particles.settings()?;
+    let model = match read_model(&args.model)? {
+        Model::LinearGaussian(m) => m,
+        other => bail!(
+            "{}: `apcd evaluate` needs a linear-Gaussian model, found \"{}\"",
+            args.model.display(),
+            other.kind()
+        ),
+    };
+    let policy = read_policy_for(&args.policy, &model)?;
+    let demos = read_demonstrations_for(&args.demos, model.feature_dim(), model.horizon())?;
+    let what = || {
+        format!(
+            "evaluating {} on {}",
+            args.policy.display(),
+            args.demos.display()
+        )
+    };
+    let (scores, exact) = match &policy {
+        LoadedPolicy::Natural(p) => (
+            evaluate(&model, EvalPolicy::Linear(p), &demos, particles),
+            true,
+        ),
+        LoadedPolicy::Vanilla(p) => (
+            evaluate(&model, EvalPolicy::Mixture(p), &demos, particles),
+            false,
+        ),
+    };
+    let scores = scores.with_context(what)?;
+    let refs: Vec<&DemoScore> = scores.iter().collect();
+    let (ll, rmse, rmse_mean) = summary(&refs);
+    let report = serde_json::json!({
+        "method": policy.method(),
+        "exact": exact,
+        "demos": scores.iter().map(|s| score_json(s, Default::default())).collect::<Vec<_>>(),
+        "mean_log_likelihood_per_step": ll,
+        "mean_rmse": rmse,
+        "mean_rmse_mean_path": rmse_mean,
+    });
+    let target = emit(args.out.as_ref(), &report)?;
+    eprintln!(
+        "apcd: evaluated {} policy on {} demonstrations: log-likelihood {ll:.4} per step{}, RMSE from start {rmse:.4}, mean path {rmse_mean:.4} -> {target}",
+        policy.method(),
+        scores.len(),
+        if exact { " (exact)" } else { " (particle estimate)" },
+    );
+    Ok(())
+}

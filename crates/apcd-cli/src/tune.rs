@@ -1,0 +1,138 @@
+//! `apcd tune`: choose σ² and noise factors by the evidence of the demonstrations.
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Context};
+
+use apcd::evaluation::{tune, TuneParam, TuneSettings};
+use apcd_formats::{read_demonstrations_for, read_model, write_model, Model};
+
+pub const LONG_ABOUT: &str = "\
+Maximise the evidence sum_n log p(Z^n) of the demonstrations under the model's prior
+closed loop (u ~ rho; exact, by a Kalman filter) over the named scalars, on a log10 scale
+(a coarse grid per parameter, then golden-section search; coordinate after coordinate):
+
+  sigma2          the prior covariance becomes S_t = sigma2 I at every step
+                  (searched in [1e-6, 1e10])
+  feature_scale   a factor c on the feature noise, R_t <- c R_t     ([1e-8, 1e8])
+  process_scale   a factor c on the process noise, Q_t <- c Q_t     ([1e-8, 1e8])
+
+--params is a comma-separated list, e.g. sigma2 or sigma2,feature_scale. The tuned model
+(a normal model file) is written atomically to --out; the values and the evidence go to
+standard error as one line, and with --report as JSON
+{\"params\": {name: value}, \"log_evidence\", \"log_evidence_per_step\", \"at_bound\": [names],
+ \"evaluations\"}. A value at an end of its range is reported (the evidence keeps
+growing beyond it).";
+
+/// `apcd tune` options.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The model file (JSON, linear-Gaussian).
+    #[arg(long, value_name = "FILE")]
+    pub model: PathBuf,
+    /// The demonstrations (.json, .npy or .csv).
+    #[arg(long, value_name = "FILE")]
+    pub demos: PathBuf,
+    /// Comma-separated scalars to tune: sigma2, feature_scale, process_scale.
+    #[arg(long, value_name = "LIST")]
+    pub params: String,
+    /// Where to write the tuned model (atomically).
+    #[arg(long, value_name = "FILE")]
+    pub out: PathBuf,
+    /// Also write the values and the evidence as JSON to FILE.
+    #[arg(long, value_name = "FILE")]
+    pub report: Option<PathBuf>,
+}
+
+/// Parses `sigma2,feature_scale,...`.
+pub fn parse_params(list: &str, option: &str) -> anyhow::Result<Vec<TuneParam>> {
+    let mut out = Vec::new();
+    for name in list.split(',') {
+        let Some(p) = TuneParam::parse(name) else {
+            bail!(
+                "{option}: unknown parameter {:?} (expected sigma2, feature_scale or process_scale)",
+                name.trim()
+            );
+        };
+        if out.contains(&p) {
+            bail!("{option}: {} named twice", p.name());
+        }
+        out.push(p);
+    }
+    Ok(out)
+}
+
+pub fn run(args: &Args) -> anyhow::Result<()> {
+    let params = parse_params(&args.params, "--params")?;
+    let model = match read_model(&args.model)? {
+        Model::LinearGaussian(m) => m,
+        other => bail!(
+            "{}: `apcd tune` needs a linear-Gaussian model, found \"{}\"",
+            args.model.display(),
+            other.kind()
+        ),
+    };
+    let demos = read_demonstrations_for(&args.demos, model.feature_dim(), model.horizon())?;
+    let res = tune(&model, &demos, &params, &TuneSettings::default()).with_context(|| {
+        format!(
+            "tuning {} of {} on {}",
+            args.params,
+            args.model.display(),
+            args.demos.display()
+        )
+    })?;
+    let steps: usize = (0..demos.len())
+        .map(|n| apcd::evaluation::observed_steps(&demos, n))
+        .sum();
+    let description = format!(
+        "tuned by apcd tune on {}: {}",
+        args.demos.display(),
+        res.values
+            .iter()
+            .map(|(p, v)| format!("{} = {v:.6e}", p.name()))
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    if let Some(path) = &args.report {
+        let mut values = serde_json::Map::new();
+        for (p, v) in &res.values {
+            values.insert(p.name().into(), serde_json::json!(v));
+        }
+        let report = serde_json::json!({
+            "params": values,
+            "log_evidence": res.log_evidence,
+            "log_evidence_per_step": res.log_evidence / steps.max(1) as f64,
+            "at_bound": res.at_bound.iter().map(|p| p.name()).collect::<Vec<_>>(),
+            "evaluations": res.evaluations,
+        });
+        apcd_formats::write_atomic(path, format!("{report:#}\n").as_bytes())?;
+    }
+    write_model(&args.out, res.model.params(), Some(&description))?;
+    let bound = if res.at_bound.is_empty() {
+        String::new()
+    } else {
+        format!(
+            " (at the end of the search range: {})",
+            res.at_bound
+                .iter()
+                .map(|p| p.name())
+                .collect::<Vec<_>>()
+                .join(", ")
+        )
+    };
+    eprintln!(
+        "apcd: tuned {}; log evidence {:.6} ({:.6} per step, {} sequences, {} evaluations){} -> {}",
+        res.values
+            .iter()
+            .map(|(p, v)| format!("{} = {v:.6e}", p.name()))
+            .collect::<Vec<_>>()
+            .join(", "),
+        res.log_evidence,
+        res.log_evidence / steps.max(1) as f64,
+        demos.len(),
+        res.evaluations,
+        bound,
+        args.out.display()
+    );
+    Ok(())
+}
