@@ -1,5 +1,5 @@
 //! The closed loop of a linear-Gaussian policy: exact `log p(Z; π)` by a Kalman filter on
-//! the augmented `ξ_t = (x_t, u_t)` (docs/derivation.md §7.1), the prior evidence, the
+//! the augmented `ξ_t = (x_t, u_t)` (docs/derivation.md §8.1), the prior evidence, the
 //! posterior mean of `x_0` given the first features, and noise-free closed loops.
 
 use nalgebra::{DMatrix, DVector};
@@ -18,7 +18,7 @@ struct Belief {
 }
 
 /// Augments the belief `N(m, P)` about `x_t` with the policy's action
-/// `u_t = K x_t + k + e`, `e ~ N(0, Σ)` (docs/derivation.md §7.1):
+/// `u_t = K x_t + k + e`, `e ~ N(0, Σ)` (docs/derivation.md §8.1):
 ///
 /// `m_ξ = (m, K m + k)`, `P_ξ = [[P, P Kᵀ], [K P, K P Kᵀ + Σ]]`.
 fn augment(x: &Belief, gain: &DMatrix<f64>, offset: &DVector<f64>, cov: &DMatrix<f64>) -> Belief {
@@ -38,7 +38,7 @@ fn augment(x: &Belief, gain: &DMatrix<f64>, offset: &DVector<f64>, cov: &DMatrix
 }
 
 /// Conditions the belief about `ξ_t` on the observed entries `o` of `z_t` and returns the
-/// prediction-error term (docs/derivation.md §7.1):
+/// prediction-error term (docs/derivation.md §8.1):
 ///
 /// `y = z_o − G_o m_ξ − g_o`, `S_y = G_o P_ξ G_oᵀ + R_oo`,
 /// `log N(y; 0, S_y)`; `m_ξ += P_ξ G_oᵀ S_y⁻¹ y`, `P_ξ −= P_ξ G_oᵀ S_y⁻¹ G_o P_ξ`.
@@ -77,7 +77,7 @@ fn condition(
     Ok(term)
 }
 
-/// Propagates the belief about `ξ_t` through the transition (docs/derivation.md §7.1):
+/// Propagates the belief about `ξ_t` through the transition (docs/derivation.md §8.1):
 /// `m' = F m_ξ + f`, `P' = F P_ξ Fᵀ + Q`.
 fn predict(xi: &Belief, model: &LinearGaussianModel, t: usize) -> Belief {
     let tr = &model.params().transition;
@@ -115,7 +115,7 @@ fn check_policy(model: &LinearGaussianModel, policy: &LinearGaussianPolicy) -> R
 }
 
 /// `log p(Z^seq; π)`: the exact log-likelihood of demonstration `seq` under the closed
-/// loop of the linear-Gaussian policy `π` in `model` (docs/derivation.md §7.1).
+/// loop of the linear-Gaussian policy `π` in `model` (docs/derivation.md §8.1).
 ///
 /// The forward filter starts from `x_0 ~ N(m_0, P_0)`; at every step it augments the
 /// belief with `u_t ~ π_t(·|x_t)` ([`augment`]), conditions on the observed entries of
@@ -178,7 +178,7 @@ pub fn prior_policy(model: &LinearGaussianModel) -> LinearGaussianPolicy {
 }
 
 /// `log p(Z^n)` of every demonstration under the prior closed loop (`u ~ ρ`): the
-/// evidence that `apcd tune` maximises (docs/derivation.md §7.1, §7.3).
+/// evidence that `apcd tune` maximises (docs/derivation.md §8.1, §7.3).
 ///
 /// # Errors
 /// As [`closed_loop_log_likelihood`].
@@ -191,7 +191,7 @@ pub fn log_evidence(model: &LinearGaussianModel, demos: &Demonstrations) -> Resu
 
 /// `E[x_0 | z_0]`: the posterior mean of the initial state given demonstration `seq`'s
 /// first features, under `x_0 ~ N(m_0, P_0)` and the prior action `u_0 ~ ρ_0`
-/// (docs/derivation.md §7.2). With `z_0` fully missing it is `m_0`.
+/// (docs/derivation.md §8.2). With `z_0` fully missing it is `m_0`.
 ///
 /// # Errors
 /// As [`closed_loop_log_likelihood`].

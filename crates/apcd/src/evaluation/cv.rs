@@ -1,4 +1,4 @@
-//! Held-out scores of a learned policy and cross-validation (docs/derivation.md §7.5).
+//! Held-out scores of a learned policy and cross-validation (docs/derivation.md §8.5).
 
 use nalgebra::DVector;
 
@@ -53,7 +53,7 @@ where
     feature_rmse(&feature_path(model, &xs, &us), demos, seq)
 }
 
-/// Scores every demonstration under a learned policy (docs/derivation.md §7.5): its
+/// Scores every demonstration under a learned policy (docs/derivation.md §8.5): its
 /// closed-loop log-likelihood, the RMSE of the mean path and the RMSE of the noise-free
 /// closed loop from the posterior mean of `x_0` given its first features.
 ///
@@ -136,7 +136,7 @@ pub struct HeldOut {
     pub score: DemoScore,
 }
 
-/// Cross-validation (docs/derivation.md §7.5): for each fold, tune the named scalars on
+/// Cross-validation (docs/derivation.md §8.5): for each fold, tune the named scalars on
 /// the other folds' demonstrations, learn the APCD from them, and score the fold's
 /// demonstrations with [`evaluate`]. Returns one entry per demonstration, in order.
 ///

@@ -1,4 +1,4 @@
-//! Evaluating and tuning learned policies on demonstrations (docs/derivation.md §7).
+//! Evaluating and tuning learned policies on demonstrations (docs/derivation.md §8).
 //!
 //! - [`closed_loop`]: the exact `log p(Z; π)` of a demonstration under the closed loop of a
 //!   linear-Gaussian policy (a Kalman filter on the augmented `ξ_t = (x_t, u_t)`, missing

@@ -1,5 +1,5 @@
 //! A seeded bootstrap particle-filter estimate of `log p(Z; π)` with a standard error, for
-//! any policy acting in a linear-Gaussian model (docs/derivation.md §7.4).
+//! any policy acting in a linear-Gaussian model (docs/derivation.md §8.4).
 
 use nalgebra::{DMatrix, DVector};
 use rand::{RngExt, SeedableRng};
@@ -111,7 +111,7 @@ fn systematic_resample(lw: &[f64], lse: f64, rng: &mut ChaCha8Rng) -> Vec<usize>
     out
 }
 
-/// One replica of the bootstrap filter (docs/derivation.md §7.4): particles
+/// One replica of the bootstrap filter (docs/derivation.md §8.4): particles
 /// `x_0 ~ N(m_0, P_0)`; at each step `u ~ π_t(·|x)`, weights
 /// `w = N(z_o; G_o ξ + g_o, R_oo)`, `log p̂ += log mean w`, systematic resampling,
 /// `x' = F ξ + f + L w`.
@@ -171,7 +171,7 @@ where
 }
 
 /// A bootstrap particle-filter estimate of `log p(Z^seq; π)` for any policy in a
-/// linear-Gaussian model (docs/derivation.md §7.4): `R` independent replicas of `P`
+/// linear-Gaussian model (docs/derivation.md §8.4): `R` independent replicas of `P`
 /// particles each give unbiased estimates `p̂_r` of `p(Z; π)`; the estimate is
 /// `log mean_r p̂_r` and its standard error `sd(p̂_r)/(√R mean p̂_r)` (delta method).
 ///

@@ -1,5 +1,5 @@
 //! Evidence-based tuning: maximise `Σ_n log p(Z^n)` over log-scale scalars of the model
-//! (docs/derivation.md §7.3).
+//! (docs/derivation.md §8.3).
 
 use nalgebra::DMatrix;
 
@@ -92,7 +92,7 @@ pub struct TuneResult {
 }
 
 /// The model with the given values set: `S_t = σ² I`, `R_t ← c R_t`, `Q_t ← c Q_t`
-/// (docs/derivation.md §7.3).
+/// (docs/derivation.md §8.3).
 ///
 /// # Errors
 /// A value that is not finite and positive; the rebuilt model's validation.
@@ -191,7 +191,7 @@ fn golden_max(
 }
 
 /// Maximises `Σ_n log p(Z^n)` (the exact evidence under the prior closed loop) over the
-/// named scalars on a `log10` scale (docs/derivation.md §7.3): for each coordinate in
+/// named scalars on a `log10` scale (docs/derivation.md §8.3): for each coordinate in
 /// turn a coarse grid over its range, then golden-section search in the bracket of one
 /// grid step either side of the best grid point; repeated for `settings.sweeps` sweeps
 /// (one for a single parameter) or until a sweep improves the evidence by less than
