@@ -178,7 +178,7 @@ pub fn prior_policy(model: &LinearGaussianModel) -> LinearGaussianPolicy {
 }
 
 /// `log p(Z^n)` of every demonstration under the prior closed loop (`u ~ ρ`): the
-/// evidence that `apcd tune` maximises (docs/derivation.md §8.1, §7.3).
+/// evidence that `apcd tune` maximises (docs/derivation.md §8.1, §8.3).
 ///
 /// # Errors
 /// As [`closed_loop_log_likelihood`].
