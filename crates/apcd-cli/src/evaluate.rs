@@ -52,10 +52,10 @@ pub struct Args {
 #[derive(Debug, Clone, clap::Args)]
 pub struct ParticleArgs {
     /// Particles per replica of the particle filter (vanilla policies).
-    #[arg(long, value_name = "P", default_value_t = 1000)]
+    #[arg(long, value_name = "P", default_value_t = 500)]
     pub particles: usize,
     /// Independent replicas of the particle filter (at least 2; the standard error).
-    #[arg(long, value_name = "R", default_value_t = 8)]
+    #[arg(long, value_name = "R", default_value_t = 4)]
     pub replicas: usize,
     /// The seed of the particle filter.
     #[arg(long, value_name = "S", default_value_t = 0)]
