@@ -8,10 +8,7 @@ use clap::ValueEnum;
 
 use apcd::discrete::{self, DiscreteModel};
 use apcd::linear::{natural, vanilla, LinearGaussianModel};
-use apcd_formats::{
-    read_demonstrations_for, read_model, read_symbol_demonstrations_for, write_atomic,
-    DiscretePolicyFile, Model, PolicyFile,
-};
+use apcd_formats::{discrete as dfiles, linear as lfiles, read_model, write_atomic, Model};
 
 pub const LONG_ABOUT: &str = "\
 Learn a time-varying policy pi_t(u|x), t = 0..T, from a model and feature-only
@@ -146,11 +143,15 @@ fn what(args: &Args) -> impl Fn() -> String + '_ {
 }
 
 fn learn_linear_gaussian(args: &Args, model: &LinearGaussianModel) -> anyhow::Result<Learned> {
-    let demos = read_demonstrations_for(&args.demos, model.feature_dim(), model.horizon())?;
+    let demos = lfiles::read_demonstrations_for(&args.demos, model.feature_dim(), model.horizon())?;
     let what = what(args);
     let policy = match args.method {
-        Method::Natural => PolicyFile::natural(&natural(model, &demos).with_context(&what)?),
-        Method::Vanilla => PolicyFile::vanilla(&vanilla(model, &demos).with_context(&what)?),
+        Method::Natural => {
+            lfiles::PolicyFile::natural(&natural(model, &demos).with_context(&what)?)
+        }
+        Method::Vanilla => {
+            lfiles::PolicyFile::vanilla(&vanilla(model, &demos).with_context(&what)?)
+        }
     }
     .with_context(&what)?;
     Ok(Learned {
@@ -163,16 +164,16 @@ fn learn_linear_gaussian(args: &Args, model: &LinearGaussianModel) -> anyhow::Re
 }
 
 fn learn_discrete(args: &Args, model: &DiscreteModel) -> anyhow::Result<Learned> {
-    let demos = read_symbol_demonstrations_for(&args.demos, model.features(), model.horizon())?;
+    let demos = dfiles::read_demonstrations_for(&args.demos, model.features(), model.horizon())?;
     let what = what(args);
     let (policy, impossible) = match args.method {
         Method::Natural => {
             let sol = discrete::natural(model, &demos).with_context(&what)?;
-            (DiscretePolicyFile::natural(&sol), sol.impossible.count())
+            (dfiles::PolicyFile::natural(&sol), sol.impossible.count())
         }
         Method::Vanilla => {
             let sol = discrete::vanilla(model, &demos).with_context(&what)?;
-            (DiscretePolicyFile::vanilla(&sol), sol.impossible.count())
+            (dfiles::PolicyFile::vanilla(&sol), sol.impossible.count())
         }
     };
     let policy = policy.with_context(&what)?;

@@ -5,9 +5,8 @@ use std::path::PathBuf;
 use anyhow::{bail, Context};
 
 use apcd::linear::{simulate, ActionMode, Noise};
-use apcd_formats::{
-    read_model, read_policy_for, write_rollout, LoadedPolicy, Model, RolloutLayout,
-};
+use apcd_formats::linear::{read_policy_for, write_rollout, LoadedPolicy, RolloutLayout};
+use apcd_formats::{read_model, Model};
 
 pub const LONG_ABOUT: &str = "\
 Simulate R closed-loop runs of a policy written by `apcd learn` in the model it was

@@ -289,11 +289,12 @@ fn vanilla_policy_has_the_spec_layout() {
 #[test]
 fn the_policy_is_what_the_library_computes() {
     let dir = workdir();
-    let model = apcd_formats::read_linear_gaussian_model(&dir.path().join("model.json")).unwrap();
+    let model = apcd_formats::linear::read_model(&dir.path().join("model.json")).unwrap();
     let demos =
-        apcd_formats::read_demonstrations_for(&dir.path().join("demos.npy"), P, HORIZON).unwrap();
+        apcd_formats::linear::read_demonstrations_for(&dir.path().join("demos.npy"), P, HORIZON)
+            .unwrap();
     let natural =
-        apcd_formats::PolicyFile::natural(&apcd::linear::natural(&model, &demos).unwrap())
+        apcd_formats::linear::PolicyFile::natural(&apcd::linear::natural(&model, &demos).unwrap())
             .unwrap()
             .to_json();
     assert_eq!(
@@ -301,7 +302,7 @@ fn the_policy_is_what_the_library_computes() {
         natural
     );
     let vanilla =
-        apcd_formats::PolicyFile::vanilla(&apcd::linear::vanilla(&model, &demos).unwrap())
+        apcd_formats::linear::PolicyFile::vanilla(&apcd::linear::vanilla(&model, &demos).unwrap())
             .unwrap()
             .to_json();
     assert_eq!(

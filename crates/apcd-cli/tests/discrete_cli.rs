@@ -177,13 +177,13 @@ fn shipped_files_are_what_the_generator_writes() {
         );
     }
     let dir = example_dir();
-    let model = apcd_formats::read_discrete_model(&dir.join("model.json")).unwrap();
+    let model = apcd_formats::discrete::read_model(&dir.join("model.json")).unwrap();
     assert_eq!(model.params(), &make_grid_world::model_params());
     let want = make_grid_world::demonstrations();
     for name in ["demos.json", "demos.csv"] {
         let path = dir.join(name);
         assert_eq!(
-            apcd_formats::read_symbol_demonstrations_for(&path, 5, HORIZON).unwrap(),
+            apcd_formats::discrete::read_demonstrations_for(&path, 5, HORIZON).unwrap(),
             want
         );
     }
@@ -272,22 +272,22 @@ fn vanilla_policy_has_the_issue_layout() {
 #[test]
 fn the_policy_is_what_the_library_computes() {
     let dir = workdir();
-    let model = apcd_formats::read_discrete_model(&dir.path().join("model.json")).unwrap();
+    let model = apcd_formats::discrete::read_model(&dir.path().join("model.json")).unwrap();
     let demos =
-        apcd_formats::read_symbol_demonstrations_for(&dir.path().join("demos.csv"), 5, HORIZON)
+        apcd_formats::discrete::read_demonstrations_for(&dir.path().join("demos.csv"), 5, HORIZON)
             .unwrap();
-    let nat = apcd_formats::DiscretePolicyFile::natural(
+    let nat = apcd_formats::discrete::PolicyFile::natural(
         &apcd::discrete::natural(&model, &demos).unwrap(),
     )
     .unwrap();
     let text = learn_ok(dir.path(), "model.json", "demos.csv", "natural");
     assert_eq!(text, nat.to_json());
     let van = apcd::discrete::vanilla(&model, &demos).unwrap();
-    let file = apcd_formats::DiscretePolicyFile::vanilla(&van).unwrap();
+    let file = apcd_formats::discrete::PolicyFile::vanilla(&van).unwrap();
     let text = learn_ok(dir.path(), "model.json", "demos.csv", "vanilla");
     assert_eq!(text, file.to_json());
     // Read back, the file's policy is the library's mixture.
-    let back = apcd_formats::parse_discrete_policy(text.as_bytes(), Path::new("p.json")).unwrap();
+    let back = apcd_formats::discrete::parse_policy(text.as_bytes(), Path::new("p.json")).unwrap();
     assert_eq!(back, file);
     let pi = back.policy().unwrap();
     for t in 0..STEPS {

@@ -5,7 +5,9 @@ use std::fs;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use apcd_formats::{read_linear_gaussian_model, read_policy_for, read_rollout, LoadedPolicy};
+use apcd_formats::linear::{
+    read_model as read_linear_gaussian_model, read_policy_for, read_rollout, LoadedPolicy,
+};
 use serde_json::Value;
 use tempfile::TempDir;
 

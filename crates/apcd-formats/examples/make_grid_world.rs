@@ -25,7 +25,7 @@ use std::path::PathBuf;
 
 use apcd::discrete::{DiscreteModel, DiscreteParams, SymbolDemonstrations};
 use apcd::Steps;
-use apcd_formats::{encode_discrete_model, encode_symbol_demonstrations, DemoFormat};
+use apcd_formats::discrete::{encode_demonstrations, encode_model, DemoFormat};
 
 /// Rows of the grid (the feature reads the row).
 pub const ROWS: usize = 5;
@@ -177,16 +177,13 @@ pub fn files() -> Vec<(&'static str, Vec<u8>)> {
     vec![
         (
             "model.json",
-            encode_discrete_model(&params, Some(description)).into_bytes(),
+            encode_model(&params, Some(description)).into_bytes(),
         ),
         (
             "demos.json",
-            encode_symbol_demonstrations(&demos, DemoFormat::Json),
+            encode_demonstrations(&demos, DemoFormat::Json),
         ),
-        (
-            "demos.csv",
-            encode_symbol_demonstrations(&demos, DemoFormat::Csv),
-        ),
+        ("demos.csv", encode_demonstrations(&demos, DemoFormat::Csv)),
     ]
 }
 

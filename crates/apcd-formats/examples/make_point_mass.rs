@@ -23,7 +23,7 @@ use apcd::linear::{
     Emission, InitialState, LinearGaussianModel, LinearGaussianParams, Prior, Transition,
 };
 use apcd::{Demonstrations, Steps};
-use apcd_formats::{encode_demonstrations, encode_model, DemoFormat};
+use apcd_formats::linear::{encode_demonstrations, encode_model, DemoFormat};
 use nalgebra::{DMatrix, DVector};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;

@@ -1,26 +1,17 @@
 //! # apcd-formats — the files of apcd
 //!
 //! Reading and writing the files of SPEC §6 for the [`apcd`] library (which never opens a
-//! file itself):
+//! file itself), in one module per model kind:
 //!
-//! - **models** (JSON): [`read_model`] → [`Model`], dispatched on an optional `"kind"`
-//!   (`"linear_gaussian"`, the default, or `"discrete"`: tabular models, see
-//!   [`read_discrete_model`]); [`encode_model`], [`write_model`],
-//!   [`encode_discrete_model`], [`write_discrete_model`];
-//! - **demonstrations**, by file extension ([`DemoFormat`]): JSON
-//!   `{"sequences": [[row_0, …, row_T], …]}` with `null` for missing, `.npy` float64 or
-//!   float32 of shape `(N, T+1, p)` with NaN for missing, CSV with header
-//!   `sequence,step,z0,…` and empty fields for missing; [`read_demonstrations_for`],
-//!   [`read_feature_table`], [`encode_demonstrations`], [`write_demonstrations`];
-//! - **demonstrations of symbols** (discrete kind): JSON `{"sequences": [[z_0, …], …]}`
-//!   with `null` for missing, CSV `sequence,step,z`; [`read_symbol_demonstrations_for`],
-//!   [`encode_symbol_demonstrations`]; discrete policies: [`DiscretePolicyFile`];
-//! - **policies** (JSON): [`PolicyFile`] from an N-APCD or V-APCD solution,
-//!   [`write_policy`], [`read_policy`], and back into the library's policies for a model
-//!   with [`PolicyFile::to_policy`] / [`read_policy_for`];
-//! - **rollouts** (`.npz` or a directory of `.npy` files): [`write_rollout`],
-//!   [`read_rollout`];
-//! - [`write_atomic`]: a file is either written completely or not at all.
+//! - [`linear`]: linear-Gaussian models, demonstrations of real-valued features (JSON,
+//!   `.npy`, CSV), N-APCD and V-APCD policies (JSON or `.npz`), rollouts;
+//! - [`discrete`]: tabular models, demonstrations of symbols (JSON, CSV), discrete
+//!   policies (JSON or `.npz`);
+//!
+//! and, for both: [`read_model`] / [`parse_model`] → [`Model`], dispatched on the model
+//! file's optional `"kind"` (`"linear_gaussian"`, the default, or `"discrete"`);
+//! [`DemoFormat`], a demonstration file's format by its extension; [`write_atomic`], a
+//! file is either written completely or not at all.
 //!
 //! Every error is a [`FormatError`] whose message is one line naming the file, the field
 //! and the step (or the CSV line), e.g.
@@ -28,7 +19,8 @@
 //!
 //! ```
 //! use std::path::Path;
-//! use apcd_formats::{parse_feature_table, parse_model, DemoFormat, Model, PolicyFile};
+//! use apcd_formats::linear::{parse_feature_table, PolicyFile};
+//! use apcd_formats::{parse_model, DemoFormat, Model};
 //!
 //! let model = parse_model(br#"{
 //!     "horizon": 2, "state_dim": 1, "action_dim": 1, "feature_dim": 1,
@@ -56,40 +48,15 @@
 #![warn(missing_docs)]
 
 mod atomic;
-mod demos;
-mod discrete;
+pub mod discrete;
 mod error;
 mod fields;
 mod json;
+pub mod linear;
 mod model;
-mod policy;
-mod rollout;
 mod sequences;
 
 pub use atomic::{write_atomic, write_atomic_with};
-pub use demos::{
-    encode_demonstrations, encode_feature_table, parse_feature_table, read_demonstrations,
-    read_demonstrations_for, read_feature_table, write_demonstrations, DemoFormat, DemoShape,
-    FeatureTable,
-};
-pub use discrete::{
-    encode_discrete_model, encode_symbol_demonstrations, parse_discrete_policy,
-    parse_symbol_demonstrations, read_discrete_model, read_discrete_policy,
-    read_symbol_demonstrations, read_symbol_demonstrations_for, write_discrete_model,
-    write_discrete_policy, write_symbol_demonstrations, DiscreteComponentFile,
-    DiscreteComponentStep, DiscreteKind, DiscreteNaturalFile, DiscretePolicyFile, DiscreteStep,
-    DiscreteVanillaFile, SymbolShape,
-};
 pub use error::{FormatError, Location, Result};
-pub use model::{
-    encode_model, parse_model, read_linear_gaussian_model, read_model, write_model, Model,
-    KIND_DISCRETE, KIND_LINEAR_GAUSSIAN,
-};
-pub use policy::{
-    parse_policy, read_policy, read_policy_for, write_policy, LoadedPolicy, NaturalPolicyFile,
-    NaturalStep, PolicyFile, VanillaComponentFile, VanillaPolicyFile, VanillaStep,
-};
-pub use rollout::{
-    encode_npy, encode_rollout_npz, read_rollout, write_rollout, RolloutArrays, RolloutLayout,
-    ROLLOUT_ARRAYS,
-};
+pub use model::{parse_model, read_model, Model, KIND_DISCRETE, KIND_LINEAR_GAUSSIAN};
+pub use sequences::DemoFormat;

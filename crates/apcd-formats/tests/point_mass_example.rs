@@ -4,7 +4,9 @@
 
 use std::fs;
 
-use apcd_formats::{read_demonstrations, read_demonstrations_for, read_linear_gaussian_model};
+use apcd_formats::linear::{
+    read_demonstrations, read_demonstrations_for, read_model as read_linear_gaussian_model,
+};
 
 #[allow(dead_code)]
 #[path = "../examples/make_point_mass.rs"]

@@ -473,7 +473,8 @@ impl PolicyFile {
     ///
     /// ```
     /// # use std::path::Path;
-    /// # use apcd_formats::{parse_model, parse_policy, LoadedPolicy, Model, PolicyFile};
+    /// # use apcd_formats::linear::{parse_policy, LoadedPolicy, PolicyFile};
+    /// # use apcd_formats::{parse_model, Model};
     /// # let Model::LinearGaussian(model) = parse_model(br#"{
     /// #     "horizon": 1, "state_dim": 1, "action_dim": 1, "feature_dim": 1,
     /// #     "initial": {"mean": [0], "cov": [[1]]},

@@ -15,48 +15,7 @@ use apcd::Demonstrations;
 
 use crate::atomic::write_atomic;
 use crate::error::{FormatError, Result};
-
-/// A demonstration file format.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum DemoFormat {
-    /// `{"sequences": [[row_0, …, row_T], …]}`, `null` for a missing row or entry.
-    Json,
-    /// A NumPy array of shape `(N, T+1, p)`, float64 or float32, NaN for missing.
-    Npy,
-    /// A header `sequence,step,z0,…,z{p-1}`, then one line per step; an empty field is
-    /// missing.
-    Csv,
-}
-
-impl DemoFormat {
-    /// The format of a file, from its extension (`.json`, `.npy` or `.csv`, in any case).
-    ///
-    /// # Errors
-    /// [`FormatError::UnknownFormat`] for any other extension or none.
-    pub fn from_path(path: &Path) -> Result<Self> {
-        let ext = path
-            .extension()
-            .and_then(|e| e.to_str())
-            .map(str::to_ascii_lowercase);
-        match ext.as_deref() {
-            Some("json") => Ok(DemoFormat::Json),
-            Some("npy") => Ok(DemoFormat::Npy),
-            Some("csv") => Ok(DemoFormat::Csv),
-            _ => Err(FormatError::UnknownFormat {
-                path: path.to_path_buf(),
-            }),
-        }
-    }
-
-    /// The file extension, without the dot.
-    pub fn extension(self) -> &'static str {
-        match self {
-            DemoFormat::Json => "json",
-            DemoFormat::Npy => "npy",
-            DemoFormat::Csv => "csv",
-        }
-    }
-}
+use crate::sequences::DemoFormat;
 
 /// The shape demonstrations must have to fit a model.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
