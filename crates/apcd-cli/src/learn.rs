@@ -8,11 +8,12 @@ use clap::ValueEnum;
 
 use apcd::discrete::{self, DiscreteModel};
 use apcd::linear::{natural, vanilla, LinearGaussianModel};
-use apcd_formats::{discrete as dfiles, linear as lfiles, read_model, write_atomic, Model};
+use apcd_formats::{discrete as dfiles, linear as lfiles, read_model, Model};
 
 pub const LONG_ABOUT: &str = "\
 Learn a time-varying policy pi_t(u|x), t = 0..T, from a model and feature-only
-demonstrations, and write it as JSON (to standard output, or atomically to --out).
+demonstrations, and write it as JSON (to standard output, or atomically to --out), or
+as a binary NumPy archive with one array per field if --out ends in .npz.
 The model's \"kind\" (linear_gaussian, the default, or discrete) selects the formats.
 
 Linear-Gaussian models:
@@ -71,7 +72,8 @@ pub struct Args {
     /// The method: natural (N-APCD) or vanilla (V-APCD).
     #[arg(long, value_enum)]
     pub method: Method,
-    /// Write the policy to FILE (atomically) instead of standard output.
+    /// Write the policy to FILE (atomically) instead of standard output: a binary NumPy
+    /// archive if FILE ends in .npz, JSON otherwise.
     #[arg(long, value_name = "FILE")]
     pub out: Option<PathBuf>,
 }
@@ -84,9 +86,31 @@ fn plural(n: usize, word: &str) -> String {
     }
 }
 
+/// A learned policy file, by kind.
+enum PolicyOut {
+    Linear(lfiles::PolicyArrays),
+    Discrete(dfiles::PolicyFile),
+}
+
+impl PolicyOut {
+    fn write(&self, path: &std::path::Path) -> apcd_formats::Result<()> {
+        match self {
+            PolicyOut::Linear(p) => lfiles::write_policy(path, p),
+            PolicyOut::Discrete(p) => dfiles::write_policy(path, p),
+        }
+    }
+
+    fn write_json(&self, w: &mut dyn Write) -> std::io::Result<()> {
+        match self {
+            PolicyOut::Linear(p) => p.write_json(w),
+            PolicyOut::Discrete(p) => w.write_all(p.to_json().as_bytes()),
+        }
+    }
+}
+
 /// A learned policy, ready to be written, and what the summary line says about it.
 struct Learned {
-    json: String,
+    file: PolicyOut,
     /// `""` for linear-Gaussian models, `" (discrete)"` for discrete ones.
     kind: &'static str,
     horizon: usize,
@@ -107,12 +131,14 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     };
     let target = match &args.out {
         Some(path) => {
-            write_atomic(path, learned.json.as_bytes())?;
+            learned.file.write(path)?;
             path.display().to_string()
         }
         None => {
-            let mut out = std::io::stdout().lock();
-            out.write_all(learned.json.as_bytes())
+            let mut out = std::io::BufWriter::new(std::io::stdout().lock());
+            learned
+                .file
+                .write_json(&mut out)
                 .and_then(|()| out.flush())
                 .context("cannot write the policy to standard output")?;
             "stdout".to_string()
@@ -147,15 +173,15 @@ fn learn_linear_gaussian(args: &Args, model: &LinearGaussianModel) -> anyhow::Re
     let what = what(args);
     let policy = match args.method {
         Method::Natural => {
-            lfiles::PolicyFile::natural(&natural(model, &demos).with_context(&what)?)
+            lfiles::PolicyArrays::natural(&natural(model, &demos).with_context(&what)?)
         }
         Method::Vanilla => {
-            lfiles::PolicyFile::vanilla(&vanilla(model, &demos).with_context(&what)?)
+            lfiles::PolicyArrays::vanilla(&vanilla(model, &demos).with_context(&what)?)
         }
     }
     .with_context(&what)?;
     Ok(Learned {
-        json: policy.to_json(),
+        file: PolicyOut::Linear(policy),
         kind: "",
         horizon: model.horizon(),
         sequences: demos.len(),
@@ -185,7 +211,7 @@ fn learn_discrete(args: &Args, model: &DiscreteModel) -> anyhow::Result<Learned>
         ),
     };
     Ok(Learned {
-        json: policy.to_json(),
+        file: PolicyOut::Discrete(policy),
         kind: " (discrete)",
         horizon: model.horizon(),
         sequences: demos.len(),

@@ -61,22 +61,20 @@ fn write_inner(
             let _ = fs::set_permissions(&guard.path, meta.permissions());
         }
     }
-    file.sync_all()?;
     drop(file);
     fs::rename(&guard.path, path)?;
     guard.armed = false;
-    // Make the rename itself durable (best effort; not possible on every platform).
-    #[cfg(unix)]
-    if let Ok(d) = File::open(dir) {
-        let _ = d.sync_all();
-    }
     Ok(())
 }
 
 /// Writes `path` atomically through `write`: the contents go to a temporary file in the
-/// same directory, which is flushed, synced to disk and renamed over `path`. On any error
+/// same directory, which is flushed and renamed over `path`. On any error
 /// (including one returned by `write`) the temporary file is removed and `path` is left as
 /// it was, so a reader sees either the old file, or nothing, or the complete new one.
+///
+/// The file is not synced to disk (`fsync`): that protects against a power failure, not
+/// against a failing or interrupted process, and it made a short `apcd learn` wait tens of
+/// milliseconds on the disk.
 ///
 /// # Errors
 /// [`FormatError::Write`] naming `path`.

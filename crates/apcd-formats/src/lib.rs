@@ -54,6 +54,7 @@ mod fields;
 mod json;
 pub mod linear;
 mod model;
+mod npz;
 mod sequences;
 
 pub use atomic::{write_atomic, write_atomic_with};

@@ -270,8 +270,15 @@ pub fn read_policy(path: &Path) -> Result<PolicyFile> {
 /// [`PolicyFile::to_json`]).
 ///
 /// # Errors
-/// [`FormatError::Write`].
+/// [`FormatError::Write`]; [`FormatError::Invalid`] for a path ending in `.npz`.
 pub fn write_policy(path: &Path, policy: &PolicyFile) -> Result<()> {
+    if crate::linear::is_npz(path) {
+        return Err(FormatError::invalid(
+            path,
+            Location::File,
+            "discrete policies are written as JSON (.npz is for linear-Gaussian policies)",
+        ));
+    }
     write_atomic(path, policy.to_json().as_bytes())
 }
 

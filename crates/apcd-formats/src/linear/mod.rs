@@ -17,6 +17,7 @@
 mod demos;
 mod model;
 mod policy;
+mod policy_arrays;
 mod rollout;
 
 pub use crate::sequences::DemoFormat;
@@ -27,9 +28,11 @@ pub use demos::{
 pub(crate) use model::linear_gaussian_params;
 pub use model::{encode_model, read_model, write_model};
 pub use policy::{
-    parse_policy, read_policy, read_policy_for, write_policy, LoadedPolicy, NaturalPolicyFile,
-    NaturalStep, PolicyFile, VanillaComponentFile, VanillaPolicyFile, VanillaStep,
+    is_npz, parse_policy, read_policy, read_policy_for, write_policy, LoadedPolicy,
+    NaturalPolicyFile, NaturalStep, PolicyFile, VanillaComponentFile, VanillaPolicyFile,
+    VanillaStep,
 };
+pub use policy_arrays::{PolicyArrays, PolicyMethod};
 pub use rollout::{
     encode_npy, encode_rollout_npz, read_rollout, write_rollout, RolloutArrays, RolloutLayout,
     ROLLOUT_ARRAYS,

@@ -2,7 +2,7 @@
 
 use std::path::Path;
 
-use nalgebra::{DMatrix, DMatrixView, DVector, DVectorView, SymmetricEigen};
+use nalgebra::{DMatrix, DVector, SymmetricEigen};
 use serde::{Deserialize, Serialize};
 
 use apcd::linear::{
@@ -10,7 +10,8 @@ use apcd::linear::{
     MixturePolicy, NaturalSolution, Quadratic, ValueFunctions, VanillaComponent, VanillaSolution,
 };
 
-use crate::atomic::write_atomic;
+use super::policy_arrays::PolicyArrays;
+use crate::atomic::{write_atomic, write_atomic_with};
 use crate::error::{FormatError, Location, Result};
 
 /// A policy file: `{"method": "natural", …}` or `{"method": "vanilla", …}` (SPEC §6).
@@ -103,64 +104,13 @@ pub struct VanillaStep {
     pub value_gradient: Vec<f64>,
 }
 
-/// Converts matrices and vectors, refusing non-finite numbers.
-struct Conv {
-    component: Option<usize>,
-    step: usize,
-}
-
-impl Conv {
-    fn err(&self, field: &'static str) -> FormatError {
-        FormatError::NonFinitePolicy {
-            field,
-            component: self.component,
-            step: self.step,
-        }
-    }
-
-    fn m(&self, field: &'static str, a: DMatrixView<'_, f64>) -> Result<Vec<Vec<f64>>> {
-        if !a.iter().all(|x| x.is_finite()) {
-            return Err(self.err(field));
-        }
-        Ok(a.row_iter().map(|r| r.iter().copied().collect()).collect())
-    }
-
-    fn v(&self, field: &'static str, v: DVectorView<'_, f64>) -> Result<Vec<f64>> {
-        if !v.iter().all(|x| x.is_finite()) {
-            return Err(self.err(field));
-        }
-        Ok(v.iter().copied().collect())
-    }
-}
-
 impl PolicyFile {
     /// The file of an N-APCD solution.
     ///
     /// # Errors
     /// [`FormatError::NonFinitePolicy`] if the solution holds a NaN or an infinity.
     pub fn natural(sol: &NaturalSolution) -> Result<Self> {
-        let (p, val) = (&sol.policy, &sol.value);
-        let steps = (0..=p.horizon())
-            .map(|t| {
-                let c = Conv {
-                    component: None,
-                    step: t,
-                };
-                Ok(NaturalStep {
-                    gain: c.m("gain", p.gain(t))?,
-                    offset: c.v("offset", p.offset(t))?,
-                    cov: c.m("cov", p.cov(t))?,
-                    value_hessian: c.m("value_hessian", val.hessian(t))?,
-                    value_gradient: c.v("value_gradient", val.gradient(t))?,
-                })
-            })
-            .collect::<Result<Vec<_>>>()?;
-        Ok(PolicyFile::Natural(NaturalPolicyFile {
-            horizon: steps.len() - 1,
-            state_dim: p.state_dim(),
-            action_dim: p.action_dim(),
-            steps,
-        }))
+        Ok(PolicyArrays::natural(sol)?.to_file())
     }
 
     /// The file of a V-APCD solution: per component the policy, the smoothing marginals
@@ -169,49 +119,7 @@ impl PolicyFile {
     /// # Errors
     /// [`FormatError::NonFinitePolicy`] if the solution holds a NaN or an infinity.
     pub fn vanilla(sol: &VanillaSolution) -> Result<Self> {
-        let comps = sol.components();
-        let first = &comps[0].policy;
-        let components = comps
-            .iter()
-            .enumerate()
-            .map(|(n, comp)| {
-                let (p, val, g) = (&comp.policy, &comp.value, &comp.marginals);
-                let steps = (0..=p.horizon())
-                    .map(|t| {
-                        let c = Conv {
-                            component: Some(n),
-                            step: t,
-                        };
-                        Ok(VanillaStep {
-                            gain: c.m("gain", p.gain(t))?,
-                            offset: c.v("offset", p.offset(t))?,
-                            cov: c.m("cov", p.cov(t))?,
-                            state_mean: c.v("state_mean", g.mean(t))?,
-                            state_cov: c.m("state_cov", g.cov(t))?,
-                            value_hessian: c.m("value_hessian", val.hessian(t))?,
-                            value_gradient: c.v("value_gradient", val.gradient(t))?,
-                        })
-                    })
-                    .collect::<Result<Vec<_>>>()?;
-                if !comp.log_likelihood.is_finite() {
-                    return Err(FormatError::NonFinitePolicy {
-                        field: "log_likelihood",
-                        component: Some(n),
-                        step: 0,
-                    });
-                }
-                Ok(VanillaComponentFile {
-                    log_likelihood: comp.log_likelihood,
-                    steps,
-                })
-            })
-            .collect::<Result<Vec<_>>>()?;
-        Ok(PolicyFile::Vanilla(VanillaPolicyFile {
-            horizon: comp_horizon(&components),
-            state_dim: first.state_dim(),
-            action_dim: first.action_dim(),
-            components,
-        }))
+        Ok(PolicyArrays::vanilla(sol)?.to_file())
     }
 
     /// `"natural"` or `"vanilla"`.
@@ -239,12 +147,6 @@ impl PolicyFile {
     }
 }
 
-fn comp_horizon(components: &[VanillaComponentFile]) -> usize {
-    components
-        .first()
-        .map_or(0, |c| c.steps.len().saturating_sub(1))
-}
-
 /// Parses a policy file (its structure and types; matrix shapes are not checked).
 ///
 /// # Errors
@@ -257,16 +159,29 @@ pub fn parse_policy(bytes: &[u8], path: &Path) -> Result<PolicyFile> {
     })
 }
 
-/// Reads a policy file (see [`parse_policy`]).
+/// Reads a policy file: a `.npz` archive by its extension ([`PolicyArrays::from_npz`]),
+/// JSON otherwise ([`parse_policy`]).
 ///
 /// # Errors
-/// [`FormatError::Read`], [`FormatError::Json`].
+/// [`FormatError::Read`], [`FormatError::Json`], [`FormatError::Invalid`] for a
+/// malformed `.npz` file.
 pub fn read_policy(path: &Path) -> Result<PolicyFile> {
     let bytes = std::fs::read(path).map_err(|source| FormatError::Read {
         path: path.to_path_buf(),
         source,
     })?;
-    parse_policy(&bytes, path)
+    if is_npz(path) {
+        Ok(PolicyArrays::from_npz(&bytes, path)?.to_file())
+    } else {
+        parse_policy(&bytes, path)
+    }
+}
+
+/// Whether a policy file is a `.npz` archive (by its extension, in any case) rather
+/// than JSON.
+pub fn is_npz(path: &Path) -> bool {
+    path.extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("npz"))
 }
 
 /// A policy file read back into the library's policies ([`PolicyFile::to_policy`]).
@@ -575,12 +490,18 @@ pub fn read_policy_for(path: &Path, model: &LinearGaussianModel) -> Result<Loade
     read_policy(path)?.to_policy(model, path)
 }
 
-/// Writes a policy file atomically (see [`PolicyFile::to_json`] and [`write_atomic`]).
+/// Writes a policy file atomically: a `.npz` archive if `path` ends in `.npz`
+/// ([`PolicyArrays::to_npz`]), compact JSON otherwise (streamed,
+/// [`PolicyArrays::write_json`]).
 ///
 /// # Errors
-/// [`FormatError::Write`].
-pub fn write_policy(path: &Path, policy: &PolicyFile) -> Result<()> {
-    write_atomic(path, policy.to_json().as_bytes())
+/// [`FormatError::Write`]; [`FormatError::Invalid`] for a `.npz` file over 4 GiB.
+pub fn write_policy(path: &Path, policy: &PolicyArrays) -> Result<()> {
+    if is_npz(path) {
+        write_atomic(path, &policy.to_npz(path)?)
+    } else {
+        write_atomic_with(path, |w| policy.write_json(w))
+    }
 }
 
 #[cfg(test)]
@@ -826,14 +747,123 @@ mod tests {
 
     #[test]
     fn non_finite_numbers_are_refused() {
-        let c = Conv {
-            component: Some(1),
-            step: 4,
-        };
-        let e = c.m("cov", dmatrix![f64::NAN].as_view()).unwrap_err();
+        let mut sol = natural(&model(), &demos()).unwrap();
+        let mut steps: Vec<_> = (0..=3).map(|t| sol.policy.step(t)).collect();
+        steps[2] = LinearGaussianStep::new(
+            steps[2].gain().clone_owned(),
+            dvector![f64::NAN],
+            steps[2].cov().clone_owned(),
+        )
+        .unwrap();
+        sol.policy = LinearGaussianPolicy::new(steps);
+        let e = PolicyFile::natural(&sol).unwrap_err();
         assert_eq!(
             e.to_string(),
-            "learned policy: cov at step 4 of component 1: not a finite number"
+            "learned policy: offset at step 2: not a finite number"
+        );
+    }
+
+    #[test]
+    fn streamed_json_is_the_serialized_file_and_npz_reads_back_the_same() {
+        let dir = tempfile::tempdir().unwrap();
+        let (m, d) = (model(), demos());
+        for arrays in [
+            PolicyArrays::natural(&natural(&m, &d).unwrap()).unwrap(),
+            PolicyArrays::vanilla(&vanilla(&m, &d).unwrap()).unwrap(),
+        ] {
+            let file = arrays.to_file();
+            assert_eq!(arrays.to_json(), file.to_json());
+            let (json, npz) = (dir.path().join("p.json"), dir.path().join("p.NPZ"));
+            write_policy(&json, &arrays).unwrap();
+            write_policy(&npz, &arrays).unwrap();
+            assert_eq!(read_policy(&json).unwrap(), file);
+            assert_eq!(read_policy(&npz).unwrap(), file);
+            let bytes = std::fs::read(&npz).unwrap();
+            assert_eq!(PolicyArrays::from_npz(&bytes, &npz).unwrap(), arrays);
+        }
+    }
+
+    #[test]
+    fn bad_npz_files_give_one_line_errors() {
+        use crate::npz::{npy_f64, npy_strings, zip_stored};
+        let (m, d) = (model(), demos());
+        let arrays = PolicyArrays::vanilla(&vanilla(&m, &d).unwrap()).unwrap();
+        let path = Path::new("p.npz");
+        let good = arrays.to_npz(path).unwrap();
+        let entries = crate::npz::unzip_stored(&good).unwrap();
+        type Edit<'a> = &'a dyn Fn(&str, &[u8]) -> Option<Vec<u8>>;
+        let rebuild = |f: Edit<'_>| {
+            let e: Vec<(String, Vec<u8>)> = entries
+                .iter()
+                .filter_map(|(n, b)| f(n, b).map(|b| (n.clone(), b)))
+                .collect();
+            zip_stored(&e).unwrap()
+        };
+        let err = |bytes: &[u8]| {
+            let e = PolicyArrays::from_npz(bytes, path).unwrap_err().to_string();
+            assert!(!e.contains('\n'), "{e}");
+            e
+        };
+        assert_eq!(err(b"not a zip"), "p.npz: not a valid .npz (zip) file");
+        assert_eq!(
+            err(&rebuild(&|n, b| (n != "cov.npy").then(|| b.to_vec()))),
+            "p.npz: no array 'cov'"
+        );
+        assert_eq!(
+            err(&rebuild(&|n, b| Some(if n == "meta.npy" {
+                npy_strings(&["other", "linear_gaussian"])
+            } else {
+                b.to_vec()
+            }))),
+            "p.npz: meta: expected the method \"natural\" or \"vanilla\", found \"other\""
+        );
+        assert_eq!(
+            err(&rebuild(&|n, b| Some(if n == "meta.npy" {
+                npy_strings(&["natural", "discrete"])
+            } else {
+                b.to_vec()
+            }))),
+            "p.npz: meta: expected the kind \"linear_gaussian\", found \"discrete\" (a policy of another kind?)"
+        );
+        assert_eq!(
+            err(&rebuild(&|n, b| Some(if n == "offset.npy" {
+                npy_f64(&[2, 4, 2], &[0.0; 16])
+            } else {
+                b.to_vec()
+            }))),
+            "p.npz: offset: expected shape (2, 4, 1), found [2, 4, 2]"
+        );
+        assert_eq!(
+            err(&rebuild(&|n, b| Some(if n == "log_likelihood.npy" {
+                npy_strings(&["x"])
+            } else {
+                b.to_vec()
+            })))
+            .split(':')
+            .take(3)
+            .collect::<Vec<_>>(),
+            ["p.npz", " log_likelihood", " not a float64 array"]
+        );
+        // A natural file read back is checked against the model like a JSON one.
+        let nat = PolicyArrays::natural(&natural(&m, &d).unwrap()).unwrap();
+        let mut short = nat.clone();
+        short.horizon = 2;
+        for v in [
+            &mut short.gain,
+            &mut short.offset,
+            &mut short.cov,
+            &mut short.value_hessian,
+            &mut short.value_gradient,
+        ] {
+            let keep = v.len() / 4 * 3;
+            v.truncate(keep);
+        }
+        let file = PolicyArrays::from_npz(&short.to_npz(path).unwrap(), path)
+            .unwrap()
+            .to_file();
+        assert_eq!(
+            file.to_policy(&m, path).unwrap_err().to_string(),
+            "p.npz: horizon: 2 does not match the model's horizon 3 (a policy for another model?)"
         );
     }
 }

@@ -25,6 +25,7 @@ use apcd::linear::Rollout;
 
 use crate::atomic::write_atomic;
 use crate::error::{FormatError, Location, Result};
+use crate::npz::{unzip_stored, zip_stored};
 
 /// The array names, in the order they are written.
 pub const ROLLOUT_ARRAYS: [&str; 3] = ["states", "actions", "features"];
@@ -236,159 +237,6 @@ fn parse_npy(bytes: &[u8], path: &Path, name: &str) -> Result<Array3<f64>> {
     })
 }
 
-// ---------------------------------------------------------------------------------------
-// A minimal zip writer and reader (stored entries, no zip64), enough for .npz files.
-// ---------------------------------------------------------------------------------------
-
-/// CRC-32 (IEEE 802.3, reflected polynomial `0xEDB88320`), as zip uses it.
-fn crc32(data: &[u8]) -> u32 {
-    static TABLE: std::sync::OnceLock<[u32; 256]> = std::sync::OnceLock::new();
-    let table = TABLE.get_or_init(|| {
-        let mut t = [0u32; 256];
-        for (i, e) in t.iter_mut().enumerate() {
-            let mut c = i as u32;
-            for _ in 0..8 {
-                c = if c & 1 != 0 {
-                    0xEDB8_8320 ^ (c >> 1)
-                } else {
-                    c >> 1
-                };
-            }
-            *e = c;
-        }
-        t
-    });
-    let mut c = !0u32;
-    for &b in data {
-        c = table[((c ^ b as u32) & 0xFF) as usize] ^ (c >> 8);
-    }
-    !c
-}
-
-const LOCAL_HEADER: u32 = 0x0403_4b50;
-const CENTRAL_HEADER: u32 = 0x0201_4b50;
-const END_OF_CENTRAL: u32 = 0x0605_4b50;
-/// 1980-01-01 00:00 in MS-DOS format, the earliest zip date: fixed, so the bytes depend
-/// only on the contents.
-const DOS_DATE: u16 = (1 << 5) | 1;
-const DOS_TIME: u16 = 0;
-
-/// A zip archive of the entries, stored (method 0); `None` beyond the 4 GiB limits.
-fn zip_stored(entries: &[(String, Vec<u8>)]) -> Option<Vec<u8>> {
-    let total: usize = entries
-        .iter()
-        .map(|(n, d)| 76 + 2 * n.len() + d.len())
-        .sum();
-    if total + 22 > u32::MAX as usize || entries.len() > u16::MAX as usize {
-        return None;
-    }
-    let mut out = Vec::with_capacity(total + 22);
-    let mut central = Vec::new();
-    for (name, data) in entries {
-        let (crc, size, offset) = (crc32(data), data.len() as u32, out.len() as u32);
-        let name_len = name.len() as u16;
-        // Local file header.
-        out.extend_from_slice(&LOCAL_HEADER.to_le_bytes());
-        for v in [20u16, 0, 0, DOS_TIME, DOS_DATE] {
-            out.extend_from_slice(&v.to_le_bytes());
-        }
-        for v in [crc, size, size] {
-            out.extend_from_slice(&v.to_le_bytes());
-        }
-        out.extend_from_slice(&name_len.to_le_bytes());
-        out.extend_from_slice(&0u16.to_le_bytes());
-        out.extend_from_slice(name.as_bytes());
-        out.extend_from_slice(data);
-        // Central directory entry.
-        central.extend_from_slice(&CENTRAL_HEADER.to_le_bytes());
-        for v in [20u16, 20, 0, 0, DOS_TIME, DOS_DATE] {
-            central.extend_from_slice(&v.to_le_bytes());
-        }
-        for v in [crc, size, size] {
-            central.extend_from_slice(&v.to_le_bytes());
-        }
-        for v in [name_len, 0, 0, 0, 0] {
-            central.extend_from_slice(&v.to_le_bytes());
-        }
-        central.extend_from_slice(&0u32.to_le_bytes());
-        central.extend_from_slice(&offset.to_le_bytes());
-        central.extend_from_slice(name.as_bytes());
-    }
-    let (cd_offset, cd_size) = (out.len() as u32, central.len() as u32);
-    out.extend_from_slice(&central);
-    out.extend_from_slice(&END_OF_CENTRAL.to_le_bytes());
-    let count = entries.len() as u16;
-    for v in [0u16, 0, count, count] {
-        out.extend_from_slice(&v.to_le_bytes());
-    }
-    out.extend_from_slice(&cd_size.to_le_bytes());
-    out.extend_from_slice(&cd_offset.to_le_bytes());
-    out.extend_from_slice(&0u16.to_le_bytes());
-    Some(out)
-}
-
-fn u16_at(b: &[u8], o: usize) -> Option<u16> {
-    Some(u16::from_le_bytes(b.get(o..o + 2)?.try_into().ok()?))
-}
-
-fn u32_at(b: &[u8], o: usize) -> Option<u32> {
-    Some(u32::from_le_bytes(b.get(o..o + 4)?.try_into().ok()?))
-}
-
-/// The entries `(name, data)` of a zip archive whose entries are stored uncompressed.
-fn unzip_stored(b: &[u8]) -> std::result::Result<Vec<(String, &[u8])>, String> {
-    let bad = || "not a valid .npz (zip) file".to_string();
-    // The end-of-central-directory record: the last signature, before a comment.
-    let eocd = (0..=b.len().saturating_sub(22))
-        .rev()
-        .take(22 + u16::MAX as usize)
-        .find(|&o| u32_at(b, o) == Some(END_OF_CENTRAL))
-        .ok_or_else(bad)?;
-    let count = u16_at(b, eocd + 10).ok_or_else(bad)? as usize;
-    let mut o = u32_at(b, eocd + 16).ok_or_else(bad)? as usize;
-    if o == u32::MAX as usize {
-        return Err("zip64 archives are not supported".into());
-    }
-    let mut entries = Vec::with_capacity(count);
-    for _ in 0..count {
-        if u32_at(b, o) != Some(CENTRAL_HEADER) {
-            return Err(bad());
-        }
-        let method = u16_at(b, o + 10).ok_or_else(bad)?;
-        let crc = u32_at(b, o + 16).ok_or_else(bad)?;
-        let csize = u32_at(b, o + 20).ok_or_else(bad)? as usize;
-        let usize_ = u32_at(b, o + 24).ok_or_else(bad)? as usize;
-        let name_len = u16_at(b, o + 28).ok_or_else(bad)? as usize;
-        let extra_len = u16_at(b, o + 30).ok_or_else(bad)? as usize;
-        let comment_len = u16_at(b, o + 32).ok_or_else(bad)? as usize;
-        let local = u32_at(b, o + 42).ok_or_else(bad)? as usize;
-        let name = b.get(o + 46..o + 46 + name_len).ok_or_else(bad)?;
-        let name = String::from_utf8_lossy(name).into_owned();
-        if method != 0 || csize != usize_ {
-            return Err(format!(
-                "entry '{name}' is compressed; only uncompressed .npz files (numpy.savez) are supported"
-            ));
-        }
-        if csize == u32::MAX as usize || local == u32::MAX as usize {
-            return Err("zip64 archives are not supported".into());
-        }
-        if u32_at(b, local) != Some(LOCAL_HEADER) {
-            return Err(bad());
-        }
-        let start = local
-            + 30
-            + u16_at(b, local + 26).ok_or_else(bad)? as usize
-            + u16_at(b, local + 28).ok_or_else(bad)? as usize;
-        let data = b.get(start..start + csize).ok_or_else(bad)?;
-        if crc32(data) != crc {
-            return Err(format!("entry '{name}' is corrupt (CRC mismatch)"));
-        }
-        entries.push((name, data));
-        o += 46 + name_len + extra_len + comment_len;
-    }
-    Ok(entries)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -403,12 +251,6 @@ mod tests {
             actions: a(2, -0.5),
             features: a(2, 0.25),
         }
-    }
-
-    #[test]
-    fn crc32_matches_the_standard_check_value() {
-        assert_eq!(crc32(b"123456789"), 0xCBF4_3926);
-        assert_eq!(crc32(b""), 0);
     }
 
     #[test]

@@ -6,6 +6,7 @@
 //! other kinds of demonstrations (e.g. discrete features) can start from it.
 
 mod csv;
+mod fast;
 mod json;
 mod npy;
 
@@ -167,7 +168,19 @@ pub fn read_demonstrations_for(
         feature_dim,
         horizon,
     };
-    demonstrations(&read_feature_table(path, Some(expect))?, path)
+    let format = DemoFormat::from_path(path)?;
+    let bytes = std::fs::read(path).map_err(|source| FormatError::Read {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    if let Some(demos) = fast::demonstrations(&bytes, format, expect) {
+        return Ok(demos);
+    }
+    // Something is wrong (or the format has no fast path): read again, to say what.
+    demonstrations(
+        &parse_feature_table(&bytes, format, path, Some(expect))?,
+        path,
+    )
 }
 
 /// Encodes a feature table in a format; reading the bytes back gives the same table bit

@@ -24,7 +24,7 @@ fn npy_error(path: &Path, e: ReadNpyError) -> FormatError {
     invalid(path, message)
 }
 
-fn read_array(bytes: &[u8], path: &Path) -> Result<ArrayD<f64>> {
+pub(super) fn read_array(bytes: &[u8], path: &Path) -> Result<ArrayD<f64>> {
     match ArrayD::<f64>::read_npy(bytes) {
         Ok(a) => Ok(a),
         Err(ReadNpyError::WrongDescriptor(_)) => match ArrayD::<f32>::read_npy(bytes) {

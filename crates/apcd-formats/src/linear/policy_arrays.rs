@@ -1,0 +1,527 @@
+//! A linear-Gaussian policy file's contents as flat arrays, one per field: what `apcd
+//! learn` writes (streamed as JSON, or as a `.npz` archive) without building a tree of
+//! small vectors, and what a `.npz` policy file is read into.
+//!
+//! The `.npz` layout (float64, row-major, `T+1` steps, `N` components):
+//!
+//! ```text
+//! meta            |S16 (2,)        [b"natural" or b"vanilla", b"linear_gaussian"]
+//! gain            (T+1, m, n)      natural; vanilla (N, T+1, m, n)
+//! offset          (T+1, m)                          (N, T+1, m)
+//! cov             (T+1, m, m)                       (N, T+1, m, m)
+//! value_hessian   (T+1, n, n)                       (N, T+1, n, n)
+//! value_gradient  (T+1, n)                          (N, T+1, n)
+//! state_mean                        vanilla only    (N, T+1, n)
+//! state_cov                                         (N, T+1, n, n)
+//! log_likelihood                                    (N,)
+//! ```
+
+use std::io::{self, Write};
+use std::path::Path;
+
+use nalgebra::{DMatrixView, DVectorView};
+
+use apcd::linear::{NaturalSolution, VanillaSolution};
+
+use super::policy::{
+    NaturalPolicyFile, NaturalStep, PolicyFile, VanillaComponentFile, VanillaPolicyFile,
+    VanillaStep,
+};
+use crate::error::{FormatError, Location, Result};
+use crate::model::KIND_LINEAR_GAUSSIAN;
+use crate::npz::{npy_f64, npy_strings, zip_stored, NpzReader};
+
+/// Which APCD a policy file holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PolicyMethod {
+    /// The N-APCD: one linear-Gaussian policy and its value.
+    Natural,
+    /// The V-APCD: one component per demonstration.
+    Vanilla,
+}
+
+impl PolicyMethod {
+    /// `"natural"` or `"vanilla"`.
+    pub fn name(self) -> &'static str {
+        match self {
+            PolicyMethod::Natural => "natural",
+            PolicyMethod::Vanilla => "vanilla",
+        }
+    }
+}
+
+/// A linear-Gaussian policy file as flat row-major arrays (see [the module](self) for the
+/// shapes). For a natural policy `components == 1` and the arrays of the vanilla
+/// marginals and log-likelihoods are empty.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PolicyArrays {
+    /// Natural or vanilla.
+    pub method: PolicyMethod,
+    /// `T`.
+    pub horizon: usize,
+    /// `n`.
+    pub state_dim: usize,
+    /// `m`.
+    pub action_dim: usize,
+    /// `N` (1 for a natural policy).
+    pub components: usize,
+    /// `K*_t`, `(N,) T+1, m, n`.
+    pub gain: Vec<f64>,
+    /// `k*_t`, `(N,) T+1, m`.
+    pub offset: Vec<f64>,
+    /// `Σ*_t`, `(N,) T+1, m, m`.
+    pub cov: Vec<f64>,
+    /// `μ_t` of the smoothing marginals, `N, T+1, n` (vanilla).
+    pub state_mean: Vec<f64>,
+    /// `C_t`, `N, T+1, n, n` (vanilla).
+    pub state_cov: Vec<f64>,
+    /// `V2`, `(N,) T+1, n, n`.
+    pub value_hessian: Vec<f64>,
+    /// `V1`, `(N,) T+1, n`.
+    pub value_gradient: Vec<f64>,
+    /// `log p(Z^n)`, `N` (vanilla).
+    pub log_likelihood: Vec<f64>,
+}
+
+/// Appends a matrix row by row, refusing non-finite numbers.
+fn push_matrix(
+    out: &mut Vec<f64>,
+    a: DMatrixView<'_, f64>,
+    fail: impl Fn() -> FormatError,
+) -> Result<()> {
+    for r in 0..a.nrows() {
+        for c in 0..a.ncols() {
+            let x = a[(r, c)];
+            if !x.is_finite() {
+                return Err(fail());
+            }
+            out.push(x);
+        }
+    }
+    Ok(())
+}
+
+fn push_vector(
+    out: &mut Vec<f64>,
+    v: DVectorView<'_, f64>,
+    fail: impl Fn() -> FormatError,
+) -> Result<()> {
+    if !v.iter().all(|x| x.is_finite()) {
+        return Err(fail());
+    }
+    out.extend(v.iter());
+    Ok(())
+}
+
+fn non_finite(field: &'static str, component: Option<usize>, step: usize) -> FormatError {
+    FormatError::NonFinitePolicy {
+        field,
+        component,
+        step,
+    }
+}
+
+impl PolicyArrays {
+    fn empty(method: PolicyMethod, horizon: usize, n: usize, m: usize, comps: usize) -> Self {
+        let s = comps * (horizon + 1);
+        let vanilla = method == PolicyMethod::Vanilla;
+        Self {
+            method,
+            horizon,
+            state_dim: n,
+            action_dim: m,
+            components: comps,
+            gain: Vec::with_capacity(s * m * n),
+            offset: Vec::with_capacity(s * m),
+            cov: Vec::with_capacity(s * m * m),
+            state_mean: Vec::with_capacity(if vanilla { s * n } else { 0 }),
+            state_cov: Vec::with_capacity(if vanilla { s * n * n } else { 0 }),
+            value_hessian: Vec::with_capacity(s * n * n),
+            value_gradient: Vec::with_capacity(s * n),
+            log_likelihood: Vec::with_capacity(if vanilla { comps } else { 0 }),
+        }
+    }
+
+    /// The arrays of an N-APCD solution.
+    ///
+    /// # Errors
+    /// [`FormatError::NonFinitePolicy`] naming the field and step of a NaN or infinity.
+    pub fn natural(sol: &NaturalSolution) -> Result<Self> {
+        let (p, val) = (&sol.policy, &sol.value);
+        let mut a = Self::empty(
+            PolicyMethod::Natural,
+            p.horizon(),
+            p.state_dim(),
+            p.action_dim(),
+            1,
+        );
+        for t in 0..=p.horizon() {
+            let f = |field| move || non_finite(field, None, t);
+            push_matrix(&mut a.gain, p.gain(t), f("gain"))?;
+            push_vector(&mut a.offset, p.offset(t), f("offset"))?;
+            push_matrix(&mut a.cov, p.cov(t), f("cov"))?;
+            push_matrix(&mut a.value_hessian, val.hessian(t), f("value_hessian"))?;
+            push_vector(&mut a.value_gradient, val.gradient(t), f("value_gradient"))?;
+        }
+        Ok(a)
+    }
+
+    /// The arrays of a V-APCD solution: per component the policy, the smoothing marginals,
+    /// the value and `log p(Z^n)`.
+    ///
+    /// # Errors
+    /// [`FormatError::NonFinitePolicy`] naming the field, step and component of a NaN or
+    /// infinity.
+    pub fn vanilla(sol: &VanillaSolution) -> Result<Self> {
+        let comps = sol.components();
+        let first = &comps[0].policy;
+        let mut a = Self::empty(
+            PolicyMethod::Vanilla,
+            first.horizon(),
+            first.state_dim(),
+            first.action_dim(),
+            comps.len(),
+        );
+        for (n, comp) in comps.iter().enumerate() {
+            let (p, val, g) = (&comp.policy, &comp.value, &comp.marginals);
+            for t in 0..=p.horizon() {
+                let f = |field| move || non_finite(field, Some(n), t);
+                push_matrix(&mut a.gain, p.gain(t), f("gain"))?;
+                push_vector(&mut a.offset, p.offset(t), f("offset"))?;
+                push_matrix(&mut a.cov, p.cov(t), f("cov"))?;
+                push_vector(&mut a.state_mean, g.mean(t), f("state_mean"))?;
+                push_matrix(&mut a.state_cov, g.cov(t), f("state_cov"))?;
+                push_matrix(&mut a.value_hessian, val.hessian(t), f("value_hessian"))?;
+                push_vector(&mut a.value_gradient, val.gradient(t), f("value_gradient"))?;
+            }
+            if !comp.log_likelihood.is_finite() {
+                return Err(non_finite("log_likelihood", Some(n), 0));
+            }
+            a.log_likelihood.push(comp.log_likelihood);
+        }
+        Ok(a)
+    }
+
+    /// The arrays, each with its name and shape, in the order they are written.
+    fn named(&self) -> Vec<(&'static str, Vec<usize>, &[f64])> {
+        let (s, n, m) = (self.horizon + 1, self.state_dim, self.action_dim);
+        let lead = |rest: &[usize]| -> Vec<usize> {
+            let mut shape = match self.method {
+                PolicyMethod::Natural => vec![s],
+                PolicyMethod::Vanilla => vec![self.components, s],
+            };
+            shape.extend_from_slice(rest);
+            shape
+        };
+        let mut v = vec![
+            ("gain", lead(&[m, n]), &self.gain[..]),
+            ("offset", lead(&[m]), &self.offset[..]),
+            ("cov", lead(&[m, m]), &self.cov[..]),
+            ("value_hessian", lead(&[n, n]), &self.value_hessian[..]),
+            ("value_gradient", lead(&[n]), &self.value_gradient[..]),
+        ];
+        if self.method == PolicyMethod::Vanilla {
+            v.push(("state_mean", lead(&[n]), &self.state_mean[..]));
+            v.push(("state_cov", lead(&[n, n]), &self.state_cov[..]));
+            v.push((
+                "log_likelihood",
+                vec![self.components],
+                &self.log_likelihood[..],
+            ));
+        }
+        v
+    }
+
+    /// The `.npz` archive (see [the module](self) for its layout).
+    ///
+    /// # Errors
+    /// [`FormatError::Invalid`] naming `path` beyond the 4 GiB limit of a zip file.
+    pub fn to_npz(&self, path: &Path) -> Result<Vec<u8>> {
+        let mut entries = vec![(
+            "meta.npy".to_string(),
+            npy_strings(&[self.method.name(), KIND_LINEAR_GAUSSIAN]),
+        )];
+        for (name, shape, data) in self.named() {
+            entries.push((format!("{name}.npy"), npy_f64(&shape, data)));
+        }
+        zip_stored(&entries).ok_or_else(|| {
+            FormatError::invalid(
+                path,
+                Location::File,
+                "the policy is too large for a .npz file (4 GiB limit); write JSON instead",
+            )
+        })
+    }
+
+    /// Reads the arrays of a `.npz` policy file (`path` is only used in messages).
+    ///
+    /// # Errors
+    /// [`FormatError::Invalid`], one line naming the file and the array: not an
+    /// uncompressed zip archive, a missing or malformed `meta`, a method or kind other
+    /// than a linear-Gaussian `natural` or `vanilla`, a missing array, one that is not
+    /// float64, or shapes that disagree.
+    pub fn from_npz(bytes: &[u8], path: &Path) -> Result<Self> {
+        let r = NpzReader::new(bytes, path)?;
+        let meta = r.strings("meta")?;
+        let method = match meta.first().map(String::as_str) {
+            Some("natural") => PolicyMethod::Natural,
+            Some("vanilla") => PolicyMethod::Vanilla,
+            other => {
+                return Err(r.err(
+                    "meta",
+                    format!(
+                        "expected the method \"natural\" or \"vanilla\", found {:?}",
+                        other.unwrap_or("nothing")
+                    ),
+                ))
+            }
+        };
+        match meta.get(1).map(String::as_str) {
+            Some(KIND_LINEAR_GAUSSIAN) => {}
+            other => {
+                return Err(r.err(
+                    "meta",
+                    format!(
+                        "expected the kind \"{KIND_LINEAR_GAUSSIAN}\", found {:?} (a policy of another kind?)",
+                        other.unwrap_or("nothing")
+                    ),
+                ))
+            }
+        }
+        let vanilla = method == PolicyMethod::Vanilla;
+        // The gain fixes N, T+1, m and n; every other array must agree.
+        let lead = usize::from(vanilla);
+        let any = vec![None; lead + 3];
+        let (shape, gain) = r.f64("gain", &any)?;
+        let (comps, steps) = if vanilla {
+            (shape[0], shape[1])
+        } else {
+            (1, shape[0])
+        };
+        let (m, n) = (shape[lead + 1], shape[lead + 2]);
+        if steps == 0 {
+            return Err(r.err("gain", "no steps"));
+        }
+        if vanilla && comps == 0 {
+            return Err(r.err("gain", "a vanilla policy needs at least one component"));
+        }
+        let want = |rest: &[usize]| -> Vec<Option<usize>> {
+            let mut s = if vanilla {
+                vec![Some(comps), Some(steps)]
+            } else {
+                vec![Some(steps)]
+            };
+            s.extend(rest.iter().map(|&d| Some(d)));
+            s
+        };
+        let get = |name: &str, rest: &[usize]| r.f64(name, &want(rest)).map(|(_, d)| d);
+        let mut a = Self {
+            method,
+            horizon: steps - 1,
+            state_dim: n,
+            action_dim: m,
+            components: comps,
+            gain,
+            offset: get("offset", &[m])?,
+            cov: get("cov", &[m, m])?,
+            state_mean: Vec::new(),
+            state_cov: Vec::new(),
+            value_hessian: get("value_hessian", &[n, n])?,
+            value_gradient: get("value_gradient", &[n])?,
+            log_likelihood: Vec::new(),
+        };
+        if vanilla {
+            a.state_mean = get("state_mean", &[n])?;
+            a.state_cov = get("state_cov", &[n, n])?;
+            a.log_likelihood = r.f64("log_likelihood", &[Some(comps)])?.1;
+        }
+        Ok(a)
+    }
+
+    /// The arrays as a [`PolicyFile`] (the layout of a JSON policy file).
+    pub fn to_file(&self) -> PolicyFile {
+        let (n, m) = (self.state_dim, self.action_dim);
+        let steps = self.horizon + 1;
+        let rows = |d: &[f64], k: usize, r: usize, c: usize| -> Vec<Vec<f64>> {
+            d[k * r * c..(k + 1) * r * c]
+                .chunks(c.max(1))
+                .take(r)
+                .map(<[f64]>::to_vec)
+                .collect()
+        };
+        let vec = |d: &[f64], k: usize, len: usize| d[k * len..(k + 1) * len].to_vec();
+        match self.method {
+            PolicyMethod::Natural => PolicyFile::Natural(NaturalPolicyFile {
+                horizon: self.horizon,
+                state_dim: n,
+                action_dim: m,
+                steps: (0..steps)
+                    .map(|t| NaturalStep {
+                        gain: rows(&self.gain, t, m, n),
+                        offset: vec(&self.offset, t, m),
+                        cov: rows(&self.cov, t, m, m),
+                        value_hessian: rows(&self.value_hessian, t, n, n),
+                        value_gradient: vec(&self.value_gradient, t, n),
+                    })
+                    .collect(),
+            }),
+            PolicyMethod::Vanilla => PolicyFile::Vanilla(VanillaPolicyFile {
+                horizon: self.horizon,
+                state_dim: n,
+                action_dim: m,
+                components: (0..self.components)
+                    .map(|c| VanillaComponentFile {
+                        log_likelihood: self.log_likelihood[c],
+                        steps: (0..steps)
+                            .map(|t| {
+                                let k = c * steps + t;
+                                VanillaStep {
+                                    gain: rows(&self.gain, k, m, n),
+                                    offset: vec(&self.offset, k, m),
+                                    cov: rows(&self.cov, k, m, m),
+                                    state_mean: vec(&self.state_mean, k, n),
+                                    state_cov: rows(&self.state_cov, k, n, n),
+                                    value_hessian: rows(&self.value_hessian, k, n, n),
+                                    value_gradient: vec(&self.value_gradient, k, n),
+                                }
+                            })
+                            .collect(),
+                    })
+                    .collect(),
+            }),
+        }
+    }
+
+    /// Streams the policy as compact JSON on one line, ending with a newline: exactly the
+    /// bytes of [`PolicyFile::to_json`] of the same policy (numbers as the shortest
+    /// decimals that read back exactly).
+    ///
+    /// # Errors
+    /// Those of `w`.
+    pub fn write_json(&self, w: &mut dyn Write) -> io::Result<()> {
+        let mut j = JsonOut::new(w);
+        let (n, m) = (self.state_dim, self.action_dim);
+        j.raw(&format!(
+            "{{\"method\":\"{}\",\"horizon\":{},\"state_dim\":{n},\"action_dim\":{m},",
+            self.method.name(),
+            self.horizon
+        ))?;
+        let steps = self.horizon + 1;
+        match self.method {
+            PolicyMethod::Natural => {
+                j.raw("\"steps\":[")?;
+                for t in 0..steps {
+                    if t > 0 {
+                        j.raw(",")?;
+                    }
+                    j.raw("{\"gain\":")?;
+                    j.matrix(&self.gain, t, m, n)?;
+                    j.raw(",\"offset\":")?;
+                    j.vector(&self.offset, t, m)?;
+                    j.raw(",\"cov\":")?;
+                    j.matrix(&self.cov, t, m, m)?;
+                    j.raw(",\"value_hessian\":")?;
+                    j.matrix(&self.value_hessian, t, n, n)?;
+                    j.raw(",\"value_gradient\":")?;
+                    j.vector(&self.value_gradient, t, n)?;
+                    j.raw("}")?;
+                }
+            }
+            PolicyMethod::Vanilla => {
+                j.raw("\"components\":[")?;
+                for c in 0..self.components {
+                    if c > 0 {
+                        j.raw(",")?;
+                    }
+                    j.raw("{\"log_likelihood\":")?;
+                    j.number(self.log_likelihood[c])?;
+                    j.raw(",\"steps\":[")?;
+                    for t in 0..steps {
+                        let k = c * steps + t;
+                        if t > 0 {
+                            j.raw(",")?;
+                        }
+                        j.raw("{\"gain\":")?;
+                        j.matrix(&self.gain, k, m, n)?;
+                        j.raw(",\"offset\":")?;
+                        j.vector(&self.offset, k, m)?;
+                        j.raw(",\"cov\":")?;
+                        j.matrix(&self.cov, k, m, m)?;
+                        j.raw(",\"state_mean\":")?;
+                        j.vector(&self.state_mean, k, n)?;
+                        j.raw(",\"state_cov\":")?;
+                        j.matrix(&self.state_cov, k, n, n)?;
+                        j.raw(",\"value_hessian\":")?;
+                        j.matrix(&self.value_hessian, k, n, n)?;
+                        j.raw(",\"value_gradient\":")?;
+                        j.vector(&self.value_gradient, k, n)?;
+                        j.raw("}")?;
+                    }
+                    j.raw("]}")?;
+                }
+            }
+        }
+        j.raw("]}\n")
+    }
+
+    /// The JSON of [`PolicyArrays::write_json`] as a string.
+    pub fn to_json(&self) -> String {
+        let mut out = Vec::new();
+        self.write_json(&mut out)
+            .expect("writing to memory does not fail");
+        String::from_utf8(out).expect("JSON is UTF-8")
+    }
+}
+
+/// A compact JSON writer for numbers, vectors and matrices (rows) of a flat array.
+pub(crate) struct JsonOut<'w> {
+    w: &'w mut dyn Write,
+    buf: ryu::Buffer,
+}
+
+impl<'w> JsonOut<'w> {
+    pub fn new(w: &'w mut dyn Write) -> Self {
+        Self {
+            w,
+            buf: ryu::Buffer::new(),
+        }
+    }
+
+    pub fn raw(&mut self, s: &str) -> io::Result<()> {
+        self.w.write_all(s.as_bytes())
+    }
+
+    /// A finite number as serde_json writes it (the shortest decimal that reads back
+    /// exactly, with `.0` for an integer), `null` otherwise.
+    pub fn number(&mut self, x: f64) -> io::Result<()> {
+        if x.is_finite() {
+            self.w.write_all(self.buf.format_finite(x).as_bytes())
+        } else {
+            self.w.write_all(b"null")
+        }
+    }
+
+    /// `[d[k·len], …, d[k·len + len − 1]]`.
+    pub fn vector(&mut self, d: &[f64], k: usize, len: usize) -> io::Result<()> {
+        self.w.write_all(b"[")?;
+        for (i, &x) in d[k * len..(k + 1) * len].iter().enumerate() {
+            if i > 0 {
+                self.w.write_all(b",")?;
+            }
+            self.number(x)?;
+        }
+        self.w.write_all(b"]")
+    }
+
+    /// Matrix `k` of `r × c` matrices stored row-major one after the other, as rows.
+    pub fn matrix(&mut self, d: &[f64], k: usize, r: usize, c: usize) -> io::Result<()> {
+        self.w.write_all(b"[")?;
+        for i in 0..r {
+            if i > 0 {
+                self.w.write_all(b",")?;
+            }
+            self.vector(d, k * r + i, c)?;
+        }
+        self.w.write_all(b"]")
+    }
+}

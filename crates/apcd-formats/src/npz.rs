@@ -1,0 +1,363 @@
+//! `.npz` archives (uncompressed zip files of `.npy` arrays, as `numpy.savez` writes
+//! them): a minimal zip writer and reader, and the arrays the policy files store.
+//!
+//! This crate writes the zip itself: `ndarray-npy`'s `npz` feature needs the `zip` crate,
+//! which the workspace does not depend on. Each archive must be under 4 GiB (no zip64).
+
+use std::path::Path;
+
+use ndarray::{ArrayD, ArrayViewD, IxDyn};
+use ndarray_npy::{ReadNpyExt, WriteNpyExt};
+
+use crate::error::{FormatError, Location, Result};
+
+// ---------------------------------------------------------------------------------------
+// A minimal zip writer and reader (stored entries, no zip64), enough for .npz files.
+// ---------------------------------------------------------------------------------------
+
+/// CRC-32 (IEEE 802.3, reflected polynomial `0xEDB88320`), as zip uses it.
+fn crc32(data: &[u8]) -> u32 {
+    crc32fast::hash(data)
+}
+
+const LOCAL_HEADER: u32 = 0x0403_4b50;
+const CENTRAL_HEADER: u32 = 0x0201_4b50;
+const END_OF_CENTRAL: u32 = 0x0605_4b50;
+/// 1980-01-01 00:00 in MS-DOS format, the earliest zip date: fixed, so the bytes depend
+/// only on the contents.
+const DOS_DATE: u16 = (1 << 5) | 1;
+const DOS_TIME: u16 = 0;
+
+/// A zip archive of the entries, stored (method 0); `None` beyond the 4 GiB limits.
+pub(crate) fn zip_stored(entries: &[(String, Vec<u8>)]) -> Option<Vec<u8>> {
+    let total: usize = entries
+        .iter()
+        .map(|(n, d)| 76 + 2 * n.len() + d.len())
+        .sum();
+    if total + 22 > u32::MAX as usize || entries.len() > u16::MAX as usize {
+        return None;
+    }
+    let mut out = Vec::with_capacity(total + 22);
+    let mut central = Vec::new();
+    for (name, data) in entries {
+        let (crc, size, offset) = (crc32(data), data.len() as u32, out.len() as u32);
+        let name_len = name.len() as u16;
+        // Local file header.
+        out.extend_from_slice(&LOCAL_HEADER.to_le_bytes());
+        for v in [20u16, 0, 0, DOS_TIME, DOS_DATE] {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+        for v in [crc, size, size] {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+        out.extend_from_slice(&name_len.to_le_bytes());
+        out.extend_from_slice(&0u16.to_le_bytes());
+        out.extend_from_slice(name.as_bytes());
+        out.extend_from_slice(data);
+        // Central directory entry.
+        central.extend_from_slice(&CENTRAL_HEADER.to_le_bytes());
+        for v in [20u16, 20, 0, 0, DOS_TIME, DOS_DATE] {
+            central.extend_from_slice(&v.to_le_bytes());
+        }
+        for v in [crc, size, size] {
+            central.extend_from_slice(&v.to_le_bytes());
+        }
+        for v in [name_len, 0, 0, 0, 0] {
+            central.extend_from_slice(&v.to_le_bytes());
+        }
+        central.extend_from_slice(&0u32.to_le_bytes());
+        central.extend_from_slice(&offset.to_le_bytes());
+        central.extend_from_slice(name.as_bytes());
+    }
+    let (cd_offset, cd_size) = (out.len() as u32, central.len() as u32);
+    out.extend_from_slice(&central);
+    out.extend_from_slice(&END_OF_CENTRAL.to_le_bytes());
+    let count = entries.len() as u16;
+    for v in [0u16, 0, count, count] {
+        out.extend_from_slice(&v.to_le_bytes());
+    }
+    out.extend_from_slice(&cd_size.to_le_bytes());
+    out.extend_from_slice(&cd_offset.to_le_bytes());
+    out.extend_from_slice(&0u16.to_le_bytes());
+    Some(out)
+}
+
+fn u16_at(b: &[u8], o: usize) -> Option<u16> {
+    Some(u16::from_le_bytes(b.get(o..o + 2)?.try_into().ok()?))
+}
+
+fn u32_at(b: &[u8], o: usize) -> Option<u32> {
+    Some(u32::from_le_bytes(b.get(o..o + 4)?.try_into().ok()?))
+}
+
+/// The entries `(name, data)` of a zip archive whose entries are stored uncompressed.
+pub(crate) fn unzip_stored(b: &[u8]) -> std::result::Result<Vec<(String, &[u8])>, String> {
+    let bad = || "not a valid .npz (zip) file".to_string();
+    // The end-of-central-directory record: the last signature, before a comment.
+    let eocd = (0..=b.len().saturating_sub(22))
+        .rev()
+        .take(22 + u16::MAX as usize)
+        .find(|&o| u32_at(b, o) == Some(END_OF_CENTRAL))
+        .ok_or_else(bad)?;
+    let count = u16_at(b, eocd + 10).ok_or_else(bad)? as usize;
+    let mut o = u32_at(b, eocd + 16).ok_or_else(bad)? as usize;
+    if o == u32::MAX as usize {
+        return Err("zip64 archives are not supported".into());
+    }
+    let mut entries = Vec::with_capacity(count);
+    for _ in 0..count {
+        if u32_at(b, o) != Some(CENTRAL_HEADER) {
+            return Err(bad());
+        }
+        let method = u16_at(b, o + 10).ok_or_else(bad)?;
+        let crc = u32_at(b, o + 16).ok_or_else(bad)?;
+        let csize = u32_at(b, o + 20).ok_or_else(bad)? as usize;
+        let usize_ = u32_at(b, o + 24).ok_or_else(bad)? as usize;
+        let name_len = u16_at(b, o + 28).ok_or_else(bad)? as usize;
+        let extra_len = u16_at(b, o + 30).ok_or_else(bad)? as usize;
+        let comment_len = u16_at(b, o + 32).ok_or_else(bad)? as usize;
+        let local = u32_at(b, o + 42).ok_or_else(bad)? as usize;
+        let name = b.get(o + 46..o + 46 + name_len).ok_or_else(bad)?;
+        let name = String::from_utf8_lossy(name).into_owned();
+        if method != 0 || csize != usize_ {
+            return Err(format!(
+                "entry '{name}' is compressed; only uncompressed .npz files (numpy.savez) are supported"
+            ));
+        }
+        if csize == u32::MAX as usize || local == u32::MAX as usize {
+            return Err("zip64 archives are not supported".into());
+        }
+        if u32_at(b, local) != Some(LOCAL_HEADER) {
+            return Err(bad());
+        }
+        let start = local
+            + 30
+            + u16_at(b, local + 26).ok_or_else(bad)? as usize
+            + u16_at(b, local + 28).ok_or_else(bad)? as usize;
+        let data = b.get(start..start + csize).ok_or_else(bad)?;
+        if crc32(data) != crc {
+            return Err(format!("entry '{name}' is corrupt (CRC mismatch)"));
+        }
+        entries.push((name, data));
+        o += 46 + name_len + extra_len + comment_len;
+    }
+    Ok(entries)
+}
+
+/// The `.npy` file of a float64 array of `shape` holding `data` (row-major).
+///
+/// # Panics
+/// If `data` does not have `shape`'s number of entries.
+pub(crate) fn npy_f64(shape: &[usize], data: &[f64]) -> Vec<u8> {
+    let view = ArrayViewD::from_shape(IxDyn(shape), data).expect("the data fit the shape");
+    let mut out = Vec::with_capacity(128 + 8 * data.len());
+    view.write_npy(&mut out)
+        .expect("writing an array to memory does not fail");
+    out
+}
+
+/// The width of the byte strings of a `meta` array.
+const META_WIDTH: usize = 16;
+
+/// The `.npy` file of a one-dimensional array of byte strings (`numpy` dtype `|S16`, e.g.
+/// `array([b'natural', b'linear_gaussian'])`).
+///
+/// # Panics
+/// If a string is longer than 16 bytes.
+pub(crate) fn npy_strings(items: &[&str]) -> Vec<u8> {
+    let header = format!(
+        "{{'descr': '|S{META_WIDTH}', 'fortran_order': False, 'shape': ({},), }}",
+        items.len()
+    );
+    // Magic (6), version (2), header length (2), header padded to a multiple of 64, '\n'.
+    let unpadded = 10 + header.len() + 1;
+    let total = unpadded.div_ceil(64) * 64;
+    let mut out = Vec::with_capacity(total + META_WIDTH * items.len());
+    out.extend_from_slice(b"\x93NUMPY\x01\x00");
+    out.extend_from_slice(&((total - 10) as u16).to_le_bytes());
+    out.extend_from_slice(header.as_bytes());
+    out.resize(total - 1, b' ');
+    out.push(b'\n');
+    for s in items {
+        assert!(s.len() <= META_WIDTH, "a meta string has at most 16 bytes");
+        out.extend_from_slice(s.as_bytes());
+        out.resize(out.len() + META_WIDTH - s.len(), 0);
+    }
+    out
+}
+
+/// The strings of a `.npy` array of byte strings (`|S<k>`, one dimension), `None` if the
+/// bytes are not such an array.
+fn parse_npy_strings(b: &[u8]) -> Option<Vec<String>> {
+    if b.get(..6)? != b"\x93NUMPY" {
+        return None;
+    }
+    let (len, start) = match b.get(6)? {
+        1 => (
+            u16::from_le_bytes(b.get(8..10)?.try_into().ok()?) as usize,
+            10,
+        ),
+        2 | 3 => (
+            u32::from_le_bytes(b.get(8..12)?.try_into().ok()?) as usize,
+            12,
+        ),
+        _ => return None,
+    };
+    let header = std::str::from_utf8(b.get(start..start + len)?).ok()?;
+    let descr = header.split("'descr':").nth(1)?.trim_start();
+    let width: usize = descr
+        .strip_prefix("'|S")
+        .or_else(|| descr.strip_prefix("'S"))?
+        .split('\'')
+        .next()?
+        .parse()
+        .ok()?;
+    let shape = header.split("'shape':").nth(1)?.trim_start();
+    let count: usize = shape
+        .strip_prefix('(')?
+        .split(',')
+        .next()?
+        .trim()
+        .parse()
+        .ok()?;
+    let data = b.get(start + len..)?;
+    if width == 0 || data.len() != width * count {
+        return None;
+    }
+    data.chunks(width)
+        .map(|c| {
+            let end = c.iter().position(|&x| x == 0).unwrap_or(c.len());
+            std::str::from_utf8(&c[..end]).ok().map(str::to_owned)
+        })
+        .collect()
+}
+
+/// The arrays of a `.npz` file, read by name, with one-line errors naming the file and
+/// the array.
+pub(crate) struct NpzReader<'a> {
+    path: &'a Path,
+    entries: Vec<(String, &'a [u8])>,
+}
+
+impl<'a> NpzReader<'a> {
+    /// The archive in `bytes` (read from `path`).
+    ///
+    /// # Errors
+    /// [`FormatError::Invalid`] if the bytes are not an uncompressed zip archive.
+    pub fn new(bytes: &'a [u8], path: &'a Path) -> Result<Self> {
+        let entries =
+            unzip_stored(bytes).map_err(|m| FormatError::invalid(path, Location::File, m))?;
+        Ok(Self { path, entries })
+    }
+
+    /// An error about array `name`.
+    pub fn err(&self, name: &str, message: impl Into<String>) -> FormatError {
+        FormatError::invalid(self.path, Location::field(name), message)
+    }
+
+    fn entry(&self, name: &str) -> Result<&'a [u8]> {
+        let file = format!("{name}.npy");
+        self.entries
+            .iter()
+            .find(|(n, _)| *n == file)
+            .map(|(_, d)| *d)
+            .ok_or_else(|| {
+                FormatError::invalid(self.path, Location::File, format!("no array '{name}'"))
+            })
+    }
+
+    /// The float64 array `name`, which must have `shape` (`None` entries: any length,
+    /// given back in the result).
+    pub fn f64(&self, name: &str, shape: &[Option<usize>]) -> Result<(Vec<usize>, Vec<f64>)> {
+        let a = ArrayD::<f64>::read_npy(self.entry(name)?)
+            .map_err(|e| self.err(name, format!("not a float64 array: {e}")))?;
+        let found = a.shape().to_vec();
+        let fits = found.len() == shape.len()
+            && found
+                .iter()
+                .zip(shape)
+                .all(|(f, s)| s.is_none_or(|s| s == *f));
+        if !fits {
+            let want: Vec<String> = shape
+                .iter()
+                .map(|s| s.map_or("_".into(), |s| s.to_string()))
+                .collect();
+            return Err(self.err(
+                name,
+                format!("expected shape ({}), found {found:?}", want.join(", ")),
+            ));
+        }
+        let data = if a.is_standard_layout() {
+            a.into_raw_vec_and_offset().0
+        } else {
+            a.iter().copied().collect()
+        };
+        Ok((found, data))
+    }
+
+    /// The byte-string array `name` (e.g. `meta`).
+    pub fn strings(&self, name: &str) -> Result<Vec<String>> {
+        parse_npy_strings(self.entry(name)?)
+            .ok_or_else(|| self.err(name, "not a one-dimensional array of byte strings"))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn crc32_matches_the_standard_check_value() {
+        assert_eq!(crc32(b"123456789"), 0xCBF4_3926);
+        assert_eq!(crc32(b""), 0);
+    }
+
+    #[test]
+    fn string_arrays_round_trip() {
+        let b = npy_strings(&["natural", "linear_gaussian"]);
+        assert_eq!(b.len() % 16, 0);
+        assert_eq!(&b[..6], b"\x93NUMPY");
+        let header_end = 10 + u16::from_le_bytes([b[8], b[9]]) as usize;
+        assert_eq!(header_end % 64, 0);
+        assert_eq!(b[header_end - 1], b'\n');
+        assert_eq!(
+            parse_npy_strings(&b).unwrap(),
+            vec!["natural".to_string(), "linear_gaussian".to_string()]
+        );
+        assert!(parse_npy_strings(&npy_f64(&[2], &[1.0, 2.0])).is_none());
+        assert!(parse_npy_strings(b"junk").is_none());
+    }
+
+    #[test]
+    fn arrays_are_read_by_name_and_shape() {
+        let zip = zip_stored(&[
+            ("a.npy".into(), npy_f64(&[2, 3], &[1., 2., 3., 4., 5., 6.])),
+            ("meta.npy".into(), npy_strings(&["x"])),
+        ])
+        .unwrap();
+        let path = Path::new("p.npz");
+        let r = NpzReader::new(&zip, path).unwrap();
+        assert_eq!(
+            r.f64("a", &[None, Some(3)]).unwrap(),
+            (vec![2, 3], vec![1., 2., 3., 4., 5., 6.])
+        );
+        assert_eq!(
+            r.f64("a", &[Some(3), None]).unwrap_err().to_string(),
+            "p.npz: a: expected shape (3, _), found [2, 3]"
+        );
+        assert_eq!(
+            r.f64("b", &[]).unwrap_err().to_string(),
+            "p.npz: no array 'b'"
+        );
+        assert!(r
+            .f64("meta", &[None])
+            .unwrap_err()
+            .to_string()
+            .starts_with("p.npz: meta: not a float64 array"));
+        assert_eq!(r.strings("meta").unwrap(), vec!["x".to_string()]);
+        assert_eq!(
+            r.strings("a").unwrap_err().to_string(),
+            "p.npz: a: not a one-dimensional array of byte strings"
+        );
+    }
+}
