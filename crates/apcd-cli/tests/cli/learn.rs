@@ -2,12 +2,13 @@
 
 use std::fs;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
 use ndarray::Array3;
 use ndarray_npy::WriteNpyExt;
 use serde_json::{json, Value};
 use tempfile::TempDir;
+
+use crate::common::{apcd, copy_of, files_in, learn, learn_ok, stderr, write_json};
 
 const HORIZON: usize = 50;
 const STEPS: usize = HORIZON + 1;
@@ -22,47 +23,14 @@ fn example_dir() -> PathBuf {
 
 /// A temporary directory holding a copy of the example files.
 fn workdir() -> TempDir {
-    let dir = tempfile::tempdir().unwrap();
-    for name in ["model.json", "demos.json", "demos.npy", "demos.csv"] {
-        fs::copy(example_dir().join(name), dir.path().join(name)).unwrap();
-    }
-    dir
-}
-
-fn apcd(args: &[&str], cwd: &Path) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_apcd"))
-        .args(args)
-        .current_dir(cwd)
-        .output()
-        .expect("run apcd")
-}
-
-fn stderr(out: &Output) -> String {
-    String::from_utf8(out.stderr.clone()).unwrap()
-}
-
-fn learn(dir: &Path, model: &str, demos: &str, method: &str) -> Output {
-    apcd(
-        &[
-            "learn", "--model", model, "--demos", demos, "--method", method,
-        ],
-        dir,
+    copy_of(
+        &example_dir(),
+        &["model.json", "demos.json", "demos.npy", "demos.csv"],
     )
-}
-
-/// Runs `learn` and returns the policy written to standard output.
-fn learn_ok(dir: &Path, model: &str, demos: &str, method: &str) -> String {
-    let out = learn(dir, model, demos, method);
-    assert!(out.status.success(), "apcd failed: {}", stderr(&out));
-    String::from_utf8(out.stdout).unwrap()
 }
 
 fn model_value() -> Value {
     serde_json::from_slice(&fs::read(example_dir().join("model.json")).unwrap()).unwrap()
-}
-
-fn write_json(dir: &Path, name: &str, v: &Value) {
-    fs::write(dir.join(name), serde_json::to_string_pretty(v).unwrap()).unwrap();
 }
 
 fn demos_value() -> Value {
@@ -98,57 +66,17 @@ fn per_step(m: &Value, count: usize) -> Value {
     json!({ "per_step": vec![m.clone(); count] })
 }
 
-fn files_in(dir: &Path) -> Vec<String> {
-    let mut v: Vec<String> = fs::read_dir(dir)
-        .unwrap()
-        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .collect();
-    v.sort();
-    v
-}
-
-/// Checks a failing run three ways — to standard output, to a new `--out` file, over an
-/// existing `--out` file: the exit code, one line `apcd: error: …` on standard error
-/// containing every fragment, nothing on standard output, no output file created, an
-/// existing one untouched, and no temporary file left behind.
+/// [`crate::common::check_error`] for `apcd learn` (to standard output, a new file, over
+/// an existing file).
 fn check_error(dir: &Path, args: &[&str], code: i32, fragments: &[&str]) -> String {
-    let before = files_in(dir);
-    let check = |out: &Output| -> String {
-        let err = stderr(out);
-        assert_eq!(
-            out.status.code(),
-            Some(code),
-            "args {args:?}, stderr: {err}"
-        );
-        assert!(out.stdout.is_empty(), "stdout not empty for {args:?}");
-        assert!(
-            err.ends_with('\n') && err.lines().count() == 1,
-            "stderr is not one line: {err:?}"
-        );
-        assert!(err.starts_with("apcd: error: "), "{err}");
-        for f in fragments {
-            assert!(err.contains(f), "stderr {err:?} does not contain {f:?}");
-        }
-        err.trim_end().to_string()
-    };
-    let msg = check(&apcd(args, dir));
-
-    let mut with_new = args.to_vec();
-    with_new.extend(["--out", "new-policy.json"]);
-    assert_eq!(check(&apcd(&with_new, dir)), msg);
-    assert!(!dir.join("new-policy.json").exists());
-
-    fs::write(dir.join("old-policy.json"), "previous contents\n").unwrap();
-    let mut with_old = args.to_vec();
-    with_old.extend(["--out", "old-policy.json"]);
-    assert_eq!(check(&apcd(&with_old, dir)), msg);
-    assert_eq!(
-        fs::read_to_string(dir.join("old-policy.json")).unwrap(),
-        "previous contents\n"
-    );
-    fs::remove_file(dir.join("old-policy.json")).unwrap();
-    assert_eq!(files_in(dir), before, "files left behind");
-    msg
+    crate::common::check_error(
+        dir,
+        args,
+        code,
+        fragments,
+        &[None, Some("new-policy.json")],
+        "old-policy.json",
+    )
 }
 
 /// `check_error` for `learn --model model --demos demos --method natural`, exit code 1.

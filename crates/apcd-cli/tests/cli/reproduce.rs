@@ -1,22 +1,7 @@
 //! `apcd reproduce --quick` end to end in a temporary directory: every output file, its
 //! shape and sanity, determinism across thread counts, and bad arguments.
 
-use std::path::Path;
-use std::process::Command;
-
-use serde_json::Value;
-
-fn apcd(args: &[&str], dir: &Path) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_apcd"))
-        .args(args)
-        .current_dir(dir)
-        .output()
-        .unwrap()
-}
-
-fn read_json(p: &Path) -> Value {
-    serde_json::from_slice(&std::fs::read(p).unwrap()).unwrap()
-}
+use crate::common::{apcd, read_json};
 
 #[test]
 fn quick_reproduce_writes_every_output_and_is_deterministic() {

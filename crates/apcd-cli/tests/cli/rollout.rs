@@ -3,7 +3,7 @@
 
 use std::fs;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 
 use apcd_formats::linear::{
     read_model as read_linear_gaussian_model, read_policy_for, read_rollout, LoadedPolicy,
@@ -11,40 +11,18 @@ use apcd_formats::linear::{
 use serde_json::Value;
 use tempfile::TempDir;
 
+use crate::common::{apcd, copy_of, files_in, stderr};
+
 const STEPS: usize = 51;
 
 fn example_dir() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../examples/point_mass")
 }
 
-fn apcd(args: &[&str], cwd: &Path) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_apcd"))
-        .args(args)
-        .current_dir(cwd)
-        .output()
-        .expect("run apcd")
-}
-
-fn stderr(out: &Output) -> String {
-    String::from_utf8(out.stderr.clone()).unwrap()
-}
-
-fn files_in(dir: &Path) -> Vec<String> {
-    let mut v: Vec<String> = fs::read_dir(dir)
-        .unwrap()
-        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .collect();
-    v.sort();
-    v
-}
-
 /// A temporary directory with the example model and demonstrations and both learned
 /// policies (`natural.json`, `vanilla.json`).
 fn workdir() -> TempDir {
-    let dir = tempfile::tempdir().unwrap();
-    for name in ["model.json", "demos.json"] {
-        fs::copy(example_dir().join(name), dir.path().join(name)).unwrap();
-    }
+    let dir = copy_of(&example_dir(), &["model.json", "demos.json"]);
     for method in ["natural", "vanilla"] {
         let out = apcd(
             &[
@@ -220,33 +198,17 @@ fn a_directory_target_gets_three_npy_files() {
     assert_eq!(states.shape(), [4, STEPS, 4]);
 }
 
-/// A failing run: exit code, one line `apcd: error: …` with every fragment, nothing on
-/// standard output, no output created, an existing output untouched, no temporary file.
+/// A failing run ([`crate::common::check_error`] with `--out` a new `.npz`, a new
+/// directory, and over an existing file).
 fn check_error(dir: &Path, args: &[&str], code: i32, fragments: &[&str]) {
-    let before = files_in(dir);
-    for out in ["new.npz", "newdir"] {
-        let mut a = args.to_vec();
-        a.extend(["--out", out]);
-        let o = apcd(&a, dir);
-        let err = stderr(&o);
-        assert_eq!(o.status.code(), Some(code), "args {a:?}, stderr: {err}");
-        assert!(o.stdout.is_empty());
-        assert!(err.ends_with('\n') && err.lines().count() == 1, "{err:?}");
-        assert!(err.starts_with("apcd: error: "), "{err}");
-        for f in fragments {
-            assert!(err.contains(f), "stderr {err:?} does not contain {f:?}");
-        }
-        assert_eq!(files_in(dir), before, "files left behind by {a:?}");
-    }
-    fs::write(dir.join("old.npz"), "previous contents\n").unwrap();
-    let mut a = args.to_vec();
-    a.extend(["--out", "old.npz"]);
-    assert_eq!(apcd(&a, dir).status.code(), Some(code));
-    assert_eq!(
-        fs::read_to_string(dir.join("old.npz")).unwrap(),
-        "previous contents\n"
+    crate::common::check_error(
+        dir,
+        args,
+        code,
+        fragments,
+        &[Some("new.npz"), Some("newdir")],
+        "old.npz",
     );
-    fs::remove_file(dir.join("old.npz")).unwrap();
 }
 
 fn args<'a>(policy: &'a str, runs: &'a str) -> Vec<&'a str> {
@@ -386,4 +348,53 @@ fn help_describes_the_command() {
     }
     let o = apcd(&[], dir.path());
     assert!(stderr(&o).contains("rollout"), "{}", stderr(&o));
+}
+
+#[test]
+fn npz_policies_act_exactly_like_json_ones() {
+    let dir = workdir();
+    let d = dir.path();
+    for method in ["natural", "vanilla"] {
+        let npz = format!("{method}.npz");
+        let out = apcd(
+            &[
+                "learn",
+                "--model",
+                "model.json",
+                "--demos",
+                "demos.json",
+                "--method",
+                method,
+                "--out",
+                &npz,
+            ],
+            d,
+        );
+        assert!(out.status.success(), "learn failed: {}", stderr(&out));
+        assert!(
+            stderr(&out).ends_with(&format!("-> {npz}\n")),
+            "{}",
+            stderr(&out)
+        );
+        assert_eq!(&fs::read(d.join(&npz)).unwrap()[..4], b"PK\x03\x04");
+        let model = read_linear_gaussian_model(&d.join("model.json")).unwrap();
+        let from_json = read_policy_for(&d.join(format!("{method}.json")), &model).unwrap();
+        let from_npz = read_policy_for(&d.join(&npz), &model).unwrap();
+        assert_eq!(from_json.components(), from_npz.components());
+        for (policy, out) in [(format!("{method}.json"), "a.npz"), (npz.clone(), "b.npz")] {
+            rollout_ok(d, &policy, "5", "7", out, &["--sample"]);
+        }
+        assert_eq!(
+            read_rollout(&d.join("a.npz")).unwrap(),
+            read_rollout(&d.join("b.npz")).unwrap()
+        );
+    }
+    // A broken archive is one error line naming the file.
+    fs::write(d.join("broken.npz"), b"PK not really").unwrap();
+    check_error(
+        d,
+        &args("broken.npz", "2"),
+        1,
+        &["broken.npz: not a valid .npz (zip) file"],
+    );
 }

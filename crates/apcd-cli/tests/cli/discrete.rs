@@ -6,13 +6,14 @@
 
 use std::fs;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
 use serde_json::{json, Value};
 use tempfile::TempDir;
 
+use crate::common::{apcd, copy_of, files_in, learn, learn_ok, read_json, stderr, write_json};
+
 #[allow(dead_code)]
-#[path = "../../apcd-formats/examples/make_grid_world.rs"]
+#[path = "../../../apcd-formats/examples/make_grid_world.rs"]
 mod make_grid_world;
 
 const HORIZON: usize = 12;
@@ -27,64 +28,15 @@ fn example_dir() -> PathBuf {
 
 /// A temporary directory holding a copy of the example files.
 fn workdir() -> TempDir {
-    let dir = tempfile::tempdir().unwrap();
-    for name in ["model.json", "demos.json", "demos.csv"] {
-        fs::copy(example_dir().join(name), dir.path().join(name)).unwrap();
-    }
-    dir
-}
-
-fn apcd(args: &[&str], cwd: &Path) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_apcd"))
-        .args(args)
-        .current_dir(cwd)
-        .output()
-        .expect("run apcd")
-}
-
-fn stderr(out: &Output) -> String {
-    String::from_utf8(out.stderr.clone()).unwrap()
-}
-
-fn learn(dir: &Path, model: &str, demos: &str, method: &str) -> Output {
-    apcd(
-        &[
-            "learn", "--model", model, "--demos", demos, "--method", method,
-        ],
-        dir,
-    )
-}
-
-fn learn_ok(dir: &Path, model: &str, demos: &str, method: &str) -> String {
-    let out = learn(dir, model, demos, method);
-    assert!(out.status.success(), "apcd failed: {}", stderr(&out));
-    String::from_utf8(out.stdout).unwrap()
-}
-
-fn read_json(path: &Path) -> Value {
-    serde_json::from_slice(&fs::read(path).unwrap()).unwrap()
-}
-
-fn write_json(dir: &Path, name: &str, v: &Value) {
-    fs::write(dir.join(name), serde_json::to_string_pretty(v).unwrap()).unwrap();
+    copy_of(&example_dir(), &["model.json", "demos.json", "demos.csv"])
 }
 
 fn model_value() -> Value {
     read_json(&example_dir().join("model.json"))
 }
 
-fn files_in(dir: &Path) -> Vec<String> {
-    let mut v: Vec<String> = fs::read_dir(dir)
-        .unwrap()
-        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .collect();
-    v.sort();
-    v
-}
-
-/// A failing `learn` run, three ways (standard output, a new `--out` file, over an
-/// existing one): exit code 1, one line `apcd: error: …` containing every fragment,
-/// nothing on standard output, no file created or changed, nothing left behind.
+/// A failing `learn` run (standard output, a new `--out` file, over an existing one):
+/// exit code 1, one line `apcd: error: …` containing every fragment, nothing written.
 fn check_learn_error(
     dir: &Path,
     model: &str,
@@ -95,37 +47,14 @@ fn check_learn_error(
     let args = [
         "learn", "--model", model, "--demos", demos, "--method", method,
     ];
-    let before = files_in(dir);
-    let check = |out: &Output| -> String {
-        let err = stderr(out);
-        assert_eq!(out.status.code(), Some(1), "args {args:?}, stderr: {err}");
-        assert!(out.stdout.is_empty());
-        assert!(
-            err.ends_with('\n') && err.lines().count() == 1,
-            "stderr is not one line: {err:?}"
-        );
-        assert!(err.starts_with("apcd: error: "), "{err}");
-        for f in fragments {
-            assert!(err.contains(f), "stderr {err:?} does not contain {f:?}");
-        }
-        err.trim_end().to_string()
-    };
-    let msg = check(&apcd(&args, dir));
-    let mut with_new = args.to_vec();
-    with_new.extend(["--out", "new-policy.json"]);
-    assert_eq!(check(&apcd(&with_new, dir)), msg);
-    assert!(!dir.join("new-policy.json").exists());
-    fs::write(dir.join("old-policy.json"), "previous contents\n").unwrap();
-    let mut with_old = args.to_vec();
-    with_old.extend(["--out", "old-policy.json"]);
-    assert_eq!(check(&apcd(&with_old, dir)), msg);
-    assert_eq!(
-        fs::read_to_string(dir.join("old-policy.json")).unwrap(),
-        "previous contents\n"
-    );
-    fs::remove_file(dir.join("old-policy.json")).unwrap();
-    assert_eq!(files_in(dir), before, "files left behind");
-    msg
+    crate::common::check_error(
+        dir,
+        &args,
+        1,
+        fragments,
+        &[None, Some("new-policy.json")],
+        "old-policy.json",
+    )
 }
 
 fn keys(v: &Value) -> Vec<&str> {

@@ -1,0 +1,8 @@
+//! The tests of the `apcd` command, as one test binary (one link instead of four): each
+//! module runs the real binary on the shipped examples and on broken inputs.
+
+mod common;
+mod discrete;
+mod learn;
+mod reproduce;
+mod rollout;
