@@ -18,7 +18,6 @@
 use std::collections::BTreeMap;
 use std::error::Error as StdError;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::OnceLock;
 
 use nalgebra::{DMatrix, DVector};
@@ -210,22 +209,53 @@ fn register_fonts() -> Result<(), FigureError> {
     }
 }
 
-/// A fresh hidden name in `dir` for drawing `name` to (it keeps the extension, which the
-/// bitmap encoder reads).
-fn temp_path(dir: &Path, stem: &str, ext: &str) -> PathBuf {
-    static COUNTER: AtomicUsize = AtomicUsize::new(0);
-    let n = COUNTER.fetch_add(1, Ordering::Relaxed);
-    dir.join(format!(".{stem}.tmp-{}-{n}.{ext}", std::process::id()))
+/// Writes `bytes` to `path` through the atomic writer every output of the project uses
+/// (a temporary file in the same directory, renamed into place).
+fn write_whole(path: &Path, bytes: &[u8]) -> Result<(), FigureError> {
+    apcd_formats::write_atomic(path, bytes).map_err(|e| FigureError::Io {
+        path: path.to_path_buf(),
+        source: match e {
+            apcd_formats::FormatError::Write { source, .. } => source,
+            other => std::io::Error::other(other.to_string()),
+        },
+    })
 }
 
-fn finish(tmp: &Path, path: &Path) -> Result<(), FigureError> {
-    std::fs::rename(tmp, path).map_err(|source| {
-        let _ = std::fs::remove_file(tmp);
-        FigureError::Io {
-            path: path.to_path_buf(),
-            source,
-        }
-    })
+/// The figure drawn into an RGB buffer of `size` and encoded as PNG in memory.
+fn render_png<F: Figure>(fig: &F, size: (u32, u32)) -> Result<Vec<u8>, String> {
+    let mut pixels = vec![0u8; size.0 as usize * size.1 as usize * 3];
+    let drawn: DrawResult = (|| {
+        let root = BitMapBackend::with_buffer(&mut pixels, size).into_drawing_area();
+        root.fill(&WHITE)?;
+        fig.draw(&root)?;
+        root.present()?;
+        Ok(())
+    })();
+    drawn.map_err(|e| e.to_string())?;
+    let mut out = Vec::new();
+    let mut encoder = png::Encoder::new(&mut out, size.0, size.1);
+    encoder.set_color(png::ColorType::Rgb);
+    encoder.set_depth(png::BitDepth::Eight);
+    let mut writer = encoder.write_header().map_err(|e| e.to_string())?;
+    writer
+        .write_image_data(&pixels)
+        .map_err(|e| e.to_string())?;
+    writer.finish().map_err(|e| e.to_string())?;
+    Ok(out)
+}
+
+/// The figure as SVG text of `size`.
+fn render_svg<F: Figure>(fig: &F, size: (u32, u32)) -> Result<String, String> {
+    let mut text = String::new();
+    let drawn: DrawResult = (|| {
+        let root = SVGBackend::with_string(&mut text, size).into_drawing_area();
+        root.fill(&WHITE)?;
+        fig.draw(&root)?;
+        root.present()?;
+        Ok(())
+    })();
+    drawn.map_err(|e| e.to_string())?;
+    Ok(text)
 }
 
 fn write_both<F: Figure>(
@@ -239,48 +269,18 @@ fn write_both<F: Figure>(
         path: dir.to_path_buf(),
         source,
     })?;
-
-    // PNG.
     let png = dir.join(format!("{stem}.png"));
-    let tmp = temp_path(dir, stem, "png");
-    let drawn: DrawResult = (|| {
-        let root = BitMapBackend::new(&tmp, size).into_drawing_area();
-        root.fill(&WHITE)?;
-        fig.draw(&root)?;
-        root.present()?;
-        Ok(())
-    })();
-    if let Err(e) = drawn {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(FigureError::Draw {
-            path: png,
-            message: e.to_string(),
-        });
-    }
-    finish(&tmp, &png)?;
-
-    // SVG.
+    let bytes = render_png(fig, size).map_err(|message| FigureError::Draw {
+        path: png.clone(),
+        message,
+    })?;
+    write_whole(&png, &bytes)?;
     let svg = dir.join(format!("{stem}.svg"));
-    let mut text = String::new();
-    let drawn: DrawResult = (|| {
-        let root = SVGBackend::with_string(&mut text, size).into_drawing_area();
-        root.fill(&WHITE)?;
-        fig.draw(&root)?;
-        root.present()?;
-        Ok(())
-    })();
-    if let Err(e) = drawn {
-        return Err(FigureError::Draw {
-            path: svg,
-            message: e.to_string(),
-        });
-    }
-    let tmp = temp_path(dir, stem, "svg");
-    if let Err(source) = std::fs::write(&tmp, text.as_bytes()) {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(FigureError::Io { path: svg, source });
-    }
-    finish(&tmp, &svg)?;
+    let text = render_svg(fig, size).map_err(|message| FigureError::Draw {
+        path: svg.clone(),
+        message,
+    })?;
+    write_whole(&svg, text.as_bytes())?;
     Ok(vec![png, svg])
 }
 
@@ -1291,174 +1291,225 @@ impl Figure for Fig4<'_> {
     where
         DB::ErrorType: 'static,
     {
-        let rows = &self.fig.rows;
-        let ns: Vec<usize> = {
-            let mut ns: Vec<usize> = rows.iter().map(|r| r.n).collect();
-            ns.sort_unstable();
-            ns.dedup();
-            ns
-        };
-        let color_of =
-            |n: usize| PALETTE[ns.iter().position(|m| *m == n).unwrap_or(0) % PALETTE.len()];
-        let x = Axis::fit(
-            rows.iter().map(|r| r.sigma2).filter(|v| *v > 0.0),
-            0.06,
-            Some(1.0),
-            true,
-        );
-        let x = if x.log {
-            x
-        } else {
-            Axis::log(x.lo.max(1e-12), x.hi.max(1e-12), true)
-        };
-
+        let ns = self.sample_sizes();
+        let x = self.sigma2_axis();
         let (w, _) = root.dim_in_pixel();
         let (plots, legend) = root.split_horizontally(w - 210);
         let panels = plots.split_evenly((1, 2));
         for (method, panel) in [("vanilla", &panels[0]), ("natural", &panels[1])] {
-            let mine: Vec<&Row> = rows.iter().filter(|r| r.method == method).collect();
-            let area = titled(
-                panel,
-                &format!("{}: cost relative to the teacher", method_name(method)),
-            )?;
-            let band = |r: &Row| {
-                let lo = (r.ratio_mean - r.ratio_std).max(r.ratio_min);
-                let hi = (r.ratio_mean + r.ratio_std).min(r.ratio_max);
-                (
-                    if lo.is_finite() { lo } else { r.ratio_mean },
-                    if hi.is_finite() { hi } else { r.ratio_mean },
-                )
-            };
-            let values = mine
-                .iter()
-                .flat_map(|r| {
-                    let (lo, hi) = band(r);
-                    [r.ratio_mean, lo, hi]
-                })
-                .chain(std::iter::once(self.teacher_ratio));
-            let y = Axis::fit(values, 0.06, Some(20.0), false);
-            let (left, bottom) = label_areas(&area, &y.labels(), true)?;
-            let mut chart = build_chart(
-                &area,
-                &ChartSpec {
-                    x: &x,
-                    y: &y,
-                    x_desc: Some("prior variance σ²"),
-                    y_desc: "mean cost / teacher's mean cost",
-                    left,
-                    bottom,
-                    right: 0,
-                    vmargin: MARGIN,
-                    top: 0,
-                    desc_size: DESC_SIZE,
-                },
-            )?;
-            let mut by_n: BTreeMap<usize, Vec<&Row>> = BTreeMap::new();
-            for r in &mine {
-                by_n.entry(r.n).or_default().push(r);
-            }
-            for list in by_n.values_mut() {
-                list.sort_by(|a, b| a.sigma2.total_cmp(&b.sigma2));
-            }
-            // Bands first, under every curve.
-            for (n, list) in &by_n {
-                let c = color_of(*n);
-                let upper: Vec<(f64, f64)> = list
-                    .iter()
-                    .map(|r| (x.t(r.sigma2), y.t(band(r).1)))
-                    .collect();
-                let lower: Vec<(f64, f64)> = list
-                    .iter()
-                    .rev()
-                    .map(|r| (x.t(r.sigma2), y.t(band(r).0)))
-                    .collect();
-                let poly: Vec<(f64, f64)> = upper
-                    .into_iter()
-                    .chain(lower)
-                    .filter(|(a, b)| a.is_finite() && b.is_finite())
-                    .collect();
-                if poly.len() >= 3 {
-                    chart.draw_series(std::iter::once(Polygon::new(poly, c.mix(0.13).filled())))?;
-                }
-            }
-            chart.draw_series(LineSeries::new(
-                vec![
-                    (x.t_lo(), y.t(self.teacher_ratio)),
-                    (x.t_hi(), y.t(self.teacher_ratio)),
-                ],
-                TEACHER_RED.stroke_width(3),
-            ))?;
-            for (n, list) in &by_n {
-                let c = color_of(*n);
-                let pts: Vec<(f64, f64)> = list
-                    .iter()
-                    .map(|r| (x.t(r.sigma2), y.t(r.ratio_mean)))
-                    .filter(|(a, b)| a.is_finite() && b.is_finite())
-                    .collect();
-                chart.draw_series(LineSeries::new(pts.clone(), c.stroke_width(2)))?;
-                chart.draw_series(pts.iter().map(|p| Circle::new(*p, 5, c.filled())))?;
-            }
-            if mine.is_empty() {
-                let (pw, ph) = chart.plotting_area().dim_in_pixel();
-                let (bx, by) = chart.plotting_area().get_base_pixel();
-                let (ax, ay) = area.get_base_pixel();
-                area.draw_text(
-                    "no data",
-                    &text(DESC_SIZE).pos(Pos::new(HPos::Center, VPos::Center)),
-                    (bx - ax + pw as i32 / 2, by - ay + ph as i32 / 3),
-                )?;
-            }
+            self.draw_panel(panel, method, &x, &ns)?;
         }
+        draw_fig4_legend(&legend, &ns)
+    }
+}
 
-        // One legend for both panels, in its own column.
-        let top = 60;
-        let row_h = 30;
-        for (k, n) in ns.iter().enumerate() {
-            let c = color_of(*n);
-            let yy = top + k as i32 * row_h;
-            legend.draw(&PathElement::new(
-                vec![(10, yy), (44, yy)],
-                c.stroke_width(2),
-            ))?;
-            legend.draw(&Circle::new((27, yy), 5, c.filled()))?;
-            legend.draw_text(
-                &format!("N = {n}"),
-                &text(LEGEND_SIZE).pos(Pos::new(HPos::Left, VPos::Center)),
-                (54, yy),
-            )?;
+/// The colour of the curve of `N = n` among the sample sizes `ns`.
+fn color_of(ns: &[usize], n: usize) -> RGBColor {
+    PALETTE[ns.iter().position(|m| *m == n).unwrap_or(0) % PALETTE.len()]
+}
+
+/// The band of a row: ±1 s.d. around the mean ratio, within its min–max.
+fn ratio_band(r: &Row) -> (f64, f64) {
+    let lo = (r.ratio_mean - r.ratio_std).max(r.ratio_min);
+    let hi = (r.ratio_mean + r.ratio_std).min(r.ratio_max);
+    (
+        if lo.is_finite() { lo } else { r.ratio_mean },
+        if hi.is_finite() { hi } else { r.ratio_mean },
+    )
+}
+
+impl Fig4<'_> {
+    /// The numbers of demonstrations `N` of the sweep, ascending.
+    fn sample_sizes(&self) -> Vec<usize> {
+        let mut ns: Vec<usize> = self.fig.rows.iter().map(|r| r.n).collect();
+        ns.sort_unstable();
+        ns.dedup();
+        ns
+    }
+
+    /// The shared logarithmic `σ²` axis of both panels.
+    fn sigma2_axis(&self) -> Axis {
+        let x = Axis::fit(
+            self.fig.rows.iter().map(|r| r.sigma2).filter(|v| *v > 0.0),
+            0.06,
+            Some(1.0),
+            true,
+        );
+        if x.log {
+            x
+        } else {
+            Axis::log(x.lo.max(1e-12), x.hi.max(1e-12), true)
         }
-        let yy = top + ns.len() as i32 * row_h;
-        legend.draw(&PathElement::new(
-            vec![(10, yy), (44, yy)],
+    }
+
+    /// One method's panel: the bands, the teacher's line, one curve per `N`.
+    fn draw_panel<DB: DrawingBackend>(
+        &self,
+        panel: &DrawingArea<DB, Shift>,
+        method: &str,
+        x: &Axis,
+        ns: &[usize],
+    ) -> DrawResult
+    where
+        DB::ErrorType: 'static,
+    {
+        let mine: Vec<&Row> = self
+            .fig
+            .rows
+            .iter()
+            .filter(|r| r.method == method)
+            .collect();
+        let area = titled(
+            panel,
+            &format!("{}: cost relative to the teacher", method_name(method)),
+        )?;
+        let values = mine
+            .iter()
+            .flat_map(|r| {
+                let (lo, hi) = ratio_band(r);
+                [r.ratio_mean, lo, hi]
+            })
+            .chain(std::iter::once(self.teacher_ratio));
+        let y = Axis::fit(values, 0.06, Some(20.0), false);
+        let (left, bottom) = label_areas(&area, &y.labels(), true)?;
+        let mut chart = build_chart(
+            &area,
+            &ChartSpec {
+                x,
+                y: &y,
+                x_desc: Some("prior variance σ²"),
+                y_desc: "mean cost / teacher's mean cost",
+                left,
+                bottom,
+                right: 0,
+                vmargin: MARGIN,
+                top: 0,
+                desc_size: DESC_SIZE,
+            },
+        )?;
+        let mut by_n: BTreeMap<usize, Vec<&Row>> = BTreeMap::new();
+        for r in &mine {
+            by_n.entry(r.n).or_default().push(r);
+        }
+        for list in by_n.values_mut() {
+            list.sort_by(|a, b| a.sigma2.total_cmp(&b.sigma2));
+        }
+        // Bands first, under every curve.
+        draw_ratio_bands(&mut chart, &by_n, x, &y, ns)?;
+        chart.draw_series(LineSeries::new(
+            vec![
+                (x.t_lo(), y.t(self.teacher_ratio)),
+                (x.t_hi(), y.t(self.teacher_ratio)),
+            ],
             TEACHER_RED.stroke_width(3),
         ))?;
-        legend.draw_text(
-            "LQER (teacher)",
-            &text(LEGEND_SIZE).pos(Pos::new(HPos::Left, VPos::Center)),
-            (54, yy),
-        )?;
-        let yy = yy + row_h;
-        legend.draw(&Rectangle::new(
-            [(10, yy - 8), (44, yy + 8)],
-            BLACK.mix(0.13).filled(),
-        ))?;
-        legend.draw_text(
-            "±1 s.d. over",
-            &text(LEGEND_SIZE).pos(Pos::new(HPos::Left, VPos::Center)),
-            (54, yy),
-        )?;
-        legend.draw_text(
-            "the subsets",
-            &text(LEGEND_SIZE).pos(Pos::new(HPos::Left, VPos::Center)),
-            (54, yy + 22),
-        )?;
-        legend.draw_text(
-            "(within min–max)",
-            &text(LEGEND_SIZE).pos(Pos::new(HPos::Left, VPos::Center)),
-            (54, yy + 44),
-        )?;
+        draw_ratio_curves(&mut chart, &by_n, x, &y, ns)?;
+        if mine.is_empty() {
+            let (pw, ph) = chart.plotting_area().dim_in_pixel();
+            let (bx, by) = chart.plotting_area().get_base_pixel();
+            let (ax, ay) = area.get_base_pixel();
+            area.draw_text(
+                "no data",
+                &text(DESC_SIZE).pos(Pos::new(HPos::Center, VPos::Center)),
+                (bx - ax + pw as i32 / 2, by - ay + ph as i32 / 3),
+            )?;
+        }
         Ok(())
     }
+}
+
+/// The ±1 s.d. band of every `N` as a filled polygon over `σ²`.
+fn draw_ratio_bands<'a, DB: DrawingBackend + 'a>(
+    chart: &mut Chart<'a, DB>,
+    by_n: &BTreeMap<usize, Vec<&Row>>,
+    x: &Axis,
+    y: &Axis,
+    ns: &[usize],
+) -> DrawResult
+where
+    DB::ErrorType: 'static,
+{
+    for (n, list) in by_n {
+        let upper = list.iter().map(|r| (x.t(r.sigma2), y.t(ratio_band(r).1)));
+        let lower = list
+            .iter()
+            .rev()
+            .map(|r| (x.t(r.sigma2), y.t(ratio_band(r).0)));
+        let poly: Vec<(f64, f64)> = upper
+            .chain(lower)
+            .filter(|(a, b)| a.is_finite() && b.is_finite())
+            .collect();
+        if poly.len() >= 3 {
+            let fill = color_of(ns, *n).mix(0.13).filled();
+            chart.draw_series(std::iter::once(Polygon::new(poly, fill)))?;
+        }
+    }
+    Ok(())
+}
+
+/// The mean ratio of every `N` against `σ²`, a line with a dot per prior variance.
+fn draw_ratio_curves<'a, DB: DrawingBackend + 'a>(
+    chart: &mut Chart<'a, DB>,
+    by_n: &BTreeMap<usize, Vec<&Row>>,
+    x: &Axis,
+    y: &Axis,
+    ns: &[usize],
+) -> DrawResult
+where
+    DB::ErrorType: 'static,
+{
+    for (n, list) in by_n {
+        let c = color_of(ns, *n);
+        let pts: Vec<(f64, f64)> = list
+            .iter()
+            .map(|r| (x.t(r.sigma2), y.t(r.ratio_mean)))
+            .filter(|(a, b)| a.is_finite() && b.is_finite())
+            .collect();
+        chart.draw_series(LineSeries::new(pts.clone(), c.stroke_width(2)))?;
+        chart.draw_series(pts.iter().map(|p| Circle::new(*p, 5, c.filled())))?;
+    }
+    Ok(())
+}
+
+/// One legend for both panels, in its own column: the `N`s, the teacher, the bands.
+fn draw_fig4_legend<DB: DrawingBackend>(legend: &DrawingArea<DB, Shift>, ns: &[usize]) -> DrawResult
+where
+    DB::ErrorType: 'static,
+{
+    let top = 60;
+    let row_h = 30;
+    let label = |s: &str, yy: i32| {
+        legend.draw_text(
+            s,
+            &text(LEGEND_SIZE).pos(Pos::new(HPos::Left, VPos::Center)),
+            (54, yy),
+        )
+    };
+    for (k, n) in ns.iter().enumerate() {
+        let c = color_of(ns, *n);
+        let yy = top + k as i32 * row_h;
+        legend.draw(&PathElement::new(
+            vec![(10, yy), (44, yy)],
+            c.stroke_width(2),
+        ))?;
+        legend.draw(&Circle::new((27, yy), 5, c.filled()))?;
+        label(&format!("N = {n}"), yy)?;
+    }
+    let yy = top + ns.len() as i32 * row_h;
+    legend.draw(&PathElement::new(
+        vec![(10, yy), (44, yy)],
+        TEACHER_RED.stroke_width(3),
+    ))?;
+    label("LQER (teacher)", yy)?;
+    let yy = yy + row_h;
+    legend.draw(&Rectangle::new(
+        [(10, yy - 8), (44, yy + 8)],
+        BLACK.mix(0.13).filled(),
+    ))?;
+    label("±1 s.d. over", yy)?;
+    label("the subsets", yy + 22)?;
+    label("(within min–max)", yy + 44)?;
+    Ok(())
 }
 
 #[cfg(test)]
