@@ -1,5 +1,5 @@
 //! Runs the real `apcd` binary on the shipped grid-world example (`"kind": "discrete"`)
-//! and on broken discrete inputs: the policy files have exactly the layout of the issue,
+//! and on broken discrete inputs: the policy files have exactly the documented layout (README, "Discrete models"),
 //! JSON and CSV demonstrations give the same policy, the output is what the library
 //! computes, and every bad input is one line naming the file, the field and the step,
 //! with nothing written.
@@ -132,7 +132,7 @@ fn json_and_csv_demonstrations_give_the_same_policy() {
 }
 
 #[test]
-fn natural_policy_has_the_issue_layout() {
+fn natural_policy_has_the_documented_layout() {
     let dir = workdir();
     let text = learn_ok(dir.path(), "model.json", "demos.json", "natural");
     assert!(text.starts_with("{\"method\":\"natural\",\"kind\":\"discrete\",\"steps\":["));
@@ -158,7 +158,7 @@ fn natural_policy_has_the_issue_layout() {
 }
 
 #[test]
-fn vanilla_policy_has_the_issue_layout() {
+fn vanilla_policy_has_the_documented_layout() {
     let dir = workdir();
     let text = learn_ok(dir.path(), "model.json", "demos.csv", "vanilla");
     assert!(text.starts_with("{\"method\":\"vanilla\",\"kind\":\"discrete\",\"steps\":["));

@@ -290,7 +290,7 @@ mod tests {
     use apcd::discrete::SymbolDemonstrations;
 
     #[test]
-    fn policy_files_have_the_issue_layout() {
+    fn policy_files_have_the_documented_layout() {
         let m = parse(&text()).unwrap();
         let d = SymbolDemonstrations::new(2, vec![vec![Some(0), Some(1), Some(1)]]).unwrap();
         let nat = apcd::discrete::natural(&m, &d).unwrap();
