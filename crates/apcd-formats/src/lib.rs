@@ -51,6 +51,7 @@ mod atomic;
 pub mod discrete;
 mod error;
 mod fields;
+mod io;
 mod json;
 pub mod linear;
 mod model;

@@ -73,10 +73,7 @@ impl Model {
 /// symmetric positive (semi)definite, …). Every message names the file, the field and the
 /// step, e.g. `model.json: transition.F at step 3: expected 4x6, found 4x5`.
 pub fn read_model(path: &Path) -> Result<Model> {
-    let bytes = std::fs::read(path).map_err(|source| FormatError::Read {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let bytes = crate::io::read_file(path)?;
     parse_model(&bytes, path)
 }
 

@@ -197,10 +197,7 @@ pub fn read_demonstrations(path: &Path) -> Result<SymbolDemonstrations> {
 
 fn read_symbols(path: &Path, expect: Option<SymbolShape>) -> Result<SymbolDemonstrations> {
     let format = DemoFormat::from_path(path)?;
-    let bytes = std::fs::read(path).map_err(|source| FormatError::Read {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let bytes = crate::io::read_file(path)?;
     parse_demonstrations(&bytes, format, path, expect)
 }
 

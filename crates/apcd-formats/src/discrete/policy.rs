@@ -236,9 +236,7 @@ impl PolicyFile {
     /// The policy as compact JSON on one line, ending with a newline (numbers as the
     /// shortest decimals that read back exactly).
     pub fn to_json(&self) -> String {
-        let mut s = serde_json::to_string(self).expect("a policy serializes");
-        s.push('\n');
-        s
+        crate::io::json_line(self)
     }
 }
 
@@ -247,11 +245,7 @@ impl PolicyFile {
 /// # Errors
 /// [`FormatError::Json`] with the parser's line and column.
 pub fn parse_policy(bytes: &[u8], path: &Path) -> Result<PolicyFile> {
-    serde_json::from_slice(bytes).map_err(|e| FormatError::Json {
-        path: path.to_path_buf(),
-        location: Location::File,
-        message: e.to_string(),
-    })
+    crate::io::from_json(bytes, path)
 }
 
 /// Reads a discrete policy file (see [`parse_policy`]).
@@ -259,10 +253,7 @@ pub fn parse_policy(bytes: &[u8], path: &Path) -> Result<PolicyFile> {
 /// # Errors
 /// [`FormatError::Read`], [`FormatError::Json`].
 pub fn read_policy(path: &Path) -> Result<PolicyFile> {
-    let bytes = std::fs::read(path).map_err(|source| FormatError::Read {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let bytes = crate::io::read_file(path)?;
     parse_policy(&bytes, path)
 }
 

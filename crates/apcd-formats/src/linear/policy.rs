@@ -141,9 +141,7 @@ impl PolicyFile {
     /// The policy as compact JSON on one line, ending with a newline. Numbers are written
     /// as the shortest decimals that read back exactly.
     pub fn to_json(&self) -> String {
-        let mut s = serde_json::to_string(self).expect("a policy serializes");
-        s.push('\n');
-        s
+        crate::io::json_line(self)
     }
 }
 
@@ -152,11 +150,7 @@ impl PolicyFile {
 /// # Errors
 /// [`FormatError::Json`] with the parser's line and column.
 pub fn parse_policy(bytes: &[u8], path: &Path) -> Result<PolicyFile> {
-    serde_json::from_slice(bytes).map_err(|e| FormatError::Json {
-        path: path.to_path_buf(),
-        location: Location::File,
-        message: e.to_string(),
-    })
+    crate::io::from_json(bytes, path)
 }
 
 /// Reads a policy file: a `.npz` archive by its extension ([`PolicyArrays::from_npz`]),
@@ -166,10 +160,7 @@ pub fn parse_policy(bytes: &[u8], path: &Path) -> Result<PolicyFile> {
 /// [`FormatError::Read`], [`FormatError::Json`], [`FormatError::Invalid`] for a
 /// malformed `.npz` file.
 pub fn read_policy(path: &Path) -> Result<PolicyFile> {
-    let bytes = std::fs::read(path).map_err(|source| FormatError::Read {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let bytes = crate::io::read_file(path)?;
     if is_npz(path) {
         Ok(PolicyArrays::from_npz(&bytes, path)?.to_file())
     } else {

@@ -177,12 +177,7 @@ fn write_directory(path: &Path, arrays: &RolloutArrays) -> Result<()> {
 /// is not such an archive, a missing array, an array that is not float64 of three
 /// dimensions, or arrays whose run or step counts differ.
 pub fn read_rollout(path: &Path) -> Result<RolloutArrays> {
-    let read = |p: &Path| {
-        fs::read(p).map_err(|source| FormatError::Read {
-            path: p.to_path_buf(),
-            source,
-        })
-    };
+    let read = crate::io::read_file;
     let mut arrays = Vec::with_capacity(3);
     match RolloutLayout::of(path) {
         RolloutLayout::Npz => {

@@ -115,10 +115,7 @@ impl FeatureTable {
 /// infinite value, CSV steps that are not `0..T` in order, a wrong shape.
 pub fn read_feature_table(path: &Path, expect: Option<DemoShape>) -> Result<FeatureTable> {
     let format = DemoFormat::from_path(path)?;
-    let bytes = std::fs::read(path).map_err(|source| FormatError::Read {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let bytes = crate::io::read_file(path)?;
     parse_feature_table(&bytes, format, path, expect)
 }
 
@@ -169,10 +166,7 @@ pub fn read_demonstrations_for(
         horizon,
     };
     let format = DemoFormat::from_path(path)?;
-    let bytes = std::fs::read(path).map_err(|source| FormatError::Read {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let bytes = crate::io::read_file(path)?;
     if let Some(demos) = fast::demonstrations(&bytes, format, expect) {
         return Ok(demos);
     }
