@@ -6,6 +6,7 @@
 //! other kinds of demonstrations (e.g. discrete features) can start from it.
 
 mod csv;
+mod fast;
 mod json;
 mod npy;
 
@@ -15,48 +16,7 @@ use apcd::Demonstrations;
 
 use crate::atomic::write_atomic;
 use crate::error::{FormatError, Result};
-
-/// A demonstration file format.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum DemoFormat {
-    /// `{"sequences": [[row_0, …, row_T], …]}`, `null` for a missing row or entry.
-    Json,
-    /// A NumPy array of shape `(N, T+1, p)`, float64 or float32, NaN for missing.
-    Npy,
-    /// A header `sequence,step,z0,…,z{p-1}`, then one line per step; an empty field is
-    /// missing.
-    Csv,
-}
-
-impl DemoFormat {
-    /// The format of a file, from its extension (`.json`, `.npy` or `.csv`, in any case).
-    ///
-    /// # Errors
-    /// [`FormatError::UnknownFormat`] for any other extension or none.
-    pub fn from_path(path: &Path) -> Result<Self> {
-        let ext = path
-            .extension()
-            .and_then(|e| e.to_str())
-            .map(str::to_ascii_lowercase);
-        match ext.as_deref() {
-            Some("json") => Ok(DemoFormat::Json),
-            Some("npy") => Ok(DemoFormat::Npy),
-            Some("csv") => Ok(DemoFormat::Csv),
-            _ => Err(FormatError::UnknownFormat {
-                path: path.to_path_buf(),
-            }),
-        }
-    }
-
-    /// The file extension, without the dot.
-    pub fn extension(self) -> &'static str {
-        match self {
-            DemoFormat::Json => "json",
-            DemoFormat::Npy => "npy",
-            DemoFormat::Csv => "csv",
-        }
-    }
-}
+use crate::sequences::DemoFormat;
 
 /// The shape demonstrations must have to fit a model.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -155,10 +115,7 @@ impl FeatureTable {
 /// infinite value, CSV steps that are not `0..T` in order, a wrong shape.
 pub fn read_feature_table(path: &Path, expect: Option<DemoShape>) -> Result<FeatureTable> {
     let format = DemoFormat::from_path(path)?;
-    let bytes = std::fs::read(path).map_err(|source| FormatError::Read {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let bytes = crate::io::read_file(path)?;
     parse_feature_table(&bytes, format, path, expect)
 }
 
@@ -208,7 +165,16 @@ pub fn read_demonstrations_for(
         feature_dim,
         horizon,
     };
-    demonstrations(&read_feature_table(path, Some(expect))?, path)
+    let format = DemoFormat::from_path(path)?;
+    let bytes = crate::io::read_file(path)?;
+    if let Some(demos) = fast::demonstrations(&bytes, format, expect) {
+        return Ok(demos);
+    }
+    // Something is wrong (or the format has no fast path): read again, to say what.
+    demonstrations(
+        &parse_feature_table(&bytes, format, path, Some(expect))?,
+        path,
+    )
 }
 
 /// Encodes a feature table in a format; reading the bytes back gives the same table bit
