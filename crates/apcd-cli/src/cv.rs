@@ -5,7 +5,8 @@ use std::path::PathBuf;
 use anyhow::{bail, Context};
 
 use apcd::evaluation::{cross_validate, CvSettings, DemoScore, Method, TuneSettings};
-use apcd_formats::{read_demonstrations_for, read_model, Model};
+use apcd_formats::linear::read_demonstrations_for;
+use apcd_formats::{read_model, Model};
 
 use crate::evaluate::{emit, score_json, summary, ParticleArgs};
 use crate::learn::Method as LearnMethod;

@@ -5,7 +5,8 @@ use std::path::PathBuf;
 use anyhow::{bail, Context};
 
 use apcd::evaluation::{evaluate, DemoScore, EvalPolicy, ParticleSettings};
-use apcd_formats::{read_demonstrations_for, read_model, read_policy_for, LoadedPolicy, Model};
+use apcd_formats::linear::{read_demonstrations_for, read_policy_for, LoadedPolicy};
+use apcd_formats::{read_model, Model};
 
 pub const LONG_ABOUT: &str = "\
 Score a policy written by `apcd learn` on demonstrations (typically ones it was not

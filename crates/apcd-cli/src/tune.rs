@@ -5,7 +5,8 @@ use std::path::PathBuf;
 use anyhow::{bail, Context};
 
 use apcd::evaluation::{tune, TuneParam, TuneSettings};
-use apcd_formats::{read_demonstrations_for, read_model, write_model, Model};
+use apcd_formats::linear::{read_demonstrations_for, write_model};
+use apcd_formats::{read_model, Model};
 
 pub const LONG_ABOUT: &str = "\
 Maximise the evidence sum_n log p(Z^n) of the demonstrations under the model's prior

@@ -3,6 +3,8 @@
 
 mod common;
 mod discrete;
+mod evaluation;
+mod helloworld;
 mod learn;
 mod reproduce;
 mod rollout;

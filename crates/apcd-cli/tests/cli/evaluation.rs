@@ -9,7 +9,7 @@ use apcd::evaluation::{
     closed_loop_log_likelihood, cross_validate, log_evidence, tune, CvSettings, Method,
     ParticleSettings, TuneParam, TuneSettings,
 };
-use apcd_formats::{read_demonstrations_for, read_linear_gaussian_model};
+use apcd_formats::linear::{read_demonstrations_for, read_model as read_linear_gaussian_model};
 use serde_json::Value;
 use tempfile::TempDir;
 
