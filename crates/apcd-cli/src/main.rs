@@ -116,7 +116,22 @@ fn usage_error_line(e: &clap::Error) -> String {
     format!("{} (see 'apcd --help')", parts.join(" "))
 }
 
+/// On SIGINT, SIGTERM or SIGHUP: remove the temporary files of unfinished atomic writes (a
+/// large policy being written, a `reproduce` directory being assembled), say so in one line
+/// and exit with the shell's status for an interrupt (130).
+fn install_interrupt_cleanup() {
+    let installed = ctrlc::set_handler(|| {
+        apcd_formats::remove_pending_temp_files();
+        eprintln!("apcd: interrupted; unfinished output removed");
+        std::process::exit(130);
+    });
+    if let Err(e) = installed {
+        eprintln!("apcd: warning: cannot handle interrupts ({e}); an interrupted write may leave a temporary file");
+    }
+}
+
 fn main() -> ExitCode {
+    install_interrupt_cleanup();
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
         Err(e) => {

@@ -1,36 +1,115 @@
 //! Writing a file so that it is either complete or not there at all.
+//!
+//! What is at the output path decides how it is written:
+//!
+//! - nothing, or a regular file: the contents go to a temporary file in the same directory,
+//!   which is synced and renamed over the path (a reader sees the old file, nothing, or the
+//!   complete new one);
+//! - a symbolic link: the same, at the file the link points to (the link is kept; a dangling
+//!   link gets its target created);
+//! - a FIFO, a character device or a socket (`/dev/null`, `/dev/stdout`, a named pipe): the
+//!   contents are written to it directly, because renaming would replace the special file;
+//! - a directory: an error.
+//!
+//! Temporary files still open are listed in a process-wide registry, so that a signal handler
+//! of the command line can remove them ([`remove_pending_temp_files`]) when the user presses
+//! Ctrl-C.
 
 use std::fs::{self, File, OpenOptions};
 use std::io::{self, BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Mutex;
 
 use crate::error::{FormatError, Result};
 
-/// Removes the temporary file unless it was renamed into place.
-struct TempGuard {
+/// Temporary files and directories that exist now and are not yet renamed into place.
+static PENDING: Mutex<Vec<PathBuf>> = Mutex::new(Vec::new());
+
+fn pending() -> std::sync::MutexGuard<'static, Vec<PathBuf>> {
+    PENDING
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+/// Removes every temporary file (or directory) that an atomic write of this process has
+/// created and not yet renamed into place. Meant for a signal handler (SIGINT, SIGTERM) that
+/// exits right after; returns how many were removed.
+pub fn remove_pending_temp_files() -> usize {
+    let mut list = pending();
+    let mut removed = 0;
+    for path in list.drain(..) {
+        let gone = if path.is_dir() {
+            fs::remove_dir_all(&path)
+        } else {
+            fs::remove_file(&path)
+        };
+        if gone.is_ok() {
+            removed += 1;
+        }
+    }
+    removed
+}
+
+/// A temporary file or directory, removed on drop unless it was renamed into place; listed in
+/// the registry while it exists.
+pub(crate) struct TempGuard {
     path: PathBuf,
     armed: bool,
+}
+
+impl TempGuard {
+    /// Registers `path` (which the caller has just created).
+    pub(crate) fn new(path: PathBuf) -> Self {
+        pending().push(path.clone());
+        TempGuard { path, armed: true }
+    }
+
+    /// The temporary path.
+    pub(crate) fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Renames the temporary path onto `target`; from then on it is no longer removed.
+    pub(crate) fn persist(mut self, target: &Path) -> io::Result<()> {
+        fs::rename(&self.path, target)?;
+        self.disarm();
+        Ok(())
+    }
+
+    fn disarm(&mut self) {
+        self.armed = false;
+        pending().retain(|p| p != &self.path);
+    }
 }
 
 impl Drop for TempGuard {
     fn drop(&mut self) {
         if self.armed {
-            let _ = fs::remove_file(&self.path);
+            let _ = if self.path.is_dir() {
+                fs::remove_dir_all(&self.path)
+            } else {
+                fs::remove_file(&self.path)
+            };
+            self.disarm();
         }
     }
 }
 
-/// Creates a new, uniquely named temporary file next to `target`.
+/// A name for a temporary entry next to `name` that is unique in this process.
+fn temp_name(name: &str, k: u64) -> String {
+    format!(".{name}.{}.{k}.tmp", std::process::id())
+}
+
+static COUNTER: AtomicU64 = AtomicU64::new(0);
+
+/// Creates a new, uniquely named temporary file in `dir`, next to `name`.
 fn create_temp(dir: &Path, name: &str) -> io::Result<(File, TempGuard)> {
-    static COUNTER: AtomicU64 = AtomicU64::new(0);
-    let pid = std::process::id();
     let mut last = None;
     for _ in 0..100 {
-        let k = COUNTER.fetch_add(1, Ordering::Relaxed);
-        let path = dir.join(format!(".{name}.{pid}.{k}.tmp"));
+        let path = dir.join(temp_name(name, COUNTER.fetch_add(1, Ordering::Relaxed)));
         match OpenOptions::new().write(true).create_new(true).open(&path) {
-            Ok(f) => return Ok((f, TempGuard { path, armed: true })),
+            Ok(f) => return Ok((f, TempGuard::new(path))),
             Err(e) if e.kind() == io::ErrorKind::AlreadyExists => last = Some(e),
             Err(e) => return Err(e),
         }
@@ -38,7 +117,56 @@ fn create_temp(dir: &Path, name: &str) -> io::Result<(File, TempGuard)> {
     Err(last.unwrap_or_else(|| io::Error::other("cannot create a temporary file")))
 }
 
-fn write_inner(
+/// How a path is to be written.
+#[derive(Debug, PartialEq)]
+enum Target {
+    /// Temporary file + rename onto this path (a regular file, or nothing yet).
+    Replace(PathBuf),
+    /// Written in place: a FIFO, a character device, a socket, a `/proc` or `/dev` entry.
+    Direct(PathBuf),
+}
+
+/// Follows symbolic links from `path` (at most 40, like the kernel) and decides how to write.
+fn resolve(path: &Path) -> io::Result<Target> {
+    let mut path = path.to_path_buf();
+    for _ in 0..40 {
+        let meta = match fs::symlink_metadata(&path) {
+            Ok(m) => m,
+            Err(e) if e.kind() == io::ErrorKind::NotFound => return Ok(Target::Replace(path)),
+            Err(e) => return Err(e),
+        };
+        let kind = meta.file_type();
+        if kind.is_symlink() {
+            let link = fs::read_link(&path)?;
+            // `/dev/stdout` -> `/proc/self/fd/1` -> `pipe:[…]`: not a file to replace.
+            if link.starts_with("/proc") || link.starts_with("/dev") || !is_plain(&link) {
+                return Ok(Target::Direct(path));
+            }
+            path = match path.parent() {
+                Some(dir) if link.is_relative() => dir.join(link),
+                _ => link,
+            };
+        } else if kind.is_file() {
+            return Ok(Target::Replace(path));
+        } else if kind.is_dir() {
+            return Err(io::Error::new(
+                io::ErrorKind::IsADirectory,
+                "is a directory, not a file",
+            ));
+        } else {
+            return Ok(Target::Direct(path));
+        }
+    }
+    Err(io::Error::other("too many levels of symbolic links"))
+}
+
+/// Whether a link target reads like a path (`pipe:[123]`, `socket:[9]` do not).
+fn is_plain(link: &Path) -> bool {
+    let s = link.to_string_lossy();
+    !(s.contains(":[") && s.ends_with(']'))
+}
+
+fn write_replace(
     path: &Path,
     write: impl FnOnce(&mut dyn Write) -> io::Result<()>,
 ) -> io::Result<()> {
@@ -51,20 +179,25 @@ fn write_inner(
         Some(d) if !d.as_os_str().is_empty() => d,
         _ => Path::new("."),
     };
-    let (file, mut guard) = create_temp(dir, &name)?;
+    if !dir.is_dir() {
+        return Err(io::Error::new(
+            io::ErrorKind::NotFound,
+            format!("no directory {}", dir.display()),
+        ));
+    }
+    let (file, guard) = create_temp(dir, &name)?;
     let mut w = BufWriter::new(file);
     write(&mut w)?;
     let file = w.into_inner().map_err(io::IntoInnerError::into_error)?;
     // Keep the permissions of a file that is replaced.
     if let Ok(meta) = fs::metadata(path) {
         if meta.is_file() {
-            let _ = fs::set_permissions(&guard.path, meta.permissions());
+            let _ = fs::set_permissions(guard.path(), meta.permissions());
         }
     }
     file.sync_all()?;
     drop(file);
-    fs::rename(&guard.path, path)?;
-    guard.armed = false;
+    guard.persist(path)?;
     // Make the rename itself durable (best effort; not possible on every platform).
     #[cfg(unix)]
     if let Ok(d) = File::open(dir) {
@@ -73,10 +206,32 @@ fn write_inner(
     Ok(())
 }
 
+fn write_direct(
+    path: &Path,
+    write: impl FnOnce(&mut dyn Write) -> io::Result<()>,
+) -> io::Result<()> {
+    let file = OpenOptions::new().write(true).open(path)?;
+    let mut w = BufWriter::new(file);
+    write(&mut w)?;
+    w.flush()
+}
+
+fn write_inner(
+    path: &Path,
+    write: impl FnOnce(&mut dyn Write) -> io::Result<()>,
+) -> io::Result<()> {
+    match resolve(path)? {
+        Target::Replace(p) => write_replace(&p, write),
+        Target::Direct(p) => write_direct(&p, write),
+    }
+}
+
 /// Writes `path` atomically through `write`: the contents go to a temporary file in the
 /// same directory, which is flushed, synced to disk and renamed over `path`. On any error
 /// (including one returned by `write`) the temporary file is removed and `path` is left as
 /// it was, so a reader sees either the old file, or nothing, or the complete new one.
+/// A symbolic link is followed (the file it points to is replaced, the link kept); a FIFO,
+/// character device or socket is written directly (see the module documentation).
 ///
 /// # Errors
 /// [`FormatError::Write`] naming `path`.
@@ -171,5 +326,115 @@ mod tests {
             fs::metadata(&p).unwrap().permissions().mode() & 0o777,
             0o640
         );
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn a_symlink_is_kept_and_its_target_replaced() {
+        let dir = tempfile::tempdir().unwrap();
+        let real = dir.path().join("real.json");
+        fs::write(&real, b"old").unwrap();
+        let link = dir.path().join("link.json");
+        std::os::unix::fs::symlink("real.json", &link).unwrap();
+        write_atomic(&link, b"new").unwrap();
+        assert!(fs::symlink_metadata(&link)
+            .unwrap()
+            .file_type()
+            .is_symlink());
+        assert_eq!(fs::read(&real).unwrap(), b"new");
+        assert_eq!(entries(dir.path()), vec!["link.json", "real.json"]);
+        // A dangling link gets its target created.
+        let dangling = dir.path().join("d.json");
+        std::os::unix::fs::symlink("made.json", &dangling).unwrap();
+        write_atomic(&dangling, b"x").unwrap();
+        assert!(fs::symlink_metadata(&dangling)
+            .unwrap()
+            .file_type()
+            .is_symlink());
+        assert_eq!(fs::read(dir.path().join("made.json")).unwrap(), b"x");
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn a_fifo_is_written_in_place() {
+        use std::os::unix::fs::FileTypeExt;
+        let dir = tempfile::tempdir().unwrap();
+        let fifo = dir.path().join("f");
+        let made = std::process::Command::new("mkfifo").arg(&fifo).status();
+        if !made.is_ok_and(|s| s.success()) {
+            eprintln!("skipped: mkfifo is not available");
+            return;
+        }
+        let reader = {
+            let fifo = fifo.clone();
+            std::thread::spawn(move || fs::read(&fifo).unwrap())
+        };
+        write_atomic(&fifo, b"through the pipe").unwrap();
+        assert_eq!(reader.join().unwrap(), b"through the pipe");
+        assert!(fs::symlink_metadata(&fifo).unwrap().file_type().is_fifo());
+        assert_eq!(entries(dir.path()), vec!["f"]);
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn a_character_device_is_written_in_place() {
+        use std::os::unix::fs::FileTypeExt;
+        let dir = tempfile::tempdir().unwrap();
+        let dev = dir.path().join("null");
+        // The same device as /dev/null (1, 3); needs the right to create device nodes.
+        let made = std::process::Command::new("mknod")
+            .arg(&dev)
+            .args(["c", "1", "3"])
+            .stderr(std::process::Stdio::null())
+            .status();
+        if !made.is_ok_and(|s| s.success()) {
+            eprintln!("skipped: cannot create a device node here");
+            return;
+        }
+        write_atomic(&dev, b"discarded").unwrap();
+        assert!(fs::symlink_metadata(&dev)
+            .unwrap()
+            .file_type()
+            .is_char_device());
+        assert_eq!(entries(dir.path()), vec!["null"]);
+    }
+
+    #[test]
+    fn links_into_dev_and_proc_are_written_directly() {
+        assert_eq!(
+            resolve(Path::new("/dev/stdout")).unwrap(),
+            Target::Direct(PathBuf::from("/dev/stdout"))
+        );
+        assert!(is_plain(Path::new("a/b.json")));
+        assert!(!is_plain(Path::new("pipe:[1234]")));
+    }
+
+    #[test]
+    fn pending_temp_files_are_listed_and_removed() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("big.json");
+        let e = write_atomic_with(&p, |w| {
+            w.write_all(b"partial")?;
+            let listed: Vec<PathBuf> = pending()
+                .iter()
+                .filter(|q| q.starts_with(dir.path()))
+                .cloned()
+                .collect();
+            assert_eq!(listed.len(), 1, "{listed:?}");
+            // What a signal handler does while the write is under way.
+            assert!(remove_pending_temp_files() >= 1);
+            assert!(!listed[0].exists());
+            Err(io::Error::other("interrupted"))
+        });
+        assert!(e.is_err());
+        assert!(entries(dir.path()).is_empty());
+        assert!(pending().iter().all(|q| !q.starts_with(dir.path())));
+    }
+
+    #[test]
+    fn a_directory_is_refused_with_a_clear_message() {
+        let dir = tempfile::tempdir().unwrap();
+        let e = write_atomic(dir.path(), b"x").unwrap_err();
+        assert!(e.to_string().contains("is a directory"), "{e}");
     }
 }
