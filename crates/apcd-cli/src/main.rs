@@ -121,9 +121,8 @@ fn usage_error_line(e: &clap::Error) -> String {
 /// and exit with the shell's status for an interrupt (130).
 fn install_interrupt_cleanup() {
     let installed = ctrlc::set_handler(|| {
-        apcd_formats::remove_pending_temp_files();
         eprintln!("apcd: interrupted; unfinished output removed");
-        std::process::exit(130);
+        apcd_formats::exit_removing_temp_files(130);
     });
     if let Err(e) = installed {
         eprintln!("apcd: warning: cannot handle interrupts ({e}); an interrupted write may leave a temporary file");

@@ -226,3 +226,64 @@ fn an_interrupted_write_leaves_no_temporary_file() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("interrupted"));
     assert!(entries(&outdir).is_empty(), "{:?}", entries(&outdir));
 }
+
+fn learn_with(dir: &Path, model: &Path, demos: &Path) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_apcd"))
+        .arg("learn")
+        .arg("--model")
+        .arg(model)
+        .arg("--demos")
+        .arg(demos)
+        .args(["--method", "natural"])
+        .current_dir(dir)
+        .output()
+        .expect("run apcd")
+}
+
+/// One line on standard error, exit status 1, nothing on standard output.
+fn assert_one_line_error(out: &Output, expected: &str) {
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(err.contains(expected), "{err}");
+    assert!(out.stdout.is_empty());
+}
+
+#[test]
+fn absurd_declared_sizes_are_errors_not_aborts() {
+    let dir = tempfile::tempdir().unwrap();
+    // An .npy header claiming (3, 10⁹, 2) float64 in a 212-byte file.
+    let mut header =
+        "{'descr': '<f8', 'fortran_order': False, 'shape': (3, 1000000000, 2), }".to_string();
+    while (10 + header.len() + 1) % 64 != 0 {
+        header.push(' ');
+    }
+    header.push('\n');
+    let mut npy = b"\x93NUMPY\x01\x00".to_vec();
+    npy.extend_from_slice(&(header.len() as u16).to_le_bytes());
+    npy.extend_from_slice(header.as_bytes());
+    npy.resize(212, 0);
+    let demos = dir.path().join("huge.npy");
+    fs::write(&demos, &npy).unwrap();
+    let out = learn_with(dir.path(), &example("model.json"), &demos);
+    assert_one_line_error(&out, "the header declares shape (3, 1000000000, 2)");
+
+    // A model declaring 10^15 states.
+    let mut model: serde_json::Value =
+        serde_json::from_slice(&fs::read(example("model.json")).unwrap()).unwrap();
+    model["state_dim"] = serde_json::json!(1_000_000_000_000_000u64);
+    let path = dir.path().join("big.json");
+    fs::write(&path, model.to_string()).unwrap();
+    let out = learn_with(dir.path(), &path, &example("demos.json"));
+    assert_one_line_error(&out, "initial.mean: expected 1000000000000000x1, found 4x1");
+
+    // A discrete model declaring 10^15 states.
+    let grid = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../examples/grid_world");
+    let mut model: serde_json::Value =
+        serde_json::from_slice(&fs::read(grid.join("model.json")).unwrap()).unwrap();
+    model["states"] = serde_json::json!(1_000_000_000_000_000u64);
+    let path = dir.path().join("dbig.json");
+    fs::write(&path, model.to_string()).unwrap();
+    let out = learn_with(dir.path(), &path, &grid.join("demos.csv"));
+    assert_one_line_error(&out, "expected 1000000000000000 entries");
+}

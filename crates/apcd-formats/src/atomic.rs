@@ -33,10 +33,24 @@ fn pending() -> std::sync::MutexGuard<'static, Vec<PathBuf>> {
 }
 
 /// Removes every temporary file (or directory) that an atomic write of this process has
-/// created and not yet renamed into place. Meant for a signal handler (SIGINT, SIGTERM) that
-/// exits right after; returns how many were removed.
+/// created and not yet renamed into place, and returns how many were removed. Meant for a
+/// signal handler (SIGINT, SIGTERM) that exits right after: [`exit_removing_temp_files`]
+/// does both while holding the registry's lock, so that no new temporary file appears in
+/// between.
 pub fn remove_pending_temp_files() -> usize {
     let mut list = pending();
+    remove_listed(&mut list)
+}
+
+/// Removes the pending temporary files and exits the process with `code`, without
+/// releasing the registry's lock (a write on another thread cannot create a new one).
+pub fn exit_removing_temp_files(code: i32) -> ! {
+    let mut list = pending();
+    remove_listed(&mut list);
+    std::process::exit(code)
+}
+
+fn remove_listed(list: &mut Vec<PathBuf>) -> usize {
     let mut removed = 0;
     for path in list.drain(..) {
         let gone = if path.is_dir() {
@@ -59,10 +73,14 @@ pub(crate) struct TempGuard {
 }
 
 impl TempGuard {
-    /// Registers `path` (which the caller has just created).
-    pub(crate) fn new(path: PathBuf) -> Self {
-        pending().push(path.clone());
-        TempGuard { path, armed: true }
+    /// Creates the entry with `create` and registers it, both under the registry's lock, so
+    /// that a signal handler (which takes the lock, removes everything listed and exits
+    /// without releasing it) never sees a created entry that is not yet listed.
+    fn create(path: PathBuf, create: impl FnOnce(&Path) -> io::Result<()>) -> io::Result<Self> {
+        let mut list = pending();
+        create(&path)?;
+        list.push(path.clone());
+        Ok(TempGuard { path, armed: true })
     }
 
     /// The temporary path.
@@ -108,8 +126,13 @@ fn create_temp(dir: &Path, name: &str) -> io::Result<(File, TempGuard)> {
     let mut last = None;
     for _ in 0..100 {
         let path = dir.join(temp_name(name, COUNTER.fetch_add(1, Ordering::Relaxed)));
-        match OpenOptions::new().write(true).create_new(true).open(&path) {
-            Ok(f) => return Ok((f, TempGuard::new(path))),
+        let mut file = None;
+        let made = TempGuard::create(path, |p| {
+            file = Some(OpenOptions::new().write(true).create_new(true).open(p)?);
+            Ok(())
+        });
+        match made {
+            Ok(guard) => return Ok((file.expect("created"), guard)),
             Err(e) if e.kind() == io::ErrorKind::AlreadyExists => last = Some(e),
             Err(e) => return Err(e),
         }
@@ -179,12 +202,6 @@ fn write_replace(
         Some(d) if !d.as_os_str().is_empty() => d,
         _ => Path::new("."),
     };
-    if !dir.is_dir() {
-        return Err(io::Error::new(
-            io::ErrorKind::NotFound,
-            format!("no directory {}", dir.display()),
-        ));
-    }
     let (file, guard) = create_temp(dir, &name)?;
     let mut w = BufWriter::new(file);
     write(&mut w)?;

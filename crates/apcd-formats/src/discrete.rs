@@ -94,7 +94,9 @@ fn tensor(
     dims: &[usize],
 ) -> Result<Vec<f64>> {
     let names = index_names(field).expect("a tensor field");
-    let mut out = Vec::with_capacity(dims.iter().product());
+    // No capacity from `dims`: they come from the file and may be absurd (`"states": 1e15`);
+    // `fill` stops at the first entry that does not fit, so the array given bounds the size.
+    let mut out = Vec::new();
     let mut index = Vec::with_capacity(dims.len());
     fill(v, file, field, step, dims, names, &mut index, &mut out)?;
     Ok(out)

@@ -66,7 +66,9 @@ mod policy;
 mod rollout;
 mod sequences;
 
-pub use atomic::{remove_pending_temp_files, write_atomic, write_atomic_with};
+pub use atomic::{
+    exit_removing_temp_files, remove_pending_temp_files, write_atomic, write_atomic_with,
+};
 pub use demos::{
     encode_demonstrations, encode_feature_table, parse_feature_table, read_demonstrations,
     read_demonstrations_for, read_feature_table, write_demonstrations, DemoFormat, DemoShape,

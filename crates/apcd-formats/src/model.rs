@@ -141,6 +141,45 @@ pub fn parse_model(bytes: &[u8], path: &Path) -> Result<Model> {
     }
 }
 
+/// The shape of the first step's matrix and whether it is per step (`None` for an empty
+/// `per_step` list, which the model's validation reports).
+fn first_shape(s: &Steps<DMatrix<f64>>) -> Option<((usize, usize), Option<usize>)> {
+    match s {
+        Steps::Constant(v) => Some((v.shape(), None)),
+        Steps::PerStep(v) => v.first().map(|a| (a.shape(), Some(0))),
+    }
+}
+
+/// The declared sizes (`state_dim`, …) must match the arrays the file gives, checked before
+/// any default (zeros of size n, m, p) is allocated: `"state_dim": 1e15` is then an error
+/// like any other mismatch, not an abort. The message is the model validation's.
+fn check_declared(
+    path: &Path,
+    field: &str,
+    expected: (usize, usize),
+    found: Option<((usize, usize), Option<usize>)>,
+) -> Result<()> {
+    let Some((found, step)) = found else {
+        return Ok(());
+    };
+    // Zero is the model validation's to report ("must be at least 1").
+    if found == expected || expected.0 == 0 || expected.1 == 0 {
+        return Ok(());
+    }
+    Err(FormatError::invalid(
+        path,
+        Location::Field {
+            field: field.into(),
+            step,
+            detail: None,
+        },
+        format!(
+            "expected {}x{}, found {}x{}",
+            expected.0, expected.1, found.0, found.1
+        ),
+    ))
+}
+
 /// The parameters of a linear-Gaussian model file, checked for structure only (shapes,
 /// step counts and definiteness are the library's to check).
 fn linear_gaussian_params(obj: &Obj<'_>, path: &Path) -> Result<LinearGaussianParams> {
@@ -196,6 +235,14 @@ fn linear_gaussian_params(obj: &Obj<'_>, path: &Path) -> Result<LinearGaussianPa
         mean: vector(ini.required("mean")?, path, "initial.mean", None)?,
         cov: matrix(ini.required("cov")?, path, "initial.cov", None)?,
     };
+    // The declared sizes are checked against arrays the file gives before any default
+    // (zeros of size n, m, p) is allocated: `"state_dim": 1e15` is an error, not an abort.
+    check_declared(
+        path,
+        "initial.mean",
+        (n, 1),
+        Some(((initial.mean.len(), 1), None)),
+    )?;
     let tr = section("transition", &["F", "f", "Q"])?;
     let transition = Transition {
         matrix: mats(&tr, "F")?,
@@ -203,16 +250,20 @@ fn linear_gaussian_params(obj: &Obj<'_>, path: &Path) -> Result<LinearGaussianPa
         cov: mats(&tr, "Q")?,
     };
     let pr = section("prior", &["K", "k", "S"])?;
+    let prior_cov = mats(&pr, "S")?;
+    check_declared(path, "prior.S", (m, m), first_shape(&prior_cov))?;
     let prior = Prior {
         gain: opt_mats(&pr, "K", m, n)?,
         offset: opt_vecs(&pr, "k", m)?,
-        cov: mats(&pr, "S")?,
+        cov: prior_cov,
     };
     let em = section("emission", &["G", "g", "R"])?;
+    let emission_cov = mats(&em, "R")?;
+    check_declared(path, "emission.R", (p, p), first_shape(&emission_cov))?;
     let emission = Emission {
         matrix: mats(&em, "G")?,
         offset: opt_vecs(&em, "g", p)?,
-        cov: mats(&em, "R")?,
+        cov: emission_cov,
     };
     Ok(LinearGaussianParams {
         horizon,

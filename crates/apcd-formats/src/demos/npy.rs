@@ -44,7 +44,83 @@ fn shape_text(shape: &[usize]) -> String {
     }
 }
 
+/// The shape and item size an `.npy` header declares, and where the data starts; `None`
+/// when the header cannot be read this way (the full reader then reports what is wrong).
+fn declared_layout(bytes: &[u8]) -> Option<(Vec<u64>, u64, usize)> {
+    let rest = bytes.strip_prefix(b"\x93NUMPY")?;
+    let (&major, rest) = rest.split_first()?;
+    let (_minor, rest) = rest.split_first()?;
+    let (len, header_start) = match major {
+        1 => (
+            u16::from_le_bytes([*rest.first()?, *rest.get(1)?]) as usize,
+            10usize,
+        ),
+        2 | 3 => {
+            let b: [u8; 4] = rest.get(..4)?.try_into().ok()?;
+            (u32::from_le_bytes(b) as usize, 12)
+        }
+        _ => return None,
+    };
+    let header =
+        std::str::from_utf8(bytes.get(header_start..header_start.checked_add(len)?)?).ok()?;
+    let descr = header.split("'descr'").nth(1)?;
+    let item: u64 = descr
+        .split('\'')
+        .nth(1)?
+        .trim_start_matches(['<', '>', '|', '='])
+        .get(1..)?
+        .parse()
+        .ok()?;
+    let shape_text = header.split("'shape'").nth(1)?;
+    let inner = shape_text.split('(').nth(1)?.split(')').next()?;
+    let shape = inner
+        .split(',')
+        .map(str::trim)
+        .filter(|s| !s.is_empty())
+        .map(|s| s.trim_end_matches('L').parse::<u64>().ok())
+        .collect::<Option<Vec<u64>>>()?;
+    Some((shape, item, header_start + len))
+}
+
+/// Refuses a file whose header declares more data than the file holds, before anything is
+/// allocated for it (a 200-byte file may claim a shape of `(3, 10⁹, 2)`).
+fn check_declared_size(bytes: &[u8], path: &Path) -> Result<()> {
+    let Some((shape, item, data_start)) = declared_layout(bytes) else {
+        return Ok(());
+    };
+    let held = bytes.len().saturating_sub(data_start) as u64;
+    let needed = shape.iter().try_fold(item, |acc, &k| acc.checked_mul(k));
+    let shape_usize: Vec<usize> = shape.iter().map(|&k| k as usize).collect();
+    match needed {
+        Some(needed) if needed <= held => Ok(()),
+        _ => Err(invalid(
+            path,
+            format!(
+                "the header declares shape {} of {item}-byte numbers ({}), but the file holds {held} bytes of data",
+                shape_text(&shape_usize),
+                match needed {
+                    Some(b) => bytes_text(b),
+                    None => "more bytes than can be counted".to_string(),
+                }
+            ),
+        )),
+    }
+}
+
+/// A byte count for a message: `212 bytes`, `3.5 MB`, `48.0 GB`.
+fn bytes_text(b: u64) -> String {
+    let x = b as f64;
+    if x >= 1e9 {
+        format!("{:.1} GB", x / 1e9)
+    } else if x >= 1e6 {
+        format!("{:.1} MB", x / 1e6)
+    } else {
+        format!("{b} bytes")
+    }
+}
+
 pub(super) fn parse(bytes: &[u8], path: &Path, expect: Option<DemoShape>) -> Result<FeatureTable> {
+    check_declared_size(bytes, path)?;
     let a = read_array(bytes, path)?;
     let shape = a.shape().to_vec();
     let &[n_seq, steps, p] = shape.as_slice() else {
@@ -179,6 +255,47 @@ mod tests {
         let mut truncated = npy(&Array3::<f64>::zeros((2, 2, 2)));
         truncated.truncate(truncated.len() - 3);
         let e = read(&truncated).unwrap_err().to_string();
-        assert!(e.starts_with("d.npy: not a"), "{e}");
+        assert!(
+            e.starts_with("d.npy: the header declares shape (2, 2, 2)"),
+            "{e}"
+        );
+    }
+
+    /// A header that claims far more data than the file has: refused before allocating.
+    fn with_shape(shape: &str) -> Vec<u8> {
+        let mut header = format!("{{'descr': '<f8', 'fortran_order': False, 'shape': {shape}, }}");
+        while (10 + header.len() + 1) % 64 != 0 {
+            header.push(' ');
+        }
+        header.push('\n');
+        let mut bytes = b"\x93NUMPY\x01\x00".to_vec();
+        bytes.extend_from_slice(&(header.len() as u16).to_le_bytes());
+        bytes.extend_from_slice(header.as_bytes());
+        bytes.extend_from_slice(&[0u8; 96]);
+        bytes
+    }
+
+    #[test]
+    fn declared_shapes_larger_than_the_file_are_refused() {
+        let e = read(&with_shape("(3, 1000000000, 2)"))
+            .unwrap_err()
+            .to_string();
+        assert_eq!(
+            e,
+            "d.npy: the header declares shape (3, 1000000000, 2) of 8-byte numbers (48.0 GB), but the file holds 96 bytes of data"
+        );
+        let e = read(&with_shape("(1000000000000, 51, 2)"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("(1000000000000, 51, 2)"), "{e}");
+        let e = read(&with_shape(
+            "(18446744073709551615, 18446744073709551615, 2)",
+        ))
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("more bytes than can be counted"), "{e}");
+        // A header that fits its data is read as before.
+        let ok = read(&with_shape("(1, 3, 4)")).unwrap();
+        assert_eq!(ok.len(), 1);
     }
 }
