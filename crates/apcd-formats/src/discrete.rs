@@ -411,8 +411,8 @@ fn parse_csv(
                 1,
                 None,
                 format!(
-                    "the header must be sequence,step,z (one feature symbol per step), found {:?}",
-                    names.join(",")
+                    "the header must be sequence,step,z (one feature symbol per step), found {}",
+                    crate::error::quoted(&names.join(","))
                 ),
             ));
         }
@@ -430,8 +430,9 @@ fn parse_csv(
                 line,
                 Some("z"),
                 format!(
-                    "expected a symbol ({}) or an empty field, found {field:?}",
-                    symbol_range(expect)
+                    "expected a symbol ({}) or an empty field, found {}",
+                    symbol_range(expect),
+                    crate::error::quoted(field)
                 ),
             )),
         }

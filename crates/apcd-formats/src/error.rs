@@ -62,7 +62,7 @@ impl fmt::Display for Location {
                 step,
                 detail,
             } => {
-                f.write_str(field)?;
+                f.write_str(&field_name(field))?;
                 if let Some(t) = step {
                     write!(f, " at step {t}")?;
                 }
@@ -144,7 +144,7 @@ pub enum FormatError {
     },
     /// The file is not valid JSON (including numbers too large for a 64-bit float, which
     /// JSON has no other way to spell).
-    #[error("{}: {}invalid JSON: {message}", .path.display(), Prefix(.location))]
+    #[error("{}: {}invalid JSON: {}", .path.display(), Prefix(.location), Clean(.message))]
     Json {
         /// The file.
         path: PathBuf,
@@ -155,7 +155,7 @@ pub enum FormatError {
     },
     /// A value of the wrong type, shape or range, a missing or unknown field, a ragged
     /// matrix, a CSV line that does not fit the header, …
-    #[error("{}: {}{message}", .path.display(), Prefix(.location))]
+    #[error("{}: {}{}", .path.display(), Prefix(.location), Clean(.message))]
     Invalid {
         /// The file.
         path: PathBuf,
@@ -250,6 +250,54 @@ impl FormatError {
 
 /// The result type of this crate.
 pub type Result<T, E = FormatError> = std::result::Result<T, E>;
+
+/// A message as one line of bounded length: control characters (a newline inside a JSON
+/// string that the parser quotes back) are escaped, and the text is cut after 300 characters.
+struct Clean<'a>(&'a str);
+
+impl fmt::Display for Clean<'_> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        const MAX: usize = 300;
+        for (i, c) in self.0.chars().enumerate() {
+            if i == MAX {
+                return f.write_str("…");
+            }
+            if c.is_control() {
+                write!(f, "{}", c.escape_default())?;
+            } else {
+                write!(f, "{c}")?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// A field name for a message: names come from the file's keys, so control characters are
+/// escaped and a long name is cut (a key may be anything).
+fn field_name(field: &str) -> String {
+    if field.len() <= 80 && !field.chars().any(char::is_control) {
+        return field.to_string();
+    }
+    let escaped: String = field.chars().flat_map(char::escape_default).collect();
+    let mut cut: String = escaped.chars().take(80).collect();
+    if cut.len() < escaped.len() {
+        cut.push('…');
+    }
+    cut
+}
+
+/// Text from the input quoted for an error message, escaped and cut to 40 characters, so
+/// that a message stays one short line whatever the file holds (`"1,9,0.019…"`).
+pub(crate) fn quoted(text: &str) -> String {
+    const MAX: usize = 40;
+    let mut chars = text.chars();
+    let head: String = chars.by_ref().take(MAX).collect();
+    if chars.next().is_some() {
+        format!("{:?}…", head)
+    } else {
+        format!("{head:?}")
+    }
+}
 
 #[cfg(test)]
 mod tests {

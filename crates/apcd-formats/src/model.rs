@@ -135,7 +135,8 @@ pub fn parse_model(bytes: &[u8], path: &Path) -> Result<Model> {
             path,
             Location::field("kind"),
             format!(
-                "unknown model kind \"{other}\" (expected \"{KIND_LINEAR_GAUSSIAN}\" or \"{KIND_DISCRETE}\")"
+                "unknown model kind {} (expected \"{KIND_LINEAR_GAUSSIAN}\" or \"{KIND_DISCRETE}\")",
+                crate::error::quoted(other)
             ),
         )),
     }

@@ -124,8 +124,8 @@ pub(crate) fn read_csv<H, R>(
                 c.last_line,
                 None,
                 format!(
-                    "sequence {:?} ends at step {}: {m}",
-                    c.label,
+                    "sequence {} ends at step {}: {m}",
+                    crate::error::quoted(&c.label),
                     c.rows.len() - 1
                 ),
             )
@@ -159,7 +159,10 @@ pub(crate) fn read_csv<H, R>(
                 path,
                 line,
                 Some("step"),
-                format!("expected a step number (0, 1, ...), found {:?}", &record[1]),
+                format!(
+                    "expected a step number (0, 1, ...), found {}",
+                    crate::error::quoted(&record[1])
+                ),
             )
         })?;
         if current.as_ref().is_none_or(|c| c.label != label) {

@@ -17,8 +17,8 @@ pub(super) fn parse(bytes: &[u8], path: &Path, expect: Option<DemoShape>) -> Res
                 1,
                 None,
                 format!(
-                    "the header must start with sequence,step (then z0,z1,...), found {:?}",
-                    names.join(",")
+                    "the header must start with sequence,step (then z0,z1,...), found {}",
+                    crate::error::quoted(&names.join(","))
                 ),
             ));
         }
@@ -73,13 +73,19 @@ pub(super) fn parse(bytes: &[u8], path: &Path, expect: Option<DemoShape>) -> Res
                         path,
                         line,
                         Some(&columns[i]),
-                        format!("not a finite number ({field:?}); leave the field empty for a missing entry"),
+                        format!(
+                            "not a finite number ({}); leave the field empty for a missing entry",
+                            crate::error::quoted(field)
+                        ),
                     )),
                     Err(_) => Err(at_line(
                         path,
                         line,
                         Some(&columns[i]),
-                        format!("expected a number or an empty field, found {field:?}"),
+                        format!(
+                            "expected a number or an empty field, found {}",
+                            crate::error::quoted(field)
+                        ),
                     )),
                 }
             })

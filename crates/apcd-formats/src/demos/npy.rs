@@ -19,7 +19,12 @@ fn npy_error(path: &Path, e: ReadNpyError) -> FormatError {
             format!("expected float64 or float32 data, found dtype {d}")
         }
         ReadNpyError::Io(e) => format!("not a readable .npy file: {e}"),
-        e => format!("not a valid .npy file: {e}"),
+        // ndarray-npy's header errors draw a multi-line caret diagram: keep its first line.
+        e => {
+            let text = e.to_string();
+            let first = text.lines().next().unwrap_or("").trim();
+            format!("not a valid .npy file: {first}")
+        }
     };
     invalid(path, message)
 }
