@@ -58,7 +58,9 @@ mod model;
 mod npz;
 mod sequences;
 
-pub use atomic::{write_atomic, write_atomic_with};
+pub use atomic::{
+    exit_removing_temp_files, remove_pending_temp_files, write_atomic, write_atomic_with,
+};
 pub use error::{FormatError, Location, Result};
 pub use model::{parse_model, read_model, Model, KIND_DISCRETE, KIND_LINEAR_GAUSSIAN};
 pub use sequences::DemoFormat;

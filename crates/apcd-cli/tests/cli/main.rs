@@ -4,6 +4,8 @@
 mod common;
 mod discrete;
 mod evaluation;
+#[cfg(unix)]
+mod hardening;
 mod helloworld;
 mod learn;
 mod reproduce;
