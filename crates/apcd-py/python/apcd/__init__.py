@@ -1,0 +1,74 @@
+"""apcd — imitation learning from feature-only demonstrations.
+
+A student that knows its own model (linear-Gaussian or discrete) learns a time-varying
+stochastic policy pi_t(u|x), t = 0..T, from demonstrations that contain features only
+(no states, no actions), with the a posteriori control distributions (APCD) of
+T. Lefebvre (2022):
+
+- ``natural(model, demos)``: the N-APCD (I-projection), the entropy-regularised control
+  problem whose cost is the features' negative log-likelihood,
+  ``pi_t = rho_t exp(V_t - Q_t)``, ``Q_t = (1/N) sum_n l(z^n_t|xi) + E[V_{t+1}]``;
+- ``vanilla(model, demos)``: the V-APCD (M-projection), Bayesian conditioning
+  ``pi*_t(u|x) = p(u_t | x_t, Z)``, for N demonstrations the mixture
+  ``sum_n w_{n,t}(x) pi*^n_t(u|x)`` with ``w_{n,t}(x) ∝ p(x_t = x | Z^n)``.
+
+Models come from arrays (``LinearGaussianModel``, ``DiscreteModel``; ``per_step`` marks
+a parameter that changes with the step) or from the JSON files of the ``apcd`` command
+(``load_model``). Results are NumPy arrays (``gain``, ``offset``, ``cov``,
+``value_hessian``, ``value_gradient``; for vanilla components also ``state_mean``,
+``state_cov``, ``log_likelihood``). Policies act on batches of states (``mean_action``,
+``log_prob``, ``sample``), are saved in the command line's format (``save``,
+``load_policy``) and are simulated with the common random numbers of ``apcd rollout``
+(``simulate``). ``apcd.experiment`` reproduces the paper's experiment and runs its sweep
+on any ``concurrent.futures`` executor.
+
+Bad input raises ``ModelError`` (a ``ValueError`` with ``field`` and ``step``) with the
+command line's one-line message, or ``TypeError`` for arrays that are not real numbers.
+The Rust code runs without the GIL, so Python threads learn in parallel.
+"""
+
+from ._apcd import (
+    DiscreteComponent,
+    DiscreteModel,
+    DiscretePolicy,
+    LinearGaussianModel,
+    ModelError,
+    NaturalPolicy,
+    PerStep,
+    TrackingController,
+    VanillaComponent,
+    VanillaPolicy,
+    load_model,
+    load_policy,
+    log_evidence,
+    lqer,
+    lqr,
+    natural,
+    per_step,
+    simulate,
+    vanilla,
+)
+from . import experiment
+
+__all__ = [
+    "DiscreteComponent",
+    "DiscreteModel",
+    "DiscretePolicy",
+    "LinearGaussianModel",
+    "ModelError",
+    "NaturalPolicy",
+    "PerStep",
+    "TrackingController",
+    "VanillaComponent",
+    "VanillaPolicy",
+    "experiment",
+    "load_model",
+    "load_policy",
+    "log_evidence",
+    "lqer",
+    "lqr",
+    "natural",
+    "per_step",
+    "simulate",
+    "vanilla",
+]
