@@ -1,0 +1,73 @@
+"""The paper's sweep: in process, on a ProcessPoolExecutor and on a local Dask cluster the
+rows are bit-for-bit identical, and identical to `apcd.experiment.reproduce` (the sweep
+of `apcd reproduce`) and to the command's results.json."""
+
+import json
+import pickle
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
+
+import pytest
+
+import apcd
+from apcd import experiment
+from conftest import run_cli
+
+GRID = {"sigma2": [1e2, 1e4], "n": [1, 3], "subsets": 2, "seed": 3}
+
+
+@pytest.fixture(scope="module")
+def in_process():
+    return experiment.sweep(GRID)
+
+
+def test_tasks_are_small_and_picklable():
+    tasks = experiment.tasks(GRID)
+    assert len(tasks) == 2 * 2 * 2 * 2
+    assert all(len(pickle.dumps(t)) < 1000 for t in tasks)
+    assert [t["method"] for t in tasks[:8]] == ["natural"] * 8
+
+
+def test_in_process_equals_reproduce_and_the_command(in_process, apcd_bin, tmp_path):
+    rows = experiment.reproduce(sigma2=GRID["sigma2"], n=GRID["n"], max_subsets=2, seed=3)
+    assert in_process == list(rows)
+    assert set(rows.teacher) == {"mean_cost", "certainty_equivalent"}
+    run_cli(apcd_bin, "reproduce", "--seed", 3, "--sigma2", "1e2,1e4", "--n", "1,3", "--max-subsets", 2, "--out", tmp_path)
+    cli = json.loads((tmp_path / "results.json").read_text())
+    assert cli["rows"] == in_process
+    assert cli["teacher"] == rows.teacher
+    # The quick sweep of the command, through the same entry point.
+    assert experiment.reproduce(quick=True, seed=3, n=[1], sigma2=[1e2]) == [
+        r for r in experiment.sweep({"sigma2": [1e2], "n": [1], "subsets": 4, "seed": 3})
+    ]
+
+
+def test_one_thread_equals_many(in_process):
+    assert experiment.sweep(GRID, threads=1) == in_process
+    with ThreadPoolExecutor(max_workers=3) as ex:
+        assert experiment.sweep(GRID, executor=ex) == in_process
+
+
+def test_process_pool_equals_in_process(in_process):
+    with ProcessPoolExecutor(max_workers=2) as ex:
+        assert experiment.sweep(GRID, executor=ex) == in_process
+
+
+def test_dask_cluster_equals_in_process(in_process):
+    distributed = pytest.importorskip("dask.distributed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        with distributed.Client(cluster) as client:
+            assert experiment.sweep(GRID, executor=client.get_executor()) == in_process
+
+
+def test_grid_errors():
+    for grid in (
+        {"sigma2": [1e2], "n": [0]},
+        {"sigma2": [1e2], "n": [51]},
+        {"sigma2": [-1.0], "n": [1]},
+        {"sigma2": [1e2], "n": [1], "method": ["other"]},
+        {"sigma2": [1e2], "n": [1], "subsets": 0},
+        {"sigma2": [1e2]},
+        {"sigma2": [1e2], "n": [1], "typo": 1},
+    ):
+        with pytest.raises(ValueError):
+            experiment.tasks(grid)
