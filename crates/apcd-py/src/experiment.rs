@@ -513,8 +513,45 @@ pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
         wrap_pyfunction!(_run_task, m)?,
         wrap_pyfunction!(_run_tasks, m)?,
         wrap_pyfunction!(_sweep_rows, m)?,
+        wrap_pyfunction!(_time_rust, m)?,
     ] {
         m.add_function(f)?;
     }
     Ok(())
+}
+
+/// Times the Rust functions alone, for the benchmark of the bindings' overhead
+/// (`crates/apcd-py/bench/bench.py`): seconds per call of `natural` or `vanilla` on
+/// demonstrations already built, over `repeats` calls (with the GIL released).
+#[pyfunction]
+fn _time_rust(
+    py: Python<'_>,
+    method: &str,
+    model: &Bound<'_, PyAny>,
+    demos: &Bound<'_, PyAny>,
+    repeats: usize,
+) -> PyResult<Vec<f64>> {
+    let m = crate::linear::linear_model(model)
+        .ok_or_else(|| config_error("_time_rust: a LinearGaussianModel"))?;
+    let d = crate::linear::demonstrations(py, demos, &m)?;
+    let vanilla = match method {
+        "natural" => false,
+        "vanilla" => true,
+        _ => return Err(config_error("_time_rust: natural or vanilla")),
+    };
+    py.detach(|| {
+        (0..repeats)
+            .map(|_| {
+                let start = std::time::Instant::now();
+                if vanilla {
+                    std::hint::black_box(apcd::linear::vanilla(&m, &d).map(|_| ()))
+                } else {
+                    std::hint::black_box(apcd::linear::natural(&m, &d).map(|_| ()))
+                }
+                .map_err(|e| e.to_string())?;
+                Ok(start.elapsed().as_secs_f64())
+            })
+            .collect::<Result<Vec<f64>, String>>()
+    })
+    .map_err(config_error)
 }

@@ -1,0 +1,31 @@
+#!/usr/bin/env bash
+# The test command of the README: the Rust workspace's tests and the Python package's
+# pytest suite, on a fresh clone or an existing checkout.
+#
+#   1. a virtual environment in .venv (created if missing) with the Python test
+#      dependencies and the package `apcd` built from crates/apcd-py;
+#   2. cargo test --workspace;
+#   3. pytest crates/apcd-py/tests.
+#
+# The extension is built with the workspace's dev profile (optimised, see Cargo.toml), so
+# it shares every dependency's build with `cargo test`.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PYTHON="${PYTHON:-python3}"
+VENV=.venv
+
+if [ ! -x "$VENV/bin/python" ]; then
+    "$PYTHON" -m venv "$VENV"
+    "$VENV/bin/python" -m pip install --quiet --upgrade pip
+    "$VENV/bin/python" -m pip install --quiet "maturin==1.16.*" pytest numpy scipy matplotlib \
+        "dask[distributed]" movement-primitives pykalman
+fi
+export PATH="$PWD/$VENV/bin:$PATH"
+# The package, rebuilt from this checkout (fast when cargo's artifacts are current).
+"$VENV/bin/python" -m pip install --quiet --no-build-isolation --no-deps --force-reinstall ./crates/apcd-py
+
+# --- Rust tests (the workspace; keep this one line) ---
+cargo test --workspace
+
+# --- Python tests ---
+"$VENV/bin/python" -m pytest -q crates/apcd-py/tests
