@@ -5,7 +5,8 @@ plain NumPy implementation of the same N-APCD pass (docs/derivation.md §3.1-3.3
 
     python crates/apcd-py/bench/bench.py [--repeats 30]
 
-Prints medians; the NumPy pass is checked against apcd's result first.
+Prints the fastest of the interleaved repeats (the least disturbed by other load on a
+shared machine) and the medians; the NumPy pass is checked against apcd's result first.
 """
 
 import argparse
@@ -103,14 +104,19 @@ def main():
     for method in ("natural", "vanilla"):
         f = getattr(apcd, method)
         # Interleave the two measurements so that both see the same machine load.
-        py_t, rust_t = [], []
+        py_t, rust_t, conv_t = [], [], []
         for _ in range(r):
             t0 = time.perf_counter()
             f(model, demos)
             py_t.append(time.perf_counter() - t0)
-            rust_t += _apcd._time_rust(method, model, demos, 1)
-        py_m, rust_m = statistics.median(py_t), statistics.median(rust_t)
-        print(f"{method:8s} N=50: Python {py_m * 1e3:8.3f} ms   Rust {rust_m * 1e3:8.3f} ms   overhead {100 * (py_m / rust_m - 1):+.1f} %")
+            rust_t += _apcd._time_rust(method, model, demos, 1, False)
+            conv_t += _apcd._time_rust(method, model, demos, 1, True)
+        py_m, rust_m, conv_m = (min(x) for x in (py_t, rust_t, conv_t))
+        print(f"{method:8s} (medians: Python {statistics.median(py_t) * 1e3:.3f}, Rust {statistics.median(rust_t) * 1e3:.3f}, Rust from the array {statistics.median(conv_t) * 1e3:.3f} ms)")
+        print(
+            f"{method:8s} N=50: Python {py_m * 1e3:8.3f} ms | Rust, demonstrations built: {rust_m * 1e3:8.3f} ms "
+            f"({100 * (py_m / rust_m - 1):+.1f} %) | Rust from the dense array: {conv_m * 1e3:8.3f} ms ({100 * (py_m / conv_m - 1):+.1f} %)"
+        )
     # Python including reading the arrays back (one copy of the contiguous storage).
     t = median_time(lambda: (lambda p: (p.gain, p.offset, p.cov, p.value_hessian, p.value_gradient))(apcd.natural(model, demos)), r)
     print(f"natural + all five arrays: {t * 1e3:8.3f} ms")

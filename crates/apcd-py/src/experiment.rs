@@ -522,7 +522,8 @@ pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
 
 /// Times the Rust functions alone, for the benchmark of the bindings' overhead
 /// (`crates/apcd-py/bench/bench.py`): seconds per call of `natural` or `vanilla` on
-/// demonstrations already built, over `repeats` calls (with the GIL released).
+/// demonstrations already built, or including `Demonstrations::from_nan_array` from the
+/// dense array (`with_conversion`), over `repeats` calls (with the GIL released).
 #[pyfunction]
 fn _time_rust(
     py: Python<'_>,
@@ -530,10 +531,21 @@ fn _time_rust(
     model: &Bound<'_, PyAny>,
     demos: &Bound<'_, PyAny>,
     repeats: usize,
+    with_conversion: bool,
 ) -> PyResult<Vec<f64>> {
     let m = crate::linear::linear_model(model)
         .ok_or_else(|| config_error("_time_rust: a LinearGaussianModel"))?;
     let d = crate::linear::demonstrations(py, demos, &m)?;
+    // The dense array as a Rust caller holds it: (N, T+1, p) in C order, NaN = missing.
+    let mut dense = Vec::with_capacity(d.len() * d.steps() * d.feature_dim());
+    for n in 0..d.len() {
+        for t in 0..d.steps() {
+            for i in 0..d.feature_dim() {
+                dense.push(d.get(n, t, i).unwrap_or(f64::NAN));
+            }
+        }
+    }
+    let (sequences, steps, p) = (d.len(), d.steps(), d.feature_dim());
     let vanilla = match method {
         "natural" => false,
         "vanilla" => true,
@@ -543,10 +555,18 @@ fn _time_rust(
         (0..repeats)
             .map(|_| {
                 let start = std::time::Instant::now();
-                if vanilla {
-                    std::hint::black_box(apcd::linear::vanilla(&m, &d).map(|_| ()))
+                let built;
+                let d = if with_conversion {
+                    built = Demonstrations::from_nan_array(sequences, steps, p, &dense)
+                        .map_err(|e| e.to_string())?;
+                    &built
                 } else {
-                    std::hint::black_box(apcd::linear::natural(&m, &d).map(|_| ()))
+                    &d
+                };
+                if vanilla {
+                    std::hint::black_box(apcd::linear::vanilla(&m, d).map(|_| ()))
+                } else {
+                    std::hint::black_box(apcd::linear::natural(&m, d).map(|_| ()))
                 }
                 .map_err(|e| e.to_string())?;
                 Ok(start.elapsed().as_secs_f64())

@@ -11,6 +11,7 @@ use apcd::lqr::{self as lqr_mod, TrackingController, TrackingProblem};
 use apcd::{Demonstrations, Policy, Steps};
 use apcd_formats::{LoadedPolicy, PolicyFile};
 use nalgebra::{DMatrix, DVector};
+use numpy::{PyArrayDyn, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::exceptions::PyTypeError;
 use pyo3::prelude::*;
 use pyo3::types::{PyAny, PyDict};
@@ -215,6 +216,18 @@ pub(crate) fn demonstrations(
         return py
             .detach(|| apcd_formats::read_demonstrations_for(&path, p, horizon))
             .py();
+    }
+    // A C-contiguous float64 array is read in place (no copy before the library's own).
+    if let Ok(a) = obj.cast::<PyArrayDyn<f64>>() {
+        let ro = a.readonly();
+        if let (Ok(data), 3) = (ro.as_slice(), ro.ndim()) {
+            let shape = ro.shape().to_vec();
+            let demos = py
+                .detach(|| Demonstrations::from_nan_array(shape[0], shape[1], shape[2], data))
+                .py()?;
+            demos.check_fits(p, horizon).py()?;
+            return Ok(demos);
+        }
     }
     let Floats { shape, data } = floats(obj, "demonstrations")?;
     if shape.len() != 3 {

@@ -106,11 +106,10 @@ impl Demonstrations {
             sequences * steps * feature_dim,
             "data length must be sequences·steps·feature_dim"
         );
-        let flat = data
-            .iter()
-            .map(|&x| if x.is_nan() { None } else { Some(x) })
-            .collect();
-        Self::from_options(feature_dim, steps, sequences, flat)
+        Self::build(feature_dim, steps, sequences, |i| {
+            let x = data[i];
+            (!x.is_nan()).then_some(x)
+        })
     }
 
     fn from_options(
@@ -119,15 +118,30 @@ impl Demonstrations {
         sequences: usize,
         flat: Vec<Option<f64>>,
     ) -> Result<Self> {
-        let mut values = Vec::with_capacity(flat.len());
-        let mut pattern = Vec::with_capacity(sequences * steps);
+        Self::build(feature_dim, steps, sequences, |i| flat[i])
+    }
+
+    /// Builds the rows from `entry(i)`, entry `i` in `(sequence, step, feature)` order
+    /// (`None` = missing). A row observing the same entries as the row before reuses its
+    /// pattern without a lookup (the common case: every entry observed), and a pattern's
+    /// entry list is allocated only when it is first seen.
+    fn build(
+        feature_dim: usize,
+        steps: usize,
+        sequences: usize,
+        entry: impl Fn(usize) -> Option<f64>,
+    ) -> Result<Self> {
+        let rows = sequences * steps;
+        let mut values = Vec::with_capacity(rows * feature_dim);
+        let mut pattern = Vec::with_capacity(rows);
         let mut patterns: Vec<Vec<usize>> = Vec::new();
         let mut index: HashMap<Vec<usize>, u32> = HashMap::new();
         let mut observed = Vec::with_capacity(feature_dim);
-        for (row_index, row) in flat.chunks(feature_dim).enumerate() {
+        let mut last: Option<u32> = None;
+        for row_index in 0..rows {
             observed.clear();
-            for (i, v) in row.iter().enumerate() {
-                match v {
+            for i in 0..feature_dim {
+                match entry(row_index * feature_dim + i) {
                     Some(x) if !x.is_finite() => {
                         return Err(Error::FeatureNotFinite {
                             sequence: row_index / steps,
@@ -137,15 +151,24 @@ impl Demonstrations {
                     }
                     Some(x) => {
                         observed.push(i);
-                        values.push(*x);
+                        values.push(x);
                     }
                     None => values.push(0.0),
                 }
             }
-            let id = *index.entry(observed.clone()).or_insert_with(|| {
-                patterns.push(observed.clone());
-                (patterns.len() - 1) as u32
-            });
+            let id = match last {
+                Some(id) if patterns[id as usize] == observed => id,
+                _ => match index.get(observed.as_slice()) {
+                    Some(&id) => id,
+                    None => {
+                        let id = patterns.len() as u32;
+                        patterns.push(observed.clone());
+                        index.insert(observed.clone(), id);
+                        id
+                    }
+                },
+            };
+            last = Some(id);
             pattern.push(id);
         }
         Ok(Self {
