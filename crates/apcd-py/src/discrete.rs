@@ -30,18 +30,15 @@ pub struct PyDiscreteModel {
     pub(crate) inner: Arc<discrete::DiscreteModel>,
 }
 
-/// The trailing shape of a per-step or constant table.
-fn trailing(obj: &Bound<'_, PyAny>, what: &str, lead: usize) -> PyResult<Vec<usize>> {
-    let arr = match obj.cast::<crate::arrays::PerStep>() {
+/// The shape of one step of a table parameter (without the step axis of `per_step`).
+fn step_shape(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<Vec<usize>> {
+    match obj.cast::<crate::arrays::PerStep>() {
         Ok(p) => {
-            let a = p.get().array.bind(obj.py()).clone();
-            let f = floats(&a, what)?;
-            return Ok(f.shape.get(1..).map(<[usize]>::to_vec).unwrap_or_default());
+            let f = floats(p.get().array.bind(obj.py()), what)?;
+            Ok(f.shape.get(1..).map(<[usize]>::to_vec).unwrap_or_default())
         }
-        Err(_) => obj.clone(),
-    };
-    let _ = lead;
-    Ok(floats(&arr, what)?.shape)
+        Err(_) => Ok(floats(obj, what)?.shape),
+    }
 }
 
 #[pymethods]
@@ -65,7 +62,7 @@ impl PyDiscreteModel {
             ));
         }
         let x = init.data.len();
-        let eshape = trailing(emission, "emission", 1)?;
+        let eshape = step_shape(emission, "emission")?;
         if eshape.len() != 3 {
             return Err(crate::arrays::shape_error(
                 "emission",
@@ -171,16 +168,18 @@ fn demonstrations(
             seq.push(match v {
                 -1 => None,
                 v if v >= 0 => Some(v as usize),
-                v => return Err(model_error(
-                    &format!(
+                v => {
+                    return Err(model_error(
+                        &format!(
                         "demonstrations: sequence {n} at step {t}: symbol {v} (use -1 for missing)"
                     ),
-                    Place {
-                        field: Some("demonstrations".into()),
-                        step: Some(t),
-                        sequence: Some(n),
-                    },
-                )),
+                        Place {
+                            field: Some("demonstrations".into()),
+                            step: Some(t),
+                            sequence: Some(n),
+                        },
+                    ))
+                }
             });
         }
         seqs.push(seq);
