@@ -59,6 +59,7 @@ mod error;
 mod linalg;
 pub mod linear;
 pub mod lqr;
+pub mod nonlinear;
 mod policy;
 mod steps;
 

@@ -1,0 +1,100 @@
+//! Both APCDs for nonlinear models by iterated linearisation (docs/nonlinear.md §7).
+//!
+//! The model is `x_{t+1} = f_t(x_t, u_t) + w_t`, `z_t = h_t(x_t, u_t) + v_t` with the
+//! linear-Gaussian prior policy `ρ_t` of the linear case ([`NonlinearModel`]). The
+//! vanilla APCD ([`vanilla`]) is the exact linear-Gaussian V-APCD about the MAP trajectory
+//! of each demonstration, found by a Gauss–Newton iterated smoother with
+//! Levenberg–Marquardt damping; the natural APCD ([`natural`]) is the exact
+//! linear-Gaussian N-APCD about a nominal trajectory that an iLQR-like iteration drives to
+//! a stationary point of the deterministic problem. Every iteration calls the exact
+//! linear recursions of [`crate::linear`] on the linearised model.
+
+mod arm;
+mod model;
+mod natural;
+mod objective;
+mod pendulum;
+mod vanilla;
+
+pub use arm::PlanarArm;
+pub use model::{
+    finite_difference_jacobians, jacobian_error, Linearisation, ModelFunctions, NonlinearModel,
+    NonlinearParams,
+};
+pub use natural::{natural, NonlinearNaturalSolution};
+pub use pendulum::Pendulum;
+pub use vanilla::{
+    vanilla, vanilla_component, NonlinearVanillaComponent, NonlinearVanillaSolution,
+};
+
+/// When the iterations stop, and how the vanilla iteration is damped.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct IterationOptions {
+    /// Stop when an iteration changes the objective by less than this, relative to the
+    /// objective (`|J_old − J_new| ≤ tolerance · |J_old|`): converged.
+    pub tolerance: f64,
+    /// At most this many linearised solves (the final one about the result included);
+    /// reaching it without meeting the tolerance is reported as not converged.
+    pub max_iterations: usize,
+    /// V-APCD: the Levenberg–Marquardt damping `λ` of the first iteration (0: start
+    /// with plain Gauss–Newton steps).
+    pub initial_damping: f64,
+    /// V-APCD: the damping after a rejected undamped step.
+    pub damping_restart: f64,
+    /// V-APCD: `λ` is multiplied by this after a rejected step and divided by it after an
+    /// accepted one (and set to 0 once below `damping_restart / damping_factor`).
+    pub damping_factor: f64,
+    /// N-APCD: the line search halves the feed-forward step at most this many times.
+    pub max_halvings: usize,
+}
+
+impl Default for IterationOptions {
+    fn default() -> Self {
+        Self {
+            tolerance: 1e-10,
+            max_iterations: 100,
+            initial_damping: 0.0,
+            damping_restart: 1e-3,
+            damping_factor: 10.0,
+            max_halvings: 30,
+        }
+    }
+}
+
+impl IterationOptions {
+    /// Checks the options.
+    ///
+    /// # Errors
+    /// A negative or non-finite tolerance or damping, a damping factor `≤ 1`, no
+    /// iterations ([`crate::Error::Invalid`] naming the option).
+    pub fn validate(&self) -> crate::Result<()> {
+        let bad = |what: &str, message: &str| {
+            Err(crate::Error::Invalid {
+                what: what.into(),
+                step: None,
+                message: message.into(),
+            })
+        };
+        if !(self.tolerance.is_finite() && self.tolerance >= 0.0) {
+            return bad("tolerance", "must be finite and non-negative");
+        }
+        if self.max_iterations == 0 {
+            return bad("max_iterations", "must be at least 1");
+        }
+        if !(self.initial_damping.is_finite() && self.initial_damping >= 0.0) {
+            return bad("initial_damping", "must be finite and non-negative");
+        }
+        if !(self.damping_restart.is_finite() && self.damping_restart > 0.0) {
+            return bad("damping_restart", "must be positive and finite");
+        }
+        if !(self.damping_factor.is_finite() && self.damping_factor > 1.0) {
+            return bad("damping_factor", "must be finite and greater than 1");
+        }
+        Ok(())
+    }
+}
+
+/// `|J_old − J_new| ≤ tol · |J_old|` (with `J_old = 0` only an exact tie counts).
+pub(crate) fn small_change(old: f64, new: f64, tol: f64) -> bool {
+    (old - new).abs() <= tol * old.abs()
+}

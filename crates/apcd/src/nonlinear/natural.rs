@@ -1,0 +1,145 @@
+//! The N-APCD for nonlinear models: an iLQR-like iteration (docs/nonlinear.md §7.4).
+
+use nalgebra::DVector;
+
+use super::model::NonlinearModel;
+use super::objective::Objective;
+use super::{small_change, IterationOptions};
+use crate::demos::Demonstrations;
+use crate::error::Result;
+use crate::linear::{self, LinearGaussianPolicy, ValueFunctions};
+
+/// The N-APCD of a nonlinear model: the exact linear-Gaussian N-APCD about the final
+/// nominal trajectory, and how the iteration went.
+#[derive(Debug, Clone)]
+pub struct NonlinearNaturalSolution {
+    /// `π•_t(u|x) = N(u; K*_t x + k*_t, Σ*_t)` of the model linearised about the nominal.
+    pub policy: LinearGaussianPolicy,
+    /// `V•_t` of the linearised model.
+    pub value: ValueFunctions,
+    /// The nominal states `x̄_t` (`x̄_0 = m_0`, `x̄_{t+1} = f_t(x̄_t, ū_t)`), `t = 0..=T`.
+    pub nominal_state: Vec<DVector<f64>>,
+    /// The nominal actions `ū_t`, `t = 0..=T`.
+    pub nominal_action: Vec<DVector<f64>>,
+    /// The number of linearised N-APCD solves (the final one about the nominal included).
+    pub iterations: usize,
+    /// Whether the relative change of the cost fell below the tolerance.
+    pub converged: bool,
+    /// The deterministic cost at the nominal trajectory.
+    pub objective: f64,
+    /// The cost at the initial nominal and after every accepted step (non-increasing).
+    pub objective_trace: Vec<f64>,
+}
+
+/// Rolls the mean policy through the nonlinear dynamics with the feed-forward step scaled
+/// by `α` (docs/nonlinear.md §7.4):
+///
+/// `x_0 = m_0`,  `u_t = ū_t + α δk_t + K*_t (x_t − x̄_t)`,  `δk_t = K*_t x̄_t + k*_t − ū_t`,
+/// `x_{t+1} = f_t(x_t, u_t)`;
+///
+/// `α = 1` is the mean policy itself, `α = 0` reproduces the nominal.
+fn rollout(
+    model: &NonlinearModel,
+    policy: &LinearGaussianPolicy,
+    nominal: &[DVector<f64>],
+    alpha: f64,
+) -> Result<Vec<DVector<f64>>> {
+    let n = model.state_dim();
+    let d = nominal[0].len();
+    let mut x = model.params().initial.mean.clone();
+    let mut out = Vec::with_capacity(nominal.len());
+    for (t, nom) in nominal.iter().enumerate() {
+        let xbar = nom.rows(0, n);
+        let ubar = nom.rows(n, d - n);
+        let gain = policy.gain(t);
+        let dk = &gain * xbar + policy.offset(t) - ubar;
+        let u = ubar + dk * alpha + &gain * (&x - xbar);
+        let xi = DVector::from_iterator(d, x.iter().chain(u.iter()).copied());
+        if t + 1 < nominal.len() {
+            model.transition(t, xi.as_slice(), x.as_mut_slice())?;
+        }
+        out.push(xi);
+    }
+    Ok(out)
+}
+
+/// The N-APCD of a nonlinear model (docs/nonlinear.md §7.4).
+///
+/// From the prior's mean rollout as the nominal, repeat: linearise `f_t`, `h_t` about the
+/// nominal, solve the exact linear-Gaussian N-APCD of the averaged feature cost, and roll
+/// its mean policy through the nonlinear dynamics from `m_0` with a backtracking line
+/// search on the feed-forward term (`α = 1, ½, ¼, …`), accepting the first rollout that
+/// lowers the deterministic cost
+/// `Σ_t [ (1/N) Σ_n ½‖z^n_t − h_t(ξ_t)‖²_{R_t⁻¹} + ½‖u_t − K_t x_t − k_t‖²_{S_t⁻¹} ]`.
+/// Stop when the cost changes by less than `tolerance` relative, or after `max_iterations`
+/// solves. The result is the linear N-APCD about the final nominal; at convergence the
+/// nominal is a stationary point of the deterministic problem (for a linear model, the
+/// exact N-APCD's mean trajectory).
+///
+/// # Errors
+/// Invalid options; demonstrations that do not fit; a non-finite model evaluation; a
+/// linearised recursion that fails (naming the step).
+pub fn natural(
+    model: &NonlinearModel,
+    demos: &Demonstrations,
+    options: &IterationOptions,
+) -> Result<NonlinearNaturalSolution> {
+    options.validate()?;
+    demos.check_fits(model.feature_dim(), model.horizon())?;
+    let objective = Objective::new(model);
+    let mut nominal = model.prior_rollout()?;
+    let mut j = objective.control_cost(&nominal, demos)?;
+    let mut trace = vec![j];
+    let mut iterations = 0;
+    let mut converged = false;
+    while iterations + 1 < options.max_iterations {
+        let lm = model.linear_model(model.linearise(&nominal)?)?;
+        let sol = linear::natural(&lm, demos)?;
+        iterations += 1;
+        let mut alpha = 1.0;
+        let mut accepted = false;
+        for _ in 0..=options.max_halvings {
+            let cand = rollout(model, &sol.policy, &nominal, alpha)?;
+            let j_new = objective.control_cost(&cand, demos)?;
+            if alpha == 1.0 && small_change(j, j_new, options.tolerance) {
+                converged = true;
+                if j_new <= j {
+                    nominal = cand;
+                    j = j_new;
+                    trace.push(j);
+                }
+                accepted = true;
+                break;
+            }
+            if j_new < j {
+                nominal = cand;
+                j = j_new;
+                trace.push(j);
+                accepted = true;
+                break;
+            }
+            alpha *= 0.5;
+        }
+        if converged || !accepted {
+            break;
+        }
+    }
+    iterations += 1;
+    let lm = model.linear_model(model.linearise(&nominal)?)?;
+    let sol = linear::natural(&lm, demos)?;
+    let n = model.state_dim();
+    let d = nominal[0].len();
+    Ok(NonlinearNaturalSolution {
+        policy: sol.policy,
+        value: sol.value,
+        nominal_state: nominal.iter().map(|v| v.rows(0, n).into_owned()).collect(),
+        nominal_action: nominal
+            .iter()
+            .map(|v| v.rows(n, d - n).into_owned())
+            .collect(),
+        iterations,
+        converged,
+        objective: j,
+        objective_trace: trace,
+    })
+}

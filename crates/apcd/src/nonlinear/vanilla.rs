@@ -1,0 +1,226 @@
+//! The V-APCD for nonlinear models: iterated posterior linearisation
+//! (docs/nonlinear.md §7.3).
+
+use nalgebra::{DMatrix, DVector};
+
+use super::model::NonlinearModel;
+use super::objective::Objective;
+use super::{small_change, IterationOptions};
+use crate::demos::Demonstrations;
+use crate::error::Result;
+use crate::linear::{self, LinearGaussianModel, MixturePolicy, VanillaComponent};
+
+/// One V-APCD component of a nonlinear model: the exact linear-Gaussian component about
+/// the final linearisation, and how the iteration went.
+#[derive(Debug, Clone)]
+pub struct NonlinearVanillaComponent {
+    /// Policy `π*^n_t`, value quadratics, smoothing marginals `N(μ_t, C_t)` and the
+    /// Laplace `log p(Z^n)`, all of the linearised model.
+    pub component: VanillaComponent,
+    /// The smoothed means `μ_t` of `x_t` (the MAP trajectory at convergence), `t = 0..=T`.
+    pub nominal_state: Vec<DVector<f64>>,
+    /// The smoothed means of `u_t`, `K*_t μ_t + k*_t`, `t = 0..=T`.
+    pub nominal_action: Vec<DVector<f64>>,
+    /// The number of linearised V-APCD passes run (rejected steps and the final pass
+    /// included).
+    pub iterations: usize,
+    /// Whether the relative change of the objective fell below the tolerance.
+    pub converged: bool,
+    /// The negative log-posterior `J` (up to its constant) at the smoothed mean.
+    pub objective: f64,
+    /// `J` at the initial trajectory and after every accepted step (non-increasing).
+    pub objective_trace: Vec<f64>,
+}
+
+/// The V-APCD of a nonlinear model for `N` demonstrations: the components and their
+/// mixture.
+#[derive(Debug, Clone)]
+pub struct NonlinearVanillaSolution {
+    /// The components, one per demonstration.
+    pub components: Vec<NonlinearVanillaComponent>,
+    /// `π*_t(u|x) = Σ_n w_{n,t}(x) π*^n_t(u|x)` over the linearised components.
+    pub policy: MixturePolicy,
+}
+
+impl NonlinearVanillaSolution {
+    /// Whether every component converged.
+    pub fn converged(&self) -> bool {
+        self.components.iter().all(|c| c.converged)
+    }
+}
+
+/// The V-APCD of a nonlinear model (docs/nonlinear.md §7.3): per demonstration
+/// [`vanilla_component`], then the mixture exactly as in the linear case.
+///
+/// # Errors
+/// As [`vanilla_component`].
+pub fn vanilla(
+    model: &NonlinearModel,
+    demos: &Demonstrations,
+    options: &IterationOptions,
+) -> Result<NonlinearVanillaSolution> {
+    demos.check_fits(model.feature_dim(), model.horizon())?;
+    let components = (0..demos.len())
+        .map(|n| vanilla_component(model, demos, n, options))
+        .collect::<Result<Vec<_>>>()?;
+    let policy = MixturePolicy::new(components.iter().map(|c| c.component.clone()).collect());
+    Ok(NonlinearVanillaSolution { components, policy })
+}
+
+/// The smoothed mean trajectory of a linear V-APCD component:
+/// `x̂_t = μ_t`, `û_t = E[u_t | x_t = μ_t, z_t..z_T] = K*_t μ_t + k*_t` (docs/nonlinear.md §7.3;
+/// `u_t` given `x_t` does not depend on `z_0..z_{t−1}`).
+fn smoothed_trajectory(c: &VanillaComponent) -> Vec<DVector<f64>> {
+    (0..c.marginals.len())
+        .map(|t| {
+            let mu = c.marginals.mean(t).into_owned();
+            let u = c.policy.gain(t) * &mu + c.policy.offset(t);
+            DVector::from_iterator(mu.len() + u.len(), mu.iter().chain(u.iter()).copied())
+        })
+        .collect()
+}
+
+/// The Levenberg–Marquardt step (docs/nonlinear.md §7.3): the linear V-APCD of the
+/// linearised model with the pseudo-observations `ξ̄_t = ξ_t + e_t`, `e_t ~ N(0, λ⁻¹ I)`
+/// added to every step's features, so that its smoothed mean minimises the Gauss–Newton
+/// quadratic plus `½ λ Σ_t ‖ξ_t − ξ̄_t‖²`.
+fn damped_component(
+    lm: &LinearGaussianModel,
+    demos: &Demonstrations,
+    seq: usize,
+    xi: &[DVector<f64>],
+    lambda: f64,
+) -> Result<VanillaComponent> {
+    let p = lm.feature_dim();
+    let d = lm.state_dim() + lm.action_dim();
+    let mut params = lm.params().clone();
+    let em = &mut params.emission;
+    let stack = |g: &DMatrix<f64>| {
+        let mut a = DMatrix::zeros(p + d, d);
+        a.rows_mut(0, p).copy_from(g);
+        a.rows_mut(p, d).fill_with_identity();
+        a
+    };
+    em.matrix = em.matrix.map(stack);
+    em.offset = em.offset.map(|g| g.clone().resize_vertically(p + d, 0.0));
+    em.cov = em.cov.map(|r| {
+        let mut a = DMatrix::zeros(p + d, p + d);
+        a.view_mut((0, 0), (p, p)).copy_from(r);
+        for i in p..p + d {
+            a[(i, i)] = 1.0 / lambda;
+        }
+        a
+    });
+    params.feature_dim = p + d;
+    let aug = LinearGaussianModel::new(params)?;
+    let rows = xi
+        .iter()
+        .enumerate()
+        .map(|(t, x)| {
+            (0..p)
+                .map(|i| demos.get(seq, t, i))
+                .chain(x.iter().map(|&v| Some(v)))
+                .collect()
+        })
+        .collect();
+    let aug_demos = Demonstrations::new(p + d, vec![rows])?;
+    linear::vanilla_component(&aug, &aug_demos, 0)
+}
+
+/// One V-APCD component of a nonlinear model by iterated posterior linearisation
+/// (docs/nonlinear.md §7.3).
+///
+/// From the prior's mean rollout, repeat: linearise `f_t`, `h_t` about the current
+/// trajectory `ξ̄`, run the exact linear-Gaussian V-APCD (backward pass and forward filter)
+/// — with Levenberg–Marquardt pseudo-observations of `ξ̄` when `λ > 0` — and take its
+/// smoothed mean as the candidate; accept it if it lowers the exact negative log-posterior
+/// `J`, else raise `λ`. Stop when `J` changes by less than `tolerance` relative, or after
+/// `max_iterations` passes. The result is the undamped linear V-APCD about the final
+/// trajectory: at convergence its smoothed mean is the MAP of `p(x, u | Z^n)` and its
+/// `log p(Z^n)` the Laplace approximation.
+///
+/// # Errors
+/// Invalid options; demonstrations that do not fit; a non-finite model evaluation; a
+/// linearised recursion that fails (naming the step).
+pub fn vanilla_component(
+    model: &NonlinearModel,
+    demos: &Demonstrations,
+    seq: usize,
+    options: &IterationOptions,
+) -> Result<NonlinearVanillaComponent> {
+    options.validate()?;
+    demos.check_fits(model.feature_dim(), model.horizon())?;
+    assert!(seq < demos.len(), "sequence {seq} out of range");
+    let objective = Objective::new(model);
+    let mut xi = model.prior_rollout()?;
+    let mut j = objective.posterior(&xi, demos, seq)?;
+    let mut trace = vec![j];
+    let mut lambda = options.initial_damping;
+    let mut iterations = 0;
+    let mut converged = false;
+    // The undamped pass whose smoothed mean is the current `xi`, if there is one.
+    let mut current: Option<VanillaComponent> = None;
+    while iterations + 1 < options.max_iterations {
+        let lm = model.linear_model(model.linearise(&xi)?)?;
+        iterations += 1;
+        let comp = if lambda == 0.0 {
+            linear::vanilla_component(&lm, demos, seq)?
+        } else {
+            damped_component(&lm, demos, seq, &xi, lambda)?
+        };
+        let cand = smoothed_trajectory(&comp);
+        let j_new = objective.posterior(&cand, demos, seq)?;
+        let undamped = lambda == 0.0;
+        // A small change counts as convergence for an undamped step, or for a damped
+        // one that no longer lowers `J` (a heavily damped step that still does may just
+        // be short).
+        if small_change(j, j_new, options.tolerance) && (undamped || j_new >= j) {
+            converged = true;
+            if j_new <= j {
+                xi = cand;
+                j = j_new;
+                trace.push(j);
+                current = undamped.then_some(comp);
+            }
+            break;
+        }
+        if j_new < j {
+            xi = cand;
+            j = j_new;
+            trace.push(j);
+            current = undamped.then_some(comp);
+            lambda /= options.damping_factor;
+            if lambda < options.damping_restart / options.damping_factor {
+                lambda = 0.0;
+            }
+        } else {
+            lambda = if lambda == 0.0 {
+                options.damping_restart
+            } else {
+                lambda * options.damping_factor
+            };
+        }
+    }
+    let component = match current {
+        Some(c) => c,
+        None => {
+            iterations += 1;
+            let lm = model.linear_model(model.linearise(&xi)?)?;
+            let c = linear::vanilla_component(&lm, demos, seq)?;
+            xi = smoothed_trajectory(&c);
+            j = objective.posterior(&xi, demos, seq)?;
+            c
+        }
+    };
+    let n = model.state_dim();
+    let d = xi[0].len();
+    Ok(NonlinearVanillaComponent {
+        component,
+        nominal_state: xi.iter().map(|v| v.rows(0, n).into_owned()).collect(),
+        nominal_action: xi.iter().map(|v| v.rows(n, d - n).into_owned()).collect(),
+        iterations,
+        converged,
+        objective: j,
+        objective_trace: trace,
+    })
+}
