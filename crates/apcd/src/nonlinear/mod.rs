@@ -51,7 +51,7 @@ pub struct IterationOptions {
 impl Default for IterationOptions {
     fn default() -> Self {
         Self {
-            tolerance: 1e-10,
+            tolerance: 1e-12,
             max_iterations: 100,
             initial_damping: 0.0,
             damping_restart: 1e-3,

@@ -1,0 +1,500 @@
+//! The converged nonlinear APCDs against independent dense solvers (docs/nonlinear.md
+//! §7.6): V-APCD's smoothed mean is the MAP of `p(x, u | Z)`, N-APCD's nominal the
+//! solution of the deterministic problem, each found by a Levenberg–Marquardt solver over
+//! the whole stacked trajectory with finite-difference Jacobians and its own model
+//! equations (the library's `f`, `h` are not used here), on short horizons, for both
+//! built-in models. Also: analytic Jacobians equal finite differences.
+
+mod common;
+
+use std::sync::Arc;
+
+use apcd::linear::{InitialState, Prior};
+use apcd::nonlinear::{
+    self, jacobian_error, IterationOptions, ModelFunctions, NonlinearModel, NonlinearParams,
+    Pendulum, PlanarArm,
+};
+use apcd::{Demonstrations, Steps};
+use common::*;
+use nalgebra::{DMatrix, DVector};
+
+/// The test's own model equations: `f(x, u)` and `h(x, u)`.
+struct Equations {
+    n: usize,
+    m: usize,
+    f: Box<dyn Fn(&[f64], &[f64]) -> Vec<f64>>,
+    h: Box<dyn Fn(&[f64], &[f64]) -> Vec<f64>>,
+}
+
+fn arm_equations(links: Vec<f64>, base: [f64; 2], dt: f64) -> Equations {
+    let l = links.len();
+    Equations {
+        n: 2 * l,
+        m: l,
+        f: Box::new(move |x, u| {
+            let mut out = vec![0.0; 2 * l];
+            for j in 0..l {
+                out[j] = x[j] + dt * x[l + j] + dt * dt / 2.0 * u[j];
+                out[l + j] = x[l + j] + dt * u[j];
+            }
+            out
+        }),
+        h: Box::new(move |x, _| {
+            let (mut a, mut px, mut py) = (0.0, base[0], base[1]);
+            for (i, li) in links.iter().enumerate() {
+                a += x[i];
+                px += li * a.cos();
+                py += li * a.sin();
+            }
+            vec![px, py]
+        }),
+    }
+}
+
+fn pendulum_equations(dt: f64, l: f64, mass: f64, g: f64, b: f64) -> Equations {
+    Equations {
+        n: 2,
+        m: 1,
+        f: Box::new(move |x, u| {
+            let acc = -(g / l) * x[0].sin() - b * x[1] / (mass * l * l) + u[0] / (mass * l * l);
+            let w = x[1] + dt * acc;
+            vec![x[0] + dt * w, w]
+        }),
+        h: Box::new(move |x, _| vec![l * x[0].sin(), -l * x[0].cos()]),
+    }
+}
+
+/// A problem: the library model, the test's equations, demonstrations.
+struct Case {
+    name: &'static str,
+    model: NonlinearModel,
+    eq: Equations,
+    demos: Demonstrations,
+}
+
+fn chol_lower(a: &DMatrix<f64>) -> DMatrix<f64> {
+    a.clone().cholesky().unwrap().l()
+}
+
+/// `L⁻¹ e` with `A = L Lᵀ`.
+fn whiten(l: &DMatrix<f64>, e: &[f64]) -> Vec<f64> {
+    let v = l
+        .solve_lower_triangular(&DVector::from_column_slice(e))
+        .unwrap();
+    v.as_slice().to_vec()
+}
+
+/// Simulates `sequences` demonstrations: the true system driven by `drive(t)` plus prior
+/// noise, features with noise; step 2 of the last sequence is missing.
+fn simulate(
+    model: &NonlinearModel,
+    eq: &Equations,
+    sequences: usize,
+    seed: u64,
+    drive: impl Fn(usize) -> Vec<f64>,
+) -> Demonstrations {
+    let mut r = rng(seed);
+    let p = model.params();
+    let lq = chol_lower(p.process_cov.at(0));
+    let lr = chol_lower(p.feature_cov.at(0));
+    let l0 = chol_lower(&p.initial.cov);
+    let seqs = (0..sequences)
+        .map(|s| {
+            let mut x = (&p.initial.mean + &l0 * randv(&mut r, eq.n, 1.0))
+                .as_slice()
+                .to_vec();
+            (0..=p.horizon)
+                .map(|t| {
+                    let u = drive(t);
+                    let h = DVector::from_vec((eq.h)(&x, &u)) + &lr * randv(&mut r, 2, 1.0);
+                    let fx = DVector::from_vec((eq.f)(&x, &u)) + &lq * randv(&mut r, eq.n, 1.0);
+                    x = fx.as_slice().to_vec();
+                    if s + 1 == sequences && s > 0 && t == 2 {
+                        vec![None, None]
+                    } else {
+                        h.iter().map(|&v| Some(v)).collect()
+                    }
+                })
+                .collect()
+        })
+        .collect();
+    Demonstrations::new(2, seqs).unwrap()
+}
+
+fn gaussian_parts(
+    n: usize,
+    m: usize,
+    mean: Vec<f64>,
+    q: Vec<f64>,
+    s: f64,
+    r: f64,
+) -> (
+    InitialState,
+    Steps<DMatrix<f64>>,
+    Prior,
+    Steps<DMatrix<f64>>,
+) {
+    let mut gain = DMatrix::zeros(m, n);
+    gain[(0, 0)] = -0.5;
+    gain[(0, n / 2)] = -0.2;
+    (
+        InitialState {
+            mean: DVector::from_vec(mean),
+            cov: DMatrix::identity(n, n) * 0.01,
+        },
+        Steps::Constant(DMatrix::from_diagonal(&DVector::from_vec(q))),
+        Prior {
+            gain: Steps::Constant(gain),
+            offset: Steps::Constant(DVector::from_element(m, 0.1)),
+            cov: Steps::Constant(DMatrix::identity(m, m) * s),
+        },
+        Steps::Constant(DMatrix::from_row_slice(2, 2, &[r, 0.3 * r, 0.3 * r, r])),
+    )
+}
+
+fn arm_case(sequences: usize, links: Vec<f64>) -> Case {
+    let (dt, base, horizon) = (0.05, [0.1, -0.2], 10);
+    let l = links.len();
+    let arm = PlanarArm::new(links.clone(), base, dt).unwrap();
+    let mut mean = vec![0.3; l];
+    mean.extend(vec![0.0; l]);
+    let mut q = vec![1e-4; l];
+    q.extend(vec![1e-3; l]);
+    let (initial, process_cov, prior, feature_cov) = gaussian_parts(2 * l, l, mean, q, 4.0, 0.01);
+    let model = NonlinearModel::new(NonlinearParams {
+        horizon,
+        functions: Arc::new(arm),
+        initial,
+        process_cov,
+        prior,
+        feature_cov,
+    })
+    .unwrap();
+    let eq = arm_equations(links, base, dt);
+    let demos = simulate(&model, &eq, sequences, 7, |t| {
+        let s = t as f64 * dt;
+        (0..l).map(|j| 3.0 * (2.0 * s + j as f64).sin()).collect()
+    });
+    Case {
+        name: "arm",
+        model,
+        eq,
+        demos,
+    }
+}
+
+fn pendulum_case(sequences: usize) -> Case {
+    let (dt, l, mass, g, b, horizon) = (0.05, 0.8, 1.2, 9.81, 0.3, 12);
+    let pend = Pendulum::new(dt, l, mass, g, b).unwrap();
+    let (initial, process_cov, prior, feature_cov) =
+        gaussian_parts(2, 1, vec![0.8, 0.0], vec![1e-5, 1e-3], 2.0, 0.005);
+    let model = NonlinearModel::new(NonlinearParams {
+        horizon,
+        functions: Arc::new(pend),
+        initial,
+        process_cov,
+        prior,
+        feature_cov,
+    })
+    .unwrap();
+    let eq = pendulum_equations(dt, l, mass, g, b);
+    let demos = simulate(&model, &eq, sequences, 11, |t| {
+        vec![2.0 * (t as f64 * 0.3).cos()]
+    });
+    Case {
+        name: "pendulum",
+        model,
+        eq,
+        demos,
+    }
+}
+
+/// Levenberg–Marquardt on `½‖r(v)‖²` with central finite-difference Jacobians, from `v`,
+/// until the step is below `1e-13` relative; returns the minimiser and the gradient norm.
+fn dense_lm(
+    mut v: DVector<f64>,
+    residual: impl Fn(&DVector<f64>) -> Vec<f64>,
+) -> (DVector<f64>, f64) {
+    let cost = |v: &DVector<f64>| 0.5 * residual(v).iter().map(|r| r * r).sum::<f64>();
+    let mut lambda = 1e-6;
+    let mut grad_norm = f64::INFINITY;
+    for _ in 0..500 {
+        let r0 = DVector::from_vec(residual(&v));
+        let mut jac = DMatrix::zeros(r0.len(), v.len());
+        for j in 0..v.len() {
+            let h = 1e-6 * v[j].abs().max(1.0);
+            let mut vp = v.clone();
+            vp[j] += h;
+            let mut vm = v.clone();
+            vm[j] -= h;
+            let d =
+                (DVector::from_vec(residual(&vp)) - DVector::from_vec(residual(&vm))) / (2.0 * h);
+            jac.set_column(j, &d);
+        }
+        let g = jac.transpose() * &r0;
+        grad_norm = g.amax();
+        let h = jac.transpose() * &jac;
+        let c0 = cost(&v);
+        loop {
+            let a = &h + DMatrix::from_diagonal(&h.diagonal()) * lambda;
+            let step = a.cholesky().unwrap().solve(&(-&g));
+            let cand = &v + &step;
+            if cost(&cand) <= c0 {
+                let small = step.amax() <= 1e-13 * v.amax().max(1.0);
+                v = cand;
+                lambda = (lambda / 3.0).max(1e-12);
+                if small {
+                    return (v, grad_norm);
+                }
+                break;
+            }
+            lambda *= 4.0;
+            if lambda > 1e12 {
+                return (v, grad_norm);
+            }
+        }
+    }
+    (v, grad_norm)
+}
+
+/// Whitened residuals of the negative log-posterior of sequence `seq` over the stacked
+/// `(x_0, u_0, …, x_T, u_T)`.
+fn posterior_residual(case: &Case, seq: usize, v: &DVector<f64>) -> Vec<f64> {
+    let p = case.model.params();
+    let (n, m) = (case.eq.n, case.eq.m);
+    let d = n + m;
+    let at = |t: usize| &v.as_slice()[t * d..(t + 1) * d];
+    let mut r = Vec::new();
+    let x0: Vec<f64> = (0..n).map(|i| at(0)[i] - p.initial.mean[i]).collect();
+    r.extend(whiten(&chol_lower(&p.initial.cov), &x0));
+    for t in 0..=p.horizon {
+        let (x, u) = at(t).split_at(n);
+        if t < p.horizon {
+            let fx = (case.eq.f)(x, u);
+            let e: Vec<f64> = (0..n).map(|i| at(t + 1)[i] - fx[i]).collect();
+            r.extend(whiten(&chol_lower(p.process_cov.at(t)), &e));
+        }
+        let ku = p.prior.gain.at(t) * DVector::from_column_slice(x) + p.prior.offset.at(t);
+        let e: Vec<f64> = (0..m).map(|i| u[i] - ku[i]).collect();
+        r.extend(whiten(&chol_lower(p.prior.cov.at(t)), &e));
+        if !case.demos.observed(seq, t).is_empty() {
+            let h = (case.eq.h)(x, u);
+            let z = case.demos.row(seq, t);
+            let e: Vec<f64> = (0..2).map(|i| z[i] - h[i]).collect();
+            r.extend(whiten(&chol_lower(p.feature_cov.at(t)), &e));
+        }
+    }
+    r
+}
+
+/// Rolls `u_{0:T}` (stacked) through the test's dynamics from `m_0`.
+fn shoot(case: &Case, us: &DVector<f64>) -> Vec<(Vec<f64>, Vec<f64>)> {
+    let p = case.model.params();
+    let m = case.eq.m;
+    let mut x = p.initial.mean.as_slice().to_vec();
+    (0..=p.horizon)
+        .map(|t| {
+            let u = us.as_slice()[t * m..(t + 1) * m].to_vec();
+            let out = (x.clone(), u.clone());
+            x = (case.eq.f)(&x, &u);
+            out
+        })
+        .collect()
+}
+
+/// Whitened residuals of the deterministic problem over the stacked actions (single
+/// shooting): `√(1/N) L_R⁻¹ (z^n_t − h(x_t, u_t))` and `L_S⁻¹ (u_t − K x_t − k)`.
+fn control_residual(case: &Case, us: &DVector<f64>) -> Vec<f64> {
+    let p = case.model.params();
+    let w = (1.0 / case.demos.len() as f64).sqrt();
+    let mut r = Vec::new();
+    for (t, (x, u)) in shoot(case, us).iter().enumerate() {
+        let ku = p.prior.gain.at(t) * DVector::from_column_slice(x) + p.prior.offset.at(t);
+        let e: Vec<f64> = (0..case.eq.m).map(|i| u[i] - ku[i]).collect();
+        r.extend(whiten(&chol_lower(p.prior.cov.at(t)), &e));
+        let h = (case.eq.h)(x, u);
+        for n in 0..case.demos.len() {
+            if !case.demos.observed(n, t).is_empty() {
+                let z = case.demos.row(n, t);
+                let e: Vec<f64> = (0..2).map(|i| w * (z[i] - h[i])).collect();
+                r.extend(whiten(&chol_lower(p.feature_cov.at(t)), &e));
+            }
+        }
+    }
+    r
+}
+
+fn check_vanilla(case: Case) {
+    let sol = nonlinear::vanilla(&case.model, &case.demos, &IterationOptions::default()).unwrap();
+    let (n, m) = (case.eq.n, case.eq.m);
+    for (k, c) in sol.components.iter().enumerate() {
+        let ctx = format!("{} sequence {k}", case.name);
+        assert!(
+            c.converged,
+            "{ctx}: not converged in {} iterations",
+            c.iterations
+        );
+        for w in c.objective_trace.windows(2) {
+            assert!(w[1] <= w[0], "{ctx}: objective increased");
+        }
+        // The dense solver starts from the prior's mean rollout, as the iteration does.
+        let start: Vec<f64> = case
+            .model
+            .prior_rollout()
+            .unwrap()
+            .iter()
+            .flat_map(|v| v.iter().copied().collect::<Vec<_>>())
+            .collect();
+        let (map, grad) = dense_lm(DVector::from_vec(start), |v| {
+            posterior_residual(&case, k, v)
+        });
+        assert!(
+            grad < 1e-6,
+            "{ctx}: dense solver did not converge (gradient {grad:.2e})"
+        );
+        let mut err: f64 = 0.0;
+        for t in 0..=case.model.horizon() {
+            let x = map.rows(t * (n + m), n);
+            let u = map.rows(t * (n + m) + n, m);
+            err = err.max((&c.nominal_state[t] - x).amax());
+            err = err.max((&c.nominal_action[t] - u).amax());
+            err = err.max((c.component.marginals.mean(t) - x).amax());
+        }
+        // Both stop at a stationary point of the same objective: the difference is the
+        // solvers' residual error (the dense one's finite-difference gradient is good to
+        // ~1e-9), far below the posterior spread (≥ 1e-3 here).
+        eprintln!("{ctx}: {} iterations, |MAP error| {err:.2e}", c.iterations);
+        // A genuinely nonlinear problem: Gauss–Newton needs more than one step.
+        assert!(c.iterations > 3, "{ctx}: only {} iterations", c.iterations);
+        assert!(
+            err < 1e-6,
+            "{ctx}: smoothed mean differs from the dense MAP by {err:.2e}"
+        );
+    }
+}
+
+fn check_natural(case: Case) {
+    let sol = nonlinear::natural(&case.model, &case.demos, &IterationOptions::default()).unwrap();
+    let ctx = case.name;
+    assert!(
+        sol.converged,
+        "{ctx}: not converged in {} iterations",
+        sol.iterations
+    );
+    for w in sol.objective_trace.windows(2) {
+        assert!(w[1] <= w[0], "{ctx}: cost increased");
+    }
+    let m = case.eq.m;
+    let start: Vec<f64> = case
+        .model
+        .prior_rollout()
+        .unwrap()
+        .iter()
+        .flat_map(|v| v.as_slice()[case.eq.n..].to_vec())
+        .collect();
+    let (us, grad) = dense_lm(DVector::from_vec(start), |v| control_residual(&case, v));
+    assert!(
+        grad < 1e-6,
+        "{ctx}: dense solver did not converge (gradient {grad:.2e})"
+    );
+    let traj = shoot(&case, &us);
+    let mut err: f64 = 0.0;
+    for (t, (x, u)) in traj.iter().enumerate() {
+        err = err.max((&sol.nominal_state[t] - DVector::from_column_slice(x)).amax());
+        err = err.max((&sol.nominal_action[t] - DVector::from_column_slice(u)).amax());
+        assert_eq!(u.len(), m);
+    }
+    eprintln!(
+        "{ctx}: {} iterations, |optimum error| {err:.2e}",
+        sol.iterations
+    );
+    assert!(
+        sol.iterations > 3,
+        "{ctx}: only {} iterations",
+        sol.iterations
+    );
+    assert!(
+        err < 1e-6,
+        "{ctx}: nominal differs from the dense optimum by {err:.2e}"
+    );
+    // The final policy's mean at the nominal reproduces the nominal action.
+    for t in 0..=case.model.horizon() {
+        let u = sol.policy.step(t).mean(&sol.nominal_state[t]);
+        assert!(
+            (&u - &sol.nominal_action[t]).amax() < 1e-6,
+            "{ctx}: policy off nominal at {t}"
+        );
+    }
+}
+
+#[test]
+fn vanilla_arm_is_the_map() {
+    check_vanilla(arm_case(2, vec![1.0, 0.8]));
+}
+
+#[test]
+fn vanilla_three_link_arm_is_the_map() {
+    check_vanilla(arm_case(1, vec![0.6, 0.5, 0.3]));
+}
+
+#[test]
+fn vanilla_pendulum_is_the_map() {
+    check_vanilla(pendulum_case(2));
+}
+
+#[test]
+fn natural_arm_solves_the_deterministic_problem() {
+    check_natural(arm_case(3, vec![1.0, 0.8]));
+}
+
+#[test]
+fn natural_pendulum_solves_the_deterministic_problem() {
+    check_natural(pendulum_case(3));
+}
+
+#[test]
+fn analytic_jacobians_equal_finite_differences() {
+    let mut r = rng(5);
+    let models: Vec<Box<dyn ModelFunctions>> = vec![
+        Box::new(PlanarArm::new(vec![1.0, 0.7], [0.2, 0.1], 0.01).unwrap()),
+        Box::new(PlanarArm::new(vec![0.5, 0.4, 0.3], [0.0, 0.0], 0.1).unwrap()),
+        Box::new(Pendulum::new(0.02, 0.9, 1.5, 9.81, 0.4).unwrap()),
+    ];
+    for f in &models {
+        for _ in 0..20 {
+            let x = randv(&mut r, f.state_dim(), 2.0);
+            let u = randv(&mut r, f.action_dim(), 2.0);
+            let (ef, eh) = jacobian_error(f.as_ref(), 0, x.as_slice(), u.as_slice()).unwrap();
+            // Central differences: error O(ε^{2/3}) ≈ 4·10⁻¹¹ times the third derivative.
+            assert!(
+                ef.unwrap() < 1e-8,
+                "{f:?}: transition Jacobian error {ef:?}"
+            );
+            assert!(eh.unwrap() < 1e-8, "{f:?}: feature Jacobian error {eh:?}");
+        }
+    }
+}
+
+#[test]
+fn builtin_models_follow_their_equations() {
+    let arm = PlanarArm::new(vec![1.0, 0.8], [0.1, -0.2], 0.05).unwrap();
+    let eq = arm_equations(vec![1.0, 0.8], [0.1, -0.2], 0.05);
+    let pend = Pendulum::new(0.05, 0.8, 1.2, 9.81, 0.3).unwrap();
+    let peq = pendulum_equations(0.05, 0.8, 1.2, 9.81, 0.3);
+    let mut r = rng(9);
+    for (f, eq) in [(&arm as &dyn ModelFunctions, &eq), (&pend, &peq)] {
+        for _ in 0..10 {
+            let x = randv(&mut r, eq.n, 1.0);
+            let u = randv(&mut r, eq.m, 1.0);
+            let mut fx = vec![0.0; eq.n];
+            f.transition(0, x.as_slice(), u.as_slice(), &mut fx);
+            let mut h = vec![0.0; 2];
+            f.feature(0, x.as_slice(), u.as_slice(), &mut h);
+            let want_f = (eq.f)(x.as_slice(), u.as_slice());
+            let want_h = (eq.h)(x.as_slice(), u.as_slice());
+            for (a, b) in fx.iter().zip(&want_f).chain(h.iter().zip(&want_h)) {
+                assert!((a - b).abs() < 1e-14, "{f:?}: {a} vs {b}");
+            }
+        }
+    }
+}
