@@ -10,6 +10,7 @@
 //! linear recursions of [`crate::linear`] on the linearised model.
 
 mod arm;
+mod init;
 mod model;
 mod natural;
 mod objective;

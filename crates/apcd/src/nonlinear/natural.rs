@@ -2,8 +2,9 @@
 
 use nalgebra::DVector;
 
+use super::init;
 use super::model::NonlinearModel;
-use super::objective::Objective;
+use super::objective::{FeatureGroups, Objective};
 use super::{small_change, IterationOptions};
 use crate::demos::Demonstrations;
 use crate::error::Result;
@@ -87,8 +88,21 @@ pub fn natural(
     options.validate()?;
     demos.check_fits(model.feature_dim(), model.horizon())?;
     let objective = Objective::new(model);
+    let groups = FeatureGroups::new(model, demos);
+    // Start from the better of the prior's mean rollout and the rollout of the linear
+    // N-APCD about the extended Kalman filter's means of the mean sequence.
     let mut nominal = model.prior_rollout()?;
-    let mut j = objective.control_cost(&nominal, demos)?;
+    let mut j = objective.control_cost(&nominal, &groups)?;
+    {
+        let ekf = init::ekf_means(model, &init::mean_sequence(demos)?, 0)?;
+        let sol = linear::natural(&model.linear_model(model.linearise(&ekf)?)?, demos)?;
+        let cand = rollout(model, &sol.policy, &ekf, 1.0)?;
+        let j_cand = objective.control_cost(&cand, &groups)?;
+        if j_cand < j {
+            nominal = cand;
+            j = j_cand;
+        }
+    }
     let mut trace = vec![j];
     let mut iterations = 0;
     let mut converged = false;
@@ -100,7 +114,7 @@ pub fn natural(
         let mut accepted = false;
         for _ in 0..=options.max_halvings {
             let cand = rollout(model, &sol.policy, &nominal, alpha)?;
-            let j_new = objective.control_cost(&cand, demos)?;
+            let j_new = objective.control_cost(&cand, &groups)?;
             if alpha == 1.0 && small_change(j, j_new, options.tolerance) {
                 converged = true;
                 if j_new <= j {

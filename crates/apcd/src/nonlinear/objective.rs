@@ -115,23 +115,107 @@ impl<'a> Objective<'a> {
     ///
     /// `Σ_t [ (1/N) Σ_n ½‖z^n_o − h_o(ξ_t)‖²_{R_oo⁻¹} + ½‖u_t − K_t x_t − k_t‖²_{S_t⁻¹} ]`
     ///
-    /// (the dynamics are the constraint, not a term: `ξ` is a rollout).
-    pub(crate) fn control_cost(&self, xi: &[DVector<f64>], demos: &Demonstrations) -> Result<f64> {
+    /// (the dynamics are the constraint, not a term: `ξ` is a rollout). The feature term is
+    /// evaluated per observation pattern from the table of [`FeatureGroups`].
+    pub(crate) fn control_cost(&self, xi: &[DVector<f64>], groups: &FeatureGroups) -> Result<f64> {
         let model = self.model;
         let p = model.feature_dim();
         let mut h = DVector::zeros(p);
-        let inv_n = 1.0 / demos.len() as f64;
         let mut j = 0.0;
         for (t, xt) in xi.iter().enumerate() {
             j += self.prior_term(t, xt);
             model.feature(t, xt.as_slice(), h.as_mut_slice())?;
-            let mut sum = 0.0;
-            for n in 0..demos.len() {
-                sum += self.feature_term(t, &h, demos, n);
-            }
-            j += inv_n * sum;
+            j += groups.cost(t, &h);
         }
         finite(j)
+    }
+}
+
+/// The sequences' features at one step grouped by observation pattern `o`: `c` sequences,
+/// their mean `z̄_o`, `A = R_oo⁻¹` and the spread `½ Σ_n ‖z^n_o − z̄_o‖²_A`, so that
+///
+/// `Σ_n ½‖z^n_o − h_o‖²_A = ½ c ‖z̄_o − h_o‖²_A + spread`
+///
+/// costs one quadratic form per pattern instead of one per sequence.
+struct Group {
+    obs: Vec<usize>,
+    count: f64,
+    mean: DVector<f64>,
+    precision: DMatrix<f64>,
+    spread: f64,
+}
+
+/// The averaged feature cost's groups at every step (docs/nonlinear.md §7.4).
+pub(crate) struct FeatureGroups {
+    steps: Vec<Vec<Group>>,
+    inv_n: f64,
+}
+
+impl FeatureGroups {
+    pub(crate) fn new(model: &NonlinearModel, demos: &Demonstrations) -> Self {
+        let steps = (0..demos.steps())
+            .map(|t| {
+                let mut groups: Vec<Group> = Vec::new();
+                let mut members: Vec<Vec<usize>> = Vec::new();
+                for n in 0..demos.len() {
+                    let obs = demos.observed(n, t);
+                    if obs.is_empty() {
+                        continue;
+                    }
+                    match groups.iter().position(|g| g.obs == obs) {
+                        Some(i) => members[i].push(n),
+                        None => {
+                            let r = model.params().feature_cov.at(t);
+                            let k = obs.len();
+                            let roo = DMatrix::from_fn(k, k, |i, j| r[(obs[i], obs[j])]);
+                            groups.push(Group {
+                                obs: obs.to_vec(),
+                                count: 0.0,
+                                mean: DVector::zeros(k),
+                                precision: Cholesky::new(roo)
+                                    .expect("principal block of a positive definite matrix")
+                                    .inverse(),
+                                spread: 0.0,
+                            });
+                            members.push(vec![n]);
+                        }
+                    }
+                }
+                for (g, ms) in groups.iter_mut().zip(&members) {
+                    let zs: Vec<DVector<f64>> = ms
+                        .iter()
+                        .map(|&n| {
+                            let z = demos.row(n, t);
+                            DVector::from_fn(g.obs.len(), |i, _| z[g.obs[i]])
+                        })
+                        .collect();
+                    g.count = ms.len() as f64;
+                    g.mean = zs.iter().sum::<DVector<f64>>() / g.count;
+                    g.spread = zs
+                        .iter()
+                        .map(|z| {
+                            let e = z - &g.mean;
+                            0.5 * e.dot(&(&g.precision * &e))
+                        })
+                        .sum();
+                }
+                groups
+            })
+            .collect();
+        Self {
+            steps,
+            inv_n: 1.0 / demos.len() as f64,
+        }
+    }
+
+    /// `(1/N) Σ_n ½‖z^n_o − h_o‖²_{R_oo⁻¹}` at step `t`.
+    fn cost(&self, t: usize, h: &DVector<f64>) -> f64 {
+        let mut sum = 0.0;
+        for g in &self.steps[t] {
+            let e = DVector::from_fn(g.obs.len(), |i, _| g.mean[i] - h[g.obs[i]]);
+            sum += 0.5 * g.count * e.dot(&(&g.precision * &e)) + g.spread;
+        }
+        self.inv_n * sum
     }
 }
 

@@ -3,6 +3,7 @@
 
 use nalgebra::{DMatrix, DVector};
 
+use super::init;
 use super::model::NonlinearModel;
 use super::objective::Objective;
 use super::{small_change, IterationOptions};
@@ -152,8 +153,16 @@ pub fn vanilla_component(
     demos.check_fits(model.feature_dim(), model.horizon())?;
     assert!(seq < demos.len(), "sequence {seq} out of range");
     let objective = Objective::new(model);
+    // Start from the better of the prior's mean rollout and the extended Kalman filter's
+    // means.
     let mut xi = model.prior_rollout()?;
     let mut j = objective.posterior(&xi, demos, seq)?;
+    let ekf = init::ekf_means(model, demos, seq)?;
+    let j_ekf = objective.posterior(&ekf, demos, seq)?;
+    if j_ekf < j {
+        xi = ekf;
+        j = j_ekf;
+    }
     let mut trace = vec![j];
     let mut lambda = options.initial_damping;
     let mut iterations = 0;
