@@ -324,6 +324,39 @@ fn control_residual(case: &Case, us: &DVector<f64>) -> Vec<f64> {
     r
 }
 
+/// The Laplace approximation of `log p(Z)` with the Gauss–Newton Hessian, computed densely
+/// at the MAP `v`: `log p(Z, v) + (D/2) log 2π − ½ log det(JᵀJ)`, `J` the whitened
+/// residuals' Jacobian (central differences), `log p(Z, v) = −½‖r‖² − Σ ½ log det(2π Σ_i)`
+/// over every Gaussian factor of the joint.
+fn laplace_log_evidence(case: &Case, seq: usize, v: &DVector<f64>) -> f64 {
+    let res = |v: &DVector<f64>| DVector::from_vec(posterior_residual(case, seq, v));
+    let r0 = res(v);
+    let mut jac = DMatrix::zeros(r0.len(), v.len());
+    for j in 0..v.len() {
+        let h = 1e-6 * v[j].abs().max(1.0);
+        let (mut vp, mut vm) = (v.clone(), v.clone());
+        vp[j] += h;
+        vm[j] -= h;
+        jac.set_column(j, &((res(&vp) - res(&vm)) / (2.0 * h)));
+    }
+    let ln2pi = (2.0 * std::f64::consts::PI).ln();
+    let log_det = |a: &DMatrix<f64>| 2.0 * chol_lower(a).diagonal().map(|x| x.ln()).sum();
+    let norm = |a: &DMatrix<f64>| -0.5 * (log_det(a) + a.nrows() as f64 * ln2pi);
+    let p = case.model.params();
+    let mut lz = -0.5 * r0.norm_squared() + norm(&p.initial.cov);
+    for t in 0..=p.horizon {
+        if t < p.horizon {
+            lz += norm(p.process_cov.at(t));
+        }
+        lz += norm(p.prior.cov.at(t));
+        if !case.demos.observed(seq, t).is_empty() {
+            lz += norm(p.feature_cov.at(t));
+        }
+    }
+    let h = jac.transpose() * &jac;
+    lz + 0.5 * v.len() as f64 * ln2pi - 0.5 * log_det(&h)
+}
+
 fn check_vanilla(case: Case) {
     let sol = nonlinear::vanilla(&case.model, &case.demos, &IterationOptions::default()).unwrap();
     let (n, m) = (case.eq.n, case.eq.m);
@@ -363,7 +396,18 @@ fn check_vanilla(case: Case) {
         // Both stop at a stationary point of the same objective: the difference is the
         // solvers' residual error (the dense one's finite-difference gradient is good to
         // ~1e-9), far below the posterior spread (≥ 1e-3 here).
-        eprintln!("{ctx}: {} iterations, |MAP error| {err:.2e}", c.iterations);
+        let laplace = laplace_log_evidence(&case, k, &map);
+        let ll = c.component.log_likelihood;
+        eprintln!(
+            "{ctx}: {} iterations, |MAP error| {err:.2e}, log p(Z) {ll} vs Laplace {laplace}",
+            c.iterations
+        );
+        // The linearised model's evidence about the MAP is the Laplace approximation with
+        // the Gauss–Newton Hessian (docs/nonlinear.md §7.3).
+        assert!(
+            (ll - laplace).abs() < 1e-6 * (1.0 + laplace.abs()),
+            "{ctx}: log p(Z) {ll} vs Laplace {laplace}"
+        );
         // A genuinely nonlinear problem: Gauss–Newton needs more than one step.
         assert!(c.iterations > 3, "{ctx}: only {} iterations", c.iterations);
         assert!(
