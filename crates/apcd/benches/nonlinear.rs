@@ -100,6 +100,18 @@ fn bench(c: &mut Criterion) {
     g.bench_function("natural arm T=1000 N=50", |b| {
         b.iter(|| natural(&model, &fifty, &options).unwrap())
     });
+    // Breakdown: one linearisation, and the exact linear recursions on it.
+    let xi = model.prior_rollout().unwrap();
+    g.bench_function("linearise arm T=1000", |b| {
+        b.iter(|| model.linear_model(model.linearise(&xi).unwrap()).unwrap())
+    });
+    let lm = model.linear_model(model.linearise(&xi).unwrap()).unwrap();
+    g.bench_function("linear V-APCD of the linearised arm T=1000", |b| {
+        b.iter(|| apcd::linear::vanilla_component(&lm, &one, 0).unwrap())
+    });
+    g.bench_function("linear N-APCD of the linearised arm T=1000 N=50", |b| {
+        b.iter(|| apcd::linear::natural(&lm, &fifty).unwrap())
+    });
     g.finish();
 }
 

@@ -18,12 +18,15 @@ use apcd::{Demonstrations, Steps};
 use common::*;
 use nalgebra::{DMatrix, DVector};
 
+/// A function of `(x, u)`.
+type Fun = Box<dyn Fn(&[f64], &[f64]) -> Vec<f64>>;
+
 /// The test's own model equations: `f(x, u)` and `h(x, u)`.
 struct Equations {
     n: usize,
     m: usize,
-    f: Box<dyn Fn(&[f64], &[f64]) -> Vec<f64>>,
-    h: Box<dyn Fn(&[f64], &[f64]) -> Vec<f64>>,
+    f: Fun,
+    h: Fun,
 }
 
 fn arm_equations(links: Vec<f64>, base: [f64; 2], dt: f64) -> Equations {

@@ -140,13 +140,14 @@ fn vanilla_marginals_match_a_particle_smoother() {
             (-0.5 * e.dot(&(trans_prec * e))).exp()
         };
         let mut acc = vec![0.0; M];
-        for j in 0..M {
+        let next = smooth[t + 1].clone();
+        for (j, wj) in next.iter().enumerate() {
             let col: Vec<f64> = (0..M).map(|i| weights[t][i] * dens(j, i)).collect();
             let norm: f64 = col.iter().sum();
             if norm > 0.0 {
-                let s = smooth[t + 1][j] / norm;
-                for i in 0..M {
-                    acc[i] += col[i] * s;
+                let s = wj / norm;
+                for (a, c) in acc.iter_mut().zip(&col) {
+                    *a += c * s;
                 }
             }
         }

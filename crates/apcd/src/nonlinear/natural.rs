@@ -53,8 +53,8 @@ fn rollout(
         let xbar = nom.rows(0, n);
         let ubar = nom.rows(n, d - n);
         let gain = policy.gain(t);
-        let dk = &gain * xbar + policy.offset(t) - ubar;
-        let u = ubar + dk * alpha + &gain * (&x - xbar);
+        let dk = gain * xbar + policy.offset(t) - ubar;
+        let u = ubar + dk * alpha + gain * (&x - xbar);
         let xi = DVector::from_iterator(d, x.iter().chain(u.iter()).copied());
         if t + 1 < nominal.len() {
             model.transition(t, xi.as_slice(), x.as_mut_slice())?;

@@ -17,7 +17,7 @@ fn pinv_psd(a: &DMatrix<f64>) -> DMatrix<f64> {
     for (i, &l) in eig.eigenvalues.iter().enumerate() {
         if l > tol {
             let v = eig.eigenvectors.column(i);
-            out += (&v * v.transpose()) / l;
+            out += (v * v.transpose()) / l;
         }
     }
     out
