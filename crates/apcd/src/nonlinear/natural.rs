@@ -93,11 +93,15 @@ pub fn natural(
     // N-APCD about the extended Kalman filter's means of the mean sequence.
     let mut nominal = model.prior_rollout()?;
     let mut j = objective.control_cost(&nominal, &groups)?;
-    {
+    // (Only a starting point: if any part of it fails, the prior's rollout is used.)
+    let start = || -> Result<(Vec<DVector<f64>>, f64)> {
         let ekf = init::ekf_means(model, &init::mean_sequence(demos)?, 0)?;
         let sol = linear::natural(&model.linear_model(model.linearise(&ekf)?)?, demos)?;
         let cand = rollout(model, &sol.policy, &ekf, 1.0)?;
         let j_cand = objective.control_cost(&cand, &groups)?;
+        Ok((cand, j_cand))
+    };
+    if let Ok((cand, j_cand)) = start() {
         if j_cand < j {
             nominal = cand;
             j = j_cand;
@@ -113,8 +117,14 @@ pub fn natural(
         let mut alpha = 1.0;
         let mut accepted = false;
         for _ in 0..=options.max_halvings {
-            let cand = rollout(model, &sol.policy, &nominal, alpha)?;
-            let j_new = objective.control_cost(&cand, &groups)?;
+            // A rollout that leaves the finite numbers is rejected like a worse one.
+            let Ok(cand) = rollout(model, &sol.policy, &nominal, alpha) else {
+                alpha *= 0.5;
+                continue;
+            };
+            let j_new = objective
+                .control_cost(&cand, &groups)
+                .unwrap_or(f64::INFINITY);
             if alpha == 1.0 && small_change(j, j_new, options.tolerance) {
                 converged = true;
                 if j_new <= j {

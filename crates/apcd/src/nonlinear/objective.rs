@@ -50,8 +50,29 @@ impl<'a> Objective<'a> {
         }
     }
 
-    /// `½ ‖u_t − K_t x_t − k_t‖²_{S_t⁻¹}`.
+    /// `½ ‖u_t − K_t x_t − k_t‖²_{S_t⁻¹}` (no allocation: `m` is small).
     fn prior_term(&self, t: usize, xi: &DVector<f64>) -> f64 {
+        let n = self.model.state_dim();
+        let pr = &self.model.params().prior;
+        let (k, off) = (pr.gain.at(t), pr.offset.at(t));
+        let m = xi.len() - n;
+        let mut e = [0.0; 8];
+        let e = if m <= 8 {
+            &mut e[..m]
+        } else {
+            return self.prior_term_large(t, xi);
+        };
+        for (i, ei) in e.iter_mut().enumerate() {
+            let mut v = xi[n + i] - off[i];
+            for j in 0..n {
+                v -= k[(i, j)] * xi[j];
+            }
+            *ei = v;
+        }
+        half_quadratic(self.s_inv.at(t), e)
+    }
+
+    fn prior_term_large(&self, t: usize, xi: &DVector<f64>) -> f64 {
         let n = self.model.state_dim();
         let pr = &self.model.params().prior;
         let x = xi.rows(0, n);
@@ -69,6 +90,13 @@ impl<'a> Objective<'a> {
         }
         let z = demos.row(seq, t);
         let p = h.len();
+        if obs.len() == p && p <= 8 {
+            let mut y = [0.0; 8];
+            for i in 0..p {
+                y[i] = z[i] - h[i];
+            }
+            return half_quadratic(self.r_inv.at(t), &y[..p]);
+        }
         if obs.len() == p {
             let y = DVector::from_iterator(p, z.iter().zip(h.iter()).map(|(z, h)| z - h));
             return 0.5 * y.dot(&(self.r_inv.at(t) * &y));
@@ -96,13 +124,15 @@ impl<'a> Objective<'a> {
         let (n, p) = (model.state_dim(), model.feature_dim());
         let e0 = xi[0].rows(0, n) - &model.params().initial.mean;
         let mut j = 0.5 * e0.dot(&(&self.p0_pinv * &e0));
-        let mut fx = DVector::zeros(n);
+        let mut fx = vec![0.0; n];
         let mut h = DVector::zeros(p);
         for (t, xt) in xi.iter().enumerate() {
             if t < model.horizon() {
-                model.transition(t, xt.as_slice(), fx.as_mut_slice())?;
-                let e = xi[t + 1].rows(0, n) - &fx;
-                j += 0.5 * e.dot(&(self.q_pinv.at(t) * &e));
+                model.transition(t, xt.as_slice(), &mut fx)?;
+                for (i, v) in fx.iter_mut().enumerate() {
+                    *v = xi[t + 1][i] - *v;
+                }
+                j += half_quadratic(self.q_pinv.at(t), &fx);
             }
             j += self.prior_term(t, xt);
             model.feature(t, xt.as_slice(), h.as_mut_slice())?;
@@ -217,6 +247,21 @@ impl FeatureGroups {
         }
         self.inv_n * sum
     }
+}
+
+/// `½ eᵀ A e` for a symmetric `A`.
+#[inline]
+fn half_quadratic(a: &DMatrix<f64>, e: &[f64]) -> f64 {
+    let mut sum = 0.0;
+    for (j, ej) in e.iter().enumerate() {
+        let col = a.column(j);
+        let mut c = 0.0;
+        for (i, ei) in e.iter().enumerate() {
+            c += col[i] * ei;
+        }
+        sum += c * ej;
+    }
+    0.5 * sum
 }
 
 fn finite(j: f64) -> Result<f64> {

@@ -157,11 +157,14 @@ pub fn vanilla_component(
     // means.
     let mut xi = model.prior_rollout()?;
     let mut j = objective.posterior(&xi, demos, seq)?;
-    let ekf = init::ekf_means(model, demos, seq)?;
-    let j_ekf = objective.posterior(&ekf, demos, seq)?;
-    if j_ekf < j {
-        xi = ekf;
-        j = j_ekf;
+    // (The filter is only a starting point: if it fails, the rollout is used.)
+    if let Ok(ekf) = init::ekf_means(model, demos, seq) {
+        if let Ok(j_ekf) = objective.posterior(&ekf, demos, seq) {
+            if j_ekf < j {
+                xi = ekf;
+                j = j_ekf;
+            }
+        }
     }
     let mut trace = vec![j];
     let mut lambda = options.initial_damping;
@@ -178,7 +181,10 @@ pub fn vanilla_component(
             damped_component(&lm, demos, seq, &xi, lambda)?
         };
         let cand = smoothed_trajectory(&comp);
-        let j_new = objective.posterior(&cand, demos, seq)?;
+        // A candidate where `f` or `h` is not finite is rejected like a worse one.
+        let j_new = objective
+            .posterior(&cand, demos, seq)
+            .unwrap_or(f64::INFINITY);
         let undamped = lambda == 0.0;
         // A small change counts as convergence for an undamped step, or for a damped
         // one that no longer lowers `J` (a heavily damped step that still does may just
