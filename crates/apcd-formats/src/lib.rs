@@ -62,6 +62,7 @@ mod error;
 mod fields;
 mod json;
 mod model;
+mod nonlinear;
 mod policy;
 mod rollout;
 mod sequences;
@@ -84,6 +85,10 @@ pub use error::{FormatError, Location, Result};
 pub use model::{
     encode_model, parse_model, read_linear_gaussian_model, read_model, write_model, Model,
     KIND_DISCRETE, KIND_LINEAR_GAUSSIAN,
+};
+pub use nonlinear::{
+    encode_nonlinear_natural, encode_nonlinear_vanilla, parse_nonlinear_model, KIND_PENDULUM,
+    KIND_PLANAR_ARM,
 };
 pub use policy::{
     parse_policy, read_policy, read_policy_for, write_policy, LoadedPolicy, NaturalPolicyFile,

@@ -1,0 +1,350 @@
+//! Nonlinear model files (`"kind": "planar_arm"` and `"kind": "pendulum"`) and the policy
+//! files of the nonlinear APCDs (docs/nonlinear.md §7.5).
+//!
+//! Not yet wired into [`crate::read_model`] / `apcd learn` (see docs/nonlinear.md).
+
+use std::path::Path;
+use std::sync::Arc;
+
+use apcd::linear::{InitialState, LinearGaussianPolicy, Prior, VanillaComponent};
+use apcd::nonlinear::{
+    ModelFunctions, NonlinearModel, NonlinearNaturalSolution, NonlinearParams,
+    NonlinearVanillaSolution, Pendulum, PlanarArm,
+};
+use apcd::Steps;
+use nalgebra::{DMatrix, DVector};
+
+use crate::error::{FormatError, Location, Result};
+use crate::fields::{location_of_path, matrix, steps, vector, Obj};
+use crate::json::{self, Json};
+use crate::model::{matrix_json, vector_json};
+
+/// The `"kind"` of a planar arm model.
+pub const KIND_PLANAR_ARM: &str = "planar_arm";
+/// The `"kind"` of a pendulum model.
+pub const KIND_PENDULUM: &str = "pendulum";
+
+fn model_error(path: &Path) -> impl Fn(apcd::Error) -> FormatError + '_ {
+    move |source| FormatError::Model {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// A required number.
+fn num(obj: &Obj<'_>, key: &str, path: &Path) -> Result<f64> {
+    let v = obj.required(key)?;
+    v.as_f64().ok_or_else(|| {
+        FormatError::invalid(
+            path,
+            Location::field(obj.child(key)),
+            format!("expected a number, found {}", v.describe()),
+        )
+    })
+}
+
+/// Parses a `planar_arm` or `pendulum` model file; `path` is only used in messages.
+///
+/// `{"kind": "planar_arm", "horizon", "dt", "links": [l_1, l_2(, l_3)], "base": [b_x, b_y],
+/// "initial": {"mean", "cov"}, "process_cov", "prior": {"K", "k", "S"}, "feature_cov"}`,
+/// `{"kind": "pendulum", "horizon", "dt", "length", "mass", "gravity", "damping",
+/// "initial", "process_cov", "prior", "feature_cov"}`; each matrix constant or
+/// `{"per_step": […]}` (`T` entries for `process_cov`, `T + 1` for the prior and
+/// `feature_cov`); `K` and `k` may be left out (zeros).
+///
+/// # Errors
+/// Malformed JSON, a missing, unknown or mistyped field, or a model the library rejects
+/// (wrong shapes or step counts, a covariance that is not positive (semi)definite, a
+/// non-positive length, …), each naming the field and the step.
+pub fn parse_nonlinear_model(bytes: &[u8], path: &Path) -> Result<NonlinearModel> {
+    let root = json::parse(bytes).map_err(|e| FormatError::Json {
+        path: path.to_path_buf(),
+        location: location_of_path(&e.path, &["mean", "k", "links", "base"]),
+        message: e.message,
+    })?;
+    let obj = Obj::new(&root, "", path)?;
+    let kind = match obj.get("kind") {
+        Some(Json::String(s)) => s.clone(),
+        _ => {
+            return Err(FormatError::invalid(
+                path,
+                Location::field("kind"),
+                format!("expected \"{KIND_PLANAR_ARM}\" or \"{KIND_PENDULUM}\""),
+            ))
+        }
+    };
+    let common = [
+        "kind",
+        "description",
+        "horizon",
+        "dt",
+        "initial",
+        "process_cov",
+        "prior",
+        "feature_cov",
+    ];
+    let functions: Arc<dyn ModelFunctions> = match kind.as_str() {
+        KIND_PLANAR_ARM => {
+            let mut keys = common.to_vec();
+            keys.extend(["links", "base"]);
+            obj.check_keys(&keys)?;
+            let links = vector(obj.required("links")?, path, "links", None)?;
+            let base = vector(obj.required("base")?, path, "base", None)?;
+            if base.len() != 2 {
+                return Err(FormatError::invalid(
+                    path,
+                    Location::field("base"),
+                    format!("expected 2 numbers, found {}", base.len()),
+                ));
+            }
+            Arc::new(
+                PlanarArm::new(links.as_slice().to_vec(), [base[0], base[1]], num(&obj, "dt", path)?)
+                    .map_err(model_error(path))?,
+            )
+        }
+        KIND_PENDULUM => {
+            let mut keys = common.to_vec();
+            keys.extend(["length", "mass", "gravity", "damping"]);
+            obj.check_keys(&keys)?;
+            Arc::new(
+                Pendulum::new(
+                    num(&obj, "dt", path)?,
+                    num(&obj, "length", path)?,
+                    num(&obj, "mass", path)?,
+                    num(&obj, "gravity", path)?,
+                    num(&obj, "damping", path)?,
+                )
+                .map_err(model_error(path))?,
+            )
+        }
+        other => {
+            return Err(FormatError::invalid(
+                path,
+                Location::field("kind"),
+                format!(
+                    "unknown model kind \"{other}\" (expected \"{KIND_PLANAR_ARM}\" or \"{KIND_PENDULUM}\")"
+                ),
+            ))
+        }
+    };
+    let (n, m) = (functions.state_dim(), functions.action_dim());
+    let horizon = obj.usize("horizon")?;
+    let ini = Obj::new(obj.required("initial")?, "initial", path)?;
+    ini.check_keys(&["mean", "cov"])?;
+    let initial = InitialState {
+        mean: vector(ini.required("mean")?, path, "initial.mean", None)?,
+        cov: matrix(ini.required("cov")?, path, "initial.cov", None)?,
+    };
+    let pr = Obj::new(obj.required("prior")?, "prior", path)?;
+    pr.check_keys(&["K", "k", "S"])?;
+    let prior = Prior {
+        gain: match pr.get("K") {
+            Some(v) => steps(v, path, "prior.K", matrix)?,
+            None => Steps::Constant(DMatrix::zeros(m, n)),
+        },
+        offset: match pr.get("k") {
+            Some(v) => steps(v, path, "prior.k", vector)?,
+            None => Steps::Constant(DVector::zeros(m)),
+        },
+        cov: steps(pr.required("S")?, path, "prior.S", matrix)?,
+    };
+    let process_cov = steps(obj.required("process_cov")?, path, "process_cov", matrix)?;
+    let feature_cov = steps(obj.required("feature_cov")?, path, "feature_cov", matrix)?;
+    NonlinearModel::new(NonlinearParams {
+        horizon,
+        functions,
+        initial,
+        process_cov,
+        prior,
+        feature_cov,
+    })
+    .map_err(model_error(path))
+}
+
+fn obj(fields: Vec<(&str, Json)>) -> Json {
+    Json::Object(
+        fields
+            .into_iter()
+            .map(|(k, v)| (k.to_string(), v))
+            .collect(),
+    )
+}
+
+fn policy_step(p: &LinearGaussianPolicy, t: usize) -> Vec<(&'static str, Json)> {
+    let s = p.step(t);
+    vec![
+        ("gain", matrix_json(s.gain())),
+        ("offset", vector_json(s.offset())),
+        ("cov", matrix_json(s.cov())),
+    ]
+}
+
+/// The N-APCD policy file of a nonlinear model: the linear natural policy file (about the
+/// final linearisation) plus per step `nominal_state`, `nominal_action`, and at the top
+/// level `iterations`, `converged`.
+pub fn encode_nonlinear_natural(sol: &NonlinearNaturalSolution) -> String {
+    let p = &sol.policy;
+    let steps = (0..=p.horizon())
+        .map(|t| {
+            let mut f = policy_step(p, t);
+            let v = sol.value.at(t);
+            f.push(("value_hessian", matrix_json(&v.hessian)));
+            f.push(("value_gradient", vector_json(&v.gradient)));
+            f.push(("nominal_state", vector_json(&sol.nominal_state[t])));
+            f.push(("nominal_action", vector_json(&sol.nominal_action[t])));
+            obj(f)
+        })
+        .collect();
+    obj(vec![
+        ("method", Json::String("natural".into())),
+        ("horizon", Json::UInt(p.horizon() as u64)),
+        ("state_dim", Json::UInt(p.state_dim() as u64)),
+        ("action_dim", Json::UInt(p.action_dim() as u64)),
+        ("iterations", Json::UInt(sol.iterations as u64)),
+        ("converged", Json::Bool(sol.converged)),
+        ("steps", Json::Array(steps)),
+    ])
+    .pretty()
+}
+
+fn component_json(
+    c: &VanillaComponent,
+    nominal_state: &[DVector<f64>],
+    nominal_action: &[DVector<f64>],
+    iterations: usize,
+    converged: bool,
+) -> Json {
+    let steps = (0..=c.policy.horizon())
+        .map(|t| {
+            let mut f = policy_step(&c.policy, t);
+            let g = c.marginals.at(t);
+            f.push(("state_mean", vector_json(&g.mean)));
+            f.push(("state_cov", matrix_json(&g.cov)));
+            let v = c.value.at(t);
+            f.push(("value_hessian", matrix_json(&v.hessian)));
+            f.push(("value_gradient", vector_json(&v.gradient)));
+            f.push(("nominal_state", vector_json(&nominal_state[t])));
+            f.push(("nominal_action", vector_json(&nominal_action[t])));
+            obj(f)
+        })
+        .collect();
+    obj(vec![
+        ("log_likelihood", Json::number(c.log_likelihood)),
+        ("iterations", Json::UInt(iterations as u64)),
+        ("converged", Json::Bool(converged)),
+        ("steps", Json::Array(steps)),
+    ])
+}
+
+/// The V-APCD policy file of a nonlinear model: the linear vanilla policy file plus per
+/// step `nominal_state`, `nominal_action` (the smoothed means of `x_t`, `u_t`) and per
+/// component `iterations`, `converged`.
+pub fn encode_nonlinear_vanilla(sol: &NonlinearVanillaSolution) -> String {
+    let first = &sol.components[0].component.policy;
+    let comps = sol
+        .components
+        .iter()
+        .map(|c| {
+            component_json(
+                &c.component,
+                &c.nominal_state,
+                &c.nominal_action,
+                c.iterations,
+                c.converged,
+            )
+        })
+        .collect();
+    obj(vec![
+        ("method", Json::String("vanilla".into())),
+        ("horizon", Json::UInt(first.horizon() as u64)),
+        ("state_dim", Json::UInt(first.state_dim() as u64)),
+        ("action_dim", Json::UInt(first.action_dim() as u64)),
+        ("components", Json::Array(comps)),
+    ])
+    .pretty()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const ARM: &str = r#"{"kind": "planar_arm", "horizon": 3, "dt": 0.1,
+        "links": [1.0, 0.8], "base": [0, 0],
+        "initial": {"mean": [0.3, 0.5, 0, 0], "cov": [[0.01,0,0,0],[0,0.01,0,0],[0,0,0.01,0],[0,0,0,0.01]]},
+        "process_cov": [[1e-4,0,0,0],[0,1e-4,0,0],[0,0,1e-3,0],[0,0,0,1e-3]],
+        "prior": {"S": [[4,0],[0,4]]},
+        "feature_cov": [[0.01,0],[0,0.01]]}"#;
+
+    const PENDULUM: &str = r#"{"kind": "pendulum", "horizon": 2, "dt": 0.05, "length": 1,
+        "mass": 1, "gravity": 9.81, "damping": 0.1,
+        "initial": {"mean": [0.5, 0], "cov": [[0.01,0],[0,0.01]]},
+        "process_cov": {"per_step": [[[1e-4,0],[0,1e-4]], [[1e-4,0],[0,1e-4]]]},
+        "prior": {"K": [[-0.5, 0]], "k": [0.1], "S": [[1]]},
+        "feature_cov": [[0.01,0],[0,0.01]]}"#;
+
+    fn err(text: &str) -> String {
+        parse_nonlinear_model(text.as_bytes(), Path::new("m.json"))
+            .unwrap_err()
+            .to_string()
+    }
+
+    #[test]
+    fn reads_both_kinds() {
+        let arm = parse_nonlinear_model(ARM.as_bytes(), Path::new("m.json")).unwrap();
+        assert_eq!(
+            (arm.horizon(), arm.state_dim(), arm.action_dim()),
+            (3, 4, 2)
+        );
+        let pend = parse_nonlinear_model(PENDULUM.as_bytes(), Path::new("m.json")).unwrap();
+        assert_eq!(
+            (pend.horizon(), pend.state_dim(), pend.action_dim()),
+            (2, 2, 1)
+        );
+        assert_eq!(pend.params().prior.offset.at(0)[0], 0.1);
+    }
+
+    #[test]
+    fn errors_name_the_field_and_step() {
+        let e = err(&PENDULUM.replace("[[1e-4,0],[0,1e-4]]]}", "[[1e-4,0],[0,-1]]]}"));
+        assert!(e.starts_with("m.json: process_cov at step 1"), "{e}");
+        let e = err(&ARM.replace("\"links\": [1.0, 0.8]", "\"links\": [1.0]"));
+        assert!(e.contains("links"), "{e}");
+        let e = err(&ARM.replace("\"dt\": 0.1", "\"dt\": \"x\""));
+        assert!(e.starts_with("m.json: dt: expected a number"), "{e}");
+        let e = err(&ARM.replace("\"base\"", "\"bas\""));
+        assert!(e.starts_with("m.json: bas: unknown field"), "{e}");
+        let e = err(&ARM.replace("planar_arm", "robot"));
+        assert!(e.contains("unknown model kind \"robot\""), "{e}");
+        let e = err(&PENDULUM.replace("\"length\": 1", "\"length\": 0"));
+        assert!(e.contains("length"), "{e}");
+    }
+
+    #[test]
+    fn policy_files_carry_the_nominal_and_the_iterations() {
+        let pend = parse_nonlinear_model(PENDULUM.as_bytes(), Path::new("m.json")).unwrap();
+        let demos =
+            apcd::Demonstrations::new(2, vec![vec![vec![Some(0.45), Some(-0.88)]; 3]]).unwrap();
+        let o = apcd::nonlinear::IterationOptions::default();
+        let nat = apcd::nonlinear::natural(&pend, &demos, &o).unwrap();
+        let text = encode_nonlinear_natural(&nat);
+        let v = json::parse(text.as_bytes()).unwrap();
+        let Json::Object(top) = &v else { panic!() };
+        let keys: Vec<&str> = top.iter().map(|(k, _)| k.as_str()).collect();
+        assert!(
+            keys.contains(&"iterations") && keys.contains(&"converged"),
+            "{keys:?}"
+        );
+        assert!(text.contains("\"nominal_state\"") && text.contains("\"nominal_action\""));
+        let van = apcd::nonlinear::vanilla(&pend, &demos, &o).unwrap();
+        let text = encode_nonlinear_vanilla(&van);
+        for k in [
+            "state_mean",
+            "nominal_state",
+            "nominal_action",
+            "iterations",
+            "converged",
+        ] {
+            assert!(text.contains(&format!("\"{k}\"")), "{k} missing");
+        }
+    }
+}
