@@ -8,9 +8,11 @@ use clap::ValueEnum;
 
 use apcd::discrete::{self, DiscreteModel};
 use apcd::linear::{natural, vanilla, LinearGaussianModel};
+use apcd::nonlinear::{self, IterationOptions, NonlinearModel};
 use apcd_formats::{
-    read_demonstrations_for, read_model, read_symbol_demonstrations_for, write_atomic,
-    DiscretePolicyFile, Model, PolicyFile,
+    encode_nonlinear_natural, encode_nonlinear_vanilla, read_demonstrations_for, read_model,
+    read_nonlinear_model, read_symbol_demonstrations_for, write_atomic, DiscretePolicyFile, Model,
+    PolicyFile,
 };
 
 pub const LONG_ABOUT: &str = "\
@@ -38,6 +40,15 @@ Discrete models ({\"kind\": \"discrete\", \"states\": X, \"actions\": U, \"featu
   value is V_t(x), null where infinite (the demonstrations are impossible from x; the
   policy there is the prior). Demonstrations: .json {\"sequences\": [[z_0, ..., z_T], ...]}
   with integer symbols and null for missing, or .csv with header sequence,step,z.
+
+Nonlinear models ({\"kind\": \"planar_arm\"} or {\"kind\": \"pendulum\"}, see
+docs/nonlinear.md): the same policy files, about the final linearisation, plus per step
+\"nominal_state\" and \"nominal_action\" (natural: the nominal trajectory; vanilla: the
+smoothed means of x_t and u_t) and \"iterations\", \"converged\" (top level for natural,
+per component for vanilla). --tolerance (default 1e-12, relative change of the
+objective) and --max-iterations (default 100) control the iterations; a run that does
+not converge says so on standard error and in the file, and is an error only with
+--require-convergence.
 
 On success one summary line goes to standard error. On bad input (unreadable file, wrong
 shapes or step counts, a covariance that is not positive (semi)definite, a distribution
@@ -77,6 +88,17 @@ pub struct Args {
     /// Write the policy to FILE (atomically) instead of standard output.
     #[arg(long, value_name = "FILE")]
     pub out: Option<PathBuf>,
+    /// Nonlinear models: stop when an iteration changes the objective by less than this,
+    /// relative.
+    #[arg(long, default_value_t = 1e-12)]
+    pub tolerance: f64,
+    /// Nonlinear models: at most this many linearised solves (per demonstration for
+    /// vanilla).
+    #[arg(long, default_value_t = 100)]
+    pub max_iterations: usize,
+    /// Nonlinear models: fail (write nothing, exit 1) unless every iteration converged.
+    #[arg(long)]
+    pub require_convergence: bool,
 }
 
 fn plural(n: usize, word: &str) -> String {
@@ -90,7 +112,7 @@ fn plural(n: usize, word: &str) -> String {
 /// A learned policy, ready to be written, and what the summary line says about it.
 struct Learned {
     json: String,
-    /// `""` for linear-Gaussian models, `" (discrete)"` for discrete ones.
+    /// `""` for linear-Gaussian models, `" (discrete)"` / `" (nonlinear)"` otherwise.
     kind: &'static str,
     horizon: usize,
     sequences: usize,
@@ -99,7 +121,16 @@ struct Learned {
 }
 
 pub fn run(args: &Args) -> anyhow::Result<()> {
-    let learned = match read_model(&args.model)? {
+    let learned = if let Some(m) = read_nonlinear_model(&args.model)? {
+        learn_nonlinear(args, &m)?
+    } else {
+        learn_other(args)?
+    };
+    write_learned(args, learned)
+}
+
+fn learn_other(args: &Args) -> anyhow::Result<Learned> {
+    Ok(match read_model(&args.model)? {
         Model::LinearGaussian(m) => learn_linear_gaussian(args, &m)?,
         Model::Discrete(m) => learn_discrete(args, &m)?,
         other => bail!(
@@ -107,7 +138,10 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
             args.model.display(),
             other.kind()
         ),
-    };
+    })
+}
+
+fn write_learned(args: &Args, learned: Learned) -> anyhow::Result<()> {
     let target = match &args.out {
         Some(path) => {
             write_atomic(path, learned.json.as_bytes())?;
@@ -159,6 +193,62 @@ fn learn_linear_gaussian(args: &Args, model: &LinearGaussianModel) -> anyhow::Re
         horizon: model.horizon(),
         sequences: demos.len(),
         note: String::new(),
+    })
+}
+
+fn learn_nonlinear(args: &Args, model: &NonlinearModel) -> anyhow::Result<Learned> {
+    let demos = read_demonstrations_for(&args.demos, model.feature_dim(), model.horizon())?;
+    let what = what(args);
+    let options = IterationOptions {
+        tolerance: args.tolerance,
+        max_iterations: args.max_iterations,
+        ..Default::default()
+    };
+    let (json, not_converged, iterations) = match args.method {
+        Method::Natural => {
+            let sol = nonlinear::natural(model, &demos, &options).with_context(&what)?;
+            let bad = if sol.converged { vec![] } else { vec![0] };
+            (encode_nonlinear_natural(&sol), bad, vec![sol.iterations])
+        }
+        Method::Vanilla => {
+            let sol = nonlinear::vanilla(model, &demos, &options).with_context(&what)?;
+            let bad = (0..sol.components.len())
+                .filter(|&n| !sol.components[n].converged)
+                .collect();
+            let its = sol.components.iter().map(|c| c.iterations).collect();
+            (encode_nonlinear_vanilla(&sol), bad, its)
+        }
+    };
+    if !not_converged.is_empty() {
+        let which = match args.method {
+            Method::Natural => "the iteration".to_string(),
+            Method::Vanilla => format!("sequence(s) {not_converged:?}"),
+        };
+        let msg = format!(
+            "{}: {which} did not converge within {} iterations (tolerance {:e})",
+            what(),
+            args.max_iterations,
+            args.tolerance
+        );
+        if args.require_convergence {
+            bail!("{msg}");
+        }
+        eprintln!("apcd: warning: {msg}");
+    }
+    Ok(Learned {
+        json,
+        kind: " (nonlinear)",
+        horizon: model.horizon(),
+        sequences: demos.len(),
+        note: format!(
+            ", {} iterations{}",
+            iterations.iter().max().copied().unwrap_or(0),
+            if not_converged.is_empty() {
+                ", converged"
+            } else {
+                ", NOT converged"
+            }
+        ),
     })
 }
 

@@ -87,8 +87,8 @@ pub use model::{
     KIND_DISCRETE, KIND_LINEAR_GAUSSIAN,
 };
 pub use nonlinear::{
-    encode_nonlinear_natural, encode_nonlinear_vanilla, parse_nonlinear_model, KIND_PENDULUM,
-    KIND_PLANAR_ARM,
+    encode_nonlinear_natural, encode_nonlinear_vanilla, parse_nonlinear_model,
+    read_nonlinear_model, KIND_PENDULUM, KIND_PLANAR_ARM,
 };
 pub use policy::{
     parse_policy, read_policy, read_policy_for, write_policy, LoadedPolicy, NaturalPolicyFile,

@@ -1,7 +1,7 @@
 //! Nonlinear model files (`"kind": "planar_arm"` and `"kind": "pendulum"`) and the policy
 //! files of the nonlinear APCDs (docs/nonlinear.md §7.5).
 //!
-//! Not yet wired into [`crate::read_model`] / `apcd learn` (see docs/nonlinear.md).
+//! `apcd learn` tries [`read_nonlinear_model`] before [`crate::read_model`].
 
 use std::path::Path;
 use std::sync::Arc;
@@ -159,6 +159,36 @@ pub fn parse_nonlinear_model(bytes: &[u8], path: &Path) -> Result<NonlinearModel
         feature_cov,
     })
     .map_err(model_error(path))
+}
+
+/// Reads `path` as a nonlinear model if its `"kind"` is `planar_arm` or `pendulum`;
+/// `None` for any other file (which [`crate::read_model`] then reads).
+///
+/// # Errors
+/// An unreadable file, or a nonlinear model file that [`parse_nonlinear_model`] rejects.
+pub fn read_nonlinear_model(path: &Path) -> Result<Option<NonlinearModel>> {
+    let bytes = std::fs::read(path).map_err(|source| FormatError::Read {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let kind = match json::parse(&bytes) {
+        Ok(Json::Object(fields)) => {
+            fields
+                .iter()
+                .find(|(k, _)| k == "kind")
+                .and_then(|(_, v)| match v {
+                    Json::String(s) => Some(s.clone()),
+                    _ => None,
+                })
+        }
+        _ => None,
+    };
+    match kind.as_deref() {
+        Some(KIND_PLANAR_ARM) | Some(KIND_PENDULUM) => {
+            parse_nonlinear_model(&bytes, path).map(Some)
+        }
+        _ => Ok(None),
+    }
 }
 
 fn obj(fields: Vec<(&str, Json)>) -> Json {
