@@ -55,6 +55,7 @@ mod io;
 mod json;
 pub mod linear;
 mod model;
+pub mod nonlinear;
 mod npz;
 mod sequences;
 

@@ -60,6 +60,7 @@ pub mod evaluation;
 mod linalg;
 pub mod linear;
 pub mod lqr;
+pub mod nonlinear;
 mod policy;
 mod steps;
 

@@ -8,5 +8,6 @@ mod evaluation;
 mod hardening;
 mod helloworld;
 mod learn;
+mod nonlinear;
 mod reproduce;
 mod rollout;

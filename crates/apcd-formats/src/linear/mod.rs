@@ -15,7 +15,7 @@
 //!   [`read_rollout`].
 
 mod demos;
-mod model;
+pub(crate) mod model;
 mod policy;
 mod policy_arrays;
 mod rollout;
