@@ -1,4 +1,4 @@
-//! `apcd`: learn policies from feature-only demonstrations (SPEC §6) and simulate them.
+//! `apcd`: learn policies from feature-only demonstrations (docs/derivation.md §6) and simulate them.
 //!
 //! Every subcommand is a module with an `Args` struct (clap derive) and a
 //! `run(&Args) -> anyhow::Result<()>`; `main` parses the command line, dispatches, and

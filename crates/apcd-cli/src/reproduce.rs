@@ -1,4 +1,4 @@
-//! `apcd reproduce`: the paper's experiment end to end (SPEC §4–5).
+//! `apcd reproduce`: the paper's experiment end to end (docs/derivation.md §4–5).
 
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};

@@ -1,4 +1,4 @@
-//! Figures 2–4 of the paper (SPEC §5), as PNG and SVG.
+//! Figures 2–4 of the paper (docs/derivation.md §5), as PNG and SVG.
 //!
 //! The inputs are plain data, so the figures can be drawn from a sweep or from saved
 //! results. Each function writes `figureK.png` and `figureK.svg` into a directory

@@ -1,4 +1,4 @@
-//! What the sweep reports (SPEC §5): cost ratios against the teacher and risk-sensitive
+//! What the sweep reports (docs/derivation.md §5): cost ratios against the teacher and risk-sensitive
 //! certainty equivalents, per `(method, σ², N)`.
 
 use serde::{Deserialize, Serialize};

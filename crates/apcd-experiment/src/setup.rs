@@ -1,4 +1,4 @@
-//! The experiment's set-up (SPEC §5): a force-controlled planar unit mass.
+//! The experiment's set-up (docs/derivation.md §5): a force-controlled planar unit mass.
 
 use apcd::linear::{
     Emission, InitialState, LinearGaussianModel, LinearGaussianParams, Prior, Transition,
@@ -105,7 +105,7 @@ impl PaperSetup {
         g
     }
 
-    /// The teacher's tracking problem (SPEC §4): the true dynamics, `Wx`, `Wu`, the
+    /// The teacher's tracking problem (docs/derivation.md §4): the true dynamics, `Wx`, `Wu`, the
     /// reference and `λ`.
     pub fn teacher_problem(&self) -> apcd::lqr::TrackingProblem {
         apcd::lqr::TrackingProblem {

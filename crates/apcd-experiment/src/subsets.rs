@@ -1,4 +1,4 @@
-//! Which subsets of the demonstrations the learner is given (SPEC §5).
+//! Which subsets of the demonstrations the learner is given (docs/derivation.md §5).
 //!
 //! For each `N` the learner draws `P` distinct `N`-subsets of the `pool` demonstration
 //! experiments, `P` the least number such that the chance that some given experiment is in

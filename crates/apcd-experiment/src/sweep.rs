@@ -1,4 +1,4 @@
-//! The sweep of SPEC §5: both methods × `σ²` × `N` × `P` subsets, each learned policy scored
+//! The sweep of docs/derivation.md §5: both methods × `σ²` × `N` × `P` subsets, each learned policy scored
 //! by its mean action on the `M` experiments under the teacher's noise.
 //!
 //! Every task is deterministic (all randomness is drawn up front from the seed) and results
@@ -44,7 +44,7 @@ pub struct SweepConfig {
 }
 
 impl SweepConfig {
-    /// The full sweep of SPEC §5: `σ² ∈ {10⁰, …, 10⁶}`, `N ∈ {1, 2, 3, 5, 10, 20, 50}`.
+    /// The full sweep of docs/derivation.md §5: `σ² ∈ {10⁰, …, 10⁶}`, `N ∈ {1, 2, 3, 5, 10, 20, 50}`.
     pub fn full(seed: u64) -> Self {
         Self {
             seed,

@@ -1,6 +1,6 @@
 //! # apcd-formats — the files of apcd
 //!
-//! Reading and writing the files of SPEC §6 for the [`apcd`] library (which never opens a
+//! Reading and writing the files of docs/derivation.md §6 for the [`apcd`] library (which never opens a
 //! file itself), in one module per model kind:
 //!
 //! - [`linear`]: linear-Gaussian models, demonstrations of real-valued features (JSON,

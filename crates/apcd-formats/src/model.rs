@@ -1,4 +1,4 @@
-//! Model files (SPEC §6): JSON, dispatched on an optional `"kind"` field to the readers
+//! Model files (docs/derivation.md §6): JSON, dispatched on an optional `"kind"` field to the readers
 //! of [`crate::linear`] and [`crate::discrete`].
 
 use std::path::Path;
@@ -25,7 +25,7 @@ const VECTOR_FIELDS: &[&str] = &["initial.mean", "transition.f", "prior.k", "emi
 // every `match` on it.
 #[allow(clippy::large_enum_variant)]
 pub enum Model {
-    /// `"kind": "linear_gaussian"` (or no `"kind"`): SPEC §3.
+    /// `"kind": "linear_gaussian"` (or no `"kind"`): docs/derivation.md §3.
     LinearGaussian(LinearGaussianModel),
     /// `"kind": "discrete"`: finite state, action and feature spaces.
     Discrete(DiscreteModel),
@@ -57,11 +57,11 @@ impl Model {
     }
 }
 
-/// Reads a model file (SPEC §6) and validates the model.
+/// Reads a model file (docs/derivation.md §6) and validates the model.
 ///
 /// The optional top-level `"kind"` selects the model kind: absent or
 /// `"linear_gaussian"` for a linear-Gaussian model, `"discrete"` for a discrete one (see
-/// [`crate::discrete::read_model`] for its fields). Besides the fields of SPEC §6 a model may carry a
+/// [`crate::discrete::read_model`] for its fields). Besides the fields of docs/derivation.md §6 a model may carry a
 /// top-level `"description"` string; any other unknown field is an error (a misspelt
 /// optional field would otherwise silently be zero).
 ///

@@ -1,5 +1,5 @@
 //! Nonlinear model files (`"kind": "planar_arm"` and `"kind": "pendulum"`) and the policy
-//! files of the nonlinear APCDs (docs/nonlinear.md §7.5).
+//! files of the nonlinear APCDs (docs/nonlinear.md §9.5).
 //!
 //! `apcd learn` tries [`read_nonlinear_model`] before [`crate::read_model`].
 

@@ -1,4 +1,4 @@
-//! Benchmarks of the nonlinear APCDs (issue 9 targets in BENCHMARKS.md): the 2-link
+//! Benchmarks of the nonlinear APCDs (targets in BENCHMARKS.md): the 2-link
 //! planar arm, `T = 1000`, learning from noisy hand positions.
 //!
 //! `cargo bench -p apcd --bench nonlinear -- --warm-up-time 1 --measurement-time 3`

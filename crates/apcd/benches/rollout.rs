@@ -1,4 +1,4 @@
-//! Closed-loop rollouts: 100 runs × 1000 steps of the SPEC §5 planar mass (n = 4, m = 2,
+//! Closed-loop rollouts: 100 runs × 1000 steps of the docs/derivation.md §5 planar mass (n = 4, m = 2,
 //! p = 2) under an N-APCD policy and V-APCD mixtures of 3 and 10 components.
 //!
 //! `cargo bench -p apcd --bench rollout`
@@ -18,7 +18,7 @@ const RUNS: usize = 100;
 const HORIZON: usize = 1000;
 const DT: f64 = 2e-3;
 
-/// The student model of SPEC §5 with prior variance `σ² = 10⁴`.
+/// The student model of docs/derivation.md §5 with prior variance `σ² = 10⁴`.
 fn planar_mass() -> LinearGaussianModel {
     let dt = DT;
     let mut f = DMatrix::zeros(4, 6);
@@ -70,7 +70,7 @@ fn planar_mass() -> LinearGaussianModel {
     .unwrap()
 }
 
-/// Random demonstrations near the SPEC §5 reference: `z_t = a·r_t + b + noise`.
+/// Random demonstrations near the docs/derivation.md §5 reference: `z_t = a·r_t + b + noise`.
 fn demos(sequences: usize) -> Demonstrations {
     let mut rng = ChaCha8Rng::seed_from_u64(sequences as u64);
     let normal = |rng: &mut ChaCha8Rng| -> f64 {

@@ -1,4 +1,4 @@
-//! Feature-only demonstrations with missing entries (SPEC §1).
+//! Feature-only demonstrations with missing entries (docs/derivation.md §1).
 
 use std::collections::HashMap;
 

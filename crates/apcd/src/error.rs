@@ -155,7 +155,7 @@ pub enum Error {
         /// What is wrong.
         message: String,
     },
-    /// The risk-sensitive (LQER) recursion broke down ("neurotic breakdown", SPEC §4):
+    /// The risk-sensitive (LQER) recursion broke down ("neurotic breakdown", docs/derivation.md §4):
     /// `N = I − λ W_t P_{t+1}` has an eigenvalue `≤ 0` at `step`, so `E[exp(λ/2 · J)]` is
     /// infinite for every policy; a smaller risk parameter `λ` is needed.
     #[error(

@@ -1,4 +1,4 @@
-//! The teacher: finite-horizon, time-varying LQR and LQER tracking regulators (SPEC §4).
+//! The teacher: finite-horizon, time-varying LQR and LQER tracking regulators (docs/derivation.md §4).
 //!
 //! For the linear system `x_{t+1} = A_t x_t + B_t u_t + w_t`, `w_t ~ N(0, W_t)`,
 //! `t = 0..T−1`, and the tracking cost
@@ -8,11 +8,11 @@
 //! the linear quadratic exponential regulator (LQER, Jacobson 1973) with risk parameter
 //! `λ` minimises the certainty equivalent `(2/λ) log E[exp(λ/2 · J)]` over all state
 //! feedback policies. For `λ > 0` (risk averse) this is minimising `E[exp(λ/2 · J)]` as in
-//! SPEC §4; `λ → 0` gives the expected cost `E[J]`, minimised by the LQR; `λ < 0` (risk
+//! docs/derivation.md §4; `λ → 0` gives the expected cost `E[J]`, minimised by the LQR; `λ < 0` (risk
 //! seeking) maximises `E[exp(λ/2 · J)]`. The optimal policy is deterministic and affine,
 //! `u_t = L_t x_t + l_t`, with `u_T = 0` (the last step has no transition to act on).
 //!
-//! The backward recursion of SPEC §4 runs on `V_t(x) = xᵀ P_t x − 2 s_tᵀ x + q_t`, the
+//! The backward recursion of docs/derivation.md §4 runs on `V_t(x) = xᵀ P_t x − 2 s_tᵀ x + q_t`, the
 //! optimal certainty equivalent of the cost-to-go from `x_t = x`
 //! (`V_t(x) = (2/λ) log E[exp(λ/2 · Σ_{k≥t} c_k) | x_t = x]`, and `E[Σ_{k≥t} c_k | x_t = x]`
 //! for `λ = 0`). Starting from `terminal_value`, each step `t = T−1..0` is
@@ -34,7 +34,7 @@ use crate::linalg::{check_matrix, check_pd, check_psd, check_vector, symmetrize}
 use crate::policy::Policy;
 use crate::steps::Steps;
 
-/// A finite-horizon tracking problem (SPEC §4): dynamics, noise, weights, references and
+/// A finite-horizon tracking problem (docs/derivation.md §4): dynamics, noise, weights, references and
 /// the risk parameter.
 ///
 /// The horizon is `T = reference.len() − 1`; the dimensions are `n = state_weight.nrows()`
@@ -150,7 +150,7 @@ impl Policy for TrackingController {
     }
 }
 
-/// The LQER tracking controller of `problem` (SPEC §4), for its risk parameter `λ`.
+/// The LQER tracking controller of `problem` (docs/derivation.md §4), for its risk parameter `λ`.
 ///
 /// `λ = problem.risk` may be negative (risk seeking): `N = I − λ W P` then has all
 /// eigenvalues `≥ 1` (`W P` has nonnegative ones), so the recursion never breaks down.
@@ -269,7 +269,7 @@ fn validate(problem: &TrackingProblem, risk: f64) -> Result<Checked> {
     })
 }
 
-/// The recursion of SPEC §4 for the risk parameter `risk`.
+/// The recursion of docs/derivation.md §4 for the risk parameter `risk`.
 fn solve(problem: &TrackingProblem, risk: f64) -> Result<TrackingController> {
     let Checked {
         n,
@@ -334,7 +334,7 @@ fn solve(problem: &TrackingProblem, risk: f64) -> Result<TrackingController> {
     })
 }
 
-/// The terminal value (SPEC §4): `V_T(x) = (x − r_T)ᵀ Wx (x − r_T)` (`u_T = 0`), i.e.
+/// The terminal value (docs/derivation.md §4): `V_T(x) = (x − r_T)ᵀ Wx (x − r_T)` (`u_T = 0`), i.e.
 /// `P_T = Wx`, `s_T = Wx r_T`, `q_T = r_Tᵀ Wx r_T`.
 fn terminal_value(
     state_weight: &DMatrix<f64>,
@@ -348,7 +348,7 @@ fn terminal_value(
 /// How the noise `w_t` couples to the value at `t + 1`: with `W = F Fᵀ` (`F` is
 /// `n × r`, `r = rank W`), the symmetric `r × r` matrix `Fᵀ P F = U diag(κ) Uᵀ`.
 ///
-/// `N = I − λ W P` (SPEC §4) has the eigenvalues `1 − λ κ_i` and `1` (`n − r` times),
+/// `N = I − λ W P` (docs/derivation.md §4) has the eigenvalues `1 − λ κ_i` and `1` (`n − r` times),
 /// since `W P = F (Fᵀ P)` has the nonzero eigenvalues of `Fᵀ P F`; and
 /// `N⁻¹ W = F M⁻¹ Fᵀ`, `M = I_r − λ Fᵀ P F = U diag(1 − λ κ) Uᵀ`, which is what
 /// `risk_adjusted_value` uses. For `λ = 0` the eigenvectors are not needed and `U` is
@@ -365,7 +365,7 @@ struct NoiseCoupling {
 }
 
 /// `Fᵀ P F = U diag(κ) Uᵀ` for the noise factor `W = F Fᵀ` (see `NoiseCoupling`), the
-/// spectral data of `N = I − λ W P` (SPEC §4).
+/// spectral data of `N = I − λ W P` (docs/derivation.md §4).
 fn noise_coupling(p: &DMatrix<f64>, noise_factor: &DMatrix<f64>, risk: f64) -> NoiseCoupling {
     let n = p.nrows();
     let pf = p * noise_factor;
@@ -394,7 +394,7 @@ fn noise_coupling(p: &DMatrix<f64>, noise_factor: &DMatrix<f64>, risk: f64) -> N
     }
 }
 
-/// The smallest eigenvalue of `N = I − λ W P` (SPEC §4): `min(1, min_i (1 − λ κ_i))`
+/// The smallest eigenvalue of `N = I − λ W P` (docs/derivation.md §4): `min(1, min_i (1 − λ κ_i))`
 /// (`1` is an eigenvalue when `rank W < n`).
 ///
 /// # Errors
@@ -431,7 +431,7 @@ struct RiskAdjustedValue {
     constant: f64,
 }
 
-/// `P̃ = P N⁻¹`, `s̃ = N⁻ᵀ s`, `N = I − λ W P` (SPEC §4).
+/// `P̃ = P N⁻¹`, `s̃ = N⁻ᵀ s`, `N = I − λ W P` (docs/derivation.md §4).
 ///
 /// They are computed in the equivalent symmetric form (Woodbury, with `W = F Fᵀ`,
 /// `M = I − λ Fᵀ P F`): `P̃ = P + λ P F M⁻¹ Fᵀ P`, `s̃ = s + λ P F M⁻¹ Fᵀ s`, and, with
@@ -470,7 +470,7 @@ fn risk_adjusted_value(
     }
 }
 
-/// The Hessian of the step's cost in the action: `H = Wu + Bᵀ P̃ B` (SPEC §4), with its
+/// The Hessian of the step's cost in the action: `H = Wu + Bᵀ P̃ B` (docs/derivation.md §4), with its
 /// Cholesky factor.
 struct ActionHessian {
     /// `H` (symmetric).
@@ -479,7 +479,7 @@ struct ActionHessian {
     cholesky: Cholesky<f64, Dyn>,
 }
 
-/// `H = Wu + Bᵀ P̃ B` (SPEC §4).
+/// `H = Wu + Bᵀ P̃ B` (docs/derivation.md §4).
 ///
 /// # Errors
 /// [`Error::NotPositiveDefinite`] at `step` if `H` is not numerically positive definite
@@ -497,7 +497,7 @@ fn action_hessian(
     Ok(ActionHessian { hessian, cholesky })
 }
 
-/// The optimal feedback (SPEC §4): `L_t = −H⁻¹ Bᵀ P̃ A`, `l_t = H⁻¹ Bᵀ s̃`.
+/// The optimal feedback (docs/derivation.md §4): `L_t = −H⁻¹ Bᵀ P̃ A`, `l_t = H⁻¹ Bᵀ s̃`.
 fn feedback(
     h: &ActionHessian,
     a: &DMatrix<f64>,
@@ -510,7 +510,7 @@ fn feedback(
     (gain, offset)
 }
 
-/// The value update (SPEC §4): `P_t = Wx + Aᵀ P̃ (A + B L_t)` (symmetrised),
+/// The value update (docs/derivation.md §4): `P_t = Wx + Aᵀ P̃ (A + B L_t)` (symmetrised),
 /// `s_t = Wx r_t + (A + B L_t)ᵀ s̃`.
 fn value_update(
     state_weight: &DMatrix<f64>,
@@ -527,7 +527,7 @@ fn value_update(
     (p, s)
 }
 
-/// The constant of `V_t` (not printed in SPEC §4, which writes `+ const`):
+/// The constant of `V_t` (not printed in docs/derivation.md §4, which writes `+ const`):
 /// `q_t = r_tᵀ Wx r_t + q_{t+1} + λ s_{t+1}ᵀ N⁻¹ W s_{t+1} − (1/λ) log det N − l_tᵀ H l_t`
 /// (the noise terms are `RiskAdjustedValue::constant`; at `u = l_t` the minimised
 /// action terms at `x = 0` are `l_tᵀ H l_t − 2 l_tᵀ Bᵀ s̃ = −l_tᵀ H l_t`).

@@ -1,4 +1,4 @@
-//! SPEC §3.6 fact 5: for the time-invariant model `F = [A B]`, `K = 0`, `k = 0`,
+//! docs/derivation.md §3.6 fact 5: for the time-invariant model `F = [A B]`, `K = 0`, `k = 0`,
 //! `S⁻¹ = R_c`, `G = [C 0]`, `g = 0`, `R = I` and one demonstration `z_t = 0`, the natural
 //! APCD's value Hessian `V2_0` converges, as the horizon grows, to the stabilising solution
 //! of the discrete algebraic Riccati equation
@@ -14,8 +14,8 @@
 //! (and `T − 1`).
 //!
 //! Oracles:
-//! 1. the published DAREX/scipy cases in `tests/data/darex.json` (a copy of
-//!    `/work/shared/testdata/darex.json`, so the test runs on a fresh clone); the exact
+//! 1. the published DAREX benchmark cases (with scipy's solutions) in
+//!    `tests/data/darex.json`, stored in the repository; the exact
 //!    `X_closed_form` is used where the file has it, scipy's `X` otherwise;
 //! 2. the DARE residual of the returned `V2_0`, evaluated independently here;
 //! 3. seeded random stabilisable/detectable cases solved here by the structure-preserving
@@ -98,7 +98,7 @@ const SKIPPED: &[(&str, &str)] = &[
     ),
     (
         "scipy_generalized_dare_case2",
-        "cross term S (generalised DARE), not of the form of SPEC fact 5",
+        "cross term S (generalised DARE), not of the form of docs/derivation.md §3.6 fact 5",
     ),
 ];
 
@@ -238,9 +238,9 @@ impl Sensitivity {
 }
 
 // ---------------------------------------------------------------------------------------
-// The model of SPEC fact 5 and the library's answer.
+// The model of docs/derivation.md §3.6 fact 5 and the library's answer.
 
-/// The natural APCD's `V2_t`, `t = 0..=horizon`, for the model of SPEC fact 5.
+/// The natural APCD's `V2_t`, `t = 0..=horizon`, for the model of docs/derivation.md §3.6 fact 5.
 fn natural_v2(
     a: &DMatrix<f64>,
     b: &DMatrix<f64>,

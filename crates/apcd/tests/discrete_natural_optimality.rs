@@ -1,4 +1,4 @@
-//! The discrete N-APCD minimises `Σ_n KL(p(Ξ;π) ‖ p(Ξ|Z^n))` (SPEC §2): the objective,
+//! The discrete N-APCD minimises `Σ_n KL(p(Ξ;π) ‖ p(Ξ|Z^n))` (docs/derivation.md §2): the objective,
 //! computed by enumerating every trajectory, is below that of perturbed policies, equals
 //! `N·E_{p(x_0)}[V•_0] + Σ_n log p(Z^n)`, and the same check catches wrong policies.
 #![allow(clippy::needless_range_loop)] // index loops mirror the equations

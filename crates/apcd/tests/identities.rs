@@ -1,4 +1,4 @@
-//! SPEC §3.6 facts 2 and 3, and the natural pass against the vanilla one where they must
+//! docs/derivation.md §3.6 facts 2 and 3, and the natural pass against the vanilla one where they must
 //! coincide.
 
 mod common;

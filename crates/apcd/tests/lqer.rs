@@ -1,4 +1,4 @@
-//! The LQR / LQER teacher (SPEC §4, §5) against independent oracles.
+//! The LQR / LQER teacher (docs/derivation.md §4, §5) against independent oracles.
 //!
 //! Oracles (none uses the library's recursion):
 //!
@@ -1470,7 +1470,7 @@ fn lqer_value_converges_to_the_risk_sensitive_riccati_fixed_point() {
 }
 
 // ---------------------------------------------------------------------------------------
-// The paper's teacher (SPEC §5).
+// The paper's teacher (docs/derivation.md §5).
 
 fn paper_problem() -> TrackingProblem {
     let dt = 2e-3;
@@ -1563,7 +1563,7 @@ fn paper_teacher_has_no_breakdown_and_a_finite_objective_from_known_states() {
     eprintln!("paper teacher: min_t eig(N_t) = {min_eig_n:.6} (breakdown at ≤ 0)");
     assert!(min_eig_n > 0.5);
 
-    // x_0 ~ N(0, σ₀² I), σ₀² = 0.1 (SPEC §5). Averaging over x_0, the objective is the
+    // x_0 ~ N(0, σ₀² I), σ₀² = 0.1 (docs/derivation.md §5). Averaging over x_0, the objective is the
     // Gaussian integral (2/λ) log E exp(λ/2 V_0(x_0)) of the quadratic V_0 (evaluation's
     // P_0), finite iff 1 − λ σ₀² eig_max(P_0) > 0. With eig_max(P_0) ≈ 8.6e5 it is NOT:
     // E[exp(λJ/2)] = ∞ at the paper's setting for every policy (the LQER minimises the

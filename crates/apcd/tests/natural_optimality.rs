@@ -1,4 +1,4 @@
-//! SPEC §3.6 fact 4: the N-APCD minimises, over linear-Gaussian policies
+//! docs/derivation.md §3.6 fact 4: the N-APCD minimises, over linear-Gaussian policies
 //! `π_t(u|x) = N(u; K_t x + k_t, Σ_t)`,
 //!
 //! `J(π) = E_π[(1/N) Σ_n l(Z^n|Ξ) + Σ_t log π_t(u_t|x_t)/ρ_t(u_t|x_t)]`.

@@ -1,5 +1,5 @@
 //! Validation of nonlinear models and options, and non-convergence reported as a result,
-//! not an error (docs/nonlinear.md §7.1, §7.3).
+//! not an error (docs/nonlinear.md §9.1, §9.3).
 
 use std::sync::Arc;
 

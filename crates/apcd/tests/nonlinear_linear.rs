@@ -1,4 +1,4 @@
-//! A linear-Gaussian model written as a nonlinear one (docs/nonlinear.md §7.6): one
+//! A linear-Gaussian model written as a nonlinear one (docs/nonlinear.md §9.6): one
 //! iteration of either method gives the exact linear APCDs (to 1e-10), converged runs
 //! stay there, finite differences (the fallback) agree, and the objective never increases.
 

@@ -1,5 +1,5 @@
 //! The converged nonlinear APCDs against independent dense solvers (docs/nonlinear.md
-//! §7.6): V-APCD's smoothed mean is the MAP of `p(x, u | Z)`, N-APCD's nominal the
+//! §9.6): V-APCD's smoothed mean is the MAP of `p(x, u | Z)`, N-APCD's nominal the
 //! solution of the deterministic problem, each found by a Levenberg–Marquardt solver over
 //! the whole stacked trajectory with finite-difference Jacobians and its own model
 //! equations (the library's `f`, `h` are not used here), on short horizons, for both
@@ -406,7 +406,7 @@ fn check_vanilla(case: Case) {
             c.iterations
         );
         // The linearised model's evidence about the MAP is the Laplace approximation with
-        // the Gauss–Newton Hessian (docs/nonlinear.md §7.3).
+        // the Gauss–Newton Hessian (docs/nonlinear.md §9.3).
         assert!(
             (ll - laplace).abs() < 1e-6 * (1.0 + laplace.abs()),
             "{ctx}: log p(Z) {ll} vs Laplace {laplace}"

@@ -1,5 +1,5 @@
 //! V-APCD marginals of a mildly nonlinear model against a large particle smoother
-//! (docs/nonlinear.md §7.6).
+//! (docs/nonlinear.md §9.6).
 //!
 //! The model is the pendulum swinging at ~0.8 rad with hand (tip) noise of 5 cm: the
 //! posterior is close to Gaussian but not exactly, so the Laplace marginals `N(μ_t, C_t)`

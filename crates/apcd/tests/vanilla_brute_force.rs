@@ -1,4 +1,4 @@
-//! SPEC §3.6 fact 1: the V-APCD of one sequence equals `p(u_t | x_t, Z)` from conditioning
+//! docs/derivation.md §3.6 fact 1: the V-APCD of one sequence equals `p(u_t | x_t, Z)` from conditioning
 //! the joint Gaussian of the whole horizon; its marginals and `log p(Z)` equal the joint's.
 //! The mixture over several sequences is checked against the same oracle.
 

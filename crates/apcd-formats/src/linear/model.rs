@@ -1,4 +1,4 @@
-//! Linear-Gaussian model files (SPEC §6): the fields of `"kind": "linear_gaussian"` (the
+//! Linear-Gaussian model files (docs/derivation.md §6): the fields of `"kind": "linear_gaussian"` (the
 //! default), read through [`crate::read_model`], and their encoding.
 
 use std::path::Path;
@@ -201,7 +201,7 @@ fn vec_values(v: &DVector<f64>) -> &[f64] {
     v.as_slice()
 }
 
-/// Encodes linear-Gaussian model parameters as a model file (SPEC §6): one matrix row per
+/// Encodes linear-Gaussian model parameters as a model file (docs/derivation.md §6): one matrix row per
 /// line, constant parameters as one value, per-step ones as `{"per_step": [...]}`, and the
 /// optional `f`, `k`, `g`, `K` left out when they are the constant zero. Reading the text
 /// back with [`crate::parse_model`] gives the same parameters bit for bit.

@@ -1,4 +1,4 @@
-//! Policy files (SPEC §6), as written by `apcd learn`.
+//! Policy files (docs/derivation.md §6), as written by `apcd learn`.
 
 use std::path::Path;
 
@@ -14,9 +14,9 @@ use super::policy_arrays::PolicyArrays;
 use crate::atomic::{write_atomic, write_atomic_with};
 use crate::error::{FormatError, Location, Result};
 
-/// A policy file: `{"method": "natural", …}` or `{"method": "vanilla", …}` (SPEC §6).
+/// A policy file: `{"method": "natural", …}` or `{"method": "vanilla", …}` (docs/derivation.md §6).
 ///
-/// Serializing gives exactly the layout of SPEC §6, keys in that order:
+/// Serializing gives exactly the layout of docs/derivation.md §6, keys in that order:
 ///
 /// ```text
 /// {"method": "natural", "horizon": T, "state_dim": n, "action_dim": m,

@@ -1,4 +1,4 @@
-//! Exact APCDs for finite state, action and feature spaces (SPEC §2 with every space
+//! Exact APCDs for finite state, action and feature spaces (docs/derivation.md §2 with every space
 //! finite): tabular models such as grid worlds, discretised robots, dialogue or inventory
 //! models.
 //!

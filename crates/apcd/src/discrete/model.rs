@@ -40,7 +40,7 @@ pub struct DiscreteParams {
 }
 
 /// A validated finite-space model: `p(x_0)`, `τ_t(x'|ξ)`, `ρ_t(u|x)`, `ε_t(z|ξ)` over `|X|`
-/// states, `|U|` actions and `|Z|` feature symbols (SPEC §1–2 with every space finite).
+/// states, `|U|` actions and `|Z|` feature symbols (docs/derivation.md §1–2 with every space finite).
 ///
 /// Every distribution is checked once, by [`DiscreteModel::new`]: non-negative, finite and
 /// summing to 1 within [`SUM_TOLERANCE`]; zero probabilities are allowed (impossible

@@ -1,4 +1,4 @@
-//! The natural APCD (N-APCD, I-projection) for finite spaces (SPEC §2).
+//! The natural APCD (N-APCD, I-projection) for finite spaces (docs/derivation.md §2).
 
 use super::demos::SymbolDemonstrations;
 use super::kernels::{add_expectation, policy_and_value};
@@ -37,7 +37,7 @@ impl NaturalSolution {
     }
 }
 
-/// Learns the natural APCD (N-APCD) from `N ≥ 1` demonstrations (SPEC §2), exactly:
+/// Learns the natural APCD (N-APCD) from `N ≥ 1` demonstrations (docs/derivation.md §2), exactly:
 ///
 /// `Q•_t(x,u) = (1/N) Σ_n l(z^n_t|x,u) + Σ_{x'} τ_t(x'|x,u) V•_{t+1}(x')`  (no `V•_{T+1}` term),
 /// `V•_t(x) = −log Σ_u ρ_t(u|x) exp(−Q•_t(x,u))`,

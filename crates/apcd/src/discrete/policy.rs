@@ -349,7 +349,7 @@ impl StateMarginals {
 }
 
 /// The states, per step, where a learned policy could not be defined from the
-/// demonstrations and is the prior `ρ_t(·|x)` instead (SPEC §2 leaves `0/0` there):
+/// demonstrations and is the prior `ρ_t(·|x)` instead (docs/derivation.md §2 leaves `0/0` there):
 ///
 /// - N-APCD: `V•_t(x) = ∞` — from `x` every action makes some demonstration impossible;
 /// - V-APCD component `n`: `V*^n_t(x) = ∞` — `z^n_t..z^n_T` is impossible from `x`;

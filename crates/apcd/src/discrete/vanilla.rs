@@ -1,4 +1,4 @@
-//! The vanilla APCD (V-APCD, M-projection) for finite spaces (SPEC §2).
+//! The vanilla APCD (V-APCD, M-projection) for finite spaces (docs/derivation.md §2).
 
 use nalgebra::{DMatrix, DMatrixView};
 
@@ -182,7 +182,7 @@ fn shifted_joint(
     amax
 }
 
-/// Learns the vanilla APCD (V-APCD) from `N ≥ 1` demonstrations (SPEC §2), exactly: per
+/// Learns the vanilla APCD (V-APCD) from `N ≥ 1` demonstrations (docs/derivation.md §2), exactly: per
 /// sequence (see [`vanilla_component`])
 ///
 /// `Q*_t(x,u) = l(z_t|x,u) − log Σ_{x'} τ_t(x'|x,u) exp(−V*_{t+1}(x'))`,

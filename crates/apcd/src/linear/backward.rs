@@ -1,4 +1,4 @@
-//! The backward steps shared by both linear-Gaussian APCDs (SPEC §3.2–3.3).
+//! The backward steps shared by both linear-Gaussian APCDs (docs/derivation.md §3.2–3.3).
 //!
 //! [`Backward`] holds the value `V_{t+1}` and the current `Q_t`; each step is one method
 //! whose doc states its equation. It is generic over dimension types (see `dims`), so the
@@ -41,13 +41,13 @@ where
         }
     }
 
-    /// The final step (SPEC §2): there is no `V_{T+1}`, so `Q2 = r2`, `Q1 = r1`.
+    /// The final step (docs/derivation.md §2): there is no `V_{T+1}`, so `Q2 = r2`, `Q1 = r1`.
     pub fn terminal_q(&mut self, r2: &OMatrix<f64, D, D>, r1: &OVector<f64, D>) {
         self.q2.copy_from(r2);
         self.q1.copy_from(r1);
     }
 
-    /// Natural backward step (SPEC §3.2, natural row):
+    /// Natural backward step (docs/derivation.md §3.2, natural row):
     ///
     /// `Q2 = r2 + Fᵀ V2 F`,  `Q1 = r1 + Fᵀ (V2 f + V1)`,
     ///
@@ -66,7 +66,7 @@ where
         self.q1 = f.tr_mul(&v) + r1;
     }
 
-    /// Vanilla backward step (SPEC §3.2, vanilla row):
+    /// Vanilla backward step (docs/derivation.md §3.2, vanilla row):
     ///
     /// `M = (I + V2 Q)⁻¹`,  `Q2 = r2 + Fᵀ (M V2) F`,  `Q1 = r1 + Fᵀ M (V2 f + V1)`.
     ///
@@ -103,7 +103,7 @@ where
         Ok(())
     }
 
-    /// Policy and value update (SPEC §3.3), the "Bayesian" policy `π = ρ·exp(V − Q)`:
+    /// Policy and value update (docs/derivation.md §3.3), the "Bayesian" policy `π = ρ·exp(V − Q)`:
     ///
     /// `Σ* = (S⁻¹ + Quu)⁻¹`,  `K* = Σ* (S⁻¹ K − Qux)`,  `k* = Σ* (S⁻¹ k − Qu)`,
     ///

@@ -1,4 +1,4 @@
-//! The emission term of SPEC §3.1, factorised once per observation pattern.
+//! The emission term of docs/derivation.md §3.1, factorised once per observation pattern.
 //!
 //! A pattern `o` (the observed entries of a step) is embedded in full-width (`p`)
 //! matrices: rows of `G` and entries of `g` outside `o` are zero, and `R` is replaced by
@@ -45,7 +45,7 @@ where
         + nalgebra::allocator::Allocator<D, D>
         + nalgebra::allocator::Allocator<P>,
 {
-    /// Factorises `R_oo` and forms `G_oᵀ R_oo⁻¹` and `r2` (SPEC §3.1).
+    /// Factorises `R_oo` and forms `G_oᵀ R_oo⁻¹` and `r2` (docs/derivation.md §3.1).
     fn new(
         model: &LinearGaussianModel,
         t: usize,

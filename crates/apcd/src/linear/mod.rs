@@ -1,4 +1,4 @@
-//! Exact APCDs for linear-Gaussian models (SPEC §3).
+//! Exact APCDs for linear-Gaussian models (docs/derivation.md §3).
 //!
 //! With linear-Gaussian dynamics, prior and emission, every APCD step is linear-Gaussian:
 //! `π_t(u|x) = N(u; K*_t x + k*_t, Σ*_t)`, and `Q_t`, `V_t` are quadratics. The entry

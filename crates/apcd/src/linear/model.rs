@@ -1,4 +1,4 @@
-//! The linear-Gaussian model of SPEC §3 and its validation.
+//! The linear-Gaussian model of docs/derivation.md §3 and its validation.
 
 use nalgebra::{Cholesky, DMatrix, DVector, Dyn};
 
@@ -48,7 +48,7 @@ pub struct Emission {
     pub cov: Steps<DMatrix<f64>>,
 }
 
-/// The parameters of a linear-Gaussian model (SPEC §3), as plain data.
+/// The parameters of a linear-Gaussian model (docs/derivation.md §3), as plain data.
 ///
 /// Build a validated [`LinearGaussianModel`] from them with [`LinearGaussianModel::new`].
 #[derive(Debug, Clone, PartialEq)]
@@ -71,7 +71,7 @@ pub struct LinearGaussianParams {
     pub emission: Emission,
 }
 
-/// Quantities of the prior at one step that every backward step needs (SPEC §3.3).
+/// Quantities of the prior at one step that every backward step needs (docs/derivation.md §3.3).
 #[derive(Debug, Clone)]
 pub(crate) struct PriorTerms {
     /// `S⁻¹`.
@@ -86,7 +86,7 @@ pub(crate) struct PriorTerms {
     pub gain_lin: DVector<f64>,
 }
 
-/// A validated linear-Gaussian model (SPEC §3).
+/// A validated linear-Gaussian model (docs/derivation.md §3).
 ///
 /// Every dimension, step count, finiteness and (semi)definiteness requirement is checked
 /// once, by [`LinearGaussianModel::new`]; the recursions then only fail if a matrix stops

@@ -1,4 +1,4 @@
-//! The natural APCD (N-APCD, I-projection) for linear-Gaussian models (SPEC §2, §3.1–3.3).
+//! The natural APCD (N-APCD, I-projection) for linear-Gaussian models (docs/derivation.md §2, §3.1–3.3).
 
 use nalgebra::{DefaultAllocator, Dim, OMatrix, OVector, U1};
 
@@ -30,7 +30,7 @@ where
     sum: OVector<f64, P>,
 }
 
-/// The emission term averaged over the `N` sequences at step `t` (SPEC §3.1):
+/// The emission term averaged over the `N` sequences at step `t` (docs/derivation.md §3.1):
 ///
 /// `r2 = (1/N) Σ_n G_oᵀ R_oo⁻¹ G_o`,  `r1 = −(1/N) Σ_n G_oᵀ R_oo⁻¹ (z^n_o − g_o)`,
 ///
@@ -92,7 +92,7 @@ where
     Ok(())
 }
 
-/// Learns the natural APCD (N-APCD) from `N ≥ 1` demonstrations (SPEC §2, §3):
+/// Learns the natural APCD (N-APCD) from `N ≥ 1` demonstrations (docs/derivation.md §2, §3):
 ///
 /// `Q•_t(ξ) = (1/N) Σ_n l(z^n_t|ξ) + E_{τ_t}[V•_{t+1}]`,
 /// `V•_t(x) = −log E_ρ[exp(−Q•_t)]`,  `π•_t = ρ_t exp(V•_t − Q•_t)`,

@@ -7,7 +7,7 @@ use super::dims::{typed, typed_v, Alloc, Dims};
 use super::model::LinearGaussianModel;
 use crate::steps::Steps;
 
-/// The prior terms of SPEC §3.3 at one step, typed.
+/// The prior terms of docs/derivation.md §3.3 at one step, typed.
 pub(crate) struct TypedPrior<N: Dim, M: Dim>
 where
     DefaultAllocator: nalgebra::allocator::Allocator<M, M>

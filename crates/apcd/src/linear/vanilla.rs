@@ -1,4 +1,4 @@
-//! The vanilla APCD (V-APCD, M-projection) for linear-Gaussian models (SPEC §2, §3.2–3.5).
+//! The vanilla APCD (V-APCD, M-projection) for linear-Gaussian models (docs/derivation.md §2, §3.2–3.5).
 
 use std::sync::Arc;
 
@@ -34,7 +34,7 @@ impl VanillaSolution {
     }
 }
 
-/// Learns the vanilla APCD (V-APCD) from `N ≥ 1` demonstrations (SPEC §2): per sequence
+/// Learns the vanilla APCD (V-APCD) from `N ≥ 1` demonstrations (docs/derivation.md §2): per sequence
 /// `π*^n_t(u|x) = p(u_t | x_t, z_t..z_T)`, mixed with weights
 /// `w_{n,t}(x) ∝ p(x_t = x | Z^n)`.
 ///
@@ -77,9 +77,9 @@ pub fn vanilla(model: &LinearGaussianModel, demos: &Demonstrations) -> Result<Va
     })
 }
 
-/// The V-APCD component of sequence `seq` alone: backward pass (SPEC §3.2–3.3), then the
+/// The V-APCD component of sequence `seq` alone: backward pass (docs/derivation.md §3.2–3.3), then the
 /// forward filter of the prior closed loop for the smoothing marginals and `log p(Z)`
-/// (SPEC §3.5).
+/// (docs/derivation.md §3.5).
 ///
 /// A component depends only on its own sequence, so a sweep over subsets of
 /// demonstrations can compute each once and mix them with [`MixturePolicy::new`].
@@ -183,7 +183,7 @@ where
     })
 }
 
-/// `r1 = −G_oᵀ R_oo⁻¹ (z_o − g_o)` (SPEC §3.1) into `r1`.
+/// `r1 = −G_oᵀ R_oo⁻¹ (z_o − g_o)` (docs/derivation.md §3.1) into `r1`.
 fn emission_r1<D: Dim, P: Dim>(f: &EmissionFactor<D, P>, z: &[f64], r1: &mut OVector<f64, D>)
 where
     DefaultAllocator: nalgebra::allocator::Allocator<P, D>
@@ -199,7 +199,7 @@ where
 }
 
 /// The forward filter of the prior closed loop on the augmented `ξ_t = (x_t, u_t)`
-/// (SPEC §3.5).
+/// (docs/derivation.md §3.5).
 struct Filter<N: Dim, M: Dim, D: Dim, P: Dim>
 where
     DefaultAllocator: Alloc<N, M, D, P>,
@@ -254,7 +254,7 @@ where
         self.p_xi.generic_view_mut((nv, nv), (m, m)).copy_from(&uu);
     }
 
-    /// Conditions `ξ_t ~ N(m_ξ, P_ξ)` on the observed entries of `z_t` (SPEC §3.5) and
+    /// Conditions `ξ_t ~ N(m_ξ, P_ξ)` on the observed entries of `z_t` (docs/derivation.md §3.5) and
     /// returns the prediction-error term
     /// `log N(z_o; G_o m_ξ + g_o, Σ_y)`, `Σ_y = G_o P_ξ G_oᵀ + R_oo`:
     ///

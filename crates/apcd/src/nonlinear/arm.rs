@@ -1,4 +1,4 @@
-//! The planar arm of 2 or 3 links (docs/nonlinear.md §7.5).
+//! The planar arm of 2 or 3 links (docs/nonlinear.md §9.5).
 
 use nalgebra::DMatrix;
 

@@ -1,4 +1,4 @@
-//! Initial trajectories for the iterations (docs/nonlinear.md §7.3, §7.4).
+//! Initial trajectories for the iterations (docs/nonlinear.md §9.3, §9.4).
 
 use nalgebra::{Cholesky, DMatrix, DVector};
 
@@ -7,7 +7,7 @@ use crate::demos::Demonstrations;
 use crate::error::{Error, Result};
 
 /// The filtered means `E[ξ_t | z_0..z_t]` of an extended Kalman filter of the prior closed
-/// loop on sequence `seq` (docs/nonlinear.md §7.3): with `x_t ~ N(m, P)` predicted,
+/// loop on sequence `seq` (docs/nonlinear.md §9.3): with `x_t ~ N(m, P)` predicted,
 ///
 /// `m_ξ = (m, K m + k)`,  `P_ξ = [[P, P Kᵀ], [K P, K P Kᵀ + S]]`;
 /// `h` linearised at `m_ξ` (`G = ∂h(m_ξ)`), for the observed entries `o`:

@@ -1,4 +1,4 @@
-//! Both APCDs for nonlinear models by iterated linearisation (docs/nonlinear.md §7).
+//! Both APCDs for nonlinear models by iterated linearisation (docs/nonlinear.md §9).
 //!
 //! The model is `x_{t+1} = f_t(x_t, u_t) + w_t`, `z_t = h_t(x_t, u_t) + v_t` with the
 //! linear-Gaussian prior policy `ρ_t` of the linear case ([`NonlinearModel`]). The

@@ -1,6 +1,6 @@
-//! The nonlinear model (docs/nonlinear.md §7.1): `f_t`, `h_t` behind a trait, the
+//! The nonlinear model (docs/nonlinear.md §9.1): `f_t`, `h_t` behind a trait, the
 //! Gaussian parts validated like the linear-Gaussian model, and the linearisation about a
-//! trajectory (docs/nonlinear.md §7.2).
+//! trajectory (docs/nonlinear.md §9.2).
 
 use std::fmt::Debug;
 use std::sync::Arc;
@@ -50,7 +50,7 @@ pub trait ModelFunctions: Debug + Send + Sync {
     }
 }
 
-/// The parameters of a nonlinear model (docs/nonlinear.md §7.1):
+/// The parameters of a nonlinear model (docs/nonlinear.md §9.1):
 ///
 /// `x_0 ~ N(m_0, P_0)`,  `x_{t+1} = f_t(x_t, u_t) + w_t`, `w_t ~ N(0, Q_t)`,
 /// `u_t ~ N(K_t x_t + k_t, S_t)`,  `z_t = h_t(x_t, u_t) + v_t`, `v_t ~ N(0, R_t)`.
@@ -145,7 +145,7 @@ fn rename(e: Error) -> Error {
 }
 
 /// The linearisation of `f_t` and `h_t` about a trajectory `ξ̄_{0:T}`
-/// (docs/nonlinear.md §7.2): `f_t(ξ) ≈ F_t ξ + f_t`, `h_t(ξ) ≈ G_t ξ + g_t`, with
+/// (docs/nonlinear.md §9.2): `f_t(ξ) ≈ F_t ξ + f_t`, `h_t(ξ) ≈ G_t ξ + g_t`, with
 /// `F_t = ∂f_t(ξ̄_t)`, `f_t = f_t(ξ̄_t) − F_t ξ̄_t` and likewise for `h`.
 #[derive(Debug, Clone)]
 pub struct Linearisation {
@@ -264,7 +264,7 @@ impl NonlinearModel {
         Ok((fj, gj))
     }
 
-    /// Linearises `f_t`, `h_t` about `ξ̄_{0:T}` (docs/nonlinear.md §7.2).
+    /// Linearises `f_t`, `h_t` about `ξ̄_{0:T}` (docs/nonlinear.md §9.2).
     ///
     /// # Errors
     /// As [`Self::transition`], [`Self::feature`], [`Self::jacobians`].

@@ -1,4 +1,4 @@
-//! The N-APCD for nonlinear models: an iLQR-like iteration (docs/nonlinear.md §7.4).
+//! The N-APCD for nonlinear models: an iLQR-like iteration (docs/nonlinear.md §9.4).
 
 use nalgebra::DVector;
 
@@ -33,7 +33,7 @@ pub struct NonlinearNaturalSolution {
 }
 
 /// Rolls the mean policy through the nonlinear dynamics with the feed-forward step scaled
-/// by `α` (docs/nonlinear.md §7.4):
+/// by `α` (docs/nonlinear.md §9.4):
 ///
 /// `x_0 = m_0`,  `u_t = ū_t + α δk_t + K*_t (x_t − x̄_t)`,  `δk_t = K*_t x̄_t + k*_t − ū_t`,
 /// `x_{t+1} = f_t(x_t, u_t)`;
@@ -64,7 +64,7 @@ fn rollout(
     Ok(out)
 }
 
-/// The N-APCD of a nonlinear model (docs/nonlinear.md §7.4).
+/// The N-APCD of a nonlinear model (docs/nonlinear.md §9.4).
 ///
 /// From the prior's mean rollout as the nominal, repeat: linearise `f_t`, `h_t` about the
 /// nominal, solve the exact linear-Gaussian N-APCD of the averaged feature cost, and roll

@@ -1,4 +1,4 @@
-//! The two objectives the iterations accept steps on (docs/nonlinear.md §7.3, §7.4).
+//! The two objectives the iterations accept steps on (docs/nonlinear.md §9.3, §9.4).
 
 use nalgebra::{Cholesky, DMatrix, DVector, SymmetricEigen};
 
@@ -110,7 +110,7 @@ impl<'a> Objective<'a> {
     }
 
     /// The negative log-posterior of one demonstration up to a constant
-    /// (docs/nonlinear.md §7.3):
+    /// (docs/nonlinear.md §9.3):
     ///
     /// `J(ξ) = ½‖x_0 − m_0‖²_{P_0⁺} + Σ_{t<T} ½‖x_{t+1} − f_t(ξ_t)‖²_{Q_t⁺}
     ///        + Σ_t ½‖u_t − K_t x_t − k_t‖²_{S_t⁻¹} + Σ_t ½‖z_o − h_o(ξ_t)‖²_{R_oo⁻¹}`.
@@ -141,7 +141,7 @@ impl<'a> Objective<'a> {
         finite(j)
     }
 
-    /// The deterministic cost of a trajectory (docs/nonlinear.md §7.4):
+    /// The deterministic cost of a trajectory (docs/nonlinear.md §9.4):
     ///
     /// `Σ_t [ (1/N) Σ_n ½‖z^n_o − h_o(ξ_t)‖²_{R_oo⁻¹} + ½‖u_t − K_t x_t − k_t‖²_{S_t⁻¹} ]`
     ///
@@ -175,7 +175,7 @@ struct Group {
     spread: f64,
 }
 
-/// The averaged feature cost's groups at every step (docs/nonlinear.md §7.4).
+/// The averaged feature cost's groups at every step (docs/nonlinear.md §9.4).
 pub(crate) struct FeatureGroups {
     steps: Vec<Vec<Group>>,
     inv_n: f64,

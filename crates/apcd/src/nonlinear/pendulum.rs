@@ -1,4 +1,4 @@
-//! The damped pendulum (docs/nonlinear.md §7.5).
+//! The damped pendulum (docs/nonlinear.md §9.5).
 
 use nalgebra::DMatrix;
 

@@ -1,5 +1,5 @@
 //! The V-APCD for nonlinear models: iterated posterior linearisation
-//! (docs/nonlinear.md §7.3).
+//! (docs/nonlinear.md §9.3).
 
 use nalgebra::{DMatrix, DVector};
 
@@ -50,7 +50,7 @@ impl NonlinearVanillaSolution {
     }
 }
 
-/// The V-APCD of a nonlinear model (docs/nonlinear.md §7.3): per demonstration
+/// The V-APCD of a nonlinear model (docs/nonlinear.md §9.3): per demonstration
 /// [`vanilla_component`], then the mixture exactly as in the linear case.
 ///
 /// # Errors
@@ -69,7 +69,7 @@ pub fn vanilla(
 }
 
 /// The smoothed mean trajectory of a linear V-APCD component:
-/// `x̂_t = μ_t`, `û_t = E[u_t | x_t = μ_t, z_t..z_T] = K*_t μ_t + k*_t` (docs/nonlinear.md §7.3;
+/// `x̂_t = μ_t`, `û_t = E[u_t | x_t = μ_t, z_t..z_T] = K*_t μ_t + k*_t` (docs/nonlinear.md §9.3;
 /// `u_t` given `x_t` does not depend on `z_0..z_{t−1}`).
 fn smoothed_trajectory(c: &VanillaComponent) -> Vec<DVector<f64>> {
     (0..c.marginals.len())
@@ -81,7 +81,7 @@ fn smoothed_trajectory(c: &VanillaComponent) -> Vec<DVector<f64>> {
         .collect()
 }
 
-/// The Levenberg–Marquardt step (docs/nonlinear.md §7.3): the linear V-APCD of the
+/// The Levenberg–Marquardt step (docs/nonlinear.md §9.3): the linear V-APCD of the
 /// linearised model with the pseudo-observations `ξ̄_t = ξ_t + e_t`, `e_t ~ N(0, λ⁻¹ I)`
 /// added to every step's features, so that its smoothed mean minimises the Gauss–Newton
 /// quadratic plus `½ λ Σ_t ‖ξ_t − ξ̄_t‖²`.
@@ -129,7 +129,7 @@ fn damped_component(
 }
 
 /// One V-APCD component of a nonlinear model by iterated posterior linearisation
-/// (docs/nonlinear.md §7.3).
+/// (docs/nonlinear.md §9.3).
 ///
 /// From the prior's mean rollout, repeat: linearise `f_t`, `h_t` about the current
 /// trajectory `ξ̄`, run the exact linear-Gaussian V-APCD (backward pass and forward filter)

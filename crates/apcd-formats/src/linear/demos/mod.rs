@@ -1,4 +1,4 @@
-//! Demonstration files (SPEC §6): JSON, `.npy` and CSV, chosen by file extension.
+//! Demonstration files (docs/derivation.md §6): JSON, `.npy` and CSV, chosen by file extension.
 //!
 //! Every reader produces a [`FeatureTable`] — rows of optional numbers, checked for a
 //! consistent shape and finite values — which is then turned into

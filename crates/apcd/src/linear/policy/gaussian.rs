@@ -83,7 +83,7 @@ impl LinearGaussianStep {
 }
 
 /// A time-varying linear-Gaussian policy `π_t(u|x) = N(u; K*_t x + k*_t, Σ*_t)`,
-/// as both APCDs return for linear-Gaussian models (SPEC §3).
+/// as both APCDs return for linear-Gaussian models (docs/derivation.md §3).
 ///
 /// The steps are stored contiguously (one allocation per field for the whole horizon);
 /// [`LinearGaussianPolicy::gain`] and friends return views, [`LinearGaussianPolicy::step`]

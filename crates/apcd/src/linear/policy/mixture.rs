@@ -202,7 +202,7 @@ impl LogDensity {
 }
 
 /// One V-APCD component: the policy conditioned on one demonstration `Z^n`, with its
-/// value quadratics, smoothing marginals and evidence (SPEC §2, §3.5).
+/// value quadratics, smoothing marginals and evidence (docs/derivation.md §2, §3.5).
 #[derive(Debug, Clone)]
 pub struct VanillaComponent {
     /// `π*^n_t(u|x) = p(u_t | x_t, z_t..z_T)`.
@@ -284,7 +284,7 @@ impl std::ops::Deref for PreparedComponent {
 }
 
 /// The V-APCD mixture `π*_t(u|x) = Σ_n w_{n,t}(x) π*^n_t(u|x)` with
-/// `w_{n,t}(x) ∝ p(x_t = x | Z^n)` (SPEC §2), evaluated in log space.
+/// `w_{n,t}(x) ∝ p(x_t = x | Z^n)` (docs/derivation.md §2), evaluated in log space.
 ///
 /// Where `x` lies off the support of every `p(x_t | Z^n)` (possible only when those
 /// marginals are singular) the weights fall back to uniform.

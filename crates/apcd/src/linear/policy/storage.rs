@@ -6,7 +6,7 @@ use nalgebra::{DMatrix, DMatrixView, DVector, DVectorView};
 /// A quadratic `½ xᵀ H x + gᵀ x (+ const)`: a value function `V_t` or a Q-function `Q_t`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Quadratic {
-    /// `H` (`V2` or `Q2` in SPEC §3).
+    /// `H` (`V2` or `Q2` in docs/derivation.md §3).
     pub hessian: DMatrix<f64>,
     /// `g` (`V1` or `Q1`).
     pub gradient: DVector<f64>,
@@ -173,7 +173,7 @@ impl Marginals {
     }
 }
 
-/// A Gaussian `N(μ, C)`, e.g. a smoothing marginal `p(x_t | Z)` (SPEC §3.5).
+/// A Gaussian `N(μ, C)`, e.g. a smoothing marginal `p(x_t | Z)` (docs/derivation.md §3.5).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Gaussian {
     /// `μ`.

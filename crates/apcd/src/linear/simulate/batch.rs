@@ -9,7 +9,7 @@ use crate::policy::Policy;
 /// How the simulated policy acts.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ActionMode {
-    /// The mean action `u_t = μ_t(x_t)` (SPEC §5's evaluation: `K*x + k*` for N-APCD, the
+    /// The mean action `u_t = μ_t(x_t)` (docs/derivation.md §5's evaluation: `K*x + k*` for N-APCD, the
     /// mixture mean `Σ_n w_n(x)(K*_n x + k*_n)` for V-APCD). The action draws are unused.
     Mean,
     /// A draw `u_t ~ π_t(·|x_t)` made from the action (and selection) draws of the noise.

@@ -53,7 +53,7 @@ struct Emission {
     noise: Vec<f64>,
 }
 
-/// A linear-Gaussian model prepared for simulation: the factors of SPEC §3's noise
+/// A linear-Gaussian model prepared for simulation: the factors of docs/derivation.md §3's noise
 /// covariances computed once, to simulate many policies on the same [`Noise`].
 ///
 /// A `Simulator` is `Send + Sync`: evaluate policies in parallel by sharing one simulator
@@ -258,10 +258,10 @@ impl Simulator {
 }
 
 /// Closed-loop simulation of a linear-Gaussian model under a policy, with **common random
-/// numbers** (SPEC §5: "initial states, force noise and measurement noise are drawn once
+/// numbers** (docs/derivation.md §5: "initial states, force noise and measurement noise are drawn once
 /// and reused for every policy evaluated").
 ///
-/// For runs `r = 0..R−1` the model of SPEC §3 is driven by standard normal draws `e` that
+/// For runs `r = 0..R−1` the model of docs/derivation.md §3 is driven by standard normal draws `e` that
 /// are fixed once in a [`Noise`] and enter through fixed factors of the covariances:
 ///
 /// ```text

@@ -191,7 +191,7 @@ impl Rollout {
     }
 
     /// The feature sequences `(z_0 … z_T)` of the given runs as demonstrations (in that
-    /// order), e.g. a teacher's rollout as the student's data (SPEC §5).
+    /// order), e.g. a teacher's rollout as the student's data (docs/derivation.md §5).
     ///
     /// # Errors
     /// [`Error::NoSequences`] for no runs.
@@ -210,7 +210,7 @@ impl Rollout {
     }
 }
 
-/// The per-run tracking cost of SPEC §4–5,
+/// The per-run tracking cost of docs/derivation.md §4–5,
 ///
 /// `J_r = Σ_{t=0}^{T} (x_t − r_t)ᵀ Wx (x_t − r_t) + u_tᵀ Wu u_t`,
 ///
