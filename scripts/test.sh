@@ -28,4 +28,4 @@ export PATH="$PWD/$VENV/bin:$PATH"
 cargo test --workspace --release
 
 # --- Python tests ---
-"$VENV/bin/python" -m pytest -q crates/apcd-py/tests
+"$VENV/bin/python" -m pytest -q crates/apcd-py/tests benchmarks/test_real_data.py
