@@ -106,6 +106,18 @@ impl Demonstrations {
             sequences * steps * feature_dim,
             "data length must be sequences·steps·feature_dim"
         );
+        // Every entry observed and finite (the common case of recorded data): one pattern,
+        // the values copied as they are.
+        if data.iter().all(|x| x.is_finite()) {
+            return Ok(Self {
+                feature_dim,
+                steps,
+                sequences,
+                values: data.to_vec(),
+                pattern: vec![0; sequences * steps],
+                patterns: vec![(0..feature_dim).collect()],
+            });
+        }
         Self::build(feature_dim, steps, sequences, |i| {
             let x = data[i];
             (!x.is_nan()).then_some(x)
@@ -321,6 +333,51 @@ pub(crate) fn check_fit(
 
 #[cfg(test)]
 mod tests {
+
+    /// The dense fast path of `from_nan_array` builds exactly what the general path (and
+    /// `new`) builds; NaN entries and non-finite values take the general path.
+    #[test]
+    fn nan_arrays_match_rows() {
+        let (n, steps, p) = (3, 4, 2);
+        let dense: Vec<f64> = (0..n * steps * p)
+            .map(|k| (k as f64 * 0.37).sin())
+            .collect();
+        let rows = |data: &[f64]| -> Vec<Vec<Vec<Option<f64>>>> {
+            (0..n)
+                .map(|a| {
+                    (0..steps)
+                        .map(|t| {
+                            (0..p)
+                                .map(|i| {
+                                    let x = data[(a * steps + t) * p + i];
+                                    (!x.is_nan()).then_some(x)
+                                })
+                                .collect()
+                        })
+                        .collect()
+                })
+                .collect()
+        };
+        let fast = Demonstrations::from_nan_array(n, steps, p, &dense).unwrap();
+        assert_eq!(fast, Demonstrations::new(p, rows(&dense)).unwrap());
+        let mut holes = dense.clone();
+        holes[3] = f64::NAN;
+        holes[10] = f64::NAN;
+        holes[11] = f64::NAN;
+        let general = Demonstrations::from_nan_array(n, steps, p, &holes).unwrap();
+        assert_eq!(general, Demonstrations::new(p, rows(&holes)).unwrap());
+        assert_eq!(general.observed(0, 1), &[0]);
+        let mut inf = dense;
+        inf[5] = f64::INFINITY;
+        assert!(matches!(
+            Demonstrations::from_nan_array(n, steps, p, &inf),
+            Err(Error::FeatureNotFinite {
+                sequence: 0,
+                step: 2,
+                entry: 1
+            })
+        ));
+    }
     use super::*;
 
     #[test]
