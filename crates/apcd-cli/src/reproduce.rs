@@ -21,6 +21,12 @@ probability), and each learned policy acts by its mean action on all 100 experim
 the teacher's own noise. Reported: mean cost over the teacher's (ratio, per subset: mean,
 std, min, max) and the certainty-equivalent ratio.
 
+Each method and N also gets a row with sigma2 = auto: for every subset sigma2 is tuned by
+maximising the exact evidence sum_n log p(Z^n) of that subset's demonstrations (as apcd tune
+does), the APCD is learned there and scored like the other rows; the row carries the
+per-subset tuned values (sigma2_tuned) and their geometric mean, and figure 4 marks it by
+a triangle at that mean. --no-auto leaves these rows out.
+
 Writes to --out (default results/): teacher.json, results.json, results.csv and figures 2,
 3 and 4 as PNG and SVG; prints a summary table. The default is the full sweep
 (sigma2 = 1e0..1e6, N = 1,2,3,5,10,20,50); --quick runs sigma2 = 1e2,1e4, N = 1,3,10 with at
@@ -50,6 +56,9 @@ pub struct Args {
     /// Number of experiments M (the first M/2 provide demonstrations).
     #[arg(long, value_name = "M")]
     pub experiments: Option<usize>,
+    /// Leave out the evidence-tuned rows (sigma2 = auto).
+    #[arg(long)]
+    pub no_auto: bool,
     /// Worker threads (default: one per core).
     #[arg(long, value_name = "K")]
     pub threads: Option<usize>,
@@ -92,6 +101,9 @@ fn config(args: &Args) -> anyhow::Result<(PaperSetup, SweepConfig)> {
     }
     if let Some(k) = args.max_subsets {
         cfg.max_subsets = Some(k);
+    }
+    if args.no_auto {
+        cfg.auto = false;
     }
     let mut setup = PaperSetup::default();
     if let Some(m) = args.experiments {

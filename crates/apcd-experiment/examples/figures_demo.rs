@@ -216,6 +216,7 @@ pub fn synthetic_sweep() -> SweepFigure {
                 rows.push(Row {
                     method: method.into(),
                     sigma2,
+                    sigma2_tuned: None,
                     n,
                     subsets: p,
                     ratio_mean: mean,

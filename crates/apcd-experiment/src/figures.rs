@@ -1299,7 +1299,8 @@ impl Figure for Fig4<'_> {
         for (method, panel) in [("vanilla", &panels[0]), ("natural", &panels[1])] {
             self.draw_panel(panel, method, &x, &ns)?;
         }
-        draw_fig4_legend(&legend, &ns)
+        let auto = self.fig.rows.iter().any(|r| r.is_auto());
+        draw_fig4_legend(&legend, &ns, auto)
     }
 }
 
@@ -1388,7 +1389,7 @@ impl Fig4<'_> {
             },
         )?;
         let mut by_n: BTreeMap<usize, Vec<&Row>> = BTreeMap::new();
-        for r in &mine {
+        for r in mine.iter().filter(|r| !r.is_auto()) {
             by_n.entry(r.n).or_default().push(r);
         }
         for list in by_n.values_mut() {
@@ -1404,6 +1405,7 @@ impl Fig4<'_> {
             TEACHER_RED.stroke_width(3),
         ))?;
         draw_ratio_curves(&mut chart, &by_n, x, &y, ns)?;
+        draw_auto_marks(&mut chart, &mine, x, &y, ns)?;
         if mine.is_empty() {
             let (pw, ph) = chart.plotting_area().dim_in_pixel();
             let (bx, by) = chart.plotting_area().get_base_pixel();
@@ -1471,8 +1473,44 @@ where
     Ok(())
 }
 
-/// One legend for both panels, in its own column: the `N`s, the teacher, the bands.
-fn draw_fig4_legend<DB: DrawingBackend>(legend: &DrawingArea<DB, Shift>, ns: &[usize]) -> DrawResult
+/// The evidence-tuned rows (`"sigma2": "auto"`): a triangle per `N` at the geometric mean
+/// of the tuned `σ²` and the row's mean ratio, in the colour of its `N`, outlined in black.
+fn draw_auto_marks<'a, DB: DrawingBackend + 'a>(
+    chart: &mut Chart<'a, DB>,
+    rows: &[&Row],
+    x: &Axis,
+    y: &Axis,
+    ns: &[usize],
+) -> DrawResult
+where
+    DB::ErrorType: 'static,
+{
+    for r in rows.iter().filter(|r| r.is_auto()) {
+        let p = (x.t(r.sigma2), y.t(r.ratio_mean));
+        if !(p.0.is_finite() && p.1.is_finite()) {
+            continue;
+        }
+        chart.draw_series(std::iter::once(TriangleMarker::new(
+            p,
+            11,
+            color_of(ns, r.n).filled(),
+        )))?;
+        chart.draw_series(std::iter::once(TriangleMarker::new(
+            p,
+            11,
+            BLACK.stroke_width(2),
+        )))?;
+    }
+    Ok(())
+}
+
+/// One legend for both panels, in its own column: the `N`s, the teacher, the bands and
+/// (if `auto`) the evidence-tuned marks.
+fn draw_fig4_legend<DB: DrawingBackend>(
+    legend: &DrawingArea<DB, Shift>,
+    ns: &[usize],
+    auto: bool,
+) -> DrawResult
 where
     DB::ErrorType: 'static,
 {
@@ -1509,6 +1547,14 @@ where
     label("±1 s.d. over", yy)?;
     label("the subsets", yy + 22)?;
     label("(within min–max)", yy + 44)?;
+    if auto {
+        let yy = yy + 44 + row_h + 8;
+        legend.draw(&TriangleMarker::new((27, yy), 11, WHITE.filled()))?;
+        legend.draw(&TriangleMarker::new((27, yy), 11, BLACK.stroke_width(2)))?;
+        label("σ² tuned per subset", yy)?;
+        label("by the evidence", yy + 22)?;
+        label("(at the geom. mean)", yy + 44)?;
+    }
     Ok(())
 }
 

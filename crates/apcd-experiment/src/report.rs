@@ -47,12 +47,21 @@ pub struct TeacherSummary {
 }
 
 /// One `(method, σ², N)` cell of the sweep, over its `P` subsets.
+///
+/// In `results.json` an evidence-tuned row (see [`Row::auto`]) has `"sigma2": "auto"`,
+/// `"sigma2_tuned"` (the per-subset values) and `"sigma2_tuned_geomean"`; the other rows
+/// have a number and neither of the two fields.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(into = "RowRepr", try_from = "RowRepr")]
 pub struct Row {
     /// `"natural"` or `"vanilla"`.
     pub method: String,
-    /// The prior variance `σ²`.
+    /// The prior variance `σ²`; for an evidence-tuned row the geometric mean of the
+    /// per-subset tuned values.
     pub sigma2: f64,
+    /// For an evidence-tuned row (`"sigma2": "auto"`), the `σ²` tuned on each subset's
+    /// demonstrations (in subset order); `None` for a fixed `σ²`.
+    pub sigma2_tuned: Option<Vec<f64>>,
     /// The number of demonstrations `N`.
     pub n: usize,
     /// `P`, the number of subsets evaluated.
@@ -75,6 +84,7 @@ impl Row {
         Self {
             method: method.to_string(),
             sigma2,
+            sigma2_tuned: None,
             n,
             subsets: ratios.len(),
             ratio_mean: mean(ratios),
@@ -86,33 +96,145 @@ impl Row {
     }
 }
 
+impl Row {
+    /// The row of a cell whose `σ²` was tuned per subset by maximising the evidence of
+    /// that subset's demonstrations (docs/derivation.md §8.3): `tuned[i]` is subset `i`'s
+    /// value; [`Row::sigma2`] becomes their geometric mean.
+    pub fn auto(method: &str, tuned: &[f64], n: usize, ratios: &[f64], ce_ratios: &[f64]) -> Self {
+        let mut r = Row::new(method, geometric_mean(tuned), n, ratios, ce_ratios);
+        r.sigma2_tuned = Some(tuned.to_vec());
+        r
+    }
+
+    /// Whether `σ²` was tuned per subset (`"sigma2": "auto"`).
+    pub fn is_auto(&self) -> bool {
+        self.sigma2_tuned.is_some()
+    }
+}
+
+/// The geometric mean `exp(mean log x)`.
+pub fn geometric_mean(xs: &[f64]) -> f64 {
+    (xs.iter().map(|x| x.ln()).sum::<f64>() / xs.len() as f64).exp()
+}
+
+/// `σ²` in `results.json`: a number, or `"auto"`.
+#[derive(Serialize, Deserialize)]
+#[serde(untagged)]
+enum Sigma2Repr {
+    Value(f64),
+    Name(String),
+}
+
+/// The serialised form of [`Row`].
+#[derive(Serialize, Deserialize)]
+struct RowRepr {
+    method: String,
+    sigma2: Sigma2Repr,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    sigma2_tuned: Option<Vec<f64>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    sigma2_tuned_geomean: Option<f64>,
+    n: usize,
+    subsets: usize,
+    ratio_mean: f64,
+    ratio_std: f64,
+    ratio_min: f64,
+    ratio_max: f64,
+    ce_ratio_mean: f64,
+}
+
+impl From<Row> for RowRepr {
+    fn from(r: Row) -> Self {
+        let auto = r.is_auto();
+        Self {
+            method: r.method,
+            sigma2: if auto {
+                Sigma2Repr::Name("auto".into())
+            } else {
+                Sigma2Repr::Value(r.sigma2)
+            },
+            sigma2_tuned_geomean: auto.then_some(r.sigma2),
+            sigma2_tuned: r.sigma2_tuned,
+            n: r.n,
+            subsets: r.subsets,
+            ratio_mean: r.ratio_mean,
+            ratio_std: r.ratio_std,
+            ratio_min: r.ratio_min,
+            ratio_max: r.ratio_max,
+            ce_ratio_mean: r.ce_ratio_mean,
+        }
+    }
+}
+
+impl TryFrom<RowRepr> for Row {
+    type Error = String;
+    fn try_from(r: RowRepr) -> Result<Self, String> {
+        let sigma2 = match (&r.sigma2, &r.sigma2_tuned) {
+            (Sigma2Repr::Value(v), None) => *v,
+            (Sigma2Repr::Name(s), Some(t)) if s == "auto" => {
+                r.sigma2_tuned_geomean.unwrap_or_else(|| geometric_mean(t))
+            }
+            (Sigma2Repr::Name(s), None) if s == "auto" => {
+                return Err("a row with \"sigma2\": \"auto\" needs \"sigma2_tuned\"".into())
+            }
+            (Sigma2Repr::Name(s), _) => {
+                return Err(format!("sigma2 must be a number or \"auto\", found {s:?}"))
+            }
+            (Sigma2Repr::Value(_), Some(_)) => {
+                return Err("\"sigma2_tuned\" belongs to rows with \"sigma2\": \"auto\"".into())
+            }
+        };
+        Ok(Row {
+            method: r.method,
+            sigma2,
+            sigma2_tuned: r.sigma2_tuned,
+            n: r.n,
+            subsets: r.subsets,
+            ratio_mean: r.ratio_mean,
+            ratio_std: r.ratio_std,
+            ratio_min: r.ratio_min,
+            ratio_max: r.ratio_max,
+            ce_ratio_mean: r.ce_ratio_mean,
+        })
+    }
+}
+
 /// `results.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Results {
     /// The teacher's cost and certainty equivalent.
     pub teacher: TeacherSummary,
-    /// One row per `(method, σ², N)`, natural first, then by `σ²` and `N`.
+    /// One row per `(method, σ², N)`, natural first, then by `σ²` and `N`, each method's
+    /// evidence-tuned rows (`"sigma2": "auto"`) after its fixed-`σ²` rows.
     pub rows: Vec<Row>,
 }
 
 impl Results {
-    /// The rows as CSV with a header line (the same columns as `results.json`).
+    /// The rows as CSV with a header line (the columns of `results.json`; an
+    /// evidence-tuned row has `auto` in `sigma2` and the geometric mean of its tuned values
+    /// in the last column, `sigma2_tuned_geomean`, empty in the other rows).
     pub fn to_csv(&self) -> String {
         let mut s = String::from(
-            "method,sigma2,n,subsets,ratio_mean,ratio_std,ratio_min,ratio_max,ce_ratio_mean\n",
+            "method,sigma2,n,subsets,ratio_mean,ratio_std,ratio_min,ratio_max,ce_ratio_mean,sigma2_tuned_geomean\n",
         );
         for r in &self.rows {
+            let (sigma2, geomean) = if r.is_auto() {
+                ("auto".to_string(), r.sigma2.to_string())
+            } else {
+                (r.sigma2.to_string(), String::new())
+            };
             s.push_str(&format!(
-                "{},{},{},{},{},{},{},{},{}\n",
+                "{},{},{},{},{},{},{},{},{},{}\n",
                 r.method,
-                r.sigma2,
+                sigma2,
                 r.n,
                 r.subsets,
                 r.ratio_mean,
                 r.ratio_std,
                 r.ratio_min,
                 r.ratio_max,
-                r.ce_ratio_mean
+                r.ce_ratio_mean,
+                geomean
             ));
         }
         s
@@ -125,10 +247,15 @@ impl Results {
             self.teacher.mean_cost, self.teacher.certainty_equivalent, "method", "sigma2", "N", "P", "ratio", "std", "min", "max", "CE ratio"
         );
         for r in &self.rows {
+            let sigma2 = if r.is_auto() {
+                "auto".to_string()
+            } else {
+                format!("{:.0e}", r.sigma2)
+            };
             s.push_str(&format!(
-                "{:<8} {:>8.0e} {:>4} {:>4} {:>11.4} {:>10.4} {:>10.4} {:>10.4} {:>10.4}\n",
+                "{:<8} {:>8} {:>4} {:>4} {:>11.4} {:>10.4} {:>10.4} {:>10.4} {:>10.4}\n",
                 r.method,
-                r.sigma2,
+                sigma2,
                 r.n,
                 r.subsets,
                 r.ratio_mean,
@@ -186,5 +313,25 @@ mod tests {
             (3, 2.0, 1.0, 1.0, 3.0, 2.0)
         );
         assert_eq!(Row::new("vanilla", 1.0, 50, &[1.5], &[1.2]).ratio_std, 0.0);
+    }
+
+    #[test]
+    fn auto_rows_serialise_as_auto_and_fixed_rows_as_before() {
+        let fixed = Row::new("natural", 1e4, 3, &[1.0, 2.0], &[1.0, 1.0]);
+        let j = serde_json::to_value(&fixed).unwrap();
+        assert_eq!(j["sigma2"], serde_json::json!(1e4));
+        assert!(j.get("sigma2_tuned").is_none() && j.get("sigma2_tuned_geomean").is_none());
+        let auto = Row::auto("vanilla", &[1e3, 1e5], 2, &[1.0, 2.0], &[1.0, 1.0]);
+        assert!((auto.sigma2 - 1e4).abs() < 1e-8);
+        let j = serde_json::to_value(&auto).unwrap();
+        assert_eq!(j["sigma2"], "auto");
+        assert_eq!(j["sigma2_tuned"], serde_json::json!([1e3, 1e5]));
+        assert_eq!(j["sigma2_tuned_geomean"].as_f64(), Some(auto.sigma2));
+        for r in [fixed, auto] {
+            let back: Row = serde_json::from_str(&serde_json::to_string(&r).unwrap()).unwrap();
+            assert_eq!(back, r);
+        }
+        let bad = r#"{"method":"natural","sigma2":"auto","n":1,"subsets":1,"ratio_mean":1,"ratio_std":0,"ratio_min":1,"ratio_max":1,"ce_ratio_mean":1}"#;
+        assert!(serde_json::from_str::<Row>(bad).is_err());
     }
 }

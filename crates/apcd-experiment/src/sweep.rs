@@ -13,6 +13,7 @@ use apcd::linear::{
     natural, vanilla_component, ActionMode, LinearGaussianModel, MixturePolicy, Noise, PerColumn,
     PreparedComponent, Rollout, Simulator,
 };
+use apcd::evaluation::{tune, TuneParam, TuneSettings};
 use apcd::lqr::{lqer, TrackingController};
 use apcd::{Demonstrations, Steps};
 use nalgebra::DVector;
@@ -41,6 +42,9 @@ pub struct SweepConfig {
     pub max_subsets: Option<usize>,
     /// `σ²` and `N` of the policies shown in figure 3 (if both are in the sweep).
     pub highlight: (f64, usize),
+    /// Whether to add the evidence-tuned rows (`"sigma2": "auto"`): for each subset `σ²`
+    /// maximising the evidence of its demonstrations, see [`tune_subsets`].
+    pub auto: bool,
 }
 
 impl SweepConfig {
@@ -52,6 +56,7 @@ impl SweepConfig {
             n: vec![1, 2, 3, 5, 10, 20, 50],
             max_subsets: None,
             highlight: (1e4, 3),
+            auto: true,
         }
     }
 
@@ -63,6 +68,7 @@ impl SweepConfig {
             n: vec![1, 3, 10],
             max_subsets: Some(4),
             highlight: (1e4, 3),
+            auto: true,
         }
     }
 }
@@ -408,12 +414,98 @@ fn collect_rows(
     }
 }
 
+/// The `σ²` maximising the exact evidence `Σ_n log p(Z^n)` of each subset's
+/// demonstrations in the student model (docs/derivation.md §8.3; [`apcd::evaluation::tune`]
+/// with its default search: a grid of step 0.5 in `log10 σ²` over `[10⁻⁶, 10¹⁰]`, then
+/// golden-section refinement to `10⁻⁴`), one value per job in job order. Each subset is
+/// tuned once and the value shared by both methods.
+fn tune_subsets(
+    setup: &PaperSetup,
+    exp: &Experiments<'_>,
+    jobs: &[Job<'_>],
+    tick: &(dyn Fn() + Sync),
+) -> Result<Vec<f64>, ExperimentError> {
+    let base = lib(|| "student model".into(), setup.student_model(1.0))?;
+    let settings = TuneSettings::default();
+    jobs.par_iter()
+        .map(|&(n, i, s)| {
+            let ctx = || format!("tuning σ², N = {n}, subset {i}");
+            let d = lib(ctx, exp.demos.select(s))?;
+            let t = lib(ctx, tune(&base, &d, &[TuneParam::Sigma2], &settings))?;
+            tick();
+            Ok(t.values[0].1)
+        })
+        .collect()
+}
+
+/// The N-APCD and the V-APCD of every subset, each learned at that subset's tuned `σ²`
+/// (`tuned[k]` for job `k`) and scored: `(natural, vanilla)` scores in job order. The
+/// V-APCD components cannot be shared across subsets here (they depend on `σ²`).
+fn score_auto(
+    setup: &PaperSetup,
+    exp: &Experiments<'_>,
+    jobs: &[Job<'_>],
+    tuned: &[f64],
+    tick: &(dyn Fn() + Sync),
+) -> Result<(Vec<Score>, Vec<Score>), ExperimentError> {
+    let pairs: Vec<(Score, Score)> = jobs
+        .par_iter()
+        .zip(tuned)
+        .map_init(Rollout::new, |rollout, (&(n, i, s), &sigma2)| {
+            let ctx = |m: &str| format!("{m}, σ² = auto ({sigma2}), N = {n}, subset {i}");
+            let model = lib(|| ctx("student model"), setup.student_model(sigma2))?;
+            let d = lib(|| ctx("N-APCD"), exp.demos.select(s))?;
+            let sol = lib(|| ctx("N-APCD"), natural(&model, &d))?;
+            let nat = lib(
+                || ctx("N-APCD"),
+                exp.eval.score(&sol.policy, rollout, false),
+            )?;
+            tick();
+            let comps = s
+                .iter()
+                .map(|&seq| {
+                    lib(
+                        || ctx(&format!("V-APCD component {seq}")),
+                        vanilla_component(&model, &exp.demos, seq),
+                    )
+                    .map(|c| Arc::new(PreparedComponent::new(c)))
+                })
+                .collect::<Result<Vec<_>, _>>()?;
+            let mixture = MixturePolicy::from_prepared(comps);
+            let van = lib(|| ctx("V-APCD"), exp.eval.score(&mixture, rollout, false))?;
+            tick();
+            Ok((nat, van))
+        })
+        .collect::<Result<_, ExperimentError>>()?;
+    Ok(pairs.into_iter().unzip())
+}
+
+/// Appends one evidence-tuned row (`"sigma2": "auto"`) per `N` for one method.
+fn collect_auto_rows(
+    subsets: &[(usize, Vec<Vec<usize>>)],
+    method: &str,
+    tuned: &[f64],
+    scores: &[Score],
+    rows: &mut Vec<Row>,
+) {
+    let mut k = 0;
+    for (n, ss) in subsets {
+        let range = k..k + ss.len();
+        k += ss.len();
+        let ratios: Vec<f64> = scores[range.clone()].iter().map(|s| s.ratio).collect();
+        let ce: Vec<f64> = scores[range.clone()].iter().map(|s| s.ce_ratio).collect();
+        rows.push(Row::auto(method, &tuned[range], *n, &ratios, &ce));
+    }
+}
+
 /// Runs the sweep on the current rayon thread pool. `progress(done, total)` is called as
 /// policies are scored (from worker threads).
 ///
 /// Steps: [`SweepConfig::check`], the teacher and experiments, the subsets per `N`, then
 /// per `σ²` the N-APCD of every subset, the V-APCD components once, the mixtures of every
-/// subset, and the summary rows.
+/// subset, and the summary rows; then (if [`SweepConfig::auto`]) `σ²` tuned on every
+/// subset, both methods learned there, and one `"sigma2": "auto"` row per method and `N`
+/// after that method's other rows.
 ///
 /// # Errors
 /// A model or recursion failure (naming `σ²` and the subset), or an unusable configuration.
@@ -426,7 +518,7 @@ pub fn run(
     let exp = prepare_experiments(setup, cfg.seed)?;
     let subsets = draw_all_subsets(setup, cfg);
     let per_sigma: u64 = subsets.iter().map(|(_, s)| s.len() as u64).sum();
-    let total = 2 * per_sigma * cfg.sigma2.len() as u64;
+    let total = 2 * per_sigma * cfg.sigma2.len() as u64 + if cfg.auto { 3 * per_sigma } else { 0 };
     let done = AtomicU64::new(0);
     let tick = || progress(done.fetch_add(1, Ordering::Relaxed) + 1, total);
     let used: Vec<usize> = {
@@ -470,6 +562,12 @@ pub fn run(
                 &mut highlight,
             );
         }
+    }
+    if cfg.auto {
+        let tuned = tune_subsets(setup, &exp, &jobs, &tick)?;
+        let (nat, van) = score_auto(setup, &exp, &jobs, &tuned, &tick)?;
+        collect_auto_rows(&subsets, "natural", &tuned, &nat, &mut natural_rows);
+        collect_auto_rows(&subsets, "vanilla", &tuned, &van, &mut vanilla_rows);
     }
     let mut rows = natural_rows;
     rows.extend(vanilla_rows);
