@@ -1474,7 +1474,7 @@ where
 }
 
 /// The evidence-tuned rows (`"sigma2": "auto"`): a triangle per `N` at the geometric mean
-/// of the tuned `σ²` and the row's mean ratio, in the colour of its `N`, outlined in black.
+/// of the tuned `σ²` and the row's mean ratio, in the colour of its `N`, edged in black.
 fn draw_auto_marks<'a, DB: DrawingBackend + 'a>(
     chart: &mut Chart<'a, DB>,
     rows: &[&Row],
@@ -1490,15 +1490,11 @@ where
         if !(p.0.is_finite() && p.1.is_finite()) {
             continue;
         }
+        chart.draw_series(std::iter::once(TriangleMarker::new(p, 13, BLACK.filled())))?;
         chart.draw_series(std::iter::once(TriangleMarker::new(
             p,
-            11,
+            9,
             color_of(ns, r.n).filled(),
-        )))?;
-        chart.draw_series(std::iter::once(TriangleMarker::new(
-            p,
-            11,
-            BLACK.stroke_width(2),
         )))?;
     }
     Ok(())
@@ -1549,8 +1545,8 @@ where
     label("(within min–max)", yy + 44)?;
     if auto {
         let yy = yy + 44 + row_h + 8;
-        legend.draw(&TriangleMarker::new((27, yy), 11, WHITE.filled()))?;
-        legend.draw(&TriangleMarker::new((27, yy), 11, BLACK.stroke_width(2)))?;
+        legend.draw(&TriangleMarker::new((27, yy), 13, BLACK.filled()))?;
+        legend.draw(&TriangleMarker::new((27, yy), 9, WHITE.filled()))?;
         label("σ² tuned per subset", yy)?;
         label("by the evidence", yy + 22)?;
         label("(at the geom. mean)", yy + 44)?;

@@ -46,16 +46,35 @@ fn quick_reproduce_writes_every_output_and_is_deterministic() {
         .unwrap()
         .iter()
         .all(|v| v.as_f64() == Some(0.0)));
-    // results.json: the teacher and 2 methods × 2 σ² × 3 N rows with the subset rule's P (≤ 4).
+    // results.json: the teacher and 2 methods × (2 σ² + auto) × 3 N rows with the subset
+    // rule's P (≤ 4).
     let r = read_json(&a.join("results.json"));
     let mean = r["teacher"]["mean_cost"].as_f64().unwrap();
     let ce = r["teacher"]["certainty_equivalent"].as_f64().unwrap();
     assert!(mean > 0.0 && ce >= mean);
     let rows = r["rows"].as_array().unwrap();
-    assert_eq!(rows.len(), 12);
+    assert_eq!(rows.len(), 18);
+    let mut autos = 0;
     for row in rows {
         assert!(["natural", "vanilla"].contains(&row["method"].as_str().unwrap()));
-        assert!([1e2, 1e4].contains(&row["sigma2"].as_f64().unwrap()));
+        if row["sigma2"] == "auto" {
+            // The per-subset evidence-tuned σ² (near 10⁴ here) and their geometric mean.
+            autos += 1;
+            let t: Vec<f64> = row["sigma2_tuned"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_f64().unwrap())
+                .collect();
+            assert_eq!(t.len(), 4);
+            assert!(t.iter().all(|v| (3e3..=3e4).contains(v)), "{t:?}");
+            let gm = row["sigma2_tuned_geomean"].as_f64().unwrap();
+            assert!(gm >= t.iter().copied().fold(f64::INFINITY, f64::min));
+            assert!(gm <= t.iter().copied().fold(0.0, f64::max));
+        } else {
+            assert!([1e2, 1e4].contains(&row["sigma2"].as_f64().unwrap()));
+            assert!(row.get("sigma2_tuned").is_none());
+        }
         assert!([1, 3, 10].contains(&row["n"].as_u64().unwrap()));
         assert_eq!(row["subsets"].as_u64(), Some(4));
         for k in [
@@ -70,12 +89,18 @@ fn quick_reproduce_writes_every_output_and_is_deterministic() {
         }
         assert!(row["ratio_min"].as_f64().unwrap() > 0.0);
     }
+    assert_eq!(autos, 6);
     let csv = std::fs::read_to_string(a.join("results.csv")).unwrap();
     assert_eq!(
         csv.lines().next().unwrap(),
-        "method,sigma2,n,subsets,ratio_mean,ratio_std,ratio_min,ratio_max,ce_ratio_mean"
+        "method,sigma2,n,subsets,ratio_mean,ratio_std,ratio_min,ratio_max,ce_ratio_mean,sigma2_tuned_geomean"
     );
-    assert_eq!(csv.lines().count(), 13);
+    assert_eq!(csv.lines().count(), 19);
+    let auto_lines: Vec<&str> = csv.lines().filter(|l| l.contains(",auto,")).collect();
+    assert_eq!(auto_lines.len(), 6);
+    assert!(auto_lines
+        .iter()
+        .all(|l| l.rsplit(',').next().unwrap().parse::<f64>().unwrap() > 0.0));
     // A summary table on standard output, one summary line on standard error.
     let table = String::from_utf8(one.stdout).unwrap();
     assert!(
@@ -86,9 +111,36 @@ fn quick_reproduce_writes_every_output_and_is_deterministic() {
     let err = String::from_utf8(one.stderr).unwrap();
     assert_eq!(err.lines().count(), 1, "{err}");
     assert!(
-        err.starts_with("apcd: reproduced 48 policies on 100 experiments"),
+        err.starts_with("apcd: reproduced 72 policies on 100 experiments"),
         "{err}"
     );
+}
+
+#[test]
+fn no_auto_leaves_out_the_tuned_rows() {
+    let dir = tempfile::tempdir().unwrap();
+    let small = ["--sigma2", "1e4", "--n", "3", "--max-subsets", "1"];
+    let mut args = vec!["reproduce", "--quick", "--out", "with"];
+    args.extend(small);
+    assert!(apcd(&args, dir.path()).status.success());
+    let mut args = vec!["reproduce", "--quick", "--no-auto", "--out", "without"];
+    args.extend(small);
+    let out = apcd(&args, dir.path());
+    assert!(out.status.success());
+    let with = read_json(&dir.path().join("with/results.json"));
+    let without = read_json(&dir.path().join("without/results.json"));
+    let (w, wo) = (
+        with["rows"].as_array().unwrap(),
+        without["rows"].as_array().unwrap(),
+    );
+    assert_eq!(w.len(), 4);
+    assert_eq!(wo.len(), 2);
+    assert!(wo.iter().all(|r| r["sigma2"].as_f64() == Some(1e4)));
+    // The fixed rows are the same with and without the tuned ones.
+    let fixed: Vec<_> = w.iter().filter(|r| r["sigma2"] != "auto").collect();
+    assert_eq!(fixed, wo.iter().collect::<Vec<_>>());
+    let csv = std::fs::read_to_string(dir.path().join("without/results.csv")).unwrap();
+    assert!(!csv.contains("auto"));
 }
 
 #[test]
