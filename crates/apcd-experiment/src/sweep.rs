@@ -9,11 +9,11 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use std::sync::Arc;
 
+use apcd::evaluation::{tune, TuneParam, TuneSettings};
 use apcd::linear::{
     natural, vanilla_component, ActionMode, LinearGaussianModel, MixturePolicy, Noise, PerColumn,
     PreparedComponent, Rollout, Simulator,
 };
-use apcd::evaluation::{tune, TuneParam, TuneSettings};
 use apcd::lqr::{lqer, TrackingController};
 use apcd::{Demonstrations, Steps};
 use nalgebra::DVector;
@@ -414,11 +414,24 @@ fn collect_rows(
     }
 }
 
+/// The search of the evidence-tuned rows: a grid of step 0.5 in `log10 σ²` over
+/// `[10⁰, 10⁸]` (the sweep's `σ²` range and two decades beyond; the evidence of the
+/// paper's demonstrations peaks near `10⁴`), then golden-section refinement to `10⁻³` in
+/// `log10 σ²` (0.23 % in `σ²`). Narrower and coarser than `apcd tune`'s default, since it
+/// runs for every subset: about 30 evidence evaluations instead of 50.
+pub fn auto_tune_settings() -> TuneSettings {
+    TuneSettings {
+        grid_step: 0.5,
+        tolerance: 1e-3,
+        sweeps: 1,
+        ranges: vec![(TuneParam::Sigma2, 0.0, 8.0)],
+    }
+}
+
 /// The `σ²` maximising the exact evidence `Σ_n log p(Z^n)` of each subset's
 /// demonstrations in the student model (docs/derivation.md §8.3; [`apcd::evaluation::tune`]
-/// with its default search: a grid of step 0.5 in `log10 σ²` over `[10⁻⁶, 10¹⁰]`, then
-/// golden-section refinement to `10⁻⁴`), one value per job in job order. Each subset is
-/// tuned once and the value shared by both methods.
+/// with [`auto_tune_settings`]), one value per job in job order. Each subset is tuned once
+/// and the value shared by both methods.
 fn tune_subsets(
     setup: &PaperSetup,
     exp: &Experiments<'_>,
@@ -426,7 +439,7 @@ fn tune_subsets(
     tick: &(dyn Fn() + Sync),
 ) -> Result<Vec<f64>, ExperimentError> {
     let base = lib(|| "student model".into(), setup.student_model(1.0))?;
-    let settings = TuneSettings::default();
+    let settings = auto_tune_settings();
     jobs.par_iter()
         .map(|&(n, i, s)| {
             let ctx = || format!("tuning σ², N = {n}, subset {i}");

@@ -179,7 +179,11 @@ fn tuned_sigma2_maximises_the_evidence_near_the_papers_value() {
             let at = evidence(&setup, &d, t);
             for f in [10f64.powf(-0.05), 10f64.powf(0.05)] {
                 let near = evidence(&setup, &d, t * f);
-                assert!(at >= near, "N = {n}: evidence {at} at {t} < {near} at {}", t * f);
+                assert!(
+                    at >= near,
+                    "N = {n}: evidence {at} at {t} < {near} at {}",
+                    t * f
+                );
             }
             checked += 1;
         }
