@@ -102,9 +102,7 @@ fn config(args: &Args) -> anyhow::Result<(PaperSetup, SweepConfig)> {
     if let Some(k) = args.max_subsets {
         cfg.max_subsets = Some(k);
     }
-    if args.no_auto {
-        cfg.auto = false;
-    }
+    cfg.auto = !args.no_auto;
     let mut setup = PaperSetup::default();
     if let Some(m) = args.experiments {
         setup.experiments = m;

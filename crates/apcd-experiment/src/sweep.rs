@@ -42,8 +42,11 @@ pub struct SweepConfig {
     pub max_subsets: Option<usize>,
     /// `σ²` and `N` of the policies shown in figure 3 (if both are in the sweep).
     pub highlight: (f64, usize),
-    /// Whether to add the evidence-tuned rows (`"sigma2": "auto"`): for each subset `σ²`
-    /// maximising the evidence of its demonstrations, see [`tune_subsets`].
+    /// Whether to add the evidence-tuned rows (`"sigma2": "auto"`): for each subset the
+    /// `σ²` maximising the evidence of its demonstrations (docs/derivation.md §8.3, with
+    /// [`auto_tune_settings`]). Off in [`SweepConfig::full`] and [`SweepConfig::quick`] (so
+    /// their other users get the rows they had); `apcd reproduce` turns it on unless given
+    /// `--no-auto`.
     pub auto: bool,
 }
 
@@ -56,7 +59,7 @@ impl SweepConfig {
             n: vec![1, 2, 3, 5, 10, 20, 50],
             max_subsets: None,
             highlight: (1e4, 3),
-            auto: true,
+            auto: false,
         }
     }
 
@@ -68,7 +71,7 @@ impl SweepConfig {
             n: vec![1, 3, 10],
             max_subsets: Some(4),
             highlight: (1e4, 3),
-            auto: true,
+            auto: false,
         }
     }
 }

@@ -16,8 +16,9 @@ fn sweep(threads: usize, cfg: &SweepConfig) -> SweepOutput {
 
 #[test]
 fn quick_sweep_is_sane_and_deterministic() {
-    let cfg = SweepConfig::quick(7);
-    assert!(cfg.auto, "the quick sweep includes the evidence-tuned rows");
+    let mut cfg = SweepConfig::quick(7);
+    assert!(!cfg.auto, "the evidence-tuned rows are asked for");
+    cfg.auto = true;
     let one = sweep(1, &cfg);
     let two = sweep(2, &cfg);
     // Bit-for-bit identical results for 1 and 2 threads, the auto rows included.
@@ -155,6 +156,7 @@ fn evidence(setup: &PaperSetup, demos: &apcd::Demonstrations, sigma2: f64) -> f6
 fn tuned_sigma2_maximises_the_evidence_near_the_papers_value() {
     let setup = PaperSetup::default();
     let mut cfg = SweepConfig::quick(1);
+    cfg.auto = true;
     cfg.sigma2 = vec![1e4];
     cfg.n = vec![1, 3, 10];
     cfg.max_subsets = Some(2);
