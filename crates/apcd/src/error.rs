@@ -52,6 +52,18 @@ pub enum Error {
         /// The number given.
         found: usize,
     },
+    /// A simulated closed loop whose state, action or feature stopped being finite.
+    #[error(
+        "simulation: run {run} at step {step}: the {what} is not finite (the closed loop diverged)"
+    )]
+    SimulationNotFinite {
+        /// `"state"`, `"action"` or `"feature"`.
+        what: String,
+        /// The run (0-based).
+        run: usize,
+        /// The step.
+        step: usize,
+    },
     /// A NaN or infinite number where a finite one is required.
     #[error("{what}{}: contains a non-finite number", AtStep(*step))]
     NotFinite {

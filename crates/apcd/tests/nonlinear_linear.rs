@@ -286,3 +286,127 @@ fn one_iteration_is_the_exact_linear_natural_apcd_and_the_nominal_its_mean() {
         }
     }
 }
+
+/// The largest difference between two arrays relative to `max(1, |b|)`.
+fn max_rel(a: &[f64], b: &[f64]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    a.iter()
+        .zip(b)
+        .map(|(a, b)| (a - b).abs() / b.abs().max(1.0))
+        .fold(0.0, f64::max)
+}
+
+fn assert_same_rollout(got: &linear::Rollout, want: &linear::Rollout, ctx: &str) {
+    let s = max_rel(&got.states_by_run(), &want.states_by_run());
+    let a = max_rel(&got.actions_by_run(), &want.actions_by_run());
+    let z = max_rel(&got.features_by_run(), &want.features_by_run());
+    assert!(
+        s <= 1e-12 && a <= 1e-12 && z <= 1e-12,
+        "{ctx}: states {s:.1e}, actions {a:.1e}, features {z:.1e}"
+    );
+}
+
+/// The nonlinear simulation of a linear model written as a nonlinear one is the linear
+/// simulation, draw for draw (same seed): natural and vanilla policies, mean and sampled
+/// actions, singular `Q_t` and `P_0` (padded factors), time-varying models.
+#[test]
+fn rollout_of_a_linear_model_is_the_linear_rollout() {
+    use linear::{ActionMode, Noise};
+    for (o, seed) in cases() {
+        let mut r = rng(seed + 60);
+        let model = random_model(&mut r, o);
+        let demos = random_demos(&mut r, 3, o.horizon + 1, o.p, 0.2);
+        let nl = as_nonlinear(&model, true);
+        let nat = linear::natural(&model, &demos).unwrap().policy;
+        let van = linear::vanilla(&model, &demos).unwrap().policy;
+        let noise = Noise::for_model(&model, 7, seed + 100);
+        for mode in [ActionMode::Mean, ActionMode::Sampled] {
+            let ctx = format!("{o:?} seed {seed} {mode:?}");
+            let want = linear::simulate(&model, &nat, &noise, mode).unwrap();
+            let got = nonlinear::simulate(&nl, &nat, &noise, mode).unwrap();
+            assert_same_rollout(&got, &want, &format!("{ctx} natural"));
+            let want = linear::simulate(&model, &van, &noise, mode).unwrap();
+            let got = nonlinear::simulate(&nl, &van, &noise, mode).unwrap();
+            assert_same_rollout(&got, &want, &format!("{ctx} vanilla"));
+        }
+    }
+}
+
+/// An unstable closed loop stops with an error naming the run and the step where the
+/// state first stops being finite, found here independently by iterating the scalar
+/// recursion `x' = 1e60 x` of every run.
+#[test]
+fn a_diverging_rollout_names_the_run_and_the_step() {
+    use linear::{ActionMode, Emission, InitialState, LinearGaussianParams, Prior, Transition};
+    use nalgebra::{dmatrix, dvector};
+    let model = LinearGaussianModel::new(LinearGaussianParams {
+        horizon: 10,
+        state_dim: 1,
+        action_dim: 1,
+        feature_dim: 1,
+        initial: InitialState {
+            mean: dvector![0.0],
+            cov: dmatrix![1.0],
+        },
+        transition: Transition {
+            matrix: Steps::Constant(dmatrix![1e60, 0.0]),
+            offset: Steps::Constant(dvector![0.0]),
+            cov: Steps::Constant(dmatrix![0.0]),
+        },
+        prior: Prior {
+            gain: Steps::Constant(dmatrix![0.0]),
+            offset: Steps::Constant(dvector![0.0]),
+            cov: Steps::Constant(dmatrix![1.0]),
+        },
+        emission: Emission {
+            matrix: Steps::Constant(dmatrix![1.0, 0.0]),
+            offset: Steps::Constant(dvector![0.0]),
+            cov: Steps::Constant(dmatrix![1.0]),
+        },
+    })
+    .unwrap();
+    let nl = as_nonlinear(&model, true);
+    let policy = linear::LinearGaussianPolicy::new(vec![
+        linear::LinearGaussianStep::new(
+            dmatrix![0.0],
+            dvector![0.0],
+            dmatrix![1.0]
+        )
+        .unwrap();
+        11
+    ]);
+    let noise = linear::Noise::for_model(&model, 5, 3);
+    // Independently: x_t = 1e60^t x_0; the first (step, run) with a non-finite x_t, in
+    // step order and within a step in run order.
+    let mut first = None;
+    'outer: for t in 1..=10 {
+        for r in 0..5 {
+            let mut x = noise.initial()[(0, r)];
+            for _ in 0..t {
+                x *= 1e60;
+            }
+            if !x.is_finite() {
+                first = Some((r, t));
+                break 'outer;
+            }
+        }
+    }
+    let (run, step) = first.expect("the recursion overflows");
+    let err = nonlinear::simulate(&nl, &policy, &noise, ActionMode::Mean).unwrap_err();
+    // The feature at the same step overflows only after the state: the state is named.
+    assert_eq!(
+        err,
+        apcd::Error::SimulationNotFinite {
+            what: "state".into(),
+            run,
+            step
+        },
+        "{err}"
+    );
+    assert_eq!(
+        err.to_string(),
+        format!(
+            "simulation: run {run} at step {step}: the state is not finite (the closed loop diverged)"
+        )
+    );
+}

@@ -545,3 +545,50 @@ fn builtin_models_follow_their_equations() {
         }
     }
 }
+
+/// The nonlinear rollout of the learned N-APCD policy equals the test's own simulation
+/// of `x_0 = m_0 + chol(P_0) e⁰`, `u_t = K x_t + k (+ chol(Σ_t) eᵘ_t)`,
+/// `z_t = h(x_t, u_t) + chol(R) eᵛ_t`, `x_{t+1} = f(x_t, u_t) + chol(Q) eʷ_t` with the
+/// test's model equations and the same draws, to `1e-12`.
+#[test]
+fn nonlinear_rollout_follows_the_model_equations() {
+    use apcd::linear::{ActionMode, Noise};
+    for case in [arm_case(2, vec![1.0, 0.7]), pendulum_case(2)] {
+        let p = case.model.params();
+        let policy = nonlinear::natural(&case.model, &case.demos, &IterationOptions::default())
+            .unwrap()
+            .policy;
+        let (n, m) = (case.eq.n, case.eq.m);
+        let runs = 4;
+        let noise = Noise::new(runs, p.horizon, n, m, 2, 5);
+        let (l0, lq, lr) = (
+            chol_lower(&p.initial.cov),
+            chol_lower(p.process_cov.at(0)),
+            chol_lower(p.feature_cov.at(0)),
+        );
+        for mode in [ActionMode::Mean, ActionMode::Sampled] {
+            let got = nonlinear::simulate(&case.model, &policy, &noise, mode).unwrap();
+            for r in 0..runs {
+                let col = |v: nalgebra::DMatrixView<'_, f64>| DVector::from(v.column(r));
+                let mut x = &p.initial.mean + &l0 * col(noise.initial());
+                for t in 0..=p.horizon {
+                    let s = policy.step(t);
+                    let mut u = s.gain() * &x + s.offset();
+                    if mode == ActionMode::Sampled {
+                        u += s.cov().clone().cholesky().unwrap().l() * col(noise.action(t));
+                    }
+                    let z = DVector::from_vec((case.eq.h)(x.as_slice(), u.as_slice()))
+                        + &lr * col(noise.measurement(t));
+                    let ctx = format!("{} {mode:?} run {r} step {t}", case.name);
+                    assert_close_v(&got.state(r, t).into_owned(), &x, 1e-12, &ctx);
+                    assert_close_v(&got.action(r, t).into_owned(), &u, 1e-12, &ctx);
+                    assert_close_v(&got.feature(r, t).into_owned(), &z, 1e-12, &ctx);
+                    if t < p.horizon {
+                        x = DVector::from_vec((case.eq.f)(x.as_slice(), u.as_slice()))
+                            + &lq * col(noise.process(t));
+                    }
+                }
+            }
+        }
+    }
+}

@@ -15,6 +15,7 @@ mod model;
 mod natural;
 mod objective;
 mod pendulum;
+mod simulate;
 mod vanilla;
 
 pub use arm::PlanarArm;
@@ -24,6 +25,7 @@ pub use model::{
 };
 pub use natural::{natural, NonlinearNaturalSolution};
 pub use pendulum::Pendulum;
+pub use simulate::simulate;
 pub use vanilla::{
     vanilla, vanilla_component, NonlinearVanillaComponent, NonlinearVanillaSolution,
 };

@@ -196,6 +196,13 @@ impl NonlinearModel {
         &self.params
     }
 
+    /// The linear-Gaussian model with `F_t = 0`, `f_t = 0`, `G_t = 0`, `g_t = 0` and this
+    /// model's Gaussian parts (`P_0`, `Q_t`, `ρ_t`, `R_t`): its horizon and dimensions are
+    /// this model's, so a policy for this model can be checked against it.
+    pub fn gaussian_parts(&self) -> &LinearGaussianModel {
+        &self.template
+    }
+
     /// `f_t`, `h_t`.
     pub fn functions(&self) -> &dyn ModelFunctions {
         &*self.params.functions

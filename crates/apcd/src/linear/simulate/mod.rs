@@ -125,6 +125,26 @@ impl Simulator {
         self.horizon
     }
 
+    /// `m_0`.
+    pub(crate) fn initial_mean(&self) -> &[f64] {
+        &self.m0
+    }
+
+    /// `L_0` (`n × n`, column-major); `None` for `P_0 = 0`.
+    pub(crate) fn initial_noise_factor(&self) -> Option<&[f64]> {
+        self.l0.as_deref()
+    }
+
+    /// `L_t` with `Q_t = L_t L_tᵀ` (`n × n`); `None` for `Q_t = 0`.
+    pub(crate) fn process_noise_factor(&self, t: usize) -> Option<&[f64]> {
+        self.transition.at(t).noise.as_deref()
+    }
+
+    /// `chol(R_t)` (`p × p`).
+    pub(crate) fn feature_noise_factor(&self, t: usize) -> &[f64] {
+        &self.emission.at(t).noise
+    }
+
     /// Simulates `noise.runs()` runs of the policy (see [`Simulator::run_into`]).
     ///
     /// # Errors

@@ -26,9 +26,9 @@ pub struct Rollout {
     state_dim: usize,
     action_dim: usize,
     feature_dim: usize,
-    pub(super) states: Vec<f64>,
-    pub(super) actions: Vec<f64>,
-    pub(super) features: Vec<f64>,
+    pub(crate) states: Vec<f64>,
+    pub(crate) actions: Vec<f64>,
+    pub(crate) features: Vec<f64>,
 }
 
 impl Rollout {
@@ -37,7 +37,7 @@ impl Rollout {
         Self::default()
     }
 
-    pub(super) fn reshape(&mut self, runs: usize, horizon: usize, n: usize, m: usize, p: usize) {
+    pub(crate) fn reshape(&mut self, runs: usize, horizon: usize, n: usize, m: usize, p: usize) {
         let steps = horizon + 1;
         self.runs = runs;
         self.horizon = horizon;
