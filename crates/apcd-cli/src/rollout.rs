@@ -4,8 +4,10 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Context};
 
-use apcd::linear::{simulate, ActionMode, Noise};
+use apcd::linear::{simulate, ActionMode, Noise, Rollout};
+use apcd::nonlinear::{self, NonlinearModel};
 use apcd_formats::linear::{read_policy_for, write_rollout, LoadedPolicy, RolloutLayout};
+use apcd_formats::nonlinear::{read_nonlinear_model, read_nonlinear_policy};
 use apcd_formats::{read_model, Model};
 
 pub const LONG_ABOUT: &str = "\
@@ -22,6 +24,14 @@ learned for, and write the states, actions and features of every run and step:
 All standard normal draws come from --seed (ChaCha8, one stream per run and kind of
 draw), so the same seed gives the same noise for every policy of the same model: common
 random numbers for comparing policies.
+
+Nonlinear models ({\"kind\": \"planar_arm\"} or {\"kind\": \"pendulum\"}): the policy
+file's affine policy (about the final linearisation; vanilla: the mixture with the weights
+from each component's state_mean and state_cov) acts on the nonlinear model, with the
+same draws:
+  z_t = h_t(x_t, u_t) + chol(R_t) v_t,   x_{t+1} = f_t(x_t, u_t) + L_t w_t
+A run whose state (or action, or feature) stops being finite stops the rollout with one
+line naming the run and the step, and nothing is written.
 
 Output (float64, run-major): states (R, T+1, n), actions (R, T+1, m), features
 (R, T+1, p). With --out ending in .npz: one NumPy .npz archive with those three arrays
@@ -69,6 +79,9 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     if args.runs == 0 {
         bail!("--runs: must be at least 1");
     }
+    if let Some(model) = read_nonlinear_model(&args.model)? {
+        return run_nonlinear(args, &model);
+    }
     let model = match read_model(&args.model)? {
         Model::LinearGaussian(m) => m,
         other => bail!(
@@ -77,9 +90,67 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
             other.kind()
         ),
     };
-    let per_run = (model.horizon() as u128 + 1)
-        * (model.state_dim() + model.action_dim() + model.feature_dim()) as u128
-        * 8;
+    check_memory(
+        args,
+        model.horizon(),
+        model.state_dim() + model.action_dim() + model.feature_dim(),
+    )?;
+    let policy = read_policy_for(&args.policy, &model)?;
+    let noise = Noise::for_model(&model, args.runs, args.seed);
+    let mode = mode(args);
+    let rollout = match &policy {
+        LoadedPolicy::Natural(p) => simulate(&model, p, &noise, mode),
+        LoadedPolicy::Vanilla(p) => simulate(&model, p, &noise, mode),
+    }
+    .with_context(|| what(args))?;
+    finish(args, &policy, model.horizon(), false, &rollout)
+}
+
+/// `apcd rollout` for a `planar_arm` or `pendulum` model: the policy file's affine policy
+/// through the nonlinear dynamics ([`nonlinear::simulate`]).
+fn run_nonlinear(args: &Args, model: &NonlinearModel) -> anyhow::Result<()> {
+    check_memory(
+        args,
+        model.horizon(),
+        model.state_dim() + model.action_dim() + model.feature_dim(),
+    )?;
+    let policy = read_nonlinear_policy(&args.policy, model)?;
+    let noise = Noise::new(
+        args.runs,
+        model.horizon(),
+        model.state_dim(),
+        model.action_dim(),
+        model.feature_dim(),
+        args.seed,
+    );
+    let mode = mode(args);
+    let rollout = match &policy {
+        LoadedPolicy::Natural(p) => nonlinear::simulate(model, p, &noise, mode),
+        LoadedPolicy::Vanilla(p) => nonlinear::simulate(model, p, &noise, mode),
+    }
+    .with_context(|| what(args))?;
+    finish(args, &policy, model.horizon(), true, &rollout)
+}
+
+fn mode(args: &Args) -> ActionMode {
+    if args.sample {
+        ActionMode::Sampled
+    } else {
+        ActionMode::Mean
+    }
+}
+
+fn what(args: &Args) -> String {
+    format!(
+        "rollout of {} in {}",
+        args.policy.display(),
+        args.model.display()
+    )
+}
+
+/// Refuses a rollout whose arrays would exceed [`MAX_BYTES`]; `dims` is `n + m + p`.
+fn check_memory(args: &Args, horizon: usize, dims: usize) -> anyhow::Result<()> {
+    let per_run = (horizon as u128 + 1) * dims as u128 * 8;
     if args.runs as u128 * per_run > MAX_BYTES {
         bail!(
             "--runs {}: the rollout would need {:.1} GiB of memory (at most {} GiB)",
@@ -88,37 +159,31 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
             MAX_BYTES >> 30
         );
     }
-    let policy = read_policy_for(&args.policy, &model)?;
-    let noise = Noise::for_model(&model, args.runs, args.seed);
-    let mode = if args.sample {
-        ActionMode::Sampled
-    } else {
-        ActionMode::Mean
-    };
-    let what = || {
-        format!(
-            "rollout of {} in {}",
-            args.policy.display(),
-            args.model.display()
-        )
-    };
-    let rollout = match &policy {
-        LoadedPolicy::Natural(p) => simulate(&model, p, &noise, mode),
-        LoadedPolicy::Vanilla(p) => simulate(&model, p, &noise, mode),
-    }
-    .with_context(what)?;
-    let layout = write_rollout(&args.out, &rollout)?;
-    let method = match &policy {
+    Ok(())
+}
+
+/// Writes the rollout and the summary line (`nonlinear`: the model is a nonlinear one).
+fn finish(
+    args: &Args,
+    policy: &LoadedPolicy,
+    horizon: usize,
+    nonlinear: bool,
+    rollout: &Rollout,
+) -> anyhow::Result<()> {
+    let layout = write_rollout(&args.out, rollout)?;
+    let method = match policy {
+        LoadedPolicy::Natural(_) if nonlinear => "natural policy (nonlinear)".to_string(),
         LoadedPolicy::Natural(_) => "natural policy".to_string(),
         LoadedPolicy::Vanilla(_) => format!(
-            "vanilla policy ({})",
-            plural(policy.components(), "component")
+            "vanilla policy ({}{})",
+            plural(policy.components(), "component"),
+            if nonlinear { ", nonlinear" } else { "" }
         ),
     };
     eprintln!(
         "apcd: rollout of {method}, {} x {} steps, {} actions, seed {} -> {}{}",
         plural(args.runs, "run"),
-        model.horizon() + 1,
+        horizon + 1,
         if args.sample { "sampled" } else { "mean" },
         args.seed,
         args.out.display(),

@@ -18,6 +18,7 @@ use crate::error::{FormatError, Location, Result};
 use crate::fields::{location_of_path, matrix, steps, vector, Obj};
 use crate::json::{self, Json};
 use crate::linear::model::{matrix_json, vector_json};
+use crate::linear::{read_policy_for, LoadedPolicy};
 
 /// The `"kind"` of a planar arm model.
 pub const KIND_PLANAR_ARM: &str = "planar_arm";
@@ -294,6 +295,21 @@ pub fn encode_nonlinear_vanilla(sol: &NonlinearVanillaSolution) -> String {
     .pretty()
 }
 
+/// Reads a policy file written by `apcd learn` for a nonlinear model and converts it for
+/// `model`: the affine `gain`, `offset`, `cov` per step (about the final linearisation)
+/// and, for V-APCD, each component's `state_mean`, `state_cov` for the mixture weights,
+/// exactly as a linear policy file ([`crate::linear::read_policy_for`] against the
+/// model's horizon and dimensions). The nonlinear extras (`nominal_state`,
+/// `nominal_action`, `iterations`, `converged`) describe how the policy was found and are
+/// not needed to act; a linear policy file of the right dimensions is read as well.
+///
+/// # Errors
+/// As [`crate::linear::read_policy_for`]: an unreadable or malformed file, or a policy
+/// whose horizon or dimensions are not the model's, naming the field and the step.
+pub fn read_nonlinear_policy(path: &Path, model: &NonlinearModel) -> Result<LoadedPolicy> {
+    read_policy_for(path, model.gaussian_parts())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -367,6 +383,38 @@ mod tests {
         assert!(text.contains("\"nominal_state\"") && text.contains("\"nominal_action\""));
         let van = apcd::nonlinear::vanilla(&pend, &demos, &o).unwrap();
         let text = encode_nonlinear_vanilla(&van);
+        let dir = std::env::temp_dir().join(format!("apcd-nl-policy-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("natural.json");
+        std::fs::write(&file, encode_nonlinear_natural(&nat)).unwrap();
+        let LoadedPolicy::Natural(back) = read_nonlinear_policy(&file, &pend).unwrap() else {
+            panic!("not natural")
+        };
+        for t in 0..=pend.horizon() {
+            let (a, b) = (back.step(t), nat.policy.step(t));
+            assert_eq!(
+                (a.gain(), a.offset(), a.cov()),
+                (b.gain(), b.offset(), b.cov())
+            );
+        }
+        std::fs::write(&file, &text).unwrap();
+        let LoadedPolicy::Vanilla(back) = read_nonlinear_policy(&file, &pend).unwrap() else {
+            panic!("not vanilla")
+        };
+        let want = &van.components[0].component;
+        let got = &back.components()[0];
+        for t in 0..=pend.horizon() {
+            let (a, b) = (got.policy.step(t), want.policy.step(t));
+            assert_eq!(
+                (a.gain(), a.offset(), a.cov()),
+                (b.gain(), b.offset(), b.cov())
+            );
+            assert_eq!(got.marginals.at(t), want.marginals.at(t));
+        }
+        let arm = parse_nonlinear_model(ARM.as_bytes(), Path::new("m.json")).unwrap();
+        let e = read_nonlinear_policy(&file, &arm).unwrap_err().to_string();
+        assert!(e.contains("does not match the model's horizon"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
         for k in [
             "state_mean",
             "nominal_state",

@@ -150,3 +150,164 @@ fn bad_nonlinear_files_name_the_field_and_step() {
     );
     assert_eq!(err.lines().count(), 1, "{err}");
 }
+
+fn arm_example() -> tempfile::TempDir {
+    let dir = tempfile::tempdir().unwrap();
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../examples/arm");
+    for f in ["model.json", "demos.json"] {
+        fs::copy(src.join(f), dir.path().join(f)).unwrap();
+    }
+    dir
+}
+
+fn ok(args: &[&str], dir: &Path) -> String {
+    let out = apcd(args, dir);
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(out.status.success(), "{args:?}: {err}");
+    err
+}
+
+/// `apcd rollout` on the arm example: both policies, mean and sampled actions, arrays of
+/// the documented shapes, all finite, the same initial states for both policies (common
+/// random numbers), and the hand features near the demonstrated circle.
+#[test]
+fn rollout_on_the_arm_example_writes_finite_arrays() {
+    let dir = arm_example();
+    let d = dir.path();
+    ok(
+        &[
+            "learn",
+            "--model",
+            "model.json",
+            "--demos",
+            "demos.json",
+            "--method",
+            "natural",
+            "--out",
+            "natural.json",
+        ],
+        d,
+    );
+    ok(
+        &[
+            "learn",
+            "--model",
+            "model.json",
+            "--demos",
+            "demos.json",
+            "--method",
+            "vanilla",
+            "--max-iterations",
+            "300",
+            "--out",
+            "vanilla.json",
+        ],
+        d,
+    );
+    let mut first_states = vec![];
+    for policy in ["natural.json", "vanilla.json"] {
+        for sample in [false, true] {
+            let mut args = vec![
+                "rollout",
+                "--model",
+                "model.json",
+                "--policy",
+                policy,
+                "--runs",
+                "3",
+                "--seed",
+                "4",
+                "--out",
+                "r.npz",
+            ];
+            if sample {
+                args.push("--sample");
+            }
+            let err = ok(&args, d);
+            assert!(
+                err.contains("nonlinear)") && err.contains("3 runs x 201 steps"),
+                "{err}"
+            );
+            let r = apcd_formats::linear::read_rollout(&d.join("r.npz")).unwrap();
+            assert_eq!(r.states.dim(), (3, 201, 4));
+            assert_eq!(r.actions.dim(), (3, 201, 2));
+            assert_eq!(r.features.dim(), (3, 201, 2));
+            for a in [&r.states, &r.actions, &r.features] {
+                assert!(a.iter().all(|v| v.is_finite()), "{policy} sample {sample}");
+            }
+            // The hand stays within 5 cm of the demonstrated circle (radius 0.25 m about
+            // (1, 1)) for the natural policy, and within reach for both.
+            for run in 0..3 {
+                for t in 0..=200 {
+                    let (x, y) = (r.features[[run, t, 0]], r.features[[run, t, 1]]);
+                    let rad = ((x - 1.0).powi(2) + (y - 1.0).powi(2)).sqrt();
+                    assert!(
+                        (x * x + y * y).sqrt() <= 1.8 + 0.1,
+                        "{policy}: out of reach"
+                    );
+                    if policy == "natural.json" && !sample {
+                        assert!(
+                            (rad - 0.25).abs() < 0.05,
+                            "run {run} step {t}: radius {rad}"
+                        );
+                    }
+                }
+            }
+            first_states.push(r.states.slice(ndarray::s![.., 0, ..]).to_owned());
+        }
+    }
+    assert!(first_states.windows(2).all(|w| w[0] == w[1]));
+}
+
+/// A policy that drives the arm to infinity stops the rollout with one line naming the
+/// run and the step, and writes nothing.
+#[test]
+fn a_diverging_rollout_is_one_error_line() {
+    let dir = arm_example();
+    let d = dir.path();
+    ok(
+        &[
+            "learn",
+            "--model",
+            "model.json",
+            "--demos",
+            "demos.json",
+            "--method",
+            "natural",
+            "--out",
+            "natural.json",
+        ],
+        d,
+    );
+    let mut p: Value =
+        serde_json::from_str(&fs::read_to_string(d.join("natural.json")).unwrap()).unwrap();
+    // u_t = 1e200 · q_1 at step 0: x_1 has entries ~1e196, h(x_1) is finite, u_1 ~ 1e396 = ∞.
+    p["steps"][0]["gain"] = json!([[1e200, 0, 0, 0], [0, 0, 0, 0]]);
+    p["steps"][1]["gain"] = json!([[1e200, 0, 0, 0], [0, 0, 0, 0]]);
+    fs::write(d.join("bad.json"), p.to_string()).unwrap();
+    let out = apcd(
+        &[
+            "rollout",
+            "--model",
+            "model.json",
+            "--policy",
+            "bad.json",
+            "--runs",
+            "2",
+            "--seed",
+            "1",
+            "--out",
+            "r.npz",
+        ],
+        d,
+    );
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(
+        err.starts_with("apcd: error: ")
+            && err.contains("run 0 at step 1: the action is not finite"),
+        "{err}"
+    );
+    assert!(!d.join("r.npz").exists());
+}
