@@ -31,7 +31,10 @@ def test_in_process_equals_reproduce_and_the_command(in_process, apcd_bin, tmp_p
     rows = experiment.reproduce(sigma2=GRID["sigma2"], n=GRID["n"], max_subsets=2, seed=3)
     assert in_process == list(rows)
     assert set(rows.teacher) == {"mean_cost", "certainty_equivalent"}
-    run_cli(apcd_bin, "reproduce", "--seed", 3, "--sigma2", "1e2,1e4", "--n", "1,3", "--max-subsets", 2, "--out", tmp_path)
+    # The Python sweep has the fixed-σ² rows only; the command's evidence-tuned
+    # ("sigma2": "auto") rows are left out here with --no-auto.
+    run_cli(apcd_bin, "reproduce", "--seed", 3, "--sigma2", "1e2,1e4", "--n", "1,3", "--max-subsets", 2,
+            "--no-auto", "--out", tmp_path)
     cli = json.loads((tmp_path / "results.json").read_text())
     assert cli["rows"] == in_process
     assert cli["teacher"] == rows.teacher
