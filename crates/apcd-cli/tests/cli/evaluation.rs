@@ -3,7 +3,6 @@
 
 use std::fs;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
 use apcd::evaluation::{
     closed_loop_log_likelihood, cross_validate, log_evidence, tune, CvSettings, Method,
@@ -11,22 +10,12 @@ use apcd::evaluation::{
 };
 use apcd_formats::linear::{read_demonstrations_for, read_model as read_linear_gaussian_model};
 use serde_json::Value;
+
+use crate::common::{apcd, files_in, read_json, stderr};
 use tempfile::TempDir;
 
 fn example_dir() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../examples/point_mass")
-}
-
-fn apcd(args: &[&str], cwd: &Path) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_apcd"))
-        .args(args)
-        .current_dir(cwd)
-        .output()
-        .expect("run apcd")
-}
-
-fn stderr(out: &Output) -> String {
-    String::from_utf8(out.stderr.clone()).unwrap()
 }
 
 fn ok(args: &[&str], dir: &Path) -> String {
@@ -35,19 +24,6 @@ fn ok(args: &[&str], dir: &Path) -> String {
     let err = stderr(&out);
     assert_eq!(err.lines().count(), 1, "summary is not one line: {err:?}");
     err
-}
-
-fn read_json(path: &Path) -> Value {
-    serde_json::from_str(&fs::read_to_string(path).unwrap()).unwrap()
-}
-
-fn files_in(dir: &Path) -> Vec<String> {
-    let mut v: Vec<String> = fs::read_dir(dir)
-        .unwrap()
-        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .collect();
-    v.sort();
-    v
 }
 
 fn workdir() -> TempDir {

@@ -6,6 +6,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
+use crate::common::files_in;
+
 fn example(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
         .join("../../examples/point_mass")
@@ -23,15 +25,6 @@ fn learn_to(out: &Path) -> Output {
         .arg(out)
         .output()
         .expect("run apcd")
-}
-
-fn entries(dir: &Path) -> Vec<String> {
-    let mut v: Vec<String> = fs::read_dir(dir)
-        .unwrap()
-        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .collect();
-    v.sort();
-    v
 }
 
 #[test]
@@ -60,7 +53,7 @@ fn out_into_a_fifo_writes_through_it() {
     let policy: serde_json::Value = serde_json::from_str(&text).unwrap();
     assert_eq!(policy["method"], "natural");
     assert!(fs::symlink_metadata(&fifo).unwrap().file_type().is_fifo());
-    assert_eq!(entries(dir.path()), vec!["policy.json"]);
+    assert_eq!(files_in(dir.path()), vec!["policy.json"]);
 }
 
 #[test]
@@ -82,7 +75,7 @@ fn out_through_a_symlink_keeps_the_link() {
         .is_symlink());
     let policy: serde_json::Value = serde_json::from_slice(&fs::read(&real).unwrap()).unwrap();
     assert_eq!(policy["method"], "natural");
-    assert_eq!(entries(dir.path()), vec!["policy.json", "real.json"]);
+    assert_eq!(files_in(dir.path()), vec!["policy.json", "real.json"]);
 }
 
 #[test]
@@ -108,7 +101,7 @@ fn out_to_a_device_node_writes_to_the_device() {
         .unwrap()
         .file_type()
         .is_char_device());
-    assert_eq!(entries(dir.path()), vec!["null"]);
+    assert_eq!(files_in(dir.path()), vec!["null"]);
 }
 
 #[test]
@@ -201,7 +194,7 @@ fn an_interrupted_write_leaves_no_temporary_file() {
         if child.try_wait().unwrap().is_some() {
             break;
         }
-        if entries(&outdir).iter().any(|e| e.ends_with(".tmp")) {
+        if files_in(&outdir).iter().any(|e| e.ends_with(".tmp")) {
             seen = true;
             break;
         }
@@ -222,7 +215,7 @@ fn an_interrupted_write_leaves_no_temporary_file() {
         String::from_utf8_lossy(&out.stderr)
     );
     assert!(String::from_utf8_lossy(&out.stderr).contains("interrupted"));
-    assert!(entries(&outdir).is_empty(), "{:?}", entries(&outdir));
+    assert!(files_in(&outdir).is_empty(), "{:?}", files_in(&outdir));
 }
 
 fn learn_with(dir: &Path, model: &Path, demos: &Path) -> Output {

@@ -2,17 +2,10 @@
 
 use std::fs;
 use std::path::Path;
-use std::process::{Command, Output};
 
 use serde_json::{json, Value};
 
-fn apcd(args: &[&str], cwd: &Path) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_apcd"))
-        .args(args)
-        .current_dir(cwd)
-        .output()
-        .expect("run apcd")
-}
+use crate::common::apcd;
 
 fn arm_model(horizon: usize) -> Value {
     json!({"kind": "planar_arm", "horizon": horizon, "dt": 0.05,
