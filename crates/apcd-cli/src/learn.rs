@@ -295,7 +295,7 @@ fn learn_nonlinear(args: &Args, model: &NonlinearModel) -> anyhow::Result<Learne
 }
 
 fn learn_discrete(args: &Args, model: &DiscreteModel) -> anyhow::Result<Learned> {
-    let demos = dfiles::read_demonstrations_for(&args.demos, model.features(), model.horizon())?;
+    let demos = dfiles::read_demonstrations_for(&args.demos, model.feature_dim(), model.horizon())?;
     let what = what(args);
     let (policy, impossible) = match args.method {
         Method::Natural => {

@@ -94,9 +94,9 @@ pub fn model_params() -> DiscreteParams {
     }
     DiscreteParams {
         horizon: HORIZON,
-        states: STATES,
-        actions: ACTIONS,
-        features: ROWS,
+        state_dim: STATES,
+        action_dim: ACTIONS,
+        feature_dim: ROWS,
         initial,
         transition: Steps::Constant(transition),
         prior: Steps::Constant(vec![1.0 / ACTIONS as f64; STATES * ACTIONS]),

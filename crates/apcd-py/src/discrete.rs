@@ -73,9 +73,9 @@ impl PyDiscreteModel {
         let (u, z) = (eshape[1], eshape[2]);
         let params = DiscreteParams {
             horizon,
-            states: x,
-            actions: u,
-            features: z,
+            state_dim: x,
+            action_dim: u,
+            feature_dim: z,
             initial: init.data,
             transition: table_steps(transition, "transition", &[x, u, x])?,
             prior: table_steps(prior, "prior", &[x, u])?,
@@ -95,17 +95,17 @@ impl PyDiscreteModel {
     /// `|X|`.
     #[getter]
     fn states(&self) -> usize {
-        self.inner.states()
+        self.inner.state_dim()
     }
     /// `|U|`.
     #[getter]
     fn actions(&self) -> usize {
-        self.inner.actions()
+        self.inner.action_dim()
     }
     /// `|Z|`.
     #[getter]
     fn features(&self) -> usize {
-        self.inner.features()
+        self.inner.feature_dim()
     }
     /// `"discrete"`.
     #[getter]
@@ -120,9 +120,9 @@ impl PyDiscreteModel {
         format!(
             "apcd.DiscreteModel(horizon={}, states={}, actions={}, features={})",
             self.inner.horizon(),
-            self.inner.states(),
-            self.inner.actions(),
-            self.inner.features()
+            self.inner.state_dim(),
+            self.inner.action_dim(),
+            self.inner.feature_dim()
         )
     }
 }
@@ -143,7 +143,7 @@ fn demonstrations(
     obj: &Bound<'_, PyAny>,
     model: &discrete::DiscreteModel,
 ) -> PyResult<SymbolDemonstrations> {
-    let (z, horizon) = (model.features(), model.horizon());
+    let (z, horizon) = (model.feature_dim(), model.horizon());
     if let Some(path) = as_path(obj) {
         return py
             .detach(|| apcd_formats::discrete::read_demonstrations_for(&path, z, horizon))
@@ -293,7 +293,7 @@ impl DiscretePolicy {
     /// V_t(x), shape (T+1, X); inf where impossible.
     #[getter]
     fn value<'py>(&self, py: Python<'py>) -> Bound<'py, PyAny> {
-        let x = self.policy.states();
+        let x = self.policy.state_dim();
         let (steps, v) = value_array(self.file.steps().iter().map(|s| s.value.clone()));
         to_numpy(py, &[steps, x], v)
     }
@@ -395,8 +395,8 @@ impl DiscretePolicy {
             "apcd.DiscretePolicy(method={:?}, horizon={}, states={}, actions={})",
             self.method(),
             self.horizon(),
-            self.policy.states(),
-            self.policy.actions()
+            self.policy.state_dim(),
+            self.policy.action_dim()
         )
     }
 }
@@ -404,7 +404,7 @@ impl DiscretePolicy {
 impl DiscretePolicy {
     fn states(&self, x: &Bound<'_, PyAny>, what: &str) -> PyResult<Vec<usize>> {
         let (_, xs) = integers(x, what)?;
-        let k = self.policy.states();
+        let k = self.policy.state_dim();
         xs.iter()
             .map(|&s| {
                 if s >= 0 && (s as usize) < k {
@@ -489,19 +489,19 @@ pub(crate) fn load_policy(
     let policy = file.policy().py()?;
     if let Some(m) = model {
         if policy.horizon() != m.horizon()
-            || policy.states() != m.states()
-            || policy.actions() != m.actions()
+            || policy.state_dim() != m.state_dim()
+            || policy.action_dim() != m.action_dim()
         {
             return Err(model_error(
                 &format!(
                     "{}: the policy (horizon {}, {} states, {} actions) does not fit the model (horizon {}, {} states, {} actions)",
                     path.display(),
                     policy.horizon(),
-                    policy.states(),
-                    policy.actions(),
+                    policy.state_dim(),
+                    policy.action_dim(),
                     m.horizon(),
-                    m.states(),
-                    m.actions()
+                    m.state_dim(),
+                    m.action_dim()
                 ),
                 Place::field("horizon"),
             ));
@@ -538,7 +538,10 @@ pub(crate) fn simulate<'py>(
         ));
     }
     let tab = p.get().policy.clone();
-    if tab.horizon() != m.horizon() || tab.states() != m.states() || tab.actions() != m.actions() {
+    if tab.horizon() != m.horizon()
+        || tab.state_dim() != m.state_dim()
+        || tab.action_dim() != m.action_dim()
+    {
         return Err(model_error(
             "policy: its horizon or dimensions do not match the model's",
             Place::field("policy"),

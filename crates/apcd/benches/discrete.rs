@@ -37,9 +37,9 @@ fn model() -> DiscreteModel {
     let mut rng = ChaCha8Rng::seed_from_u64(4);
     DiscreteModel::new(DiscreteParams {
         horizon: T,
-        states: X,
-        actions: U,
-        features: Z,
+        state_dim: X,
+        action_dim: U,
+        feature_dim: Z,
         initial: table(&mut rng, 1, X),
         transition: Steps::Constant(table(&mut rng, X * U, X)),
         prior: Steps::Constant(table(&mut rng, X, U)),

@@ -14,7 +14,7 @@ const TOL: f64 = 1e-10;
 
 /// The enumerated `p(x_t = x, u_t = u, Z^n)` for every `t, x, u`, and `p(Z^n)`.
 fn joint(model: &DiscreteModel, demos: &SymbolDemonstrations, n: usize) -> (Vec<f64>, f64) {
-    let (nx, nu, steps) = (model.states(), model.actions(), model.horizon() + 1);
+    let (nx, nu, steps) = (model.state_dim(), model.action_dim(), model.horizon() + 1);
     let e = enumerate(model);
     let prior = prior_fn(model);
     let mut joint = vec![0.0; steps * nx * nu];
@@ -36,7 +36,7 @@ fn check_component(
     n: usize,
     case: &str,
 ) -> usize {
-    let (nx, nu, steps) = (model.states(), model.actions(), model.horizon() + 1);
+    let (nx, nu, steps) = (model.state_dim(), model.action_dim(), model.horizon() + 1);
     let c = vanilla_component(model, demos, n).unwrap();
     let (joint, evidence) = joint(model, demos, n);
     assert!(
@@ -46,7 +46,7 @@ fn check_component(
         evidence.ln()
     );
     for t in 0..steps {
-        let post = c.posterior.probabilities(t);
+        let post = c.marginals.probabilities(t);
         assert!(
             (post.iter().sum::<f64>() - 1.0).abs() < 1e-12,
             "{case}: posterior at {t}"
@@ -82,14 +82,14 @@ fn check_component(
             let prior = model.prior_row(t, x);
             let fx: f64 = fut.iter().zip(prior).map(|(f, r)| f * r).sum();
             assert!(
-                close(c.values.v_at(t, x), -fx.ln(), TOL),
+                close(c.value.v_at(t, x), -fx.ln(), TOL),
                 "{case}: V*_{t}({x}) {} vs {}",
-                c.values.v_at(t, x),
+                c.value.v_at(t, x),
                 -fx.ln()
             );
             for u in 0..nu {
                 assert!(
-                    close(c.values.q_at(t, x, u), -fut[u].ln(), TOL),
+                    close(c.value.q_at(t, x, u), -fut[u].ln(), TOL),
                     "{case}: Q*"
                 );
             }
@@ -118,9 +118,9 @@ fn check_component(
 
 /// Checks the mixture; returns how many `(t, x)` it reports impossible.
 fn check_mixture(model: &DiscreteModel, demos: &SymbolDemonstrations, case: &str) -> usize {
-    let (nx, nu, steps) = (model.states(), model.actions(), model.horizon() + 1);
+    let (nx, nu, steps) = (model.state_dim(), model.action_dim(), model.horizon() + 1);
     let sol = vanilla(model, demos).unwrap();
-    assert_eq!(sol.components.len(), demos.len());
+    assert_eq!(sol.components().len(), demos.len());
     let joints: Vec<(Vec<f64>, f64)> = (0..demos.len()).map(|n| joint(model, demos, n)).collect();
     for t in 0..steps {
         for x in 0..nx {
@@ -159,9 +159,9 @@ fn check_mixture(model: &DiscreteModel, demos: &SymbolDemonstrations, case: &str
             }
             // V̄ = −log mean_n exp(−V*^n).
             let mean: f64 = sol
-                .components
+                .components()
                 .iter()
-                .map(|c| (-c.values.v_at(t, x)).exp())
+                .map(|c| (-c.value.v_at(t, x)).exp())
                 .sum::<f64>()
                 / demos.len() as f64;
             assert!(close(sol.value(t)[x], -mean.ln(), TOL), "{case}: V̄");

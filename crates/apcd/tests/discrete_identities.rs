@@ -16,9 +16,9 @@ use support::*;
 
 /// Makes every transition deterministic: each `τ_t(·|x,u)` one-hot on a random state.
 fn make_deterministic(rng: &mut rand_chacha::ChaCha8Rng, params: &mut DiscreteParams) {
-    let x = params.states;
+    let x = params.state_dim;
     let one_hot = |rng: &mut rand_chacha::ChaCha8Rng| -> Vec<f64> {
-        (0..params.states * params.actions)
+        (0..params.state_dim * params.action_dim)
             .flat_map(|_| {
                 let k = rng.random_range(0..x);
                 (0..x).map(move |i| if i == k { 1.0 } else { 0.0 })
@@ -47,17 +47,17 @@ fn deterministic_transitions_make_vanilla_equal_natural_for_one_sequence() {
         let demos = sampled_demos(&mut rng, &model, 1, 0.3);
         let nat = natural(&model, &demos).unwrap();
         let van = vanilla(&model, &demos).unwrap();
-        let comp = &van.components[0];
+        let comp = &van.components()[0];
         for t in 0..=model.horizon() {
-            for x in 0..model.states() {
+            for x in 0..model.state_dim() {
                 assert!(
-                    close(nat.values.v_at(t, x), comp.values.v_at(t, x), 1e-12),
+                    close(nat.value.v_at(t, x), comp.value.v_at(t, x), 1e-12),
                     "case {case}: V at ({t}, {x})"
                 );
-                for u in 0..model.actions() {
+                for u in 0..model.action_dim() {
                     assert!(close(
-                        nat.values.q_at(t, x, u),
-                        comp.values.q_at(t, x, u),
+                        nat.value.q_at(t, x, u),
+                        comp.value.q_at(t, x, u),
                         1e-12
                     ));
                     assert!(
@@ -93,13 +93,13 @@ fn stochastic_transitions_make_them_differ() {
     let nat = natural(&model, &demos).unwrap();
     let van = vanilla(&model, &demos).unwrap();
     let gap = (0..3)
-        .map(|x| (nat.values.v_at(0, x) - van.components[0].values.v_at(0, x)).abs())
+        .map(|x| (nat.value.v_at(0, x) - van.components()[0].value.v_at(0, x)).abs())
         .fold(0.0, f64::max);
     assert!(gap > 1e-3, "{gap}");
     // Jensen: E[V] ≥ −log E[exp(−V)], so V•_t ≥ V*_t.
     for t in 0..=3 {
         for x in 0..3 {
-            assert!(nat.values.v_at(t, x) >= van.components[0].values.v_at(t, x) - 1e-12);
+            assert!(nat.value.v_at(t, x) >= van.components()[0].value.v_at(t, x) - 1e-12);
         }
     }
 }
@@ -114,12 +114,12 @@ fn mixtures_of_copies_and_of_separate_components() {
         // Copies of one sequence: the mixture is that component wherever the sequence
         // passes, the prior elsewhere.
         let copies =
-            SymbolDemonstrations::new(model.features(), vec![demos.sequence(1); 4]).unwrap();
+            SymbolDemonstrations::new(model.feature_dim(), vec![demos.sequence(1); 4]).unwrap();
         let mix = vanilla(&model, &copies).unwrap();
         let one = vanilla_component(&model, &demos, 1).unwrap();
         for t in 0..=model.horizon() {
-            for x in 0..model.states() {
-                let passes = one.posterior.probability(t, x) > 0.0;
+            for x in 0..model.state_dim() {
+                let passes = one.marginals.probability(t, x) > 0.0;
                 assert_eq!(mix.impossible.contains(t, x), !passes);
                 let want = if passes {
                     one.policy.probabilities(t, x)
@@ -127,7 +127,7 @@ fn mixtures_of_copies_and_of_separate_components() {
                     model.prior_row(t, x).to_vec()
                 };
                 assert_rows_close(&mix.policy.probabilities(t, x), &want);
-                assert!(close(mix.value(t)[x], one.values.v_at(t, x), 1e-12));
+                assert!(close(mix.value(t)[x], one.value.v_at(t, x), 1e-12));
             }
         }
         // A mixture built from separately computed components is `vanilla` of the subset.
@@ -139,10 +139,10 @@ fn mixtures_of_copies_and_of_separate_components() {
         let direct = vanilla(&model, &demos.select(&[2, 0]).unwrap()).unwrap();
         assert_eq!(mixed.policy, direct.policy);
         assert_eq!(mixed.impossible, direct.impossible);
-        for c in &direct.components {
+        for c in direct.components() {
             assert!(c.log_likelihood <= 1e-12);
             for t in 0..=model.horizon() {
-                let s: f64 = c.posterior.probabilities(t).iter().sum();
+                let s: f64 = c.marginals.probabilities(t).iter().sum();
                 assert!((s - 1.0).abs() < 1e-12);
             }
         }
@@ -175,9 +175,9 @@ fn revealing_model(horizon: usize) -> DiscreteModel {
     }
     DiscreteModel::new(DiscreteParams {
         horizon,
-        states: nx,
-        actions: nu,
-        features: nx,
+        state_dim: nx,
+        action_dim: nu,
+        feature_dim: nx,
         initial: vec![0.5, 0.25, 0.25],
         transition: Steps::Constant(tau),
         prior: Steps::Constant(vec![0.5, 0.5, 0.9, 0.1, 0.5, 0.5]),
@@ -207,8 +207,8 @@ fn impossible_states_get_the_prior_and_are_reported() {
         assert_rows_close(&van.policy.probabilities(t, x), model.prior_row(t, x));
     }
     // Component 0 from state 1 at t = 0: z_0 = 0 is impossible.
-    assert!(van.components[0].impossible.contains(0, 1));
-    assert_eq!(van.components[0].values.v_at(0, 1), f64::INFINITY);
+    assert!(van.components()[0].impossible.contains(0, 1));
+    assert_eq!(van.components()[0].value.v_at(0, 1), f64::INFINITY);
     // The two demonstrations disagree at t = 0, so N-APCD finds every state impossible
     // there, and the objective is infinite for every policy.
     assert_eq!(nat.impossible.at(0), &[0, 1, 2]);
@@ -219,7 +219,7 @@ fn impossible_states_get_the_prior_and_are_reported() {
     assert_eq!(nat.policy.probability(1, 1, 1), 1.0);
     for (t, x) in nat.impossible.iter() {
         assert_rows_close(&nat.policy.probabilities(t, x), model.prior_row(t, x));
-        assert_eq!(nat.values.v_at(t, x), f64::INFINITY);
+        assert_eq!(nat.value.v_at(t, x), f64::INFINITY);
     }
     for t in 0..=3 {
         for x in 0..3 {
@@ -229,7 +229,7 @@ fn impossible_states_get_the_prior_and_are_reported() {
             for p in van.policy.probabilities(t, x) {
                 assert!(p.is_finite());
             }
-            assert!(!van.value(t)[x].is_nan() && !nat.values.v_at(t, x).is_nan());
+            assert!(!van.value(t)[x].is_nan() && !nat.value.v_at(t, x).is_nan());
         }
     }
     // One demonstration alone: the initial states it rules out are impossible, the
@@ -237,7 +237,7 @@ fn impossible_states_get_the_prior_and_are_reported() {
     let first = demos.select(&[0]).unwrap();
     let nat = natural(&model, &first).unwrap();
     assert_eq!(nat.impossible.at(0), &[1, 2]);
-    assert!(nat.values.v_at(0, 0).is_finite());
+    assert!(nat.value.v_at(0, 0).is_finite());
 }
 
 #[test]
@@ -278,8 +278,8 @@ fn model_validation_names_field_step_and_entry() {
         f(&mut p);
         DiscreteModel::new(p).unwrap_err().to_string()
     };
-    assert_eq!(err(&|p| p.states = 0), "states: must be at least 1");
-    assert_eq!(err(&|p| p.features = 0), "features: must be at least 1");
+    assert_eq!(err(&|p| p.state_dim = 0), "states: must be at least 1");
+    assert_eq!(err(&|p| p.feature_dim = 0), "features: must be at least 1");
     assert_eq!(
         err(&|p| p.initial = vec![0.5, 0.5]),
         "initial: expected 3 entries (states = 3), found 2"
@@ -335,7 +335,11 @@ fn model_validation_names_field_step_and_entry() {
     let m = DiscreteModel::new(p).unwrap();
     let demos = SymbolDemonstrations::new(3, vec![vec![Some(1)]]).unwrap();
     let van = vanilla(&m, &demos).unwrap();
-    assert!(close(van.components[0].log_likelihood, 0.25f64.ln(), 1e-15));
+    assert!(close(
+        van.components()[0].log_likelihood,
+        0.25f64.ln(),
+        1e-15
+    ));
     assert_rows_close(&van.policy.probabilities(0, 1), &[0.9, 0.1]);
     let nat = natural(&m, &demos).unwrap();
     assert_rows_close(&nat.policy.probabilities(0, 1), &[0.9, 0.1]);
@@ -501,7 +505,7 @@ fn batched_components_equal_single_ones() {
         let model = DiscreteModel::new(params).unwrap();
         let demos = sampled_demos(&mut rng, &model, 20, 0.2);
         let all = vanilla(&model, &demos).unwrap();
-        for (n, c) in all.components.iter().enumerate() {
+        for (n, c) in all.components().iter().enumerate() {
             let one = vanilla_component(&model, &demos, n).unwrap();
             assert!(
                 close(c.log_likelihood, one.log_likelihood, 1e-12),
@@ -510,10 +514,10 @@ fn batched_components_equal_single_ones() {
             assert_eq!(c.impossible, one.impossible);
             for t in 0..=30 {
                 for x in 0..7 {
-                    assert!(close(c.values.v_at(t, x), one.values.v_at(t, x), 1e-12));
+                    assert!(close(c.value.v_at(t, x), one.value.v_at(t, x), 1e-12));
                     assert!(close(
-                        c.posterior.probability(t, x),
-                        one.posterior.probability(t, x),
+                        c.marginals.probability(t, x),
+                        one.marginals.probability(t, x),
                         1e-12
                     ));
                     assert_rows_close(

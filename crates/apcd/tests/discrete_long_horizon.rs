@@ -53,9 +53,9 @@ fn model(seed: u64, zeros: bool) -> DiscreteModel {
         .collect();
     DiscreteModel::new(DiscreteParams {
         horizon: HORIZON,
-        states: x,
-        actions: u,
-        features: z,
+        state_dim: x,
+        action_dim: u,
+        feature_dim: z,
         initial: vec![1.0 / 3.0; 3],
         transition: Steps::Constant(spiky_table(&mut rng, x * u, x, zeros)),
         prior: Steps::Constant(spiky_table(&mut rng, x, u, zeros)),
@@ -67,7 +67,7 @@ fn model(seed: u64, zeros: bool) -> DiscreteModel {
 /// `log p(Z)` by the textbook log-space forward algorithm (an independent, slow
 /// implementation: one log-sum-exp per entry, no shifts or fallbacks).
 fn naive_log_likelihood(model: &DiscreteModel, z: &[Option<usize>]) -> f64 {
-    let (nx, nu) = (model.states(), model.actions());
+    let (nx, nu) = (model.state_dim(), model.action_dim());
     let mut a: Vec<f64> = model.initial().iter().map(|p| p.ln()).collect();
     for t in 0..=model.horizon() {
         let mut j = vec![f64::NEG_INFINITY; nx * nu];
@@ -93,9 +93,9 @@ fn naive_log_likelihood(model: &DiscreteModel, z: &[Option<usize>]) -> f64 {
 }
 
 fn check(model: &DiscreteModel, demos: &SymbolDemonstrations) {
-    let (nx, nu) = (model.states(), model.actions());
+    let (nx, nu) = (model.state_dim(), model.action_dim());
     let van = vanilla(model, demos).unwrap();
-    for (n, c) in van.components.iter().enumerate() {
+    for (n, c) in van.components().iter().enumerate() {
         assert!(
             c.log_likelihood.is_finite(),
             "log p(Z^{n}) = {}",
@@ -108,14 +108,14 @@ fn check(model: &DiscreteModel, demos: &SymbolDemonstrations) {
             c.log_likelihood
         );
         for t in 0..=model.horizon() {
-            let post = c.posterior.log_probabilities(t);
+            let post = c.marginals.log_probabilities(t);
             assert!(post.iter().all(|l| !l.is_nan() && *l <= 1e-12));
             let s: f64 = post.iter().map(|l| l.exp()).sum();
             assert!((s - 1.0).abs() < 1e-9, "posterior at {t} sums to {s}");
             for x in 0..nx {
-                assert!(!c.values.v_at(t, x).is_nan());
+                assert!(!c.value.v_at(t, x).is_nan());
                 for u in 0..nu {
-                    assert!(!c.values.q_at(t, x, u).is_nan());
+                    assert!(!c.value.q_at(t, x, u).is_nan());
                 }
                 let p = c.policy.log_probabilities(t, x);
                 assert!(p.iter().all(|l| !l.is_nan()));
@@ -133,7 +133,7 @@ fn check(model: &DiscreteModel, demos: &SymbolDemonstrations) {
                 assert!(sol_row.iter().all(|l| !l.is_nan()));
                 assert!((log_sum_exp(sol_row)).abs() < 1e-9, "step {t}, state {x}");
             }
-            assert!(!nat.values.v_at(t, x).is_nan());
+            assert!(!nat.value.v_at(t, x).is_nan());
             assert!(!van.value(t)[x].is_nan());
         }
     }

@@ -14,7 +14,7 @@ use support::*;
 /// `Σ_n KL(p(Ξ;π) ‖ p(Ξ|Z^n))` by enumeration (`+∞` if `π` reaches a trajectory some
 /// demonstration rules out).
 fn objective(model: &DiscreteModel, demos: &SymbolDemonstrations, pi: &[f64]) -> f64 {
-    let (nx, nu) = (model.states(), model.actions());
+    let (nx, nu) = (model.state_dim(), model.action_dim());
     let policy = |t: usize, x: usize, u: usize| pi[(t * nx + x) * nu + u];
     let prior = prior_fn(model);
     let e = enumerate(model);
@@ -49,7 +49,7 @@ fn objective(model: &DiscreteModel, demos: &SymbolDemonstrations, pi: &[f64]) ->
 
 fn probabilities(p: &TabularPolicy) -> Vec<f64> {
     (0..=p.horizon())
-        .flat_map(|t| (0..p.states()).flat_map(move |x| p.probabilities(t, x)))
+        .flat_map(|t| (0..p.state_dim()).flat_map(move |x| p.probabilities(t, x)))
         .collect()
 }
 
@@ -104,7 +104,7 @@ fn natural_apcd_is_below_every_perturbed_policy() {
         // J = N·E_{p(x0)}[V•_0] + Σ_n log p(Z^n).
         let ev: f64 = vanilla(&model, &demos)
             .unwrap()
-            .components
+            .components()
             .iter()
             .map(|c| c.log_likelihood)
             .sum();
@@ -120,7 +120,7 @@ fn natural_apcd_is_below_every_perturbed_policy() {
             // policy is still optimal.
             infinite += 1;
             let mut params = model.params().clone();
-            for (p, v) in params.initial.iter_mut().zip(sol.values.v(0)) {
+            for (p, v) in params.initial.iter_mut().zip(sol.value.v(0)) {
                 if *v == f64::INFINITY {
                     *p = 0.0;
                 }
@@ -138,7 +138,7 @@ fn natural_apcd_is_below_every_perturbed_policy() {
         }
         for sigma in [1e-3, 0.1, 1.0] {
             for _ in 0..5 {
-                let other = perturb(&mut rng, &pi, model.actions(), sigma);
+                let other = perturb(&mut rng, &pi, model.action_dim(), sigma);
                 let jo = objective(&model, &demos, &other);
                 assert!(
                     jo >= j - 1e-12 * (1.0 + j.abs()),
@@ -169,7 +169,7 @@ fn some_perturbation_improves(
 ) -> bool {
     let j = objective(model, demos, pi);
     (0..20).any(|_| {
-        let (plus, minus) = directional_pair(rng, pi, model.actions(), 1e-3);
+        let (plus, minus) = directional_pair(rng, pi, model.action_dim(), 1e-3);
         objective(model, demos, &plus) < j || objective(model, demos, &minus) < j
     })
 }
@@ -206,7 +206,7 @@ fn the_check_catches_wrong_policies() {
             "case {case}: the prior passed as the N-APCD"
         );
         // The N-APCD with its steps shifted by one is wrong too.
-        let nx_nu = model.states() * model.actions();
+        let nx_nu = model.state_dim() * model.action_dim();
         let mut shifted = natural_pi.clone();
         shifted.rotate_left(nx_nu);
         assert!(
@@ -223,15 +223,16 @@ fn n_apcd_of_copies_is_the_n_apcd_of_one_sequence() {
         let shape = small_shape(&mut rng, 0.2);
         let model = random_model(&mut rng, shape);
         let one = sampled_demos(&mut rng, &model, 1, 0.3);
-        let three = SymbolDemonstrations::new(model.features(), vec![one.sequence(0); 3]).unwrap();
+        let three =
+            SymbolDemonstrations::new(model.feature_dim(), vec![one.sequence(0); 3]).unwrap();
         let (a, b) = match (natural(&model, &one), natural(&model, &three)) {
             (Ok(a), Ok(b)) => (a, b),
             (a, b) => panic!("a sampled demonstration is possible: {a:?} {b:?}"),
         };
         for t in 0..=model.horizon() {
-            for x in 0..model.states() {
-                assert!(close(a.values.v_at(t, x), b.values.v_at(t, x), 1e-12));
-                for u in 0..model.actions() {
+            for x in 0..model.state_dim() {
+                assert!(close(a.value.v_at(t, x), b.value.v_at(t, x), 1e-12));
+                for u in 0..model.action_dim() {
                     assert!(close(
                         a.policy.probability(t, x, u),
                         b.policy.probability(t, x, u),

@@ -186,9 +186,9 @@ fn discrete_params(obj: &Obj<'_>, path: &Path) -> Result<DiscreteParams> {
     }
     Ok(DiscreteParams {
         horizon,
-        states: x,
-        actions: u,
-        features: z,
+        state_dim: x,
+        action_dim: u,
+        feature_dim: z,
         initial: tensor(obj.required("initial")?, path, "initial", None, &[x])?,
         transition: tensor_steps(obj, path, "transition", &[x, u, x])?,
         prior: tensor_steps(obj, path, "prior", &[x, u])?,
@@ -257,7 +257,7 @@ fn steps_json(s: &Steps<Vec<f64>>, dims: &[usize]) -> Json {
 /// # Panics
 /// If a tensor does not have the size the parameters' dimensions give.
 pub fn encode_model(params: &DiscreteParams, description: Option<&str>) -> String {
-    let (x, u, z) = (params.states, params.actions, params.features);
+    let (x, u, z) = (params.state_dim, params.action_dim, params.feature_dim);
     let mut top: Vec<(String, Json)> = vec![("kind".into(), Json::String("discrete".into()))];
     if let Some(d) = description {
         top.push(("description".into(), Json::String(d.into())));
@@ -308,7 +308,7 @@ mod tests {
     fn reads_a_discrete_model() {
         let m = parse(&text()).unwrap();
         assert_eq!(
-            (m.horizon(), m.states(), m.actions(), m.features()),
+            (m.horizon(), m.state_dim(), m.action_dim(), m.feature_dim()),
             (2, 2, 2, 2)
         );
         assert_eq!(m.transition_row(0, 0, 1), &[0.25, 0.75]);

@@ -101,7 +101,7 @@ pub struct ComponentStep {
 }
 
 fn probability_rows(p: &TabularPolicy, t: usize) -> Vec<Vec<f64>> {
-    (0..p.states()).map(|x| p.probabilities(t, x)).collect()
+    (0..p.state_dim()).map(|x| p.probabilities(t, x)).collect()
 }
 
 /// Values with `null` for `+∞`; a NaN is an error.
@@ -131,7 +131,7 @@ impl PolicyFile {
             .map(|t| {
                 Ok(Step {
                     probabilities: probability_rows(&sol.policy, t),
-                    value: values(sol.values.v(t), None, t)?,
+                    value: values(sol.value.v(t), None, t)?,
                 })
             })
             .collect::<Result<Vec<_>>>()?;
@@ -157,7 +157,7 @@ impl PolicyFile {
             })
             .collect::<Result<Vec<_>>>()?;
         let components = sol
-            .components
+            .components()
             .iter()
             .enumerate()
             .map(|(n, c)| {
@@ -172,8 +172,8 @@ impl PolicyFile {
                     .map(|t| {
                         Ok(ComponentStep {
                             probabilities: probability_rows(&c.policy, t),
-                            state_posterior: c.posterior.probabilities(t),
-                            value: values(c.values.v(t), Some(n), t)?,
+                            state_posterior: c.marginals.probabilities(t),
+                            value: values(c.value.v(t), Some(n), t)?,
                         })
                     })
                     .collect::<Result<Vec<_>>>()?;

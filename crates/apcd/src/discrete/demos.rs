@@ -23,7 +23,7 @@ const MISSING: u32 = u32::MAX;
 ///     vec![Some(0), Some(1), Some(2), Some(2)],
 ///     vec![Some(0), Some(0), None, Some(1)],
 /// ])?;
-/// assert_eq!((demos.len(), demos.steps(), demos.features()), (2, 4, 3));
+/// assert_eq!((demos.len(), demos.steps(), demos.feature_dim()), (2, 4, 3));
 /// assert_eq!(demos.get(1, 2), None);
 /// assert_eq!(demos.get(0, 1), Some(1));
 /// assert_eq!(
@@ -156,7 +156,7 @@ impl SymbolDemonstrations {
     }
 
     /// `|Z|`, the number of feature symbols.
-    pub fn features(&self) -> usize {
+    pub fn feature_dim(&self) -> usize {
         self.features
     }
 

@@ -47,7 +47,7 @@
 //!     }
 //! }
 //! let model = DiscreteModel::new(DiscreteParams {
-//!     horizon: 6, states: nx, actions: nu, features: nz,
+//!     horizon: 6, state_dim: nx, action_dim: nu, feature_dim: nz,
 //!     initial: vec![1.0, 0.0, 0.0, 0.0],
 //!     transition: Steps::Constant(tau),
 //!     prior: Steps::Constant(vec![1.0 / 3.0; nx * nu]),
@@ -58,7 +58,7 @@
 //! let demos = SymbolDemonstrations::new(nz, vec![vec![z(0), z(0), z(0), None, z(1), z(1), z(1)]])?;
 //! let nat = natural(&model, &demos)?;
 //! let van = vanilla(&model, &demos)?;
-//! assert!(van.components[0].log_likelihood < 0.0);
+//! assert!(van.components()[0].log_likelihood < 0.0);
 //! assert_eq!(nat.policy.action(2, &1), 2); // head right
 //! assert_eq!(van.policy.action(2, &1), 2);
 //! let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);

@@ -24,11 +24,11 @@ pub struct DiscreteParams {
     /// `T`, the number of transitions; the model has steps `t = 0..T`.
     pub horizon: usize,
     /// `|X|`, the number of states.
-    pub states: usize,
+    pub state_dim: usize,
     /// `|U|`, the number of actions.
-    pub actions: usize,
+    pub action_dim: usize,
     /// `|Z|`, the number of feature symbols.
-    pub features: usize,
+    pub feature_dim: usize,
     /// `p(x_0)`, `X` entries.
     pub initial: Vec<f64>,
     /// `τ_t(x'|x,u)`, `X·U·X` entries per step, `T` steps.
@@ -54,7 +54,7 @@ pub struct DiscreteParams {
 /// // Two states, two actions ("stay", "switch"), deterministic dynamics; the feature is
 /// // the state, read correctly with probability 0.9.
 /// let model = DiscreteModel::new(DiscreteParams {
-///     horizon: 3, states: 2, actions: 2, features: 2,
+///     horizon: 3, state_dim: 2, action_dim: 2, feature_dim: 2,
 ///     initial: vec![1.0, 0.0],
 ///     transition: Steps::Constant(vec![
 ///         1.0, 0.0,   0.0, 1.0,   // from x = 0: stay → 0, switch → 1
@@ -66,7 +66,7 @@ pub struct DiscreteParams {
 ///         0.1, 0.9,   0.1, 0.9,
 ///     ]),
 /// })?;
-/// assert_eq!((model.states(), model.actions(), model.features()), (2, 2, 2));
+/// assert_eq!((model.state_dim(), model.action_dim(), model.feature_dim()), (2, 2, 2));
 /// assert!(model.is_deterministic());
 ///
 /// let mut bad = model.params().clone();
@@ -216,9 +216,9 @@ impl DiscreteModel {
     /// `transition at step 2: state 1, action 0: sums to 0.9, not 1 (tolerance 1e-9)`.
     pub fn new(params: DiscreteParams) -> Result<Self> {
         let (x, u, z, t_h) = (
-            params.states,
-            params.actions,
-            params.features,
+            params.state_dim,
+            params.action_dim,
+            params.feature_dim,
             params.horizon,
         );
         for (what, v) in [("states", x), ("actions", u), ("features", z)] {
@@ -287,18 +287,18 @@ impl DiscreteModel {
     }
 
     /// `|X|`.
-    pub fn states(&self) -> usize {
-        self.params.states
+    pub fn state_dim(&self) -> usize {
+        self.params.state_dim
     }
 
     /// `|U|`.
-    pub fn actions(&self) -> usize {
-        self.params.actions
+    pub fn action_dim(&self) -> usize {
+        self.params.action_dim
     }
 
     /// `|Z|`, the number of feature symbols.
-    pub fn features(&self) -> usize {
-        self.params.features
+    pub fn feature_dim(&self) -> usize {
+        self.params.feature_dim
     }
 
     /// `p(x_0)`.
@@ -313,8 +313,8 @@ impl DiscreteModel {
 
     /// `τ_t(·|x, u)`, the `X` next-state probabilities.
     pub fn transition_row(&self, t: usize, x: usize, u: usize) -> &[f64] {
-        let n = self.states();
-        let r = x * self.actions() + u;
+        let n = self.state_dim();
+        let r = x * self.action_dim() + u;
         &self.transition(t)[r * n..(r + 1) * n]
     }
 
@@ -325,7 +325,7 @@ impl DiscreteModel {
 
     /// `ρ_t(·|x)`, the `U` action probabilities.
     pub fn prior_row(&self, t: usize, x: usize) -> &[f64] {
-        let m = self.actions();
+        let m = self.action_dim();
         &self.prior(t)[x * m..(x + 1) * m]
     }
 
@@ -336,8 +336,8 @@ impl DiscreteModel {
 
     /// `ε_t(·|x, u)`, the `Z` symbol probabilities.
     pub fn emission_row(&self, t: usize, x: usize, u: usize) -> &[f64] {
-        let z = self.features();
-        let r = x * self.actions() + u;
+        let z = self.feature_dim();
+        let r = x * self.action_dim() + u;
         &self.emission(t)[r * z..(r + 1) * z]
     }
 
@@ -353,7 +353,7 @@ impl DiscreteModel {
 
     /// `log ε_t(z|x,u)` for one symbol, `[x·U + u]`.
     pub(crate) fn log_emission_of(&self, t: usize, z: usize) -> &[f64] {
-        let xu = self.states() * self.actions();
+        let xu = self.state_dim() * self.action_dim();
         &self.log_emission_by_symbol.at(t)[z * xu..(z + 1) * xu]
     }
 
@@ -366,11 +366,11 @@ impl DiscreteModel {
     /// The prior `ρ_t(u|x)` as a [`TabularPolicy`](super::TabularPolicy) (e.g. to
     /// simulate the prior closed loop).
     pub fn prior_policy(&self) -> super::TabularPolicy {
-        let xu = self.states() * self.actions();
+        let xu = self.state_dim() * self.action_dim();
         let mut log_probs = Vec::with_capacity((self.horizon() + 1) * xu);
         for t in 0..=self.horizon() {
             log_probs.extend_from_slice(self.log_prior(t));
         }
-        super::TabularPolicy::from_parts(self.states(), self.actions(), log_probs)
+        super::TabularPolicy::from_parts(self.state_dim(), self.action_dim(), log_probs)
     }
 }

@@ -16,7 +16,7 @@ pub struct NaturalSolution {
     pub policy: TabularPolicy,
     /// `Q•_t(x,u)` and `V•_t(x)`, `+∞` where some demonstration is impossible whatever the
     /// policy does from there.
-    pub values: ValueTables,
+    pub value: ValueTables,
     /// The `(t, x)` with `V•_t(x) = ∞`, where the policy is the prior.
     pub impossible: ImpossibleStates,
 }
@@ -30,7 +30,7 @@ impl NaturalSolution {
         model
             .initial()
             .iter()
-            .zip(self.values.v(0))
+            .zip(self.value.v(0))
             .filter(|(&p, _)| p > 0.0)
             .map(|(p, v)| p * v)
             .sum()
@@ -81,7 +81,7 @@ impl NaturalSolution {
 ///     }
 /// }
 /// let model = DiscreteModel::new(DiscreteParams {
-///     horizon: 4, states: x, actions: u, features: x,
+///     horizon: 4, state_dim: x, action_dim: u, feature_dim: x,
 ///     initial: vec![1.0, 0.0, 0.0],
 ///     transition: Steps::Constant(tau),
 ///     prior: Steps::Constant(vec![0.5; x * u]),
@@ -91,13 +91,13 @@ impl NaturalSolution {
 /// let demos = SymbolDemonstrations::new(3, vec![vec![Some(0), Some(1), None, Some(0), Some(1)]])?;
 /// let sol = natural(&model, &demos)?;
 /// assert_eq!(sol.policy.action(0, &0), 1); // move on
-/// assert!(sol.values.v_at(0, 0).is_finite());
+/// assert!(sol.value.v_at(0, 0).is_finite());
 /// assert!(sol.impossible.is_empty());
 /// # Ok::<(), apcd::Error>(())
 /// ```
 pub fn natural(model: &DiscreteModel, demos: &SymbolDemonstrations) -> Result<NaturalSolution> {
-    demos.check_fits(model.features(), model.horizon())?;
-    let (nx, nu, horizon) = (model.states(), model.actions(), model.horizon());
+    demos.check_fits(model.feature_dim(), model.horizon())?;
+    let (nx, nu, horizon) = (model.state_dim(), model.action_dim(), model.horizon());
     let xu = nx * nu;
     let steps = horizon + 1;
     let inv_n = 1.0 / demos.len() as f64;
@@ -106,7 +106,7 @@ pub fn natural(model: &DiscreteModel, demos: &SymbolDemonstrations) -> Result<Na
     let mut v = vec![0.0; steps * nx];
     let mut log_pi = vec![0.0; steps * xu];
     let mut impossible = ImpossibleStates::with_steps(steps);
-    let mut counts = vec![0usize; model.features()];
+    let mut counts = vec![0usize; model.feature_dim()];
     let mut used: Vec<usize> = Vec::new();
     let mut vfin = vec![0.0; nx];
     let mut inf_states = Vec::new();
@@ -165,7 +165,7 @@ pub fn natural(model: &DiscreteModel, demos: &SymbolDemonstrations) -> Result<Na
 
     Ok(NaturalSolution {
         policy: TabularPolicy::from_parts(nx, nu, log_pi),
-        values: ValueTables::new(nx, nu, q, v),
+        value: ValueTables::new(nx, nu, q, v),
         impossible,
     })
 }

@@ -129,12 +129,12 @@ impl TabularPolicy {
     }
 
     /// `|X|`.
-    pub fn states(&self) -> usize {
+    pub fn state_dim(&self) -> usize {
         self.states
     }
 
     /// `|U|`.
-    pub fn actions(&self) -> usize {
+    pub fn action_dim(&self) -> usize {
         self.actions
     }
 
@@ -361,7 +361,7 @@ impl StateMarginals {
 /// # use apcd::Steps;
 /// // The feature is the state, read without error; the state follows the action.
 /// let model = DiscreteModel::new(DiscreteParams {
-///     horizon: 1, states: 2, actions: 2, features: 2,
+///     horizon: 1, state_dim: 2, action_dim: 2, feature_dim: 2,
 ///     initial: vec![0.5, 0.5],
 ///     transition: Steps::Constant(vec![1.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 1.0]),
 ///     prior: Steps::Constant(vec![0.5; 4]),

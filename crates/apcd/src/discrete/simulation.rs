@@ -70,7 +70,7 @@ impl Trajectory {
 /// use rand::SeedableRng;
 ///
 /// let model = DiscreteModel::new(DiscreteParams {
-///     horizon: 5, states: 2, actions: 2, features: 2,
+///     horizon: 5, state_dim: 2, action_dim: 2, feature_dim: 2,
 ///     initial: vec![1.0, 0.0],
 ///     transition: Steps::Constant(vec![1.0, 0.0, 0.0, 1.0, 0.0, 1.0, 1.0, 0.0]),
 ///     prior: Steps::Constant(vec![0.5; 4]),
@@ -107,11 +107,11 @@ where
     let mut x = sample_probabilities(model.initial(), rng);
     for t in 0..steps {
         let u = policy.sample(t, &x, rng);
-        if u >= model.actions() {
+        if u >= model.action_dim() {
             return Err(Error::Invalid {
                 what: "policy action".into(),
                 step: Some(t),
-                message: format!("{u} is not one of the {} actions", model.actions()),
+                message: format!("{u} is not one of the {} actions", model.action_dim()),
             });
         }
         let z = sample_probabilities(model.emission_row(t, x, u), rng);
@@ -142,5 +142,5 @@ where
     let sequences = (0..count)
         .map(|_| simulate(model, policy, rng).map(|run| run.demonstration()))
         .collect::<Result<_>>()?;
-    SymbolDemonstrations::new(model.features(), sequences)
+    SymbolDemonstrations::new(model.feature_dim(), sequences)
 }

@@ -21,9 +21,9 @@ pub struct VanillaComponent {
     pub policy: TabularPolicy,
     /// `Q*^n_t(x,u) = l(z^n_t..z^n_T | x, u)`, `V*^n_t(x) = l(z^n_t..z^n_T | x)`; `+∞` where the
     /// rest of the demonstration is impossible.
-    pub values: ValueTables,
+    pub value: ValueTables,
     /// The smoothing marginals `p(x_t = x | Z^n)` under the prior closed loop.
-    pub posterior: StateMarginals,
+    pub marginals: StateMarginals,
     /// `log p(Z^n)` under the prior closed loop (finite: an impossible demonstration is
     /// an error).
     pub log_likelihood: f64,
@@ -40,7 +40,7 @@ pub struct VanillaSolution {
     /// `p(x_t=x|Z^n) = 0` for every `n`.
     pub policy: TabularPolicy,
     /// The components, one per demonstration, in order.
-    pub components: Vec<VanillaComponent>,
+    components: Vec<VanillaComponent>,
     /// The `(t, x)` with `p(x_t = x | Z^n) = 0` for every `n`, where the mixture is the
     /// prior.
     pub impossible: ImpossibleStates,
@@ -50,6 +50,11 @@ pub struct VanillaSolution {
 }
 
 impl VanillaSolution {
+    /// The per-demonstration components, in the order of the demonstrations.
+    pub fn components(&self) -> &[VanillaComponent] {
+        &self.components
+    }
+
     /// The value of the mixture, `V̄_t(x) = −log((1/N) Σ_n exp(−V*^n_t(x)))`: the negative
     /// log-likelihood of the remaining features `z_t..z_T` of a demonstration drawn
     /// uniformly from the `N`, given `x_t = x`; `+∞` iff every demonstration is impossible
@@ -64,7 +69,7 @@ impl VanillaSolution {
         let lp: Vec<f64> = self
             .components
             .iter()
-            .map(|c| c.posterior.log_probabilities(t)[x])
+            .map(|c| c.marginals.log_probabilities(t)[x])
             .collect();
         let mut lw = lp;
         normalize_log_weights(&mut lw).then_some(lw)
@@ -83,13 +88,13 @@ impl VanillaSolution {
         if components.is_empty() {
             return Err(Error::NoSequences);
         }
-        let (nx, nu, steps) = (model.states(), model.actions(), model.horizon() + 1);
+        let (nx, nu, steps) = (model.state_dim(), model.action_dim(), model.horizon() + 1);
         for (n, c) in components.iter().enumerate() {
-            if c.policy.states() != nx
-                || c.policy.actions() != nu
+            if c.policy.state_dim() != nx
+                || c.policy.action_dim() != nu
                 || c.policy.horizon() + 1 != steps
-                || c.posterior.len() != steps
-                || c.values.len() != steps
+                || c.marginals.len() != steps
+                || c.value.len() != steps
             {
                 return Err(Error::Invalid {
                     what: format!("vanilla component {n}"),
@@ -109,7 +114,7 @@ pub(crate) fn impossible_sequence(
     demos: &SymbolDemonstrations,
     n: usize,
 ) -> Option<Error> {
-    let (nx, nu) = (model.states(), model.actions());
+    let (nx, nu) = (model.state_dim(), model.action_dim());
     let xu = nx * nu;
     let mut a = model.log_initial().to_vec();
     let mut a_next = vec![0.0; nx];
@@ -140,7 +145,7 @@ pub(crate) fn impossible_sequence(
 
 /// `j[x·U + u] = a[x] + log ρ_t(u|x) + log ε_t(z_t|x,u)` (no emission term if missing).
 fn joint(model: &DiscreteModel, z: Option<usize>, t: usize, a: &[f64], j: &mut [f64]) {
-    let nu = model.actions();
+    let nu = model.action_dim();
     let lr = model.log_prior(t);
     for ((jx, lx), &ax) in j.chunks_exact_mut(nu).zip(lr.chunks_exact(nu)).zip(a) {
         for (jr, &l) in jx.iter_mut().zip(lx) {
@@ -164,7 +169,7 @@ fn shifted_joint(
     a: &[f64],
     e: &mut [f64],
 ) -> f64 {
-    let (nu, nz) = (model.actions(), model.features());
+    let (nu, nz) = (model.action_dim(), model.feature_dim());
     let amax = a.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     let rho = model.prior(t);
     for ((ex, rx), &ax) in e.chunks_exact_mut(nu).zip(rho.chunks_exact(nu)).zip(a) {
@@ -205,7 +210,7 @@ fn shifted_joint(
 /// // Two states, two actions: "stay" and "switch" (switching fails 20 % of the time);
 /// // the feature is the state, read without error.
 /// let model = DiscreteModel::new(DiscreteParams {
-///     horizon: 2, states: 2, actions: 2, features: 2,
+///     horizon: 2, state_dim: 2, action_dim: 2, feature_dim: 2,
 ///     initial: vec![0.5, 0.5],
 ///     transition: Steps::Constant(vec![1.0, 0.0, 0.2, 0.8, 0.0, 1.0, 0.8, 0.2]),
 ///     prior: Steps::Constant(vec![0.5; 4]),
@@ -216,8 +221,8 @@ fn shifted_joint(
 ///     vec![Some(1), Some(1), Some(1)],   // stays
 /// ])?;
 /// let sol = vanilla(&model, &demos)?;
-/// assert_eq!(sol.components.len(), 2);
-/// assert!(sol.components[0].log_likelihood.is_finite());
+/// assert_eq!(sol.components().len(), 2);
+/// assert!(sol.components()[0].log_likelihood.is_finite());
 /// // In state 0 at t = 0 only the first demonstration is possible: switch for sure.
 /// assert_eq!(sol.policy.probability(0, 0, 1), 1.0);
 /// // In state 1 at t = 1 both are: stay, mostly.
@@ -225,7 +230,7 @@ fn shifted_joint(
 /// # Ok::<(), apcd::Error>(())
 /// ```
 pub fn vanilla(model: &DiscreteModel, demos: &SymbolDemonstrations) -> Result<VanillaSolution> {
-    demos.check_fits(model.features(), model.horizon())?;
+    demos.check_fits(model.feature_dim(), model.horizon())?;
     let all: Vec<usize> = (0..demos.len()).collect();
     let mut components = Vec::with_capacity(all.len());
     for block in all.chunks(BLOCK) {
@@ -254,7 +259,7 @@ pub fn vanilla_component(
     demos: &SymbolDemonstrations,
     seq: usize,
 ) -> Result<VanillaComponent> {
-    demos.check_fits(model.features(), model.horizon())?;
+    demos.check_fits(model.feature_dim(), model.horizon())?;
     assert!(seq < demos.len(), "sequence {seq} out of range");
     Ok(components_of(model, demos, &[seq])?
         .pop()
@@ -292,7 +297,7 @@ fn components_of(
     demos: &SymbolDemonstrations,
     seqs: &[usize],
 ) -> Result<Vec<VanillaComponent>> {
-    let (nx, nu, horizon) = (model.states(), model.actions(), model.horizon());
+    let (nx, nu, horizon) = (model.state_dim(), model.action_dim(), model.horizon());
     let xu = nx * nu;
     let steps = horizon + 1;
     let b = seqs.len();
@@ -321,7 +326,7 @@ fn components_of(
     let mut e1 = vec![0.0; xu];
     let mut sums1 = vec![0.0; xu];
     let mut beta = vec![0.0; xu];
-    let nz = model.features();
+    let nz = model.feature_dim();
     let mut imp = Vec::new();
 
     // Backward pass: Q*_t, V*_t, π*_t.
@@ -453,7 +458,7 @@ fn evidence_of(
     demos: &SymbolDemonstrations,
     passes: &[Pass],
 ) -> Result<Vec<f64>> {
-    let nx = model.states();
+    let nx = model.state_dim();
     let mut evidence = Vec::with_capacity(passes.len());
     for p in passes {
         let l = log_sum_exp_iter(
@@ -506,8 +511,8 @@ fn assemble(
         .zip(evidence)
         .map(|((p, post), log_likelihood)| VanillaComponent {
             policy: TabularPolicy::from_parts(nx, nu, p.log_pi),
-            values: ValueTables::new(nx, nu, p.q, p.v),
-            posterior: StateMarginals::new(nx, post),
+            value: ValueTables::new(nx, nu, p.q, p.v),
+            marginals: StateMarginals::new(nx, post),
             log_likelihood,
             impossible: p.impossible,
         })
@@ -516,7 +521,7 @@ fn assemble(
 
 /// The mixture of components that fit the model (checked by the callers).
 fn mix(model: &DiscreteModel, components: Vec<VanillaComponent>) -> VanillaSolution {
-    let (nx, nu, steps) = (model.states(), model.actions(), model.horizon() + 1);
+    let (nx, nu, steps) = (model.state_dim(), model.action_dim(), model.horizon() + 1);
     let xu = nx * nu;
     let ln_n = (components.len() as f64).ln();
     let mut log_pi = vec![0.0; steps * xu];
@@ -531,10 +536,10 @@ fn mix(model: &DiscreteModel, components: Vec<VanillaComponent>) -> VanillaSolut
         for x in 0..nx {
             let out = &mut log_pi[(t * nx + x) * nu..(t * nx + x + 1) * nu];
             value[t * nx + x] =
-                ln_n - log_sum_exp_iter(components.iter().map(|c| -c.values.v_at(t, x)));
+                ln_n - log_sum_exp_iter(components.iter().map(|c| -c.value.v_at(t, x)));
             active.clear();
             for (n, c) in components.iter().enumerate() {
-                let lp = c.posterior.log_probabilities(t)[x];
+                let lp = c.marginals.log_probabilities(t)[x];
                 if lp > f64::NEG_INFINITY {
                     active.push((lp, n));
                 }

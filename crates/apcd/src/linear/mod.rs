@@ -16,6 +16,10 @@ mod solve;
 mod typed;
 mod vanilla;
 
+/// The demonstrations the linear-Gaussian APCDs learn from (also at the crate root, since the
+/// nonlinear models use them too); the discrete counterpart is
+/// [`crate::discrete::SymbolDemonstrations`].
+pub use crate::demos::Demonstrations;
 pub use model::{
     Emission, InitialState, LinearGaussianModel, LinearGaussianParams, Prior, Transition,
 };

@@ -70,9 +70,9 @@ pub fn random_params(rng: &mut ChaCha8Rng, s: Shape) -> DiscreteParams {
     let (x, u, z, t) = (s.states, s.actions, s.features, s.horizon);
     DiscreteParams {
         horizon: t,
-        states: x,
-        actions: u,
-        features: z,
+        state_dim: x,
+        action_dim: u,
+        feature_dim: z,
         initial: random_distribution(rng, x, s.zeros),
         transition: random_steps(rng, t, x * u, x, s.zeros),
         prior: random_steps(rng, t + 1, x, u, s.zeros),
@@ -114,7 +114,7 @@ pub fn sampled_demos(
                 .collect()
         })
         .collect();
-    SymbolDemonstrations::new(model.features(), seqs).unwrap()
+    SymbolDemonstrations::new(model.feature_dim(), seqs).unwrap()
 }
 
 /// Every trajectory `(x_0, u_0, …, x_T, u_T)` with its prior probability
@@ -125,7 +125,7 @@ pub struct Enumeration {
 }
 
 pub fn enumerate(model: &DiscreteModel) -> Enumeration {
-    let (nx, nu, steps) = (model.states(), model.actions(), model.horizon() + 1);
+    let (nx, nu, steps) = (model.state_dim(), model.action_dim(), model.horizon() + 1);
     let total = (nx * nu).pow(steps as u32);
     let mut e = Enumeration {
         states: Vec::with_capacity(total),
@@ -202,9 +202,9 @@ pub fn future_likelihood(
         return e;
     }
     let mut s = 0.0;
-    for x2 in 0..model.states() {
+    for x2 in 0..model.state_dim() {
         let p = model.transition_row(t, x, u)[x2];
-        for u2 in 0..model.actions() {
+        for u2 in 0..model.action_dim() {
             s += p
                 * model.prior_row(t + 1, x2)[u2]
                 * future_likelihood(model, demos, n, t + 1, x2, u2);
