@@ -261,6 +261,19 @@ pub fn matrix_arg(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<DMatrix<f64>> 
     matrix(&floats(obj, what)?, what)
 }
 
+/// A vector from a 1-D array-like, for function arguments and constant vector fields.
+pub fn vector_arg(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<DVector<f64>> {
+    let f = floats(obj, what)?;
+    if f.shape.len() != 1 {
+        return Err(shape_error(
+            what,
+            None,
+            format!("expected a vector (1-D array), found {}-D", f.shape.len()),
+        ));
+    }
+    Ok(DVector::from_vec(f.data))
+}
+
 /// A NumPy array of the given shape that takes ownership of `data` (C order).
 pub fn to_numpy<'py>(py: Python<'py>, shape: &[usize], data: Vec<f64>) -> Bound<'py, PyAny> {
     let a = Array::from_shape_vec(IxDyn(shape), data).expect("shape matches the data");

@@ -7,7 +7,7 @@
 
 use apcd_formats::{FormatError, Location};
 use pyo3::create_exception;
-use pyo3::exceptions::PyValueError;
+use pyo3::exceptions::{PyRuntimeWarning, PyValueError};
 use pyo3::prelude::*;
 
 create_exception!(
@@ -19,6 +19,15 @@ create_exception!(
      attributes `field` (the model field, e.g. \"transition.F\", \"demonstrations\", or\n\
      None) and `step` (the time step, or None); `sequence` names the demonstration\n\
      where that applies."
+);
+
+create_exception!(
+    apcd,
+    ConvergenceWarning,
+    PyRuntimeWarning,
+    "A nonlinear APCD whose iteration did not converge (the command line's warning line).\n\n\
+     The result is still returned, with `converged` False; pass\n\
+     `require_convergence=True` to raise ModelError instead."
 );
 
 /// Where an error is: field, step and sequence.

@@ -3,7 +3,8 @@
 //! PyO3 bindings of the `apcd` library: models built from NumPy arrays or read from the
 //! files of `apcd learn` (through `apcd-formats`, so results equal the command line's bit
 //! for bit), the natural and vanilla APCDs with their results as NumPy arrays, policies as
-//! objects, closed-loop simulation with the common random numbers of `apcd rollout`, the
+//! objects, the nonlinear planar arm and pendulum with both APCDs by iterated
+//! linearisation, closed-loop simulation with the common random numbers of `apcd rollout`, the
 //! LQR/LQER tracking teacher and the paper's experiment (`apcd-experiment`), including a
 //! sweep split into small picklable tasks for any `concurrent.futures` executor.
 //!
@@ -18,6 +19,7 @@ mod discrete;
 mod errors;
 mod experiment;
 mod linear;
+mod nonlinear;
 
 use pyo3::prelude::*;
 
@@ -26,10 +28,15 @@ use pyo3::prelude::*;
 fn _apcd(m: &Bound<'_, PyModule>) -> PyResult<()> {
     let py = m.py();
     m.add("ModelError", py.get_type::<errors::ModelError>())?;
+    m.add(
+        "ConvergenceWarning",
+        py.get_type::<errors::ConvergenceWarning>(),
+    )?;
     m.add_class::<arrays::PerStep>()?;
     m.add_function(wrap_pyfunction!(arrays::per_step, m)?)?;
     linear::register(m)?;
     discrete::register(m)?;
+    nonlinear::register(m)?;
     experiment::register(m)?;
     Ok(())
 }

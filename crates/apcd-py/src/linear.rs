@@ -19,11 +19,12 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::arrays::{
-    floats, matrix_arg, matrix_steps, push_rows, push_view, shape_error, to_numpy, vector_steps,
-    Floats,
+    floats, matrix_arg, matrix_steps, push_rows, push_view, shape_error, to_numpy, vector_arg,
+    vector_steps, Floats,
 };
 use crate::discrete;
 use crate::errors::{model_error, LibResult, Place};
+use crate::nonlinear;
 
 /// A linear-Gaussian model (see docs/derivation.md §3):
 ///
@@ -41,7 +42,8 @@ pub struct PyLinearGaussianModel {
     pub(crate) inner: Arc<linear::LinearGaussianModel>,
 }
 
-fn opt<'a, 'py>(obj: Option<&'a Bound<'py, PyAny>>) -> Option<&'a Bound<'py, PyAny>> {
+/// `obj` unless it is absent or `None`.
+pub(crate) fn opt<'a, 'py>(obj: Option<&'a Bound<'py, PyAny>>) -> Option<&'a Bound<'py, PyAny>> {
     obj.filter(|o| !o.is_none())
 }
 
@@ -73,18 +75,8 @@ impl PyLinearGaussianModel {
         k: Option<&Bound<'_, PyAny>>,
         g: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
-        let mean = floats(initial_mean, "initial.mean")?;
-        if mean.shape.len() != 1 {
-            return Err(shape_error(
-                "initial.mean",
-                None,
-                format!(
-                    "expected a vector (1-D array), found {}-D",
-                    mean.shape.len()
-                ),
-            ));
-        }
-        let n = mean.data.len();
+        let mean = vector_arg(initial_mean, "initial.mean")?;
+        let n = mean.len();
         let cov = matrix_arg(initial_cov, "initial.cov")?;
         let matrix = matrix_steps(F, "transition.F")?;
         let q = matrix_steps(Q, "transition.Q")?;
@@ -114,10 +106,7 @@ impl PyLinearGaussianModel {
             state_dim: n,
             action_dim: m,
             feature_dim: p,
-            initial: InitialState {
-                mean: DVector::from_vec(mean.data),
-                cov,
-            },
+            initial: InitialState { mean, cov },
             transition: Transition {
                 matrix,
                 offset: f,
@@ -204,14 +193,23 @@ pub(crate) fn as_path(obj: &Bound<'_, PyAny>) -> Option<PathBuf> {
     }
 }
 
-/// Demonstrations for `model`: a float array `(N, T+1, p)` with NaN for missing entries,
-/// or the path of a demonstration file (`.json`, `.npy`, `.csv`).
+/// Demonstrations for `model` ([`demonstrations_for`] its feature width and horizon).
 pub(crate) fn demonstrations(
     py: Python<'_>,
     obj: &Bound<'_, PyAny>,
     model: &linear::LinearGaussianModel,
 ) -> PyResult<Demonstrations> {
-    let (p, horizon) = (model.feature_dim(), model.horizon());
+    demonstrations_for(py, obj, model.feature_dim(), model.horizon())
+}
+
+/// Demonstrations of `p` features over `T + 1` steps: a float array `(N, T+1, p)` with
+/// NaN for missing entries, or the path of a demonstration file (`.json`, `.npy`, `.csv`).
+pub(crate) fn demonstrations_for(
+    py: Python<'_>,
+    obj: &Bound<'_, PyAny>,
+    p: usize,
+    horizon: usize,
+) -> PyResult<Demonstrations> {
     if let Some(path) = as_path(obj) {
         return py
             .detach(|| apcd_formats::linear::read_demonstrations_for(&path, p, horizon))
@@ -254,14 +252,14 @@ pub(crate) fn linear_model(obj: &Bound<'_, PyAny>) -> Option<Arc<linear::LinearG
         .map(|m| m.get().inner.clone())
 }
 
-fn not_a_model(obj: &Bound<'_, PyAny>) -> PyErr {
+pub(crate) fn not_a_model(obj: &Bound<'_, PyAny>) -> PyErr {
     let ty = obj
         .get_type()
         .name()
         .map(|n| n.to_string())
         .unwrap_or_default();
     PyTypeError::new_err(format!(
-        "model: expected apcd.LinearGaussianModel or apcd.DiscreteModel, found {ty}"
+        "model: expected apcd.LinearGaussianModel, apcd.DiscreteModel, apcd.PlanarArm or apcd.Pendulum, found {ty}"
     ))
 }
 
@@ -275,12 +273,32 @@ fn not_a_model(obj: &Bound<'_, PyAny>) -> PyErr {
 /// `demos`: a float array (N, T+1, p) with NaN for missing entries, or a demonstration
 /// file; for a DiscreteModel an integer array (N, T+1) with -1 for missing. Returns a
 /// NaturalPolicy (gain, offset, cov, value_hessian, value_gradient as arrays).
+///
+/// For a PlanarArm or Pendulum (docs/nonlinear.md §9.4) the iLQR-like iteration of
+/// `apcd learn`, stopped at a relative change of the cost below `tolerance` or after
+/// `max_iterations` linearised solves (defaults those of the command line); returns a
+/// NonlinearNaturalPolicy (also nominal_state, nominal_action, iterations, converged).
+/// A run that does not converge warns (apcd.ConvergenceWarning), or raises ModelError
+/// with `require_convergence=True`.
 #[pyfunction]
+#[pyo3(signature = (model, demos, *, tolerance=None, max_iterations=None, require_convergence=false))]
 pub fn natural(
     py: Python<'_>,
     model: &Bound<'_, PyAny>,
     demos: &Bound<'_, PyAny>,
+    tolerance: Option<f64>,
+    max_iterations: Option<usize>,
+    require_convergence: bool,
 ) -> PyResult<Py<PyAny>> {
+    let iteration = nonlinear::Iterate {
+        tolerance,
+        max_iterations,
+        require_convergence,
+    };
+    if let Some(m) = nonlinear::nonlinear_model(model) {
+        return nonlinear::natural(py, &m, demos, &iteration);
+    }
+    iteration.check_exact(model)?;
     if let Some(m) = linear_model(model) {
         let d = demonstrations(py, demos, &m)?;
         let sol = py.detach(|| linear::natural(&m, &d)).py()?;
@@ -301,12 +319,30 @@ pub fn natural(
 /// with the smoothing marginals p(x_t | Z^n) = N(μ_t, C_t) and log p(Z^n) of the prior
 /// closed loop. `demos` as for `natural`. Returns a VanillaPolicy whose `components`
 /// hold the per-demonstration arrays.
+///
+/// For a PlanarArm or Pendulum (docs/nonlinear.md §9.3) each component comes from the
+/// Gauss–Newton/Levenberg–Marquardt iterated smoother of `apcd learn` (options as for
+/// `natural`, per demonstration); returns a NonlinearVanillaPolicy whose components also
+/// hold nominal_state, nominal_action, iterations and converged.
 #[pyfunction]
+#[pyo3(signature = (model, demos, *, tolerance=None, max_iterations=None, require_convergence=false))]
 pub fn vanilla(
     py: Python<'_>,
     model: &Bound<'_, PyAny>,
     demos: &Bound<'_, PyAny>,
+    tolerance: Option<f64>,
+    max_iterations: Option<usize>,
+    require_convergence: bool,
 ) -> PyResult<Py<PyAny>> {
+    let iteration = nonlinear::Iterate {
+        tolerance,
+        max_iterations,
+        require_convergence,
+    };
+    if let Some(m) = nonlinear::nonlinear_model(model) {
+        return nonlinear::vanilla(py, &m, demos, &iteration);
+    }
+    iteration.check_exact(model)?;
     if let Some(m) = linear_model(model) {
         let d = demonstrations(py, demos, &m)?;
         let sol = py.detach(|| linear::vanilla(&m, &d)).py()?;
@@ -529,7 +565,7 @@ fn batch_sample<'py, P: Policy<State = DVector<f64>, Action = DVector<f64>> + Sy
 /// Arrays (copied from the Rust storage on each access): `gain` (T+1, m, n) = K*_t,
 /// `offset` (T+1, m) = k*_t, `cov` (T+1, m, m) = Σ*_t, `value_hessian` (T+1, n, n) = V2_t,
 /// `value_gradient` (T+1, n) = V1_t.
-#[pyclass(module = "apcd", name = "NaturalPolicy", frozen)]
+#[pyclass(module = "apcd", name = "NaturalPolicy", frozen, subclass)]
 pub struct NaturalPolicy {
     pub(crate) sol: Arc<NaturalSolution>,
 }
@@ -650,7 +686,7 @@ impl NaturalPolicy {
 ///
 /// `components` lists one VanillaComponent per demonstration (its arrays and
 /// `log_likelihood` = log p(Z^n)); `log_likelihood` gathers them, shape (N,).
-#[pyclass(module = "apcd", name = "VanillaPolicy", frozen)]
+#[pyclass(module = "apcd", name = "VanillaPolicy", frozen, subclass)]
 pub struct VanillaPolicy {
     pub(crate) sol: Arc<VanillaSolution>,
 }
@@ -807,10 +843,10 @@ impl VanillaPolicy {
 /// Arrays: `gain` (T+1, m, n), `offset` (T+1, m), `cov` (T+1, m, m), `value_hessian`
 /// (T+1, n, n), `value_gradient` (T+1, n), `state_mean` (T+1, n) = μ_t, `state_cov`
 /// (T+1, n, n) = C_t; `log_likelihood` a float.
-#[pyclass(module = "apcd", name = "VanillaComponent", frozen)]
+#[pyclass(module = "apcd", name = "VanillaComponent", frozen, subclass)]
 pub struct VanillaComponent {
-    sol: Arc<VanillaSolution>,
-    index: usize,
+    pub(crate) sol: Arc<VanillaSolution>,
+    pub(crate) index: usize,
 }
 
 impl VanillaComponent {
@@ -950,14 +986,24 @@ fn shape_model(horizon: usize, n: usize, m: usize) -> apcd::Result<linear::Linea
     })
 }
 
-/// Reads a linear-Gaussian policy file (checked against `model` if given).
-pub(crate) fn load_linear_policy(
+/// A linear-Gaussian policy read from a file.
+pub(crate) enum Solution {
+    /// An N-APCD.
+    Natural(NaturalSolution),
+    /// A V-APCD.
+    Vanilla(VanillaSolution),
+}
+
+/// Reads the linear-Gaussian policy of a policy file (checked against `model`, the
+/// linear-Gaussian model or a nonlinear model's Gaussian parts, if given).
+pub(crate) fn read_solution(
     py: Python<'_>,
-    path: PathBuf,
-    model: Option<Arc<linear::LinearGaussianModel>>,
-) -> PyResult<Py<PyAny>> {
+    path: &std::path::Path,
+    model: Option<&linear::LinearGaussianModel>,
+) -> PyResult<Solution> {
     let loaded = py.detach(|| -> apcd_formats::Result<(PolicyFile, LoadedPolicy)> {
-        let file = apcd_formats::linear::read_policy(&path)?;
+        let file = apcd_formats::linear::read_policy(path)?;
+        let own;
         let model = match model {
             Some(m) => m,
             None => {
@@ -966,19 +1012,18 @@ pub(crate) fn load_linear_policy(
                     PolicyFile::Vanilla(p) => (p.horizon, p.state_dim, p.action_dim),
                 };
                 // Dimensions of zero fail here, as the file's own fields.
-                Arc::new(shape_model(h, n, m).map_err(|source| {
-                    apcd_formats::FormatError::Model {
-                        path: path.clone(),
-                        source,
-                    }
-                })?)
+                own = shape_model(h, n, m).map_err(|source| apcd_formats::FormatError::Model {
+                    path: path.to_path_buf(),
+                    source,
+                })?;
+                &own
             }
         };
-        let loaded = file.to_policy(&model, &path)?;
+        let loaded = file.to_policy(model, path)?;
         Ok((file, loaded))
     });
     let (file, loaded) = loaded.py()?;
-    match (file, loaded) {
+    Ok(match (file, loaded) {
         (PolicyFile::Natural(f), LoadedPolicy::Natural(policy)) => {
             let quads: Vec<Quadratic> = f
                 .steps
@@ -992,28 +1037,38 @@ pub(crate) fn load_linear_policy(
                     gradient: DVector::from_vec(s.value_gradient.clone()),
                 })
                 .collect();
-            let sol = NaturalSolution {
+            Solution::Natural(NaturalSolution {
                 policy,
                 value: ValueFunctions::from_quadratics(&quads),
-            };
-            Ok(Py::new(py, NaturalPolicy::from(sol))?.into_any())
+            })
         }
-        (_, LoadedPolicy::Vanilla(policy)) => {
-            Ok(Py::new(py, VanillaPolicy::from(VanillaSolution { policy }))?.into_any())
-        }
+        (_, LoadedPolicy::Vanilla(policy)) => Solution::Vanilla(VanillaSolution { policy }),
         _ => unreachable!("to_policy keeps the file's method"),
-    }
+    })
 }
 
-/// A policy that can drive a linear-Gaussian simulation.
-enum Driver {
+/// A policy that can drive a simulation (of a linear-Gaussian or a nonlinear model).
+pub(crate) enum Driver {
     Natural(Arc<NaturalSolution>),
     Vanilla(Arc<VanillaSolution>),
     Component(Arc<VanillaSolution>, usize),
     Teacher(Arc<TrackingController>),
 }
 
-fn driver(obj: &Bound<'_, PyAny>) -> PyResult<Driver> {
+impl Driver {
+    /// Calls `f` with the policy as a batch policy.
+    pub(crate) fn with<R>(&self, f: impl FnOnce(&dyn linear::BatchPolicy) -> R) -> R {
+        match self {
+            Driver::Natural(s) => f(&s.policy),
+            Driver::Vanilla(s) => f(&s.policy),
+            Driver::Component(s, i) => f(&s.components()[*i].policy),
+            Driver::Teacher(c) => f(&PerColumn(&**c)),
+        }
+    }
+}
+
+/// The policy behind `obj` (any learned Gaussian policy, or a tracking controller).
+pub(crate) fn driver(obj: &Bound<'_, PyAny>) -> PyResult<Driver> {
     if let Ok(p) = obj.cast::<NaturalPolicy>() {
         return Ok(Driver::Natural(p.get().sol.clone()));
     }
@@ -1043,9 +1098,14 @@ fn driver(obj: &Bound<'_, PyAny>) -> PyResult<Driver> {
 ///     z_t = G [x_t; u_t] + g + chol(R) v_t;  x_{t+1} = F [x_t; u_t] + f + L_t w_t
 ///
 /// Returns {"states": (R, T+1, n), "actions": (R, T+1, m), "features": (R, T+1, p)}
-/// (for a DiscreteModel: integer arrays (R, T+1)).
+/// (for a DiscreteModel: integer arrays (R, T+1)). `sample=True` (as `apcd rollout
+/// --sample`) or `mean_actions=False` draws the actions from the policy.
+///
+/// For a PlanarArm or Pendulum the same draws drive the nonlinear model (docs/nonlinear.md
+/// §9): z_t = h_t(x_t, u_t) + chol(R_t) v_t, x_{t+1} = f_t(x_t, u_t) + L_t w_t, exactly as
+/// `apcd rollout`; a run that diverges raises ModelError naming the run and the step.
 #[pyfunction]
-#[pyo3(signature = (model, policy, runs=1, seed=0, mean_actions=true))]
+#[pyo3(signature = (model, policy, runs=1, seed=0, mean_actions=true, sample=false))]
 pub fn simulate<'py>(
     py: Python<'py>,
     model: &Bound<'py, PyAny>,
@@ -1053,38 +1113,56 @@ pub fn simulate<'py>(
     runs: usize,
     seed: u64,
     mean_actions: bool,
+    sample: bool,
 ) -> PyResult<Bound<'py, PyDict>> {
+    let mean_actions = mean_actions && !sample;
+    if let Some(m) = nonlinear::nonlinear_model(model) {
+        return nonlinear::simulate(py, &m, policy, runs, seed, mean_actions);
+    }
     if let Some(m) = discrete::discrete_model(model) {
         return discrete::simulate(py, &m, policy, runs, seed, mean_actions);
     }
     let Some(m) = linear_model(model) else {
         return Err(not_a_model(model));
     };
+    check_runs(runs)?;
+    let d = driver(policy)?;
+    let mode = action_mode(mean_actions);
+    let rollout = py
+        .detach(|| {
+            let noise = Noise::for_model(&m, runs, seed);
+            d.with(|p| linear::simulate(&m, p, &noise, mode))
+        })
+        .py()?;
+    rollout_dict(py, &rollout)
+}
+
+/// `ActionMode::Mean` or `ActionMode::Sampled`.
+pub(crate) fn action_mode(mean_actions: bool) -> ActionMode {
+    if mean_actions {
+        ActionMode::Mean
+    } else {
+        ActionMode::Sampled
+    }
+}
+
+/// `runs` checked to be at least 1.
+pub(crate) fn check_runs(runs: usize) -> PyResult<()> {
     if runs == 0 {
         return Err(model_error(
             "runs: must be at least 1",
             Place::field("runs"),
         ));
     }
-    let d = driver(policy)?;
-    let mode = if mean_actions {
-        ActionMode::Mean
-    } else {
-        ActionMode::Sampled
-    };
-    let rollout = py
-        .detach(|| {
-            let noise = Noise::for_model(&m, runs, seed);
-            match &d {
-                Driver::Natural(s) => linear::simulate(&m, &s.policy, &noise, mode),
-                Driver::Vanilla(s) => linear::simulate(&m, &s.policy, &noise, mode),
-                Driver::Component(s, i) => {
-                    linear::simulate(&m, &s.components()[*i].policy, &noise, mode)
-                }
-                Driver::Teacher(c) => linear::simulate(&m, &PerColumn(&**c), &noise, mode),
-            }
-        })
-        .py()?;
+    Ok(())
+}
+
+/// A rollout as {"states": (R, T+1, n), "actions": (R, T+1, m), "features": (R, T+1, p)}.
+pub(crate) fn rollout_dict<'py>(
+    py: Python<'py>,
+    rollout: &linear::Rollout,
+) -> PyResult<Bound<'py, PyDict>> {
+    let runs = rollout.runs();
     let steps = rollout.horizon() + 1;
     let out = PyDict::new(py);
     out.set_item(
@@ -1133,7 +1211,7 @@ fn stack_matrices<'py>(py: Python<'py>, ms: &[DMatrix<f64>]) -> Bound<'py, PyAny
     to_numpy(py, &[ms.len(), r, c], v)
 }
 
-fn stack_vectors<'py>(py: Python<'py>, vs: &[DVector<f64>]) -> Bound<'py, PyAny> {
+pub(crate) fn stack_vectors<'py>(py: Python<'py>, vs: &[DVector<f64>]) -> Bound<'py, PyAny> {
     let k = vs[0].len();
     let mut v = Vec::with_capacity(vs.len() * k);
     for x in vs {
@@ -1279,11 +1357,15 @@ pub fn lqr(
     tracking(py, A, B, W, Wx, Wu, reference, 0.0, true)
 }
 
-/// Reads a JSON model file as `apcd learn` does: a LinearGaussianModel, or a
-/// DiscreteModel for `"kind": "discrete"`. Errors: ModelError with the command line's
-/// message (file, field, step).
+/// Reads a JSON model file as `apcd learn` does: a LinearGaussianModel, a
+/// DiscreteModel for `"kind": "discrete"`, a PlanarArm or a Pendulum for `"kind":
+/// "planar_arm"` / `"pendulum"`. Errors: ModelError with the command line's message
+/// (file, field, step).
 #[pyfunction]
 pub fn load_model(py: Python<'_>, path: PathBuf) -> PyResult<Py<PyAny>> {
+    if let Some(m) = nonlinear::read_model(py, &path)? {
+        return Ok(m);
+    }
     let model = py.detach(|| apcd_formats::read_model(&path)).py()?;
     match model {
         apcd_formats::Model::LinearGaussian(m) => {
@@ -1301,8 +1383,10 @@ pub fn load_model(py: Python<'_>, path: PathBuf) -> PyResult<Py<PyAny>> {
     }
 }
 
-/// Reads a policy file written by `apcd learn` or `save` (natural or vanilla, either
-/// kind). With `model`, the policy's horizon and dimensions are checked against it.
+/// Reads a policy file written by `apcd learn` or `save` (natural or vanilla, of any
+/// kind of model; a nonlinear model's file gives a NonlinearNaturalPolicy or
+/// NonlinearVanillaPolicy). With `model`, the policy's horizon and dimensions are
+/// checked against it.
 #[pyfunction]
 #[pyo3(signature = (path, model=None))]
 pub fn load_policy(
@@ -1316,15 +1400,16 @@ pub fn load_policy(
             source,
         })
     })?;
-    let is_discrete = serde_json::from_slice::<serde_json::Value>(&bytes)
-        .ok()
-        .and_then(|v| {
-            v.get("kind")
-                .and_then(|k| k.as_str())
-                .map(|k| k == "discrete")
-        })
-        .unwrap_or(false);
+    let json = serde_json::from_slice::<serde_json::Value>(&bytes).ok();
+    let is_discrete = json
+        .as_ref()
+        .and_then(|v| v.get("kind").and_then(|k| k.as_str()))
+        .is_some_and(|k| k == "discrete");
     let model = opt(model);
+    if let Some(m) = model.and_then(nonlinear::nonlinear_model) {
+        let sol = read_solution(py, &path, Some(m.gaussian_parts()))?;
+        return nonlinear::wrap_loaded(py, &path, sol, json.as_ref());
+    }
     if is_discrete {
         let dm = match model {
             Some(m) => Some(discrete::discrete_model(m).ok_or_else(|| not_a_model(m))?),
@@ -1336,7 +1421,16 @@ pub fn load_policy(
         Some(m) => Some(linear_model(m).ok_or_else(|| not_a_model(m))?),
         None => None,
     };
-    load_linear_policy(py, path, lm)
+    let sol = read_solution(py, &path, lm.as_deref())?;
+    nonlinear::wrap_loaded(py, &path, sol, json.as_ref())
+}
+
+/// A linear-Gaussian policy as a NaturalPolicy or VanillaPolicy.
+pub(crate) fn wrap_solution(py: Python<'_>, sol: Solution) -> PyResult<Py<PyAny>> {
+    Ok(match sol {
+        Solution::Natural(s) => Py::new(py, NaturalPolicy::from(s))?.into_any(),
+        Solution::Vanilla(s) => Py::new(py, VanillaPolicy::from(s))?.into_any(),
+    })
 }
 
 pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
