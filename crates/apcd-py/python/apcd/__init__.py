@@ -28,13 +28,20 @@ The Rust code runs without the GIL, so Python threads learn in parallel.
 """
 
 from ._apcd import (
+    ConvergenceWarning,
     DiscreteComponent,
     DiscreteModel,
     DiscretePolicy,
     LinearGaussianModel,
     ModelError,
     NaturalPolicy,
+    NonlinearModel,
+    NonlinearNaturalPolicy,
+    NonlinearVanillaComponent,
+    NonlinearVanillaPolicy,
+    Pendulum,
     PerStep,
+    PlanarArm,
     TrackingController,
     VanillaComponent,
     VanillaPolicy,
@@ -51,13 +58,20 @@ from ._apcd import (
 from . import experiment
 
 __all__ = [
+    "ConvergenceWarning",
     "DiscreteComponent",
     "DiscreteModel",
     "DiscretePolicy",
     "LinearGaussianModel",
     "ModelError",
     "NaturalPolicy",
+    "NonlinearModel",
+    "NonlinearNaturalPolicy",
+    "NonlinearVanillaComponent",
+    "NonlinearVanillaPolicy",
+    "Pendulum",
     "PerStep",
+    "PlanarArm",
     "TrackingController",
     "VanillaComponent",
     "VanillaPolicy",
