@@ -496,3 +496,49 @@ def test_the_arm_example_equals_the_command_line(apcd_bin, tmp_path):
     got = apcd.simulate(model, pol, runs=4, seed=1)
     for key in ["states", "actions", "features"]:
         np.testing.assert_array_equal(got[key], want[key])
+
+
+def test_threads_learn_in_parallel_without_the_gil():
+    """Threads give the results of one call after the other, and the GIL is released while
+    the iteration runs: with a switch interval far longer than the call, the main thread's
+    loop runs while the worker is inside `apcd.natural` (as test_threads.py for the linear
+    model)."""
+    import sys
+    import threading
+    import time
+    from concurrent.futures import ThreadPoolExecutor
+
+    model = from_arrays(arm_json())
+    demos = [make_demos("planar_arm", 30, seed=s) for s in range(4)]
+    serial = [apcd.vanilla(model, d).to_json() for d in demos]
+    with ThreadPoolExecutor(max_workers=4) as ex:
+        assert list(ex.map(lambda d: apcd.vanilla(model, d).to_json(), demos)) == serial
+
+    T = 4000
+    long_model = from_arrays(arm_json(T))
+    long_demos = make_demos("planar_arm", T, N=2)
+    span = {}
+    started = threading.Event()
+
+    def worker():
+        started.set()
+        span["start"] = time.perf_counter()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", apcd.ConvergenceWarning)
+            apcd.natural(long_model, long_demos)
+        span["end"] = time.perf_counter()
+
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(30.0)
+    try:
+        th = threading.Thread(target=worker)
+        th.start()
+        started.wait()
+        ticks = []
+        while th.is_alive():
+            ticks.append(time.perf_counter())
+            time.sleep(0)
+        th.join()
+    finally:
+        sys.setswitchinterval(old)
+    assert len([t for t in ticks if span["start"] < t < span["end"]]) > 0

@@ -1,6 +1,6 @@
 """apcd — imitation learning from feature-only demonstrations.
 
-A student that knows its own model (linear-Gaussian or discrete) learns a time-varying
+A student that knows its own model (linear-Gaussian, discrete, or nonlinear) learns a time-varying
 stochastic policy pi_t(u|x), t = 0..T, from demonstrations that contain features only
 (no states, no actions), with the a posteriori control distributions (APCD) of
 T. Lefebvre (2022):
@@ -19,7 +19,16 @@ a parameter that changes with the step) or from the JSON files of the ``apcd`` c
 ``state_cov``, ``log_likelihood``). Policies act on batches of states (``mean_action``,
 ``log_prob``, ``sample``), are saved in the command line's format (``save``,
 ``load_policy``) and are simulated with the common random numbers of ``apcd rollout``
-(``simulate``). ``apcd.experiment`` reproduces the paper's experiment and runs its sweep
+(``simulate``).
+
+Nonlinear models (``PlanarArm``, ``Pendulum``, both ``NonlinearModel``; or
+``load_model`` of a ``planar_arm`` / ``pendulum`` file) get both APCDs by iterated
+linearisation, exactly as ``apcd learn``: ``natural`` (iLQR-like) and ``vanilla``
+(Gauss-Newton/Levenberg-Marquardt smoother per demonstration) take ``tolerance``,
+``max_iterations`` and ``require_convergence`` and return ``NonlinearNaturalPolicy`` /
+``NonlinearVanillaPolicy``, the linear-Gaussian policies about the final linearisation
+with ``nominal_state``, ``nominal_action``, ``iterations`` and ``converged``; a run
+that does not converge warns with ``ConvergenceWarning``. ``apcd.experiment`` reproduces the paper's experiment and runs its sweep
 on any ``concurrent.futures`` executor.
 
 Bad input raises ``ModelError`` (a ``ValueError`` with ``field`` and ``step``) with the

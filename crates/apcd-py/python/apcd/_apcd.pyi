@@ -20,6 +20,10 @@ class ModelError(ValueError):
     step: Optional[int]
     sequence: Optional[int]
 
+class ConvergenceWarning(RuntimeWarning):
+    """A nonlinear APCD whose iteration did not converge (the result is still returned,
+    with `converged` False)."""
+
 class PerStep:
     """A parameter given per step (leading axis = step)."""
 
@@ -82,7 +86,60 @@ class DiscreteModel:
     def kind(self) -> str: ...
     def to_json(self) -> str: ...
 
-Model = Union[LinearGaussianModel, DiscreteModel]
+class NonlinearModel:
+    """Base class of PlanarArm and Pendulum: x_{t+1} = f_t(x_t, u_t) + w_t,
+    z_t = h_t(x_t, u_t) + v_t, with the linear-Gaussian prior policy."""
+
+    @property
+    def horizon(self) -> int: ...
+    @property
+    def state_dim(self) -> int: ...
+    @property
+    def action_dim(self) -> int: ...
+    @property
+    def feature_dim(self) -> int: ...
+    @property
+    def kind(self) -> str: ...
+    def transition(self, t: int, x: ArrayLike, u: ArrayLike) -> FloatArray: ...
+    def feature(self, t: int, x: ArrayLike, u: ArrayLike) -> FloatArray: ...
+
+class PlanarArm(NonlinearModel):
+    def __init__(
+        self,
+        *,
+        horizon: int,
+        dt: float,
+        links: ArrayLike,
+        base: ArrayLike,
+        initial_mean: ArrayLike,
+        initial_cov: ArrayLike,
+        process_cov: Param,
+        prior_S: Param,
+        feature_cov: Param,
+        prior_K: Optional[Param] = None,
+        prior_k: Optional[Param] = None,
+    ) -> None: ...
+
+class Pendulum(NonlinearModel):
+    def __init__(
+        self,
+        *,
+        horizon: int,
+        dt: float,
+        length: float,
+        mass: float,
+        gravity: float,
+        damping: float,
+        initial_mean: ArrayLike,
+        initial_cov: ArrayLike,
+        process_cov: Param,
+        prior_S: Param,
+        feature_cov: Param,
+        prior_K: Optional[Param] = None,
+        prior_k: Optional[Param] = None,
+    ) -> None: ...
+
+Model = Union[LinearGaussianModel, DiscreteModel, NonlinearModel]
 Demos = Union[ArrayLike, PathLike]
 
 class _GaussianPolicy:
@@ -141,6 +198,31 @@ class VanillaPolicy:
     def to_json(self) -> str: ...
     def save(self, path: PathLike) -> None: ...
 
+class _Iteration:
+    @property
+    def nominal_state(self) -> FloatArray: ...
+    @property
+    def nominal_action(self) -> FloatArray: ...
+    @property
+    def iterations(self) -> int: ...
+    @property
+    def converged(self) -> bool: ...
+    @property
+    def objective(self) -> Optional[float]: ...
+    @property
+    def objective_trace(self) -> Optional[FloatArray]: ...
+
+class NonlinearNaturalPolicy(NaturalPolicy, _Iteration): ...
+class NonlinearVanillaComponent(VanillaComponent, _Iteration): ...
+
+class NonlinearVanillaPolicy(VanillaPolicy):
+    @property
+    def components(self) -> List[NonlinearVanillaComponent]: ...  # type: ignore[override]
+    @property
+    def iterations(self) -> IntArray: ...
+    @property
+    def converged(self) -> npt.NDArray[np.bool_]: ...
+
 class DiscreteComponent:
     @property
     def log_likelihood(self) -> float: ...
@@ -189,11 +271,30 @@ Policy = Union[NaturalPolicy, VanillaPolicy, VanillaComponent, DiscretePolicy, T
 
 def load_model(path: PathLike) -> Model: ...
 def load_policy(path: PathLike, model: Optional[Model] = None) -> Union[NaturalPolicy, VanillaPolicy, DiscretePolicy]: ...
-def natural(model: Model, demos: Demos) -> Union[NaturalPolicy, DiscretePolicy]: ...
-def vanilla(model: Model, demos: Demos) -> Union[VanillaPolicy, DiscretePolicy]: ...
+def natural(
+    model: Model,
+    demos: Demos,
+    *,
+    tolerance: Optional[float] = None,
+    max_iterations: Optional[int] = None,
+    require_convergence: bool = False,
+) -> Union[NaturalPolicy, NonlinearNaturalPolicy, DiscretePolicy]: ...
+def vanilla(
+    model: Model,
+    demos: Demos,
+    *,
+    tolerance: Optional[float] = None,
+    max_iterations: Optional[int] = None,
+    require_convergence: bool = False,
+) -> Union[VanillaPolicy, NonlinearVanillaPolicy, DiscretePolicy]: ...
 def log_evidence(model: Model, demos: Demos) -> FloatArray: ...
 def simulate(
-    model: Model, policy: Policy, runs: int = 1, seed: int = 0, mean_actions: bool = True
+    model: Model,
+    policy: Policy,
+    runs: int = 1,
+    seed: int = 0,
+    mean_actions: bool = True,
+    sample: bool = False,
 ) -> Dict[str, npt.NDArray[Any]]: ...
 def lqer(A: Param, B: Param, W: Param, Wx: ArrayLike, Wu: ArrayLike, reference: ArrayLike, risk: float) -> TrackingController: ...
 def lqr(A: Param, B: Param, W: Param, Wx: ArrayLike, Wu: ArrayLike, reference: ArrayLike) -> TrackingController: ...
