@@ -146,6 +146,14 @@ pub fn format_error(e: FormatError) -> PyErr {
     model_error(&e.to_string(), place)
 }
 
+/// The Python type name of `obj`, for `TypeError` messages.
+pub fn type_name(obj: &Bound<'_, PyAny>) -> String {
+    obj.get_type()
+        .name()
+        .map(|n| n.to_string())
+        .unwrap_or_default()
+}
+
 /// `Result<T, apcd::Error>` → `PyResult<T>`.
 pub trait LibResult<T> {
     /// Converts the error into `apcd.ModelError`.

@@ -23,7 +23,7 @@ use crate::arrays::{
     vector_steps, Floats,
 };
 use crate::discrete;
-use crate::errors::{model_error, LibResult, Place};
+use crate::errors::{model_error, type_name, LibResult, Place};
 use crate::nonlinear;
 
 /// A linear-Gaussian model (see docs/derivation.md §3):
@@ -253,11 +253,7 @@ pub(crate) fn linear_model(obj: &Bound<'_, PyAny>) -> Option<Arc<linear::LinearG
 }
 
 pub(crate) fn not_a_model(obj: &Bound<'_, PyAny>) -> PyErr {
-    let ty = obj
-        .get_type()
-        .name()
-        .map(|n| n.to_string())
-        .unwrap_or_default();
+    let ty = type_name(obj);
     PyTypeError::new_err(format!(
         "model: expected apcd.LinearGaussianModel, apcd.DiscreteModel, apcd.PlanarArm or apcd.Pendulum, found {ty}"
     ))
@@ -376,6 +372,12 @@ pub fn log_evidence<'py>(
     }
     if let Some(m) = discrete::discrete_model(model) {
         return discrete::log_evidence(py, &m, demos);
+    }
+    if nonlinear::nonlinear_model(model).is_some() {
+        return Err(PyTypeError::new_err(format!(
+            "log_evidence: the evidence of a {} is not exact; vanilla(model, demos).log_likelihood is its Laplace approximation at each demonstration's MAP trajectory",
+            type_name(model)
+        )));
     }
     Err(not_a_model(model))
 }
@@ -1081,11 +1083,7 @@ pub(crate) fn driver(obj: &Bound<'_, PyAny>) -> PyResult<Driver> {
     if let Ok(p) = obj.cast::<Teacher>() {
         return Ok(Driver::Teacher(p.get().inner.clone()));
     }
-    let ty = obj
-        .get_type()
-        .name()
-        .map(|n| n.to_string())
-        .unwrap_or_default();
+    let ty = type_name(obj);
     Err(PyTypeError::new_err(format!(
         "policy: expected a NaturalPolicy, VanillaPolicy, VanillaComponent or TrackingController, found {ty}"
     )))

@@ -26,32 +26,107 @@ use pyo3::types::{PyAny, PyDict};
 use serde_json::Value;
 
 use crate::arrays::{matrix_arg, matrix_steps, shape_error, to_numpy, vector_arg, vector_steps};
-use crate::errors::{format_error, model_error, ConvergenceWarning, LibResult, Place};
+use crate::errors::{format_error, model_error, type_name, ConvergenceWarning, LibResult, Place};
 use crate::linear::{
     self as lin, stack_vectors, NaturalPolicy, Solution, VanillaComponent, VanillaPolicy,
 };
 
-/// The built-in kinds of nonlinear model.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Kind {
-    PlanarArm,
-    Pendulum,
+/// The functions `f_t`, `h_t` of a built-in nonlinear model, with their parameters.
+#[derive(Debug, Clone)]
+enum Functions {
+    PlanarArm(PlanarArm),
+    Pendulum(Pendulum),
 }
 
-impl Kind {
+impl Functions {
     /// The `"kind"` of the model file.
-    fn name(self) -> &'static str {
+    fn name(&self) -> &'static str {
         match self {
-            Kind::PlanarArm => KIND_PLANAR_ARM,
-            Kind::Pendulum => KIND_PENDULUM,
+            Functions::PlanarArm(_) => KIND_PLANAR_ARM,
+            Functions::Pendulum(_) => KIND_PENDULUM,
         }
     }
 
     /// The Python class.
-    fn class(self) -> &'static str {
+    fn class(&self) -> &'static str {
         match self {
-            Kind::PlanarArm => "PlanarArm",
-            Kind::Pendulum => "Pendulum",
+            Functions::PlanarArm(_) => "PlanarArm",
+            Functions::Pendulum(_) => "Pendulum",
+        }
+    }
+
+    /// The functions for the library's model.
+    fn shared(&self) -> Arc<dyn ModelFunctions> {
+        match self {
+            Functions::PlanarArm(a) => Arc::new(a.clone()),
+            Functions::Pendulum(p) => Arc::new(p.clone()),
+        }
+    }
+
+    /// The parameters of the model file `v` (one that `apcd-formats` has accepted).
+    fn from_file(v: &Value) -> Option<Self> {
+        let num = |key: &str| v.get(key)?.as_f64();
+        let nums = |key: &str| -> Option<Vec<f64>> {
+            v.get(key)?.as_array()?.iter().map(Value::as_f64).collect()
+        };
+        match v.get("kind")?.as_str()? {
+            KIND_PLANAR_ARM => {
+                let base = nums("base")?;
+                let arm =
+                    PlanarArm::new(nums("links")?, [*base.first()?, *base.get(1)?], num("dt")?);
+                arm.ok().map(Functions::PlanarArm)
+            }
+            KIND_PENDULUM => Pendulum::new(
+                num("dt")?,
+                num("length")?,
+                num("mass")?,
+                num("gravity")?,
+                num("damping")?,
+            )
+            .ok()
+            .map(Functions::Pendulum),
+            _ => None,
+        }
+    }
+
+    /// The fields of the model file that are the kind's own.
+    fn file_fields(&self) -> Vec<(&'static str, Value)> {
+        match self {
+            Functions::PlanarArm(a) => vec![
+                ("dt", a.dt().into()),
+                ("links", a.links().to_vec().into()),
+                ("base", a.base().to_vec().into()),
+            ],
+            Functions::Pendulum(p) => vec![
+                ("dt", p.dt.into()),
+                ("length", p.length.into()),
+                ("mass", p.mass.into()),
+                ("gravity", p.gravity.into()),
+                ("damping", p.damping.into()),
+            ],
+        }
+    }
+}
+
+/// A matrix as JSON rows.
+fn matrix_json(m: &DMatrix<f64>) -> Value {
+    (0..m.nrows())
+        .map(|i| m.row(i).iter().copied().collect::<Vec<f64>>())
+        .collect::<Vec<_>>()
+        .into()
+}
+
+/// A vector as a JSON array.
+fn vector_json(v: &DVector<f64>) -> Value {
+    v.as_slice().to_vec().into()
+}
+
+/// A parameter as in the model files: the value, or `{"per_step": [...]}`.
+fn steps_json<T>(s: &Steps<T>, one: impl Fn(&T) -> Value) -> Value {
+    match s {
+        Steps::Constant(v) => one(v),
+        Steps::PerStep(vs) => {
+            serde_json::json!({ "per_step": vs.iter().map(one).collect::<Vec<_>>() })
         }
     }
 }
@@ -67,7 +142,7 @@ impl Kind {
 #[pyclass(module = "apcd", name = "NonlinearModel", frozen, subclass)]
 pub struct PyNonlinearModel {
     pub(crate) inner: Arc<NonlinearModel>,
-    kind: Kind,
+    functions: Functions,
 }
 
 /// A 1-D argument of length `len`, naming `what` in errors.
@@ -108,7 +183,51 @@ impl PyNonlinearModel {
     /// `"planar_arm"` or `"pendulum"`, as in the model file.
     #[getter]
     fn kind(&self) -> &'static str {
-        self.kind.name()
+        self.functions.name()
+    }
+    /// The model as the JSON model file `apcd learn` reads (numbers written so that they
+    /// read back exactly).
+    fn to_json(&self) -> String {
+        let p = self.inner.params();
+        let mut file = serde_json::Map::new();
+        file.insert("kind".into(), self.functions.name().into());
+        file.insert("horizon".into(), p.horizon.into());
+        for (k, v) in self.functions.file_fields() {
+            file.insert(k.into(), v);
+        }
+        file.insert(
+            "initial".into(),
+            serde_json::json!({
+                "mean": vector_json(&p.initial.mean),
+                "cov": matrix_json(&p.initial.cov),
+            }),
+        );
+        file.insert(
+            "process_cov".into(),
+            steps_json(&p.process_cov, matrix_json),
+        );
+        file.insert(
+            "prior".into(),
+            serde_json::json!({
+                "K": steps_json(&p.prior.gain, matrix_json),
+                "k": steps_json(&p.prior.offset, vector_json),
+                "S": steps_json(&p.prior.cov, matrix_json),
+            }),
+        );
+        file.insert(
+            "feature_cov".into(),
+            steps_json(&p.feature_cov, matrix_json),
+        );
+        let mut text = serde_json::to_string_pretty(&Value::Object(file))
+            .expect("a JSON value of finite numbers serializes");
+        text.push('\n');
+        text
+    }
+    /// Writes the model file (JSON, atomically).
+    fn save(&self, py: Python<'_>, path: PathBuf) -> PyResult<()> {
+        let text = self.to_json();
+        py.detach(|| apcd_formats::write_atomic(&path, text.as_bytes()))
+            .py()
     }
     /// transition(t, x, u): the mean next state f_t(x, u), shape (n,), t = 0..T-1.
     fn transition<'py>(
@@ -149,7 +268,7 @@ impl PyNonlinearModel {
     fn __repr__(&self) -> String {
         format!(
             "apcd.{}(horizon={}, state_dim={}, action_dim={}, feature_dim={})",
-            self.kind.class(),
+            self.functions.class(),
             self.inner.horizon(),
             self.inner.state_dim(),
             self.inner.action_dim(),
@@ -173,9 +292,8 @@ impl PyNonlinearModel {
 #[allow(clippy::too_many_arguments)]
 fn build(
     py: Python<'_>,
-    kind: Kind,
     horizon: usize,
-    functions: Arc<dyn ModelFunctions>,
+    functions: Functions,
     initial_mean: &Bound<'_, PyAny>,
     initial_cov: &Bound<'_, PyAny>,
     process_cov: &Bound<'_, PyAny>,
@@ -184,7 +302,8 @@ fn build(
     prior_cov: &Bound<'_, PyAny>,
     feature_cov: &Bound<'_, PyAny>,
 ) -> PyResult<PyNonlinearModel> {
-    let (n, m) = (functions.state_dim(), functions.action_dim());
+    let shared = functions.shared();
+    let (n, m) = (shared.state_dim(), shared.action_dim());
     let initial = InitialState {
         mean: vector_arg(initial_mean, "initial.mean")?,
         cov: matrix_arg(initial_cov, "initial.cov")?,
@@ -202,7 +321,7 @@ fn build(
     };
     let params = NonlinearParams {
         horizon,
-        functions,
+        functions: shared,
         initial,
         process_cov: matrix_steps(process_cov, "process_cov")?,
         prior,
@@ -211,7 +330,7 @@ fn build(
     let model = py.detach(|| NonlinearModel::new(params)).py()?;
     Ok(PyNonlinearModel {
         inner: Arc::new(model),
-        kind,
+        functions,
     })
 }
 
@@ -252,9 +371,8 @@ impl PyPlanarArm {
         let arm = PlanarArm::new(links.as_slice().to_vec(), [base[0], base[1]], dt).py()?;
         let model = build(
             py,
-            Kind::PlanarArm,
             horizon,
-            Arc::new(arm),
+            Functions::PlanarArm(arm),
             initial_mean,
             initial_cov,
             process_cov,
@@ -264,6 +382,38 @@ impl PyPlanarArm {
             feature_cov,
         )?;
         Ok(PyClassInitializer::from(model).add_subclass(Self {}))
+    }
+    /// The link lengths l_i, shape (L,).
+    #[getter]
+    fn links<'py>(slf: &Bound<'py, Self>) -> Bound<'py, PyAny> {
+        let links = arm(slf).links().to_vec();
+        to_numpy(slf.py(), &[links.len()], links)
+    }
+    /// The base position, shape (2,).
+    #[getter]
+    fn base<'py>(slf: &Bound<'py, Self>) -> Bound<'py, PyAny> {
+        to_numpy(slf.py(), &[2], arm(slf).base().to_vec())
+    }
+    /// The time step Δt.
+    #[getter]
+    fn dt(slf: &Bound<'_, Self>) -> f64 {
+        arm(slf).dt()
+    }
+}
+
+/// The arm of a PlanarArm.
+fn arm<'a>(slf: &'a Bound<'_, PyPlanarArm>) -> &'a PlanarArm {
+    match &slf.as_super().get().functions {
+        Functions::PlanarArm(a) => a,
+        Functions::Pendulum(_) => unreachable!("a PlanarArm is built with an arm"),
+    }
+}
+
+/// The pendulum of a Pendulum.
+fn pendulum<'a>(slf: &'a Bound<'_, PyPendulum>) -> &'a Pendulum {
+    match &slf.as_super().get().functions {
+        Functions::Pendulum(p) => p,
+        Functions::PlanarArm(_) => unreachable!("a Pendulum is built with a pendulum"),
     }
 }
 
@@ -302,9 +452,8 @@ impl PyPendulum {
         let pendulum = Pendulum::new(dt, length, mass, gravity, damping).py()?;
         let model = build(
             py,
-            Kind::Pendulum,
             horizon,
-            Arc::new(pendulum),
+            Functions::Pendulum(pendulum),
             initial_mean,
             initial_cov,
             process_cov,
@@ -314,6 +463,31 @@ impl PyPendulum {
             feature_cov,
         )?;
         Ok(PyClassInitializer::from(model).add_subclass(Self {}))
+    }
+    /// Δt.
+    #[getter]
+    fn dt(slf: &Bound<'_, Self>) -> f64 {
+        pendulum(slf).dt
+    }
+    /// l.
+    #[getter]
+    fn length(slf: &Bound<'_, Self>) -> f64 {
+        pendulum(slf).length
+    }
+    /// m.
+    #[getter]
+    fn mass(slf: &Bound<'_, Self>) -> f64 {
+        pendulum(slf).mass
+    }
+    /// g.
+    #[getter]
+    fn gravity(slf: &Bound<'_, Self>) -> f64 {
+        pendulum(slf).gravity
+    }
+    /// b.
+    #[getter]
+    fn damping(slf: &Bound<'_, Self>) -> f64 {
+        pendulum(slf).damping
     }
 }
 
@@ -333,24 +507,33 @@ pub(crate) fn read_model(py: Python<'_>, path: &Path) -> PyResult<Option<Py<PyAn
             source,
         })
     })?;
-    let kind = serde_json::from_slice::<Value>(&bytes)
-        .ok()
-        .and_then(|v| v.get("kind")?.as_str().map(str::to_owned));
-    let kind = match kind.as_deref() {
-        Some(KIND_PLANAR_ARM) => Kind::PlanarArm,
-        Some(KIND_PENDULUM) => Kind::Pendulum,
-        _ => return Ok(None),
+    let Some(json) = serde_json::from_slice::<Value>(&bytes).ok().filter(|v| {
+        matches!(
+            v.get("kind").and_then(Value::as_str),
+            Some(KIND_PLANAR_ARM | KIND_PENDULUM)
+        )
+    }) else {
+        return Ok(None);
     };
     let model = py
         .detach(|| apcd_formats::nonlinear::parse_nonlinear_model(&bytes, path))
         .py()?;
+    // The file is valid, so its parameters are there.
+    let functions = Functions::from_file(&json).ok_or_else(|| {
+        model_error(
+            &format!("{}: cannot read the model's parameters", path.display()),
+            Place::default(),
+        )
+    })?;
+    let is_arm = matches!(functions, Functions::PlanarArm(_));
     let base = PyClassInitializer::from(PyNonlinearModel {
         inner: Arc::new(model),
-        kind,
+        functions,
     });
-    Ok(Some(match kind {
-        Kind::PlanarArm => Py::new(py, base.add_subclass(PyPlanarArm {}))?.into_any(),
-        Kind::Pendulum => Py::new(py, base.add_subclass(PyPendulum {}))?.into_any(),
+    Ok(Some(if is_arm {
+        Py::new(py, base.add_subclass(PyPlanarArm {}))?.into_any()
+    } else {
+        Py::new(py, base.add_subclass(PyPendulum {}))?.into_any()
     }))
 }
 
@@ -381,11 +564,7 @@ impl Iterate {
         if self.tolerance.is_none() && self.max_iterations.is_none() && !self.require_convergence {
             return Ok(());
         }
-        let ty = model
-            .get_type()
-            .name()
-            .map(|n| n.to_string())
-            .unwrap_or_default();
+        let ty = type_name(model);
         Err(PyTypeError::new_err(format!(
             "tolerance, max_iterations, require_convergence: only for nonlinear models (PlanarArm, Pendulum); the APCDs of a {ty} are exact"
         )))

@@ -542,3 +542,35 @@ def test_threads_learn_in_parallel_without_the_gil():
     finally:
         sys.setswitchinterval(old)
     assert len([t for t in ticks if span["start"] < t < span["end"]]) > 0
+
+
+def test_log_evidence_points_to_the_laplace_approximation(case):
+    model = apcd.load_model(case["model_path"])
+    with pytest.raises(TypeError) as e:
+        apcd.log_evidence(model, case["demos"])
+    assert "vanilla(model, demos).log_likelihood" in str(e.value)
+
+
+def test_model_files_written_from_python(apcd_bin, case):
+    """A model built from arrays, saved, is the model of `apcd learn`: the command line's
+    policy file from it is the Python one, and it reads back to the same file."""
+    j = case["json"]
+    model = from_arrays(j)
+    path = case["dir"] / "saved.json"
+    model.save(path)
+    assert json.loads(model.to_json()) == json.loads(path.read_text())
+    back = apcd.load_model(path)
+    assert type(back) is type(model) and back.to_json() == model.to_json()
+    assert apcd.load_model(case["model_path"]).to_json() == model.to_json()
+    out = case["dir"] / "from_saved.json"
+    run_cli(apcd_bin, "learn", "--model", path, "--demos", case["demos_path"], "--method", "natural", "--out", out)
+    assert apcd.natural(model, case["demos"]).to_json() == out.read_text()
+    if j["kind"] == "planar_arm":
+        np.testing.assert_array_equal(back.links, j["links"])
+        np.testing.assert_array_equal(back.base, j["base"])
+        assert back.dt == j["dt"]
+    else:
+        assert (back.dt, back.length, back.mass, back.gravity, back.damping) == (
+            j["dt"], j["length"], j["mass"], j["gravity"], j["damping"])
+    with pytest.raises(TypeError):
+        apcd.NonlinearModel()
