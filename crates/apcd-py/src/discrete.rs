@@ -531,12 +531,7 @@ pub(crate) fn simulate<'py>(
             "policy: a DiscreteModel is simulated with a DiscretePolicy",
         ));
     };
-    if runs == 0 {
-        return Err(model_error(
-            "runs: must be at least 1",
-            Place::field("runs"),
-        ));
-    }
+    crate::linear::check_runs(runs)?;
     let tab = p.get().policy.clone();
     if tab.horizon() != m.horizon() || tab.states() != m.states() || tab.actions() != m.actions() {
         return Err(model_error(

@@ -100,6 +100,11 @@ pub fn library_place(e: &apcd::Error) -> Place {
             demos(Some(*step), Some(*sequence))
         }
         E::DemonstrationMismatch { .. } => demos(None, None),
+        E::SimulationNotFinite { step, .. } => Place {
+            field: Some("simulation".into()),
+            step: Some(*step),
+            sequence: None,
+        },
         E::NeuroticBreakdown { step, .. } => Place {
             field: Some("risk".into()),
             step: Some(*step),

@@ -574,3 +574,19 @@ def test_model_files_written_from_python(apcd_bin, case):
             j["dt"], j["length"], j["mass"], j["gravity"], j["damping"])
     with pytest.raises(TypeError):
         apcd.NonlinearModel()
+
+
+def test_a_diverging_rollout_is_one_error_like_apcd_rollout(apcd_bin, case):
+    pol_path, _ = learn_cli(apcd_bin, case, "natural")
+    j = json.loads(pol_path.read_text())
+    for s in j["steps"]:
+        s["gain"] = (1e300 * np.ones_like(np.array(s["gain"]))).tolist()
+    bad = write(case["dir"] / "diverging.json", j)
+    r = run_cli(apcd_bin, "rollout", "--model", case["model_path"], "--policy", bad, "--runs", 2, "--seed", 1,
+                "--out", case["dir"] / "o", check=False)
+    assert r.returncode == 1
+    model = apcd.load_model(case["model_path"])
+    with pytest.raises(apcd.ModelError) as e:
+        apcd.simulate(model, apcd.load_policy(bad), runs=2, seed=1)
+    assert r.stderr.strip() == f"apcd: error: rollout of {bad} in {case['model_path']}: {e.value}"
+    assert e.value.field == "simulation" and e.value.step is not None
