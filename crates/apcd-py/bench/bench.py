@@ -122,6 +122,41 @@ def main():
     print(f"natural + all five arrays: {t * 1e3:8.3f} ms")
     t = median_time(lambda: numpy_natural(F, W, S, G, R, demos), max(3, r // 10))
     print(f"NumPy N-APCD pass:         {t * 1e3:8.3f} ms")
+    nonlinear(r)
+
+
+def nonlinear(repeats):
+    """The arm example (examples/arm: planar_arm, T = 200, N = 5): both nonlinear APCDs
+    from Python against the same Rust calls with the same options (vanilla with
+    --max-iterations 300, as the example's README), interleaved."""
+    import pathlib
+
+    d = pathlib.Path(__file__).resolve().parents[3] / "examples" / "arm"
+    model = apcd.load_model(d / "model.json")
+    import json
+
+    seqs = json.loads((d / "demos.json").read_text())["sequences"]
+    demos = np.array([[[np.nan if z is None else z for z in step] for step in s] for s in seqs], dtype=float)
+    for method, its in (("natural", None), ("vanilla", 300)):
+        f = getattr(apcd, method)
+        kw = {} if its is None else {"max_iterations": its}
+        pol = f(model, demos, **kw)
+        iters = pol.iterations if method == "natural" else pol.iterations.tolist()
+        py_t, rust_t, conv_t = [], [], []
+        for _ in range(repeats if method == "natural" else max(3, repeats // 10)):
+            t0 = time.perf_counter()
+            f(model, demos, **kw)
+            py_t.append(time.perf_counter() - t0)
+            rust_t += _apcd._time_rust(method, model, demos, 1, False, its)
+            conv_t += _apcd._time_rust(method, model, demos, 1, True, its)
+        py_m, rust_m, conv_m = min(py_t), min(rust_t), min(conv_t)
+        print(
+            f"arm {method:8s} (iterations {iters}, converged {np.all(pol.converged)}): Python {py_m * 1e3:8.3f} ms | "
+            f"Rust {rust_m * 1e3:8.3f} ms ({100 * (py_m / rust_m - 1):+.1f} %) | Rust from the array "
+            f"{conv_m * 1e3:8.3f} ms ({100 * (py_m / conv_m - 1):+.1f} %); medians "
+            f"{statistics.median(py_t) * 1e3:.3f} / {statistics.median(rust_t) * 1e3:.3f} / "
+            f"{statistics.median(conv_t) * 1e3:.3f} ms"
+        )
 
 
 if __name__ == "__main__":

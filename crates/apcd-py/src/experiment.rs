@@ -520,11 +520,36 @@ pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     Ok(())
 }
 
+/// The model `_time_rust` times.
+enum Timed {
+    Linear(Arc<apcd::linear::LinearGaussianModel>),
+    /// A nonlinear model with the iteration options (the library's defaults, with
+    /// `max_iterations` if given).
+    Nonlinear(
+        Arc<apcd::nonlinear::NonlinearModel>,
+        apcd::nonlinear::IterationOptions,
+    ),
+}
+
+impl Timed {
+    /// One call of the library's `natural` or `vanilla`.
+    fn run(&self, vanilla: bool, d: &Demonstrations) -> apcd::Result<()> {
+        match (self, vanilla) {
+            (Timed::Linear(m), false) => apcd::linear::natural(m, d).map(drop),
+            (Timed::Linear(m), true) => apcd::linear::vanilla(m, d).map(drop),
+            (Timed::Nonlinear(m, o), false) => apcd::nonlinear::natural(m, d, o).map(drop),
+            (Timed::Nonlinear(m, o), true) => apcd::nonlinear::vanilla(m, d, o).map(drop),
+        }
+    }
+}
+
 /// Times the Rust functions alone, for the benchmark of the bindings' overhead
 /// (`crates/apcd-py/bench/bench.py`): seconds per call of `natural` or `vanilla` on
 /// demonstrations already built, or including `Demonstrations::from_nan_array` from the
-/// dense array (`with_conversion`), over `repeats` calls (with the GIL released).
+/// dense array (`with_conversion`), over `repeats` calls (with the GIL released). For a
+/// nonlinear model, the iteration with the default options (`max_iterations` if given).
 #[pyfunction]
+#[pyo3(signature = (method, model, demos, repeats, with_conversion, max_iterations=None))]
 fn _time_rust(
     py: Python<'_>,
     method: &str,
@@ -532,10 +557,23 @@ fn _time_rust(
     demos: &Bound<'_, PyAny>,
     repeats: usize,
     with_conversion: bool,
+    max_iterations: Option<usize>,
 ) -> PyResult<Vec<f64>> {
-    let m = crate::linear::linear_model(model)
-        .ok_or_else(|| config_error("_time_rust: a LinearGaussianModel"))?;
-    let d = crate::linear::demonstrations(py, demos, &m)?;
+    let (m, d) = if let Some(m) = crate::nonlinear::nonlinear_model(model) {
+        let d = crate::linear::demonstrations_for(py, demos, m.feature_dim(), m.horizon())?;
+        let d_opts = apcd::nonlinear::IterationOptions::default();
+        let options = apcd::nonlinear::IterationOptions {
+            max_iterations: max_iterations.unwrap_or(d_opts.max_iterations),
+            ..d_opts
+        };
+        (Timed::Nonlinear(m, options), d)
+    } else {
+        let m = crate::linear::linear_model(model).ok_or_else(|| {
+            config_error("_time_rust: a LinearGaussianModel, PlanarArm or Pendulum")
+        })?;
+        let d = crate::linear::demonstrations(py, demos, &m)?;
+        (Timed::Linear(m), d)
+    };
     // The dense array as a Rust caller holds it: (N, T+1, p) in C order, NaN = missing.
     let mut dense = Vec::with_capacity(d.len() * d.steps() * d.feature_dim());
     for n in 0..d.len() {
@@ -563,12 +601,7 @@ fn _time_rust(
                 } else {
                     &d
                 };
-                if vanilla {
-                    std::hint::black_box(apcd::linear::vanilla(&m, d).map(|_| ()))
-                } else {
-                    std::hint::black_box(apcd::linear::natural(&m, d).map(|_| ()))
-                }
-                .map_err(|e| e.to_string())?;
+                std::hint::black_box(m.run(vanilla, d)).map_err(|e| e.to_string())?;
                 Ok(start.elapsed().as_secs_f64())
             })
             .collect::<Result<Vec<f64>, String>>()
