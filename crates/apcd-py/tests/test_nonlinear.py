@@ -6,7 +6,9 @@ line and against the mathematics:
   unchanged; `simulate` gives the arrays of `apcd rollout` bit for bit;
 - the converged N-APCD nominal satisfies the dynamics x_{t+1} = f(x_t, u_t) from m_0
   (checked with the model equations written out here in NumPy) and is a stationary point
-  of the deterministic problem (finite-difference gradient over the actions);
+  of the deterministic problem (finite-difference gradient over the actions); each
+  converged V-APCD component's nominal trajectory is a stationary point of the negative
+  log-posterior written out in NumPy, whose value is the library's objective;
 - bad input raises ModelError naming the field (the command line's message); a run that
   does not converge warns (or raises with require_convergence=True), as `apcd learn`.
 """
@@ -590,3 +592,56 @@ def test_a_diverging_rollout_is_one_error_like_apcd_rollout(apcd_bin, case):
         apcd.simulate(model, apcd.load_policy(bad), runs=2, seed=1)
     assert r.stderr.strip() == f"apcd: error: rollout of {bad} in {case['model_path']}: {e.value}"
     assert e.value.field == "simulation" and e.value.step is not None
+
+
+def negative_log_posterior(j, z, X, U):
+    """-log p(x, u | Z^n) up to its constant (docs/nonlinear.md §9.3), written out:
+    ½|x_0 - m_0|²_{P_0^-1} + Σ_t ½|x_{t+1} - f(x_t, u_t)|²_{Q_t^-1}
+    + Σ_t ½|u_t - K x_t - k|²_{S^-1} + Σ_t ½|z_t - h(x_t)|²_{R^-1} (missing entries left out;
+    R is diagonal here)."""
+    f, h = (arm_f, arm_h) if j["kind"] == "planar_arm" else (pend_f, pend_h)
+    n, m = X.shape[1], U.shape[1]
+    pc = j["process_cov"]
+    Qs = [np.array(q) for q in pc["per_step"]] if isinstance(pc, dict) else [np.array(pc)] * (len(X) - 1)
+    K = np.array(j["prior"].get("K", np.zeros((m, n))))
+    k = np.array(j["prior"].get("k", np.zeros(m)))
+    Si = np.linalg.inv(np.array(j["prior"]["S"]))
+    Rdiag = np.diag(np.array(j["feature_cov"]))
+    d0 = X[0] - np.array(j["initial"]["mean"])
+    J = 0.5 * d0 @ np.linalg.solve(np.array(j["initial"]["cov"]), d0)
+    for t in range(len(X)):
+        J += 0.5 * np.nansum((z[t] - h(X[t])) ** 2 / Rdiag)
+        d = U[t] - K @ X[t] - k
+        J += 0.5 * d @ Si @ d
+        if t + 1 < len(X):
+            w = X[t + 1] - f(X[t], U[t])
+            J += 0.5 * w @ np.linalg.solve(Qs[t], w)
+    return J
+
+
+def test_vanilla_components_are_at_the_map_trajectory(case):
+    """Each converged V-APCD component's (nominal_state, nominal_action) is a stationary
+    point of the negative log-posterior written out above (central differences over the
+    whole stacked trajectory), and the library's objective is that function's value."""
+    j, demos = case["json"], case["demos"]
+    van = apcd.vanilla(apcd.load_model(case["model_path"]), demos)
+    for c in (0, 1):  # sequence 1 has a missing entry
+        comp = van.components[c]
+        assert comp.converged
+        X, U = comp.nominal_state, comp.nominal_action
+        v = np.concatenate([X.ravel(), U.ravel()])
+
+        def J(v):
+            return negative_log_posterior(j, demos[c], v[: X.size].reshape(X.shape), v[X.size:].reshape(U.shape))
+
+        def grad(v, h=1e-7):
+            g = np.zeros_like(v)
+            for i in range(len(v)):
+                e = np.zeros_like(v)
+                e[i] = h
+                g[i] = (J(v + e) - J(v - e)) / (2 * h)
+            return g
+
+        assert abs(J(v) - comp.objective) <= 1e-12 * abs(J(v))
+        away = v + 1e-3 * np.random.default_rng(c).standard_normal(v.shape)  # not stationary
+        assert np.abs(grad(v)).max() < 1e-7 * np.abs(grad(away)).max()
