@@ -7,7 +7,7 @@
 
 use apcd_formats::{FormatError, Location};
 use pyo3::create_exception;
-use pyo3::exceptions::PyValueError;
+use pyo3::exceptions::{PyRuntimeWarning, PyValueError};
 use pyo3::prelude::*;
 
 create_exception!(
@@ -19,6 +19,15 @@ create_exception!(
      attributes `field` (the model field, e.g. \"transition.F\", \"demonstrations\", or\n\
      None) and `step` (the time step, or None); `sequence` names the demonstration\n\
      where that applies."
+);
+
+create_exception!(
+    apcd,
+    ConvergenceWarning,
+    PyRuntimeWarning,
+    "A nonlinear APCD whose iteration did not converge (the command line's warning line).\n\n\
+     The result is still returned, with `converged` False; pass\n\
+     `require_convergence=True` to raise ModelError instead."
 );
 
 /// Where an error is: field, step and sequence.
@@ -91,6 +100,11 @@ pub fn library_place(e: &apcd::Error) -> Place {
             demos(Some(*step), Some(*sequence))
         }
         E::DemonstrationMismatch { .. } => demos(None, None),
+        E::SimulationNotFinite { step, .. } => Place {
+            field: Some("simulation".into()),
+            step: Some(*step),
+            sequence: None,
+        },
         E::NeuroticBreakdown { step, .. } => Place {
             field: Some("risk".into()),
             step: Some(*step),
@@ -135,6 +149,14 @@ pub fn format_error(e: FormatError) -> PyErr {
         _ => Place::default(),
     };
     model_error(&e.to_string(), place)
+}
+
+/// The Python type name of `obj`, for `TypeError` messages.
+pub fn type_name(obj: &Bound<'_, PyAny>) -> String {
+    obj.get_type()
+        .name()
+        .map(|n| n.to_string())
+        .unwrap_or_default()
 }
 
 /// `Result<T, apcd::Error>` → `PyResult<T>`.
