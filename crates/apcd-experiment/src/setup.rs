@@ -186,6 +186,23 @@ mod tests {
         assert!((s.process_noise() - &w).amax() < 1e-9 * s.dt);
     }
 
+    /// The claim of the summary table's legend (report::legend): the population certainty
+    /// equivalent is infinite. The teacher's `V_0(x) = xᵀ P_0 x − 2 s_0ᵀ x + q_0` is the
+    /// least `(2/λ) log E[exp(λJ/2) | x_0 = x]` of any policy, and
+    /// `E[exp(λ/2 · x_0ᵀ P_0 x_0 + …)]` over `x_0 ~ N(0, σ_0² I)` is finite only if
+    /// `λ σ_0² λ_max(P_0) < 1` (along `P_0`'s top eigenvector the integrand
+    /// `exp((λ λ_max/2 − 1/(2σ_0²)) y²)` does not decay).
+    #[test]
+    fn population_certainty_equivalent_is_infinite() {
+        let s = PaperSetup::default();
+        let t = apcd::lqr::lqer(&s.teacher_problem()).unwrap();
+        let p0 = &t.value_hessians[0];
+        let top = p0.clone().symmetric_eigen().eigenvalues.max();
+        let factor = s.risk * s.initial_variance * top;
+        // About 8.6 for the paper's numbers.
+        assert!(factor > 1.0, "λ σ0² λmax(P0) = {factor}");
+    }
+
     #[test]
     fn student_model_builds_for_every_prior() {
         let s = PaperSetup::default();
