@@ -3,6 +3,10 @@
 
 use serde::{Deserialize, Serialize};
 
+use apcd::lqr::TrackingController;
+
+use crate::setup::PaperSetup;
+
 /// The risk-sensitive certainty equivalent `(2/λ) · log mean_i exp(λ J_i / 2)`, computed
 /// with log-sum-exp (the exponentials overflow otherwise); `λ = 0` gives the mean.
 ///
@@ -21,6 +25,69 @@ pub fn certainty_equivalent(costs: &[f64], risk: f64) -> f64 {
     let a: Vec<f64> = costs.iter().map(|j| 0.5 * risk * j).collect();
     let lse = apcd::log_sum_exp(&a);
     (2.0 / risk) * (lse - (costs.len() as f64).ln())
+}
+
+/// A number for a message or a context string: the shortest text that reads back as the
+/// same `f64`, as a plain decimal when `10⁻⁴ ≤ |x| < 10⁶` (`0.5`, `100`, `12345.6`) and in
+/// scientific notation otherwise (`1e-320`, `-1e-12`, `2.5e7`), so that no value prints as
+/// hundreds of digits. `0`, `NaN`, `inf` and `-inf` print as such.
+///
+/// ```
+/// use apcd_experiment::report::fmt_number;
+/// assert_eq!(fmt_number(1e2), "100");
+/// assert_eq!(fmt_number(1e-320), "1e-320");
+/// assert_eq!(fmt_number(-1e-12), "-1e-12");
+/// assert_eq!(fmt_number(2.5e7), "2.5e7");
+/// assert_eq!(fmt_number(0.001), "0.001");
+/// ```
+pub fn fmt_number(x: f64) -> String {
+    if x == 0.0 || !x.is_finite() || (1e-4..1e6).contains(&x.abs()) {
+        format!("{x}")
+    } else {
+        format!("{x:e}")
+    }
+}
+
+/// A number in scientific notation with at most `digits` significant digits and no
+/// trailing zeros: `1e4`, `2.5e3`, `1.235e-5` (`digits = 4`); `0`, `NaN`, `inf` as such.
+///
+/// ```
+/// use apcd_experiment::report::fmt_scientific;
+/// assert_eq!(fmt_scientific(1e4, 4), "1e4");
+/// assert_eq!(fmt_scientific(2500.0, 4), "2.5e3");
+/// assert_eq!(fmt_scientific(1.23456e-5, 4), "1.235e-5");
+/// ```
+pub fn fmt_scientific(x: f64, digits: usize) -> String {
+    if x == 0.0 || !x.is_finite() {
+        return format!("{x}");
+    }
+    let s = format!("{x:.*e}", digits.max(1) - 1);
+    let (mantissa, exponent) = s.split_once('e').expect("LowerExp writes an exponent");
+    let mantissa = if mantissa.contains('.') {
+        mantissa.trim_end_matches('0').trim_end_matches('.')
+    } else {
+        mantissa
+    };
+    format!("{mantissa}e{exponent}")
+}
+
+/// A cell of a fixed-width table: `decimals` digits after the point when
+/// `10⁻³ ≤ |x| < 10⁵` (or `x = 0`), otherwise scientific notation with `decimals` digits
+/// after the mantissa's point, so that a cell is at most `decimals + 8` characters wide
+/// for any finite `x` (`1.0517`, `1.2346e7`, `3.0000e-5`).
+///
+/// ```
+/// use apcd_experiment::report::fmt_cell;
+/// assert_eq!(fmt_cell(1.05174, 4), "1.0517");
+/// assert_eq!(fmt_cell(12345678.9, 4), "1.2346e7");
+/// assert_eq!(fmt_cell(0.0, 4), "0.0000");
+/// ```
+pub fn fmt_cell(x: f64, decimals: usize) -> String {
+    if x == 0.0 || !x.is_finite() || (1e-3..1e5).contains(&x.abs()) {
+        format!("{x:.decimals$}")
+    } else {
+        format!("{x:.decimals$e}")
+    }
 }
 
 /// The arithmetic mean.
@@ -240,33 +307,84 @@ impl Results {
         s
     }
 
-    /// A fixed-width summary table for the terminal.
+    /// A fixed-width summary table for the terminal: one line per row, `σ²` in scientific
+    /// notation (`auto` for the evidence-tuned rows), the ratios by [`fmt_cell`] (so that
+    /// the columns stay aligned for any value). [`legend`] explains the columns.
     pub fn table(&self) -> String {
         let mut s = format!(
-            "teacher: mean cost {:.6e}, certainty equivalent {:.6e}\n\n{:<8} {:>8} {:>4} {:>4} {:>11} {:>10} {:>10} {:>10} {:>10}\n",
-            self.teacher.mean_cost, self.teacher.certainty_equivalent, "method", "sigma2", "N", "P", "ratio", "std", "min", "max", "CE ratio"
+            "teacher: mean cost {}, certainty equivalent {}\n\n{:<8} {:>8} {:>4} {:>4} {:>11} {:>11} {:>11} {:>11} {:>11}\n",
+            fmt_scientific(self.teacher.mean_cost, 7),
+            fmt_scientific(self.teacher.certainty_equivalent, 7),
+            "method", "sigma2", "N", "P", "ratio", "std", "min", "max", "CE ratio"
         );
         for r in &self.rows {
             let sigma2 = if r.is_auto() {
                 "auto".to_string()
             } else {
-                format!("{:.0e}", r.sigma2)
+                fmt_scientific(r.sigma2, 4)
             };
             s.push_str(&format!(
-                "{:<8} {:>8} {:>4} {:>4} {:>11.4} {:>10.4} {:>10.4} {:>10.4} {:>10.4}\n",
+                "{:<8} {:>8} {:>4} {:>4} {:>11} {:>11} {:>11} {:>11} {:>11}\n",
                 r.method,
                 sigma2,
                 r.n,
                 r.subsets,
-                r.ratio_mean,
-                r.ratio_std,
-                r.ratio_min,
-                r.ratio_max,
-                r.ce_ratio_mean
+                fmt_cell(r.ratio_mean, 4),
+                fmt_cell(r.ratio_std, 4),
+                fmt_cell(r.ratio_min, 4),
+                fmt_cell(r.ratio_max, 4),
+                fmt_cell(r.ce_ratio_mean, 4)
             ));
         }
         s
     }
+}
+
+/// Whether the population certainty equivalent `(2/λ) log E[exp(λJ/2)]` is infinite for
+/// every policy: the teacher's `V_0(x) = xᵀ P_0 x − 2 s_0ᵀ x + q_0` is the least
+/// conditional certainty equivalent given `x_0 = x` (docs/derivation.md §4), and its
+/// expectation `E[exp(λ V_0(x_0) / 2)]` over `x_0 ~ N(0, σ_0² I)` diverges iff
+/// `λ σ_0² λ_max(P_0) ≥ 1`.
+pub fn population_ce_is_infinite(setup: &PaperSetup, teacher: &TrackingController) -> bool {
+    let p0 = &teacher.value_hessians[0];
+    let top = p0.clone().symmetric_eigen().eigenvalues.max();
+    setup.risk * setup.initial_variance * top >= 1.0
+}
+
+/// What the columns of [`Results::table`] mean, for the lines under the table (the README
+/// carries the same text for the paper's set-up): `P`, the ratios, why a ratio can be
+/// below 1, and why the certainty-equivalent ratio follows the worst experiment.
+/// `population_infinite` ([`population_ce_is_infinite`]) adds that the population value
+/// is infinite.
+pub fn legend(setup: &PaperSetup, population_infinite: bool) -> String {
+    let m = setup.experiments;
+    let risk = fmt_scientific(setup.risk, 4);
+    let spread = fmt_scientific(2.0 / setup.risk * (m as f64).ln(), 2);
+    let mut s = format!(
+        "\
+P         the number of random N-subsets of the {pool} demonstration experiments learned from
+          (one policy each; the least number that uses every demonstration with 99 %
+          probability, capped by --max-subsets); the other columns summarise these P policies.
+ratio     a policy's mean cost over the teacher's on the same {m} experiments,
+          mean_J(student) / mean_J(teacher), averaged over the P policies; std (sample
+          standard deviation), min and max are over the P policies.
+CE ratio  the same for the certainty equivalent CE = (2/λ) log mean_i exp(λ J_i / 2) over
+          the {m} experiments (λ = {risk}), averaged over the P policies.
+A ratio below 1 is possible: the teacher is risk-sensitive (it minimises E[exp(λJ/2)], not
+the mean cost), and the ratios are of mean costs over these {m} experiments.
+At λ = {risk} the sample CE is dominated by the worst of the {m} experiments: it lies between
+the largest cost minus (2/λ) ln {m} ≈ {spread} and the largest cost, so the CE ratio is
+close to a ratio of worst cases.",
+        pool = setup.demo_pool,
+    );
+    if population_infinite {
+        s.push_str(&format!(
+            " Its population value is infinite for every policy when\nx_0 ~ N(0, {} I), so the CE column describes these {m} experiments only.",
+            fmt_number(setup.initial_variance)
+        ));
+    }
+    s.push('\n');
+    s
 }
 
 #[cfg(test)]
@@ -296,6 +414,116 @@ mod tests {
         );
         // Equal costs: CE is that cost for any λ.
         assert!((certainty_equivalent(&[7.0; 5], 0.3) - 7.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn numbers_read_back_and_stay_short() {
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        for _ in 0..20_000 {
+            // Any sign, exponent and mantissa, subnormals included.
+            let x = f64::from_bits(rng.random::<u64>());
+            if !x.is_finite() {
+                continue;
+            }
+            let s = fmt_number(x);
+            assert_eq!(s.parse::<f64>().unwrap(), x, "{s}");
+            // Shortest round-trip digits (≤ 17) plus sign, point and exponent.
+            assert!(s.len() <= 24, "{s}");
+            let plain = !s.contains('e');
+            assert_eq!(plain, x == 0.0 || (1e-4..1e6).contains(&x.abs()), "{s}");
+            let c = fmt_cell(x, 4);
+            assert!(c.len() <= 12, "{c}");
+            let back: f64 = c.parse().unwrap();
+            // Half a unit of the last digit: absolute for a plain cell, relative to the
+            // mantissa in [1, 10) for a scientific one.
+            let bound = if c.contains('e') {
+                5e-5 * x.abs()
+            } else {
+                5e-5
+            };
+            assert!((back - x).abs() <= bound * (1.0 + 1e-9), "{x} -> {c}");
+            let e = fmt_scientific(x, 4);
+            let back: f64 = e.parse().unwrap();
+            assert!((back - x).abs() <= 5e-4 * x.abs(), "{x} -> {e}");
+        }
+        assert_eq!(fmt_number(-1e-12), "-1e-12");
+        assert_eq!(fmt_number(1e-320), "1e-320");
+        assert_eq!(fmt_number(123456.5), "123456.5");
+        assert_eq!(fmt_number(1e6), "1e6");
+        assert_eq!(fmt_number(f64::NAN), "NaN");
+        assert_eq!(fmt_scientific(9.99999e3, 4), "1e4");
+        assert_eq!(fmt_cell(99999.0, 4), "99999.0000");
+        assert_eq!(fmt_cell(100000.0, 4), "1.0000e5");
+        assert_eq!(fmt_cell(0.0009, 4), "9.0000e-4");
+    }
+
+    #[test]
+    fn the_table_stays_aligned_for_large_and_small_ratios() {
+        let results = Results {
+            teacher: TeacherSummary {
+                mean_cost: 7.2625301e5,
+                certainty_equivalent: 2.08e6,
+            },
+            rows: vec![
+                Row::new("natural", 1e4, 3, &[1.05, 1.1], &[1.2, 1.3]),
+                Row::new("vanilla", 1e-320, 10, &[1.5e7, 3.2e9], &[1e6, 2e12]),
+                Row::new("vanilla", 2.5e3, 1, &[2e-7], &[1e-5]),
+                Row::auto("natural", &[1e3, 1e5], 50, &[0.98, 1.0], &[1.0, 1.0]),
+            ],
+        };
+        let t = results.table();
+        let lines: Vec<&str> = t.lines().skip(2).collect();
+        assert_eq!(lines.len(), 5);
+        let width = lines[0].chars().count();
+        for l in &lines {
+            assert_eq!(l.chars().count(), width, "{t}");
+        }
+        // The header's column ends: a non-space followed by two spaces or the end of the
+        // line ("CE ratio" has one space inside).
+        let header: Vec<char> = lines[0].chars().collect();
+        let header_ends: Vec<usize> = (1..=width)
+            .filter(|&k| {
+                header[k - 1] != ' '
+                    && (k == width || (header[k] == ' ' && header.get(k + 1) == Some(&' ')))
+            })
+            .collect();
+        assert_eq!(header_ends.len(), 9, "{header_ends:?}");
+        // Every right-aligned cell (all but "method") ends where its header ends.
+        for l in &lines[1..] {
+            let chars: Vec<char> = l.chars().collect();
+            for &end in &header_ends[1..] {
+                assert!(chars[end - 1] != ' ', "{l:?} at {end}\n{t}");
+            }
+        }
+        assert!(
+            t.contains("1e-320") && t.contains("2.5e3") && t.contains("1.5000e7"),
+            "{t}"
+        );
+        assert!(
+            t.starts_with("teacher: mean cost 7.26253e5, certainty equivalent 2.08e6\n"),
+            "{t}"
+        );
+    }
+
+    #[test]
+    fn the_legend_names_the_set_up() {
+        let setup = PaperSetup::default();
+        let l = legend(&setup, true);
+        for needle in [
+            "P ",
+            "CE ratio",
+            "50 demonstration",
+            "100 experiments",
+            "λ = 1e-4",
+            "9.2e4",
+            "x_0 ~ N(0, 0.1 I)",
+        ] {
+            assert!(l.contains(needle), "{needle}: {l}");
+        }
+        assert!(!legend(&setup, false).contains("infinite"));
+        // (2/λ) ln M for M = 100, λ = 1e-4 is 92103.4: the spread written is that number.
+        assert!((2.0 / 1e-4 * 100f64.ln() - 9.2103e4).abs() < 1.0);
     }
 
     #[test]
