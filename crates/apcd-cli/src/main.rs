@@ -8,6 +8,8 @@
 mod cv;
 mod evaluate;
 mod learn;
+mod output_dir;
+mod progress;
 mod reproduce;
 mod rollout;
 mod tune;
@@ -137,7 +139,7 @@ fn usage_error_line(e: &clap::Error) -> String {
 fn install_interrupt_cleanup() {
     let installed = ctrlc::set_handler(|| {
         eprintln!("apcd: interrupted; unfinished output removed");
-        apcd_formats::exit_removing_temp_files(130);
+        output_dir::exit_removing_unfinished(130);
     });
     if let Err(e) = installed {
         eprintln!("apcd: warning: cannot handle interrupts ({e}); an interrupted write may leave a temporary file");

@@ -1,15 +1,18 @@
 //! `apcd reproduce`: the paper's experiment end to end (docs/derivation.md §4–5).
 
-use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{bail, Context};
 use apcd_experiment::figures::{figure2, figure3, figure4, SweepFigure, TeacherFigure};
+use apcd_experiment::report::{fmt_scientific, legend, population_ce_is_infinite};
 use apcd_experiment::setup::PaperSetup;
 use apcd_experiment::sweep::{self, features, positions, SweepConfig, SweepOutput};
 use apcd_formats::write_atomic;
 use serde::Serialize;
+
+use crate::output_dir::OutputDir;
+use crate::progress::Progress;
 
 pub const LONG_ABOUT: &str = "\
 Reproduce the paper's experiment: a force-controlled planar mass with Brownian force noise
@@ -28,9 +31,18 @@ per-subset tuned values (sigma2_tuned) and their geometric mean, and figure 4 ma
 a triangle at that mean. --no-auto leaves these rows out.
 
 Writes to --out (default results/): teacher.json, results.json, results.csv and figures 2,
-3 and 4 as PNG and SVG; prints a summary table. The default is the full sweep
-(sigma2 = 1e0..1e6, N = 1,2,3,5,10,20,50); --quick runs sigma2 = 1e2,1e4, N = 1,3,10 with at
-most 4 subsets each. Results are identical for any --threads and for the same --seed.";
+3 and 4 as PNG and SVG; prints a summary table and a legend of its columns. The default is
+the full sweep (sigma2 = 1e0..1e6, N = 1,2,3,5,10,20,50); --quick runs sigma2 = 1e2,1e4,
+N = 1,3,10 with at most 4 subsets each. Each value of --sigma2 and --n may be given once (a
+repeated value is an error). Figure 3 shows the policies at sigma2 = 1e4, N = 3; a sweep
+without both draws no figure 3, says so, and removes the figure 3 of an earlier run from
+--out. Results are identical for any --threads and for the same --seed.
+
+--out is checked before the computation (it must be a directory, or a new name, that can be
+written); the files are assembled in a temporary directory and moved into place at the end,
+so a failed or interrupted run leaves --out as it was. Progress (tasks done of all: each policy learned
+and scored, each subset's sigma2 tuned) goes to standard error: a bar on a terminal,
+otherwise (a log, CI) a line every APCD_PROGRESS_INTERVAL seconds (default 5; 0: never).";
 
 /// `apcd reproduce` options.
 #[derive(Debug, clap::Args)]
@@ -44,16 +56,16 @@ pub struct Args {
     /// Seed of all random draws (experiment noise, subsets).
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Prior variances, comma-separated (e.g. 1e2,1e4).
+    /// Prior variances, comma-separated (e.g. 1e2,1e4), each at most once.
     #[arg(long, value_delimiter = ',', value_name = "LIST")]
     pub sigma2: Option<Vec<f64>>,
-    /// Numbers of demonstrations, comma-separated (e.g. 1,3,10).
+    /// Numbers of demonstrations, comma-separated (e.g. 1,3,10), each at most once.
     #[arg(long, value_delimiter = ',', value_name = "LIST")]
     pub n: Option<Vec<usize>>,
     /// At most K subsets per N.
     #[arg(long, value_name = "K")]
     pub max_subsets: Option<usize>,
-    /// Number of experiments M (the first M/2 provide demonstrations).
+    /// Number of experiments M (the first M/2 provide demonstrations; default 100).
     #[arg(long, value_name = "M")]
     pub experiments: Option<usize>,
     /// Leave out the evidence-tuned rows (sigma2 = auto).
@@ -87,7 +99,39 @@ fn write(dir: &Path, name: &str, bytes: &[u8]) -> anyhow::Result<PathBuf> {
     Ok(path)
 }
 
+/// The `σ²` and `N` of figure 3 (the policies it shows).
+const FIGURE3: (f64, usize) = (1e4, 3);
+
+/// Every file `reproduce` can write into `--out`.
+const OUTPUTS: [&str; 9] = [
+    "teacher.json",
+    "results.json",
+    "results.csv",
+    "figure2.png",
+    "figure2.svg",
+    "figure3.png",
+    "figure3.svg",
+    "figure4.png",
+    "figure4.svg",
+];
+
+/// `"1,3,10"`.
+fn list<T: ToString>(xs: &[T]) -> String {
+    xs.iter().map(T::to_string).collect::<Vec<_>>().join(",")
+}
+
+/// `"1 thread"`, `"2 threads"`: `k` and the singular or the plural.
+fn count(k: usize, one: &str, many: &str) -> String {
+    format!("{k} {}", if k == 1 { one } else { many })
+}
+
+/// The set-up and the sweep of the command line, and the number of threads (0: one per
+/// core). The sweep's own checks ([`SweepConfig::check`]) run later, on the worker pool
+/// (its memory estimate counts the threads); here only what concerns the flags together.
 fn config(args: &Args) -> anyhow::Result<(PaperSetup, SweepConfig)> {
+    if args.threads == Some(0) {
+        bail!("--threads must be at least 1");
+    }
     let mut cfg = if args.quick {
         SweepConfig::quick(args.seed)
     } else {
@@ -102,51 +146,64 @@ fn config(args: &Args) -> anyhow::Result<(PaperSetup, SweepConfig)> {
     if let Some(k) = args.max_subsets {
         cfg.max_subsets = Some(k);
     }
+    cfg.highlight = FIGURE3;
     cfg.auto = !args.no_auto;
     let mut setup = PaperSetup::default();
     if let Some(m) = args.experiments {
         setup.experiments = m;
         setup.demo_pool = m / 2;
-    }
-    cfg.check(&setup)?;
-    if args.threads == Some(0) {
-        bail!("--threads must be at least 1");
+        // A default N list that the smaller pool cannot serve: the fix is --n, not N.
+        if args.n.is_none() && m >= 2 {
+            if let Some(&n) = cfg.n.iter().find(|&&n| n > setup.demo_pool) {
+                let sweep = if args.quick { "--quick" } else { "full" };
+                bail!(
+                    "--experiments {m} leaves {} demonstration experiments (the first half), fewer than N = {n} of the {sweep} sweep (N = {}); give --n with values up to {}",
+                    setup.demo_pool,
+                    list(&cfg.n),
+                    setup.demo_pool
+                );
+            }
+        }
     }
     Ok((setup, cfg))
 }
 
-pub fn run(args: &Args) -> anyhow::Result<()> {
-    let (setup, cfg) = config(args)?;
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("{}: cannot create the output directory", args.out.display()))?;
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(args.threads.unwrap_or(0))
-        .build()
-        .context("cannot start the worker threads")?;
-    let bar = std::io::stderr().is_terminal().then(|| {
-        let b = indicatif::ProgressBar::new(0);
-        b.set_style(
-            indicatif::ProgressStyle::with_template(
-                "{elapsed_precise} [{bar:40}] {pos}/{len} policies ({eta} left)",
-            )
-            .expect("valid template")
-            .progress_chars("=> "),
-        );
-        b
-    });
-    let start = Instant::now();
-    let progress = |done: u64, total: u64| {
-        if let Some(b) = &bar {
-            b.set_length(total);
-            b.set_position(done);
-        }
-    };
-    let out: SweepOutput = pool.install(|| sweep::run(&setup, &cfg, &progress))?;
-    if let Some(b) = &bar {
-        b.finish_and_clear();
+/// The note on standard error when the sweep has no figure 3, or `None`.
+fn figure3_note(cfg: &SweepConfig, removed_old: bool) -> Option<String> {
+    let (sigma2, n) = FIGURE3;
+    let has_sigma2 = cfg.sigma2.contains(&sigma2);
+    let has_n = cfg.n.contains(&n);
+    if has_sigma2 && has_n {
+        return None;
     }
-    let secs = start.elapsed().as_secs_f64();
+    let missing = match (has_sigma2, has_n) {
+        (false, false) => format!("neither σ² = {} nor N = {n}", fmt_scientific(sigma2, 4)),
+        (false, true) => format!("no σ² = {}", fmt_scientific(sigma2, 4)),
+        _ => format!("no N = {n}"),
+    };
+    let mut s = format!(
+        "apcd: note: figure 3 not drawn: it shows the policies learned at σ² = {} from N = {n} demonstrations, and this sweep (σ² = {}; N = {}) has {missing}",
+        fmt_scientific(sigma2, 4),
+        cfg.sigma2
+            .iter()
+            .map(|&v| fmt_scientific(v, 4))
+            .collect::<Vec<_>>()
+            .join(","),
+        list(&cfg.n)
+    );
+    if removed_old {
+        s.push_str("; the figure 3 of an earlier run was removed from the output directory");
+    }
+    Some(s)
+}
 
+/// Writes every output of the sweep into `dir` (the temporary directory) and returns the
+/// paths written.
+fn write_outputs(
+    setup: &PaperSetup,
+    out: &SweepOutput,
+    dir: &Path,
+) -> anyhow::Result<Vec<PathBuf>> {
     let mut written = Vec::new();
     let teacher = TeacherFile {
         steps: out
@@ -160,13 +217,9 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
             })
             .collect(),
     };
-    written.push(write(&args.out, "teacher.json", &json_of(&teacher)?)?);
-    written.push(write(&args.out, "results.json", &json_of(&out.results)?)?);
-    written.push(write(
-        &args.out,
-        "results.csv",
-        out.results.to_csv().as_bytes(),
-    )?);
+    written.push(write(dir, "teacher.json", &json_of(&teacher)?)?);
+    written.push(write(dir, "results.json", &json_of(&out.results)?)?);
+    written.push(write(dir, "results.csv", out.results.to_csv().as_bytes())?);
     let fig2 = TeacherFigure {
         dt: setup.dt,
         gains: out.teacher.gains.clone(),
@@ -175,27 +228,63 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         paths: positions(&out.teacher_rollout),
         features: features(&out.teacher_rollout),
     };
-    written.extend(figure2(&fig2, &args.out)?);
+    written.extend(figure2(&fig2, dir)?);
     if !out.highlight.is_empty() {
-        written.extend(figure3(&out.highlight, &args.out)?);
+        written.extend(figure3(&out.highlight, dir)?);
     }
     written.extend(figure4(
         &SweepFigure {
             rows: out.results.rows.clone(),
         },
         1.0,
-        &args.out,
+        dir,
     )?);
+    Ok(written)
+}
+
+pub fn run(args: &Args) -> anyhow::Result<()> {
+    let (setup, cfg) = config(args)?;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(args.threads.unwrap_or(0))
+        .build()
+        .context("cannot start the worker threads")?;
+    pool.install(|| cfg.check(&setup))?;
+    // Counts every policy learned and scored, and every subset whose σ² is tuned.
+    let progress = Progress::new("reproduce", "tasks")?;
+    // Before the computation: --out must be a directory (or a new one) that can be written.
+    let staging = OutputDir::prepare(&args.out, &OUTPUTS)?;
+
+    let start = Instant::now();
+    let out: SweepOutput =
+        pool.install(|| sweep::run(&setup, &cfg, &|done, total| progress.set(done, total)))?;
+    progress.finish();
+    let secs = start.elapsed().as_secs_f64();
+
+    let written = write_outputs(&setup, &out, staging.path())?;
+    let names: Vec<String> = written
+        .iter()
+        .filter_map(|p| p.file_name())
+        .map(|n| n.to_string_lossy().into_owned())
+        .collect();
+    let removed = staging.commit(&names, &OUTPUTS)?;
+    if let Some(note) = figure3_note(&cfg, removed.iter().any(|r| r.starts_with("figure3"))) {
+        eprintln!("{note}");
+    }
 
     print!("{}", out.results.table());
+    println!();
+    print!(
+        "{}",
+        legend(&setup, population_ce_is_infinite(&setup, &out.teacher))
+    );
     let policies: usize = out.results.rows.iter().map(|r| r.subsets).sum();
     eprintln!(
-        "apcd: reproduced {} policies on {} experiments in {secs:.1} s ({} threads) -> {} ({} files)",
-        policies,
-        setup.experiments,
-        pool.current_num_threads(),
+        "apcd: reproduced {} on {} in {secs:.1} s ({}) -> {} ({})",
+        count(policies, "policy", "policies"),
+        count(setup.experiments, "experiment", "experiments"),
+        count(pool.current_num_threads(), "thread", "threads"),
         args.out.display(),
-        written.len()
+        count(names.len(), "file", "files")
     );
     Ok(())
 }

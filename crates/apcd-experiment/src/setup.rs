@@ -97,6 +97,20 @@ impl PaperSetup {
             .collect()
     }
 
+    /// What one experiment takes in memory during the sweep, in bytes, with `threads`
+    /// worker threads: its noise (initial state, `T` process, `T + 1` action, measurement
+    /// and selection draws), the teacher's rollout (states, actions, features at `T + 1`
+    /// steps), the positions and features kept for figures 2 and 3 (four `(T + 1) × 2`
+    /// paths), and one working rollout per thread.
+    pub fn bytes_per_experiment(&self, threads: usize) -> u64 {
+        let (n, m, p) = (4u64, 2u64, 2u64);
+        let steps = self.horizon as u64 + 1;
+        let noise = n + (steps - 1) * n + steps * (m + p + 1);
+        let rollout = steps * (n + m + p);
+        let figures = 4 * steps * 2;
+        8 * (noise + rollout * (1 + threads.max(1) as u64) + figures)
+    }
+
     /// `G = [I₂ 0 0]`: the features are the positions.
     pub fn feature_matrix(&self) -> DMatrix<f64> {
         let mut g = DMatrix::zeros(2, 6);

@@ -22,7 +22,7 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
 use crate::figures::StudentFigure;
-use crate::report::{certainty_equivalent, mean, Results, Row, TeacherSummary};
+use crate::report::{certainty_equivalent, fmt_number, mean, Results, Row, TeacherSummary};
 use crate::setup::PaperSetup;
 use crate::subsets::{draw_subsets, subset_count};
 
@@ -191,20 +191,43 @@ impl Evaluator<'_> {
     }
 }
 
+/// The most memory [`SweepConfig::check`] lets the sweep's experiments take (8 GiB): their
+/// noise, the teacher's rollout and figure data, and one working rollout per thread.
+pub const MAX_EXPERIMENT_BYTES: u64 = 8 << 30;
+
 impl SweepConfig {
     /// Checks that the sweep can run on `setup` (the one place these checks live; the
     /// `apcd reproduce` command relies on them): at least 2 experiments with at least one
-    /// providing demonstrations, some `σ²` and `N`, every `N` in `1..=demo_pool`, every
-    /// `σ²` a positive number, at least one subset per `N`.
+    /// providing demonstrations, and few enough that their noise and rollouts fit in
+    /// [`MAX_EXPERIMENT_BYTES`] with the current rayon pool's threads
+    /// ([`PaperSetup::bytes_per_experiment`]); some `σ²` and `N`, each listed once; every
+    /// `N` in `1..=demo_pool`; every `σ²` a positive number whose inverse (the prior
+    /// precision) is finite; at least one subset per `N`.
     ///
     /// # Errors
     /// [`ExperimentError::Config`] naming the first offending value.
     pub fn check(&self, setup: &PaperSetup) -> Result<(), ExperimentError> {
         let bad = |msg: String| Err(ExperimentError::Config(msg));
-        if setup.experiments < setup.demo_pool || setup.demo_pool == 0 {
+        let m = setup.experiments;
+        if m < setup.demo_pool || setup.demo_pool == 0 {
             return bad(format!(
-                "{} experiments cannot provide {} demonstrations (at least 2 experiments, half of them demonstrations)",
-                setup.experiments, setup.demo_pool
+                "{m} experiments cannot provide {} demonstrations (at least 2 experiments, half of them demonstrations)",
+                setup.demo_pool
+            ));
+        }
+        let threads = rayon::current_num_threads();
+        let per = setup.bytes_per_experiment(threads);
+        if (m as u64)
+            .checked_mul(per)
+            .is_none_or(|b| b > MAX_EXPERIMENT_BYTES)
+        {
+            let gib = m as f64 * per as f64 / (1u64 << 30) as f64;
+            return bad(format!(
+                "{m} experiments would need about {} GiB of memory for their noise and rollouts; at most {} experiments fit in {} GiB with {threads} worker thread{}",
+                fmt_number(if gib >= 10.0 { gib.round() } else { (gib * 10.0).round() / 10.0 }),
+                MAX_EXPERIMENT_BYTES / per,
+                MAX_EXPERIMENT_BYTES >> 30,
+                if threads == 1 { "" } else { "s" }
             ));
         }
         if self.sigma2.is_empty() || self.n.is_empty() {
@@ -212,18 +235,43 @@ impl SweepConfig {
         }
         if let Some(&n) = self.n.iter().find(|&&n| n == 0 || n > setup.demo_pool) {
             return bad(format!(
-                "N = {n} is not in 1..={} (the demonstration experiments)",
-                setup.demo_pool
+                "N = {n} is not in 1..={pool}: only the first {pool} of the {m} experiments provide demonstrations",
+                pool = setup.demo_pool
             ));
         }
         if let Some(&s) = self.sigma2.iter().find(|s| !(s.is_finite() && **s > 0.0)) {
-            return bad(format!("σ² = {s} is not a positive number"));
+            return bad(format!("σ² = {} is not a positive number", fmt_number(s)));
+        }
+        if let Some(&s) = self.sigma2.iter().find(|s| !(1.0 / **s).is_finite()) {
+            return bad(format!(
+                "σ² = {} is too small: the prior precision 1/σ² overflows",
+                fmt_number(s)
+            ));
+        }
+        if let Some(n) = first_repeated(&self.n) {
+            return bad(format!(
+                "N = {n} is listed twice (each N is one row per method and σ²; give each once)"
+            ));
+        }
+        if let Some(s) = first_repeated(&self.sigma2) {
+            return bad(format!(
+                "σ² = {} is listed twice (each σ² is one row per method and N; give each once)",
+                fmt_number(s)
+            ));
         }
         if self.max_subsets == Some(0) {
             return bad("at most 0 subsets per N (max-subsets must be at least 1)".into());
         }
         Ok(())
     }
+}
+
+/// The first value that occurs again later in `xs` (by `==`).
+fn first_repeated<T: PartialEq + Copy>(xs: &[T]) -> Option<T> {
+    xs.iter()
+        .enumerate()
+        .find(|(i, x)| xs[i + 1..].contains(x))
+        .map(|(_, &x)| x)
 }
 
 /// The teacher, its rollouts on the shared experiments and the demonstration pool.
@@ -327,7 +375,7 @@ fn score_natural(
 ) -> Result<Vec<Score>, ExperimentError> {
     jobs.par_iter()
         .map_init(Rollout::new, |rollout, &(n, i, s)| {
-            let ctx = || format!("N-APCD, σ² = {sigma2}, N = {n}, subset {i}");
+            let ctx = || format!("N-APCD, σ² = {}, N = {n}, subset {i}", fmt_number(sigma2));
             let d = lib(ctx, exp.demos.select(s))?;
             let sol = lib(ctx, natural(model, &d))?;
             let score = lib(ctx, exp.eval.score(&sol.policy, rollout, keep(n, i)));
@@ -348,7 +396,7 @@ fn prepare_components(
     used.par_iter()
         .map(|&seq| {
             lib(
-                || format!("V-APCD component {seq}, σ² = {sigma2}"),
+                || format!("V-APCD component {seq}, σ² = {}", fmt_number(sigma2)),
                 vanilla_component(model, &exp.demos, seq),
             )
             .map(|c| Arc::new(PreparedComponent::new(c)))
@@ -374,7 +422,7 @@ fn score_vanilla(
                 s.iter().map(|&seq| comps[index_of(seq)].clone()).collect(),
             );
             let score = lib(
-                || format!("V-APCD, σ² = {sigma2}, N = {n}, subset {i}"),
+                || format!("V-APCD, σ² = {}, N = {n}, subset {i}", fmt_number(sigma2)),
                 exp.eval.score(&mixture, rollout, keep(n, i)),
             );
             tick();
@@ -468,7 +516,12 @@ fn score_auto(
         .par_iter()
         .zip(tuned)
         .map_init(Rollout::new, |rollout, (&(n, i, s), &sigma2)| {
-            let ctx = |m: &str| format!("{m}, σ² = auto ({sigma2}), N = {n}, subset {i}");
+            let ctx = |m: &str| {
+                format!(
+                    "{m}, σ² = auto ({}), N = {n}, subset {i}",
+                    fmt_number(sigma2)
+                )
+            };
             let model = lib(|| ctx("student model"), setup.student_model(sigma2))?;
             let d = lib(|| ctx("N-APCD"), exp.demos.select(s))?;
             let sol = lib(|| ctx("N-APCD"), natural(&model, &d))?;
@@ -556,7 +609,7 @@ pub fn run(
     let mut highlight = Vec::new();
     for &sigma2 in &cfg.sigma2 {
         let model = lib(
-            || format!("student model, σ² = {sigma2}"),
+            || format!("student model, σ² = {}", fmt_number(sigma2)),
             setup.student_model(sigma2),
         )?;
         let keep = |n: usize, i: usize| i == 0 && (sigma2, n) == cfg.highlight;

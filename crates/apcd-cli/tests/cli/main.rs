@@ -10,4 +10,6 @@ mod helloworld;
 mod learn;
 mod nonlinear;
 mod reproduce;
+#[cfg(unix)]
+mod reproduce_hardening;
 mod rollout;

@@ -109,10 +109,15 @@ fn quick_reproduce_writes_every_output_and_is_deterministic() {
             && table.contains("vanilla")
     );
     let err = String::from_utf8(one.stderr).unwrap();
-    assert_eq!(err.lines().count(), 1, "{err}");
+    // Besides the progress lines (standard error is not a terminal here).
+    let err: Vec<&str> = err
+        .lines()
+        .filter(|l| !l.starts_with("apcd: reproduce: "))
+        .collect();
+    assert_eq!(err.len(), 1, "{err:?}");
     assert!(
-        err.starts_with("apcd: reproduced 72 policies on 100 experiments"),
-        "{err}"
+        err[0].starts_with("apcd: reproduced 72 policies on 100 experiments"),
+        "{err:?}"
     );
 }
 
