@@ -347,3 +347,54 @@ fn the_table_has_a_legend() {
         );
     }
 }
+
+#[test]
+fn an_interrupt_part_way_leaves_the_output_as_it_was() {
+    use std::io::{BufRead, BufReader};
+    use std::process::Stdio;
+    let dir = tempfile::tempdir().unwrap();
+    let mut args = vec!["--out", "res"];
+    args.extend(SMALL);
+    assert!(reproduce(&args, dir.path(), None).status.success());
+    let res = dir.path().join("res");
+    let before = snapshot(&res);
+    for (out, signal) in [("res", "-INT"), ("new/res", "-TERM")] {
+        // A sweep of 2 × 158 policies, interrupted once its first progress line is out.
+        let mut child = Command::new(env!("CARGO_BIN_EXE_apcd"))
+            .args([
+                "reproduce",
+                "--no-auto",
+                "--sigma2",
+                "1e4",
+                "--n",
+                "1,2",
+                "--out",
+                out,
+            ])
+            .env("APCD_PROGRESS_INTERVAL", "0.05")
+            .current_dir(dir.path())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let mut lines = BufReader::new(child.stderr.take().unwrap()).lines();
+        let first = lines.next().unwrap().unwrap();
+        assert!(first.starts_with("apcd: reproduce: "), "{first}");
+        let killed = Command::new("kill")
+            .args([signal, &child.id().to_string()])
+            .status()
+            .unwrap();
+        assert!(killed.success());
+        let rest: Vec<String> = lines.map(Result::unwrap).collect();
+        let status = child.wait().unwrap();
+        assert_eq!(status.code(), Some(130), "{rest:?}");
+        // (Worker threads may still print a progress line while the handler cleans up.)
+        assert!(
+            rest.iter()
+                .any(|l| l == "apcd: interrupted; unfinished output removed"),
+            "{rest:?}"
+        );
+        assert_eq!(snapshot(&res), before, "{out}");
+        assert_eq!(files_in(dir.path()), ["res"], "{out}");
+    }
+}
