@@ -60,7 +60,7 @@ fn interval_from_env() -> anyhow::Result<Duration> {
     };
     let text = raw.to_string_lossy();
     match text.trim().parse::<f64>() {
-        Ok(s) if s.is_finite() && s >= 0.0 && s <= 1e9 => Ok(Duration::from_secs_f64(s)),
+        Ok(s) if (0.0..=1e9).contains(&s) => Ok(Duration::from_secs_f64(s)),
         _ => bail!(
             "{INTERVAL_VAR}={text:?} is not a number of seconds (the interval of the progress lines; 0 turns them off)"
         ),
@@ -80,8 +80,8 @@ fn human(d: Duration) -> String {
 /// The line printed for `done` of `total` after `elapsed`.
 fn line(command: &str, unit: &str, done: u64, total: u64, elapsed: Duration) -> String {
     let mut s = format!("apcd: {command}: {done}/{total} {unit}");
-    if total > 0 {
-        s.push_str(&format!(" ({} %)", done * 100 / total));
+    if let Some(percent) = (done * 100).checked_div(total) {
+        s.push_str(&format!(" ({percent} %)"));
     }
     s.push_str(&format!(", {:.1} s elapsed", elapsed.as_secs_f64()));
     if done > 0 && done < total {

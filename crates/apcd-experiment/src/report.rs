@@ -522,6 +522,9 @@ mod tests {
             assert!(l.contains(needle), "{needle}: {l}");
         }
         assert!(!legend(&setup, false).contains("infinite"));
+        // The README quotes the legend of the paper's set-up word for word.
+        let readme = include_str!("../../../README.md");
+        assert!(readme.contains(&l), "README.md's legend differs from:\n{l}");
         // (2/λ) ln M for M = 100, λ = 1e-4 is 92103.4: the spread written is that number.
         assert!((2.0 / 1e-4 * 100f64.ln() - 9.2103e4).abs() < 1.0);
     }
