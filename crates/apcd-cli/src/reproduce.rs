@@ -40,9 +40,11 @@ without both draws no figure 3, says so, and removes the figure 3 of an earlier 
 
 --out is checked before the computation (it must be a directory, or a new name, that can be
 written); the files are assembled in a temporary directory and moved into place at the end,
-so a failed or interrupted run leaves --out as it was. Progress (tasks done of all: each policy learned
-and scored, each subset's sigma2 tuned) goes to standard error: a bar on a terminal,
-otherwise (a log, CI) a line every APCD_PROGRESS_INTERVAL seconds (default 5; 0: never).";
+so a failed or interrupted run leaves --out as it was. --experiments is refused when the
+experiments' noise and rollouts would need more than 8 GiB. Progress (tasks done of all:
+each policy learned and scored, each subset's sigma2 tuned) goes to standard error: a bar on
+a terminal, otherwise (a log, CI) a line every APCD_PROGRESS_INTERVAL seconds (default 5;
+0: never).";
 
 /// `apcd reproduce` options.
 #[derive(Debug, clap::Args)]

@@ -516,12 +516,7 @@ fn score_auto(
         .par_iter()
         .zip(tuned)
         .map_init(Rollout::new, |rollout, (&(n, i, s), &sigma2)| {
-            let ctx = |m: &str| {
-                format!(
-                    "{m}, σ² = auto ({}), N = {n}, subset {i}",
-                    fmt_number(sigma2)
-                )
-            };
+            let ctx = |m: &str| format!("{m}, σ² = auto ({sigma2}), N = {n}, subset {i}");
             let model = lib(|| ctx("student model"), setup.student_model(sigma2))?;
             let d = lib(|| ctx("N-APCD"), exp.demos.select(s))?;
             let sol = lib(|| ctx("N-APCD"), natural(&model, &d))?;
