@@ -154,15 +154,18 @@ fn the_output_directory_is_checked_before_the_computation() {
     let dir = tempfile::tempdir().unwrap();
     fs::write(dir.path().join("file"), "x").unwrap();
     // The progress lines (every millisecond) would show any computation before the error.
-    let cases: [(&str, &str); 4] = [
+    let mut cases = vec![
         ("file", "--out file: exists and is not a directory"),
         ("file/", "--out file/: exists and is not a directory"),
         ("file/sub", "file is a file, not a directory"),
-        (
+    ];
+    // Not writable even for root.
+    if cfg!(target_os = "linux") {
+        cases.push((
             "/proc/apcd-cannot-be-here",
             "cannot create a directory in /proc",
-        ),
-    ];
+        ));
+    }
     for (out, needle) in cases {
         let mut a = vec!["--out", out];
         a.extend(SMALL);
