@@ -10,6 +10,7 @@
 //! linear recursions of [`crate::linear`] on the linearised model.
 
 mod arm;
+mod ilqr;
 mod init;
 mod model;
 mod natural;
@@ -19,6 +20,7 @@ mod simulate;
 mod vanilla;
 
 pub use arm::PlanarArm;
+pub use ilqr::{ilqr, open_loop_rollout, IlqrSolution, TrackingCost};
 pub use model::{
     finite_difference_jacobians, jacobian_error, Linearisation, ModelFunctions, NonlinearModel,
     NonlinearParams,
