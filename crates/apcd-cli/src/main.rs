@@ -5,6 +5,7 @@
 //! turns any error into one line `apcd: error: <message>` on standard error and exit code
 //! 1. Usage errors keep clap's exit code 2 but are also printed as one line.
 
+mod arm;
 mod cv;
 mod evaluate;
 mod learn;

@@ -30,11 +30,28 @@ a triangle at that mean. --no-auto leaves these rows out.
 Writes to --out (default results/): teacher.json, results.json, results.csv and figures 2,
 3 and 4 as PNG and SVG; prints a summary table. The default is the full sweep
 (sigma2 = 1e0..1e6, N = 1,2,3,5,10,20,50); --quick runs sigma2 = 1e2,1e4, N = 1,3,10 with at
-most 4 subsets each. Results are identical for any --threads and for the same --seed.";
+most 4 subsets each. Results are identical for any --threads and for the same --seed.
+
+--experiment arm runs the 2-link arm experiment instead (docs/nonlinear.md section 9.8):
+an iLQR teacher in joint space makes the hand trace a circle under process noise, both
+nonlinear APCDs learn from noisy hand positions; writes arm_teacher.json,
+arm_results.json, arm_results.csv, arm.png and arm.svg (--quick: a few seconds).";
+
+/// Which experiment `apcd reproduce` runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Experiment {
+    /// The paper's planar mass under an LQER teacher.
+    Paper,
+    /// The 2-link arm under an iLQR teacher (`crate::arm`).
+    Arm,
+}
 
 /// `apcd reproduce` options.
 #[derive(Debug, clap::Args)]
 pub struct Args {
+    /// The experiment: the paper's (planar mass) or the 2-link arm.
+    #[arg(long, value_enum, default_value_t = Experiment::Paper)]
+    pub experiment: Experiment,
     /// Output directory.
     #[arg(long, value_name = "DIR", default_value = "results")]
     pub out: PathBuf,
@@ -116,6 +133,9 @@ fn config(args: &Args) -> anyhow::Result<(PaperSetup, SweepConfig)> {
 }
 
 pub fn run(args: &Args) -> anyhow::Result<()> {
+    if args.experiment == Experiment::Arm {
+        return crate::arm::run(args);
+    }
     let (setup, cfg) = config(args)?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("{}: cannot create the output directory", args.out.display()))?;

@@ -7,6 +7,8 @@
 //! the `apcd` library: it builds the set-up, runs the sweep in parallel and reports.
 #![warn(missing_docs)]
 
+pub mod arm;
+pub mod arm_figure;
 pub mod figures;
 pub mod report;
 pub mod setup;

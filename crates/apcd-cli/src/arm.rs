@@ -1,0 +1,162 @@
+//! `apcd reproduce --experiment arm`: the arm experiment end to end (docs/nonlinear.md §9.8).
+
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context};
+use apcd_experiment::arm::{self, ArmConfig, ArmSetup};
+use apcd_experiment::arm_figure::arm_figure;
+use apcd_formats::write_atomic;
+use serde::Serialize;
+
+use crate::reproduce::Args;
+
+#[derive(Serialize)]
+struct TeacherStep {
+    gain: Vec<Vec<f64>>,
+    offset: Vec<f64>,
+    nominal_state: Vec<f64>,
+    nominal_action: Vec<f64>,
+}
+
+/// `arm_teacher.json`: the iLQR teacher `u_t = ū_t + K_t (x_t − x̄_t)` as an affine
+/// policy (`gain` `K_t`, `offset` `ū_t − K_t x̄_t`) with its nominal trajectory.
+#[derive(Serialize)]
+struct TeacherFile {
+    iterations: usize,
+    converged: bool,
+    objective: f64,
+    steps: Vec<TeacherStep>,
+}
+
+fn json_of<T: Serialize>(v: &T) -> anyhow::Result<Vec<u8>> {
+    let mut s = serde_json::to_vec(v)?;
+    s.push(b'\n');
+    Ok(s)
+}
+
+fn write(dir: &Path, name: &str, bytes: &[u8]) -> anyhow::Result<PathBuf> {
+    let path = dir.join(name);
+    write_atomic(&path, bytes)?;
+    Ok(path)
+}
+
+fn config(args: &Args) -> anyhow::Result<(ArmSetup, ArmConfig)> {
+    if args.no_auto {
+        bail!("--no-auto applies only to --experiment paper (the arm experiment has no evidence-tuned rows)");
+    }
+    let (mut setup, mut cfg) = if args.quick {
+        (ArmSetup::quick(), ArmConfig::quick(args.seed))
+    } else {
+        (ArmSetup::default(), ArmConfig::default_run(args.seed))
+    };
+    if let Some(s) = &args.sigma2 {
+        cfg.sigma2 = s.clone();
+    }
+    if let Some(n) = &args.n {
+        cfg.n = n.clone();
+    }
+    if let Some(k) = args.max_subsets {
+        cfg.max_subsets = Some(k);
+    }
+    if let Some(m) = args.experiments {
+        setup.experiments = m;
+        setup.demo_pool = m / 2;
+    }
+    cfg.check(&setup)?;
+    if args.threads == Some(0) {
+        bail!("--threads must be at least 1");
+    }
+    Ok((setup, cfg))
+}
+
+/// Runs the arm experiment with the options of `apcd reproduce` and writes
+/// `arm_teacher.json`, `arm_results.json`, `arm_results.csv`, `arm.png` and `arm.svg`
+/// into `--out`.
+pub fn run(args: &Args) -> anyhow::Result<()> {
+    let (setup, cfg) = config(args)?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("{}: cannot create the output directory", args.out.display()))?;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(args.threads.unwrap_or(0))
+        .build()
+        .context("cannot start the worker threads")?;
+    let bar = std::io::stderr().is_terminal().then(|| {
+        let b = indicatif::ProgressBar::new(0);
+        b.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{elapsed_precise} [{bar:40}] {pos}/{len} solves ({eta} left)",
+            )
+            .expect("valid template")
+            .progress_chars("=> "),
+        );
+        b
+    });
+    let start = Instant::now();
+    let progress = |done: u64, total: u64| {
+        if let Some(b) = &bar {
+            b.set_length(total);
+            b.set_position(done);
+        }
+    };
+    let out = pool.install(|| arm::run(&setup, &cfg, &progress))?;
+    if let Some(b) = &bar {
+        b.finish_and_clear();
+    }
+    let secs = start.elapsed().as_secs_f64();
+
+    let t = &out.teacher;
+    let teacher = TeacherFile {
+        iterations: t.iterations,
+        converged: t.converged,
+        objective: t.objective,
+        steps: (0..t.nominal_state.len())
+            .map(|k| TeacherStep {
+                gain: t
+                    .policy
+                    .gain(k)
+                    .row_iter()
+                    .map(|r| r.iter().copied().collect())
+                    .collect(),
+                offset: t.policy.offset(k).iter().copied().collect(),
+                nominal_state: t.nominal_state[k].iter().copied().collect(),
+                nominal_action: t.nominal_action[k].iter().copied().collect(),
+            })
+            .collect(),
+    };
+    let mut written = vec![
+        write(&args.out, "arm_teacher.json", &json_of(&teacher)?)?,
+        write(&args.out, "arm_results.json", &json_of(&out.results)?)?,
+        write(
+            &args.out,
+            "arm_results.csv",
+            out.results.to_csv().as_bytes(),
+        )?,
+    ];
+    written.extend(arm_figure(&out, &args.out)?);
+
+    print!("{}", out.results.table());
+    let policies: usize = out.results.rows.iter().map(|r| r.subsets).sum();
+    let unconverged: usize = out
+        .results
+        .rows
+        .iter()
+        .map(|r| r.subsets - r.converged)
+        .sum();
+    if unconverged > 0 {
+        eprintln!(
+            "apcd: warning: {unconverged} of {policies} learned policies did not converge within {} iterations (column conv)",
+            cfg.options.max_iterations
+        );
+    }
+    eprintln!(
+        "apcd: arm experiment: {} policies on {} experiments in {secs:.1} s ({} threads) -> {} ({} files)",
+        policies,
+        setup.experiments,
+        pool.current_num_threads(),
+        args.out.display(),
+        written.len()
+    );
+    Ok(())
+}
