@@ -1,6 +1,7 @@
 //! The tests of the `apcd` command, as one test binary (one link instead of four): each
 //! module runs the real binary on the shipped examples and on broken inputs.
 
+mod arm_experiment;
 mod common;
 mod discrete;
 mod evaluation;
