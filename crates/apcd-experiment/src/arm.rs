@@ -787,6 +787,30 @@ mod tests {
     }
 
     #[test]
+    fn noise_free_teacher_cost_is_the_ilqr_objective() {
+        // Without noise the teacher's closed loop is its nominal trajectory, so the
+        // evaluation's cost (the true hand of the simulated states, the actions taken)
+        // is the iLQR objective; with noise it differs.
+        let s = ArmSetup::quick();
+        let exp = prepare(&s, 5).unwrap();
+        let model = &exp.eval.model;
+        let zeros = Noise::zeros(3, s.horizon, 4, 2, 2);
+        let r = nonlinear::simulate(model, &exp.teacher.policy, &zeros, ActionMode::Mean).unwrap();
+        for c in exp.eval.costs(&r) {
+            assert!((c - exp.teacher.objective).abs() <= 1e-9 * c, "{c}");
+        }
+        assert!(exp.teacher.converged);
+        assert!(exp
+            .teacher_costs
+            .iter()
+            .all(|&c| c != exp.teacher.objective));
+        // The demonstrations are the first experiments' recorded features.
+        assert_eq!(exp.demos.len(), s.demo_pool);
+        let z = exp.teacher_rollout.run_features(1);
+        assert_eq!(exp.demos.get(1, 7, 0), Some(z[(0, 7)]));
+    }
+
+    #[test]
     fn config_checks_name_the_bad_value() {
         let s = ArmSetup::quick();
         let mut c = ArmConfig::quick(1);

@@ -341,8 +341,8 @@ where
         draw_curves(&mut chart, &by_n, s0, s1)?;
     } else {
         let pad = (y1 - y0).max(0.05) * 0.08;
-        let mut chart =
-            builder.build_cartesian_2d((s0..s1).log_scale(), (y0 - pad).max(0.0)..y1 + 5.0 * pad)?;
+        let mut chart = builder
+            .build_cartesian_2d((s0..s1).log_scale(), (y0 - pad).max(0.0)..y1 + 5.0 * pad)?;
         chart
             .configure_mesh()
             .x_desc("prior variance σ²")
