@@ -36,7 +36,6 @@ impl TrackingCost {
         action_weight: DMatrix<f64>,
     ) -> Result<Self> {
         let p = feature_weight.nrows();
-        let m = action_weight.nrows();
         if reference.is_empty() {
             return Err(Error::Invalid {
                 what: "reference".into(),
@@ -55,7 +54,6 @@ impl TrackingCost {
         }
         check_weight("feature_weight", &feature_weight, false)?;
         check_weight("action_weight", &action_weight, true)?;
-        debug_assert_eq!(action_weight.ncols(), m);
         Ok(Self {
             reference,
             feature_weight,
@@ -151,7 +149,7 @@ fn check_weight(what: &str, w: &DMatrix<f64>, definite: bool) -> Result<()> {
         });
     }
     let min = w.clone().symmetric_eigenvalues().min();
-    if definite && !(min > 0.0) {
+    if definite && min <= 0.0 {
         return Err(Error::not_pd(what, None));
     }
     if !definite && min < -1e-12 * w.amax().max(1.0) {
