@@ -8,6 +8,9 @@
 //! linear-Gaussian N-APCD about a nominal trajectory that an iLQR-like iteration drives to
 //! a stationary point of the deterministic problem. Every iteration calls the exact
 //! linear recursions of [`crate::linear`] on the linearised model.
+//!
+//! [`ilqr`] is a teacher for such models: iterative LQR on the deterministic dynamics for
+//! a tracking cost in feature space (docs/nonlinear.md §9.7), used by the arm experiment.
 
 mod arm;
 mod ilqr;
