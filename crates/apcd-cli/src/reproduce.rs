@@ -44,11 +44,28 @@ so a failed or interrupted run leaves --out as it was. --experiments is refused 
 experiments' noise and rollouts would need more than 8 GiB. Progress (tasks done of all:
 each policy learned and scored, each subset's sigma2 tuned) goes to standard error: a bar on
 a terminal, otherwise (a log, CI) a line every APCD_PROGRESS_INTERVAL seconds (default 5;
-0: never).";
+0: never).
+
+--experiment arm runs the 2-link arm experiment instead (docs/nonlinear.md section 9.8):
+an iLQR teacher in joint space makes the hand trace a circle under process noise, both
+nonlinear APCDs learn from noisy hand positions; writes arm_teacher.json,
+arm_results.json, arm_results.csv, arm.png and arm.svg (--quick: a few seconds).";
+
+/// Which experiment `apcd reproduce` runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Experiment {
+    /// The paper's planar mass under an LQER teacher.
+    Paper,
+    /// The 2-link arm under an iLQR teacher (`crate::arm`).
+    Arm,
+}
 
 /// `apcd reproduce` options.
 #[derive(Debug, clap::Args)]
 pub struct Args {
+    /// The experiment: the paper's (planar mass) or the 2-link arm.
+    #[arg(long, value_enum, default_value_t = Experiment::Paper)]
+    pub experiment: Experiment,
     /// Output directory.
     #[arg(long, value_name = "DIR", default_value = "results")]
     pub out: PathBuf,
@@ -123,7 +140,7 @@ fn list<T: ToString>(xs: &[T]) -> String {
 }
 
 /// `"1 thread"`, `"2 threads"`: `k` and the singular or the plural.
-fn count(k: usize, one: &str, many: &str) -> String {
+pub(crate) fn count(k: usize, one: &str, many: &str) -> String {
     format!("{k} {}", if k == 1 { one } else { many })
 }
 
@@ -245,6 +262,9 @@ fn write_outputs(
 }
 
 pub fn run(args: &Args) -> anyhow::Result<()> {
+    if args.experiment == Experiment::Arm {
+        return crate::arm::run(args);
+    }
     let (setup, cfg) = config(args)?;
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(args.threads.unwrap_or(0))
