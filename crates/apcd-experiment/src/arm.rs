@@ -27,9 +27,10 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use crate::report::fmt_number;
 use crate::report::{mean, sample_std};
 use crate::subsets::{draw_subsets, subset_count};
-use crate::sweep::ExperimentError;
+use crate::sweep::{first_repeated, ExperimentError, MAX_EXPERIMENT_BYTES};
 
 /// The random stream of the subset draws for `N` (the experiments' noise uses stream 0).
 const SUBSET_STREAM: u64 = 1000;
@@ -239,6 +240,22 @@ impl ArmConfig {
                 setup.experiments, setup.demo_pool
             ));
         }
+        let m = setup.experiments;
+        let threads = rayon::current_num_threads();
+        let per = setup.bytes_per_experiment(threads);
+        if (m as u64)
+            .checked_mul(per)
+            .is_none_or(|b| b > MAX_EXPERIMENT_BYTES)
+        {
+            let gib = m as f64 * per as f64 / (1u64 << 30) as f64;
+            return bad(format!(
+                "{m} experiments would need about {} GiB of memory for their noise and rollouts; at most {} experiments fit in {} GiB with {threads} worker thread{}",
+                fmt_number(if gib >= 10.0 { gib.round() } else { (gib * 10.0).round() / 10.0 }),
+                MAX_EXPERIMENT_BYTES / per,
+                MAX_EXPERIMENT_BYTES >> 30,
+                if threads == 1 { "" } else { "s" }
+            ));
+        }
         if self.sigma2.is_empty() || self.n.is_empty() {
             return bad("no σ² or no N to sweep".into());
         }
@@ -249,7 +266,18 @@ impl ArmConfig {
             ));
         }
         if let Some(&s) = self.sigma2.iter().find(|s| !(s.is_finite() && **s > 0.0)) {
-            return bad(format!("σ² = {s} is not a positive number"));
+            return bad(format!("σ² = {} is not a positive number", fmt_number(s)));
+        }
+        if let Some(n) = first_repeated(&self.n) {
+            return bad(format!(
+                "N = {n} is listed twice (each N is one row per method and σ²; give each once)"
+            ));
+        }
+        if let Some(s) = first_repeated(&self.sigma2) {
+            return bad(format!(
+                "σ² = {} is listed twice (each σ² is one row per method and N; give each once)",
+                fmt_number(s)
+            ));
         }
         if self.max_subsets == Some(0) {
             return bad("at most 0 subsets per N (max-subsets must be at least 1)".into());
@@ -259,6 +287,18 @@ impl ArmConfig {
 }
 
 impl ArmSetup {
+    /// What one experiment takes in memory, in bytes, with `threads` worker threads: its
+    /// noise (initial state, `T` process, `T + 1` action and measurement draws), the
+    /// teacher's rollout (states, actions, features at `T + 1` steps, kept for scoring and
+    /// the figure) and one working rollout per thread.
+    pub fn bytes_per_experiment(&self, threads: usize) -> u64 {
+        let (n, m, p) = (4u64, 2u64, 2u64);
+        let steps = self.horizon as u64 + 1;
+        let noise = n + (steps - 1) * n + steps * (m + p);
+        let rollout = steps * (n + m + p);
+        8 * (noise + rollout * (1 + threads.max(1) as u64))
+    }
+
     /// The quick set-up: 10 experiments, the first 5 providing demonstrations.
     pub fn quick() -> Self {
         Self {

@@ -267,7 +267,7 @@ impl SweepConfig {
 }
 
 /// The first value that occurs again later in `xs` (by `==`).
-fn first_repeated<T: PartialEq + Copy>(xs: &[T]) -> Option<T> {
+pub(crate) fn first_repeated<T: PartialEq + Copy>(xs: &[T]) -> Option<T> {
     xs.iter()
         .enumerate()
         .find(|(i, x)| xs[i + 1..].contains(x))

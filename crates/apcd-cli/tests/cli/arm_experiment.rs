@@ -164,6 +164,31 @@ fn bad_arm_arguments_are_one_error_line() {
         &[Some("out")],
         "existing",
     );
+    // Sizes are checked before anything is allocated; repeated grid values are refused.
+    check_error(
+        dir.path(),
+        &with(&["--experiments", "1000000000"]),
+        1,
+        &["1000000000 experiments", "GiB"],
+        &[Some("out")],
+        "existing",
+    );
+    check_error(
+        dir.path(),
+        &with(&["--sigma2", "10,1e1"]),
+        1,
+        &["σ² = 10 is listed twice"],
+        &[Some("out")],
+        "existing",
+    );
+    check_error(
+        dir.path(),
+        &with(&["--n", "1,3,1"]),
+        1,
+        &["N = 1 is listed twice"],
+        &[Some("out")],
+        "existing",
+    );
     check_error(
         dir.path(),
         &["reproduce", "--experiment", "robot"],
