@@ -205,6 +205,17 @@ fn write_learned(args: &Args, learned: Learned) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Warns on standard error when the demonstrations observe nothing at all: learning then
+/// succeeds, and the policy is the prior.
+fn warn_if_unobserved(args: &Args, observed: usize) {
+    if observed == 0 {
+        eprintln!(
+            "apcd: warning: {}: every entry is missing (nothing observed): the learned policy is the prior",
+            args.demos.display()
+        );
+    }
+}
+
 /// `"natural APCD of model.json from demos.csv"`, the context of a learning error.
 fn what(args: &Args) -> impl Fn() -> String + '_ {
     move || {
@@ -219,6 +230,7 @@ fn what(args: &Args) -> impl Fn() -> String + '_ {
 
 fn learn_linear_gaussian(args: &Args, model: &LinearGaussianModel) -> anyhow::Result<Learned> {
     let demos = lfiles::read_demonstrations_for(&args.demos, model.feature_dim(), model.horizon())?;
+    warn_if_unobserved(args, demos.observed_entries());
     let what = what(args);
     let policy = match args.method {
         Method::Natural => {
@@ -240,6 +252,7 @@ fn learn_linear_gaussian(args: &Args, model: &LinearGaussianModel) -> anyhow::Re
 
 fn learn_nonlinear(args: &Args, model: &NonlinearModel) -> anyhow::Result<Learned> {
     let demos = lfiles::read_demonstrations_for(&args.demos, model.feature_dim(), model.horizon())?;
+    warn_if_unobserved(args, demos.observed_entries());
     let what = what(args);
     let options = IterationOptions {
         tolerance: args.tolerance,
@@ -296,23 +309,29 @@ fn learn_nonlinear(args: &Args, model: &NonlinearModel) -> anyhow::Result<Learne
 
 fn learn_discrete(args: &Args, model: &DiscreteModel) -> anyhow::Result<Learned> {
     let demos = dfiles::read_demonstrations_for(&args.demos, model.features(), model.horizon())?;
+    warn_if_unobserved(args, demos.observed_entries());
     let what = what(args);
-    let (policy, impossible) = match args.method {
+    // (unreachable under the prior, ruled out by the demonstrations) (step, state) pairs.
+    let (policy, (unreachable, impossible)) = match args.method {
         Method::Natural => {
             let sol = discrete::natural(model, &demos).with_context(&what)?;
-            (dfiles::PolicyFile::natural(&sol), sol.impossible.count())
+            (dfiles::PolicyFile::natural(&sol), (0, sol.impossible.count()))
         }
         Method::Vanilla => {
             let sol = discrete::vanilla(model, &demos).with_context(&what)?;
-            (dfiles::PolicyFile::vanilla(&sol), sol.impossible.count())
+            let counts = (sol.unreachable.count(), sol.ruled_out().count());
+            (dfiles::PolicyFile::vanilla(&sol), counts)
         }
     };
     let policy = policy.with_context(&what)?;
-    let note = match impossible {
-        0 => String::new(),
-        k => format!(
-            ", prior policy at {k} (step, state) {} the demonstrations make impossible",
-            if k == 1 { "pair" } else { "pairs" }
+    let pairs = |k: usize| plural(k, "(step, state) pair");
+    let note = match (unreachable, impossible) {
+        (0, 0) => String::new(),
+        (0, k) => format!(", prior policy at {} the demonstrations make impossible", pairs(k)),
+        (u, 0) => format!(", prior policy at {} unreachable from the initial distribution", pairs(u)),
+        (u, k) => format!(
+            ", prior policy at {} unreachable from the initial distribution and {k} the demonstrations make impossible",
+            pairs(u)
         ),
     };
     Ok(Learned {

@@ -231,6 +231,16 @@ impl Demonstrations {
         &self.patterns[self.pattern_id(n, t)]
     }
 
+    /// The number of observed entries over every sequence and step (0 when everything
+    /// is missing: then the demonstrations carry no information and an APCD is the
+    /// prior's closed loop).
+    pub fn observed_entries(&self) -> usize {
+        self.pattern
+            .iter()
+            .map(|&id| self.patterns[id as usize].len())
+            .sum()
+    }
+
     /// The interned id of the observation pattern of `z^n_t`.
     pub(crate) fn pattern_id(&self, n: usize, t: usize) -> usize {
         self.pattern[n * self.steps + t] as usize

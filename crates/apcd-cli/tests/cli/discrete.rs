@@ -256,13 +256,13 @@ fn summary_line_and_out_file() {
         stderr(&to_file),
         "apcd: natural APCD (discrete), horizon 12, 3 sequences -> p.json\n"
     );
-    // The vanilla mixture reports the (step, state) pairs no demonstration passes
-    // through (the top rows early on): the prior there.
+    // The vanilla mixture reports the (step, state) pairs no run can reach from the
+    // bottom row (the top rows early on): the prior there.
     let out = learn(dir.path(), "model.json", "demos.json", "vanilla");
     let msg = stderr(&out);
     assert!(
         msg.starts_with("apcd: vanilla APCD (discrete), horizon 12, 3 sequences, prior policy at ")
-            && msg.ends_with(" (step, state) pairs the demonstrations make impossible -> stdout\n"),
+            && msg.ends_with(" (step, state) pairs unreachable from the initial distribution -> stdout\n"),
         "{msg}"
     );
     assert_eq!(

@@ -2,6 +2,7 @@
 //! module runs the real binary on the shipped examples and on broken inputs.
 
 mod common;
+mod demo_messages;
 mod discrete;
 mod evaluation;
 #[cfg(unix)]

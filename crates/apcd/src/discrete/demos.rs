@@ -168,6 +168,12 @@ impl SymbolDemonstrations {
         }
     }
 
+    /// The number of observed (not missing) steps over every sequence (0 when everything
+    /// is missing: then the demonstrations carry no information and an APCD is the prior).
+    pub fn observed_entries(&self) -> usize {
+        self.symbols.iter().filter(|&&z| z != MISSING).count()
+    }
+
     /// The sequence `Z^n`.
     pub fn sequence(&self, n: usize) -> Vec<Option<usize>> {
         (0..self.steps).map(|t| self.get(n, t)).collect()

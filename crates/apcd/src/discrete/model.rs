@@ -363,6 +363,35 @@ impl DiscreteModel {
         self.deterministic
     }
 
+    /// The `(t, x)` that cannot occur under the prior closed loop, `p(x_t = x) = 0` for
+    /// `x_0 ~ p(x_0)`, `u_t ~ ρ_t(·|x_t)`, `x_{t+1} ~ τ_t(·|x_t, u_t)`: outside the support
+    /// of the forward filter `α_t` of docs/derivation.md §7.2 with every step missing.
+    /// Computed exactly on supports, not on probabilities (nothing underflows):
+    ///
+    /// `R_0 = {x : p(x_0 = x) > 0}`,  `R_{t+1} = {x' : ρ_t(u|x) τ_t(x'|x,u) > 0 for some x ∈ R_t, u}`,
+    ///
+    /// and the result is the complement of `R_t` at every step. No demonstration can pass
+    /// through such a state, whatever it observed, so the V-APCD mixture weights are `0/0`
+    /// there and the policy is the prior. Cost `O(T·X·U·X)`.
+    pub fn unreachable_states(&self) -> super::ImpossibleStates {
+        let nx = self.states();
+        let steps = self.horizon() + 1;
+        let mut out = super::ImpossibleStates::with_steps(steps);
+        let mut reach: Vec<bool> = self.initial().iter().map(|&p| p > 0.0).collect();
+        let mut next = vec![false; nx];
+        let mut gaps = Vec::new();
+        for t in 0..steps {
+            gaps.clear();
+            gaps.extend((0..nx).filter(|&x| !reach[x]).map(|x| x as u32));
+            out.set(t, &gaps);
+            if t + 1 < steps {
+                reachable_successors(self, t, &reach, &mut next);
+                std::mem::swap(&mut reach, &mut next);
+            }
+        }
+        out
+    }
+
     /// The prior `ρ_t(u|x)` as a [`TabularPolicy`](super::TabularPolicy) (e.g. to
     /// simulate the prior closed loop).
     pub fn prior_policy(&self) -> super::TabularPolicy {
@@ -372,5 +401,20 @@ impl DiscreteModel {
             log_probs.extend_from_slice(self.log_prior(t));
         }
         super::TabularPolicy::from_parts(self.states(), self.actions(), log_probs)
+    }
+}
+
+/// One step of [`DiscreteModel::unreachable_states`]: `next[x'] = ∃ x, u: reach[x] ∧
+/// ρ_t(u|x) > 0 ∧ τ_t(x'|x,u) > 0` (docs/derivation.md §7.2, the support of `α_{t+1}`).
+fn reachable_successors(model: &DiscreteModel, t: usize, reach: &[bool], next: &mut [bool]) {
+    next.fill(false);
+    for (x, _) in reach.iter().enumerate().filter(|(_, &r)| r) {
+        for (u, &rho) in model.prior_row(t, x).iter().enumerate() {
+            if rho > 0.0 {
+                for (n, &tau) in next.iter_mut().zip(model.transition_row(t, x, u)) {
+                    *n |= tau > 0.0;
+                }
+            }
+        }
     }
 }

@@ -42,8 +42,13 @@ pub struct VanillaSolution {
     /// The components, one per demonstration, in order.
     pub components: Vec<VanillaComponent>,
     /// The `(t, x)` with `p(x_t = x | Z^n) = 0` for every `n`, where the mixture is the
-    /// prior.
+    /// prior. It includes [`VanillaSolution::unreachable`]; the rest is
+    /// [`VanillaSolution::ruled_out`].
     pub impossible: ImpossibleStates,
+    /// The `(t, x)` the prior closed loop cannot reach from `p(x_0)` at all
+    /// ([`DiscreteModel::unreachable_states`]): impossible whatever the demonstrations
+    /// observed (for example every state but the initial ones at `t = 0`).
+    pub unreachable: ImpossibleStates,
     /// `V̄_t(x)` at `[t·X + x]`.
     value: Vec<f64>,
     states: usize,
@@ -56,6 +61,26 @@ impl VanillaSolution {
     /// from `x`. For one demonstration it is `V*_t`.
     pub fn value(&self, t: usize) -> &[f64] {
         &self.value[t * self.states..(t + 1) * self.states]
+    }
+
+    /// The `(t, x)` the prior closed loop can reach but that no demonstration passes
+    /// through: [`VanillaSolution::impossible`] without [`VanillaSolution::unreachable`],
+    /// the states the demonstrations' observations rule out.
+    pub fn ruled_out(&self) -> ImpossibleStates {
+        let mut out = ImpossibleStates::with_steps(self.impossible.steps());
+        let mut kept = Vec::new();
+        for t in 0..self.impossible.steps() {
+            kept.clear();
+            kept.extend(
+                self.impossible
+                    .at(t)
+                    .iter()
+                    .copied()
+                    .filter(|&x| !self.unreachable.contains(t, x as usize)),
+            );
+            out.set(t, &kept);
+        }
+        out
     }
 
     /// `log w_{n,t}(x)` for every component `n` (normalised by log-sum-exp); `None` where
@@ -562,6 +587,7 @@ fn mix(model: &DiscreteModel, components: Vec<VanillaComponent>) -> VanillaSolut
         policy: TabularPolicy::from_parts(nx, nu, log_pi),
         components,
         impossible,
+        unreachable: model.unreachable_states(),
         value,
         states: nx,
     }
