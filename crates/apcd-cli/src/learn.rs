@@ -315,7 +315,10 @@ fn learn_discrete(args: &Args, model: &DiscreteModel) -> anyhow::Result<Learned>
     let (policy, (unreachable, impossible)) = match args.method {
         Method::Natural => {
             let sol = discrete::natural(model, &demos).with_context(&what)?;
-            (dfiles::PolicyFile::natural(&sol), (0, sol.impossible.count()))
+            (
+                dfiles::PolicyFile::natural(&sol),
+                (0, sol.impossible.count()),
+            )
         }
         Method::Vanilla => {
             let sol = discrete::vanilla(model, &demos).with_context(&what)?;

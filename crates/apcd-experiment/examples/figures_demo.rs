@@ -3,7 +3,7 @@
 //! common random numbers, a 7 × 7 sweep for both methods).
 //!
 //! ```text
-//! cargo run -p apcd-experiment --example figures_demo -- /tmp/apcd-figures
+//! cargo run --release -p apcd-experiment --example figures_demo -- /tmp/apcd-figures
 //! ```
 //!
 //! The data are made up (no APCD is learned here): this shows the figures, nothing more.
@@ -13,7 +13,7 @@ use std::f64::consts::PI;
 use std::path::PathBuf;
 
 use apcd_experiment::figures::{
-    figure2, figure3, figure4, StudentFigure, SweepFigure, TeacherFigure,
+    figure2, figure3_with_rows, figure4, StudentFigure, SweepFigure, TeacherFigure,
 };
 use apcd_experiment::report::Row;
 use nalgebra::{dmatrix, DMatrix, DVector};
@@ -232,11 +232,20 @@ pub fn synthetic_sweep() -> SweepFigure {
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let dir = PathBuf::from(std::env::args().nth(1).unwrap_or_else(|| "figures".into()));
+    // By default into the system's temporary directory, never into the repository.
+    let dir = std::env::args()
+        .nth(1)
+        .map(PathBuf::from)
+        .unwrap_or_else(|| std::env::temp_dir().join("apcd-figures"));
     let (teacher, costs) = synthetic_teacher();
+    let sweep = synthetic_sweep();
     let mut files = figure2(&teacher, &dir)?;
-    files.extend(figure3(&synthetic_students(&costs), &dir)?);
-    files.extend(figure4(&synthetic_sweep(), 1.0, &dir)?);
+    files.extend(figure3_with_rows(
+        &synthetic_students(&costs),
+        &sweep.rows,
+        &dir,
+    )?);
+    files.extend(figure4(&sweep, 1.0, &dir)?);
     for f in files {
         println!("{}", f.display());
     }

@@ -23,7 +23,7 @@ use std::sync::OnceLock;
 use nalgebra::{DMatrix, DVector};
 use plotters::coord::ranged1d::{DefaultFormatting, KeyPointHint};
 use plotters::coord::types::RangedCoordf64;
-use plotters::coord::Shift;
+use plotters::coord::{CoordTranslate, Shift};
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
@@ -112,17 +112,33 @@ pub enum FigureError {
     },
 }
 
-/// Figure 2: (left) the teacher's gains `L_t` (top) and feed-forward terms `l_t` (bottom)
-/// against time; (middle) the tracked paths with the reference; (right) the feature
-/// sequences with the first highlighted. Writes `figure2.png` and `figure2.svg`.
+/// Figure 2: (left) the teacher's gains `L_t` (position and velocity gains, each entry its
+/// own colour, dash and marker, coinciding entries said so in the legend) and feed-forward
+/// terms `l_t` against time; (middle) the tracked paths with the reference; (right) the
+/// feature sequences as a light haze, with the reference and their step-wise mean
+/// ([`mean_sequence`]). Writes `figure2.png` and `figure2.svg`.
 pub fn figure2(fig: &TeacherFigure, dir: &Path) -> Result<Vec<PathBuf>, FigureError> {
     write_both(&Fig2(fig), dir, "figure2", FIGURE2_SIZE)
 }
 
 /// Figure 3: one row per method (vanilla first, then natural, then any other in input
-/// order): the student's paths with the reference, and the student's cost against the
-/// teacher's per experiment with the diagonal. Writes `figure3.png` and `figure3.svg`.
+/// order), each headed by the method, `σ²`, `N` and the demonstrations the policy learned
+/// from: the student's paths with the reference, and the student's cost against the
+/// teacher's per experiment with the diagonal, annotated with this one policy's ratio of
+/// mean costs (one subset of demonstrations: the sweep's table averages that ratio over
+/// all subsets, see [`figure3_with_rows`]). Writes `figure3.png` and `figure3.svg`.
 pub fn figure3(figs: &[StudentFigure], dir: &Path) -> Result<Vec<PathBuf>, FigureError> {
+    figure3_with_rows(figs, &[], dir)
+}
+
+/// [`figure3`], with the sweep's summary `rows`: each row of the figure also gives the
+/// mean ratio over the subsets of its cell (method, `σ²`, `N`, fixed `σ²`) as the table
+/// prints it (4 decimals), next to the ratio of the drawn policy.
+pub fn figure3_with_rows(
+    figs: &[StudentFigure],
+    rows: &[Row],
+    dir: &Path,
+) -> Result<Vec<PathBuf>, FigureError> {
     if figs.is_empty() {
         return Err(FigureError::Input {
             figure: "figure3",
@@ -148,13 +164,28 @@ pub fn figure3(figs: &[StudentFigure], dir: &Path) -> Result<Vec<PathBuf>, Figur
         "natural" => 1,
         _ => 2,
     });
-    write_both(&Fig3(&order), dir, "figure3", FIGURE3_SIZE)
+    write_both(&Fig3 { figs: &order, rows }, dir, "figure3", FIGURE3_SIZE)
+}
+
+/// The ratio of mean costs `Σ J(student) / Σ J(teacher)` over the experiments where both
+/// are finite (the ratio of one policy, as in the sweep's per-subset ratio); `None` if it
+/// is not a finite number.
+pub fn cost_ratio(s: &StudentFigure) -> Option<f64> {
+    let (sum_s, sum_t) = s
+        .student_costs
+        .iter()
+        .zip(&s.teacher_costs)
+        .filter(|(a, b)| a.is_finite() && b.is_finite())
+        .fold((0.0, 0.0), |(x, y), (a, b)| (x + a, y + b));
+    let ratio = sum_s / sum_t;
+    ratio.is_finite().then_some(ratio)
 }
 
 /// Figure 4: per method (V-APCD left, N-APCD right) the mean cost ratio against `σ²` (log
-/// axis), one curve per `N` with a ±1 standard deviation band (clipped to the min–max
-/// range over the subsets), the teacher as a red line at `teacher_ratio`. The y axis is
-/// logarithmic when the panel's values span more than a factor of 20. Writes
+/// axis), one curve per `N` with an outlined ±1 standard deviation band (clipped to the
+/// min–max range over the subsets), the teacher as a red line at `teacher_ratio`. Both
+/// panels share one y range (every value of both methods), logarithmic when the values
+/// span more than a factor of 20. Writes
 /// `figure4.png` and `figure4.svg`.
 pub fn figure4(
     fig: &SweepFigure,
@@ -292,14 +323,14 @@ const DESC_SIZE: f64 = 20.0;
 const SUB_DESC_SIZE: f64 = 18.0;
 const TICK_SIZE: f64 = 17.0;
 const LEGEND_SIZE: f64 = 17.0;
+const NOTE_SIZE: f64 = 15.0;
 const MARGIN: u32 = 12;
 
 const BLUE: RGBColor = RGBColor(31, 119, 180);
 const LIGHT_BLUE: RGBColor = RGBColor(23, 190, 207);
+/// The mean of figure 2's feature sequences (dark orange: apart from the blue reference).
+const MEAN_COLOR: RGBColor = RGBColor(213, 94, 0);
 const TEACHER_RED: RGBColor = RGBColor(214, 39, 40);
-const DARK_RED: RGBColor = RGBColor(140, 20, 20);
-const SALMON: RGBColor = RGBColor(250, 140, 120);
-const PLUM: RGBColor = RGBColor(190, 80, 150);
 /// A categorical palette without red (red is the teacher's).
 const PALETTE: [RGBColor; 9] = [
     RGBColor(31, 119, 180),
@@ -883,33 +914,71 @@ impl Figure for Fig2<'_> {
 
         let area = titled(
             &panels[2],
-            &format!("{n_feat} feature sequences (first in red)"),
+            &format!("{n_feat} feature sequences and their mean"),
         )?;
         let (xs, ys) = with_reference(&fig.features);
         let (mut chart, x, y) = plane_chart(&area, xs, ys)?;
-        let thin = BLACK
-            .mix(if n_feat > 20 { 0.08 } else { 0.4 })
+        // The noisy readings as a light grey haze (thin lines, very transparent: their
+        // density shows), the reference and the mean over the sequences on top.
+        let haze = BLACK
+            .mix(if n_feat > 20 { 0.012 } else { 0.15 })
             .stroke_width(1);
         draw_curves(
             &mut chart,
             fig.features
                 .iter()
                 .flat_map(|p| segments(p.iter().map(|q| (q[0], q[1])), &x, &y)),
-            thin,
-            Some(("feature sequences", BLACK.mix(0.6).stroke_width(2))),
+            haze,
+            Some(("feature sequences", BLACK.mix(0.3).stroke_width(1))),
         )?;
-        if let Some(first) = fig.features.first() {
-            // One pixel wide: plotters' mitred joins of a wide zig-zag spike.
-            draw_curves(
-                &mut chart,
-                segments(first.iter().map(|q| (q[0], q[1])), &x, &y),
-                TEACHER_RED.stroke_width(1),
-                Some(("first sequence", TEACHER_RED.stroke_width(2))),
-            )?;
-        }
+        // The mean still zig-zags a little: drawn as separate two-point pieces, since
+        // plotters' mitred joins of a wide zig-zag polyline spike.
+        let mean = mean_sequence(&fig.features);
+        let pieces = segments(mean.iter().map(|q| (q[0], q[1])), &x, &y)
+            .into_iter()
+            .flat_map(|seg| seg.windows(2).map(|w| w.to_vec()).collect::<Vec<_>>());
+        draw_curves(
+            &mut chart,
+            pieces,
+            MEAN_COLOR.stroke_width(3),
+            Some((
+                &format!("mean of the {n_feat} at each step"),
+                MEAN_COLOR.stroke_width(3),
+            )),
+        )?;
+        // The reference on top of the mean (they nearly coincide).
+        draw_curves(
+            &mut chart,
+            segments(reference.iter().map(|q| (q[0], q[1])), &x, &y),
+            BLUE.stroke_width(2),
+            Some(("reference", BLUE.stroke_width(2))),
+        )?;
         draw_legend(&mut chart, SeriesLabelPosition::UpperRight)?;
         Ok(())
     }
+}
+
+/// The step-wise mean of equally long sequences of points (non-finite points left out
+/// of their step's mean; a step with none is NaN, a gap in the drawn line).
+pub fn mean_sequence(seqs: &[Vec<[f64; 2]>]) -> Vec<[f64; 2]> {
+    let steps = seqs.iter().map(Vec::len).max().unwrap_or(0);
+    (0..steps)
+        .map(|t| {
+            let (mut sx, mut sy, mut n) = (0.0, 0.0, 0usize);
+            for p in seqs.iter().filter_map(|s| s.get(t)) {
+                if p[0].is_finite() && p[1].is_finite() {
+                    sx += p[0];
+                    sy += p[1];
+                    n += 1;
+                }
+            }
+            if n == 0 {
+                [f64::NAN; 2]
+            } else {
+                [sx / n as f64, sy / n as f64]
+            }
+        })
+        .collect()
 }
 
 /// A chart of the plane, in metres, with equal aspect ratio.
@@ -996,7 +1065,7 @@ where
     for y in [&y_pos, &y_vel, &y_off] {
         left = left.max(label_areas(&area, &y.labels(), false)?.0);
     }
-    let legend_w = 128;
+    let legend_w = 150;
     let (_, x_area) = label_areas(&area, &[], true)?;
     let h = area.dim_in_pixel().1;
     let (vm, gap) = (5, 6);
@@ -1012,15 +1081,6 @@ where
             forces.get(i).copied().unwrap_or("u"),
             names.get(j).copied().unwrap_or("x")
         )
-    };
-    let gain_color = |i: usize, j: usize| {
-        let diagonal = j % half.max(1) == i;
-        match (diagonal, i % 2) {
-            (true, 0) => TEACHER_RED,
-            (true, _) => DARK_RED,
-            (false, 0) => SALMON,
-            (false, _) => PLUM,
-        }
     };
     for (sub_area, y, entries, desc) in [
         (&top, &y_pos, &pos_entries, "gain (N/m)"),
@@ -1041,14 +1101,43 @@ where
                 desc_size: SUB_DESC_SIZE,
             },
         )?;
-        let mut legend = Vec::new();
-        for &(i, j) in entries.iter() {
-            let c = gain_color(i, j);
-            let pts = (0..time.len()).filter_map(|t| entry(t, i, j).map(|v| (time[t], v)));
-            draw_curves(&mut chart, segments(pts, &x, y), c.stroke_width(2), None)?;
-            legend.push((gain_name(i, j), c.stroke_width(3)));
+        let curves: Vec<Vec<(f64, f64)>> = entries
+            .iter()
+            .map(|&(i, j)| {
+                (0..time.len())
+                    .filter_map(|t| entry(t, i, j).map(|v| (time[t], v)))
+                    .collect()
+            })
+            .collect();
+        let styles: Vec<GainStyle> = (0..entries.len()).map(GainStyle::of).collect();
+        for (k, (c, st)) in curves.iter().zip(&styles).enumerate() {
+            draw_gain_curve(&mut chart, c, st, k, &x, y)?;
         }
-        side_legend(&chart, sub_area, &legend)?;
+        let same = coinciding(&curves, y.hi - y.lo);
+        // Coinciding entries together, the later ones as "= name", then the note.
+        let mut legend: Vec<GainLegendRow> = Vec::new();
+        for k in 0..entries.len() {
+            let members: Vec<usize> = match same[k] {
+                None => vec![k],
+                Some(first) if first == k => {
+                    (k..entries.len()).filter(|&m| same[m] == Some(k)).collect()
+                }
+                Some(_) => continue,
+            };
+            for (r, &m) in members.iter().enumerate() {
+                let (i, j) = entries[m];
+                legend.push(GainLegendRow {
+                    label: if r == 0 {
+                        gain_name(i, j)
+                    } else {
+                        format!("= {}", gain_name(i, j))
+                    },
+                    style: styles[m],
+                    note: members.len() > 1 && r + 1 == members.len(),
+                });
+            }
+        }
+        gain_legend(&chart, sub_area, &legend)?;
     }
 
     let mut chart = build_chart(
@@ -1086,6 +1175,205 @@ where
         legend.push((name, color.stroke_width(3)));
     }
     side_legend(&chart, &bottom, &legend)?;
+    Ok(())
+}
+
+/// The look of one gain curve: a colour, solid or dashed, and a marker placed every
+/// [`MARKER_EVERY`]-th of the horizon (each curve at its own phase, so that curves drawn
+/// on top of each other still show every marker).
+#[derive(Debug, Clone, Copy)]
+struct GainStyle {
+    color: RGBColor,
+    dashed: bool,
+    marker: Marker,
+}
+
+/// A curve's marker shape.
+#[derive(Debug, Clone, Copy)]
+enum Marker {
+    Circle,
+    Triangle,
+    Square,
+    Cross,
+}
+
+/// Four colours that differ in hue and lightness (colour-blind safe: blue, orange,
+/// bluish green, vermilion-purple), for the entries of a gain sub-panel.
+const GAIN_COLORS: [RGBColor; 4] = [
+    RGBColor(0, 114, 178),
+    RGBColor(230, 159, 0),
+    RGBColor(0, 158, 115),
+    RGBColor(204, 121, 167),
+];
+/// A marker every `1/MARKER_EVERY` of the horizon.
+const MARKER_EVERY: usize = 8;
+
+impl GainStyle {
+    /// The style of the `k`-th entry of a sub-panel (row-major over `(force, state)`):
+    /// entries `0` and `3` of a `2 × 2` block (the diagonal) solid, the others dashed.
+    fn of(k: usize) -> Self {
+        Self {
+            color: GAIN_COLORS[k % GAIN_COLORS.len()],
+            dashed: k % 4 == 1 || k % 4 == 2,
+            marker: [
+                Marker::Circle,
+                Marker::Triangle,
+                Marker::Square,
+                Marker::Cross,
+            ][k % 4],
+        }
+    }
+}
+
+/// For each curve, the index of the first curve it coincides with (itself included) if
+/// it coincides with another one, else `None`. Two curves coincide when they are within
+/// 0.5 % of the axis span `span` at every step: drawn on top of each other.
+fn coinciding(curves: &[Vec<(f64, f64)>], span: f64) -> Vec<Option<usize>> {
+    let tol = 0.005 * span.abs().max(f64::MIN_POSITIVE);
+    let close = |a: &[(f64, f64)], b: &[(f64, f64)]| {
+        a.len() == b.len() && a.iter().zip(b).all(|(p, q)| (p.1 - q.1).abs() <= tol)
+    };
+    let mut out = vec![None; curves.len()];
+    for a in 0..curves.len() {
+        if out[a].is_some() {
+            continue;
+        }
+        for b in a + 1..curves.len() {
+            if out[b].is_none() && close(&curves[a], &curves[b]) {
+                out[a] = Some(a);
+                out[b] = Some(a);
+            }
+        }
+    }
+    out
+}
+
+/// One gain curve `k`: its line (solid or dashed) and its markers.
+fn draw_gain_curve<'a, DB: DrawingBackend + 'a>(
+    chart: &mut Chart<'a, DB>,
+    curve: &[(f64, f64)],
+    st: &GainStyle,
+    k: usize,
+    x: &Axis,
+    y: &Axis,
+) -> DrawResult
+where
+    DB::ErrorType: 'static,
+{
+    let line = st.color.stroke_width(2);
+    for seg in segments(curve.iter().copied(), x, y) {
+        if st.dashed {
+            chart.draw_series(DashedLineSeries::new(seg, 9, 6, line))?;
+        } else {
+            chart.draw_series(LineSeries::new(seg, line))?;
+        }
+    }
+    let every = (curve.len() / MARKER_EVERY).max(1);
+    let phase = (every * (k % 4)) / 4 + every / 8;
+    let marks = curve
+        .iter()
+        .skip(phase)
+        .step_by(every)
+        .map(|&(a, b)| (x.t(a), y.t(b)))
+        .filter(|(u, v)| u.is_finite() && v.is_finite());
+    for p in marks {
+        draw_marker(chart.plotting_area(), p, st.marker, st.color)?;
+    }
+    Ok(())
+}
+
+/// Draws a marker of `shape` and `color` centred at `p` (in the area's coordinates).
+fn draw_marker<DB: DrawingBackend, CT: CoordTranslate>(
+    area: &DrawingArea<DB, CT>,
+    p: CT::From,
+    shape: Marker,
+    color: RGBColor,
+) -> DrawResult
+where
+    DB::ErrorType: 'static,
+    CT::From: Clone + 'static,
+{
+    const R: i32 = 5;
+    let at = || EmptyElement::<CT::From, DB>::at(p.clone());
+    match shape {
+        Marker::Circle => area.draw(&(at() + Circle::new((0, 0), R, color.filled())))?,
+        Marker::Square => {
+            area.draw(&(at() + Rectangle::new([(1 - R, 1 - R), (R - 1, R - 1)], color.filled())))?
+        }
+        Marker::Triangle => area.draw(
+            &(at() + Polygon::new(vec![(0, -R - 1), (-R, R - 1), (R, R - 1)], color.filled())),
+        )?,
+        Marker::Cross => {
+            let st = color.stroke_width(2);
+            area.draw(
+                &(at()
+                    + PathElement::new(vec![(-R, -R), (R, R)], st)
+                    + PathElement::new(vec![(-R, R), (R, -R)], st)),
+            )?
+        }
+    }
+    Ok(())
+}
+
+/// A row of a gain legend: the curve's sample and label, and whether a note that the
+/// curves above coincide follows it.
+struct GainLegendRow {
+    label: String,
+    style: GainStyle,
+    note: bool,
+}
+
+/// The legend of a gain sub-panel, right of its plot: a sample (line, dashes, marker) and
+/// the name of every entry; coinciding entries are listed together, the later ones as
+/// `= name`, followed by "(curves coincide)".
+fn gain_legend<DB: DrawingBackend>(
+    chart: &Chart<'_, DB>,
+    area: &DrawingArea<DB, Shift>,
+    rows: &[GainLegendRow],
+) -> DrawResult
+where
+    DB::ErrorType: 'static,
+{
+    let (bx, by) = chart.plotting_area().get_base_pixel();
+    let (pw, ph) = chart.plotting_area().dim_in_pixel();
+    let (ax, ay) = area.get_base_pixel();
+    let row = (LEGEND_SIZE * 1.3) as i32;
+    let lines = rows.len() as i32 + rows.iter().filter(|r| r.note).count() as i32;
+    let x0 = bx - ax + pw as i32 + 10;
+    let mut yy = by - ay + ph as i32 / 2 - row * (lines - 1) / 2;
+    for r in rows {
+        let c = r.style.color;
+        if r.style.dashed {
+            for (a, b) in [(0, 9), (15, 24)] {
+                area.draw(&PathElement::new(
+                    vec![(x0 + a, yy), (x0 + b, yy)],
+                    c.stroke_width(2),
+                ))?;
+            }
+        } else {
+            area.draw(&PathElement::new(
+                vec![(x0, yy), (x0 + 24, yy)],
+                c.stroke_width(2),
+            ))?;
+        }
+        draw_marker(area, (x0 + 12, yy), r.style.marker, c)?;
+        area.draw_text(
+            &r.label,
+            &text(LEGEND_SIZE).pos(Pos::new(HPos::Left, VPos::Center)),
+            (x0 + 30, yy),
+        )?;
+        yy += row;
+        if r.note {
+            area.draw_text(
+                "(curves coincide)",
+                &text(NOTE_SIZE)
+                    .color(&BLACK.mix(0.75))
+                    .pos(Pos::new(HPos::Left, VPos::Center)),
+                (x0 + 4, yy),
+            )?;
+            yy += row;
+        }
+    }
     Ok(())
 }
 
@@ -1131,23 +1419,51 @@ where
 // ---------------------------------------------------------------------------------------
 // Figure 3.
 
-struct Fig3<'a>(&'a [&'a StudentFigure]);
+struct Fig3<'a> {
+    figs: &'a [&'a StudentFigure],
+    rows: &'a [Row],
+}
+
+/// The summary row of a student's cell (method, fixed `σ²`, `N`), if given.
+fn row_of<'a>(rows: &'a [Row], s: &StudentFigure) -> Option<&'a Row> {
+    rows.iter().find(|r| {
+        !r.is_auto()
+            && r.method == s.method
+            && r.n == s.demos.len()
+            && (r.sigma2 - s.sigma2).abs() <= 1e-12 * s.sigma2.abs()
+    })
+}
+
+/// `"demonstrations 3, 17 and 42"`, or `"N = 20 demonstrations"` for more than 5.
+fn demos_text(demos: &[usize]) -> String {
+    match demos {
+        [] => "no demonstration".into(),
+        [one] => format!("demonstration {one}"),
+        d if d.len() <= 5 => {
+            let head: Vec<String> = d[..d.len() - 1].iter().map(|k| k.to_string()).collect();
+            format!("demonstrations {} and {}", head.join(", "), d[d.len() - 1])
+        }
+        d => format!("N = {} demonstrations", d.len()),
+    }
+}
 
 impl Figure for Fig3<'_> {
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> DrawResult
     where
         DB::ErrorType: 'static,
     {
-        let rows = root.split_evenly((self.0.len(), 1));
-        for (s, row) in self.0.iter().zip(rows.iter()) {
-            let (w, _) = row.dim_in_pixel();
-            let (left, right) = row.split_horizontally(w / 2);
+        let rows = root.split_evenly((self.figs.len(), 1));
+        for (s, row) in self.figs.iter().zip(rows.iter()) {
             let head = format!(
-                "{}, σ² = {}, N = {}",
+                "{}, σ² = {}, N = {}: the policy learned from {}",
                 method_name(&s.method),
                 format_sigma2(s.sigma2),
-                s.demos.len()
+                s.demos.len(),
+                demos_text(&s.demos)
             );
+            let row = titled(row, &head)?;
+            let (w, _) = row.dim_in_pixel();
+            let (left, right) = row.split_horizontally(w / 2);
 
             let reference = reference_points(&s.reference);
             let (xs, ys) = bounds(
@@ -1156,7 +1472,10 @@ impl Figure for Fig3<'_> {
                     .map(|p| p.as_slice())
                     .chain(std::iter::once(reference.as_slice())),
             );
-            let area = titled(&left, &format!("{head}: student's paths"))?;
+            let area = subtitled(
+                &left,
+                &format!("its paths on the {} experiments", s.paths.len()),
+            )?;
             let (mut chart, x, y) = plane_chart(&area, xs, ys)?;
             let thin = BLACK
                 .mix(if s.paths.len() > 20 { 0.16 } else { 0.5 })
@@ -1177,26 +1496,40 @@ impl Figure for Fig3<'_> {
             )?;
             draw_legend(&mut chart, SeriesLabelPosition::UpperRight)?;
 
-            let (sum_s, sum_t) = s
-                .student_costs
-                .iter()
-                .zip(&s.teacher_costs)
-                .filter(|(a, b)| a.is_finite() && b.is_finite())
-                .fold((0.0, 0.0), |(x, y), (a, b)| (x + a, y + b));
-            let ratio = sum_s / sum_t;
-            let title = if ratio.is_finite() {
-                format!("{head}: cost (mean ratio {ratio:.3})")
-            } else {
-                format!("{head}: cost per experiment")
-            };
-            let area = titled(&right, &title)?;
-            cost_scatter(&area, s)?;
+            let mut notes = vec!["above the diagonal: teacher better".to_string()];
+            if let Some(ratio) = cost_ratio(s) {
+                notes.push(format!("this policy: mean cost ratio {ratio:.4}"));
+            }
+            if let Some(r) = row_of(self.rows, s) {
+                notes.push(format!(
+                    "mean over the {} subsets (table): {:.4}",
+                    r.subsets, r.ratio_mean
+                ));
+            }
+            let area = subtitled(&right, "its cost against the teacher's, per experiment")?;
+            cost_scatter(&area, s, &notes)?;
         }
         Ok(())
     }
 }
 
-fn cost_scatter<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, s: &StudentFigure) -> DrawResult
+/// A panel's smaller title (under a row's title); returns the area under it.
+fn subtitled<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    title: &str,
+) -> DrawResult<DrawingArea<DB, Shift>>
+where
+    DB::ErrorType: 'static,
+{
+    Ok(area.margin(4, 0, 0, 0).titled(title, text(DESC_SIZE))?)
+}
+
+/// The cost scatter of figure 3, with `notes` in its upper-left corner.
+fn cost_scatter<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    s: &StudentFigure,
+    notes: &[String],
+) -> DrawResult
 where
     DB::ErrorType: 'static,
 {
@@ -1267,14 +1600,36 @@ where
     draw_legend(&mut chart, SeriesLabelPosition::LowerRight)?;
     // Which side is which, in the empty upper-left corner.
     let (x0, y0) = chart.plotting_area().get_base_pixel();
-    area.draw_text(
-        "above the diagonal: teacher better",
-        &text(LEGEND_SIZE).color(&BLACK.mix(0.7)),
-        (
-            x0 - area.get_base_pixel().0 + 10,
-            y0 - area.get_base_pixel().1 + 8,
-        ),
-    )?;
+    // On a white box, so that points under the notes do not garble them.
+    let style = text(LEGEND_SIZE);
+    let line_h = (LEGEND_SIZE * 1.3) as i32;
+    let mut w = 0;
+    for note in notes {
+        w = w.max(area.estimate_text_size(note, &style)?.0 as i32);
+    }
+    if !notes.is_empty() {
+        let (bx, by) = (
+            x0 - area.get_base_pixel().0 + 4,
+            y0 - area.get_base_pixel().1 + 4,
+        );
+        area.draw(&Rectangle::new(
+            [
+                (bx, by),
+                (bx + w + 12, by + line_h * notes.len() as i32 + 4),
+            ],
+            WHITE.mix(0.9).filled(),
+        ))?;
+    }
+    for (k, note) in notes.iter().enumerate() {
+        area.draw_text(
+            note,
+            &text(LEGEND_SIZE).color(&BLACK.mix(if k == 0 { 0.7 } else { 0.95 })),
+            (
+                x0 - area.get_base_pixel().0 + 10,
+                y0 - area.get_base_pixel().1 + 8 + k as i32 * line_h,
+            ),
+        )?;
+    }
     Ok(())
 }
 
@@ -1293,11 +1648,12 @@ impl Figure for Fig4<'_> {
     {
         let ns = self.sample_sizes();
         let x = self.sigma2_axis();
+        let y = self.ratio_axis();
         let (w, _) = root.dim_in_pixel();
         let (plots, legend) = root.split_horizontally(w - 210);
         let panels = plots.split_evenly((1, 2));
         for (method, panel) in [("vanilla", &panels[0]), ("natural", &panels[1])] {
-            self.draw_panel(panel, method, &x, &ns)?;
+            self.draw_panel(panel, method, &x, &y, &ns)?;
         }
         let auto = self.fig.rows.iter().any(|r| r.is_auto());
         draw_fig4_legend(&legend, &ns, auto)
@@ -1343,12 +1699,30 @@ impl Fig4<'_> {
         }
     }
 
+    /// The ratio axis both panels share (so that the methods compare at a glance): every
+    /// mean and band of either method and the teacher's line; logarithmic over a factor
+    /// of 20.
+    fn ratio_axis(&self) -> Axis {
+        let values = self
+            .fig
+            .rows
+            .iter()
+            .filter(|r| r.method == "vanilla" || r.method == "natural")
+            .flat_map(|r| {
+                let (lo, hi) = ratio_band(r);
+                [r.ratio_mean, lo, hi]
+            })
+            .chain(std::iter::once(self.teacher_ratio));
+        Axis::fit(values, 0.06, Some(20.0), false)
+    }
+
     /// One method's panel: the bands, the teacher's line, one curve per `N`.
     fn draw_panel<DB: DrawingBackend>(
         &self,
         panel: &DrawingArea<DB, Shift>,
         method: &str,
         x: &Axis,
+        y: &Axis,
         ns: &[usize],
     ) -> DrawResult
     where
@@ -1364,20 +1738,12 @@ impl Fig4<'_> {
             panel,
             &format!("{}: cost relative to the teacher", method_name(method)),
         )?;
-        let values = mine
-            .iter()
-            .flat_map(|r| {
-                let (lo, hi) = ratio_band(r);
-                [r.ratio_mean, lo, hi]
-            })
-            .chain(std::iter::once(self.teacher_ratio));
-        let y = Axis::fit(values, 0.06, Some(20.0), false);
         let (left, bottom) = label_areas(&area, &y.labels(), true)?;
         let mut chart = build_chart(
             &area,
             &ChartSpec {
                 x,
-                y: &y,
+                y,
                 x_desc: Some("prior variance σ²"),
                 y_desc: "mean cost / teacher's mean cost",
                 left,
@@ -1396,7 +1762,7 @@ impl Fig4<'_> {
             list.sort_by(|a, b| a.sigma2.total_cmp(&b.sigma2));
         }
         // Bands first, under every curve.
-        draw_ratio_bands(&mut chart, &by_n, x, &y, ns)?;
+        draw_ratio_bands(&mut chart, &by_n, x, y, ns)?;
         chart.draw_series(LineSeries::new(
             vec![
                 (x.t_lo(), y.t(self.teacher_ratio)),
@@ -1404,8 +1770,8 @@ impl Fig4<'_> {
             ],
             TEACHER_RED.stroke_width(3),
         ))?;
-        draw_ratio_curves(&mut chart, &by_n, x, &y, ns)?;
-        draw_auto_marks(&mut chart, &mine, x, &y, ns)?;
+        draw_ratio_curves(&mut chart, &by_n, x, y, ns)?;
+        draw_auto_marks(&mut chart, &mine, x, y, ns)?;
         if mine.is_empty() {
             let (pw, ph) = chart.plotting_area().dim_in_pixel();
             let (bx, by) = chart.plotting_area().get_base_pixel();
@@ -1420,7 +1786,10 @@ impl Fig4<'_> {
     }
 }
 
-/// The ±1 s.d. band of every `N` as a filled polygon over `σ²`.
+/// The opacity of figure 4's bands (outlined in the curve's colour as well).
+const BAND_ALPHA: f64 = 0.25;
+
+/// The ±1 s.d. band of every `N` as a filled, outlined polygon over `σ²`.
 fn draw_ratio_bands<'a, DB: DrawingBackend + 'a>(
     chart: &mut Chart<'a, DB>,
     by_n: &BTreeMap<usize, Vec<&Row>>,
@@ -1442,8 +1811,15 @@ where
             .filter(|(a, b)| a.is_finite() && b.is_finite())
             .collect();
         if poly.len() >= 3 {
-            let fill = color_of(ns, *n).mix(0.13).filled();
-            chart.draw_series(std::iter::once(Polygon::new(poly, fill)))?;
+            let c = color_of(ns, *n);
+            chart.draw_series(std::iter::once(Polygon::new(
+                poly.clone(),
+                c.mix(BAND_ALPHA).filled(),
+            )))?;
+            // Outlined, so that overlapping bands stay apart.
+            let mut outline = poly;
+            outline.push(outline[0]);
+            chart.draw_series(LineSeries::new(outline, c.mix(0.7).stroke_width(1)))?;
         }
     }
     Ok(())
@@ -1538,7 +1914,11 @@ where
     let yy = yy + row_h;
     legend.draw(&Rectangle::new(
         [(10, yy - 8), (44, yy + 8)],
-        BLACK.mix(0.13).filled(),
+        BLACK.mix(BAND_ALPHA).filled(),
+    ))?;
+    legend.draw(&Rectangle::new(
+        [(10, yy - 8), (44, yy + 8)],
+        BLACK.mix(0.7).stroke_width(1),
     ))?;
     label("±1 s.d. over", yy)?;
     label("the subsets", yy + 22)?;

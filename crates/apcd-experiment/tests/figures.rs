@@ -5,9 +5,10 @@
 use std::path::{Path, PathBuf};
 
 use apcd_experiment::figures::{
-    figure2, figure3, figure4, FigureError, StudentFigure, SweepFigure, FIGURE2_SIZE, FIGURE3_SIZE,
-    FIGURE4_SIZE,
+    cost_ratio, figure2, figure3, figure3_with_rows, figure4, mean_sequence, FigureError,
+    StudentFigure, SweepFigure, FIGURE2_SIZE, FIGURE3_SIZE, FIGURE4_SIZE,
 };
+use apcd_experiment::report::{Results, TeacherSummary};
 
 // The example's generators (its `main` is unused here).
 #[allow(dead_code)]
@@ -147,7 +148,8 @@ fn figure2_writes_png_and_svg() {
         &[
             "Teacher (LQER)",
             "100 tracked paths",
-            "100 feature sequences",
+            "100 feature sequences and their mean",
+            "mean of the 100 at each step",
             "time t·Δt (s)",
             "position p_x (m)",
         ],
@@ -292,4 +294,311 @@ fn creates_missing_directories() {
     let nested = dir.path().join("a").join("b");
     let files = figure4(&demo::synthetic_sweep(), 1.0, &nested).unwrap();
     assert!(files.iter().all(|f| f.exists() && f.starts_with(&nested)));
+}
+
+// ---------------------------------------------------------------------------------------
+// What the figures say, read back from the SVG (element by element, in drawing order).
+
+/// One SVG element: its tag, its attributes (raw) and, for `<text>`, its unescaped text.
+#[derive(Debug)]
+struct El {
+    tag: String,
+    attrs: String,
+    text: String,
+}
+
+impl El {
+    fn attr(&self, name: &str) -> Option<&str> {
+        let key = format!(" {name}=\"");
+        let i = self.attrs.find(&key)? + key.len();
+        let j = self.attrs[i..].find('"')? + i;
+        Some(&self.attrs[i..j])
+    }
+
+    fn num(&self, name: &str) -> f64 {
+        self.attr(name).unwrap().parse().unwrap()
+    }
+}
+
+fn unescape(s: &str) -> String {
+    s.replace("&apos;", "'")
+        .replace("&quot;", "\"")
+        .replace("&lt;", "<")
+        .replace("&gt;", ">")
+        .replace("&amp;", "&")
+}
+
+/// The `<polyline>`, `<polygon>` and `<text>` elements of an SVG file, in order.
+fn elements(path: &Path) -> Vec<El> {
+    let svg = std::fs::read_to_string(path).unwrap();
+    let mut out = Vec::new();
+    let mut rest = svg.as_str();
+    while let Some(i) = rest.find('<') {
+        rest = &rest[i + 1..];
+        let end = rest.find('>').unwrap();
+        let head = &rest[..end];
+        let tag: String = head
+            .chars()
+            .take_while(|c| c.is_ascii_alphabetic())
+            .collect();
+        let mut text = String::new();
+        if tag == "text" {
+            let close = rest.find("</text>").unwrap();
+            text = unescape(rest[end + 1..close].trim());
+        }
+        if ["polyline", "polygon", "text"].contains(&tag.as_str()) {
+            out.push(El {
+                tag,
+                attrs: head.to_string(),
+                text,
+            });
+        }
+        rest = &rest[end + 1..];
+    }
+    out
+}
+
+/// The legend rows of figure 2's gain sub-panels: (label, colour of the nearest sample
+/// line drawn before it, its y position).
+fn gain_legend(els: &[El]) -> Vec<(String, String, f64)> {
+    let mut out = Vec::new();
+    for (k, e) in els.iter().enumerate() {
+        if e.tag == "text" && e.text.trim_start_matches("= ").starts_with('∂') {
+            let sample = els[..k].iter().rev().find(|p| p.tag == "polyline").unwrap();
+            out.push((
+                e.text.clone(),
+                sample.attr("stroke").unwrap().to_string(),
+                e.num("y"),
+            ));
+        }
+    }
+    out
+}
+
+#[test]
+fn figure2_gain_curves_differ_and_coinciding_ones_are_said_to() {
+    let (mut teacher, _) = demo::synthetic_teacher();
+    // As the paper's LQER gains do: ∂u_x/∂p_y = ∂u_y/∂p_x (a symmetric position block).
+    for g in &mut teacher.gains {
+        g[(1, 0)] = g[(0, 1)];
+    }
+    for (case, symmetric) in [(&demo::synthetic_teacher().0, false), (&teacher, true)] {
+        let dir = tempfile::tempdir().unwrap();
+        let files = figure2(case, dir.path()).unwrap();
+        let els = elements(&files[1]);
+        let legend = gain_legend(&els);
+        let names: Vec<String> = legend
+            .iter()
+            .map(|(l, _, _)| l.trim_start_matches("= ").to_string())
+            .collect();
+        let mut want = vec![];
+        for d in ["p", "v"] {
+            for f in ["x", "y"] {
+                for s in ["x", "y"] {
+                    want.push(format!("∂u_{f}/∂{d}_{s}"));
+                }
+            }
+        }
+        let mut sorted = names.clone();
+        sorted.sort();
+        want.sort();
+        assert_eq!(sorted, want, "symmetric: {symmetric}");
+        // Within each sub-panel (position: the upper four rows), four different colours,
+        // and every legend colour is drawn as a curve too.
+        let mut rows = legend.clone();
+        rows.sort_by(|a, b| a.2.total_cmp(&b.2));
+        for panel in rows.chunks(4) {
+            let mut colours: Vec<&str> = panel.iter().map(|(_, c, _)| c.as_str()).collect();
+            colours.sort();
+            colours.dedup();
+            assert_eq!(colours.len(), 4, "{panel:?}");
+            for c in colours {
+                let drawn = els
+                    .iter()
+                    .filter(|e| e.tag == "polyline" && e.attr("stroke") == Some(c))
+                    .count();
+                assert!(drawn > 2, "colour {c} has no curve ({drawn} polylines)");
+            }
+        }
+        let notes = els
+            .iter()
+            .filter(|e| e.tag == "text" && e.text == "(curves coincide)")
+            .count();
+        let merged: Vec<&String> = legend
+            .iter()
+            .map(|(l, _, _)| l)
+            .filter(|l| l.starts_with("= "))
+            .collect();
+        if symmetric {
+            assert_eq!(notes, 1);
+            assert_eq!(merged.len(), 1);
+            // The two coinciding entries are listed together, the second as "= name".
+            let i = legend
+                .iter()
+                .position(|(l, _, _)| l.starts_with("= "))
+                .unwrap();
+            let pair = [&legend[i - 1].0, &legend[i].0];
+            assert!(
+                pair == [&"∂u_x/∂p_y".to_string(), &"= ∂u_y/∂p_x".to_string()],
+                "{pair:?}"
+            );
+        } else {
+            assert_eq!((notes, merged.len()), (0, 0), "{legend:?}");
+        }
+    }
+}
+
+#[test]
+fn figure2_draws_the_mean_of_the_features() {
+    let seqs = vec![
+        vec![[0.0, 1.0], [2.0, 2.0], [f64::NAN, 0.0]],
+        vec![[2.0, 3.0], [4.0, -2.0], [1.0, 5.0]],
+    ];
+    let m = mean_sequence(&seqs);
+    assert_eq!(m[0], [1.0, 2.0]);
+    assert_eq!(m[1], [3.0, 0.0]);
+    assert_eq!(m[2], [1.0, 5.0]);
+    // The features are drawn light, the mean in a colour of its own and wide.
+    let dir = tempfile::tempdir().unwrap();
+    let (teacher, _) = demo::synthetic_teacher();
+    let files = figure2(&teacher, dir.path()).unwrap();
+    let els = elements(&files[1]);
+    let thin: Vec<&El> = els
+        .iter()
+        .filter(|e| e.tag == "polyline" && e.attr("stroke") == Some("#000000"))
+        .filter(|e| e.attr("points").unwrap().split(' ').count() > 500)
+        .collect();
+    // 100 paths and 100 feature sequences of 1001 points.
+    assert!(thin.len() >= 200, "{}", thin.len());
+    let features = &thin[thin.len() - 100..];
+    assert!(features
+        .iter()
+        .all(|e| e.num("opacity") <= 0.05 && e.num("stroke-width") <= 1.0));
+    let mean: Vec<&El> = els
+        .iter()
+        .filter(|e| e.tag == "polyline" && e.attr("stroke") == Some("#D55E00"))
+        .collect();
+    assert!(mean.len() >= 1000, "{}", mean.len());
+    assert!(mean
+        .iter()
+        .all(|e| e.num("stroke-width") >= 3.0 && e.num("opacity") == 1.0));
+}
+
+/// The table's ratio column of the fixed-`σ²` row `(method, sigma2 as printed, n)`.
+fn table_ratio(table: &str, method: &str, sigma2: &str, n: usize) -> String {
+    for line in table.lines() {
+        let cols: Vec<&str> = line.split_whitespace().collect();
+        if cols.len() >= 5 && cols[0] == method && cols[1] == sigma2 && cols[2] == n.to_string() {
+            return cols[4].to_string();
+        }
+    }
+    panic!("no row {method} {sigma2} {n} in\n{table}");
+}
+
+#[test]
+fn figure3_titles_name_the_subset_and_give_the_tables_mean() {
+    let (_, costs) = demo::synthetic_teacher();
+    let students = demo::synthetic_students(&costs);
+    let sweep = demo::synthetic_sweep();
+    let results = Results {
+        teacher: TeacherSummary {
+            mean_cost: 1.0,
+            certainty_equivalent: 1.0,
+        },
+        rows: sweep.rows.clone(),
+    };
+    let table = results.table();
+    let dir = tempfile::tempdir().unwrap();
+    let files = figure3_with_rows(&students, &sweep.rows, dir.path()).unwrap();
+    let texts: Vec<String> = elements(&files[1]).into_iter().map(|e| e.text).collect();
+    for s in &students {
+        // This policy's own ratio of mean costs, from the costs themselves.
+        let own = s.student_costs.iter().sum::<f64>() / s.teacher_costs.iter().sum::<f64>();
+        assert!((cost_ratio(s).unwrap() - own).abs() <= 1e-12 * own);
+        let p = sweep
+            .rows
+            .iter()
+            .find(|r| r.method == s.method && r.n == 3 && r.sigma2 == 1e4)
+            .unwrap()
+            .subsets;
+        let name = if s.method == "vanilla" {
+            "V-APCD"
+        } else {
+            "N-APCD"
+        };
+        let want = [
+            format!("{name}, σ² = 10⁴, N = 3: the policy learned from demonstrations 3, 17 and 41"),
+            format!("this policy: mean cost ratio {own:.4}"),
+            format!(
+                "mean over the {p} subsets (table): {}",
+                table_ratio(&table, &s.method, "1e4", 3)
+            ),
+        ];
+        for w in &want {
+            assert!(texts.contains(w), "{w:?} not in {texts:?}");
+        }
+    }
+    // Without the table's rows it gives the policy's own ratio only, labelled as such.
+    let files = figure3(&students, dir.path()).unwrap();
+    let texts: Vec<String> = elements(&files[1]).into_iter().map(|e| e.text).collect();
+    assert!(texts
+        .iter()
+        .any(|t| t.starts_with("this policy: mean cost ratio ")));
+    assert!(!texts
+        .iter()
+        .any(|t| t.contains("mean over") || t.contains("mean ratio")));
+}
+
+/// The y tick labels (right-aligned text) of figure 4 left of `x_split` and right of it,
+/// as (label, y) pairs.
+fn y_ticks(els: &[El], x_split: f64, x_legend: f64) -> (Vec<(String, i64)>, Vec<(String, i64)>) {
+    let mut left = Vec::new();
+    let mut right = Vec::new();
+    for e in els.iter().filter(|e| e.tag == "text") {
+        if e.attr("text-anchor") != Some("end") {
+            continue;
+        }
+        let item = (e.text.clone(), e.num("y") as i64);
+        if e.num("x") < x_split {
+            left.push(item);
+        } else if e.num("x") < x_legend {
+            right.push(item);
+        }
+    }
+    (left, right)
+}
+
+#[test]
+fn figure4_panels_share_the_y_range_and_outline_their_bands() {
+    let sweep = demo::synthetic_sweep();
+    let dir = tempfile::tempdir().unwrap();
+    let files = figure4(&sweep, 1.0, dir.path()).unwrap();
+    let els = elements(&files[1]);
+    let (w, _) = FIGURE4_SIZE;
+    let x_legend = (w - 210) as f64;
+    let (left, right) = y_ticks(&els, x_legend / 2.0, x_legend);
+    assert!(left.len() >= 3, "{left:?}");
+    // The methods differ by two decades here, yet both panels have the same ticks at the
+    // same heights, reaching the vanilla maximum.
+    assert_eq!(left, right);
+    let max = sweep.rows.iter().map(|r| r.ratio_mean).fold(0.0, f64::max);
+    assert!(max > 100.0);
+    assert!(right.iter().any(|(l, _)| l == "100"), "{right:?}");
+    // 7 bands per panel, each filled at a visible opacity and outlined in its colour.
+    let bands: Vec<&El> = els
+        .iter()
+        .filter(|e| e.tag == "polygon" && e.attr("points").unwrap().split(' ').count() > 10)
+        .collect();
+    assert_eq!(bands.len(), 14);
+    for b in &bands {
+        assert!(b.num("opacity") >= 0.2, "{}", b.attrs);
+        let fill = b.attr("fill").unwrap();
+        assert!(
+            els.iter().any(|e| e.tag == "polyline"
+                && e.attr("stroke") == Some(fill)
+                && e.attr("points").map(|p| p.split(' ').count() > 10) == Some(true)
+                && e.num("opacity") < 1.0),
+            "band {fill} has no outline"
+        );
+    }
 }

@@ -80,15 +80,18 @@ fn impossible_states_split_into_unreachable_and_ruled_out() {
         let sol = vanilla(&model, &demos).unwrap();
         assert_eq!(sol.unreachable, model.unreachable_states());
         let prior = prior_marginals(&model);
-        let joints: Vec<Vec<Vec<f64>>> = (0..n)
-            .map(|k| joint_marginals(&model, &demos, k))
-            .collect();
+        let joints: Vec<Vec<Vec<f64>>> =
+            (0..n).map(|k| joint_marginals(&model, &demos, k)).collect();
         let split = sol.ruled_out();
         for t in 0..=model.horizon() {
             for x in 0..model.states() {
                 let reachable = prior[t][x] > 0.0;
                 let passed = joints.iter().any(|j| j[t][x] > 0.0);
-                assert_eq!(sol.impossible.contains(t, x), !passed, "case {case} ({t}, {x})");
+                assert_eq!(
+                    sol.impossible.contains(t, x),
+                    !passed,
+                    "case {case} ({t}, {x})"
+                );
                 assert_eq!(sol.unreachable.contains(t, x), !reachable);
                 assert_eq!(
                     split.contains(t, x),
@@ -105,7 +108,10 @@ fn impossible_states_split_into_unreachable_and_ruled_out() {
         ruled_out += split.count();
         unreachable += sol.unreachable.count();
     }
-    assert!(ruled_out > 20 && unreachable > 20, "{ruled_out} {unreachable}");
+    assert!(
+        ruled_out > 20 && unreachable > 20,
+        "{ruled_out} {unreachable}"
+    );
 }
 
 #[test]

@@ -46,7 +46,10 @@ fn unreachable_pairs(model: &Value) -> usize {
 /// The grid-world example in a temporary directory, with `all_missing.json`: its three
 /// demonstrations with every step missing.
 fn grid_world() -> tempfile::TempDir {
-    let dir = copy_of(&examples().join("grid_world"), &["model.json", "demos.json"]);
+    let dir = copy_of(
+        &examples().join("grid_world"),
+        &["model.json", "demos.json"],
+    );
     let demos = read_json(&dir.path().join("demos.json"));
     let steps = demos["sequences"][0].as_array().unwrap().len();
     let n = demos["sequences"].as_array().unwrap().len();
@@ -114,22 +117,14 @@ fn states_the_demonstrations_rule_out_are_counted_apart() {
             unreachable_pairs(&model)
         )
     );
-    // The policy file agrees: at t = 1 the row-0 states get the prior (0.2 each), the
-    // row-1 states do not.
+    // The policy file agrees: at t = 1 the rest of the demonstration is impossible from
+    // row 0 (value null) and certain from row 1 (value 0).
     let policy: Value = serde_json::from_slice(&out.stdout).unwrap();
-    let probs = &policy["steps"][1]["probabilities"];
+    let value = &policy["steps"][1]["value"];
     for x in 0..4 {
-        assert!(probs[x]
-            .as_array()
-            .unwrap()
-            .iter()
-            .all(|p| (p.as_f64().unwrap() - 0.2).abs() < 1e-15));
+        assert!(value[x].is_null(), "{}", value[x]);
+        assert_eq!(value[x + 4].as_f64(), Some(0.0), "{}", value[x + 4]);
     }
-    assert!(probs[4]
-        .as_array()
-        .unwrap()
-        .iter()
-        .any(|p| (p.as_f64().unwrap() - 0.2).abs() > 1e-3));
 }
 
 const WARNING: &str = "every entry is missing (nothing observed): the learned policy is the prior";
@@ -176,7 +171,8 @@ fn linear_gaussian_demonstrations_that_observe_nothing_warn() {
     let mut demos = read_json(&dir.path().join("demos.json"));
     for seq in demos["sequences"].as_array_mut().unwrap() {
         for row in seq.as_array_mut().unwrap() {
-            for v in row.as_array_mut().unwrap() {
+            // A row is `[x, y]` (entries possibly null) or null as a whole.
+            for v in row.as_array_mut().into_iter().flatten() {
                 *v = Value::Null;
             }
         }

@@ -262,7 +262,9 @@ fn summary_line_and_out_file() {
     let msg = stderr(&out);
     assert!(
         msg.starts_with("apcd: vanilla APCD (discrete), horizon 12, 3 sequences, prior policy at ")
-            && msg.ends_with(" (step, state) pairs unreachable from the initial distribution -> stdout\n"),
+            && msg.ends_with(
+                " (step, state) pairs unreachable from the initial distribution -> stdout\n"
+            ),
         "{msg}"
     );
     assert_eq!(
