@@ -1496,15 +1496,16 @@ impl Figure for Fig3<'_> {
             )?;
             draw_legend(&mut chart, SeriesLabelPosition::UpperRight)?;
 
-            let mut notes = vec!["above the diagonal: teacher better".to_string()];
+            // Right of the square plot, where no point can be.
+            let mut notes = Vec::new();
             if let Some(ratio) = cost_ratio(s) {
-                notes.push(format!("this policy: mean cost ratio {ratio:.4}"));
+                notes.push("this policy's ratio".to_string());
+                notes.push(format!("of mean costs: {ratio:.4}"));
             }
             if let Some(r) = row_of(self.rows, s) {
-                notes.push(format!(
-                    "mean over the {} subsets (table): {:.4}",
-                    r.subsets, r.ratio_mean
-                ));
+                notes.push(String::new());
+                notes.push("the table's mean over".to_string());
+                notes.push(format!("{} subsets: {:.4}", r.subsets, r.ratio_mean));
             }
             let area = subtitled(&right, "its cost against the teacher's, per experiment")?;
             cost_scatter(&area, s, &notes)?;
@@ -1524,7 +1525,7 @@ where
     Ok(area.margin(4, 0, 0, 0).titled(title, text(DESC_SIZE))?)
 }
 
-/// The cost scatter of figure 3, with `notes` in its upper-left corner.
+/// The cost scatter of figure 3, with `notes` (lines) right of its square plot.
 fn cost_scatter<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
     s: &StudentFigure,
@@ -1598,36 +1599,21 @@ where
             .legend(|(x, y)| Circle::new((x + 12, y), 5, TEACHER_RED.filled()));
     }
     draw_legend(&mut chart, SeriesLabelPosition::LowerRight)?;
-    // Which side is which, in the empty upper-left corner.
+    // Which side is which, in the upper-left corner.
     let (x0, y0) = chart.plotting_area().get_base_pixel();
-    // On a white box, so that points under the notes do not garble them.
-    let style = text(LEGEND_SIZE);
+    let (ax, ay) = area.get_base_pixel();
+    area.draw_text(
+        "above the diagonal: teacher better",
+        &text(LEGEND_SIZE).color(&BLACK.mix(0.7)),
+        (x0 - ax + 10, y0 - ay + 8),
+    )?;
+    let (pw, _) = chart.plotting_area().dim_in_pixel();
     let line_h = (LEGEND_SIZE * 1.3) as i32;
-    let mut w = 0;
-    for note in notes {
-        w = w.max(area.estimate_text_size(note, &style)?.0 as i32);
-    }
-    if !notes.is_empty() {
-        let (bx, by) = (
-            x0 - area.get_base_pixel().0 + 4,
-            y0 - area.get_base_pixel().1 + 4,
-        );
-        area.draw(&Rectangle::new(
-            [
-                (bx, by),
-                (bx + w + 12, by + line_h * notes.len() as i32 + 4),
-            ],
-            WHITE.mix(0.9).filled(),
-        ))?;
-    }
     for (k, note) in notes.iter().enumerate() {
         area.draw_text(
             note,
-            &text(LEGEND_SIZE).color(&BLACK.mix(if k == 0 { 0.7 } else { 0.95 })),
-            (
-                x0 - area.get_base_pixel().0 + 10,
-                y0 - area.get_base_pixel().1 + 8 + k as i32 * line_h,
-            ),
+            &text(LEGEND_SIZE),
+            (x0 - ax + pw as i32 + 14, y0 - ay + 4 + k as i32 * line_h),
         )?;
     }
     Ok(())

@@ -528,11 +528,10 @@ fn figure3_titles_name_the_subset_and_give_the_tables_mean() {
         };
         let want = [
             format!("{name}, σ² = 10⁴, N = 3: the policy learned from demonstrations 3, 17 and 41"),
-            format!("this policy: mean cost ratio {own:.4}"),
-            format!(
-                "mean over the {p} subsets (table): {}",
-                table_ratio(&table, &s.method, "1e4", 3)
-            ),
+            "this policy's ratio".to_string(),
+            format!("of mean costs: {own:.4}"),
+            "the table's mean over".to_string(),
+            format!("{p} subsets: {}", table_ratio(&table, &s.method, "1e4", 3)),
         ];
         for w in &want {
             assert!(texts.contains(w), "{w:?} not in {texts:?}");
@@ -541,9 +540,7 @@ fn figure3_titles_name_the_subset_and_give_the_tables_mean() {
     // Without the table's rows it gives the policy's own ratio only, labelled as such.
     let files = figure3(&students, dir.path()).unwrap();
     let texts: Vec<String> = elements(&files[1]).into_iter().map(|e| e.text).collect();
-    assert!(texts
-        .iter()
-        .any(|t| t.starts_with("this policy: mean cost ratio ")));
+    assert!(texts.iter().any(|t| t.starts_with("of mean costs: ")));
     assert!(!texts
         .iter()
         .any(|t| t.contains("mean over") || t.contains("mean ratio")));
