@@ -546,9 +546,12 @@ fn figure3_titles_name_the_subset_and_give_the_tables_mean() {
         .any(|t| t.contains("mean over") || t.contains("mean ratio")));
 }
 
-/// The y tick labels (right-aligned text) of figure 4 left of `x_split` and right of it,
-/// as (label, y) pairs.
-fn y_ticks(els: &[El], x_split: f64, x_legend: f64) -> (Vec<(String, i64)>, Vec<(String, i64)>) {
+/// Tick labels with their heights.
+type Ticks = Vec<(String, i64)>;
+
+/// The y tick labels (right-aligned text) of figure 4 left of `x_split` and right of it
+/// (up to `x_legend`), as (label, y) pairs.
+fn y_ticks(els: &[El], x_split: f64, x_legend: f64) -> (Ticks, Ticks) {
     let mut left = Vec::new();
     let mut right = Vec::new();
     for e in els.iter().filter(|e| e.tag == "text") {

@@ -26,7 +26,7 @@ fn unreachable_pairs(model: &Value) -> usize {
     let rho = model["prior"].as_array().unwrap();
     let mut reach: Vec<bool> = initial.iter().map(|p| *p > 0.0).collect();
     let mut count = 0;
-    for t in 0..=horizon {
+    for _ in 0..=horizon {
         count += reach.iter().filter(|r| !**r).count();
         let mut next = vec![false; nx];
         for x in (0..nx).filter(|&x| reach[x]) {
