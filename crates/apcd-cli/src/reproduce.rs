@@ -4,7 +4,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{bail, Context};
-use apcd_experiment::figures::{figure2, figure3, figure4, SweepFigure, TeacherFigure};
+use apcd_experiment::figures::{figure2, figure3_with_rows, figure4, SweepFigure, TeacherFigure};
 use apcd_experiment::report::{fmt_scientific, legend, population_ce_is_infinite};
 use apcd_experiment::setup::PaperSetup;
 use apcd_experiment::sweep::{self, features, positions, SweepConfig, SweepOutput};
@@ -249,7 +249,7 @@ fn write_outputs(
     };
     written.extend(figure2(&fig2, dir)?);
     if !out.highlight.is_empty() {
-        written.extend(figure3(&out.highlight, dir)?);
+        written.extend(figure3_with_rows(&out.highlight, &out.results.rows, dir)?);
     }
     written.extend(figure4(
         &SweepFigure {

@@ -3,6 +3,7 @@
 
 mod arm_experiment;
 mod common;
+mod demo_messages;
 mod discrete;
 mod evaluation;
 #[cfg(unix)]
