@@ -22,6 +22,50 @@ impl fmt::Display for AtStep {
     }
 }
 
+/// Writes a number for a message: positional where that is short (`0.9`, `1.1`, `250`),
+/// scientific otherwise (`1e308`, `-1e-12`), in each case the shortest digits that read
+/// back to the same `f64`.
+pub(crate) struct Num(pub f64);
+
+impl fmt::Display for Num {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let x = self.0;
+        let a = x.abs();
+        if x == 0.0 || !x.is_finite() || (1e-4..1e6).contains(&a) {
+            write!(f, "{x}")
+        } else {
+            write!(f, "{x:e}")
+        }
+    }
+}
+
+#[cfg(test)]
+mod num_tests {
+    use super::Num;
+
+    #[test]
+    fn numbers_in_messages_are_short_and_exact() {
+        for (x, s) in [
+            (0.9, "0.9"),
+            (1.1, "1.1"),
+            (250.0, "250"),
+            (0.0, "0"),
+            (1e308, "1e308"),
+            (-1e-12, "-1e-12"),
+            (1.0000000001e300, "1.0000000001e300"),
+            (f64::NAN, "NaN"),
+            (f64::NEG_INFINITY, "-inf"),
+            (123456.0, "123456"),
+            (1234567.0, "1.234567e6"),
+        ] {
+            assert_eq!(Num(x).to_string(), s);
+            if x.is_finite() {
+                assert_eq!(s.parse::<f64>().unwrap(), x);
+            }
+        }
+    }
+}
+
 /// Errors returned when a model or data set is built, or when a recursion fails.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[non_exhaustive]

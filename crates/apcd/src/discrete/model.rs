@@ -1,6 +1,6 @@
 //! The finite-space model and its validation.
 
-use crate::error::{Error, Result, Step};
+use crate::error::{Error, Num, Result, Step};
 use crate::steps::Steps;
 
 /// The tolerance of the "sums to 1" checks: every distribution of a model (and of a
@@ -157,9 +157,9 @@ fn check_distributions(
             if !p.is_finite() || p < 0.0 {
                 let idx = unflatten(r * width + i, shape);
                 let problem = if p.is_finite() {
-                    format!("negative probability {p}")
+                    format!("negative probability {}", Num(p))
                 } else {
-                    format!("not a finite number ({p})")
+                    format!("not a finite number ({})", Num(p))
                 };
                 return Err(invalid(
                     what,
@@ -178,7 +178,10 @@ fn check_distributions(
             return Err(invalid(
                 what,
                 step,
-                format!("{prefix}sums to {sum}, not 1 (tolerance {SUM_TOLERANCE:e})"),
+                format!(
+                    "{prefix}sums to {}, not 1 (tolerance {SUM_TOLERANCE:e})",
+                    Num(sum)
+                ),
             ));
         }
     }
