@@ -9,7 +9,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use std::sync::Arc;
 
-use apcd::evaluation::{tune, TuneParam, TuneSettings};
+use apcd::evaluation::{EvidenceCache, TuneParam, TuneSettings};
 use apcd::linear::{
     natural, vanilla_component, ActionMode, LinearGaussianModel, MixturePolicy, Noise, PerColumn,
     PreparedComponent, Rollout, Simulator,
@@ -432,22 +432,36 @@ pub fn auto_tune_settings() -> TuneSettings {
 }
 
 /// The `σ²` maximising the exact evidence `Σ_n log p(Z^n)` of each subset's
-/// demonstrations in the student model (docs/derivation.md §8.3; [`apcd::evaluation::tune`]
-/// with [`auto_tune_settings`]), one value per job in job order. Each subset is tuned once
-/// and the value shared by both methods.
+/// demonstrations in the student model (docs/derivation.md §8.3; the search of
+/// [`apcd::evaluation::tune`] with [`auto_tune_settings`]), one value per job in job order.
+/// Each subset is tuned once and the value shared by both methods.
+///
+/// The demonstrations are independent under the prior, so a subset's evidence is the sum
+/// of its members' `log p(Z^n)`: an [`EvidenceCache`] computes each demonstration's at
+/// each candidate `σ²` once and every subset sums them (the same values in the same order
+/// as tuning the selected demonstrations, so the same `σ²`). The search's start and grid
+/// are the same for every subset and are computed first for all `used` demonstrations.
 fn tune_subsets(
     setup: &PaperSetup,
     exp: &Experiments<'_>,
     jobs: &[Job<'_>],
+    used: &[usize],
     tick: &(dyn Fn() + Sync),
 ) -> Result<Vec<f64>, ExperimentError> {
     let base = lib(|| "student model".into(), setup.student_model(1.0))?;
     let settings = auto_tune_settings();
+    let cache = lib(
+        || "tuning σ²".into(),
+        EvidenceCache::new(&base, &exp.demos, &[TuneParam::Sigma2]),
+    )?;
+    cache
+        .grid_points(&settings)
+        .par_iter()
+        .for_each(|x| cache.prefetch(x, used));
     jobs.par_iter()
         .map(|&(n, i, s)| {
             let ctx = || format!("tuning σ², N = {n}, subset {i}");
-            let d = lib(ctx, exp.demos.select(s))?;
-            let t = lib(ctx, tune(&base, &d, &[TuneParam::Sigma2], &settings))?;
+            let t = lib(ctx, cache.tune(s, &settings))?;
             tick();
             Ok(t.values[0].1)
         })
@@ -580,7 +594,7 @@ pub fn run(
         }
     }
     if cfg.auto {
-        let tuned = tune_subsets(setup, &exp, &jobs, &tick)?;
+        let tuned = tune_subsets(setup, &exp, &jobs, &used, &tick)?;
         let (nat, van) = score_auto(setup, &exp, &jobs, &tuned, &tick)?;
         collect_auto_rows(&subsets, "natural", &tuned, &nat, &mut natural_rows);
         collect_auto_rows(&subsets, "vanilla", &tuned, &van, &mut vanilla_rows);

@@ -2,11 +2,14 @@
 //! the augmented `ξ_t = (x_t, u_t)` (docs/derivation.md §8.1), the prior evidence, the
 //! posterior mean of `x_0` given the first features, and noise-free closed loops.
 
-use nalgebra::{DMatrix, DVector};
+use nalgebra::{
+    Cholesky, DMatrix, DVector, DVectorView, DefaultAllocator, Dim, Dyn, OMatrix, OVector, U1,
+};
 
 use crate::demos::Demonstrations;
 use crate::error::{Error, Result};
 use crate::linalg::{symmetrize, LN_2PI};
+use crate::linear::dims::{dispatch, typed, typed_v, Alloc, Dims};
 use crate::linear::{LinearGaussianModel, LinearGaussianPolicy, LinearGaussianStep};
 use crate::policy::Policy;
 
@@ -22,26 +25,107 @@ struct Belief {
 ///
 /// `m_ξ = (m, K m + k)`, `P_ξ = [[P, P Kᵀ], [K P, K P Kᵀ + Σ]]`.
 fn augment(x: &Belief, gain: &DMatrix<f64>, offset: &DVector<f64>, cov: &DMatrix<f64>) -> Belief {
-    let n = x.mean.len();
+    Belief {
+        mean: augment_mean(&x.mean, gain, offset),
+        cov: augment_cov(&x.cov, gain, cov),
+    }
+}
+
+/// The mean half of [`augment`]: `m_ξ = (m, K m + k)`.
+fn augment_mean(x: &DVector<f64>, gain: &DMatrix<f64>, offset: &DVector<f64>) -> DVector<f64> {
+    let n = x.len();
     let m = offset.len();
     let mut mean = DVector::zeros(n + m);
-    mean.rows_mut(0, n).copy_from(&x.mean);
-    mean.rows_mut(n, m).copy_from(&(gain * &x.mean + offset));
-    let pk = &x.cov * gain.transpose();
+    mean.rows_mut(0, n).copy_from(x);
+    mean.rows_mut(n, m).copy_from(&(gain * x + offset));
+    mean
+}
+
+/// The covariance half of [`augment`]: `P_ξ = [[P, P Kᵀ], [K P, K P Kᵀ + Σ]]`.
+fn augment_cov(x: &DMatrix<f64>, gain: &DMatrix<f64>, cov: &DMatrix<f64>) -> DMatrix<f64> {
+    let n = x.nrows();
+    let m = cov.nrows();
+    let pk = x * gain.transpose();
     let mut c = DMatrix::zeros(n + m, n + m);
-    c.view_mut((0, 0), (n, n)).copy_from(&x.cov);
+    c.view_mut((0, 0), (n, n)).copy_from(x);
     c.view_mut((0, n), (n, m)).copy_from(&pk);
     c.view_mut((n, 0), (m, n)).copy_from(&pk.transpose());
     c.view_mut((n, n), (m, m)).copy_from(&(gain * &pk + cov));
     symmetrize(&mut c);
-    Belief { mean, cov: c }
+    c
+}
+
+/// The data-independent half of conditioning on the observed entries `o` of `z_t`: the
+/// rows `G_o`, `P_ξ G_oᵀ` and the Cholesky factor and log-determinant of
+/// `S_y = G_o P_ξ G_oᵀ + R_oo` (docs/derivation.md §8.1). It depends on the model, the
+/// step and which entries are observed, never on their values.
+#[derive(Debug, Clone)]
+struct Innovation {
+    g: DMatrix<f64>,
+    pg: DMatrix<f64>,
+    chol: Cholesky<f64, Dyn>,
+    log_det: f64,
+}
+
+/// The covariance half of [`condition`]: `P_ξ −= P_ξ G_oᵀ S_y⁻¹ G_o P_ξ`, returning the
+/// [`Innovation`] the mean half needs (`None`, and no change, with no observed entry).
+fn condition_cov(
+    cov: &mut DMatrix<f64>,
+    model: &LinearGaussianModel,
+    t: usize,
+    observed: &[usize],
+    what: &dyn Fn() -> String,
+) -> Result<Option<Innovation>> {
+    if observed.is_empty() {
+        return Ok(None);
+    }
+    let em = &model.params().emission;
+    let g_full = em.matrix.at(t);
+    let r_full = em.cov.at(t);
+    let k = observed.len();
+    let d = cov.nrows();
+    let g = DMatrix::from_fn(k, d, |i, j| g_full[(observed[i], j)]);
+    let r = DMatrix::from_fn(k, k, |i, j| r_full[(observed[i], observed[j])]);
+    let pg = &*cov * g.transpose();
+    let mut s = &g * &pg + r;
+    symmetrize(&mut s);
+    let chol = s.cholesky().ok_or_else(|| Error::not_pd(what(), Some(t)))?;
+    let log_det = 2.0 * chol.l().diagonal().iter().map(|v| v.ln()).sum::<f64>();
+    *cov -= &pg * chol.solve(&pg.transpose());
+    symmetrize(cov);
+    Ok(Some(Innovation {
+        g,
+        pg,
+        chol,
+        log_det,
+    }))
+}
+
+/// The mean half of [`condition`]: `y = z_o − G_o m_ξ − g_o`, `m_ξ += P_ξ G_oᵀ S_y⁻¹ y`,
+/// returning `log N(y; 0, S_y)`.
+fn condition_mean(
+    mean: &mut DVector<f64>,
+    inn: &Innovation,
+    model: &LinearGaussianModel,
+    t: usize,
+    observed: &[usize],
+    row: &[f64],
+) -> f64 {
+    let g_off = model.params().emission.offset.at(t);
+    let k = observed.len();
+    let y = DVector::from_fn(k, |i, _| row[observed[i]] - g_off[observed[i]]) - &inn.g * &*mean;
+    let sy = inn.chol.solve(&y);
+    let term = -0.5 * (k as f64 * LN_2PI + inn.log_det + y.dot(&sy));
+    *mean += &inn.pg * sy;
+    term
 }
 
 /// Conditions the belief about `ξ_t` on the observed entries `o` of `z_t` and returns the
 /// prediction-error term (docs/derivation.md §8.1):
 ///
 /// `y = z_o − G_o m_ξ − g_o`, `S_y = G_o P_ξ G_oᵀ + R_oo`,
-/// `log N(y; 0, S_y)`; `m_ξ += P_ξ G_oᵀ S_y⁻¹ y`, `P_ξ −= P_ξ G_oᵀ S_y⁻¹ G_o P_ξ`.
+/// `log N(y; 0, S_y)`; `m_ξ += P_ξ G_oᵀ S_y⁻¹ y`, `P_ξ −= P_ξ G_oᵀ S_y⁻¹ G_o P_ξ`
+/// ([`condition_cov`], then [`condition_mean`]).
 ///
 /// With no observed entry nothing changes and the term is 0.
 fn condition(
@@ -52,40 +136,191 @@ fn condition(
     row: &[f64],
     what: &dyn Fn() -> String,
 ) -> Result<f64> {
-    if observed.is_empty() {
-        return Ok(0.0);
-    }
-    let em = &model.params().emission;
-    let g_full = em.matrix.at(t);
-    let g_off = em.offset.at(t);
-    let r_full = em.cov.at(t);
-    let k = observed.len();
-    let d = xi.mean.len();
-    let g = DMatrix::from_fn(k, d, |i, j| g_full[(observed[i], j)]);
-    let r = DMatrix::from_fn(k, k, |i, j| r_full[(observed[i], observed[j])]);
-    let y = DVector::from_fn(k, |i, _| row[observed[i]] - g_off[observed[i]]) - &g * &xi.mean;
-    let pg = &xi.cov * g.transpose();
-    let mut s = &g * &pg + r;
-    symmetrize(&mut s);
-    let chol = s.cholesky().ok_or_else(|| Error::not_pd(what(), Some(t)))?;
-    let log_det = 2.0 * chol.l().diagonal().iter().map(|v| v.ln()).sum::<f64>();
-    let sy = chol.solve(&y);
-    let term = -0.5 * (k as f64 * LN_2PI + log_det + y.dot(&sy));
-    xi.mean += &pg * sy;
-    xi.cov -= &pg * chol.solve(&pg.transpose());
-    symmetrize(&mut xi.cov);
-    Ok(term)
+    Ok(match condition_cov(&mut xi.cov, model, t, observed, what)? {
+        Some(inn) => condition_mean(&mut xi.mean, &inn, model, t, observed, row),
+        None => 0.0,
+    })
 }
 
-/// Propagates the belief about `ξ_t` through the transition (docs/derivation.md §8.1):
-/// `m' = F m_ξ + f`, `P' = F P_ξ Fᵀ + Q`.
-fn predict(xi: &Belief, model: &LinearGaussianModel, t: usize) -> Belief {
+/// Propagates the mean of the belief about `ξ_t` through the transition
+/// (docs/derivation.md §8.1): `m' = F m_ξ + f`.
+fn predict_mean(xi: &DVector<f64>, model: &LinearGaussianModel, t: usize) -> DVector<f64> {
+    let tr = &model.params().transition;
+    tr.matrix.at(t) * xi + tr.offset.at(t)
+}
+
+/// Propagates the covariance of the belief about `ξ_t` through the transition
+/// (docs/derivation.md §8.1): `P' = F P_ξ Fᵀ + Q`.
+fn predict_cov(xi: &DMatrix<f64>, model: &LinearGaussianModel, t: usize) -> DMatrix<f64> {
     let tr = &model.params().transition;
     let f = tr.matrix.at(t);
-    let mean = f * &xi.mean + tr.offset.at(t);
-    let mut cov = f * &xi.cov * f.transpose() + tr.cov.at(t);
+    let mut cov = f * xi * f.transpose() + tr.cov.at(t);
     symmetrize(&mut cov);
-    Belief { mean, cov }
+    cov
+}
+
+/// `a · b` summed in the order of nalgebra's dot product of dynamic vectors (entries
+/// one after another from 0 for fewer than 8; its blocked sum otherwise), so that the
+/// fixed-size filter of [`shared_log_likelihoods`] adds the terms exactly as
+/// [`condition_mean`] does.
+fn dyn_dot(a: &[f64], b: &[f64]) -> f64 {
+    DVectorView::from_slice(a, a.len()).dot(&DVectorView::from_slice(b, b.len()))
+}
+
+/// Whether one filter serves demonstration `seq`'s pattern in [`shared_log_likelihoods`]:
+/// at every step all `p` features observed or none.
+fn all_or_nothing(demos: &Demonstrations, seq: usize) -> bool {
+    let p = demos.feature_dim();
+    (0..demos.steps()).all(|t| {
+        let k = demos.observed(seq, t).len();
+        k == 0 || k == p
+    })
+}
+
+/// `log p(Z^s; π)` for every demonstration `s` of `seqs`, which must all observe the same
+/// entries at every step, and at each step all of them or none ([`all_or_nothing`]): the
+/// filter of [`closed_loop_log_likelihood`] with its covariance half ([`augment_cov`],
+/// [`condition_cov`], [`predict_cov`]) run once for all of them, since it does not depend
+/// on the features' values, and its mean half ([`augment_mean`], [`condition_mean`],
+/// [`predict_mean`]) per demonstration, on matrices of the dimension types of `dims`
+/// (fixed sizes from the size table live on the stack).
+///
+/// The operations are those of the `Dyn` filter in the same order (nalgebra multiplies
+/// these small matrices by the same column-by-column loop for both kinds of dimension, and
+/// the dot product is summed as for dynamic vectors), so every value is the same bit for
+/// bit as [`closed_loop_log_likelihood`]'s whenever `n, m, p ≤ 5` (beyond that nalgebra
+/// hands dynamic products to a blocked kernel); the tests check it.
+fn shared_log_likelihoods<N: Dim, M: Dim, D: Dim, P: Dim>(
+    dims: Dims<N, M, D, P>,
+    model: &LinearGaussianModel,
+    policy: &LinearGaussianPolicy,
+    demos: &Demonstrations,
+    seqs: &[usize],
+) -> Result<Vec<f64>>
+where
+    DefaultAllocator: Alloc<N, M, D, P>,
+{
+    let Dims { n, m, d, p } = dims;
+    let (nv, horizon) = (n.value(), model.horizon());
+    let pr = model.params();
+    let (tr, em) = (&pr.transition, &pr.emission);
+    let what = || format!("closed-loop innovation covariance (sequence {})", seqs[0]);
+    let mut x_cov: OMatrix<f64, N, N> = typed(&pr.initial.cov, n, n);
+    let mut means: Vec<OVector<f64, N>> = vec![typed_v(&pr.initial.mean, n); seqs.len()];
+    let mut totals = vec![0.0; seqs.len()];
+    for t in 0..=horizon {
+        let gain: OMatrix<f64, M, N> =
+            OMatrix::from_iterator_generic(m, n, policy.gain(t).iter().copied());
+        let offset: OVector<f64, M> =
+            OVector::from_iterator_generic(m, U1, policy.offset(t).iter().copied());
+        let cov: OMatrix<f64, M, M> =
+            OMatrix::from_iterator_generic(m, m, policy.cov(t).iter().copied());
+        // augment_cov
+        let pk: OMatrix<f64, N, M> = &x_cov * gain.transpose();
+        let mut c = OMatrix::<f64, D, D>::zeros_generic(d, d);
+        c.generic_view_mut((0, 0), (n, n)).copy_from(&x_cov);
+        c.generic_view_mut((0, nv), (n, m)).copy_from(&pk);
+        c.generic_view_mut((nv, 0), (m, n)).copy_from(&pk.transpose());
+        c.generic_view_mut((nv, nv), (m, m))
+            .copy_from(&(&gain * &pk + &cov));
+        symmetrize(&mut c);
+        // `F_t`, `f_t` before the horizon.
+        let next: Option<(OMatrix<f64, N, D>, OVector<f64, N>)> = (t < horizon)
+            .then(|| (typed(tr.matrix.at(t), n, d), typed_v(tr.offset.at(t), n)));
+        let predict_mean = |xi: &OVector<f64, D>| {
+            next.as_ref().map(|(f, f_off)| f * xi + f_off)
+        };
+        let augment_mean = |x: &OVector<f64, N>| {
+            let mut xi = OVector::<f64, D>::zeros_generic(d, U1);
+            xi.generic_view_mut((0, 0), (n, U1)).copy_from(x);
+            xi.generic_view_mut((nv, 0), (m, U1))
+                .copy_from(&(&gain * x + &offset));
+            xi
+        };
+        if demos.observed(seqs[0], t).is_empty() {
+            for x in &mut means {
+                if let Some(next) = predict_mean(&augment_mean(x)) {
+                    *x = next;
+                }
+            }
+        } else {
+            // condition_cov, with every feature observed
+            let g: OMatrix<f64, P, D> = typed(em.matrix.at(t), p, d);
+            let r: OMatrix<f64, P, P> = typed(em.cov.at(t), p, p);
+            let pg: OMatrix<f64, D, P> = &c * g.transpose();
+            let mut s = &g * &pg + r;
+            symmetrize(&mut s);
+            let chol = s.cholesky().ok_or_else(|| Error::not_pd(what(), Some(t)))?;
+            let log_det = 2.0 * chol.l().diagonal().iter().map(|v| v.ln()).sum::<f64>();
+            let g_off = em.offset.at(t);
+            for ((x, total), &seq) in means.iter_mut().zip(&mut totals).zip(seqs) {
+                // condition_mean
+                let mut xi = augment_mean(x);
+                let row = demos.row(seq, t);
+                let y = OVector::<f64, P>::from_fn_generic(p, U1, |i, _| row[i] - g_off[i])
+                    - &g * &xi;
+                let sy = chol.solve(&y);
+                *total += -0.5
+                    * (p.value() as f64 * LN_2PI + log_det + dyn_dot(y.as_slice(), sy.as_slice()));
+                xi += &pg * sy;
+                if let Some(next) = predict_mean(&xi) {
+                    *x = next;
+                }
+            }
+            c -= &pg * chol.solve(&pg.transpose());
+            symmetrize(&mut c);
+        }
+        if let Some((f, _)) = &next {
+            // predict_cov
+            let q: OMatrix<f64, N, N> = typed(tr.cov.at(t), n, n);
+            x_cov = f * &c * f.transpose() + q;
+            symmetrize(&mut x_cov);
+        }
+    }
+    Ok(totals)
+}
+
+/// The demonstrations `seqs` grouped by observation pattern: groups in the order of their
+/// first member, members in the order given.
+pub(crate) fn pattern_groups(demos: &Demonstrations, seqs: &[usize]) -> Vec<Vec<usize>> {
+    let mut groups: Vec<Vec<usize>> = Vec::new();
+    for &s in seqs {
+        match groups.iter_mut().find(|g| same_pattern(demos, g[0], s)) {
+            Some(g) => g.push(s),
+            None => groups.push(vec![s]),
+        }
+    }
+    groups
+}
+
+/// `log p(Z^s; π)` for the demonstrations `group` of one observation pattern (see
+/// [`pattern_groups`]), the same values as [`closed_loop_log_likelihood`] for each:
+/// one shared covariance pass ([`shared_log_likelihoods`]) when every step observes all
+/// features or none, else the filter per demonstration. `demos` must fit the model and
+/// `policy` the model.
+///
+/// # Errors
+/// As [`closed_loop_log_likelihood`] for the group's first demonstration (the covariance
+/// half, which alone can fail, is the same for all).
+pub(crate) fn group_log_likelihoods(
+    model: &LinearGaussianModel,
+    policy: &LinearGaussianPolicy,
+    demos: &Demonstrations,
+    group: &[usize],
+) -> Result<Vec<f64>> {
+    if all_or_nothing(demos, group[0]) {
+        let (n, m, p) = (model.state_dim(), model.action_dim(), model.feature_dim());
+        return dispatch!(n, m, p, shared_log_likelihoods(model, policy, demos, group));
+    }
+    group
+        .iter()
+        .map(|&s| filter_log_likelihood(model, policy, demos, s))
+        .collect()
+}
+
+/// Whether demonstrations `a` and `b` observe the same entries at every step.
+pub(crate) fn same_pattern(demos: &Demonstrations, a: usize, b: usize) -> bool {
+    (0..demos.steps()).all(|t| demos.pattern_id(a, t) == demos.pattern_id(b, t))
 }
 
 fn check_policy(model: &LinearGaussianModel, policy: &LinearGaussianPolicy) -> Result<()> {
@@ -134,6 +369,16 @@ pub fn closed_loop_log_likelihood(
     demos.check_fits(model.feature_dim(), model.horizon())?;
     check_policy(model, policy)?;
     assert!(seq < demos.len(), "sequence {seq} out of range");
+    filter_log_likelihood(model, policy, demos, seq)
+}
+
+/// The filter of [`closed_loop_log_likelihood`] (`demos` and `policy` checked).
+fn filter_log_likelihood(
+    model: &LinearGaussianModel,
+    policy: &LinearGaussianPolicy,
+    demos: &Demonstrations,
+    seq: usize,
+) -> Result<f64> {
     let what = || format!("closed-loop innovation covariance (sequence {seq})");
     let init = &model.params().initial;
     let mut x = Belief {
@@ -155,7 +400,10 @@ pub fn closed_loop_log_likelihood(
             &what,
         )?;
         if t < model.horizon() {
-            x = predict(&xi, model, t);
+            x = Belief {
+                mean: predict_mean(&xi.mean, model, t),
+                cov: predict_cov(&xi.cov, model, t),
+            };
         }
     }
     Ok(total)
@@ -183,10 +431,19 @@ pub fn prior_policy(model: &LinearGaussianModel) -> LinearGaussianPolicy {
 /// # Errors
 /// As [`closed_loop_log_likelihood`].
 pub fn log_evidence(model: &LinearGaussianModel, demos: &Demonstrations) -> Result<Vec<f64>> {
+    demos.check_fits(model.feature_dim(), model.horizon())?;
     let prior = prior_policy(model);
-    (0..demos.len())
-        .map(|n| closed_loop_log_likelihood(model, &prior, demos, n))
-        .collect()
+    let all: Vec<usize> = (0..demos.len()).collect();
+    let mut out = vec![0.0; demos.len()];
+    // Groups in the order of their first member: the first error is that of the first
+    // failing demonstration, as one filter per demonstration would report.
+    for group in pattern_groups(demos, &all) {
+        let values = group_log_likelihoods(model, &prior, demos, &group)?;
+        for (&s, v) in group.iter().zip(values) {
+            out[s] = v;
+        }
+    }
+    Ok(out)
 }
 
 /// `E[x_0 | z_0]`: the posterior mean of the initial state given demonstration `seq`'s

@@ -1,6 +1,9 @@
 //! Evidence-based tuning: maximise `Σ_n log p(Z^n)` over log-scale scalars of the model
 //! (docs/derivation.md §8.3).
 
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex, OnceLock};
+
 use nalgebra::DMatrix;
 
 use crate::demos::Demonstrations;
@@ -8,7 +11,8 @@ use crate::error::{Error, Result};
 use crate::linear::{LinearGaussianModel, LinearGaussianParams};
 use crate::steps::Steps;
 
-use super::closed_loop::log_evidence;
+use super::closed_loop::{group_log_likelihoods, log_evidence, pattern_groups, prior_policy};
+use crate::linear::LinearGaussianPolicy;
 
 /// A scalar of the model that [`tune`] can set.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -121,35 +125,35 @@ pub fn apply_params(
 }
 
 /// The objective: `Σ_n log p(Z^n)` at `log10` values `x`, `−∞` where the model or the
-/// filter fails.
-struct Objective<'a> {
-    base: &'a LinearGaussianParams,
-    demos: &'a Demonstrations,
-    params: &'a [TuneParam],
-    evaluations: usize,
+/// filter fails or the sum is NaN.
+fn objective(base: &LinearGaussianParams, demos: &Demonstrations, params: &[TuneParam], x: &[f64]) -> f64 {
+    match model_at(base, params, x).and_then(|m| log_evidence(&m, demos)) {
+        Ok(v) => finite_or_neg_inf(v.iter().sum()),
+        Err(_) => f64::NEG_INFINITY,
+    }
 }
 
-impl Objective<'_> {
-    fn eval(&mut self, x: &[f64]) -> f64 {
-        self.evaluations += 1;
-        let values: Vec<(TuneParam, f64)> = self
-            .params
-            .iter()
-            .zip(x)
-            .map(|(&p, &l)| (p, 10f64.powf(l)))
-            .collect();
-        match apply_params(self.base, &values).and_then(|m| log_evidence(&m, self.demos)) {
-            Ok(v) => {
-                let s: f64 = v.iter().sum();
-                if s.is_nan() {
-                    f64::NEG_INFINITY
-                } else {
-                    s
-                }
-            }
-            Err(_) => f64::NEG_INFINITY,
-        }
+/// `s`, or `−∞` if it is NaN.
+fn finite_or_neg_inf(s: f64) -> f64 {
+    if s.is_nan() {
+        f64::NEG_INFINITY
+    } else {
+        s
     }
+}
+
+/// The model at `log10` values `x` of `params` ([`apply_params`] of `10^x`).
+fn model_at(
+    base: &LinearGaussianParams,
+    params: &[TuneParam],
+    x: &[f64],
+) -> Result<LinearGaussianModel> {
+    let values: Vec<(TuneParam, f64)> = params
+        .iter()
+        .zip(x)
+        .map(|(&p, &l)| (p, 10f64.powf(l)))
+        .collect();
+    apply_params(base, &values)
 }
 
 /// Golden-section search for the maximum of `f` on `[a, b]` to width `tol`; returns the
@@ -208,6 +212,13 @@ pub fn tune(
     settings: &TuneSettings,
 ) -> Result<TuneResult> {
     demos.check_fits(model.feature_dim(), model.horizon())?;
+    check_params(params)?;
+    let base = model.params();
+    search(base, params, settings, &mut |x| objective(base, demos, params, x))
+}
+
+/// No parameter or one named twice is an error.
+fn check_params(params: &[TuneParam]) -> Result<()> {
     if params.is_empty() {
         return Err(Error::Invalid {
             what: "tune parameters".into(),
@@ -224,33 +235,24 @@ pub fn tune(
             });
         }
     }
-    let range = |p: TuneParam| {
-        settings
-            .ranges
-            .iter()
-            .find(|r| r.0 == p)
-            .map(|r| (r.1, r.2))
-            .unwrap_or_else(|| p.range())
+    Ok(())
+}
+
+/// The search of [`tune`] on the objective `eval` (the evidence at `log10` values).
+fn search(
+    base: &LinearGaussianParams,
+    params: &[TuneParam],
+    settings: &TuneSettings,
+    eval: &mut dyn FnMut(&[f64]) -> f64,
+) -> Result<TuneResult> {
+    let range = |p: TuneParam| range_of(settings, p);
+    let mut evaluations = 0usize;
+    let mut eval = |x: &[f64]| {
+        evaluations += 1;
+        eval(x)
     };
-    let base = model.params();
-    let mut obj = Objective {
-        base,
-        demos,
-        params,
-        evaluations: 0,
-    };
-    // Start: factors at 1, σ² at the middle of its range (replaced by the grid's best).
-    let mut x: Vec<f64> = params
-        .iter()
-        .map(|&p| match p {
-            TuneParam::Sigma2 => {
-                let (lo, hi) = range(p);
-                0.5 * (lo + hi)
-            }
-            _ => 0.0,
-        })
-        .collect();
-    let mut fx = obj.eval(&x);
+    let mut x = start(params, &range);
+    let mut fx = eval(&x);
     let sweeps = if params.len() == 1 {
         1
     } else {
@@ -260,13 +262,12 @@ pub fn tune(
         let before = fx;
         for k in 0..params.len() {
             let (lo, hi) = range(params[k]);
-            let steps = ((hi - lo) / settings.grid_step).round().max(1.0) as usize;
-            let h = (hi - lo) / steps as f64;
+            let (steps, h) = grid(lo, hi, settings.grid_step);
             let mut grid_best = (x[k], fx);
             for i in 0..=steps {
                 let mut y = x.clone();
                 y[k] = lo + i as f64 * h;
-                let v = obj.eval(&y);
+                let v = eval(&y);
                 if v > grid_best.1 {
                     grid_best = (y[k], v);
                 }
@@ -276,7 +277,7 @@ pub fn tune(
                 |l| {
                     let mut y = x.clone();
                     y[k] = l;
-                    obj.eval(&y)
+                    eval(&y)
                 },
                 a,
                 b,
@@ -318,7 +319,200 @@ pub fn tune(
         values,
         log_evidence: fx,
         at_bound,
-        evaluations: obj.evaluations,
+        evaluations,
         model,
     })
+}
+
+/// The start of the search: factors at 1, `σ²` at the middle of its range (replaced by
+/// the grid's best).
+fn start(params: &[TuneParam], range: &dyn Fn(TuneParam) -> (f64, f64)) -> Vec<f64> {
+    params
+        .iter()
+        .map(|&p| match p {
+            TuneParam::Sigma2 => {
+                let (lo, hi) = range(p);
+                0.5 * (lo + hi)
+            }
+            _ => 0.0,
+        })
+        .collect()
+}
+
+/// The grid over `[lo, hi]`: `steps` intervals of width `h` (about `step`); the points are
+/// `lo + i·h`, `i = 0..=steps`.
+fn grid(lo: f64, hi: f64, step: f64) -> (usize, f64) {
+    let steps = ((hi - lo) / step).round().max(1.0) as usize;
+    (steps, (hi - lo) / steps as f64)
+}
+
+/// The model and prior policy at one point of an [`EvidenceCache`], and the evidence of
+/// each demonstration there once computed.
+struct Point {
+    /// `None` if the model does not validate at this point.
+    model: OnceLock<Option<(LinearGaussianModel, LinearGaussianPolicy)>>,
+    /// Per demonstration: not yet computed, or `log p(Z^n)` (`None` if the filter fails).
+    values: Mutex<Vec<Option<Option<f64>>>>,
+}
+
+/// The per-demonstration evidence `log p(Z^n)` at points of the search of [`tune`],
+/// computed once and shared, for tuning many subsets of the same demonstrations (the
+/// evidence-tuned rows of the paper's sweep).
+///
+/// The demonstrations are independent under the prior, so the evidence of a subset is the
+/// sum over its members of their own `log p(Z^n)`; [`EvidenceCache::tune`] of a subset
+/// runs the search of [`tune`] on these sums and returns exactly what [`tune`] returns for
+/// the selected demonstrations (the same values summed in the same order; the
+/// demonstrations of one observation pattern share the filter's covariance pass, which
+/// changes no value). Safe to use from several threads; every value is the same whoever
+/// computes it.
+pub struct EvidenceCache<'a> {
+    model: &'a LinearGaussianModel,
+    demos: &'a Demonstrations,
+    params: Vec<TuneParam>,
+    /// Keyed by the bits of the `log10` values.
+    points: Mutex<HashMap<Vec<u64>, Arc<Point>>>,
+}
+
+impl<'a> EvidenceCache<'a> {
+    /// An empty cache for tuning `params` of `model` on subsets of `demos`.
+    ///
+    /// # Errors
+    /// As [`tune`]: no parameter or one named twice; demonstrations that do not fit.
+    pub fn new(
+        model: &'a LinearGaussianModel,
+        demos: &'a Demonstrations,
+        params: &[TuneParam],
+    ) -> Result<Self> {
+        demos.check_fits(model.feature_dim(), model.horizon())?;
+        check_params(params)?;
+        Ok(Self {
+            model,
+            demos,
+            params: params.to_vec(),
+            points: Mutex::new(HashMap::new()),
+        })
+    }
+
+    /// The points of `log10` values every search with `settings` evaluates first (its
+    /// start and the grid of the first coordinate), for computing them ahead
+    /// ([`EvidenceCache::prefetch`]), e.g. in parallel.
+    pub fn grid_points(&self, settings: &TuneSettings) -> Vec<Vec<f64>> {
+        let range = |p: TuneParam| range_of(settings, p);
+        let x = start(&self.params, &range);
+        let (lo, hi) = range(self.params[0]);
+        let (steps, h) = grid(lo, hi, settings.grid_step);
+        let mut out = vec![x.clone()];
+        out.extend((0..=steps).map(|i| {
+            let mut y = x.clone();
+            y[0] = lo + i as f64 * h;
+            y
+        }));
+        out
+    }
+
+    /// Computes `log p(Z^n)` at `log10` values `x` for every demonstration `n` of `seqs`
+    /// not computed yet.
+    ///
+    /// # Panics
+    /// If a demonstration index is out of range.
+    pub fn prefetch(&self, x: &[f64], seqs: &[usize]) {
+        self.values(x, seqs);
+    }
+
+    /// `Σ_{n ∈ subset} log p(Z^n)` at `log10` values `x` (in the order of `subset`), `−∞`
+    /// where the model or a filter fails or the sum is NaN: the objective of [`tune`] on
+    /// the selected demonstrations.
+    ///
+    /// # Panics
+    /// If a demonstration index is out of range.
+    pub fn evidence(&self, x: &[f64], subset: &[usize]) -> f64 {
+        match self.values(x, subset).into_iter().collect::<Option<Vec<f64>>>() {
+            Some(v) => finite_or_neg_inf(v.iter().sum()),
+            None => f64::NEG_INFINITY,
+        }
+    }
+
+    /// [`tune`] on the demonstrations `subset` (indices into the cache's demonstrations):
+    /// the same search and the same result as `tune(model, &demos.select(subset)?, …)`.
+    ///
+    /// # Errors
+    /// An empty subset; no finite evidence anywhere on the grid.
+    ///
+    /// # Panics
+    /// If a demonstration index is out of range.
+    pub fn tune(&self, subset: &[usize], settings: &TuneSettings) -> Result<TuneResult> {
+        if subset.is_empty() {
+            return Err(Error::NoSequences);
+        }
+        search(self.model.params(), &self.params, settings, &mut |x| {
+            self.evidence(x, subset)
+        })
+    }
+
+    /// The point at `x`, created empty if new.
+    fn point(&self, x: &[f64]) -> Arc<Point> {
+        let key: Vec<u64> = x.iter().map(|v| v.to_bits()).collect();
+        let mut points = self.points.lock().expect("no panic while holding the lock");
+        points
+            .entry(key)
+            .or_insert_with(|| {
+                Arc::new(Point {
+                    model: OnceLock::new(),
+                    values: Mutex::new(vec![None; self.demos.len()]),
+                })
+            })
+            .clone()
+    }
+
+    /// `log p(Z^n)` at `x` for each `n` of `seqs` (`None` where the model or the filter
+    /// fails), computing the missing ones: one filter per observation pattern.
+    fn values(&self, x: &[f64], seqs: &[usize]) -> Vec<Option<f64>> {
+        assert!(
+            seqs.iter().all(|&s| s < self.demos.len()),
+            "demonstration index out of range"
+        );
+        let point = self.point(x);
+        let built = point.model.get_or_init(|| {
+            model_at(self.model.params(), &self.params, x)
+                .ok()
+                .map(|m| {
+                    let prior = prior_policy(&m);
+                    (m, prior)
+                })
+        });
+        let Some((model, prior)) = built else {
+            return vec![None; seqs.len()];
+        };
+        let missing: Vec<usize> = {
+            let v = point.values.lock().expect("no panic while holding the lock");
+            let mut m: Vec<usize> = seqs.iter().copied().filter(|&s| v[s].is_none()).collect();
+            m.sort_unstable();
+            m.dedup();
+            m
+        };
+        let mut computed = Vec::new();
+        for group in pattern_groups(self.demos, &missing) {
+            let values = group_log_likelihoods(model, prior, self.demos, &group);
+            match values {
+                Ok(v) => computed.extend(group.into_iter().zip(v.into_iter().map(Some))),
+                Err(_) => computed.extend(group.into_iter().map(|s| (s, None))),
+            }
+        }
+        let mut v = point.values.lock().expect("no panic while holding the lock");
+        for (s, value) in computed {
+            v[s] = Some(value);
+        }
+        seqs.iter().map(|&s| v[s].expect("computed above")).collect()
+    }
+}
+
+/// The `log10` search range of `p`: the override in `settings` or the default.
+fn range_of(settings: &TuneSettings, p: TuneParam) -> (f64, f64) {
+    settings
+        .ranges
+        .iter()
+        .find(|r| r.0 == p)
+        .map(|r| (r.1, r.2))
+        .unwrap_or_else(|| p.range())
 }
