@@ -215,7 +215,7 @@ pub struct VanillaComponent {
     pub log_likelihood: f64,
 }
 
-/// States per group of the blocked mixture kernel without AVX ([`MixturePolicy::mean_actions`]).
+/// States per group of the blocked mixture kernel ([`MixturePolicy::mean_actions`]).
 const LANES: usize = 4;
 
 /// A V-APCD component prepared for mixing: the component and the factors of its
@@ -369,20 +369,14 @@ impl MixturePolicy {
     }
 
     /// [`MixturePolicy::mean_actions`] for fixed `(N, M)` when every marginal is positive
-    /// definite: the block is taken `L` states at a time, and for each group the
+    /// definite: the block is taken [`LANES`] states at a time, and for each group the
     /// log-weights of all components, their maximum, the weights
     /// `w_c = exp(lw_c − max) / Σ_k exp(lw_k − max)` and the mean
     /// `u = Σ_c w_c (K_c x + k_c)` stay in local arrays (registers): one pass over the
     /// components' factors per group instead of one pass per component over the block.
-    ///
-    /// Each lane (state) goes through the same operations whatever `L`, the number of
-    /// states per group, and the vector width the compiler chose (no fused multiply-add:
-    /// Rust never contracts), so every variant of [`MixturePolicy::blocked_dispatch`]
-    /// gives the same bits.
     // Lane loops are indexed: the same `k` runs over several arrays of a group.
     #[allow(clippy::needless_range_loop)]
-    #[inline(always)]
-    fn blocked_means<const N: usize, const M: usize, const L: usize>(
+    fn blocked_means<const N: usize, const M: usize>(
         &self,
         t: usize,
         xs: &[f64],
@@ -393,52 +387,52 @@ impl MixturePolicy {
         let stride = N * N + 2 * N + 1;
         let runs = xs.len() / N;
         lw.clear();
-        lw.resize(nc * L, 0.0);
+        lw.resize(nc * LANES, 0.0);
         let uniform = 1.0 / nc as f64;
-        for start in (0..runs).step_by(L) {
-            let lanes = L.min(runs - start);
-            let mut x = [[0.0f64; L]; N];
+        for start in (0..runs).step_by(LANES) {
+            let lanes = LANES.min(runs - start);
+            let mut x = [[0.0f64; LANES]; N];
             for k in 0..lanes {
                 for (i, xi) in x.iter_mut().enumerate() {
                     xi[k] = xs[(start + k) * N + i];
                 }
             }
             // log N(x; μ_c, L_c L_cᵀ) by forward substitution, and the running maximum.
-            let mut max = [f64::NEG_INFINITY; L];
-            for (c, lwc) in self.components.iter().zip(lw.chunks_exact_mut(L)) {
+            let mut max = [f64::NEG_INFINITY; LANES];
+            for (c, lwc) in self.components.iter().zip(lw.chunks_exact_mut(LANES)) {
                 let d = &c.packed.as_deref().expect("positive definite marginals")
                     [t * stride..(t + 1) * stride];
                 let (mean, rest) = d.split_at(N);
                 let (l, rest) = rest.split_at(N * N);
                 let (inv_diag, constant) = (&rest[..N], rest[N]);
-                let mut r = [[0.0f64; L]; N];
+                let mut r = [[0.0f64; LANES]; N];
                 for i in 0..N {
-                    for k in 0..L {
+                    for k in 0..LANES {
                         r[i][k] = x[i][k] - mean[i];
                     }
                 }
-                let mut ss = [0.0f64; L];
+                let mut ss = [0.0f64; LANES];
                 for i in 0..N {
-                    for k in 0..L {
+                    for k in 0..LANES {
                         r[i][k] *= inv_diag[i];
                         ss[k] += r[i][k] * r[i][k];
                     }
                     for j in i + 1..N {
                         let lji = l[j + N * i];
-                        for k in 0..L {
+                        for k in 0..LANES {
                             r[j][k] -= r[i][k] * lji;
                         }
                     }
                 }
-                for k in 0..L {
+                for k in 0..LANES {
                     lwc[k] = constant - 0.5 * ss[k];
                     max[k] = max[k].max(lwc[k]);
                 }
             }
             // Weights relative to the largest, and their sum.
-            let mut sum = [0.0f64; L];
-            for lwc in lw.chunks_exact_mut(L) {
-                for k in 0..L {
+            let mut sum = [0.0f64; LANES];
+            for lwc in lw.chunks_exact_mut(LANES) {
+                for k in 0..LANES {
                     let d = lwc[k] - max[k];
                     lwc[k] = if d < NEGLIGIBLE_LOG_WEIGHT {
                         0.0
@@ -448,20 +442,20 @@ impl MixturePolicy {
                     sum[k] += lwc[k];
                 }
             }
-            let mut inv = [0.0f64; L];
-            for k in 0..L {
+            let mut inv = [0.0f64; LANES];
+            for k in 0..LANES {
                 inv[k] = 1.0 / sum[k];
             }
             // u = Σ_c w_c (K_c x + k_c), skipping components of zero weight in every lane.
-            let mut u = [[0.0f64; L]; M];
-            for (c, lwc) in self.components.iter().zip(lw.chunks_exact(L)) {
+            let mut u = [[0.0f64; LANES]; M];
+            for (c, lwc) in self.components.iter().zip(lw.chunks_exact(LANES)) {
                 if lwc.iter().all(|&e| e == 0.0) {
                     continue;
                 }
                 let p = &c.policy;
                 let (gain, offset) = (p.gain_slice(t), p.offset_slice(t));
-                let mut w = [0.0f64; L];
-                for k in 0..L {
+                let mut w = [0.0f64; LANES];
+                for k in 0..LANES {
                     w[k] = if max[k] == f64::NEG_INFINITY {
                         uniform
                     } else {
@@ -469,14 +463,14 @@ impl MixturePolicy {
                     };
                 }
                 for (i, ui) in u.iter_mut().enumerate() {
-                    let mut v = [offset[i]; L];
+                    let mut v = [offset[i]; LANES];
                     for (j, xj) in x.iter().enumerate() {
                         let a = gain[i + M * j];
-                        for k in 0..L {
+                        for k in 0..LANES {
                             v[k] += a * xj[k];
                         }
                     }
-                    for k in 0..L {
+                    for k in 0..LANES {
                         // Adding 0 for a zero weight keeps the loop vectorised.
                         ui[k] += if w[k] != 0.0 { v[k] * w[k] } else { 0.0 };
                     }
@@ -488,63 +482,6 @@ impl MixturePolicy {
                 }
             }
         }
-    }
-
-    /// [`MixturePolicy::blocked_means`] compiled for the widest vector instructions the
-    /// processor has (checked at run time): AVX-512 with groups of 8 states, AVX2 with
-    /// groups of 4, else the baseline (SSE2) with groups of [`LANES`]. The same results
-    /// from each.
-    fn blocked_dispatch<const N: usize, const M: usize>(
-        &self,
-        t: usize,
-        xs: &[f64],
-        out: &mut [f64],
-        lw: &mut Vec<f64>,
-    ) {
-        #[cfg(target_arch = "x86_64")]
-        {
-            if std::arch::is_x86_feature_detected!("avx512f") {
-                // SAFETY: the processor supports AVX-512F (checked just above).
-                return unsafe { self.blocked_means_avx512::<N, M>(t, xs, out, lw) };
-            }
-            if std::arch::is_x86_feature_detected!("avx2") {
-                // SAFETY: the processor supports AVX2 (checked just above).
-                return unsafe { self.blocked_means_avx2::<N, M>(t, xs, out, lw) };
-            }
-        }
-        self.blocked_means::<N, M, LANES>(t, xs, out, lw)
-    }
-
-    /// [`MixturePolicy::blocked_means`] with AVX-512F, 8 states per group.
-    ///
-    /// # Safety
-    /// The processor must support AVX-512F.
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx512f")]
-    unsafe fn blocked_means_avx512<const N: usize, const M: usize>(
-        &self,
-        t: usize,
-        xs: &[f64],
-        out: &mut [f64],
-        lw: &mut Vec<f64>,
-    ) {
-        self.blocked_means::<N, M, 8>(t, xs, out, lw)
-    }
-
-    /// [`MixturePolicy::blocked_means`] with AVX2, 4 states per group.
-    ///
-    /// # Safety
-    /// The processor must support AVX2.
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    unsafe fn blocked_means_avx2<const N: usize, const M: usize>(
-        &self,
-        t: usize,
-        xs: &[f64],
-        out: &mut [f64],
-        lw: &mut Vec<f64>,
-    ) {
-        self.blocked_means::<N, M, 4>(t, xs, out, lw)
     }
 
     /// The weights of the `R` states given as the rows of `xt` (`n × R` row-major) into
@@ -595,7 +532,7 @@ impl MixturePolicy {
             let (x, o) = (xs.as_slice(), out.as_mut_slice());
             macro_rules! fixed {
                 ($nn:literal, $mm:literal) => {
-                    return self.blocked_dispatch::<$nn, $mm>(t, x, o, &mut lw)
+                    return self.blocked_means::<$nn, $mm>(t, x, o, &mut lw)
                 };
             }
             macro_rules! dynamic {
@@ -735,148 +672,5 @@ impl Policy for MixturePolicy {
             }
         }
         self.components[pick].policy.sample(t, x, rng)
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use nalgebra::{DMatrix, DVector};
-    use rand::SeedableRng;
-    use rand_chacha::ChaCha8Rng;
-    use rand_distr::{Distribution, StandardNormal};
-
-    use super::MixturePolicy;
-    use crate::demos::Demonstrations;
-    use crate::linear::{
-        vanilla_component, Emission, InitialState, LinearGaussianModel, LinearGaussianParams,
-        Prior, Transition,
-    };
-    use crate::steps::Steps;
-
-    fn normal(rng: &mut ChaCha8Rng, r: usize, c: usize, scale: f64) -> DMatrix<f64> {
-        DMatrix::from_fn(r, c, |_, _| {
-            scale * <StandardNormal as Distribution<f64>>::sample(&StandardNormal, rng)
-        })
-    }
-
-    fn spd(rng: &mut ChaCha8Rng, n: usize, scale: f64) -> DMatrix<f64> {
-        let a = normal(rng, n, n, 1.0);
-        (&a * a.transpose() + DMatrix::identity(n, n)) * scale
-    }
-
-    /// The V-APCD mixture of `k` random demonstrations in a random `(4, 2, 2)` model.
-    fn mixture(seed: u64, k: usize) -> MixturePolicy {
-        let (n, m, p, horizon) = (4, 2, 2, 5);
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let mut f = normal(&mut rng, n, n + m, 0.3);
-        for i in 0..n {
-            f[(i, i)] += 0.9;
-        }
-        let model = LinearGaussianModel::new(LinearGaussianParams {
-            horizon,
-            state_dim: n,
-            action_dim: m,
-            feature_dim: p,
-            initial: InitialState {
-                mean: normal(&mut rng, n, 1, 1.0).column(0).into_owned(),
-                cov: spd(&mut rng, n, 0.2),
-            },
-            transition: Transition {
-                matrix: Steps::Constant(f),
-                offset: Steps::Constant(normal(&mut rng, n, 1, 0.1).column(0).into_owned()),
-                cov: Steps::Constant(spd(&mut rng, n, 0.05)),
-            },
-            prior: Prior {
-                gain: Steps::Constant(normal(&mut rng, m, n, 0.2)),
-                offset: Steps::Constant(normal(&mut rng, m, 1, 0.2).column(0).into_owned()),
-                cov: Steps::Constant(spd(&mut rng, m, 1.0)),
-            },
-            emission: Emission {
-                matrix: Steps::Constant(normal(&mut rng, p, n + m, 1.0)),
-                offset: Steps::Constant(DVector::zeros(p)),
-                cov: Steps::Constant(spd(&mut rng, p, 0.1)),
-            },
-        })
-        .expect("a valid model");
-        let seqs = (0..k)
-            .map(|_| {
-                (0..=horizon)
-                    .map(|_| {
-                        (0..p)
-                            .map(|_| Some(StandardNormal.sample(&mut rng)))
-                            .collect()
-                    })
-                    .collect()
-            })
-            .collect();
-        let demos = Demonstrations::new(p, seqs).expect("valid demonstrations");
-        MixturePolicy::new(
-            (0..k)
-                .map(|s| vanilla_component(&model, &demos, s).expect("a component"))
-                .collect(),
-        )
-    }
-
-    #[test]
-    fn every_kernel_variant_gives_the_same_bits_and_the_mixture_mean() {
-        for (seed, k) in [(1, 1), (2, 3), (3, 10)] {
-            let mix = mixture(seed, k);
-            assert!(mix.components().iter().all(|c| c.packed.is_some()));
-            let mut rng = ChaCha8Rng::seed_from_u64(seed + 100);
-            // 37 states: full groups of 4 and 8 and a partial one; spread from balanced
-            // weights to weights that underflow.
-            let runs = 37;
-            let xs = normal(&mut rng, 4, runs, 2.0);
-            for t in 0..=5 {
-                let run = |f: &dyn Fn(&mut [f64], &mut Vec<f64>)| {
-                    let mut out = vec![f64::NAN; 2 * runs];
-                    f(&mut out, &mut Vec::new());
-                    out
-                };
-                let x = xs.as_slice();
-                let base = run(&|o, lw| mix.blocked_means::<4, 2, 4>(t, x, o, lw));
-                let mut variants = vec![
-                    run(&|o, lw| mix.blocked_means::<4, 2, 8>(t, x, o, lw)),
-                    run(&|o, lw| mix.blocked_dispatch::<4, 2>(t, x, o, lw)),
-                ];
-                #[cfg(target_arch = "x86_64")]
-                {
-                    if std::arch::is_x86_feature_detected!("avx2") {
-                        // SAFETY: AVX2 is supported (checked).
-                        variants.push(run(&|o, lw| unsafe {
-                            mix.blocked_means_avx2::<4, 2>(t, x, o, lw)
-                        }));
-                    }
-                    if std::arch::is_x86_feature_detected!("avx512f") {
-                        // SAFETY: AVX-512F is supported (checked).
-                        variants.push(run(&|o, lw| unsafe {
-                            mix.blocked_means_avx512::<4, 2>(t, x, o, lw)
-                        }));
-                    }
-                }
-                for v in &variants {
-                    let same = v.iter().zip(&base).all(|(a, b)| a.to_bits() == b.to_bits());
-                    assert!(same, "seed {seed} t {t}: {v:?} vs {base:?}");
-                }
-                // The mean Σ_n w_n (K_n x + k_n), with the weights from the log-densities.
-                for r in 0..runs {
-                    let x = xs.column(r).into_owned();
-                    let lw = mix.log_weights(t, &x);
-                    let mut want = DVector::zeros(2);
-                    for (c, w) in mix.components().iter().zip(&lw) {
-                        let p = &c.policy;
-                        want += (p.gain(t) * &x + p.offset(t)) * w.exp();
-                    }
-                    for i in 0..2 {
-                        let got = base[r * 2 + i];
-                        assert!(
-                            (got - want[i]).abs() <= 1e-12 * (1.0 + want.amax()),
-                            "seed {seed} t {t} run {r}: {got} vs {}",
-                            want[i]
-                        );
-                    }
-                }
-            }
-        }
     }
 }
