@@ -136,10 +136,12 @@ fn condition(
     row: &[f64],
     what: &dyn Fn() -> String,
 ) -> Result<f64> {
-    Ok(match condition_cov(&mut xi.cov, model, t, observed, what)? {
-        Some(inn) => condition_mean(&mut xi.mean, &inn, model, t, observed, row),
-        None => 0.0,
-    })
+    Ok(
+        match condition_cov(&mut xi.cov, model, t, observed, what)? {
+            Some(inn) => condition_mean(&mut xi.mean, &inn, model, t, observed, row),
+            None => 0.0,
+        },
+    )
 }
 
 /// Propagates the mean of the belief about `ξ_t` through the transition
@@ -166,6 +168,9 @@ fn predict_cov(xi: &DMatrix<f64>, model: &LinearGaussianModel, t: usize) -> DMat
 fn dyn_dot(a: &[f64], b: &[f64]) -> f64 {
     DVectorView::from_slice(a, a.len()).dot(&DVectorView::from_slice(b, b.len()))
 }
+
+/// `(F_t, f_t)`: the affine map `ξ ↦ F_t ξ + f_t` of a transition.
+type AffineMap<N, D> = (OMatrix<f64, N, D>, OVector<f64, N>);
 
 /// Whether one filter serves demonstration `seq`'s pattern in [`shared_log_likelihoods`]:
 /// at every step all `p` features observed or none.
@@ -220,16 +225,15 @@ where
         let mut c = OMatrix::<f64, D, D>::zeros_generic(d, d);
         c.generic_view_mut((0, 0), (n, n)).copy_from(&x_cov);
         c.generic_view_mut((0, nv), (n, m)).copy_from(&pk);
-        c.generic_view_mut((nv, 0), (m, n)).copy_from(&pk.transpose());
+        c.generic_view_mut((nv, 0), (m, n))
+            .copy_from(&pk.transpose());
         c.generic_view_mut((nv, nv), (m, m))
             .copy_from(&(&gain * &pk + &cov));
         symmetrize(&mut c);
         // `F_t`, `f_t` before the horizon.
-        let next: Option<(OMatrix<f64, N, D>, OVector<f64, N>)> = (t < horizon)
-            .then(|| (typed(tr.matrix.at(t), n, d), typed_v(tr.offset.at(t), n)));
-        let predict_mean = |xi: &OVector<f64, D>| {
-            next.as_ref().map(|(f, f_off)| f * xi + f_off)
-        };
+        let next: Option<AffineMap<N, D>> =
+            (t < horizon).then(|| (typed(tr.matrix.at(t), n, d), typed_v(tr.offset.at(t), n)));
+        let predict_mean = |xi: &OVector<f64, D>| next.as_ref().map(|(f, f_off)| f * xi + f_off);
         let augment_mean = |x: &OVector<f64, N>| {
             let mut xi = OVector::<f64, D>::zeros_generic(d, U1);
             xi.generic_view_mut((0, 0), (n, U1)).copy_from(x);
@@ -257,8 +261,8 @@ where
                 // condition_mean
                 let mut xi = augment_mean(x);
                 let row = demos.row(seq, t);
-                let y = OVector::<f64, P>::from_fn_generic(p, U1, |i, _| row[i] - g_off[i])
-                    - &g * &xi;
+                let y =
+                    OVector::<f64, P>::from_fn_generic(p, U1, |i, _| row[i] - g_off[i]) - &g * &xi;
                 let sy = chol.solve(&y);
                 *total += -0.5
                     * (p.value() as f64 * LN_2PI + log_det + dyn_dot(y.as_slice(), sy.as_slice()));

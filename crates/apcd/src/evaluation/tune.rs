@@ -126,7 +126,12 @@ pub fn apply_params(
 
 /// The objective: `Σ_n log p(Z^n)` at `log10` values `x`, `−∞` where the model or the
 /// filter fails or the sum is NaN.
-fn objective(base: &LinearGaussianParams, demos: &Demonstrations, params: &[TuneParam], x: &[f64]) -> f64 {
+fn objective(
+    base: &LinearGaussianParams,
+    demos: &Demonstrations,
+    params: &[TuneParam],
+    x: &[f64],
+) -> f64 {
     match model_at(base, params, x).and_then(|m| log_evidence(&m, demos)) {
         Ok(v) => finite_or_neg_inf(v.iter().sum()),
         Err(_) => f64::NEG_INFINITY,
@@ -214,7 +219,9 @@ pub fn tune(
     demos.check_fits(model.feature_dim(), model.horizon())?;
     check_params(params)?;
     let base = model.params();
-    search(base, params, settings, &mut |x| objective(base, demos, params, x))
+    search(base, params, settings, &mut |x| {
+        objective(base, demos, params, x)
+    })
 }
 
 /// No parameter or one named twice is an error.
@@ -427,7 +434,11 @@ impl<'a> EvidenceCache<'a> {
     /// # Panics
     /// If a demonstration index is out of range.
     pub fn evidence(&self, x: &[f64], subset: &[usize]) -> f64 {
-        match self.values(x, subset).into_iter().collect::<Option<Vec<f64>>>() {
+        match self
+            .values(x, subset)
+            .into_iter()
+            .collect::<Option<Vec<f64>>>()
+        {
             Some(v) => finite_or_neg_inf(v.iter().sum()),
             None => f64::NEG_INFINITY,
         }
@@ -485,7 +496,10 @@ impl<'a> EvidenceCache<'a> {
             return vec![None; seqs.len()];
         };
         let missing: Vec<usize> = {
-            let v = point.values.lock().expect("no panic while holding the lock");
+            let v = point
+                .values
+                .lock()
+                .expect("no panic while holding the lock");
             let mut m: Vec<usize> = seqs.iter().copied().filter(|&s| v[s].is_none()).collect();
             m.sort_unstable();
             m.dedup();
@@ -499,11 +513,16 @@ impl<'a> EvidenceCache<'a> {
                 Err(_) => computed.extend(group.into_iter().map(|s| (s, None))),
             }
         }
-        let mut v = point.values.lock().expect("no panic while holding the lock");
+        let mut v = point
+            .values
+            .lock()
+            .expect("no panic while holding the lock");
         for (s, value) in computed {
             v[s] = Some(value);
         }
-        seqs.iter().map(|&s| v[s].expect("computed above")).collect()
+        seqs.iter()
+            .map(|&s| v[s].expect("computed above"))
+            .collect()
     }
 }
 
