@@ -110,7 +110,10 @@ pub fn apply_params(
             return Err(Error::Invalid {
                 what: param.name().into(),
                 step: None,
-                message: format!("must be finite and positive, found {v}"),
+                message: format!(
+                    "must be finite and positive, found {}",
+                    crate::error::Num(v)
+                ),
             });
         }
         match param {
