@@ -128,7 +128,13 @@ fn create_temp(dir: &Path, name: &str) -> io::Result<(File, TempGuard)> {
         let path = dir.join(temp_name(name, COUNTER.fetch_add(1, Ordering::Relaxed)));
         let mut file = None;
         let made = TempGuard::create(path, |p| {
-            file = Some(OpenOptions::new().write(true).create_new(true).open(p)?);
+            file = Some(
+                OpenOptions::new()
+                    .read(true)
+                    .write(true)
+                    .create_new(true)
+                    .open(p)?,
+            );
             Ok(())
         });
         match made {
@@ -193,16 +199,8 @@ fn write_replace(
     path: &Path,
     write: impl FnOnce(&mut dyn Write) -> io::Result<()>,
 ) -> io::Result<()> {
-    let name = path
-        .file_name()
-        .ok_or_else(|| io::Error::new(io::ErrorKind::InvalidInput, "not a file name"))?
-        .to_string_lossy()
-        .into_owned();
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
-    let (file, guard) = create_temp(dir, &name)?;
+    let name = file_name(path)?;
+    let (file, guard) = create_temp(parent_dir(path), &name)?;
     let mut w = BufWriter::new(file);
     write(&mut w)?;
     let file = w.into_inner().map_err(io::IntoInnerError::into_error)?;
@@ -234,6 +232,98 @@ fn write_inner(
     match resolve(path)? {
         Target::Replace(p) => write_replace(&p, write),
         Target::Direct(p) => write_direct(&p, write),
+    }
+}
+
+/// A file being written atomically piece by piece (for outputs too large to assemble in
+/// memory): [`AtomicFile::create`] opens a temporary file, [`AtomicFile::file`] gives it
+/// for writing (seeking is allowed), [`AtomicFile::commit`] puts it in place; dropping it
+/// uncommitted removes the temporary file and leaves the target as it was.
+///
+/// The target is resolved as [`write_atomic_with`] does. A regular file (or nothing) is
+/// replaced by renaming the temporary file, written next to it, over it; a FIFO, a
+/// character device or a socket gets its temporary file in the system's temporary directory
+/// and receives its contents only at [`AtomicFile::commit`], so that nothing reaches it if
+/// the writing fails part-way.
+pub(crate) struct AtomicFile {
+    file: File,
+    guard: TempGuard,
+    target: Target,
+}
+
+impl AtomicFile {
+    /// Opens the temporary file for `path` (see [`AtomicFile`]).
+    ///
+    /// # Errors
+    /// The I/O error: `path` is a directory, its directory is missing or not writable.
+    pub(crate) fn create(path: &Path) -> io::Result<Self> {
+        let target = resolve(path)?;
+        let (dir, name) = match &target {
+            Target::Replace(p) => (parent_dir(p).to_path_buf(), file_name(p)?),
+            Target::Direct(p) => (std::env::temp_dir(), file_name(p)?),
+        };
+        let (file, guard) = create_temp(&dir, &name)?;
+        Ok(Self {
+            file,
+            guard,
+            target,
+        })
+    }
+
+    /// The temporary file.
+    pub(crate) fn file(&mut self) -> &mut File {
+        &mut self.file
+    }
+
+    /// Puts the written file in place: renamed over the target (keeping a replaced file's
+    /// permissions), or copied into a FIFO or device.
+    ///
+    /// # Errors
+    /// The I/O error; the temporary file is then removed.
+    pub(crate) fn commit(mut self) -> io::Result<()> {
+        match &self.target {
+            Target::Replace(p) => {
+                if let Ok(meta) = fs::metadata(p) {
+                    if meta.is_file() {
+                        let _ = fs::set_permissions(self.guard.path(), meta.permissions());
+                    }
+                }
+                drop(self.file);
+                self.guard.persist(p)
+            }
+            Target::Direct(p) => {
+                use std::io::{Seek, SeekFrom};
+                self.file.seek(SeekFrom::Start(0))?;
+                let mut out = OpenOptions::new().write(true).open(p)?;
+                io::copy(&mut self.file, &mut out)?;
+                out.flush()
+            }
+        }
+    }
+}
+
+impl Write for AtomicFile {
+    fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
+        self.file.write(buf)
+    }
+
+    fn flush(&mut self) -> io::Result<()> {
+        self.file.flush()
+    }
+}
+
+fn file_name(path: &Path) -> io::Result<String> {
+    Ok(path
+        .file_name()
+        .ok_or_else(|| io::Error::new(io::ErrorKind::InvalidInput, "not a file name"))?
+        .to_string_lossy()
+        .into_owned())
+}
+
+fn parent_dir(path: &Path) -> &Path {
+    match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
     }
 }
 

@@ -11,7 +11,8 @@
 //! and, for both: [`read_model`] / [`parse_model`] → [`Model`], dispatched on the model
 //! file's optional `"kind"` (`"linear_gaussian"`, the default, or `"discrete"`);
 //! [`DemoFormat`], a demonstration file's format by its extension; [`write_atomic`], a
-//! file is either written completely or not at all.
+//! file is either written completely or not at all; [`write_rollout_blocks`], the arrays
+//! of a rollout written block of runs by block of runs (bounded memory).
 //!
 //! Every error is a [`FormatError`] whose message is one line naming the file, the field
 //! and the step (or the CSV line), e.g.
@@ -48,6 +49,7 @@
 #![warn(missing_docs)]
 
 mod atomic;
+mod blocks;
 pub mod discrete;
 mod error;
 mod fields;
@@ -62,6 +64,7 @@ mod sequences;
 pub use atomic::{
     exit_removing_temp_files, remove_pending_temp_files, write_atomic, write_atomic_with,
 };
+pub use blocks::{write_rollout_blocks, RolloutBlock, RolloutSpec};
 pub use error::{FormatError, Location, Result};
 pub use model::{parse_model, read_model, Model, KIND_DISCRETE, KIND_LINEAR_GAUSSIAN};
 pub use sequences::DemoFormat;

@@ -28,49 +28,57 @@ const END_OF_CENTRAL: u32 = 0x0605_4b50;
 const DOS_DATE: u16 = (1 << 5) | 1;
 const DOS_TIME: u16 = 0;
 
-/// A zip archive of the entries, stored (method 0); `None` beyond the 4 GiB limits.
-pub(crate) fn zip_stored(entries: &[(String, Vec<u8>)]) -> Option<Vec<u8>> {
-    let total: usize = entries
-        .iter()
-        .map(|(n, d)| 76 + 2 * n.len() + d.len())
-        .sum();
-    if total + 22 > u32::MAX as usize || entries.len() > u16::MAX as usize {
-        return None;
+/// The size of a local file header for an entry named `name` (30 bytes and the name).
+pub(crate) fn local_header_len(name: &str) -> usize {
+    30 + name.len()
+}
+
+/// The local file header of a stored entry: signature, version 2.0, no flags, method 0
+/// (stored), the fixed date, CRC-32, sizes, name.
+pub(crate) fn local_header(name: &str, crc: u32, size: u32) -> Vec<u8> {
+    let mut out = Vec::with_capacity(local_header_len(name));
+    out.extend_from_slice(&LOCAL_HEADER.to_le_bytes());
+    for v in [20u16, 0, 0, DOS_TIME, DOS_DATE] {
+        out.extend_from_slice(&v.to_le_bytes());
     }
-    let mut out = Vec::with_capacity(total + 22);
-    let mut central = Vec::new();
-    for (name, data) in entries {
-        let (crc, size, offset) = (crc32(data), data.len() as u32, out.len() as u32);
-        let name_len = name.len() as u16;
-        // Local file header.
-        out.extend_from_slice(&LOCAL_HEADER.to_le_bytes());
-        for v in [20u16, 0, 0, DOS_TIME, DOS_DATE] {
-            out.extend_from_slice(&v.to_le_bytes());
-        }
-        for v in [crc, size, size] {
-            out.extend_from_slice(&v.to_le_bytes());
-        }
-        out.extend_from_slice(&name_len.to_le_bytes());
-        out.extend_from_slice(&0u16.to_le_bytes());
-        out.extend_from_slice(name.as_bytes());
-        out.extend_from_slice(data);
-        // Central directory entry.
-        central.extend_from_slice(&CENTRAL_HEADER.to_le_bytes());
-        for v in [20u16, 20, 0, 0, DOS_TIME, DOS_DATE] {
-            central.extend_from_slice(&v.to_le_bytes());
-        }
-        for v in [crc, size, size] {
-            central.extend_from_slice(&v.to_le_bytes());
-        }
-        for v in [name_len, 0, 0, 0, 0] {
-            central.extend_from_slice(&v.to_le_bytes());
-        }
-        central.extend_from_slice(&0u32.to_le_bytes());
-        central.extend_from_slice(&offset.to_le_bytes());
-        central.extend_from_slice(name.as_bytes());
+    for v in [crc, size, size] {
+        out.extend_from_slice(&v.to_le_bytes());
     }
-    let (cd_offset, cd_size) = (out.len() as u32, central.len() as u32);
-    out.extend_from_slice(&central);
+    out.extend_from_slice(&(name.len() as u16).to_le_bytes());
+    out.extend_from_slice(&0u16.to_le_bytes());
+    out.extend_from_slice(name.as_bytes());
+    out
+}
+
+/// The offset of the CRC-32 in a local file header.
+pub(crate) const LOCAL_HEADER_CRC_OFFSET: usize = 14;
+
+/// Appends the central directory entry of a stored entry whose local header is at
+/// `offset`.
+fn central_entry(central: &mut Vec<u8>, name: &str, crc: u32, size: u32, offset: u32) {
+    central.extend_from_slice(&CENTRAL_HEADER.to_le_bytes());
+    for v in [20u16, 20, 0, 0, DOS_TIME, DOS_DATE] {
+        central.extend_from_slice(&v.to_le_bytes());
+    }
+    for v in [crc, size, size] {
+        central.extend_from_slice(&v.to_le_bytes());
+    }
+    for v in [name.len() as u16, 0, 0, 0, 0] {
+        central.extend_from_slice(&v.to_le_bytes());
+    }
+    central.extend_from_slice(&0u32.to_le_bytes());
+    central.extend_from_slice(&offset.to_le_bytes());
+    central.extend_from_slice(name.as_bytes());
+}
+
+/// The end of a zip archive whose entries `(name, crc, size, local header offset)` start
+/// at byte 0 and end at `cd_offset`: the central directory and its end record.
+pub(crate) fn zip_trailer(entries: &[(&str, u32, u32, u32)], cd_offset: u32) -> Vec<u8> {
+    let mut out = Vec::new();
+    for &(name, crc, size, offset) in entries {
+        central_entry(&mut out, name, crc, size, offset);
+    }
+    let cd_size = out.len() as u32;
     out.extend_from_slice(&END_OF_CENTRAL.to_le_bytes());
     let count = entries.len() as u16;
     for v in [0u16, 0, count, count] {
@@ -79,6 +87,39 @@ pub(crate) fn zip_stored(entries: &[(String, Vec<u8>)]) -> Option<Vec<u8>> {
     out.extend_from_slice(&cd_size.to_le_bytes());
     out.extend_from_slice(&cd_offset.to_le_bytes());
     out.extend_from_slice(&0u16.to_le_bytes());
+    out
+}
+
+/// Whether entries of these sizes (names and data) fit a zip archive without zip64.
+pub(crate) fn fits_zip(entries: impl IntoIterator<Item = (usize, usize)>) -> bool {
+    let mut total = 22usize;
+    let mut count = 0usize;
+    for (name, data) in entries {
+        total = total.saturating_add(76 + 2 * name).saturating_add(data);
+        count += 1;
+    }
+    total <= u32::MAX as usize && count <= u16::MAX as usize
+}
+
+/// A zip archive of the entries, stored (method 0); `None` beyond the 4 GiB limits.
+pub(crate) fn zip_stored(entries: &[(String, Vec<u8>)]) -> Option<Vec<u8>> {
+    if !fits_zip(entries.iter().map(|(n, d)| (n.len(), d.len()))) {
+        return None;
+    }
+    let total: usize = entries
+        .iter()
+        .map(|(n, d)| 76 + 2 * n.len() + d.len())
+        .sum();
+    let mut out = Vec::with_capacity(total + 22);
+    let mut index = Vec::with_capacity(entries.len());
+    for (name, data) in entries {
+        let (crc, size, offset) = (crc32(data), data.len() as u32, out.len() as u32);
+        out.extend_from_slice(&local_header(name, crc, size));
+        out.extend_from_slice(data);
+        index.push((name.as_str(), crc, size, offset));
+    }
+    let cd_offset = out.len() as u32;
+    out.extend_from_slice(&zip_trailer(&index, cd_offset));
     Some(out)
 }
 

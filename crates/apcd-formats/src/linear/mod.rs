@@ -34,6 +34,7 @@ pub use policy::{
 };
 pub use policy_arrays::{PolicyArrays, PolicyMethod};
 pub use rollout::{
-    encode_npy, encode_rollout_npz, read_rollout, write_rollout, RolloutArrays, RolloutLayout,
+    encode_npy, encode_rollout_npz, read_rollout, write_rollout, write_rollout_arrays, RolloutArrays,
+    RolloutLayout,
     ROLLOUT_ARRAYS,
 };

@@ -15,7 +15,6 @@
 //! The bytes depend only on the arrays (fixed zip timestamps), so the same rollout gives
 //! the same file.
 
-use std::fs;
 use std::path::Path;
 
 use ndarray::{Array3, ArrayView3};
@@ -23,9 +22,11 @@ use ndarray_npy::{ReadNpyExt, WriteNpyExt};
 
 use apcd::linear::Rollout;
 
-use crate::atomic::write_atomic;
+use crate::blocks::{write_rollout_blocks, RolloutSpec};
 use crate::error::{FormatError, Location, Result};
 use crate::npz::{unzip_stored, zip_stored};
+#[cfg(test)]
+use std::fs;
 
 /// The array names, in the order they are written.
 pub const ROLLOUT_ARRAYS: [&str; 3] = ["states", "actions", "features"];
@@ -121,51 +122,53 @@ pub fn encode_rollout_npz(arrays: &RolloutArrays, path: &Path) -> Result<Vec<u8>
 ///   entries stored uncompressed as `numpy.savez` writes them, written atomically. This
 ///   crate writes the zip itself (`ndarray-npy`'s `npz` feature needs the `zip` crate,
 ///   which the workspace does not depend on); each array must be under 4 GiB (no zip64).
+/// - A path ending in `.npy`: refused (a rollout is three arrays).
 /// - Any other path: a directory (created if missing) receiving `states.npy`,
 ///   `actions.npy` and `features.npy`, each written atomically; other files in it are
 ///   left alone.
 ///
-/// The bytes depend only on the arrays, so the same rollout gives the same files.
+/// The bytes depend only on the arrays, so the same rollout gives the same files. To
+/// write more runs than fit in memory, simulate and write them block by block with
+/// [`crate::write_rollout_blocks`] (the same files).
 ///
 /// # Errors
 /// [`FormatError::Write`] if a file cannot be written (nothing is left behind: a
 /// directory this call created is removed again); [`FormatError::Invalid`] if the arrays
-/// are too large for a `.npz` file, or a directory target exists and is not a directory.
+/// are too large for a `.npz` file, the path ends in `.npy`, or a directory target exists
+/// and is not a directory.
 pub fn write_rollout(path: &Path, rollout: &Rollout) -> Result<RolloutLayout> {
-    let arrays = RolloutArrays::from_rollout(rollout);
-    let layout = RolloutLayout::of(path);
-    match layout {
-        RolloutLayout::Npz => write_atomic(path, &encode_rollout_npz(&arrays, path)?)?,
-        RolloutLayout::Directory => write_directory(path, &arrays)?,
-    }
-    Ok(layout)
+    write_rollout_arrays(path, &RolloutArrays::from_rollout(rollout))
 }
 
-fn write_directory(path: &Path, arrays: &RolloutArrays) -> Result<()> {
-    let created = match fs::metadata(path) {
-        Ok(m) if m.is_dir() => false,
-        Ok(_) => {
-            return Err(FormatError::invalid(
-                path,
-                Location::File,
-                "exists and is not a directory (give a directory, or a name ending in .npz)",
-            ))
-        }
-        Err(_) => {
-            fs::create_dir(path).map_err(|source| FormatError::Write {
-                path: path.to_path_buf(),
-                source,
-            })?;
-            true
-        }
+/// [`write_rollout`] for the arrays of a rollout.
+///
+/// # Errors
+/// As [`write_rollout`].
+///
+/// # Panics
+/// If the arrays' run or step counts differ.
+pub fn write_rollout_arrays(path: &Path, arrays: &RolloutArrays) -> Result<RolloutLayout> {
+    let s = arrays.states.shape();
+    let spec = RolloutSpec {
+        runs: s[0],
+        steps: s[1],
+        tails: [
+            vec![s[2]],
+            vec![arrays.actions.shape()[2]],
+            vec![arrays.features.shape()[2]],
+        ],
     };
-    let result = arrays.named().iter().try_for_each(|(name, a)| {
-        write_atomic(&path.join(format!("{name}.npy")), &encode_npy(a.view()))
-    });
-    if result.is_err() && created {
-        let _ = fs::remove_dir_all(path);
-    }
-    result
+    let whole = |a: &Array3<f64>| -> Vec<f64> {
+        assert_eq!(a.shape()[..2], s[..2], "the arrays of one rollout");
+        a.iter().copied().collect()
+    };
+    write_rollout_blocks(path, &spec, spec.runs.max(1), |_, _| {
+        Ok::<_, FormatError>([
+            whole(&arrays.states),
+            whole(&arrays.actions),
+            whole(&arrays.features),
+        ])
+    })
 }
 
 /// Reads a rollout written by [`write_rollout`]: a `.npz` archive with uncompressed
@@ -282,7 +285,7 @@ mod tests {
         let a = arrays();
         let dir = tempfile::tempdir().unwrap();
         let out = dir.path().join("run");
-        write_directory(&out, &a).unwrap();
+        write_rollout_arrays(&out, &a).unwrap();
         let mut names: Vec<String> = fs::read_dir(&out)
             .unwrap()
             .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
@@ -291,12 +294,12 @@ mod tests {
         assert_eq!(names, ["actions.npy", "features.npy", "states.npy"]);
         assert_eq!(read_rollout(&out).unwrap(), a);
         // Rewriting an existing directory replaces the arrays.
-        write_directory(&out, &a).unwrap();
+        write_rollout_arrays(&out, &a).unwrap();
         assert_eq!(read_rollout(&out).unwrap(), a);
         // A file in the way is an error.
         let file = dir.path().join("file");
         fs::write(&file, b"x").unwrap();
-        let e = write_directory(&file, &a).unwrap_err().to_string();
+        let e = write_rollout_arrays(&file, &a).unwrap_err().to_string();
         assert!(
             e.ends_with(
                 "file: exists and is not a directory (give a directory, or a name ending in .npz)"
@@ -304,7 +307,7 @@ mod tests {
             "{e}"
         );
         // A missing parent: an error and nothing created.
-        assert!(write_directory(&dir.path().join("no/such"), &a).is_err());
+        assert!(write_rollout_arrays(&dir.path().join("no/such"), &a).is_err());
         assert!(!dir.path().join("no").exists());
     }
 
@@ -313,9 +316,9 @@ mod tests {
         assert_eq!(RolloutLayout::of(Path::new("a/b.npz")), RolloutLayout::Npz);
         assert_eq!(RolloutLayout::of(Path::new("b.NPZ")), RolloutLayout::Npz);
         assert_eq!(RolloutLayout::of(Path::new("b")), RolloutLayout::Directory);
-        assert_eq!(
-            RolloutLayout::of(Path::new("b.npy")),
-            RolloutLayout::Directory
-        );
+        let dir = tempfile::tempdir().unwrap();
+        let e = write_rollout_arrays(&dir.path().join("b.npy"), &arrays()).unwrap_err();
+        assert!(e.to_string().contains("not one .npy file"), "{e}");
+        assert_eq!(fs::read_dir(dir.path()).unwrap().count(), 0);
     }
 }

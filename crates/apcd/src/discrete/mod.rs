@@ -79,5 +79,5 @@ pub use demos::SymbolDemonstrations;
 pub use model::{DiscreteModel, DiscreteParams, SUM_TOLERANCE};
 pub use natural::{natural, NaturalSolution};
 pub use policy::{ImpossibleStates, StateMarginals, TabularPolicy, ValueTables};
-pub use simulation::{sample_demonstrations, simulate, Trajectory};
+pub use simulation::{run_rng, sample_demonstrations, simulate, simulate_runs, Trajectory};
 pub use vanilla::{vanilla, vanilla_component, VanillaComponent, VanillaSolution};

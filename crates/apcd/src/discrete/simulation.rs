@@ -1,6 +1,7 @@
 //! Simulation of the discrete closed loop.
 
-use rand::Rng;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 
 use super::demos::SymbolDemonstrations;
 use super::model::DiscreteModel;
@@ -123,6 +124,57 @@ where
         }
     }
     Ok(run)
+}
+
+/// The generator of run `run` of an experiment seeded with `seed`:
+/// `ChaCha8Rng::seed_from_u64(seed)` switched to stream `run` (`ChaCha8Rng::set_stream`),
+/// so every run has its own draws whatever the number of runs, the order or the blocks in
+/// which they are simulated ([`simulate_runs`]).
+pub fn run_rng(seed: u64, run: usize) -> ChaCha8Rng {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(run as u64);
+    rng
+}
+
+/// The runs `first_run..first_run + runs` of the closed loop of `model` under `policy`
+/// ([`simulate`]), run `r` drawn from its own generator [`run_rng`]`(seed, r)`: the same
+/// seed gives the same runs, and the runs of a block are those of the whole experiment
+/// (`simulate_runs(.., 0, 10)` = `simulate_runs(.., 0, 4)` followed by
+/// `simulate_runs(.., 4, 6)`), so `apcd rollout` can write many runs block by block.
+///
+/// # Errors
+/// As [`simulate`] (the first failing run's error).
+///
+/// ```
+/// use apcd::discrete::{simulate_runs, DiscreteModel, DiscreteParams};
+/// use apcd::Steps;
+///
+/// let model = DiscreteModel::new(DiscreteParams {
+///     horizon: 4, states: 2, actions: 2, features: 2,
+///     initial: vec![0.5, 0.5],
+///     transition: Steps::Constant(vec![0.9, 0.1, 0.2, 0.8, 0.3, 0.7, 0.6, 0.4]),
+///     prior: Steps::Constant(vec![0.5; 4]),
+///     emission: Steps::Constant(vec![0.8, 0.2, 0.7, 0.3, 0.1, 0.9, 0.4, 0.6]),
+/// })?;
+/// let prior = model.prior_policy();
+/// let all = simulate_runs(&model, &prior, 7, 0, 10)?;
+/// let tail = simulate_runs(&model, &prior, 7, 4, 6)?;
+/// assert_eq!(&all[4..], &tail[..]);
+/// # Ok::<(), apcd::Error>(())
+/// ```
+pub fn simulate_runs<P>(
+    model: &DiscreteModel,
+    policy: &P,
+    seed: u64,
+    first_run: usize,
+    runs: usize,
+) -> Result<Vec<Trajectory>>
+where
+    P: Policy<State = usize, Action = usize> + ?Sized,
+{
+    (first_run..first_run + runs)
+        .map(|r| simulate(model, policy, &mut run_rng(seed, r)))
+        .collect()
 }
 
 /// `count` independent runs of the closed loop under `policy`, as demonstrations of their

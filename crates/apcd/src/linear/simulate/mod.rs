@@ -167,7 +167,10 @@ impl Simulator {
     /// # Errors
     /// [`Error::StepCount`] if the policy's or the noise's horizon is not the model's;
     /// [`Error::Shape`] if the policy's dimensions ([`BatchPolicy::dims`]) or the noise's
-    /// do not match the model's, or the policy returns actions of the wrong shape.
+    /// do not match the model's, or the policy returns actions of the wrong shape;
+    /// [`Error::SimulationNotFinite`] naming the run (`noise.first_run() + r`) and the step
+    /// where a state, an action or a feature first stops being finite (the closed loop
+    /// diverged, e.g. an unstable `F_t` over a long horizon or an enormous gain).
     pub fn run_into<P: BatchPolicy + ?Sized>(
         &self,
         policy: &P,
@@ -230,6 +233,8 @@ impl Simulator {
             &noise.initial,
             x.as_mut_slice(),
         );
+        let first = noise.first_run();
+        check_finite("state", x.as_slice(), n, first, 0)?;
         out.states[..bn].copy_from_slice(x.as_slice());
         for t in 0..steps {
             match mode {
@@ -237,6 +242,7 @@ impl Simulator {
                 ActionMode::Sampled => policy.sample_actions(t, &x, noise.action_draws(t), &mut u),
             }
             shape("policy action", Some(t), u.nrows(), u.ncols(), m, runs)?;
+            check_finite("action", u.as_slice(), m, first, t)?;
             out.actions[t * bm..(t + 1) * bm].copy_from_slice(u.as_slice());
             let em = self.emission.at(t);
             let step_emission = StepEmission {
@@ -268,13 +274,36 @@ impl Simulator {
                 step_emission,
                 tr,
             );
+            check_finite("feature", &out.features[t * bp..(t + 1) * bp], p, first, t)?;
             if t < horizon {
-                x.as_mut_slice()
-                    .copy_from_slice(&out.states[(t + 1) * bn..(t + 2) * bn]);
+                let next = &out.states[(t + 1) * bn..(t + 2) * bn];
+                check_finite("state", next, n, first, t + 1)?;
+                x.as_mut_slice().copy_from_slice(next);
             }
         }
         Ok(())
     }
+}
+
+/// Checks the `dim × R` block of step `step` (states, actions or features of every run):
+/// `Ok` if every entry is finite, else [`Error::SimulationNotFinite`] naming `what`, the
+/// step and the first run with a NaN or an infinity (`first_run + r`, the run's index in
+/// the whole experiment, see [`Noise::first_run`]). A diverging closed loop is stopped at
+/// the first step it leaves the floats, so no NaN reaches a rollout (where it would read
+/// as a missing feature when fed back to learning).
+fn check_finite(what: &str, block: &[f64], dim: usize, first_run: usize, step: usize) -> Result<()> {
+    if block.iter().all(|v| v.is_finite()) {
+        return Ok(());
+    }
+    let r = block
+        .chunks_exact(dim.max(1))
+        .position(|c| c.iter().any(|v| !v.is_finite()))
+        .unwrap_or(0);
+    Err(Error::SimulationNotFinite {
+        what: what.into(),
+        run: first_run + r,
+        step,
+    })
 }
 
 /// Closed-loop simulation of a linear-Gaussian model under a policy, with **common random

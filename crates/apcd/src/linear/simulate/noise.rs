@@ -46,6 +46,8 @@ const STREAMS_PER_RUN: u64 = 8;
 /// consumes it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Noise {
+    /// The global index of the first run held (0 unless made by [`Noise::for_runs`]).
+    first_run: usize,
     runs: usize,
     horizon: usize,
     state_dim: usize,
@@ -67,10 +69,12 @@ fn standard_normal(rng: &mut ChaCha8Rng) -> f64 {
     <StandardNormal as Distribution<f64>>::sample(&StandardNormal, rng)
 }
 
-/// Fills `steps` blocks of `dim × runs` from the per-run streams of one kind.
+/// Fills `steps` blocks of `dim × runs` from the per-run streams of one kind, for the
+/// runs `first..first + runs`.
 fn draw_blocks(
     seed: u64,
     kind: u64,
+    first: usize,
     runs: usize,
     steps: usize,
     dim: usize,
@@ -80,7 +84,7 @@ fn draw_blocks(
     let block = dim * runs;
     for r in 0..runs {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        rng.set_stream(STREAMS_PER_RUN * r as u64 + kind);
+        rng.set_stream(STREAMS_PER_RUN * (first + r) as u64 + kind);
         for t in 0..steps {
             let col = t * block + r * dim;
             for v in &mut out[col..col + dim] {
@@ -111,18 +115,47 @@ impl Noise {
         feature_dim: usize,
         seed: u64,
     ) -> Self {
+        Self::for_runs(0, runs, horizon, state_dim, action_dim, feature_dim, seed)
+    }
+
+    /// The draws of the runs `first_run..first_run + runs` of [`Noise::new`] with the same
+    /// seed and dimensions: run `r` of this noise is run `first_run + r` of the whole
+    /// experiment (its own streams, see [`Noise`]), so a long experiment can be simulated
+    /// block of runs by block of runs with the same draws, and errors name the global run
+    /// ([`Noise::first_run`]).
+    ///
+    /// ```
+    /// use apcd::linear::Noise;
+    /// let all = Noise::new(10, 5, 2, 1, 1, 3);
+    /// let block = Noise::for_runs(4, 3, 5, 2, 1, 1, 3);
+    /// assert_eq!(block.first_run(), 4);
+    /// assert_eq!(block.process(2), all.process(2).columns(4, 3));
+    /// assert_eq!(block.selection(5), &all.selection(5)[4..7]);
+    /// ```
+    pub fn for_runs(
+        first_run: usize,
+        runs: usize,
+        horizon: usize,
+        state_dim: usize,
+        action_dim: usize,
+        feature_dim: usize,
+        seed: u64,
+    ) -> Self {
         let steps = horizon + 1;
+        let (f, r) = (first_run, runs);
         Self {
+            first_run,
             runs,
             horizon,
             state_dim,
             action_dim,
             feature_dim,
-            initial: draw_blocks(seed, STREAM_INITIAL, runs, 1, state_dim, standard_normal),
+            initial: draw_blocks(seed, STREAM_INITIAL, f, r, 1, state_dim, standard_normal),
             process: draw_blocks(
                 seed,
                 STREAM_PROCESS,
-                runs,
+                f,
+                r,
                 horizon,
                 state_dim,
                 standard_normal,
@@ -130,7 +163,8 @@ impl Noise {
             action: draw_blocks(
                 seed,
                 STREAM_ACTION,
-                runs,
+                f,
+                r,
                 steps,
                 action_dim,
                 standard_normal,
@@ -138,12 +172,13 @@ impl Noise {
             measurement: draw_blocks(
                 seed,
                 STREAM_MEASUREMENT,
-                runs,
+                f,
+                r,
                 steps,
                 feature_dim,
                 standard_normal,
             ),
-            selection: draw_blocks(seed, STREAM_SELECTION, runs, steps, 1, |rng| {
+            selection: draw_blocks(seed, STREAM_SELECTION, f, r, steps, 1, |rng| {
                 rng.random::<f64>()
             }),
         }
@@ -152,6 +187,25 @@ impl Noise {
     /// [`Noise::new`] with the model's horizon and dimensions.
     pub fn for_model(model: &LinearGaussianModel, runs: usize, seed: u64) -> Self {
         Self::new(
+            runs,
+            model.horizon(),
+            model.state_dim(),
+            model.action_dim(),
+            model.feature_dim(),
+            seed,
+        )
+    }
+
+    /// [`Noise::for_runs`] with the model's horizon and dimensions: the runs
+    /// `first_run..first_run + runs` of [`Noise::for_model`].
+    pub fn for_model_runs(
+        model: &LinearGaussianModel,
+        first_run: usize,
+        runs: usize,
+        seed: u64,
+    ) -> Self {
+        Self::for_runs(
+            first_run,
             runs,
             model.horizon(),
             model.state_dim(),
@@ -173,6 +227,7 @@ impl Noise {
     ) -> Self {
         let steps = horizon + 1;
         Self {
+            first_run: 0,
             runs,
             horizon,
             state_dim,
@@ -184,6 +239,12 @@ impl Noise {
             measurement: vec![0.0; steps * feature_dim * runs],
             selection: vec![0.0; steps * runs],
         }
+    }
+
+    /// The global index of this noise's first run: `0`, or the `first_run` of
+    /// [`Noise::for_runs`]. Simulation errors name runs by `first_run() + r`.
+    pub fn first_run(&self) -> usize {
+        self.first_run
     }
 
     /// `R`, the number of runs.
