@@ -4,11 +4,13 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Context};
 
-use apcd::linear::{simulate, ActionMode, Noise, Rollout};
+use apcd::discrete::{self, DiscreteModel, Trajectory};
+use apcd::linear::{ActionMode, Noise, Rollout, Simulator};
 use apcd::nonlinear::{self, NonlinearModel};
-use apcd_formats::linear::{read_policy_for, write_rollout, LoadedPolicy, RolloutLayout};
+use apcd_formats::discrete as dfiles;
+use apcd_formats::linear::{read_policy_for, LoadedPolicy, RolloutLayout};
 use apcd_formats::nonlinear::{read_nonlinear_model, read_nonlinear_policy};
-use apcd_formats::{read_model, Model};
+use apcd_formats::{read_model, write_rollout_blocks, Model, RolloutBlock, RolloutSpec};
 
 pub const LONG_ABOUT: &str = "\
 Simulate R closed-loop runs of a policy written by `apcd learn` in the model it was
@@ -41,8 +43,10 @@ after the whole simulation succeeded; one summary line goes to standard error. A
 whose horizon or dimensions differ from the model's, a malformed policy file, or
 --runs 0 gives one line `apcd: error: ...` and writes nothing.";
 
-/// Upper bound on the memory of the simulated arrays.
-const MAX_BYTES: u128 = 8 << 30;
+/// The simulated arrays held in memory at once: runs are simulated and written in blocks
+/// of about this many bytes of output (at least one run), so the memory does not grow
+/// with `--runs`.
+const BLOCK_BYTES: usize = 8 << 20;
 
 /// `apcd rollout` options.
 #[derive(Debug, clap::Args)]
@@ -84,52 +88,126 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     }
     let model = match read_model(&args.model)? {
         Model::LinearGaussian(m) => m,
+        Model::Discrete(m) => return run_discrete(args, &m),
         other => bail!(
             "{}: `apcd rollout` cannot simulate a \"{}\" model",
             args.model.display(),
             other.kind()
         ),
     };
-    check_memory(
-        args,
-        model.horizon(),
-        model.state_dim() + model.action_dim() + model.feature_dim(),
-    )?;
     let policy = read_policy_for(&args.policy, &model)?;
-    let noise = Noise::for_model(&model, args.runs, args.seed);
+    let sim = Simulator::new(&model);
     let mode = mode(args);
-    let rollout = match &policy {
-        LoadedPolicy::Natural(p) => simulate(&model, p, &noise, mode),
-        LoadedPolicy::Vanilla(p) => simulate(&model, p, &noise, mode),
-    }
-    .with_context(|| what(args))?;
-    finish(args, &policy, model.horizon(), false, &rollout)
+    let spec = float_spec(args, model.horizon(), [model.state_dim(), model.action_dim(), model.feature_dim()]);
+    let mut rollout = Rollout::new();
+    let layout = write_rollout_blocks(&args.out, &spec, block_runs(&spec), |first, count| {
+        let noise = Noise::for_model_runs(&model, first, count, args.seed);
+        match &policy {
+            LoadedPolicy::Natural(p) => sim.run_into(p, &noise, mode, &mut rollout),
+            LoadedPolicy::Vanilla(p) => sim.run_into(p, &noise, mode, &mut rollout),
+        }
+        .with_context(|| what(args))?;
+        Ok::<_, anyhow::Error>(by_run(&rollout))
+    })?;
+    summary(args, &method(&policy, false), model.horizon(), !args.sample, layout);
+    Ok(())
 }
 
 /// `apcd rollout` for a `planar_arm` or `pendulum` model: the policy file's affine policy
 /// through the nonlinear dynamics ([`nonlinear::simulate`]).
 fn run_nonlinear(args: &Args, model: &NonlinearModel) -> anyhow::Result<()> {
-    check_memory(
-        args,
-        model.horizon(),
-        model.state_dim() + model.action_dim() + model.feature_dim(),
-    )?;
     let policy = read_nonlinear_policy(&args.policy, model)?;
-    let noise = Noise::new(
-        args.runs,
-        model.horizon(),
-        model.state_dim(),
-        model.action_dim(),
-        model.feature_dim(),
-        args.seed,
-    );
     let mode = mode(args);
-    let rollout = match &policy {
-        LoadedPolicy::Natural(p) => nonlinear::simulate(model, p, &noise, mode),
-        LoadedPolicy::Vanilla(p) => nonlinear::simulate(model, p, &noise, mode),
+    let spec = float_spec(args, model.horizon(), [model.state_dim(), model.action_dim(), model.feature_dim()]);
+    let layout = write_rollout_blocks(&args.out, &spec, block_runs(&spec), |first, count| {
+        let noise = Noise::for_runs(
+            first,
+            count,
+            model.horizon(),
+            model.state_dim(),
+            model.action_dim(),
+            model.feature_dim(),
+            args.seed,
+        );
+        let rollout = match &policy {
+            LoadedPolicy::Natural(p) => nonlinear::simulate(model, p, &noise, mode),
+            LoadedPolicy::Vanilla(p) => nonlinear::simulate(model, p, &noise, mode),
+        }
+        // `nonlinear::simulate` names the run within the noise's block.
+        .map_err(|e| match e {
+            apcd::Error::SimulationNotFinite { what, run, step } => {
+                apcd::Error::SimulationNotFinite { what, run: first + run, step }
+            }
+            other => other,
+        })
+        .with_context(|| what(args))?;
+        Ok::<_, anyhow::Error>(by_run(&rollout))
+    })?;
+    summary(args, &method(&policy, true), model.horizon(), !args.sample, layout);
+    Ok(())
+}
+
+/// `apcd rollout` for a discrete model: the policy file's policy (for V-APCD the
+/// mixture) sampled in the closed loop, run `r` from its own ChaCha8 stream
+/// ([`discrete::simulate_runs`]); states, actions and features as int64 `(R, T+1)`.
+fn run_discrete(args: &Args, model: &DiscreteModel) -> anyhow::Result<()> {
+    let file = dfiles::read_policy(&args.policy)?;
+    let policy = dfiles::read_policy_for(&args.policy, model)?;
+    let steps = model.horizon() + 1;
+    let spec = RolloutSpec {
+        runs: args.runs,
+        steps,
+        tails: [vec![], vec![], vec![]],
+    };
+    let block = (BLOCK_BYTES / (24 * steps)).max(1);
+    let layout = write_rollout_blocks(&args.out, &spec, block, |first, count| {
+        let runs = discrete::simulate_runs(model, &policy, args.seed, first, count)
+            .with_context(|| what(args))?;
+        let column = |pick: fn(&Trajectory) -> &Vec<usize>| -> Vec<i64> {
+            runs.iter()
+                .flat_map(|r| pick(r).iter().map(|&v| v as i64))
+                .collect()
+        };
+        Ok::<_, anyhow::Error>([
+            column(|r| &r.states),
+            column(|r| &r.actions),
+            column(|r| &r.features),
+        ])
+    })?;
+    let method = match &file {
+        dfiles::PolicyFile::Natural(_) => "natural policy (discrete)".to_string(),
+        dfiles::PolicyFile::Vanilla(v) => format!(
+            "vanilla policy (discrete, mixture of {})",
+            plural(v.components.len(), "component")
+        ),
+    };
+    summary(args, &method, model.horizon(), false, layout);
+    Ok(())
+}
+
+/// The float64 arrays `(R, T+1, n)`, `(R, T+1, m)`, `(R, T+1, p)`.
+fn float_spec(args: &Args, horizon: usize, dims: [usize; 3]) -> RolloutSpec {
+    RolloutSpec {
+        runs: args.runs,
+        steps: horizon + 1,
+        tails: dims.map(|d| vec![d]),
     }
-    .with_context(|| what(args))?;
-    finish(args, &policy, model.horizon(), true, &rollout)
+}
+
+/// The runs per block: about [`BLOCK_BYTES`] of output, at least one run.
+fn block_runs(spec: &RolloutSpec) -> usize {
+    let per_run: usize = spec
+        .tails
+        .iter()
+        .map(|t| spec.steps.saturating_mul(t.iter().product()))
+        .fold(0usize, usize::saturating_add)
+        .saturating_mul(8);
+    (BLOCK_BYTES / per_run.max(1)).max(1)
+}
+
+/// The block's arrays, run-major as the files hold them.
+fn by_run(r: &Rollout) -> RolloutBlock<f64> {
+    [r.states_by_run(), r.actions_by_run(), r.features_by_run()]
 }
 
 fn mode(args: &Args) -> ActionMode {
@@ -148,30 +226,8 @@ fn what(args: &Args) -> String {
     )
 }
 
-/// Refuses a rollout whose arrays would exceed [`MAX_BYTES`]; `dims` is `n + m + p`.
-fn check_memory(args: &Args, horizon: usize, dims: usize) -> anyhow::Result<()> {
-    let per_run = (horizon as u128 + 1) * dims as u128 * 8;
-    if args.runs as u128 * per_run > MAX_BYTES {
-        bail!(
-            "--runs {}: the rollout would need {:.1} GiB of memory (at most {} GiB)",
-            args.runs,
-            (args.runs as u128 * per_run) as f64 / (1u64 << 30) as f64,
-            MAX_BYTES >> 30
-        );
-    }
-    Ok(())
-}
-
-/// Writes the rollout and the summary line (`nonlinear`: the model is a nonlinear one).
-fn finish(
-    args: &Args,
-    policy: &LoadedPolicy,
-    horizon: usize,
-    nonlinear: bool,
-    rollout: &Rollout,
-) -> anyhow::Result<()> {
-    let layout = write_rollout(&args.out, rollout)?;
-    let method = match policy {
+fn method(policy: &LoadedPolicy, nonlinear: bool) -> String {
+    match policy {
         LoadedPolicy::Natural(_) if nonlinear => "natural policy (nonlinear)".to_string(),
         LoadedPolicy::Natural(_) => "natural policy".to_string(),
         LoadedPolicy::Vanilla(_) => format!(
@@ -179,12 +235,16 @@ fn finish(
             plural(policy.components(), "component"),
             if nonlinear { ", nonlinear" } else { "" }
         ),
-    };
+    }
+}
+
+/// The summary line on standard error (`mean`: the actions are the policy's means).
+fn summary(args: &Args, method: &str, horizon: usize, mean: bool, layout: RolloutLayout) {
     eprintln!(
         "apcd: rollout of {method}, {} x {} steps, {} actions, seed {} -> {}{}",
         plural(args.runs, "run"),
         horizon + 1,
-        if args.sample { "sampled" } else { "mean" },
+        if mean { "mean" } else { "sampled" },
         args.seed,
         args.out.display(),
         match layout {
@@ -192,5 +252,4 @@ fn finish(
             RolloutLayout::Directory => " (states.npy, actions.npy, features.npy)",
         }
     );
-    Ok(())
 }

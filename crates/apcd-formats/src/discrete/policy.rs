@@ -4,7 +4,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use apcd::discrete::{NaturalSolution, TabularPolicy, VanillaSolution};
+use apcd::discrete::{DiscreteModel, NaturalSolution, TabularPolicy, VanillaSolution};
 
 use crate::atomic::write_atomic;
 use crate::error::{FormatError, Location, Result};
@@ -255,6 +255,59 @@ pub fn parse_policy(bytes: &[u8], path: &Path) -> Result<PolicyFile> {
 pub fn read_policy(path: &Path) -> Result<PolicyFile> {
     let bytes = crate::io::read_file(path)?;
     parse_policy(&bytes, path)
+}
+
+/// Reads a discrete policy file and converts the policy that acts (the mixture for the
+/// V-APCD) for `model`, e.g. to simulate it (`apcd rollout`).
+///
+/// # Errors
+/// [`FormatError::Read`], [`FormatError::Json`] (an unknown field is one); a `.npz` path
+/// (discrete policies are JSON); [`FormatError::Invalid`] naming the field and the step if
+/// the policy has another number of steps, states or actions than the model, or a row
+/// that is not a distribution.
+pub fn read_policy_for(path: &Path, model: &DiscreteModel) -> Result<TabularPolicy> {
+    if crate::linear::is_npz(path) {
+        return Err(FormatError::invalid(
+            path,
+            Location::File,
+            "discrete policies are JSON files (.npz is for linear-Gaussian policies)",
+        ));
+    }
+    let file = read_policy(path)?;
+    let steps = file.steps();
+    if steps.len() != model.horizon() + 1 {
+        return Err(FormatError::invalid(
+            path,
+            Location::field("steps"),
+            format!(
+                "expected {} steps (the model's horizon {} + 1), found {}",
+                model.horizon() + 1,
+                model.horizon(),
+                steps.len()
+            ),
+        ));
+    }
+    for (t, s) in steps.iter().enumerate() {
+        let at = |m: String| {
+            FormatError::invalid(path, crate::fields::at("probabilities", Some(t), None), m)
+        };
+        if s.probabilities.len() != model.states() {
+            return Err(at(format!(
+                "expected {} rows (the model's states), found {}",
+                model.states(),
+                s.probabilities.len()
+            )));
+        }
+        if let Some(r) = s.probabilities.iter().find(|r| r.len() != model.actions()) {
+            return Err(at(format!(
+                "expected {} entries per row (the model's actions), found {}",
+                model.actions(),
+                r.len()
+            )));
+        }
+    }
+    file.policy()
+        .map_err(|e| FormatError::invalid(path, Location::File, e.to_string()))
 }
 
 /// Writes a discrete policy file atomically (compact JSON, see
