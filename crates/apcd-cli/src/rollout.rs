@@ -32,16 +32,28 @@ file's affine policy (about the final linearisation; vanilla: the mixture with t
 from each component's state_mean and state_cov) acts on the nonlinear model, with the
 same draws:
   z_t = h_t(x_t, u_t) + chol(R_t) v_t,   x_{t+1} = f_t(x_t, u_t) + L_t w_t
-A run whose state (or action, or feature) stops being finite stops the rollout with one
-line naming the run and the step, and nothing is written.
 
-Output (float64, run-major): states (R, T+1, n), actions (R, T+1, m), features
-(R, T+1, p). With --out ending in .npz: one NumPy .npz archive with those three arrays
-(numpy.load(FILE)[\"states\"]); otherwise --out is a directory (created if missing) that
-receives states.npy, actions.npy and features.npy. Files are written atomically and only
-after the whole simulation succeeded; one summary line goes to standard error. A policy
-whose horizon or dimensions differ from the model's, a malformed policy file, or
---runs 0 gives one line `apcd: error: ...` and writes nothing.";
+Discrete models ({\"kind\": \"discrete\"}, a discrete policy file): x_0 ~ p(x_0),
+u_t ~ pi_t(.|x_t) (vanilla: the mixture of the file's \"steps\"), z_t ~ eps_t(.|x_t,u_t),
+x_{t+1} ~ tau_t(.|x_t,u_t); the actions are always drawn (a table has no mean action, so
+--sample changes nothing). Run r draws from its own ChaCha8 stream of --seed.
+
+A run whose state, action or feature stops being finite (an unstable model, an enormous
+gain) stops the rollout with one line naming the run and the step, and nothing is
+written.
+
+Output, run-major: linear and nonlinear models: float64 states (R, T+1, n), actions
+(R, T+1, m), features (R, T+1, p); discrete models: int64 indices states, actions,
+features, each (R, T+1). With --out ending in .npz: one NumPy .npz archive with those
+three arrays (numpy.load(FILE)[\"states\"]); --out ending in .npy is refused (a rollout
+is three arrays); any other --out is a directory (created if missing) that receives
+states.npy, actions.npy and features.npy. The runs are simulated and written in blocks
+(the memory used does not grow with R; the files are the same whatever the blocks), to
+temporary files renamed into place only after the last run succeeded; a rollout larger
+than the free disk space is refused before it starts. One summary line goes to standard
+error. A policy whose horizon or dimensions differ from the model's, a malformed policy
+file (an unknown field or array is one), or --runs 0 gives one line `apcd: error: ...`
+and writes nothing.";
 
 /// The simulated arrays held in memory at once: runs are simulated and written in blocks
 /// of about this many bytes of output (at least one run), so the memory does not grow
@@ -98,7 +110,12 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     let policy = read_policy_for(&args.policy, &model)?;
     let sim = Simulator::new(&model);
     let mode = mode(args);
-    let spec = float_spec(args, model.horizon(), [model.state_dim(), model.action_dim(), model.feature_dim()]);
+    let spec = float_spec(
+        args,
+        model.horizon(),
+        [model.state_dim(), model.action_dim(), model.feature_dim()],
+    );
+    check_disk(args, &spec, 8)?;
     let mut rollout = Rollout::new();
     let layout = write_rollout_blocks(&args.out, &spec, block_runs(&spec), |first, count| {
         let noise = Noise::for_model_runs(&model, first, count, args.seed);
@@ -109,7 +126,13 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         .with_context(|| what(args))?;
         Ok::<_, anyhow::Error>(by_run(&rollout))
     })?;
-    summary(args, &method(&policy, false), model.horizon(), !args.sample, layout);
+    summary(
+        args,
+        &method(&policy, false),
+        model.horizon(),
+        !args.sample,
+        layout,
+    );
     Ok(())
 }
 
@@ -118,7 +141,12 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
 fn run_nonlinear(args: &Args, model: &NonlinearModel) -> anyhow::Result<()> {
     let policy = read_nonlinear_policy(&args.policy, model)?;
     let mode = mode(args);
-    let spec = float_spec(args, model.horizon(), [model.state_dim(), model.action_dim(), model.feature_dim()]);
+    let spec = float_spec(
+        args,
+        model.horizon(),
+        [model.state_dim(), model.action_dim(), model.feature_dim()],
+    );
+    check_disk(args, &spec, 8)?;
     let layout = write_rollout_blocks(&args.out, &spec, block_runs(&spec), |first, count| {
         let noise = Noise::for_runs(
             first,
@@ -136,14 +164,24 @@ fn run_nonlinear(args: &Args, model: &NonlinearModel) -> anyhow::Result<()> {
         // `nonlinear::simulate` names the run within the noise's block.
         .map_err(|e| match e {
             apcd::Error::SimulationNotFinite { what, run, step } => {
-                apcd::Error::SimulationNotFinite { what, run: first + run, step }
+                apcd::Error::SimulationNotFinite {
+                    what,
+                    run: first + run,
+                    step,
+                }
             }
             other => other,
         })
         .with_context(|| what(args))?;
         Ok::<_, anyhow::Error>(by_run(&rollout))
     })?;
-    summary(args, &method(&policy, true), model.horizon(), !args.sample, layout);
+    summary(
+        args,
+        &method(&policy, true),
+        model.horizon(),
+        !args.sample,
+        layout,
+    );
     Ok(())
 }
 
@@ -159,6 +197,7 @@ fn run_discrete(args: &Args, model: &DiscreteModel) -> anyhow::Result<()> {
         steps,
         tails: [vec![], vec![], vec![]],
     };
+    check_disk(args, &spec, 8)?;
     let block = (BLOCK_BYTES / (24 * steps)).max(1);
     let layout = write_rollout_blocks(&args.out, &spec, block, |first, count| {
         let runs = discrete::simulate_runs(model, &policy, args.seed, first, count)
@@ -191,6 +230,63 @@ fn float_spec(args: &Args, horizon: usize, dims: [usize; 3]) -> RolloutSpec {
         runs: args.runs,
         steps: horizon + 1,
         tails: dims.map(|d| vec![d]),
+    }
+}
+
+/// Refuses a rollout whose files would not fit in the free space of the filesystem that
+/// receives `--out` (the memory needed is bounded by the blocks, the disk is not).
+fn check_disk(args: &Args, spec: &RolloutSpec, element: usize) -> anyhow::Result<()> {
+    let entries: u128 = spec
+        .tails
+        .iter()
+        .map(|t| spec.runs as u128 * spec.steps as u128 * t.iter().product::<usize>() as u128)
+        .sum();
+    let bytes = entries * element as u128;
+    let dir = if args.out.is_dir() {
+        args.out.as_path()
+    } else {
+        match args.out.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p,
+            _ => std::path::Path::new("."),
+        }
+    };
+    if let Some(free) = free_bytes(dir) {
+        if bytes > free as u128 {
+            bail!(
+                "--runs {}: the rollout would need {} of disk space, more than is free where --out is",
+                args.runs,
+                human_bytes(bytes)
+            );
+        }
+    }
+    Ok(())
+}
+
+/// The bytes available to this user on the filesystem of `dir`, if known.
+#[cfg(unix)]
+fn free_bytes(dir: &std::path::Path) -> Option<u64> {
+    let s = rustix::fs::statvfs(dir).ok()?;
+    Some(s.f_bavail.saturating_mul(s.f_frsize))
+}
+
+#[cfg(not(unix))]
+fn free_bytes(_dir: &std::path::Path) -> Option<u64> {
+    None
+}
+
+/// `326.4 MB`, `1.2 TB`, ...
+fn human_bytes(b: u128) -> String {
+    let units = ["bytes", "kB", "MB", "GB", "TB", "PB", "EB"];
+    let mut v = b as f64;
+    let mut u = 0;
+    while v >= 1000.0 && u + 1 < units.len() {
+        v /= 1000.0;
+        u += 1;
+    }
+    if u == 0 {
+        format!("{b} bytes")
+    } else {
+        format!("{v:.1} {}", units[u])
     }
 }
 

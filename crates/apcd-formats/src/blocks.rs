@@ -401,7 +401,10 @@ mod tests {
             assert_eq!(fs::read(&p).unwrap(), whole, "block of {block_runs} runs");
             let d = dir.path().join(format!("d{block_runs}"));
             write(&d, &a, block_runs);
-            for (name, x) in ROLLOUT_ARRAYS.iter().zip([&a.states, &a.actions, &a.features]) {
+            for (name, x) in ROLLOUT_ARRAYS
+                .iter()
+                .zip([&a.states, &a.actions, &a.features])
+            {
                 assert_eq!(
                     fs::read(d.join(format!("{name}.npy"))).unwrap(),
                     encode_npy(x.view())
@@ -421,7 +424,9 @@ mod tests {
             tails: [vec![], vec![], vec![]],
         };
         let at = |k: i64, first: usize, count: usize| -> Vec<i64> {
-            (first * 3..(first + count) * 3).map(|j| k * j as i64).collect()
+            (first * 3..(first + count) * 3)
+                .map(|j| k * j as i64)
+                .collect()
         };
         write_rollout_blocks(&p, &s, 2, |f, c| {
             Ok::<_, FormatError>([at(1, f, c), at(-2, f, c), at(7, f, c)])

@@ -18,7 +18,7 @@ use crate::error::{FormatError, Location, Result};
 use crate::fields::{location_of_path, matrix, steps, vector, Obj};
 use crate::json::{self, Json};
 use crate::linear::model::{matrix_json, vector_json};
-use crate::linear::{read_policy_for, LoadedPolicy};
+use crate::linear::{is_npz, read_policy_for, LoadedPolicy, PolicyFile};
 
 /// The `"kind"` of a planar arm model.
 pub const KIND_PLANAR_ARM: &str = "planar_arm";
@@ -307,7 +307,55 @@ pub fn encode_nonlinear_vanilla(sol: &NonlinearVanillaSolution) -> String {
 /// As [`crate::linear::read_policy_for`]: an unreadable or malformed file, or a policy
 /// whose horizon or dimensions are not the model's, naming the field and the step.
 pub fn read_nonlinear_policy(path: &Path, model: &NonlinearModel) -> Result<LoadedPolicy> {
-    read_policy_for(path, model.gaussian_parts())
+    if is_npz(path) {
+        return read_policy_for(path, model.gaussian_parts());
+    }
+    let bytes = crate::io::read_file(path)?;
+    let mut value: serde_json::Value = crate::io::from_json(&bytes, path)?;
+    strip_nonlinear_extras(&mut value);
+    let file: PolicyFile = serde_json::from_value(value).map_err(|e| FormatError::Json {
+        path: path.to_path_buf(),
+        location: Location::File,
+        message: e.to_string(),
+    })?;
+    file.to_policy(model.gaussian_parts(), path)
+}
+
+/// The fields a nonlinear policy file adds to a linear one: at the top level (natural)
+/// or per component (vanilla), and per step.
+const NONLINEAR_RUN_FIELDS: [&str; 2] = ["iterations", "converged"];
+const NONLINEAR_STEP_FIELDS: [&str; 2] = ["nominal_state", "nominal_action"];
+
+/// Removes the nonlinear extras where [`encode_nonlinear_natural`] and
+/// [`encode_nonlinear_vanilla`] put them, so that the rest is read as strictly as a linear
+/// policy file (any other unknown field is an error).
+fn strip_nonlinear_extras(v: &mut serde_json::Value) {
+    fn strip_steps(v: &mut serde_json::Value) {
+        if let Some(steps) = v.get_mut("steps").and_then(|s| s.as_array_mut()) {
+            for step in steps.iter_mut().filter_map(|s| s.as_object_mut()) {
+                for k in NONLINEAR_STEP_FIELDS {
+                    step.remove(k);
+                }
+            }
+        }
+    }
+    let Some(top) = v.as_object_mut() else {
+        return;
+    };
+    for k in NONLINEAR_RUN_FIELDS {
+        top.remove(k);
+    }
+    strip_steps(v);
+    if let Some(comps) = v.get_mut("components").and_then(|c| c.as_array_mut()) {
+        for c in comps.iter_mut() {
+            if let Some(o) = c.as_object_mut() {
+                for k in NONLINEAR_RUN_FIELDS {
+                    o.remove(k);
+                }
+            }
+            strip_steps(c);
+        }
+    }
 }
 
 #[cfg(test)]
@@ -424,5 +472,34 @@ mod tests {
         ] {
             assert!(text.contains(&format!("\"{k}\"")), "{k} missing");
         }
+    }
+
+    #[test]
+    fn policy_files_are_strict_beyond_the_nonlinear_extras() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.json");
+        std::fs::write(&path, PENDULUM).unwrap();
+        let model = read_nonlinear_model(&path).unwrap().unwrap();
+        // A natural policy file of the pendulum (T = 2, n = 2, m = 1) with the extras.
+        let step = serde_json::json!({"gain": [[-1.0, -0.5]], "offset": [0.1], "cov": [[0.5]],
+            "value_hessian": [[1.0, 0.0], [0.0, 1.0]], "value_gradient": [0.0, 0.0],
+            "nominal_state": [0.5, 0.0], "nominal_action": [0.0]});
+        let good = serde_json::json!({"method": "natural", "horizon": 2, "state_dim": 2,
+            "action_dim": 1, "iterations": 4, "converged": true,
+            "steps": [step.clone(), step.clone(), step]});
+        let p = dir.path().join("p.json");
+        let read = |v: &serde_json::Value| {
+            std::fs::write(&p, v.to_string()).unwrap();
+            read_nonlinear_policy(&p, &model).map(|_| ())
+        };
+        read(&good).unwrap();
+        let mut v = good.clone();
+        v["steps"][1]["nominal_states"] = serde_json::json!([0.0, 0.0]);
+        let e = read(&v).unwrap_err().to_string();
+        assert!(e.contains("unknown field `nominal_states`"), "{e}");
+        let mut v = good.clone();
+        v["kind"] = "pendulum".into();
+        let e = read(&v).unwrap_err().to_string();
+        assert!(e.contains("unknown field `kind`"), "{e}");
     }
 }

@@ -291,6 +291,29 @@ impl<'a> NpzReader<'a> {
         Ok(Self { path, entries })
     }
 
+    /// Rejects an archive holding anything but the arrays `allowed` (`name.npy` entries):
+    /// an unknown member is an error naming it, as an unknown field of a JSON file is.
+    pub fn only(&self, allowed: &[&str]) -> Result<()> {
+        for (entry, _) in &self.entries {
+            let known = entry
+                .strip_suffix(".npy")
+                .is_some_and(|n| allowed.contains(&n));
+            if !known {
+                let expected: Vec<String> = allowed.iter().map(|a| format!("'{a}'")).collect();
+                return Err(FormatError::invalid(
+                    self.path,
+                    Location::File,
+                    format!(
+                        "unknown array '{}' (expected {})",
+                        entry.strip_suffix(".npy").unwrap_or(entry),
+                        expected.join(", ")
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+
     /// An error about array `name`.
     pub fn err(&self, name: &str, message: impl Into<String>) -> FormatError {
         FormatError::invalid(self.path, Location::field(name), message)
@@ -396,6 +419,11 @@ mod tests {
             .to_string()
             .starts_with("p.npz: meta: not a float64 array"));
         assert_eq!(r.strings("meta").unwrap(), vec!["x".to_string()]);
+        r.only(&["a", "meta"]).unwrap();
+        assert_eq!(
+            r.only(&["meta", "b"]).unwrap_err().to_string(),
+            "p.npz: unknown array 'a' (expected 'meta', 'b')"
+        );
         assert_eq!(
             r.strings("a").unwrap_err().to_string(),
             "p.npz: a: not a one-dimensional array of byte strings"

@@ -31,8 +31,8 @@ pub use demos::{
 pub(crate) use model::{discrete_model, tensor_location};
 pub use model::{encode_model, read_model, write_model};
 pub use policy::{
-    parse_policy, read_policy, read_policy_for, write_policy, ComponentFile, ComponentStep, Kind, NaturalFile,
-    PolicyFile, Step, VanillaFile,
+    parse_policy, read_policy, read_policy_for, write_policy, ComponentFile, ComponentStep, Kind,
+    NaturalFile, PolicyFile, Step, VanillaFile,
 };
 
 /// A small valid discrete model for the unit tests of this module's files.

@@ -387,4 +387,44 @@ mod tests {
             serde_json::json!([0.5, 0.5])
         );
     }
+
+    #[test]
+    fn unknown_fields_are_refused_and_policies_are_checked_against_the_model() {
+        let m = parse(&text()).unwrap();
+        let demos = SymbolDemonstrations::new(m.features(), vec![vec![Some(0); m.horizon() + 1]]);
+        let sol = apcd::discrete::natural(&m, &demos.unwrap()).unwrap();
+        let good = PolicyFile::natural(&sol).unwrap().to_json();
+        let path = Path::new("p.json");
+        assert!(parse_policy(good.as_bytes(), path).is_ok());
+        type Edit = fn(&mut serde_json::Value);
+        let cases: [(Edit, &str); 3] = [
+            (|v| v["horizon"] = 3.into(), "unknown field `horizon`"),
+            (|v| v["steps"][0]["prob"] = 1.into(), "unknown field `prob`"),
+            (
+                |v| v["method"] = "natural_".into(),
+                "unknown variant `natural_`",
+            ),
+        ];
+        for (edit, fragment) in cases {
+            let mut v: serde_json::Value = serde_json::from_str(&good).unwrap();
+            edit(&mut v);
+            let e = parse_policy(v.to_string().as_bytes(), path)
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(fragment), "{e}");
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("p.json");
+        std::fs::write(&p, &good).unwrap();
+        let policy = read_policy_for(&p, &m).unwrap();
+        assert_eq!(policy.horizon(), m.horizon());
+        let mut v: serde_json::Value = serde_json::from_str(&good).unwrap();
+        v["steps"].as_array_mut().unwrap().pop();
+        std::fs::write(&p, v.to_string()).unwrap();
+        let e = read_policy_for(&p, &m).unwrap_err().to_string();
+        assert!(e.contains("steps: expected"), "{e}");
+        let npz = dir.path().join("p.npz");
+        let e = read_policy_for(&npz, &m).unwrap_err().to_string();
+        assert!(e.contains("discrete policies are JSON files"), "{e}");
+    }
 }

@@ -34,7 +34,6 @@ pub use policy::{
 };
 pub use policy_arrays::{PolicyArrays, PolicyMethod};
 pub use rollout::{
-    encode_npy, encode_rollout_npz, read_rollout, write_rollout, write_rollout_arrays, RolloutArrays,
-    RolloutLayout,
-    ROLLOUT_ARRAYS,
+    encode_npy, encode_rollout_npz, read_rollout, write_rollout, write_rollout_arrays,
+    RolloutArrays, RolloutLayout, ROLLOUT_ARRAYS,
 };

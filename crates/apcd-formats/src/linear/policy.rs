@@ -37,6 +37,7 @@ pub enum PolicyFile {
 
 /// The N-APCD policy `π•_t(u|x) = N(u; K*_t x + k*_t, Σ*_t)` and its value `V•_t`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct NaturalPolicyFile {
     /// `T`.
     pub horizon: usize,
@@ -50,6 +51,7 @@ pub struct NaturalPolicyFile {
 
 /// One step of an N-APCD policy file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct NaturalStep {
     /// `K*_t` (`m × n`, rows).
     pub gain: Vec<Vec<f64>>,
@@ -65,6 +67,7 @@ pub struct NaturalStep {
 
 /// The V-APCD mixture: one component per demonstration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct VanillaPolicyFile {
     /// `T`.
     pub horizon: usize,
@@ -78,6 +81,7 @@ pub struct VanillaPolicyFile {
 
 /// One V-APCD component: the policy conditioned on one demonstration `Z^n`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct VanillaComponentFile {
     /// `log p(Z^n)` under the prior closed loop.
     pub log_likelihood: f64,
@@ -87,6 +91,7 @@ pub struct VanillaComponentFile {
 
 /// One step of a V-APCD component.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct VanillaStep {
     /// `K*_t` (`m × n`).
     pub gain: Vec<Vec<f64>>,
@@ -145,7 +150,9 @@ impl PolicyFile {
     }
 }
 
-/// Parses a policy file (its structure and types; matrix shapes are not checked).
+/// Parses a policy file (its structure and types; matrix shapes are not checked). As
+/// model and demonstration files, a policy file has exactly the fields of its layout: an
+/// unknown field (a misspelling, a field of another kind of file) is an error naming it.
 ///
 /// # Errors
 /// [`FormatError::Json`] with the parser's line and column.
@@ -856,5 +863,70 @@ mod tests {
             file.to_policy(&m, path).unwrap_err().to_string(),
             "p.npz: horizon: 2 does not match the model's horizon 3 (a policy for another model?)"
         );
+    }
+
+    #[test]
+    fn unknown_fields_and_arrays_are_refused() {
+        use crate::npz::{npy_f64, unzip_stored, zip_stored};
+        let (m, d) = (model(), demos());
+        let nat = PolicyArrays::natural(&natural(&m, &d).unwrap()).unwrap();
+        let van = PolicyArrays::vanilla(&vanilla(&m, &d).unwrap()).unwrap();
+        let path = Path::new("p.json");
+        type Edit = fn(&mut serde_json::Value);
+        let cases: [(&PolicyArrays, Edit, &str); 5] = [
+            (
+                &nat,
+                |v| v["model"] = "m.json".into(),
+                "unknown field `model`",
+            ),
+            (
+                &nat,
+                |v| v["steps"][2]["gian"] = 1.into(),
+                "unknown field `gian`",
+            ),
+            (&van, |v| v["weights"] = 1.into(), "unknown field `weights`"),
+            (
+                &van,
+                |v| v["components"][1]["prior"] = 1.into(),
+                "unknown field `prior`",
+            ),
+            (
+                &van,
+                |v| v["components"][0]["steps"][3]["state_var"] = 1.into(),
+                "unknown field `state_var`",
+            ),
+        ];
+        for (arrays, edit, fragment) in cases {
+            let good = arrays.to_json();
+            assert!(parse_policy(good.as_bytes(), path).is_ok());
+            let mut v: serde_json::Value = serde_json::from_str(&good).unwrap();
+            edit(&mut v);
+            let e = parse_policy(v.to_string().as_bytes(), path)
+                .unwrap_err()
+                .to_string();
+            assert!(e.starts_with("p.json: ") && e.contains(fragment), "{e}");
+            assert!(!e.contains('\n'), "{e}");
+        }
+        // An .npz with an array that is not the method's.
+        let npz = Path::new("p.npz");
+        for (arrays, extra) in [(&nat, "state_mean"), (&van, "weights"), (&nat, "notes")] {
+            let good = arrays.to_npz(npz).unwrap();
+            assert!(PolicyArrays::from_npz(&good, npz).is_ok());
+            let mut entries: Vec<(String, Vec<u8>)> = unzip_stored(&good)
+                .unwrap()
+                .into_iter()
+                .map(|(n, b)| (n, b.to_vec()))
+                .collect();
+            entries.push((format!("{extra}.npy"), npy_f64(&[1], &[0.0])));
+            let e = PolicyArrays::from_npz(&zip_stored(&entries).unwrap(), npz)
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.starts_with(&format!(
+                    "p.npz: unknown array '{extra}' (expected 'meta', 'gain'"
+                )),
+                "{e}"
+            );
+        }
     }
 }

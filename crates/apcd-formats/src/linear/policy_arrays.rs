@@ -258,8 +258,9 @@ impl PolicyArrays {
     /// # Errors
     /// [`FormatError::Invalid`], one line naming the file and the array: not an
     /// uncompressed zip archive, a missing or malformed `meta`, a method or kind other
-    /// than a linear-Gaussian `natural` or `vanilla`, a missing array, one that is not
-    /// float64, or shapes that disagree.
+    /// than a linear-Gaussian `natural` or `vanilla`, a missing array, an array that is
+    /// not one of the method's (unknown members are refused, as unknown JSON fields are),
+    /// one that is not float64, or shapes that disagree.
     pub fn from_npz(bytes: &[u8], path: &Path) -> Result<Self> {
         let r = NpzReader::new(bytes, path)?;
         let meta = r.strings("meta")?;
@@ -289,6 +290,18 @@ impl PolicyArrays {
             }
         }
         let vanilla = method == PolicyMethod::Vanilla;
+        let mut members = vec![
+            "meta",
+            "gain",
+            "offset",
+            "cov",
+            "value_hessian",
+            "value_gradient",
+        ];
+        if vanilla {
+            members.extend(["state_mean", "state_cov", "log_likelihood"]);
+        }
+        r.only(&members)?;
         // The gain fixes N, T+1, m and n; every other array must agree.
         let lead = usize::from(vanilla);
         let any = vec![None; lead + 3];

@@ -291,7 +291,13 @@ impl Simulator {
 /// the whole experiment, see [`Noise::first_run`]). A diverging closed loop is stopped at
 /// the first step it leaves the floats, so no NaN reaches a rollout (where it would read
 /// as a missing feature when fed back to learning).
-fn check_finite(what: &str, block: &[f64], dim: usize, first_run: usize, step: usize) -> Result<()> {
+fn check_finite(
+    what: &str,
+    block: &[f64],
+    dim: usize,
+    first_run: usize,
+    step: usize,
+) -> Result<()> {
     if block.iter().all(|v| v.is_finite()) {
         return Ok(());
     }
