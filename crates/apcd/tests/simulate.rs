@@ -916,3 +916,146 @@ fn an_lqr_teacher_runs_through_per_column_and_its_expected_cost_matches() {
         sd / r.sqrt()
     );
 }
+
+/// The runs of a rollout simulated in blocks of runs (`Noise::for_model_runs`) are those of
+/// the whole experiment, bit for bit, for both kinds of policy and both action modes:
+/// `apcd rollout` writes its output block by block.
+#[test]
+fn blocks_of_runs_simulate_exactly_as_the_whole_experiment() {
+    for (seed, o) in [(70, options(4, 2, 2, 12)), (71, options(3, 1, 2, 7))] {
+        let (model, mix) = random_mixture(seed, o, 4);
+        let mut r = rng(seed + 100);
+        let lin = random_policy(&mut r, o.n, o.m, o.horizon);
+        let runs = 11;
+        let whole_noise = Noise::for_model(&model, runs, 9);
+        for mode in [ActionMode::Mean, ActionMode::Sampled] {
+            let policies: [&dyn BatchPolicy; 2] = [&lin, &mix];
+            for policy in policies {
+                let whole = simulate(&model, policy, &whole_noise, mode).unwrap();
+                let sim = Simulator::new(&model);
+                let mut block = Rollout::new();
+                for (first, count) in [(0, 4), (4, 1), (5, 6)] {
+                    let noise = Noise::for_model_runs(&model, first, count, 9);
+                    assert_eq!(noise.first_run(), first);
+                    sim.run_into(policy, &noise, mode, &mut block).unwrap();
+                    for b in 0..count {
+                        let w = first + b;
+                        assert_eq!(block.run_states(b), whole.run_states(w), "{mode:?} run {w}");
+                        assert_eq!(block.run_actions(b), whole.run_actions(w));
+                        assert_eq!(block.run_features(b), whole.run_features(w));
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Which of a run's values first stops being finite, in the order the simulation checks
+/// them: `x_0`, then per step `u_t`, `z_t`, `x_{t+1}`; as `(position, what, step)`.
+type FirstBad = Option<(usize, &'static str, usize)>;
+
+/// A run of the closed loop under a linear-Gaussian policy's mean actions, computed on its
+/// own with nalgebra from the model's parameters and the run's draws (the Cholesky
+/// factors of the positive definite covariances), reporting the first non-finite value.
+fn first_non_finite_by_hand(
+    model: &LinearGaussianModel,
+    policy: &LinearGaussianPolicy,
+    noise: &Noise,
+    r: usize,
+) -> FirstBad {
+    let pr = model.params();
+    let chol = |a: &DMatrix<f64>| a.clone().cholesky().unwrap().l();
+    let finite = |v: &DVector<f64>| v.iter().all(|x| x.is_finite());
+    let mut x = &pr.initial.mean + chol(&pr.initial.cov) * noise.initial().column(r);
+    if !finite(&x) {
+        return Some((0, "state", 0));
+    }
+    for t in 0..=model.horizon() {
+        let u = policy.gain(t) * &x + policy.offset(t);
+        if !finite(&u) {
+            return Some((3 * t + 1, "action", t));
+        }
+        let xi = DVector::from_iterator(x.len() + u.len(), x.iter().chain(u.iter()).copied());
+        let z = pr.emission.matrix.at(t) * &xi
+            + pr.emission.offset.at(t)
+            + chol(pr.emission.cov.at(t)) * noise.measurement(t).column(r);
+        if !finite(&z) {
+            return Some((3 * t + 2, "feature", t));
+        }
+        if t < model.horizon() {
+            x = pr.transition.matrix.at(t) * &xi
+                + pr.transition.offset.at(t)
+                + chol(pr.transition.cov.at(t)) * noise.process(t).column(r);
+            if !finite(&x) {
+                return Some((3 * t + 3, "state", t + 1));
+            }
+        }
+    }
+    None
+}
+
+/// A closed loop that leaves the floats is an error naming the first run and step where a
+/// state, action or feature stops being finite, as a by-hand simulation finds them: an
+/// unstable model (`F = 1e7·[I 0]`) and a policy with an enormous gain (`1e308`). Runs are
+/// named in the whole experiment when the noise is a block (`first_run = 5`).
+#[test]
+fn a_diverging_closed_loop_names_the_run_and_the_step() {
+    let o = ModelOptions {
+        time_varying: false,
+        ..options(2, 1, 2, 60)
+    };
+    let mut r = rng(80);
+    let base = random_model(&mut r, o);
+    let mut unstable = base.params().clone();
+    let mut f = DMatrix::zeros(2, 3);
+    f[(0, 0)] = 1e7;
+    f[(1, 1)] = 1e7;
+    unstable.transition.matrix = Steps::Constant(f);
+    let unstable = LinearGaussianModel::new(unstable).unwrap();
+    let step = |k: f64| {
+        LinearGaussianStep::new(
+            DMatrix::from_element(1, 2, k),
+            DVector::zeros(1),
+            DMatrix::identity(1, 1),
+        )
+        .unwrap()
+    };
+    let calm = LinearGaussianPolicy::new(vec![step(0.0); 61]);
+    let huge = LinearGaussianPolicy::new(vec![step(1e308); 61]);
+    let mut seen = std::collections::HashSet::new();
+    for (model, policy) in [(&unstable, &calm), (&base, &huge), (&unstable, &huge)] {
+        for first in [0, 5] {
+            let noise = Noise::for_model_runs(model, first, 8, 3);
+            let expected = (0..8)
+                .filter_map(|r| first_non_finite_by_hand(model, policy, &noise, r).map(|b| (b, r)))
+                .min_by_key(|((pos, _, _), r)| (*pos, *r))
+                .expect("the closed loop diverges");
+            let ((_, what, step), run) = expected;
+            let e = simulate(model, policy, &noise, ActionMode::Mean).unwrap_err();
+            match &e {
+                Error::SimulationNotFinite {
+                    what: w,
+                    run: found,
+                    step: s,
+                } => {
+                    assert_eq!((w.as_str(), *found, *s), (what, first + run, step), "{e}");
+                }
+                other => panic!("expected SimulationNotFinite, got {other}"),
+            }
+            assert!(e
+                .to_string()
+                .contains(&format!("run {} at step {step}", first + run)));
+            seen.insert(what);
+        }
+    }
+    // The cases reach more than one kind of first non-finite value.
+    assert!(seen.len() >= 2, "{seen:?}");
+    // A stable loop is unaffected.
+    assert!(simulate(
+        &base,
+        &calm,
+        &Noise::for_model(&base, 8, 3),
+        ActionMode::Mean
+    )
+    .is_ok());
+}
