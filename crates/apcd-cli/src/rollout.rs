@@ -189,8 +189,9 @@ fn run_nonlinear(args: &Args, model: &NonlinearModel) -> anyhow::Result<()> {
 /// mixture) sampled in the closed loop, run `r` from its own ChaCha8 stream
 /// ([`discrete::simulate_runs`]); states, actions and features as int64 `(R, T+1)`.
 fn run_discrete(args: &Args, model: &DiscreteModel) -> anyhow::Result<()> {
-    let file = dfiles::read_policy(&args.policy)?;
     let policy = dfiles::read_policy_for(&args.policy, model)?;
+    // For the summary line (the file is small; read_policy_for checked it).
+    let file = dfiles::read_policy(&args.policy)?;
     let steps = model.horizon() + 1;
     let spec = RolloutSpec {
         runs: args.runs,

@@ -11,3 +11,4 @@ mod learn;
 mod nonlinear;
 mod reproduce;
 mod rollout;
+mod rollout_io;
