@@ -7,12 +7,19 @@ use anyhow::{bail, Context};
 use clap::ValueEnum;
 
 use apcd::discrete::{self, DiscreteModel};
-use apcd::linear::{natural, vanilla, LinearGaussianModel};
+use std::sync::Arc;
+
+use apcd::linear::{
+    natural, vanilla, vanilla_component, LinearGaussianModel, MixturePolicy, PreparedComponent,
+    VanillaSolution,
+};
 use apcd::nonlinear::{self, IterationOptions, NonlinearModel};
+use apcd::Demonstrations;
 use apcd_formats::nonlinear::{
     encode_nonlinear_natural, encode_nonlinear_vanilla, read_nonlinear_model,
 };
 use apcd_formats::{discrete as dfiles, linear as lfiles, read_model, Model};
+use rayon::prelude::*;
 
 pub const LONG_ABOUT: &str = "\
 Learn a time-varying policy pi_t(u|x), t = 0..T, from a model and feature-only
@@ -225,7 +232,7 @@ fn learn_linear_gaussian(args: &Args, model: &LinearGaussianModel) -> anyhow::Re
             lfiles::PolicyArrays::natural(&natural(model, &demos).with_context(&what)?)
         }
         Method::Vanilla => {
-            lfiles::PolicyArrays::vanilla(&vanilla(model, &demos).with_context(&what)?)
+            lfiles::PolicyArrays::vanilla(&vanilla_in_parallel(model, &demos).with_context(&what)?)
         }
     }
     .with_context(&what)?;
@@ -235,6 +242,32 @@ fn learn_linear_gaussian(args: &Args, model: &LinearGaussianModel) -> anyhow::Re
         horizon: model.horizon(),
         sequences: demos.len(),
         note: String::new(),
+    })
+}
+
+/// The V-APCD of [`apcd::linear::vanilla`], its components (one per demonstration,
+/// independent of each other) computed on rayon's threads: the same components, in the
+/// same order, bit for bit, whatever the number of threads; an error is the one of the
+/// first failing sequence, as in the serial loop.
+fn vanilla_in_parallel(
+    model: &LinearGaussianModel,
+    demos: &Demonstrations,
+) -> apcd::Result<VanillaSolution> {
+    if demos.len() < 2 {
+        return vanilla(model, demos);
+    }
+    demos.check_fits(model.feature_dim(), model.horizon())?;
+    let components: Vec<apcd::Result<Arc<PreparedComponent>>> = (0..demos.len())
+        .into_par_iter()
+        .map(|n| {
+            let c = vanilla_component(model, demos, n)?;
+            // A progress report per finished component (n) belongs here.
+            Ok(Arc::new(PreparedComponent::new(c)))
+        })
+        .collect();
+    let components = components.into_iter().collect::<apcd::Result<Vec<_>>>()?;
+    Ok(VanillaSolution {
+        policy: MixturePolicy::from_prepared(components),
     })
 }
 

@@ -312,6 +312,12 @@ impl Write for AtomicFile {
     }
 }
 
+impl io::Seek for AtomicFile {
+    fn seek(&mut self, pos: io::SeekFrom) -> io::Result<u64> {
+        self.file.seek(pos)
+    }
+}
+
 fn file_name(path: &Path) -> io::Result<String> {
     Ok(path
         .file_name()

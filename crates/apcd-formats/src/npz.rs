@@ -4,10 +4,12 @@
 //! This crate writes the zip itself: `ndarray-npy`'s `npz` feature needs the `zip` crate,
 //! which the workspace does not depend on. Each archive must be under 4 GiB (no zip64).
 
+use std::io::{self, Seek, SeekFrom, Write};
 use std::path::Path;
 
 use ndarray::{ArrayD, ArrayViewD, IxDyn};
-use ndarray_npy::{ReadNpyExt, WriteNpyExt};
+use ndarray_npy::npy::header::{Header, Layout};
+use ndarray_npy::{ReadNpyExt, WritableElement, WriteNpyExt};
 
 use crate::error::{FormatError, Location, Result};
 
@@ -121,6 +123,135 @@ pub(crate) fn zip_stored(entries: &[(String, Vec<u8>)]) -> Option<Vec<u8>> {
     let cd_offset = out.len() as u32;
     out.extend_from_slice(&zip_trailer(&index, cd_offset));
     Some(out)
+}
+
+/// A member of an `.npz` archive written by [`write_npz_atomic`].
+pub(crate) enum NpzMember<'a> {
+    /// A ready `.npy` file (e.g. [`npy_strings`]).
+    Bytes(Vec<u8>),
+    /// A float64 array of `shape` (row-major `data`), written straight from `data`.
+    F64(Vec<usize>, &'a [f64]),
+}
+
+impl NpzMember<'_> {
+    /// The `.npy` header (empty for [`NpzMember::Bytes`]) and the size of the member.
+    fn header(&self) -> io::Result<(Vec<u8>, usize)> {
+        match self {
+            NpzMember::Bytes(b) => Ok((Vec::new(), b.len())),
+            NpzMember::F64(shape, data) => {
+                let header = Header {
+                    type_descriptor: <f64 as WritableElement>::type_descriptor(),
+                    layout: Layout::Standard,
+                    shape: shape.clone(),
+                }
+                .to_bytes()
+                .map_err(io::Error::other)?;
+                assert_eq!(
+                    shape.iter().product::<usize>(),
+                    data.len(),
+                    "the data fit the shape"
+                );
+                let len = header.len() + 8 * data.len();
+                Ok((header, len))
+            }
+        }
+    }
+}
+
+/// A writer that passes everything on and keeps the CRC-32 of what passed.
+struct CrcWriter<'w, W: Write> {
+    inner: &'w mut W,
+    crc: crc32fast::Hasher,
+}
+
+impl<W: Write> Write for CrcWriter<'_, W> {
+    fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
+        let n = self.inner.write(buf)?;
+        self.crc.update(&buf[..n]);
+        Ok(n)
+    }
+
+    fn flush(&mut self) -> io::Result<()> {
+        self.inner.flush()
+    }
+}
+
+/// Writes an `.npz` archive of the named members to `path` atomically, streaming each
+/// member into the temporary file (no copy of the archive in memory) and filling in the
+/// CRC-32s of the local headers at the end: the bytes of [`zip_stored`] on the same
+/// members. `too_large` is the message for an archive beyond the zip limits.
+///
+/// # Errors
+/// [`FormatError::Invalid`] beyond the 4 GiB limit (nothing written);
+/// [`FormatError::Write`].
+pub(crate) fn write_npz_atomic(
+    path: &Path,
+    members: &[(String, NpzMember<'_>)],
+    too_large: &str,
+) -> Result<()> {
+    let write_err = |source| FormatError::Write {
+        path: path.to_path_buf(),
+        source,
+    };
+    let mut headers = Vec::with_capacity(members.len());
+    for (_, m) in members {
+        headers.push(m.header().map_err(write_err)?);
+    }
+    if !fits_zip(
+        members
+            .iter()
+            .zip(&headers)
+            .map(|((n, _), (_, len))| (n.len(), *len)),
+    ) {
+        return Err(FormatError::invalid(path, Location::File, too_large));
+    }
+    let mut out = crate::atomic::AtomicFile::create(path).map_err(write_err)?;
+    let index = write_members(&mut out, members, &headers).map_err(write_err)?;
+    out.commit().map_err(write_err)?;
+    debug_assert_eq!(index.len(), members.len());
+    Ok(())
+}
+
+/// The members, the central directory and the CRC-32s (see [`write_npz_atomic`]).
+fn write_members<F: Write + Seek>(
+    file: &mut F,
+    members: &[(String, NpzMember<'_>)],
+    headers: &[(Vec<u8>, usize)],
+) -> io::Result<Vec<(u32, u32)>> {
+    let mut w = io::BufWriter::with_capacity(1 << 16, file);
+    let mut offset = 0u64;
+    let mut index = Vec::with_capacity(members.len());
+    for ((name, m), (header, len)) in members.iter().zip(headers) {
+        w.write_all(&local_header(name, 0, *len as u32))?;
+        let mut c = CrcWriter {
+            inner: &mut w,
+            crc: crc32fast::Hasher::new(),
+        };
+        match m {
+            NpzMember::Bytes(b) => c.write_all(b)?,
+            NpzMember::F64(_, data) => {
+                c.write_all(header)?;
+                <f64 as WritableElement>::write_slice(data, &mut c).map_err(io::Error::other)?;
+            }
+        }
+        index.push((c.crc.finalize(), offset as u32));
+        offset += (local_header_len(name) + len) as u64;
+    }
+    let entries: Vec<(&str, u32, u32, u32)> = members
+        .iter()
+        .zip(headers)
+        .zip(&index)
+        .map(|(((name, _), (_, len)), (crc, off))| (name.as_str(), *crc, *len as u32, *off))
+        .collect();
+    w.write_all(&zip_trailer(&entries, offset as u32))?;
+    let file = w.into_inner().map_err(io::IntoInnerError::into_error)?;
+    for (crc, off) in &index {
+        file.seek(SeekFrom::Start(
+            *off as u64 + LOCAL_HEADER_CRC_OFFSET as u64,
+        ))?;
+        file.write_all(&crc.to_le_bytes())?;
+    }
+    Ok(index)
 }
 
 fn u16_at(b: &[u8], o: usize) -> Option<u16> {

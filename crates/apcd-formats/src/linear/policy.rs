@@ -11,7 +11,7 @@ use apcd::linear::{
 };
 
 use super::policy_arrays::PolicyArrays;
-use crate::atomic::{write_atomic, write_atomic_with};
+use crate::atomic::write_atomic_with;
 use crate::error::{FormatError, Location, Result};
 
 /// A policy file: `{"method": "natural", …}` or `{"method": "vanilla", …}` (docs/derivation.md §6).
@@ -496,7 +496,7 @@ pub fn read_policy_for(path: &Path, model: &LinearGaussianModel) -> Result<Loade
 /// [`FormatError::Write`]; [`FormatError::Invalid`] for a `.npz` file over 4 GiB.
 pub fn write_policy(path: &Path, policy: &PolicyArrays) -> Result<()> {
     if is_npz(path) {
-        write_atomic(path, &policy.to_npz(path)?)
+        policy.write_npz(path)
     } else {
         write_atomic_with(path, |w| policy.write_json(w))
     }
@@ -774,6 +774,8 @@ mod tests {
             let (json, npz) = (dir.path().join("p.json"), dir.path().join("p.NPZ"));
             write_policy(&json, &arrays).unwrap();
             write_policy(&npz, &arrays).unwrap();
+            // Streamed into the file: the bytes of the archive assembled in memory.
+            assert!(std::fs::read(&npz).unwrap() == arrays.to_npz(&npz).unwrap());
             assert_eq!(read_policy(&json).unwrap(), file);
             assert_eq!(read_policy(&npz).unwrap(), file);
             let bytes = std::fs::read(&npz).unwrap();

@@ -29,7 +29,10 @@ use super::policy::{
 };
 use crate::error::{FormatError, Location, Result};
 use crate::model::KIND_LINEAR_GAUSSIAN;
-use crate::npz::{npy_f64, npy_strings, zip_stored, NpzReader};
+use crate::npz::{npy_f64, npy_strings, write_npz_atomic, zip_stored, NpzMember, NpzReader};
+
+/// The message for a policy beyond the 4 GiB limit of a zip file without zip64.
+const TOO_LARGE: &str = "the policy is too large for a .npz file (4 GiB limit); write JSON instead";
 
 /// Which APCD a policy file holds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -244,13 +247,24 @@ impl PolicyArrays {
         for (name, shape, data) in self.named() {
             entries.push((format!("{name}.npy"), npy_f64(&shape, data)));
         }
-        zip_stored(&entries).ok_or_else(|| {
-            FormatError::invalid(
-                path,
-                Location::File,
-                "the policy is too large for a .npz file (4 GiB limit); write JSON instead",
-            )
-        })
+        zip_stored(&entries).ok_or_else(|| FormatError::invalid(path, Location::File, TOO_LARGE))
+    }
+
+    /// Writes the `.npz` archive of [`PolicyArrays::to_npz`] to `path` atomically,
+    /// streaming every array from its field into the file (no copy of the archive in
+    /// memory): the same bytes.
+    ///
+    /// # Errors
+    /// As [`PolicyArrays::to_npz`]; [`FormatError::Write`].
+    pub fn write_npz(&self, path: &Path) -> Result<()> {
+        let mut members = vec![(
+            "meta.npy".to_string(),
+            NpzMember::Bytes(npy_strings(&[self.method.name(), KIND_LINEAR_GAUSSIAN])),
+        )];
+        for (name, shape, data) in self.named() {
+            members.push((format!("{name}.npy"), NpzMember::F64(shape, data)));
+        }
+        write_npz_atomic(path, &members, TOO_LARGE)
     }
 
     /// Reads the arrays of a `.npz` policy file (`path` is only used in messages).
