@@ -8,6 +8,7 @@ mod evaluation;
 mod hardening;
 mod helloworld;
 mod learn;
+mod learn_io;
 mod nonlinear;
 mod reproduce;
 mod rollout;
