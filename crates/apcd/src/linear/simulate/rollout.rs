@@ -32,7 +32,7 @@ pub struct Rollout {
 }
 
 impl Rollout {
-    /// An empty rollout, to be filled by [`Simulator::run_into`].
+    /// An empty rollout, to be filled by [`super::Simulator::run_into`].
     pub fn new() -> Self {
         Self::default()
     }
@@ -194,7 +194,7 @@ impl Rollout {
     /// order), e.g. a teacher's rollout as the student's data (docs/derivation.md §5).
     ///
     /// # Errors
-    /// [`Error::NoSequences`] for no runs.
+    /// [`crate::Error::NoSequences`] for no runs.
     ///
     /// # Panics
     /// If a run is out of range.
@@ -218,8 +218,8 @@ impl Rollout {
 /// set point).
 ///
 /// # Errors
-/// [`Error::Shape`] if `Wx` is not `n × n`, `Wu` not `m × m` or a reference not of length
-/// `n`; [`Error::StepCount`] if a per-step reference does not have `T + 1` entries.
+/// [`crate::Error::Shape`] if `Wx` is not `n × n`, `Wu` not `m × m` or a reference not of length
+/// `n`; [`crate::Error::StepCount`] if a per-step reference does not have `T + 1` entries.
 pub fn tracking_costs(
     rollout: &Rollout,
     wx: &DMatrix<f64>,
