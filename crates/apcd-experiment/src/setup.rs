@@ -97,6 +97,20 @@ impl PaperSetup {
             .collect()
     }
 
+    /// What one experiment takes in memory during the sweep, in bytes, with `threads`
+    /// worker threads: its noise (initial state, `T` process, `T + 1` action, measurement
+    /// and selection draws), the teacher's rollout (states, actions, features at `T + 1`
+    /// steps), the positions and features kept for figures 2 and 3 (four `(T + 1) × 2`
+    /// paths), and one working rollout per thread.
+    pub fn bytes_per_experiment(&self, threads: usize) -> u64 {
+        let (n, m, p) = (4u64, 2u64, 2u64);
+        let steps = self.horizon as u64 + 1;
+        let noise = n + (steps - 1) * n + steps * (m + p + 1);
+        let rollout = steps * (n + m + p);
+        let figures = 4 * steps * 2;
+        8 * (noise + rollout * (1 + threads.max(1) as u64) + figures)
+    }
+
     /// `G = [I₂ 0 0]`: the features are the positions.
     pub fn feature_matrix(&self) -> DMatrix<f64> {
         let mut g = DMatrix::zeros(2, 6);
@@ -184,6 +198,23 @@ mod tests {
         assert!((s.a() - &a).amax() < 1e-15);
         assert!((s.b() - &b).amax() < 1e-9 * s.dt);
         assert!((s.process_noise() - &w).amax() < 1e-9 * s.dt);
+    }
+
+    /// The claim of the summary table's legend (report::legend): the population certainty
+    /// equivalent is infinite. The teacher's `V_0(x) = xᵀ P_0 x − 2 s_0ᵀ x + q_0` is the
+    /// least `(2/λ) log E[exp(λJ/2) | x_0 = x]` of any policy, and
+    /// `E[exp(λ/2 · x_0ᵀ P_0 x_0 + …)]` over `x_0 ~ N(0, σ_0² I)` is finite only if
+    /// `λ σ_0² λ_max(P_0) < 1` (along `P_0`'s top eigenvector the integrand
+    /// `exp((λ λ_max/2 − 1/(2σ_0²)) y²)` does not decay).
+    #[test]
+    fn population_certainty_equivalent_is_infinite() {
+        let s = PaperSetup::default();
+        let t = apcd::lqr::lqer(&s.teacher_problem()).unwrap();
+        let p0 = &t.value_hessians[0];
+        let top = p0.clone().symmetric_eigen().eigenvalues.max();
+        let factor = s.risk * s.initial_variance * top;
+        // About 8.6 for the paper's numbers.
+        assert!(factor > 1.0, "λ σ0² λmax(P0) = {factor}");
     }
 
     #[test]

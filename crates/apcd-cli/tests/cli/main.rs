@@ -1,6 +1,7 @@
 //! The tests of the `apcd` command, as one test binary (one link instead of four): each
 //! module runs the real binary on the shipped examples and on broken inputs.
 
+mod arm_experiment;
 mod common;
 mod discrete;
 mod evaluation;
@@ -11,5 +12,7 @@ mod learn;
 mod learn_io;
 mod nonlinear;
 mod reproduce;
+#[cfg(unix)]
+mod reproduce_hardening;
 mod rollout;
 mod rollout_io;

@@ -226,13 +226,13 @@ fn discrete_rollouts_write_int64_trajectories_of_the_model() {
             assert_eq!(a.shape(), [runs, steps]);
         }
         let table = apcd_formats::discrete::read_policy_for(&d.join(policy), &model).unwrap();
-        let mut first = vec![0usize; model.states()];
+        let mut first = vec![0usize; model.state_dim()];
         for r in 0..runs {
             first[x[[r, 0]] as usize] += 1;
             assert!(model.initial()[x[[r, 0]] as usize] > 0.0);
             for t in 0..steps {
                 let (xt, ut, zt) = (x[[r, t]] as usize, u[[r, t]] as usize, z[[r, t]] as usize);
-                assert!(xt < model.states() && ut < model.actions() && zt < model.features());
+                assert!(xt < model.state_dim() && ut < model.action_dim() && zt < model.feature_dim());
                 assert!(table.probability(t, xt, ut) > 0.0, "run {r} step {t}");
                 assert!(model.emission_row(t, xt, ut)[zt] > 0.0);
                 if t + 1 < steps {

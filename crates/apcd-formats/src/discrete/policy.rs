@@ -101,7 +101,7 @@ pub struct ComponentStep {
 }
 
 fn probability_rows(p: &TabularPolicy, t: usize) -> Vec<Vec<f64>> {
-    (0..p.states()).map(|x| p.probabilities(t, x)).collect()
+    (0..p.state_dim()).map(|x| p.probabilities(t, x)).collect()
 }
 
 /// Values with `null` for `+∞`; a NaN is an error.
@@ -131,7 +131,7 @@ impl PolicyFile {
             .map(|t| {
                 Ok(Step {
                     probabilities: probability_rows(&sol.policy, t),
-                    value: values(sol.values.v(t), None, t)?,
+                    value: values(sol.value.v(t), None, t)?,
                 })
             })
             .collect::<Result<Vec<_>>>()?;
@@ -157,7 +157,7 @@ impl PolicyFile {
             })
             .collect::<Result<Vec<_>>>()?;
         let components = sol
-            .components
+            .components()
             .iter()
             .enumerate()
             .map(|(n, c)| {
@@ -172,8 +172,8 @@ impl PolicyFile {
                     .map(|t| {
                         Ok(ComponentStep {
                             probabilities: probability_rows(&c.policy, t),
-                            state_posterior: c.posterior.probabilities(t),
-                            value: values(c.values.v(t), Some(n), t)?,
+                            state_posterior: c.marginals.probabilities(t),
+                            value: values(c.value.v(t), Some(n), t)?,
                         })
                     })
                     .collect::<Result<Vec<_>>>()?;
@@ -291,17 +291,17 @@ pub fn read_policy_for(path: &Path, model: &DiscreteModel) -> Result<TabularPoli
         let at = |m: String| {
             FormatError::invalid(path, crate::fields::at("probabilities", Some(t), None), m)
         };
-        if s.probabilities.len() != model.states() {
+        if s.probabilities.len() != model.state_dim() {
             return Err(at(format!(
                 "expected {} rows (the model's states), found {}",
-                model.states(),
+                model.state_dim(),
                 s.probabilities.len()
             )));
         }
-        if let Some(r) = s.probabilities.iter().find(|r| r.len() != model.actions()) {
+        if let Some(r) = s.probabilities.iter().find(|r| r.len() != model.action_dim()) {
             return Err(at(format!(
                 "expected {} entries per row (the model's actions), found {}",
-                model.actions(),
+                model.action_dim(),
                 r.len()
             )));
         }
@@ -391,7 +391,7 @@ mod tests {
     #[test]
     fn unknown_fields_are_refused_and_policies_are_checked_against_the_model() {
         let m = parse(&text()).unwrap();
-        let demos = SymbolDemonstrations::new(m.features(), vec![vec![Some(0); m.horizon() + 1]]);
+        let demos = SymbolDemonstrations::new(m.feature_dim(), vec![vec![Some(0); m.horizon() + 1]]);
         let sol = apcd::discrete::natural(&m, &demos.unwrap()).unwrap();
         let good = PolicyFile::natural(&sol).unwrap().to_json();
         let path = Path::new("p.json");

@@ -8,8 +8,12 @@
 //! linear-Gaussian N-APCD about a nominal trajectory that an iLQR-like iteration drives to
 //! a stationary point of the deterministic problem. Every iteration calls the exact
 //! linear recursions of [`crate::linear`] on the linearised model.
+//!
+//! [`ilqr`] is a teacher for such models: iterative LQR on the deterministic dynamics for
+//! a tracking cost in feature space (docs/nonlinear.md §9.7), used by the arm experiment.
 
 mod arm;
+mod ilqr;
 mod init;
 mod model;
 mod natural;
@@ -19,6 +23,7 @@ mod simulate;
 mod vanilla;
 
 pub use arm::PlanarArm;
+pub use ilqr::{ilqr, open_loop_rollout, IlqrSolution, TrackingCost};
 pub use model::{
     finite_difference_jacobians, jacobian_error, Linearisation, ModelFunctions, NonlinearModel,
     NonlinearParams,
