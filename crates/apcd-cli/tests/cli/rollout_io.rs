@@ -232,7 +232,9 @@ fn discrete_rollouts_write_int64_trajectories_of_the_model() {
             assert!(model.initial()[x[[r, 0]] as usize] > 0.0);
             for t in 0..steps {
                 let (xt, ut, zt) = (x[[r, t]] as usize, u[[r, t]] as usize, z[[r, t]] as usize);
-                assert!(xt < model.state_dim() && ut < model.action_dim() && zt < model.feature_dim());
+                assert!(
+                    xt < model.state_dim() && ut < model.action_dim() && zt < model.feature_dim()
+                );
                 assert!(table.probability(t, xt, ut) > 0.0, "run {r} step {t}");
                 assert!(model.emission_row(t, xt, ut)[zt] > 0.0);
                 if t + 1 < steps {

@@ -298,7 +298,11 @@ pub fn read_policy_for(path: &Path, model: &DiscreteModel) -> Result<TabularPoli
                 s.probabilities.len()
             )));
         }
-        if let Some(r) = s.probabilities.iter().find(|r| r.len() != model.action_dim()) {
+        if let Some(r) = s
+            .probabilities
+            .iter()
+            .find(|r| r.len() != model.action_dim())
+        {
             return Err(at(format!(
                 "expected {} entries per row (the model's actions), found {}",
                 model.action_dim(),
@@ -391,7 +395,8 @@ mod tests {
     #[test]
     fn unknown_fields_are_refused_and_policies_are_checked_against_the_model() {
         let m = parse(&text()).unwrap();
-        let demos = SymbolDemonstrations::new(m.feature_dim(), vec![vec![Some(0); m.horizon() + 1]]);
+        let demos =
+            SymbolDemonstrations::new(m.feature_dim(), vec![vec![Some(0); m.horizon() + 1]]);
         let sol = apcd::discrete::natural(&m, &demos.unwrap()).unwrap();
         let good = PolicyFile::natural(&sol).unwrap().to_json();
         let path = Path::new("p.json");
