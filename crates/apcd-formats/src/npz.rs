@@ -4,10 +4,12 @@
 //! This crate writes the zip itself: `ndarray-npy`'s `npz` feature needs the `zip` crate,
 //! which the workspace does not depend on. Each archive must be under 4 GiB (no zip64).
 
+use std::io::{self, Seek, SeekFrom, Write};
 use std::path::Path;
 
 use ndarray::{ArrayD, ArrayViewD, IxDyn};
-use ndarray_npy::{ReadNpyExt, WriteNpyExt};
+use ndarray_npy::npy::header::{Header, Layout};
+use ndarray_npy::{ReadNpyExt, WritableElement, WriteNpyExt};
 
 use crate::error::{FormatError, Location, Result};
 
@@ -28,49 +30,57 @@ const END_OF_CENTRAL: u32 = 0x0605_4b50;
 const DOS_DATE: u16 = (1 << 5) | 1;
 const DOS_TIME: u16 = 0;
 
-/// A zip archive of the entries, stored (method 0); `None` beyond the 4 GiB limits.
-pub(crate) fn zip_stored(entries: &[(String, Vec<u8>)]) -> Option<Vec<u8>> {
-    let total: usize = entries
-        .iter()
-        .map(|(n, d)| 76 + 2 * n.len() + d.len())
-        .sum();
-    if total + 22 > u32::MAX as usize || entries.len() > u16::MAX as usize {
-        return None;
+/// The size of a local file header for an entry named `name` (30 bytes and the name).
+pub(crate) fn local_header_len(name: &str) -> usize {
+    30 + name.len()
+}
+
+/// The local file header of a stored entry: signature, version 2.0, no flags, method 0
+/// (stored), the fixed date, CRC-32, sizes, name.
+pub(crate) fn local_header(name: &str, crc: u32, size: u32) -> Vec<u8> {
+    let mut out = Vec::with_capacity(local_header_len(name));
+    out.extend_from_slice(&LOCAL_HEADER.to_le_bytes());
+    for v in [20u16, 0, 0, DOS_TIME, DOS_DATE] {
+        out.extend_from_slice(&v.to_le_bytes());
     }
-    let mut out = Vec::with_capacity(total + 22);
-    let mut central = Vec::new();
-    for (name, data) in entries {
-        let (crc, size, offset) = (crc32(data), data.len() as u32, out.len() as u32);
-        let name_len = name.len() as u16;
-        // Local file header.
-        out.extend_from_slice(&LOCAL_HEADER.to_le_bytes());
-        for v in [20u16, 0, 0, DOS_TIME, DOS_DATE] {
-            out.extend_from_slice(&v.to_le_bytes());
-        }
-        for v in [crc, size, size] {
-            out.extend_from_slice(&v.to_le_bytes());
-        }
-        out.extend_from_slice(&name_len.to_le_bytes());
-        out.extend_from_slice(&0u16.to_le_bytes());
-        out.extend_from_slice(name.as_bytes());
-        out.extend_from_slice(data);
-        // Central directory entry.
-        central.extend_from_slice(&CENTRAL_HEADER.to_le_bytes());
-        for v in [20u16, 20, 0, 0, DOS_TIME, DOS_DATE] {
-            central.extend_from_slice(&v.to_le_bytes());
-        }
-        for v in [crc, size, size] {
-            central.extend_from_slice(&v.to_le_bytes());
-        }
-        for v in [name_len, 0, 0, 0, 0] {
-            central.extend_from_slice(&v.to_le_bytes());
-        }
-        central.extend_from_slice(&0u32.to_le_bytes());
-        central.extend_from_slice(&offset.to_le_bytes());
-        central.extend_from_slice(name.as_bytes());
+    for v in [crc, size, size] {
+        out.extend_from_slice(&v.to_le_bytes());
     }
-    let (cd_offset, cd_size) = (out.len() as u32, central.len() as u32);
-    out.extend_from_slice(&central);
+    out.extend_from_slice(&(name.len() as u16).to_le_bytes());
+    out.extend_from_slice(&0u16.to_le_bytes());
+    out.extend_from_slice(name.as_bytes());
+    out
+}
+
+/// The offset of the CRC-32 in a local file header.
+pub(crate) const LOCAL_HEADER_CRC_OFFSET: usize = 14;
+
+/// Appends the central directory entry of a stored entry whose local header is at
+/// `offset`.
+fn central_entry(central: &mut Vec<u8>, name: &str, crc: u32, size: u32, offset: u32) {
+    central.extend_from_slice(&CENTRAL_HEADER.to_le_bytes());
+    for v in [20u16, 20, 0, 0, DOS_TIME, DOS_DATE] {
+        central.extend_from_slice(&v.to_le_bytes());
+    }
+    for v in [crc, size, size] {
+        central.extend_from_slice(&v.to_le_bytes());
+    }
+    for v in [name.len() as u16, 0, 0, 0, 0] {
+        central.extend_from_slice(&v.to_le_bytes());
+    }
+    central.extend_from_slice(&0u32.to_le_bytes());
+    central.extend_from_slice(&offset.to_le_bytes());
+    central.extend_from_slice(name.as_bytes());
+}
+
+/// The end of a zip archive whose entries `(name, crc, size, local header offset)` start
+/// at byte 0 and end at `cd_offset`: the central directory and its end record.
+pub(crate) fn zip_trailer(entries: &[(&str, u32, u32, u32)], cd_offset: u32) -> Vec<u8> {
+    let mut out = Vec::new();
+    for &(name, crc, size, offset) in entries {
+        central_entry(&mut out, name, crc, size, offset);
+    }
+    let cd_size = out.len() as u32;
     out.extend_from_slice(&END_OF_CENTRAL.to_le_bytes());
     let count = entries.len() as u16;
     for v in [0u16, 0, count, count] {
@@ -79,7 +89,169 @@ pub(crate) fn zip_stored(entries: &[(String, Vec<u8>)]) -> Option<Vec<u8>> {
     out.extend_from_slice(&cd_size.to_le_bytes());
     out.extend_from_slice(&cd_offset.to_le_bytes());
     out.extend_from_slice(&0u16.to_le_bytes());
+    out
+}
+
+/// Whether entries of these sizes (names and data) fit a zip archive without zip64.
+pub(crate) fn fits_zip(entries: impl IntoIterator<Item = (usize, usize)>) -> bool {
+    let mut total = 22usize;
+    let mut count = 0usize;
+    for (name, data) in entries {
+        total = total.saturating_add(76 + 2 * name).saturating_add(data);
+        count += 1;
+    }
+    total <= u32::MAX as usize && count <= u16::MAX as usize
+}
+
+/// A zip archive of the entries, stored (method 0); `None` beyond the 4 GiB limits.
+pub(crate) fn zip_stored(entries: &[(String, Vec<u8>)]) -> Option<Vec<u8>> {
+    if !fits_zip(entries.iter().map(|(n, d)| (n.len(), d.len()))) {
+        return None;
+    }
+    let total: usize = entries
+        .iter()
+        .map(|(n, d)| 76 + 2 * n.len() + d.len())
+        .sum();
+    let mut out = Vec::with_capacity(total + 22);
+    let mut index = Vec::with_capacity(entries.len());
+    for (name, data) in entries {
+        let (crc, size, offset) = (crc32(data), data.len() as u32, out.len() as u32);
+        out.extend_from_slice(&local_header(name, crc, size));
+        out.extend_from_slice(data);
+        index.push((name.as_str(), crc, size, offset));
+    }
+    let cd_offset = out.len() as u32;
+    out.extend_from_slice(&zip_trailer(&index, cd_offset));
     Some(out)
+}
+
+/// A member of an `.npz` archive written by [`write_npz_atomic`].
+pub(crate) enum NpzMember<'a> {
+    /// A ready `.npy` file (e.g. [`npy_strings`]).
+    Bytes(Vec<u8>),
+    /// A float64 array of `shape` (row-major `data`), written straight from `data`.
+    F64(Vec<usize>, &'a [f64]),
+}
+
+impl NpzMember<'_> {
+    /// The `.npy` header (empty for [`NpzMember::Bytes`]) and the size of the member.
+    fn header(&self) -> io::Result<(Vec<u8>, usize)> {
+        match self {
+            NpzMember::Bytes(b) => Ok((Vec::new(), b.len())),
+            NpzMember::F64(shape, data) => {
+                let header = Header {
+                    type_descriptor: <f64 as WritableElement>::type_descriptor(),
+                    layout: Layout::Standard,
+                    shape: shape.clone(),
+                }
+                .to_bytes()
+                .map_err(io::Error::other)?;
+                assert_eq!(
+                    shape.iter().product::<usize>(),
+                    data.len(),
+                    "the data fit the shape"
+                );
+                let len = header.len() + 8 * data.len();
+                Ok((header, len))
+            }
+        }
+    }
+}
+
+/// A writer that passes everything on and keeps the CRC-32 of what passed.
+struct CrcWriter<'w, W: Write> {
+    inner: &'w mut W,
+    crc: crc32fast::Hasher,
+}
+
+impl<W: Write> Write for CrcWriter<'_, W> {
+    fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
+        let n = self.inner.write(buf)?;
+        self.crc.update(&buf[..n]);
+        Ok(n)
+    }
+
+    fn flush(&mut self) -> io::Result<()> {
+        self.inner.flush()
+    }
+}
+
+/// Writes an `.npz` archive of the named members to `path` atomically, streaming each
+/// member into the temporary file (no copy of the archive in memory) and filling in the
+/// CRC-32s of the local headers at the end: the bytes of [`zip_stored`] on the same
+/// members. `too_large` is the message for an archive beyond the zip limits.
+///
+/// # Errors
+/// [`FormatError::Invalid`] beyond the 4 GiB limit (nothing written);
+/// [`FormatError::Write`].
+pub(crate) fn write_npz_atomic(
+    path: &Path,
+    members: &[(String, NpzMember<'_>)],
+    too_large: &str,
+) -> Result<()> {
+    let write_err = |source| FormatError::Write {
+        path: path.to_path_buf(),
+        source,
+    };
+    let mut headers = Vec::with_capacity(members.len());
+    for (_, m) in members {
+        headers.push(m.header().map_err(write_err)?);
+    }
+    if !fits_zip(
+        members
+            .iter()
+            .zip(&headers)
+            .map(|((n, _), (_, len))| (n.len(), *len)),
+    ) {
+        return Err(FormatError::invalid(path, Location::File, too_large));
+    }
+    let mut out = crate::atomic::AtomicFile::create(path).map_err(write_err)?;
+    let index = write_members(&mut out, members, &headers).map_err(write_err)?;
+    out.commit().map_err(write_err)?;
+    debug_assert_eq!(index.len(), members.len());
+    Ok(())
+}
+
+/// The members, the central directory and the CRC-32s (see [`write_npz_atomic`]).
+fn write_members<F: Write + Seek>(
+    file: &mut F,
+    members: &[(String, NpzMember<'_>)],
+    headers: &[(Vec<u8>, usize)],
+) -> io::Result<Vec<(u32, u32)>> {
+    let mut w = io::BufWriter::with_capacity(1 << 16, file);
+    let mut offset = 0u64;
+    let mut index = Vec::with_capacity(members.len());
+    for ((name, m), (header, len)) in members.iter().zip(headers) {
+        w.write_all(&local_header(name, 0, *len as u32))?;
+        let mut c = CrcWriter {
+            inner: &mut w,
+            crc: crc32fast::Hasher::new(),
+        };
+        match m {
+            NpzMember::Bytes(b) => c.write_all(b)?,
+            NpzMember::F64(_, data) => {
+                c.write_all(header)?;
+                <f64 as WritableElement>::write_slice(data, &mut c).map_err(io::Error::other)?;
+            }
+        }
+        index.push((c.crc.finalize(), offset as u32));
+        offset += (local_header_len(name) + len) as u64;
+    }
+    let entries: Vec<(&str, u32, u32, u32)> = members
+        .iter()
+        .zip(headers)
+        .zip(&index)
+        .map(|(((name, _), (_, len)), (crc, off))| (name.as_str(), *crc, *len as u32, *off))
+        .collect();
+    w.write_all(&zip_trailer(&entries, offset as u32))?;
+    let file = w.into_inner().map_err(io::IntoInnerError::into_error)?;
+    for (crc, off) in &index {
+        file.seek(SeekFrom::Start(
+            *off as u64 + LOCAL_HEADER_CRC_OFFSET as u64,
+        ))?;
+        file.write_all(&crc.to_le_bytes())?;
+    }
+    Ok(index)
 }
 
 fn u16_at(b: &[u8], o: usize) -> Option<u16> {
@@ -250,6 +422,29 @@ impl<'a> NpzReader<'a> {
         Ok(Self { path, entries })
     }
 
+    /// Rejects an archive holding anything but the arrays `allowed` (`name.npy` entries):
+    /// an unknown member is an error naming it, as an unknown field of a JSON file is.
+    pub fn only(&self, allowed: &[&str]) -> Result<()> {
+        for (entry, _) in &self.entries {
+            let known = entry
+                .strip_suffix(".npy")
+                .is_some_and(|n| allowed.contains(&n));
+            if !known {
+                let expected: Vec<String> = allowed.iter().map(|a| format!("'{a}'")).collect();
+                return Err(FormatError::invalid(
+                    self.path,
+                    Location::File,
+                    format!(
+                        "unknown array '{}' (expected {})",
+                        entry.strip_suffix(".npy").unwrap_or(entry),
+                        expected.join(", ")
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+
     /// An error about array `name`.
     pub fn err(&self, name: &str, message: impl Into<String>) -> FormatError {
         FormatError::invalid(self.path, Location::field(name), message)
@@ -355,6 +550,11 @@ mod tests {
             .to_string()
             .starts_with("p.npz: meta: not a float64 array"));
         assert_eq!(r.strings("meta").unwrap(), vec!["x".to_string()]);
+        r.only(&["a", "meta"]).unwrap();
+        assert_eq!(
+            r.only(&["meta", "b"]).unwrap_err().to_string(),
+            "p.npz: unknown array 'a' (expected 'meta', 'b')"
+        );
         assert_eq!(
             r.strings("a").unwrap_err().to_string(),
             "p.npz: a: not a one-dimensional array of byte strings"

@@ -10,8 +10,10 @@ mod evaluation;
 mod hardening;
 mod helloworld;
 mod learn;
+mod learn_io;
 mod nonlinear;
 mod reproduce;
 #[cfg(unix)]
 mod reproduce_hardening;
 mod rollout;
+mod rollout_io;

@@ -4,7 +4,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use apcd::discrete::{NaturalSolution, TabularPolicy, VanillaSolution};
+use apcd::discrete::{DiscreteModel, NaturalSolution, TabularPolicy, VanillaSolution};
 
 use crate::atomic::write_atomic;
 use crate::error::{FormatError, Location, Result};
@@ -257,6 +257,63 @@ pub fn read_policy(path: &Path) -> Result<PolicyFile> {
     parse_policy(&bytes, path)
 }
 
+/// Reads a discrete policy file and converts the policy that acts (the mixture for the
+/// V-APCD) for `model`, e.g. to simulate it (`apcd rollout`).
+///
+/// # Errors
+/// [`FormatError::Read`], [`FormatError::Json`] (an unknown field is one); a `.npz` path
+/// (discrete policies are JSON); [`FormatError::Invalid`] naming the field and the step if
+/// the policy has another number of steps, states or actions than the model, or a row
+/// that is not a distribution.
+pub fn read_policy_for(path: &Path, model: &DiscreteModel) -> Result<TabularPolicy> {
+    if crate::linear::is_npz(path) {
+        return Err(FormatError::invalid(
+            path,
+            Location::File,
+            "discrete policies are JSON files (.npz is for linear-Gaussian policies)",
+        ));
+    }
+    let file = read_policy(path)?;
+    let steps = file.steps();
+    if steps.len() != model.horizon() + 1 {
+        return Err(FormatError::invalid(
+            path,
+            Location::field("steps"),
+            format!(
+                "expected {} steps (the model's horizon {} + 1), found {}",
+                model.horizon() + 1,
+                model.horizon(),
+                steps.len()
+            ),
+        ));
+    }
+    for (t, s) in steps.iter().enumerate() {
+        let at = |m: String| {
+            FormatError::invalid(path, crate::fields::at("probabilities", Some(t), None), m)
+        };
+        if s.probabilities.len() != model.state_dim() {
+            return Err(at(format!(
+                "expected {} rows (the model's states), found {}",
+                model.state_dim(),
+                s.probabilities.len()
+            )));
+        }
+        if let Some(r) = s
+            .probabilities
+            .iter()
+            .find(|r| r.len() != model.action_dim())
+        {
+            return Err(at(format!(
+                "expected {} entries per row (the model's actions), found {}",
+                model.action_dim(),
+                r.len()
+            )));
+        }
+    }
+    file.policy()
+        .map_err(|e| FormatError::invalid(path, Location::File, e.to_string()))
+}
+
 /// Writes a discrete policy file atomically (compact JSON, see
 /// [`PolicyFile::to_json`]).
 ///
@@ -333,5 +390,46 @@ mod tests {
             v["steps"][0]["probabilities"][1],
             serde_json::json!([0.5, 0.5])
         );
+    }
+
+    #[test]
+    fn unknown_fields_are_refused_and_policies_are_checked_against_the_model() {
+        let m = parse(&text()).unwrap();
+        let demos =
+            SymbolDemonstrations::new(m.feature_dim(), vec![vec![Some(0); m.horizon() + 1]]);
+        let sol = apcd::discrete::natural(&m, &demos.unwrap()).unwrap();
+        let good = PolicyFile::natural(&sol).unwrap().to_json();
+        let path = Path::new("p.json");
+        assert!(parse_policy(good.as_bytes(), path).is_ok());
+        type Edit = fn(&mut serde_json::Value);
+        let cases: [(Edit, &str); 3] = [
+            (|v| v["horizon"] = 3.into(), "unknown field `horizon`"),
+            (|v| v["steps"][0]["prob"] = 1.into(), "unknown field `prob`"),
+            (
+                |v| v["method"] = "natural_".into(),
+                "unknown variant `natural_`",
+            ),
+        ];
+        for (edit, fragment) in cases {
+            let mut v: serde_json::Value = serde_json::from_str(&good).unwrap();
+            edit(&mut v);
+            let e = parse_policy(v.to_string().as_bytes(), path)
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(fragment), "{e}");
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("p.json");
+        std::fs::write(&p, &good).unwrap();
+        let policy = read_policy_for(&p, &m).unwrap();
+        assert_eq!(policy.horizon(), m.horizon());
+        let mut v: serde_json::Value = serde_json::from_str(&good).unwrap();
+        v["steps"].as_array_mut().unwrap().pop();
+        std::fs::write(&p, v.to_string()).unwrap();
+        let e = read_policy_for(&p, &m).unwrap_err().to_string();
+        assert!(e.contains("steps: expected"), "{e}");
+        let npz = dir.path().join("p.npz");
+        let e = read_policy_for(&npz, &m).unwrap_err().to_string();
+        assert!(e.contains("discrete policies are JSON files"), "{e}");
     }
 }
