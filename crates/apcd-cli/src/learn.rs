@@ -7,6 +7,7 @@ use anyhow::{bail, Context};
 use clap::ValueEnum;
 
 use apcd::discrete::{self, DiscreteModel};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
 use apcd::linear::{
@@ -20,6 +21,8 @@ use apcd_formats::nonlinear::{
 };
 use apcd_formats::{discrete as dfiles, linear as lfiles, read_model, Model};
 use rayon::prelude::*;
+
+use crate::progress::Progress;
 
 pub const LONG_ABOUT: &str = "\
 Learn a time-varying policy pi_t(u|x), t = 0..T, from a model and feature-only
@@ -244,7 +247,9 @@ fn learn_linear_gaussian(args: &Args, model: &LinearGaussianModel) -> anyhow::Re
             lfiles::PolicyArrays::natural(&natural(model, &demos).with_context(&what)?)
         }
         Method::Vanilla => {
-            lfiles::PolicyArrays::vanilla(&vanilla_in_parallel(model, &demos).with_context(&what)?)
+            let progress = Progress::new("learn", "components")?;
+            let sol = vanilla_in_parallel(model, &demos, &progress).with_context(&what)?;
+            lfiles::PolicyArrays::vanilla(&sol)
         }
     }
     .with_context(&what)?;
@@ -260,23 +265,28 @@ fn learn_linear_gaussian(args: &Args, model: &LinearGaussianModel) -> anyhow::Re
 /// The V-APCD of [`apcd::linear::vanilla`], its components (one per demonstration,
 /// independent of each other) computed on rayon's threads: the same components, in the
 /// same order, bit for bit, whatever the number of threads; an error is the one of the
-/// first failing sequence, as in the serial loop.
+/// first failing sequence, as in the serial loop. Each finished component is reported to
+/// `progress` (a bar on a terminal, otherwise a line every few seconds).
 fn vanilla_in_parallel(
     model: &LinearGaussianModel,
     demos: &Demonstrations,
+    progress: &Progress,
 ) -> apcd::Result<VanillaSolution> {
     if demos.len() < 2 {
         return vanilla(model, demos);
     }
     demos.check_fits(model.feature_dim(), model.horizon())?;
+    let total = demos.len() as u64;
+    let done = AtomicU64::new(0);
     let components: Vec<apcd::Result<Arc<PreparedComponent>>> = (0..demos.len())
         .into_par_iter()
         .map(|n| {
             let c = vanilla_component(model, demos, n)?;
-            // A progress report per finished component (n) belongs here.
+            progress.set(done.fetch_add(1, Ordering::Relaxed) + 1, total);
             Ok(Arc::new(PreparedComponent::new(c)))
         })
         .collect();
+    progress.finish();
     let components = components.into_iter().collect::<apcd::Result<Vec<_>>>()?;
     Ok(VanillaSolution {
         policy: MixturePolicy::from_prepared(components),

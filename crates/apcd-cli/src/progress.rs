@@ -8,14 +8,8 @@
 //! The interval of those lines is `APCD_PROGRESS_INTERVAL` seconds (default 5; `0` turns
 //! them off). [`Progress::set`] may be called from any thread.
 //!
-//! Used by `reproduce` ([`Progress`], set from the sweep's worker threads); a loop of known
-//! length, such as `learn`'s vanilla components, is [`run_counted`]:
-//!
-//! ```ignore
-//! let components = progress::run_counted("learn", "components", demos.len(), |seq| {
-//!     vanilla_component(model, &demos, seq)
-//! })?;
-//! ```
+//! Used by `reproduce` (set from the sweep's worker threads), `reproduce --experiment arm`
+//! and `learn`'s vanilla components (set as each component finishes).
 
 use std::io::IsTerminal;
 use std::sync::Mutex;
@@ -158,53 +152,9 @@ impl Progress {
     }
 }
 
-/// Runs `step(0)`, …, `step(n − 1)` in order, showing progress as
-/// `apcd: COMMAND: k/n UNIT …` ([`Progress`]), and collects the results; stops at the
-/// first error.
-///
-/// # Errors
-/// A bad [`INTERVAL_VAR`], or the first error of `step`.
-// Not called yet: meant for `learn`'s vanilla loop (one step per component).
-#[allow(dead_code)]
-pub fn run_counted<T, E>(
-    command: &str,
-    unit: &str,
-    n: usize,
-    mut step: impl FnMut(usize) -> Result<T, E>,
-) -> anyhow::Result<Vec<T>>
-where
-    E: std::error::Error + Send + Sync + 'static,
-{
-    let progress = Progress::new(command, unit)?;
-    let mut out = Vec::with_capacity(n);
-    for k in 0..n {
-        out.push(step(k)?);
-        progress.set(k as u64 + 1, n as u64);
-    }
-    progress.finish();
-    Ok(out)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn run_counted_collects_in_order_and_stops_at_the_first_error() {
-        let v = run_counted("test", "steps", 4, |k| Ok::<_, std::io::Error>(k * k)).unwrap();
-        assert_eq!(v, [0, 1, 4, 9]);
-        let mut calls = 0;
-        let e = run_counted("test", "steps", 4, |k| {
-            calls += 1;
-            if k == 1 {
-                Err(std::io::Error::other("step 1 failed"))
-            } else {
-                Ok(k)
-            }
-        })
-        .unwrap_err();
-        assert_eq!((calls, e.to_string()), (2, "step 1 failed".to_string()));
-    }
 
     #[test]
     fn lines_say_done_total_elapsed_and_remaining() {

@@ -55,3 +55,39 @@ fn parallel_vanilla_and_streamed_npz_are_the_serial_bytes() {
         }
     }
 }
+
+/// Off a terminal, a long vanilla `learn` reports its components as they finish (a line
+/// every `APCD_PROGRESS_INTERVAL` seconds), and the policy is the same as without them.
+#[test]
+fn vanilla_learn_off_a_terminal_prints_progress_lines() {
+    let ex = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../examples/point_mass");
+    let dir = copy_of(&ex, &["model.json", "demos.json"]);
+    let d = dir.path();
+    let run = |interval: &str, out: &str| {
+        let o = Command::new(env!("CARGO_BIN_EXE_apcd"))
+            .args(["learn", "--model", "model.json", "--demos", "demos.json"])
+            .args(["--method", "vanilla", "--out", out])
+            .env("APCD_PROGRESS_INTERVAL", interval)
+            .env("RAYON_NUM_THREADS", "1")
+            .current_dir(d)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        String::from_utf8(o.stderr).unwrap()
+    };
+    let quiet = run("0", "quiet.json");
+    assert!(!quiet.contains("components ("), "{quiet}");
+    // Every component is slower than a nanosecond: one line per component but the last.
+    let loud = run("0.000000001", "loud.json");
+    let lines: Vec<&str> = loud
+        .lines()
+        .filter(|l| l.starts_with("apcd: learn: ") && l.contains(" components ("))
+        .collect();
+    let demos = read_demonstrations_for(&d.join("demos.json"), 2, 50).unwrap();
+    assert_eq!(lines.len(), demos.len() - 1, "{loud}");
+    assert!(lines[0].starts_with(&format!("apcd: learn: 1/{} components", demos.len())));
+    assert_eq!(
+        fs::read(d.join("quiet.json")).unwrap(),
+        fs::read(d.join("loud.json")).unwrap()
+    );
+}
