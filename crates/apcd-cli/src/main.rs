@@ -36,10 +36,12 @@ Files (the README describes them in full):
                   initial [X], transition [X][U][X'], prior [X][U], emission [X][U][Z]};
                   its demonstrations: .json {\"sequences\": [[z_0, ...]]} or .csv
                   sequence,step,z (symbols, null / empty = missing).
-  policy          JSON written by `apcd learn`.
+  model (nonlinear) JSON {\"kind\": \"planar_arm\"} or {\"kind\": \"pendulum\"} (see
+                  `apcd learn --help`).
+  policy          written by `apcd learn`: JSON, or .npz (linear-Gaussian models).
   rollout         written by `apcd rollout`: states (R, T+1, n), actions (R, T+1, m),
-                  features (R, T+1, p) as float64 arrays, in one .npz or a directory of
-                  .npy files.
+                  features (R, T+1, p) as float64 arrays (discrete models: int64 indices,
+                  (R, T+1) each), in one .npz or a directory of .npy files.
 
 Errors are reported as one line `apcd: error: <message>` naming the file, the field and
 the step, with exit code 1 (2 for command-line usage errors).";
