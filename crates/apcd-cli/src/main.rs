@@ -21,9 +21,11 @@ use clap::{CommandFactory, Parser, Subcommand};
 
 const LONG_ABOUT: &str = "\
 Imitation learning from feature-only demonstrations with a posteriori control
-distributions (APCD): a student that knows its own model (linear-Gaussian or discrete)
-learns a time-varying stochastic policy from recorded features (no states, no actions).
-`apcd reproduce` runs the paper's experiment end to end.
+distributions (APCD): a student that knows its own model (linear-Gaussian, discrete, or
+a nonlinear planar arm or pendulum) learns a time-varying stochastic policy from recorded
+features (no states, no actions).
+`apcd reproduce` runs the paper's experiment end to end (`--experiment arm`: a 2-link
+arm under an iLQR teacher).
 
 Files (the README describes them in full):
   model           JSON: horizon, state_dim, action_dim, feature_dim, initial {mean, cov},
@@ -66,10 +68,10 @@ enum Command {
     /// Learn a policy (natural or vanilla APCD) from a model and demonstrations.
     #[command(long_about = learn::LONG_ABOUT)]
     Learn(learn::Args),
-    /// Simulate a learned policy in its model (states, actions, features as .npy).
+    /// Simulate a learned policy in its model (states, actions, features as .npy or .npz).
     #[command(long_about = rollout::LONG_ABOUT)]
     Rollout(rollout::Args),
-    /// Reproduce the paper's experiment (LQER teacher, sweep, figures).
+    /// Reproduce the paper's experiment (LQER teacher, sweep, figures), or the arm experiment.
     #[command(long_about = reproduce::LONG_ABOUT)]
     Reproduce(reproduce::Args),
     /// Tune sigma2 and noise factors by the evidence of the demonstrations.
