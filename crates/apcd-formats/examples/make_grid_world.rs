@@ -18,7 +18,7 @@
 //!
 //! The output is bit-for-bit reproducible: a fixed seed for a SplitMix64 generator written
 //! out below, and probabilities that are binary fractions (sampling compares exact sums).
-//! A test (`crates/apcd-cli/tests/discrete_cli.rs`) checks that the shipped files are
+//! A test (`crates/apcd-cli/tests/cli/discrete.rs`) checks that the shipped files are
 //! exactly what this program writes.
 
 use std::path::PathBuf;

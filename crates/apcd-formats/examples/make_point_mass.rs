@@ -14,7 +14,7 @@
 //!
 //! The output is bit-for-bit reproducible: a fixed ChaCha seed, and only `+ − × ÷` and
 //! `sqrt` (no `sin`, `exp`, …, whose last bit may differ between platforms); Gaussian
-//! noise is the sum of 12 uniforms minus 6. A test (`tests/point_mass_example.rs`) checks
+//! noise is the sum of 12 uniforms minus 6. A test (`tests/formats/point_mass_example.rs`) checks
 //! that the shipped files are exactly what this program writes.
 
 use std::path::PathBuf;

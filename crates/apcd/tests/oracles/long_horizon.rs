@@ -1,7 +1,7 @@
 //! A horizon of 100 000 steps (200 s of the paper's 2 ms planar mass): both recursions run
 //! without losing symmetry or definiteness, and stay finite.
 
-mod common;
+use crate::common;
 
 use apcd::linear::{
     natural, vanilla_component, Emission, InitialState, LinearGaussianModel, LinearGaussianParams,

@@ -14,7 +14,7 @@
 //! if the marginals are off by a fraction of their width (as a filter-only marginal
 //! or a wrong covariance would be).
 
-mod common;
+use crate::common;
 
 use std::sync::Arc;
 

@@ -1,7 +1,7 @@
 //! docs/derivation.md §3.6 facts 2 and 3, and the natural pass against the vanilla one where they must
 //! coincide.
 
-mod common;
+use crate::common;
 
 use apcd::linear::{natural, vanilla, vanilla_component, NaturalSolution, VanillaComponent};
 use apcd::Demonstrations;

@@ -6,7 +6,7 @@
 //! abort (an allocation failure kills the test binary), no hang.
 //!
 //! The default is 100 000 inputs per parser (`APCD_FUZZ_INPUTS` sets another number, e.g.
-//! `APCD_FUZZ_INPUTS=10000000 cargo test --release -p apcd-formats --test fuzz` for a long
+//! `APCD_FUZZ_INPUTS=10000000 cargo test --release -p apcd-formats --test formats -- fuzz` for a long
 //! run; `APCD_FUZZ_SEED` another stream). A failing input is written to
 //! `target/fuzz-failures/` and named in the panic message.
 

@@ -12,7 +12,7 @@ use apcd_experiment::report::{Results, TeacherSummary};
 
 // The example's generators (its `main` is unused here).
 #[allow(dead_code)]
-#[path = "../examples/figures_demo.rs"]
+#[path = "../../examples/figures_demo.rs"]
 mod demo;
 
 /// Width and height from the IHDR chunk, after checking the PNG signature.

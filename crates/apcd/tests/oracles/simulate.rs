@@ -2,7 +2,7 @@
 //! exact forward moments, common random numbers, the batched policy evaluations against
 //! the per-state ones, the noise-free recursion, determinism and the cost helper.
 
-mod common;
+use crate::common;
 
 use apcd::linear::{
     simulate, tracking_costs, vanilla, ActionMode, BatchPolicy, Gaussian, LinearGaussianModel,

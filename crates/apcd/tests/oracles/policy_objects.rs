@@ -2,7 +2,7 @@
 //! (fixed seed, tolerances from the Monte Carlo standard error), and the mean action is the
 //! density's mean.
 
-mod common;
+use crate::common;
 
 use apcd::linear::{natural, vanilla};
 use apcd::Policy;

@@ -3,8 +3,7 @@
 //! models with zero probabilities.
 #![allow(clippy::needless_range_loop)] // index loops mirror the equations
 
-#[path = "discrete_support/mod.rs"]
-mod support;
+use crate::discrete_support as support;
 
 use apcd::discrete::{vanilla, SymbolDemonstrations};
 use rand::RngExt;

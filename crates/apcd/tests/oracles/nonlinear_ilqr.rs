@@ -10,7 +10,7 @@
 //! - the objective trace never increases; the teacher policy's mean at the nominal state
 //!   is the nominal action; bad costs are typed errors.
 
-mod common;
+use crate::common;
 
 use std::sync::Arc;
 

@@ -9,7 +9,7 @@ use apcd_formats::linear::{
 };
 
 #[allow(dead_code)]
-#[path = "../examples/make_point_mass.rs"]
+#[path = "../../examples/make_point_mass.rs"]
 mod make_point_mass;
 
 #[test]

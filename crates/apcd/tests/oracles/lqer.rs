@@ -1203,7 +1203,7 @@ fn validation_errors_name_the_field_and_step() {
 // ---------------------------------------------------------------------------------------
 // λ = 0, time-invariant, long horizon: the DARE.
 
-/// DAREX / scipy cases used (all in `tests/dare.rs`'s usable list: `Q ⪰ 0`, `R ≻ 0`, no
+/// DAREX / scipy cases used (all in `dare.rs`'s usable list: `Q ⪰ 0`, `R ≻ 0`, no
 /// cross term, stabilisable and detectable, converging within `MAX_HORIZON`).
 const DARE_CASES: [&str; 8] = [
     "scipy_TestSolveDiscreteAre_case03",
@@ -1216,7 +1216,7 @@ const DARE_CASES: [&str; 8] = [
     "scipy_TestSolveDiscreteAre_case13_darex10",
 ];
 const MAX_HORIZON: usize = 16384;
-/// Multiples of `ε` in the bounds (as in `tests/dare.rs`).
+/// Multiples of `ε` in the bounds (as in `dare.rs`).
 const C_FWD: f64 = 100.0;
 const C_RES: f64 = 100.0;
 
@@ -1330,7 +1330,7 @@ fn time_invariant(
 fn lqr_value_converges_to_the_dare_solution() {
     // For a time-invariant problem P_t of horizon T is P_0 of horizon T − t, so one run
     // gives the whole sequence of horizons; double T until ‖P_0 − P_{T/2}‖ is below the
-    // rounding level 0.1·C_FWD·κ·ε·s. Bounds (as in tests/dare.rs): normwise
+    // rounding level 0.1·C_FWD·κ·ε·s. Bounds (as in dare.rs): normwise
     // ‖P_0 − X‖₂ ≤ κ (C_FWD ε s + n atol_ref), s = ‖size(X)‖_F, and entrywise
     // |res(P_0)| ≤ C_RES ε size(P_0). The noise W must not matter at λ = 0.
     let mut rng = ChaCha8Rng::seed_from_u64(0xDA4E);

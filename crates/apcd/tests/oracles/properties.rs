@@ -2,7 +2,7 @@
 //! symmetric positive definite, every value Hessian symmetric positive semidefinite, and
 //! the smoothing marginals are proper Gaussians.
 
-mod common;
+use crate::common;
 
 use apcd::linear::{natural, vanilla};
 use common::*;

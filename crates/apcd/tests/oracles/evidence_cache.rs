@@ -3,7 +3,7 @@
 //! demonstrations: the same values, bit for bit, as one filter per demonstration and as
 //! `tune` on the selected demonstrations; and the values are the joint density's.
 
-mod common;
+use crate::common;
 
 use apcd::evaluation::{
     closed_loop_log_likelihood, log_evidence, prior_policy, tune, EvidenceCache, TuneParam,

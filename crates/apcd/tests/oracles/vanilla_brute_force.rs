@@ -2,7 +2,7 @@
 //! the joint Gaussian of the whole horizon; its marginals and `log p(Z)` equal the joint's.
 //! The mixture over several sequences is checked against the same oracle.
 
-mod common;
+use crate::common;
 
 use apcd::linear::{vanilla, vanilla_component};
 use apcd::Policy;

@@ -3,8 +3,7 @@
 //! components, impossible states, the policy interface and simulation, and the errors.
 #![allow(clippy::needless_range_loop)] // index loops mirror the equations
 
-#[path = "discrete_support/mod.rs"]
-mod support;
+use crate::discrete_support as support;
 
 use apcd::discrete::{
     natural, sample_demonstrations, simulate, vanilla, vanilla_component, DiscreteModel,

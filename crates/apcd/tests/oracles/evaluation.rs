@@ -4,7 +4,7 @@
 //! against the exact value, the tuning against closed-form maximisers, and
 //! cross-validation on data drawn from a known model.
 
-mod common;
+use crate::common;
 
 use apcd::evaluation::{
     closed_loop_log_likelihood, cross_validate, feature_path, log_evidence, noise_free_closed_loop,

@@ -5,7 +5,7 @@
 //! equations (the library's `f`, `h` are not used here), on short horizons, for both
 //! built-in models. Also: analytic Jacobians equal finite differences.
 
-mod common;
+use crate::common;
 
 use std::sync::Arc;
 

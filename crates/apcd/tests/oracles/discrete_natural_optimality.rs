@@ -3,8 +3,7 @@
 //! `N·E_{p(x_0)}[V•_0] + Σ_n log p(Z^n)`, and the same check catches wrong policies.
 #![allow(clippy::needless_range_loop)] // index loops mirror the equations
 
-#[path = "discrete_support/mod.rs"]
-mod support;
+use crate::discrete_support as support;
 
 use apcd::discrete::{natural, vanilla, DiscreteModel, SymbolDemonstrations, TabularPolicy};
 use rand::RngExt;

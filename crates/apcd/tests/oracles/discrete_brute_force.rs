@@ -4,8 +4,7 @@
 //! mixture are compared with the enumerated joint distribution.
 #![allow(clippy::needless_range_loop)] // index loops mirror the equations
 
-#[path = "discrete_support/mod.rs"]
-mod support;
+use crate::discrete_support as support;
 
 use apcd::discrete::{vanilla, vanilla_component, DiscreteModel, SymbolDemonstrations};
 use support::*;

@@ -2,7 +2,7 @@
 //! iteration of either method gives the exact linear APCDs (to 1e-10), converged runs
 //! stay there, finite differences (the fallback) agree, and the objective never increases.
 
-mod common;
+use crate::common;
 
 use std::sync::Arc;
 

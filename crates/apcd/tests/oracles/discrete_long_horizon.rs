@@ -4,8 +4,7 @@
 //! stay normalised, although the likelihoods are far below the smallest `f64`.
 #![allow(clippy::needless_range_loop)] // index loops mirror the equations
 
-#[path = "discrete_support/mod.rs"]
-mod support;
+use crate::discrete_support as support;
 
 use apcd::discrete::{
     natural, simulate, vanilla, vanilla_component, DiscreteModel, DiscreteParams,
