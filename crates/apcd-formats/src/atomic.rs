@@ -157,11 +157,24 @@ enum Target {
 
 /// Follows symbolic links from `path` (at most 40, like the kernel) and decides how to write.
 fn resolve(path: &Path) -> io::Result<Target> {
+    if path.as_os_str().to_string_lossy().ends_with('/') {
+        return Err(io::Error::new(
+            io::ErrorKind::IsADirectory,
+            "names a directory (it ends in /), not a file",
+        ));
+    }
     let mut path = path.to_path_buf();
     for _ in 0..40 {
         let meta = match fs::symlink_metadata(&path) {
             Ok(m) => m,
-            Err(e) if e.kind() == io::ErrorKind::NotFound => return Ok(Target::Replace(path)),
+            Err(e) if e.kind() == io::ErrorKind::NotFound => {
+                missing_parent(&path)?;
+                return Ok(Target::Replace(path));
+            }
+            Err(e) if e.kind() == io::ErrorKind::NotADirectory => {
+                missing_parent(&path)?;
+                return Err(e);
+            }
             Err(e) => return Err(e),
         };
         let kind = meta.file_type();
@@ -187,6 +200,33 @@ fn resolve(path: &Path) -> io::Result<Target> {
         }
     }
     Err(io::Error::other("too many levels of symbolic links"))
+}
+
+/// For a `path` that does not exist: an error naming the ancestor that keeps it from being
+/// created (a directory that does not exist, or a file where a directory should be), or
+/// `Ok` if its directory exists.
+fn missing_parent(path: &Path) -> io::Result<()> {
+    let dir = parent_dir(path);
+    let mut missing = None;
+    for a in dir.ancestors().filter(|a| !a.as_os_str().is_empty()) {
+        match fs::metadata(a) {
+            Ok(m) if m.is_dir() => break,
+            Ok(_) => {
+                return Err(io::Error::new(
+                    io::ErrorKind::NotADirectory,
+                    format!("{} is not a directory", a.display()),
+                ))
+            }
+            Err(_) => missing = Some(a),
+        }
+    }
+    match missing {
+        Some(_) => Err(io::Error::new(
+            io::ErrorKind::NotFound,
+            format!("the directory {} does not exist", dir.display()),
+        )),
+        None => Ok(()),
+    }
 }
 
 /// Whether a link target reads like a path (`pipe:[123]`, `socket:[9]` do not).
@@ -422,6 +462,53 @@ mod tests {
         // A missing directory.
         let e = write_atomic(&dir.path().join("nope/a.json"), b"x").unwrap_err();
         assert!(matches!(e, FormatError::Write { .. }));
+    }
+
+    #[test]
+    fn messages_name_what_keeps_the_file_from_being_written() {
+        let dir = tempfile::tempdir().unwrap();
+        let d = dir.path();
+        let msg = |p: &Path| write_atomic(p, b"x").unwrap_err().to_string();
+        fs::create_dir(d.join("sub")).unwrap();
+        fs::write(d.join("file"), b"old").unwrap();
+        let shown = |rel: &str| d.join(rel).display().to_string();
+        for (path, want) in [
+            ("sub", "is a directory, not a file".to_string()),
+            (
+                "sub/",
+                "names a directory (it ends in /), not a file".into(),
+            ),
+            (
+                "new/",
+                "names a directory (it ends in /), not a file".into(),
+            ),
+            (
+                "nope/a.json",
+                format!("the directory {} does not exist", shown("nope")),
+            ),
+            (
+                "nope/deeper/a.json",
+                format!("the directory {} does not exist", shown("nope/deeper")),
+            ),
+            (
+                "file/a.json",
+                format!("{} is not a directory", shown("file")),
+            ),
+            (
+                "file/x/a.json",
+                format!("{} is not a directory", shown("file")),
+            ),
+        ] {
+            let p = d.join(path);
+            let m = msg(&p);
+            assert_eq!(
+                m,
+                format!("{}: cannot write: {want}", p.display()),
+                "{path}"
+            );
+        }
+        assert_eq!(fs::read(d.join("file")).unwrap(), b"old");
+        assert_eq!(entries(d), vec!["file", "sub"]);
     }
 
     #[cfg(unix)]

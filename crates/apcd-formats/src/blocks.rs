@@ -280,7 +280,9 @@ where
     T: WritableElement,
     E: From<FormatError>,
 {
-    let created = match fs::metadata(path) {
+    // `dir/` names the same thing as `dir` (and `file/` the file, not an error of its own).
+    let clean: std::path::PathBuf = path.components().collect();
+    let created = match fs::metadata(&clean) {
         Ok(m) if m.is_dir() => false,
         Ok(_) => {
             return Err(FormatError::invalid(
@@ -291,7 +293,22 @@ where
             .into())
         }
         Err(_) => {
-            fs::create_dir(path).map_err(write_err(path))?;
+            if let Err(e) = fs::create_dir(path) {
+                let parent = clean.parent().filter(|p| !p.as_os_str().is_empty());
+                let why = match parent.map(fs::metadata) {
+                    Some(Ok(m)) if !m.is_dir() => {
+                        "a file stands where its parent directory should be"
+                    }
+                    Some(Err(_)) => "its parent directory does not exist",
+                    _ => return Err(write_err(path)(e).into()),
+                };
+                return Err(FormatError::invalid(
+                    path,
+                    Location::File,
+                    format!("cannot create the directory: {why}"),
+                )
+                .into());
+            }
             true
         }
     };

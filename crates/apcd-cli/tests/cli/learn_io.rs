@@ -91,3 +91,51 @@ fn vanilla_learn_off_a_terminal_prints_progress_lines() {
         fs::read(d.join("loud.json")).unwrap()
     );
 }
+
+/// An `--out` that cannot be written says what is in the way, in one line, for `learn`
+/// (a file) and `rollout` (a directory), and leaves the directory as it was.
+#[test]
+fn an_out_path_that_cannot_be_written_says_what_is_in_the_way() {
+    let ex = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../examples/point_mass");
+    let dir = copy_of(&ex, &["model.json", "demos.json"]);
+    let d = dir.path();
+    fs::create_dir(d.join("sub")).unwrap();
+    fs::write(d.join("file"), "x").unwrap();
+    let learn = ["learn", "--model", "model.json", "--demos", "demos.json"];
+    let ok = crate::common::apcd(
+        &[&learn[..], &["--method", "natural", "--out", "p.json"]].concat(),
+        d,
+    );
+    assert!(ok.status.success());
+    let before = crate::common::files_in(d);
+    let rollout = [
+        "rollout",
+        "--model",
+        "model.json",
+        "--policy",
+        "p.json",
+        "--runs",
+        "2",
+    ];
+    let rollout = [&rollout[..], &["--seed", "1"]].concat();
+    for (args, out, want) in [
+        (&learn[..], "sub/", "sub/: cannot write: names a directory (it ends in /), not a file"),
+        (&learn[..], "nope/p.json", "nope/p.json: cannot write: the directory nope does not exist"),
+        (&learn[..], "file/p.json", "file/p.json: cannot write: file is not a directory"),
+        (&rollout[..], "file/", "file/: exists and is not a directory"),
+        (&rollout[..], "nope/r", "nope/r: cannot create the directory: its parent directory does not exist"),
+        (&rollout[..], "file/r", "file/r: cannot create the directory: a file stands where its parent directory should be"),
+    ] {
+        let mut a = args.to_vec();
+        if args[0] == "learn" {
+            a.extend(["--method", "natural"]);
+        }
+        a.extend(["--out", out]);
+        let o = crate::common::apcd(&a, d);
+        let err = crate::common::stderr(&o);
+        assert_eq!(o.status.code(), Some(1), "{a:?}: {err}");
+        assert_eq!(err.lines().count(), 1, "{err}");
+        assert!(err.starts_with(&format!("apcd: error: {want}")), "{a:?}: {err}");
+        assert_eq!(crate::common::files_in(d), before, "{a:?}");
+    }
+}
