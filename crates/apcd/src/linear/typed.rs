@@ -37,6 +37,9 @@ where
     pub f: Steps<OMatrix<f64, N, D>>,
     pub f_off: Steps<OVector<f64, N>>,
     pub q: Steps<OMatrix<f64, N, N>>,
+    /// `L_t` with `Q_t = L_t L_tᵀ`, its `rank(Q_t)` columns padded with zero columns to
+    /// `n × n` (the zero columns add nothing to `L_t L_tᵀ`).
+    pub noise_factor: Steps<OMatrix<f64, N, N>>,
     /// Whether `Q_t = 0` (deterministic step).
     pub deterministic: Steps<bool>,
     pub k: Steps<OMatrix<f64, M, N>>,
@@ -59,6 +62,13 @@ where
             f: pr.transition.matrix.map(|a| typed(a, n, d)),
             f_off: pr.transition.offset.map(|v| typed_v(v, n)),
             q: pr.transition.cov.map(|a| typed(a, n, n)),
+            noise_factor: model.noise_factor_steps().map(|l| {
+                let mut padded = OMatrix::zeros_generic(n, n);
+                for (j, col) in l.column_iter().enumerate() {
+                    padded.column_mut(j).copy_from_slice(col.as_slice());
+                }
+                padded
+            }),
             deterministic: model.noise_factor_steps().map(|l| l.ncols() == 0),
             k: pr.prior.gain.map(|a| typed(a, m, n)),
             k_off: pr.prior.offset.map(|v| typed_v(v, m)),
