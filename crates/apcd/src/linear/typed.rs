@@ -28,6 +28,24 @@ where
     pub gain_lin: OVector<f64, N>,
 }
 
+/// The prior closed loop of one transition (docs/derivation.md §3.5): with `F = [F_x F_u]`
+/// and `u = K x + k + ε`, `ε ~ N(0, S)`, `x' = A x + a + F_u ε + w`, `w ~ N(0, Q)`.
+pub(crate) struct ClosedLoop<N: Dim, M: Dim>
+where
+    DefaultAllocator: nalgebra::allocator::Allocator<N, N>
+        + nalgebra::allocator::Allocator<N, M>
+        + nalgebra::allocator::Allocator<N>,
+{
+    /// `A = F_x + F_u K`.
+    pub a: OMatrix<f64, N, N>,
+    /// `a = f + F_u k`.
+    pub a_off: OVector<f64, N>,
+    /// `Q̃ = F_u S F_uᵀ + Q`, the covariance of `F_u ε + w`.
+    pub q: OMatrix<f64, N, N>,
+    /// `F_u S`, for the covariance `F_u S G_uᵀ` of `F_u ε + w` with the features' noise.
+    pub fu_s: OMatrix<f64, N, M>,
+}
+
 /// The model, typed.
 pub(crate) struct TypedModel<N: Dim, M: Dim, D: Dim, P: Dim>
 where
@@ -36,7 +54,6 @@ where
     pub dims: Dims<N, M, D, P>,
     pub f: Steps<OMatrix<f64, N, D>>,
     pub f_off: Steps<OVector<f64, N>>,
-    pub q: Steps<OMatrix<f64, N, N>>,
     /// `L_t` with `Q_t = L_t L_tᵀ`, its `rank(Q_t)` columns padded with zero columns to
     /// `n × n` (the zero columns add nothing to `L_t L_tᵀ`).
     pub noise_factor: Steps<OMatrix<f64, N, N>>,
@@ -46,6 +63,8 @@ where
     pub k_off: Steps<OVector<f64, M>>,
     pub s: Steps<OMatrix<f64, M, M>>,
     pub prior: Steps<TypedPrior<N, M>>,
+    /// The prior closed loop of each transition `t = 0..T−1`.
+    pub closed_loop: Steps<ClosedLoop<N, M>>,
     pub m0: OVector<f64, N>,
     pub p0: OMatrix<f64, N, N>,
 }
@@ -57,11 +76,42 @@ where
     pub fn new(dims: Dims<N, M, D, P>, model: &LinearGaussianModel) -> Self {
         let Dims { n, m, d, .. } = dims;
         let pr = model.params();
+        let closed_loop = |t: usize| {
+            let (f, f_off, q) = (
+                pr.transition.matrix.at(t),
+                pr.transition.offset.at(t),
+                pr.transition.cov.at(t),
+            );
+            let fx = typed(&f.columns(0, n.value()).into_owned(), n, n);
+            let fu = typed(&f.columns(n.value(), m.value()).into_owned(), n, m);
+            let k = typed(pr.prior.gain.at(t), m, n);
+            let s = typed(pr.prior.cov.at(t), m, m);
+            let fu_s = &fu * &s;
+            let mut q_cl = &fu_s * fu.transpose() + typed(q, n, n);
+            crate::linalg::symmetrize(&mut q_cl);
+            ClosedLoop {
+                a: fx + &fu * k,
+                a_off: typed_v(f_off, n) + &fu * typed_v(pr.prior.offset.at(t), m),
+                q: q_cl,
+                fu_s,
+            }
+        };
+        let constant = pr.transition.matrix.is_constant()
+            && pr.transition.offset.is_constant()
+            && pr.transition.cov.is_constant()
+            && pr.prior.gain.is_constant()
+            && pr.prior.offset.is_constant()
+            && pr.prior.cov.is_constant();
+        let closed_loop = if constant {
+            Steps::Constant(closed_loop(0))
+        } else {
+            Steps::PerStep((0..model.horizon()).map(closed_loop).collect())
+        };
         Self {
+            closed_loop,
             dims,
             f: pr.transition.matrix.map(|a| typed(a, n, d)),
             f_off: pr.transition.offset.map(|v| typed_v(v, n)),
-            q: pr.transition.cov.map(|a| typed(a, n, n)),
             noise_factor: model.noise_factor_steps().map(|l| {
                 let mut padded = OMatrix::zeros_generic(n, n);
                 for (j, col) in l.column_iter().enumerate() {

@@ -12,9 +12,7 @@ use super::policy::{
     LinearGaussianPolicy, Marginals, MixturePolicy, PreparedComponent, ValueFunctions,
     VanillaComponent,
 };
-use super::solve::{
-    cholesky_in_place, log_det, lower_solve, solve_two, sub_gram, sym_mul_tr, sym_tr_mul,
-};
+use super::solve::{solve_two, Chol};
 use super::typed::TypedModel;
 use crate::demos::Demonstrations;
 use crate::error::{Error, Result};
@@ -168,14 +166,13 @@ where
         filter
             .smoothing_marginal(&value, t, &mut marginals)
             .map_err(with_seq)?;
-        filter.prior_joint(&tm, t);
         if let Some(f) = table.get(t, demos.pattern_id(seq, t))? {
             log_likelihood += filter
-                .condition_on_features(f, demos.row(seq, t), t)
+                .observe(&tm, f, demos.row(seq, t), t)
                 .map_err(with_seq)?;
         }
         if t < horizon {
-            filter.predict(tm.f.at(t), tm.f_off.at(t), tm.q.at(t));
+            filter.predict(&tm, t);
         }
     }
     Ok(VanillaComponent {
@@ -206,9 +203,9 @@ fn emission_r1<D: Dim, P: Dim>(
     r1.gemv(-1.0, &f.gt_rinv, resid, 0.0);
 }
 
-/// The forward filter of the prior closed loop on the augmented `ξ_t = (x_t, u_t)`
-/// (docs/derivation.md §3.5), with the scratch matrices of its steps (allocated once per
-/// pass, so a `Dyn` pass allocates nothing per step).
+/// The forward filter of the prior closed loop (docs/derivation.md §3.5), on the state:
+/// the action `u = K x + k + ε` is integrated out, so the features `z = G_x x + G_u u + g + r`
+/// and the next state `x' = A x + a + F_u ε + w` see correlated noises through `ε`.
 struct Filter<N: Dim, M: Dim, D: Dim, P: Dim>
 where
     DefaultAllocator: Alloc<N, M, D, P>,
@@ -217,30 +214,26 @@ where
     /// Predicted `x_t ~ N(m⁻, P⁻)` given `z_0..z_{t−1}`.
     mean: OVector<f64, N>,
     cov: OMatrix<f64, N, N>,
-    /// `ξ_t ~ N(m_ξ, P_ξ)`.
-    m_xi: OVector<f64, D>,
-    p_xi: OMatrix<f64, D, D>,
-    /// Scratch of the prior joint: `K P⁻` and `K P⁻ Kᵀ + S`.
-    kp: OMatrix<f64, M, N>,
-    uu: OMatrix<f64, M, M>,
-    /// Scratch of the conditioning: the innovation `y`, then `L_y⁻¹ y`; `Σ_y`, then its
-    /// factor `L_y`; `G P_ξ`, then `L_y⁻¹ G P_ξ`.
-    innov: OVector<f64, P>,
-    s_y: OMatrix<f64, P, P>,
-    gp: OMatrix<f64, P, D>,
-    /// Scratch of the prediction: `F P_ξ`.
-    fp: OMatrix<f64, N, D>,
-    /// Scratch of the smoothing marginal: `V2`, `V1`; the factor `L` of `P⁻`; `V2 L`;
-    /// `I + Lᵀ V2 L`, then its factor `L_S`; `W = L_S⁻¹ Lᵀ`; `C`; `μ`; two vectors.
-    v2: OMatrix<f64, N, N>,
-    v1: OVector<f64, N>,
-    l: OMatrix<f64, N, N>,
-    v2l: OMatrix<f64, N, N>,
-    s: OMatrix<f64, N, N>,
-    w: OMatrix<f64, N, N>,
-    c: OMatrix<f64, N, N>,
-    mu: OVector<f64, N>,
-    tmp: OVector<f64, N>,
+    /// The innovation of step `t`'s features, if any, for the prediction to `t + 1`.
+    innovation: Option<Innovation<N, M, P>>,
+}
+
+/// What the prediction needs of step `t`'s conditioning on its features.
+struct Innovation<N: Dim, M: Dim, P: Dim>
+where
+    DefaultAllocator: nalgebra::allocator::Allocator<P, P>
+        + nalgebra::allocator::Allocator<P>
+        + nalgebra::allocator::Allocator<N, P>
+        + nalgebra::allocator::Allocator<M, P>,
+{
+    /// `Σ_y = L_y L_yᵀ`.
+    ly: Chol<P>,
+    /// `L_y⁻¹ y`.
+    w: OVector<f64, P>,
+    /// `P⁻ Hᵀ`.
+    pht: OMatrix<f64, N, P>,
+    /// `G_uᵀ`.
+    gut: OMatrix<f64, M, P>,
 }
 
 impl<N: Dim, M: Dim, D: Dim, P: Dim> Filter<N, M, D, P>
@@ -248,110 +241,74 @@ where
     DefaultAllocator: Alloc<N, M, D, P>,
 {
     fn new(tm: &TypedModel<N, M, D, P>) -> Self {
-        let dims = tm.dims;
-        let Dims { n, m, d, p } = dims;
         Self {
-            dims,
+            dims: tm.dims,
             mean: tm.m0.clone(),
             cov: tm.p0.clone(),
-            m_xi: OVector::zeros_generic(d, U1),
-            p_xi: OMatrix::zeros_generic(d, d),
-            kp: OMatrix::zeros_generic(m, n),
-            uu: OMatrix::zeros_generic(m, m),
-            innov: OVector::zeros_generic(p, U1),
-            s_y: OMatrix::zeros_generic(p, p),
-            gp: OMatrix::zeros_generic(p, d),
-            fp: OMatrix::zeros_generic(n, d),
-            v2: OMatrix::zeros_generic(n, n),
-            v1: OVector::zeros_generic(n, U1),
-            l: OMatrix::zeros_generic(n, n),
-            v2l: OMatrix::zeros_generic(n, n),
-            s: OMatrix::zeros_generic(n, n),
-            w: OMatrix::zeros_generic(n, n),
-            c: OMatrix::zeros_generic(n, n),
-            mu: OVector::zeros_generic(n, U1),
-            tmp: OVector::zeros_generic(n, U1),
+            innovation: None,
         }
     }
 
-    /// The joint of `ξ_t = (x_t, u_t)` under the prior, given `x_t ~ N(m⁻, P⁻)`:
+    /// Step `t`'s features under the prior closed loop, given `x_t ~ N(m⁻, P⁻)`: with
+    /// `H = G_x + G_u K`, `h = g + G_u k`,
     ///
-    /// `m_ξ = (m⁻, K m⁻ + k)`,  `P_ξ = [[P⁻, P⁻Kᵀ], [K P⁻, K P⁻ Kᵀ + S]]`
+    /// `y = z − H m⁻ − h`,  `Σ_y = H P⁻ Hᵀ + G_u S G_uᵀ + R`,
     ///
-    /// (the `uu` block formed on its lower triangle, so `P_ξ` is exactly symmetric).
-    fn prior_joint(&mut self, tm: &TypedModel<N, M, D, P>, t: usize) {
-        let Dims { n, m, .. } = self.dims;
-        let nv = n.value();
-        let k = tm.k.at(t);
-        self.m_xi.rows_generic_mut(0, n).copy_from(&self.mean);
-        let mut u = self.m_xi.rows_generic_mut(nv, m);
-        u.copy_from(tm.k_off.at(t));
-        u.gemv(1.0, k, &self.mean, 1.0);
-        self.kp.gemm(1.0, k, &self.cov, 0.0);
-        self.uu.copy_from(tm.s.at(t));
-        sym_mul_tr(&mut self.uu, 1.0, &self.kp, k);
-        self.p_xi
-            .generic_view_mut((0, 0), (n, n))
-            .copy_from(&self.cov);
-        self.p_xi
-            .generic_view_mut((nv, 0), (m, n))
-            .copy_from(&self.kp);
-        self.p_xi
-            .generic_view_mut((0, nv), (n, m))
-            .tr_copy_from(&self.kp);
-        self.p_xi
-            .generic_view_mut((nv, nv), (m, m))
-            .copy_from(&self.uu);
-    }
-
-    /// Conditions `ξ_t ~ N(m_ξ, P_ξ)` on the observed entries of `z_t` (docs/derivation.md §3.5) and
-    /// returns the prediction-error term
-    /// `log N(z_o; G_o m_ξ + g_o, Σ_y)`, `Σ_y = G_o P_ξ G_oᵀ + R_oo`:
-    ///
-    /// `m_ξ ← m_ξ + P_ξ G_oᵀ Σ_y⁻¹ (z_o − G_o m_ξ − g_o)`,  `P_ξ ← P_ξ − P_ξ G_oᵀ Σ_y⁻¹ G_o P_ξ`,
-    ///
-    /// the covariance update formed as the symmetric rank update `P_ξ − UᵀU`,
-    /// `U = L_y⁻¹ G_o P_ξ`, `Σ_y = L_y L_yᵀ`, and the mean update as `m_ξ + Uᵀ L_y⁻¹ y`.
-    /// (Missing entries are embedded with zero rows and an identity noise block, see
+    /// returning the prediction-error term `log N(y; 0, Σ_y)` of `log p(Z)` and keeping
+    /// what [`Filter::predict`] needs to condition on `y`. (This is the conditioning of the
+    /// joint `ξ_t = (x_t, u_t)` on `z_t` of docs/derivation.md §3.5 with `u_t` integrated
+    /// out. Missing entries are embedded with zero rows and an identity noise block, see
     /// `emission`: they contribute nothing.)
-    fn condition_on_features(
+    fn observe(
         &mut self,
+        tm: &TypedModel<N, M, D, P>,
         f: &EmissionFactor<D, P>,
         z: &[f64],
-        step: usize,
+        t: usize,
     ) -> Result<f64> {
-        // y = z − g − G m_ξ.
-        self.innov.copy_from_slice(z);
-        self.innov -= &f.offset;
-        self.innov.gemv(-1.0, &f.g, &self.m_xi, 1.0);
-        // G P_ξ, Σ_y = (G P_ξ) Gᵀ + R = L_y L_yᵀ.
-        self.gp.gemm(1.0, &f.g, &self.p_xi, 0.0);
-        self.s_y.copy_from(&f.r);
-        sym_mul_tr(&mut self.s_y, 1.0, &self.gp, &f.g);
-        if !cholesky_in_place(&mut self.s_y) {
-            return Err(Error::not_pd(
-                "innovation covariance G P Gᵀ + R",
-                Some(step),
-            ));
-        }
-        // U = L_y⁻¹ G P_ξ, w = L_y⁻¹ y.
-        lower_solve(&self.s_y, &mut self.gp);
-        lower_solve(&self.s_y, &mut self.innov);
-        let log_term =
-            -0.5 * (self.innov.norm_squared() + log_det(&self.s_y) + f.observed as f64 * LN_2PI);
-        self.m_xi.gemv_tr(1.0, &self.gp, &self.innov, 1.0);
-        sub_gram(&mut self.p_xi, &self.gp);
+        let Dims { n, m, p, .. } = self.dims;
+        let nv = n.value();
+        let (k, s) = (tm.k.at(t), tm.s.at(t));
+        let gx = f.g.generic_view((0, 0), (p, n));
+        let gu = f.g.generic_view((0, nv), (p, m));
+        let h = gx + &gu * k;
+        let mut y = OVector::<f64, P>::from_column_slice_generic(p, U1, z)
+            - &f.offset
+            - &gu * tm.k_off.at(t);
+        y.gemv(-1.0, &h, &self.mean, 1.0);
+        let gut = gu.transpose();
+        let pht = &self.cov * h.transpose();
+        let mut s_y = &h * &pht + &gu * (s * &gut) + &f.r;
+        symmetrize(&mut s_y);
+        let ly = Chol::new(s_y)
+            .ok_or_else(|| Error::not_pd("innovation covariance G P Gᵀ + R", Some(t)))?;
+        let w = ly.lower_solve(y);
+        let log_term = -0.5 * (w.norm_squared() + ly.log_det() + f.observed as f64 * LN_2PI);
+        self.innovation = Some(Innovation { ly, w, pht, gut });
         Ok(log_term)
     }
 
-    /// Prediction through the dynamics: `m⁻_{t+1} = F m_ξ + f`, `P⁻_{t+1} = (F P_ξ) Fᵀ + Q`
-    /// (formed on its lower triangle, so exactly symmetric).
-    fn predict(&mut self, f: &OMatrix<f64, N, D>, f_off: &OVector<f64, N>, q: &OMatrix<f64, N, N>) {
-        self.mean.copy_from(f_off);
-        self.mean.gemv(1.0, f, &self.m_xi, 1.0);
-        self.fp.gemm(1.0, f, &self.p_xi, 0.0);
-        self.cov.copy_from(q);
-        sym_mul_tr(&mut self.cov, 1.0, &self.fp, f);
+    /// Prediction through the prior closed loop, conditioned on step `t`'s innovation if
+    /// there is one: with `A`, `a`, `Q̃` of [`ClosedLoop`](super::typed::ClosedLoop) and
+    /// the covariance `C = A P⁻ Hᵀ + F_u S G_uᵀ` of `x_{t+1}` with `z_t`,
+    ///
+    /// `m⁻_{t+1} = A m⁻ + a + C Σ_y⁻¹ y`,  `P⁻_{t+1} = A P⁻ Aᵀ + Q̃ − C Σ_y⁻¹ Cᵀ`,
+    ///
+    /// the correction formed as `Uᵀ L_y⁻¹ y` and the symmetric rank update `UᵀU`,
+    /// `U = L_y⁻¹ Cᵀ`; `P⁻` re-symmetrised.
+    fn predict(&mut self, tm: &TypedModel<N, M, D, P>, t: usize) {
+        let cl = tm.closed_loop.at(t);
+        let mut mean = &cl.a * &self.mean + &cl.a_off;
+        let mut cov = &cl.a * &self.cov * cl.a.transpose() + &cl.q;
+        if let Some(inn) = self.innovation.take() {
+            let c = &cl.a * &inn.pht + &cl.fu_s * &inn.gut;
+            let u = inn.ly.lower_solve(c.transpose());
+            mean.gemv_tr(1.0, &u, &inn.w, 1.0);
+            cov.gemm_tr(-1.0, &u, &u, 1.0);
+        }
+        symmetrize(&mut cov);
+        self.mean = mean;
+        self.cov = cov;
     }
 
     /// The smoothing marginal `p(x_t | Z) ∝ N(x; m⁻, P⁻) exp(−½xᵀV2x − V1ᵀx)`
@@ -363,52 +320,44 @@ where
     /// (Cholesky) and `S = I + Lᵀ V2 L = L_S L_Sᵀ` (eigenvalues ≥ 1), the push-through
     /// identity `(I + L Lᵀ V2)⁻¹ = I − L S⁻¹ Lᵀ V2` gives
     ///
-    /// `C = L S⁻¹ Lᵀ = Wᵀ W`,  `μ = y − Wᵀ L_S⁻¹ (V2 L)ᵀ y`,  `W = L_S⁻¹ Lᵀ`,  `y = m⁻ − P⁻ V1`,
+    /// `C = L S⁻¹ Lᵀ = Wᵀ W`,  `μ = y − Wᵀ L_S⁻¹ (V2 L)ᵀ y`,  `W = L_S⁻¹ Lᵀ`,  `y = m⁻ − P⁻ V1`.
     ///
-    /// exactly symmetric and positive semidefinite. When `P⁻` is singular to rounding
-    /// (its Cholesky factorisation meets a non-positive pivot), `(I + P⁻V2)` is solved by
-    /// [`solve_two`] instead.
+    /// When `P⁻` is singular to rounding (its Cholesky factorisation meets a non-positive
+    /// pivot), `(I + P⁻V2) [C | μ] = [P⁻ | y]` is solved by [`solve_two`] instead.
     fn smoothing_marginal(
-        &mut self,
+        &self,
         value: &ValueFunctions,
         step: usize,
         out: &mut Marginals,
     ) -> Result<()> {
-        self.v2.copy_from_slice(value.hessian_slice(step));
-        self.v1.copy_from_slice(value.gradient_slice(step));
-        // y = m⁻ − P⁻ V1.
-        self.mu.copy_from(&self.mean);
-        self.mu.gemv(-1.0, &self.cov, &self.v1, 1.0);
-        self.l.copy_from(&self.cov);
-        if cholesky_in_place(&mut self.l) {
-            // V2 L, S = I + Lᵀ (V2 L) = L_S L_Sᵀ.
-            self.v2l.gemm(1.0, &self.v2, &self.l, 0.0);
-            self.s.fill_with_identity();
-            sym_tr_mul(&mut self.s, 1.0, &self.l, &self.v2l);
-            if !cholesky_in_place(&mut self.s) {
-                return Err(Error::not_pd("I + Lᵀ V2 L (smoothing)", Some(step)));
+        let n = self.dims.n;
+        let v2 = OMatrix::<f64, N, N>::from_column_slice_generic(n, n, value.hessian_slice(step));
+        let v1 = OVector::<f64, N>::from_column_slice_generic(n, U1, value.gradient_slice(step));
+        let y = &self.mean - &self.cov * v1;
+        let (mu, mut c) = match Chol::new(self.cov.clone()) {
+            Some(l) => {
+                let l = l.into_l();
+                let v2l = &v2 * &l;
+                let s = l.tr_mul(&v2l) + OMatrix::<f64, N, N>::identity_generic(n, n);
+                let ls = Chol::new(s)
+                    .ok_or_else(|| Error::not_pd("I + Lᵀ V2 L (smoothing)", Some(step)))?;
+                let w = ls.lower_solve(l.transpose());
+                let c = w.tr_mul(&w);
+                let mu = &y - w.tr_mul(&ls.lower_solve(v2l.tr_mul(&y)));
+                (mu, c)
             }
-            // W = L_S⁻¹ Lᵀ, C = Wᵀ W.
-            self.w.tr_copy_from(&self.l);
-            lower_solve(&self.s, &mut self.w);
-            sym_tr_mul(&mut self.c, 0.0, &self.w, &self.w);
-            // μ = y − Wᵀ L_S⁻¹ (V2 L)ᵀ y.
-            self.tmp.gemv_tr(1.0, &self.v2l, &self.mu, 0.0);
-            lower_solve(&self.s, &mut self.tmp);
-            self.mu.gemv_tr(-1.0, &self.w, &self.tmp, 1.0);
-        } else {
-            // (I + P⁻ V2) [C | μ] = [P⁻ | y].
-            let n = self.dims.n;
-            self.v2l
-                .copy_from(&OMatrix::<f64, N, N>::identity_generic(n, n));
-            self.v2l.gemm(1.0, &self.cov, &self.v2, 1.0);
-            self.c.copy_from(&self.cov);
-            if !solve_two(&mut self.v2l, &mut self.c, &mut self.mu) {
-                return Err(Error::not_pd("I + P⁻ V2 (smoothing)", Some(step)));
+            None => {
+                let mut a = &self.cov * v2 + OMatrix::<f64, N, N>::identity_generic(n, n);
+                let mut c = self.cov.clone();
+                let mut mu = y;
+                if !solve_two(&mut a, &mut c, &mut mu) {
+                    return Err(Error::not_pd("I + P⁻ V2 (smoothing)", Some(step)));
+                }
+                (mu, c)
             }
-            symmetrize(&mut self.c);
-        }
-        out.set(step, self.mu.as_slice(), self.c.as_slice());
+        };
+        symmetrize(&mut c);
+        out.set(step, mu.as_slice(), c.as_slice());
         Ok(())
     }
 }
