@@ -271,14 +271,14 @@ where
         let (k, s) = (tm.k.at(t), tm.s.at(t));
         let gx = f.g.generic_view((0, 0), (p, n));
         let gu = f.g.generic_view((0, nv), (p, m));
-        let h = gx + &gu * k;
+        let h = gx + gu * k;
         let mut y = OVector::<f64, P>::from_column_slice_generic(p, U1, z)
             - &f.offset
-            - &gu * tm.k_off.at(t);
+            - gu * tm.k_off.at(t);
         y.gemv(-1.0, &h, &self.mean, 1.0);
         let gut = gu.transpose();
         let pht = &self.cov * h.transpose();
-        let mut s_y = &h * &pht + &gu * (s * &gut) + &f.r;
+        let mut s_y = &h * &pht + gu * (s * &gut) + &f.r;
         symmetrize(&mut s_y);
         let ly = Chol::new(s_y)
             .ok_or_else(|| Error::not_pd("innovation covariance G P Gᵀ + R", Some(t)))?;
