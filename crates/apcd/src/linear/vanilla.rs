@@ -333,31 +333,116 @@ where
         let n = self.dims.n;
         let v2 = OMatrix::<f64, N, N>::from_column_slice_generic(n, n, value.hessian_slice(step));
         let v1 = OVector::<f64, N>::from_column_slice_generic(n, U1, value.gradient_slice(step));
-        let y = &self.mean - &self.cov * v1;
-        let (mu, mut c) = match Chol::new(self.cov.clone()) {
-            Some(l) => {
-                let l = l.into_l();
-                let v2l = &v2 * &l;
-                let s = l.tr_mul(&v2l) + OMatrix::<f64, N, N>::identity_generic(n, n);
-                let ls = Chol::new(s)
-                    .ok_or_else(|| Error::not_pd("I + Lᵀ V2 L (smoothing)", Some(step)))?;
-                let w = ls.lower_solve(l.transpose());
-                let c = w.tr_mul(&w);
-                let mu = &y - w.tr_mul(&ls.lower_solve(v2l.tr_mul(&y)));
-                (mu, c)
-            }
-            None => {
-                let mut a = &self.cov * v2 + OMatrix::<f64, N, N>::identity_generic(n, n);
-                let mut c = self.cov.clone();
-                let mut mu = y;
-                if !solve_two(&mut a, &mut c, &mut mu) {
-                    return Err(Error::not_pd("I + P⁻ V2 (smoothing)", Some(step)));
-                }
-                (mu, c)
-            }
-        };
-        symmetrize(&mut c);
+        let (mu, c) = smoothing_moments(&self.mean, &self.cov, &v2, &v1, step)?;
         out.set(step, mu.as_slice(), c.as_slice());
         Ok(())
+    }
+}
+
+/// The moments `(μ, C)` of `N(x; m⁻, P⁻) exp(−½xᵀV2x − V1ᵀx)`, by the Cholesky factor of
+/// `P⁻` or, for `P⁻` singular to rounding, by [`solve_two`] (see
+/// [`Filter::smoothing_marginal`]); `C` symmetric.
+fn smoothing_moments<N: Dim>(
+    mean: &OVector<f64, N>,
+    cov: &OMatrix<f64, N, N>,
+    v2: &OMatrix<f64, N, N>,
+    v1: &OVector<f64, N>,
+    step: usize,
+) -> Result<(OVector<f64, N>, OMatrix<f64, N, N>)>
+where
+    DefaultAllocator: nalgebra::allocator::Allocator<N, N> + nalgebra::allocator::Allocator<N>,
+{
+    let n = cov.shape_generic().0;
+    let y = mean - cov * v1;
+    let (mu, mut c) = match Chol::new(cov.clone()) {
+        Some(l) => {
+            let l = l.into_l();
+            let v2l = v2 * &l;
+            let s = l.tr_mul(&v2l) + OMatrix::<f64, N, N>::identity_generic(n, n);
+            let ls =
+                Chol::new(s).ok_or_else(|| Error::not_pd("I + Lᵀ V2 L (smoothing)", Some(step)))?;
+            let w = ls.lower_solve(l.transpose());
+            let c = w.tr_mul(&w);
+            let mu = &y - w.tr_mul(&ls.lower_solve(v2l.tr_mul(&y)));
+            (mu, c)
+        }
+        None => {
+            let mut a = cov * v2 + OMatrix::<f64, N, N>::identity_generic(n, n);
+            let mut c = cov.clone();
+            let mut mu = y;
+            if !solve_two(&mut a, &mut c, &mut mu) {
+                return Err(Error::not_pd("I + P⁻ V2 (smoothing)", Some(step)));
+            }
+            (mu, c)
+        }
+    };
+    symmetrize(&mut c);
+    Ok((mu, c))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{DMatrix, DVector};
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+    use rand_distr::{Distribution, StandardNormal};
+
+    fn randn(rng: &mut ChaCha8Rng, r: usize, c: usize) -> DMatrix<f64> {
+        DMatrix::from_fn(r, c, |_, _| {
+            <StandardNormal as Distribution<f64>>::sample(&StandardNormal, rng)
+        })
+    }
+
+    /// The same moments by an independent route: `exp(−½xᵀV2x − V1ᵀx)` is, up to a
+    /// constant, the likelihood `N(y; H x, I)` of a pseudo-observation with `HᵀH = V2`,
+    /// `Hᵀy = −V1`; the Kalman update `μ = m + K(y − Hm)`, `C = P − K H P`,
+    /// `K = P Hᵀ (H P Hᵀ + I)⁻¹` needs no factor of `P`.
+    fn pseudo_observation(
+        m: &DVector<f64>,
+        p: &DMatrix<f64>,
+        v2: &DMatrix<f64>,
+        v1: &DVector<f64>,
+    ) -> (DVector<f64>, DMatrix<f64>) {
+        let n = m.len();
+        let h = v2.clone().cholesky().unwrap().l().transpose();
+        let y = -h.transpose().try_inverse().unwrap() * v1;
+        let s = &h * p * h.transpose() + DMatrix::identity(n, n);
+        let k = p * h.transpose() * s.try_inverse().unwrap();
+        (m + &k * (y - &h * m), p - &k * &h * p)
+    }
+
+    #[test]
+    fn smoothing_moments_match_a_pseudo_observation_for_regular_and_singular_p() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        for n in [2usize, 4, 6] {
+            let g = randn(&mut rng, n, n);
+            let v2 = &g * g.transpose() + DMatrix::identity(n, n) * 0.5;
+            let v1 = randn(&mut rng, n, 1).column(0).into_owned();
+            let m = randn(&mut rng, n, 1).column(0).into_owned();
+            let b = randn(&mut rng, n, n);
+            let regular = &b * b.transpose() * 0.3;
+            // Rows 0 and 1 equal (integers, so the second pivot is exactly 0): singular.
+            let mut singular = DMatrix::<f64>::identity(n, n) * 2.0;
+            for (i, j, v) in [(0, 0, 1.0), (1, 1, 1.0), (0, 1, 1.0), (1, 0, 1.0)] {
+                singular[(i, j)] = v;
+            }
+            assert!(Chol::new(regular.clone()).is_some());
+            assert!(Chol::new(singular.clone()).is_none());
+            for p in [regular, singular] {
+                let (mu, c) = smoothing_moments(&m, &p, &v2, &v1, 0).unwrap();
+                let (mu_ref, c_ref) = pseudo_observation(&m, &p, &v2, &v1);
+                let scale = 1.0 + c_ref.amax() + mu_ref.amax();
+                assert!(
+                    (&mu - &mu_ref).amax() <= 1e-10 * scale,
+                    "n = {n}: {mu} vs {mu_ref}"
+                );
+                assert!(
+                    (&c - &c_ref).amax() <= 1e-10 * scale,
+                    "n = {n}: {c} vs {c_ref}"
+                );
+                assert_eq!(c, c.transpose());
+            }
+        }
     }
 }
