@@ -339,6 +339,9 @@ where
     }
 }
 
+/// A Gaussian's mean and covariance `(μ, C)`.
+type Moments<N> = (OVector<f64, N>, OMatrix<f64, N, N>);
+
 /// The moments `(μ, C)` of `N(x; m⁻, P⁻) exp(−½xᵀV2x − V1ᵀx)`, by the Cholesky factor of
 /// `P⁻` or, for `P⁻` singular to rounding, by [`solve_two`] (see
 /// [`Filter::smoothing_marginal`]); `C` symmetric.
@@ -348,7 +351,7 @@ fn smoothing_moments<N: Dim>(
     v2: &OMatrix<f64, N, N>,
     v1: &OVector<f64, N>,
     step: usize,
-) -> Result<(OVector<f64, N>, OMatrix<f64, N, N>)>
+) -> Result<Moments<N>>
 where
     DefaultAllocator: nalgebra::allocator::Allocator<N, N> + nalgebra::allocator::Allocator<N>,
 {
