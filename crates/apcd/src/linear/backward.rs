@@ -8,7 +8,7 @@ use nalgebra::{DefaultAllocator, Dim, OMatrix, OVector, U1};
 
 use super::dims::{Alloc, Dims};
 use super::policy::{LinearGaussianPolicy, ValueFunctions};
-use super::solve::{solve_two, Chol};
+use super::solve::Chol;
 use super::typed::TypedPrior;
 use crate::error::{Error, Result};
 use crate::linalg::symmetrize;
@@ -59,10 +59,23 @@ where
         f: &OMatrix<f64, N, D>,
         f_off: &OVector<f64, N>,
     ) {
-        let v2f = &self.v2 * f;
-        self.q2 = f.tr_mul(&v2f) + r2;
-        symmetrize(&mut self.q2);
         let v = &self.v2 * f_off + &self.v1;
+        self.set_q(r2, r1, f, &self.v2 * f, v);
+    }
+
+    /// `Q2 = r2 + Fᵀ H`,  `Q1 = r1 + Fᵀ v`, from `H = X F` (`X` the symmetric `V2` or
+    /// `M V2`) and the propagated linear term `v`; `Q2` re-symmetrised.
+    #[inline(always)]
+    fn set_q(
+        &mut self,
+        r2: &OMatrix<f64, D, D>,
+        r1: &OVector<f64, D>,
+        f: &OMatrix<f64, N, D>,
+        h: OMatrix<f64, N, D>,
+        v: OVector<f64, N>,
+    ) {
+        self.q2 = f.tr_mul(&h) + r2;
+        symmetrize(&mut self.q2);
         self.q1 = f.tr_mul(&v) + r1;
     }
 
@@ -71,9 +84,15 @@ where
     /// `M = (I + V2 Q)⁻¹`,  `Q2 = r2 + Fᵀ (M V2) F`,  `Q1 = r1 + Fᵀ M (V2 f + V1)`.
     ///
     /// `M V2 = (V2⁻¹ + Q)⁻¹` only when `V2` is invertible, which it often is not
-    /// (position-only features), so `M V2` and `M v` are obtained by solving
-    /// `(I + V2 Q) [X | y] = [V2 | v]` (`I + V2 Q` has real eigenvalues ≥ 1); `M V2` is
-    /// then re-symmetrised. With `Q = 0` (`deterministic`) this is the natural step.
+    /// (position-only features), so with `Q = L Lᵀ` (`l`: the noise factor, zero-padded to
+    /// `n × n`) it is formed by the push-through identity
+    /// `(I + V2 L Lᵀ)⁻¹ = I − V2 L S⁻¹ Lᵀ`, `S = I + Lᵀ V2 L`:
+    ///
+    /// `M V2 = V2 − Wᵀ W`,  `M v = v − Wᵀ L_S⁻¹ Lᵀ v`,  `W = L_S⁻¹ Lᵀ V2`,  `S = L_S L_Sᵀ`.
+    ///
+    /// `S` is symmetric with eigenvalues ≥ 1 (`V2` is positive semidefinite), so its
+    /// Cholesky factor exists; `M V2` is re-symmetrised. With `Q = 0` (`deterministic`)
+    /// this is the natural step.
     #[allow(clippy::too_many_arguments)]
     pub fn vanilla_q(
         &mut self,
@@ -81,7 +100,7 @@ where
         r1: &OVector<f64, D>,
         f: &OMatrix<f64, N, D>,
         f_off: &OVector<f64, N>,
-        q: &OMatrix<f64, N, N>,
+        l: &OMatrix<f64, N, N>,
         deterministic: bool,
         step: usize,
     ) -> Result<()> {
@@ -90,16 +109,19 @@ where
             return Ok(());
         }
         let n = self.dims.n;
-        let mut a = &self.v2 * q + OMatrix::<f64, N, N>::identity_generic(n, n);
-        let mut mv2 = self.v2.clone();
-        let mut mv = &self.v2 * f_off + &self.v1;
-        if !solve_two(&mut a, &mut mv2, &mut mv) {
-            return Err(Error::not_pd("I + V2 Q (vanilla step)", Some(step)));
-        }
+        // Y = V2 L, S = I + Lᵀ Y = L_S L_Sᵀ, W = L_S⁻¹ Yᵀ.
+        let y = &self.v2 * l;
+        let s = l.tr_mul(&y) + OMatrix::<f64, N, N>::identity_generic(n, n);
+        let ls =
+            Chol::new(s).ok_or_else(|| Error::not_pd("I + Lᵀ V2 L (vanilla step)", Some(step)))?;
+        let w = ls.lower_solve(y.transpose());
+        // M V2 = V2 − WᵀW;  v = V2 f + V1, M v = v − Wᵀ L_S⁻¹ Lᵀ v.
+        let mut mv2 = &self.v2 - w.tr_mul(&w);
         symmetrize(&mut mv2);
-        self.q2 = f.tr_mul(&(mv2 * f)) + r2;
-        symmetrize(&mut self.q2);
-        self.q1 = f.tr_mul(&mv) + r1;
+        let v = &self.v2 * f_off + &self.v1;
+        let wv = ls.lower_solve(l.tr_mul(&v));
+        let mv = v - w.tr_mul(&wv);
+        self.set_q(r2, r1, f, mv2 * f, mv);
         Ok(())
     }
 
@@ -109,6 +131,9 @@ where
     ///
     /// `V2 = Qxx + Kᵀ S⁻¹ K − K*ᵀ Σ*⁻¹ K*`,  `V1 = Qx + Kᵀ S⁻¹ k − K*ᵀ Σ*⁻¹ k*`.
     ///
+    /// With `B = S⁻¹K − Qux`, `b = S⁻¹k − Qu` and `S⁻¹ + Quu = L_π L_πᵀ`:
+    /// `K* = L_π⁻ᵀ Y`, `k* = L_π⁻ᵀ y` with `Y = L_π⁻¹ B`, `y = L_π⁻¹ b`, so
+    /// `K*ᵀ Σ*⁻¹ K* = Yᵀ Y`, `K*ᵀ Σ*⁻¹ k* = Yᵀ y`, and `Σ* = Zᵀ Z`, `Z = L_π⁻¹`.
     /// `V2` is the Schur complement of the positive semidefinite Hessian of
     /// `Q(x,u) − log ρ(u|x)` in `(x, u)`, so it stays positive semidefinite; it is
     /// re-symmetrised at every step. The new value replaces `V_{t+1}` in `self`.
@@ -121,24 +146,24 @@ where
     ) -> Result<()> {
         let Dims { n, m, .. } = self.dims;
         let nv = n.value();
-        let mut prec = &prior.s_inv + self.q2.generic_view((nv, nv), (m, m));
-        symmetrize(&mut prec);
-        let chol = Chol::new(prec)
+        let prec = &prior.s_inv + self.q2.generic_view((nv, nv), (m, m));
+        let lp = Chol::new(prec)
             .ok_or_else(|| Error::not_pd("policy precision S⁻¹ + Quu", Some(step)))?;
-        // B = S⁻¹K − Qux, b = S⁻¹k − Qu; K* = Σ*B, k* = Σ*b.
-        let b_mat = &prior.s_inv_gain - self.q2.generic_view((nv, 0), (m, n));
-        let b_vec = &prior.s_inv_offset - self.q1.generic_view((nv, 0), (m, U1));
-        let gain = chol.solve(b_mat.clone());
-        let offset = chol.solve(b_vec.clone());
-        let cov = chol.inverse();
-        // K*ᵀ Σ*⁻¹ K* = K*ᵀ B and K*ᵀ Σ*⁻¹ k* = K*ᵀ b.
-        self.v2 = self.q2.generic_view((0, 0), (n, n)) + &prior.gain_quad - gain.tr_mul(&b_mat);
-        symmetrize(&mut self.v2);
-        self.v1 = self.q1.generic_view((0, 0), (n, U1)) + &prior.gain_lin - gain.tr_mul(&b_vec);
+        // Y = L_π⁻¹ B, y = L_π⁻¹ b; K* = L_π⁻ᵀ Y, k* = L_π⁻ᵀ y.
+        let yb = lp.lower_solve(&prior.s_inv_gain - self.q2.generic_view((nv, 0), (m, n)));
+        let yv = lp.lower_solve(&prior.s_inv_offset - self.q1.generic_view((nv, 0), (m, U1)));
+        let gain = lp.upper_solve(yb.clone());
+        let offset = lp.upper_solve(yv.clone());
+        let z = lp.lower_inverse();
+        let mut cov = z.tr_mul(&z);
+        symmetrize(&mut cov);
         let cov_chol = Chol::new(cov.clone())
             .ok_or_else(|| Error::not_pd("policy covariance Σ*", Some(step)))?
-            .l()
-            .clone();
+            .into_l();
+        // V2 = Qxx + KᵀS⁻¹K − YᵀY, V1 = Qx + KᵀS⁻¹k − Yᵀy.
+        self.v2 = self.q2.generic_view((0, 0), (n, n)) + &prior.gain_quad - yb.tr_mul(&yb);
+        symmetrize(&mut self.v2);
+        self.v1 = self.q1.generic_view((0, 0), (n, U1)) + &prior.gain_lin - yb.tr_mul(&yv);
         policy.set(
             step,
             gain.as_slice(),

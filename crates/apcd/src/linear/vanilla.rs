@@ -125,13 +125,14 @@ where
     let mut pass = Backward::new(dims);
     let zero2 = OMatrix::zeros_generic(dims.d, dims.d);
     let mut r1 = OVector::zeros_generic(dims.d, U1);
+    let mut resid = OVector::zeros_generic(dims.p, U1);
     let mut policy =
         LinearGaussianPolicy::zeros(model.state_dim(), model.action_dim(), horizon + 1);
     let mut value = ValueFunctions::zeros(model.state_dim(), horizon + 1);
     for t in (0..=horizon).rev() {
         let r2 = match table.get(t, demos.pattern_id(seq, t))? {
             Some(f) => {
-                emission_r1(f, demos.row(seq, t), &mut r1);
+                emission_r1(f, demos.row(seq, t), &mut resid, &mut r1);
                 &f.r2
             }
             None => {
@@ -147,7 +148,7 @@ where
                 &r1,
                 tm.f.at(t),
                 tm.f_off.at(t),
-                tm.q.at(t),
+                tm.noise_factor.at(t),
                 *tm.deterministic.at(t),
                 t,
             )
@@ -165,14 +166,13 @@ where
         filter
             .smoothing_marginal(&value, t, &mut marginals)
             .map_err(with_seq)?;
-        filter.prior_joint(&tm, t);
         if let Some(f) = table.get(t, demos.pattern_id(seq, t))? {
             log_likelihood += filter
-                .condition_on_features(f, demos.row(seq, t), t)
+                .observe(&tm, f, demos.row(seq, t), t)
                 .map_err(with_seq)?;
         }
         if t < horizon {
-            filter.predict(tm.f.at(t), tm.f_off.at(t), tm.q.at(t));
+            filter.predict(&tm, t);
         }
     }
     Ok(VanillaComponent {
@@ -183,9 +183,14 @@ where
     })
 }
 
-/// `r1 = −G_oᵀ R_oo⁻¹ (z_o − g_o)` (docs/derivation.md §3.1) into `r1`.
-fn emission_r1<D: Dim, P: Dim>(f: &EmissionFactor<D, P>, z: &[f64], r1: &mut OVector<f64, D>)
-where
+/// `r1 = −G_oᵀ R_oo⁻¹ (z_o − g_o)` (docs/derivation.md §3.1) into `r1`, with `resid` as
+/// scratch for `z_o − g_o`.
+fn emission_r1<D: Dim, P: Dim>(
+    f: &EmissionFactor<D, P>,
+    z: &[f64],
+    resid: &mut OVector<f64, P>,
+    r1: &mut OVector<f64, D>,
+) where
     DefaultAllocator: nalgebra::allocator::Allocator<P, D>
         + nalgebra::allocator::Allocator<P, P>
         + nalgebra::allocator::Allocator<D, P>
@@ -193,13 +198,14 @@ where
         + nalgebra::allocator::Allocator<D>
         + nalgebra::allocator::Allocator<P>,
 {
-    let resid =
-        OVector::<f64, P>::from_column_slice_generic(f.offset.shape_generic().0, U1, z) - &f.offset;
-    r1.gemv(-1.0, &f.gt_rinv, &resid, 0.0);
+    resid.copy_from_slice(z);
+    *resid -= &f.offset;
+    r1.gemv(-1.0, &f.gt_rinv, resid, 0.0);
 }
 
-/// The forward filter of the prior closed loop on the augmented `ξ_t = (x_t, u_t)`
-/// (docs/derivation.md §3.5).
+/// The forward filter of the prior closed loop (docs/derivation.md §3.5), on the state:
+/// the action `u = K x + k + ε` is integrated out, so the features `z = G_x x + G_u u + g + r`
+/// and the next state `x' = A x + a + F_u ε + w` see correlated noises through `ε`.
 struct Filter<N: Dim, M: Dim, D: Dim, P: Dim>
 where
     DefaultAllocator: Alloc<N, M, D, P>,
@@ -208,9 +214,26 @@ where
     /// Predicted `x_t ~ N(m⁻, P⁻)` given `z_0..z_{t−1}`.
     mean: OVector<f64, N>,
     cov: OMatrix<f64, N, N>,
-    /// `ξ_t ~ N(m_ξ, P_ξ)`.
-    m_xi: OVector<f64, D>,
-    p_xi: OMatrix<f64, D, D>,
+    /// The innovation of step `t`'s features, if any, for the prediction to `t + 1`.
+    innovation: Option<Innovation<N, M, P>>,
+}
+
+/// What the prediction needs of step `t`'s conditioning on its features.
+struct Innovation<N: Dim, M: Dim, P: Dim>
+where
+    DefaultAllocator: nalgebra::allocator::Allocator<P, P>
+        + nalgebra::allocator::Allocator<P>
+        + nalgebra::allocator::Allocator<N, P>
+        + nalgebra::allocator::Allocator<M, P>,
+{
+    /// `Σ_y = L_y L_yᵀ`.
+    ly: Chol<P>,
+    /// `L_y⁻¹ y`.
+    w: OVector<f64, P>,
+    /// `P⁻ Hᵀ`.
+    pht: OMatrix<f64, N, P>,
+    /// `G_uᵀ`.
+    gut: OMatrix<f64, M, P>,
 }
 
 impl<N: Dim, M: Dim, D: Dim, P: Dim> Filter<N, M, D, P>
@@ -218,89 +241,89 @@ where
     DefaultAllocator: Alloc<N, M, D, P>,
 {
     fn new(tm: &TypedModel<N, M, D, P>) -> Self {
-        let dims = tm.dims;
         Self {
-            dims,
+            dims: tm.dims,
             mean: tm.m0.clone(),
             cov: tm.p0.clone(),
-            m_xi: OVector::zeros_generic(dims.d, U1),
-            p_xi: OMatrix::zeros_generic(dims.d, dims.d),
+            innovation: None,
         }
     }
 
-    /// The joint of `ξ_t = (x_t, u_t)` under the prior, given `x_t ~ N(m⁻, P⁻)`:
+    /// Step `t`'s features under the prior closed loop, given `x_t ~ N(m⁻, P⁻)`: with
+    /// `H = G_x + G_u K`, `h = g + G_u k`,
     ///
-    /// `m_ξ = (m⁻, K m⁻ + k)`,  `P_ξ = [[P⁻, P⁻Kᵀ], [K P⁻, K P⁻ Kᵀ + S]]`.
-    fn prior_joint(&mut self, tm: &TypedModel<N, M, D, P>, t: usize) {
-        let Dims { n, m, .. } = self.dims;
-        let nv = n.value();
-        let k = tm.k.at(t);
-        self.m_xi
-            .generic_view_mut((0, 0), (n, U1))
-            .copy_from(&self.mean);
-        self.m_xi
-            .generic_view_mut((nv, 0), (m, U1))
-            .copy_from(&(k * &self.mean + tm.k_off.at(t)));
-        let kp = k * &self.cov;
-        let mut uu = &kp * k.transpose() + tm.s.at(t);
-        symmetrize(&mut uu);
-        self.p_xi
-            .generic_view_mut((0, 0), (n, n))
-            .copy_from(&self.cov);
-        self.p_xi.generic_view_mut((nv, 0), (m, n)).copy_from(&kp);
-        self.p_xi
-            .generic_view_mut((0, nv), (n, m))
-            .tr_copy_from(&kp);
-        self.p_xi.generic_view_mut((nv, nv), (m, m)).copy_from(&uu);
-    }
-
-    /// Conditions `ξ_t ~ N(m_ξ, P_ξ)` on the observed entries of `z_t` (docs/derivation.md §3.5) and
-    /// returns the prediction-error term
-    /// `log N(z_o; G_o m_ξ + g_o, Σ_y)`, `Σ_y = G_o P_ξ G_oᵀ + R_oo`:
+    /// `y = z − H m⁻ − h`,  `Σ_y = H P⁻ Hᵀ + G_u S G_uᵀ + R`,
     ///
-    /// `m_ξ ← m_ξ + P_ξ G_oᵀ Σ_y⁻¹ (z_o − G_o m_ξ − g_o)`,  `P_ξ ← P_ξ − P_ξ G_oᵀ Σ_y⁻¹ G_o P_ξ`,
-    ///
-    /// the covariance update formed as `P_ξ − UᵀU`, `U = L_y⁻¹ G_o P_ξ`, and re-symmetrised.
-    /// (Missing entries are embedded with zero rows and an identity noise block, see
+    /// returning the prediction-error term `log N(y; 0, Σ_y)` of `log p(Z)` and keeping
+    /// what [`Filter::predict`] needs to condition on `y`. (This is the conditioning of the
+    /// joint `ξ_t = (x_t, u_t)` on `z_t` of docs/derivation.md §3.5 with `u_t` integrated
+    /// out. Missing entries are embedded with zero rows and an identity noise block, see
     /// `emission`: they contribute nothing.)
-    fn condition_on_features(
+    fn observe(
         &mut self,
+        tm: &TypedModel<N, M, D, P>,
         f: &EmissionFactor<D, P>,
         z: &[f64],
-        step: usize,
+        t: usize,
     ) -> Result<f64> {
-        let p = self.dims.p;
-        let mut y = OVector::<f64, P>::from_column_slice_generic(p, U1, z) - &f.offset;
-        y.gemv(-1.0, &f.g, &self.m_xi, 1.0);
-        let pg = &self.p_xi * f.g.transpose();
-        let mut s_y = &f.g * &pg + &f.r;
+        let Dims { n, m, p, .. } = self.dims;
+        let nv = n.value();
+        let (k, s) = (tm.k.at(t), tm.s.at(t));
+        let gx = f.g.generic_view((0, 0), (p, n));
+        let gu = f.g.generic_view((0, nv), (p, m));
+        let h = gx + gu * k;
+        let mut y = OVector::<f64, P>::from_column_slice_generic(p, U1, z)
+            - &f.offset
+            - gu * tm.k_off.at(t);
+        y.gemv(-1.0, &h, &self.mean, 1.0);
+        let gut = gu.transpose();
+        let pht = &self.cov * h.transpose();
+        let mut s_y = &h * &pht + gu * (s * &gut) + &f.r;
         symmetrize(&mut s_y);
-        let chol = Chol::new(s_y)
-            .ok_or_else(|| Error::not_pd("innovation covariance G P Gᵀ + R", Some(step)))?;
-        let mut u = pg.transpose();
-        chol.lower_solve_mut(&mut u);
-        let mut w = y;
-        chol.lower_solve_mut(&mut w);
-        let log_det = chol.log_det();
-        let log_term = -0.5 * (w.norm_squared() + log_det + f.observed as f64 * LN_2PI);
-        self.m_xi.gemv_tr(1.0, &u, &w, 1.0);
-        self.p_xi.gemm_tr(-1.0, &u, &u, 1.0);
-        symmetrize(&mut self.p_xi);
+        let ly = Chol::new(s_y)
+            .ok_or_else(|| Error::not_pd("innovation covariance G P Gᵀ + R", Some(t)))?;
+        let w = ly.lower_solve(y);
+        let log_term = -0.5 * (w.norm_squared() + ly.log_det() + f.observed as f64 * LN_2PI);
+        self.innovation = Some(Innovation { ly, w, pht, gut });
         Ok(log_term)
     }
 
-    /// Prediction through the dynamics: `m⁻_{t+1} = F m_ξ + f`, `P⁻_{t+1} = F P_ξ Fᵀ + Q`.
-    fn predict(&mut self, f: &OMatrix<f64, N, D>, f_off: &OVector<f64, N>, q: &OMatrix<f64, N, N>) {
-        self.mean = f * &self.m_xi + f_off;
-        self.cov = f * &self.p_xi * f.transpose() + q;
-        symmetrize(&mut self.cov);
+    /// Prediction through the prior closed loop, conditioned on step `t`'s innovation if
+    /// there is one: with `A`, `a`, `Q̃` of [`ClosedLoop`](super::typed::ClosedLoop) and
+    /// the covariance `C = A P⁻ Hᵀ + F_u S G_uᵀ` of `x_{t+1}` with `z_t`,
+    ///
+    /// `m⁻_{t+1} = A m⁻ + a + C Σ_y⁻¹ y`,  `P⁻_{t+1} = A P⁻ Aᵀ + Q̃ − C Σ_y⁻¹ Cᵀ`,
+    ///
+    /// the correction formed as `Uᵀ L_y⁻¹ y` and the symmetric rank update `UᵀU`,
+    /// `U = L_y⁻¹ Cᵀ`; `P⁻` re-symmetrised.
+    fn predict(&mut self, tm: &TypedModel<N, M, D, P>, t: usize) {
+        let cl = tm.closed_loop.at(t);
+        let mut mean = &cl.a * &self.mean + &cl.a_off;
+        let mut cov = &cl.a * &self.cov * cl.a.transpose() + &cl.q;
+        if let Some(inn) = self.innovation.take() {
+            let c = &cl.a * &inn.pht + &cl.fu_s * &inn.gut;
+            let u = inn.ly.lower_solve(c.transpose());
+            mean.gemv_tr(1.0, &u, &inn.w, 1.0);
+            cov.gemm_tr(-1.0, &u, &u, 1.0);
+        }
+        symmetrize(&mut cov);
+        self.mean = mean;
+        self.cov = cov;
     }
 
-    /// The smoothing marginal `p(x_t | Z) ∝ N(x; m⁻, P⁻) exp(−½xᵀV2x − V1ᵀx)`:
+    /// The smoothing marginal `p(x_t | Z) ∝ N(x; m⁻, P⁻) exp(−½xᵀV2x − V1ᵀx)`
+    /// (docs/derivation.md §3.5):
     ///
     /// `C = (I + P⁻ V2)⁻¹ P⁻`,  `μ = (I + P⁻ V2)⁻¹ (m⁻ − P⁻ V1)`,
     ///
-    /// valid for singular `P⁻` (`I + P⁻V2` has eigenvalues ≥ 1).
+    /// valid for singular `P⁻` (`I + P⁻V2` has eigenvalues ≥ 1). With `P⁻ = L Lᵀ`
+    /// (Cholesky) and `S = I + Lᵀ V2 L = L_S L_Sᵀ` (eigenvalues ≥ 1), the push-through
+    /// identity `(I + L Lᵀ V2)⁻¹ = I − L S⁻¹ Lᵀ V2` gives
+    ///
+    /// `C = L S⁻¹ Lᵀ = Wᵀ W`,  `μ = y − Wᵀ L_S⁻¹ (V2 L)ᵀ y`,  `W = L_S⁻¹ Lᵀ`,  `y = m⁻ − P⁻ V1`.
+    ///
+    /// When `P⁻` is singular to rounding (its Cholesky factorisation meets a non-positive
+    /// pivot), `(I + P⁻V2) [C | μ] = [P⁻ | y]` is solved by [`solve_two`] instead.
     fn smoothing_marginal(
         &self,
         value: &ValueFunctions,
@@ -310,14 +333,119 @@ where
         let n = self.dims.n;
         let v2 = OMatrix::<f64, N, N>::from_column_slice_generic(n, n, value.hessian_slice(step));
         let v1 = OVector::<f64, N>::from_column_slice_generic(n, U1, value.gradient_slice(step));
-        let mut a = &self.cov * v2 + OMatrix::<f64, N, N>::identity_generic(n, n);
-        let mut c = self.cov.clone();
-        let mut mu = &self.mean - &self.cov * v1;
-        if !solve_two(&mut a, &mut c, &mut mu) {
-            return Err(Error::not_pd("I + P⁻ V2 (smoothing)", Some(step)));
-        }
-        symmetrize(&mut c);
+        let (mu, c) = smoothing_moments(&self.mean, &self.cov, &v2, &v1, step)?;
         out.set(step, mu.as_slice(), c.as_slice());
         Ok(())
+    }
+}
+
+/// A Gaussian's mean and covariance `(μ, C)`.
+type Moments<N> = (OVector<f64, N>, OMatrix<f64, N, N>);
+
+/// The moments `(μ, C)` of `N(x; m⁻, P⁻) exp(−½xᵀV2x − V1ᵀx)`, by the Cholesky factor of
+/// `P⁻` or, for `P⁻` singular to rounding, by [`solve_two`] (see
+/// [`Filter::smoothing_marginal`]); `C` symmetric.
+fn smoothing_moments<N: Dim>(
+    mean: &OVector<f64, N>,
+    cov: &OMatrix<f64, N, N>,
+    v2: &OMatrix<f64, N, N>,
+    v1: &OVector<f64, N>,
+    step: usize,
+) -> Result<Moments<N>>
+where
+    DefaultAllocator: nalgebra::allocator::Allocator<N, N> + nalgebra::allocator::Allocator<N>,
+{
+    let n = cov.shape_generic().0;
+    let y = mean - cov * v1;
+    let (mu, mut c) = match Chol::new(cov.clone()) {
+        Some(l) => {
+            let l = l.into_l();
+            let v2l = v2 * &l;
+            let s = l.tr_mul(&v2l) + OMatrix::<f64, N, N>::identity_generic(n, n);
+            let ls =
+                Chol::new(s).ok_or_else(|| Error::not_pd("I + Lᵀ V2 L (smoothing)", Some(step)))?;
+            let w = ls.lower_solve(l.transpose());
+            let c = w.tr_mul(&w);
+            let mu = &y - w.tr_mul(&ls.lower_solve(v2l.tr_mul(&y)));
+            (mu, c)
+        }
+        None => {
+            let mut a = cov * v2 + OMatrix::<f64, N, N>::identity_generic(n, n);
+            let mut c = cov.clone();
+            let mut mu = y;
+            if !solve_two(&mut a, &mut c, &mut mu) {
+                return Err(Error::not_pd("I + P⁻ V2 (smoothing)", Some(step)));
+            }
+            (mu, c)
+        }
+    };
+    symmetrize(&mut c);
+    Ok((mu, c))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{DMatrix, DVector};
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+    use rand_distr::{Distribution, StandardNormal};
+
+    fn randn(rng: &mut ChaCha8Rng, r: usize, c: usize) -> DMatrix<f64> {
+        DMatrix::from_fn(r, c, |_, _| {
+            <StandardNormal as Distribution<f64>>::sample(&StandardNormal, rng)
+        })
+    }
+
+    /// The same moments by an independent route: `exp(−½xᵀV2x − V1ᵀx)` is, up to a
+    /// constant, the likelihood `N(y; H x, I)` of a pseudo-observation with `HᵀH = V2`,
+    /// `Hᵀy = −V1`; the Kalman update `μ = m + K(y − Hm)`, `C = P − K H P`,
+    /// `K = P Hᵀ (H P Hᵀ + I)⁻¹` needs no factor of `P`.
+    fn pseudo_observation(
+        m: &DVector<f64>,
+        p: &DMatrix<f64>,
+        v2: &DMatrix<f64>,
+        v1: &DVector<f64>,
+    ) -> (DVector<f64>, DMatrix<f64>) {
+        let n = m.len();
+        let h = v2.clone().cholesky().unwrap().l().transpose();
+        let y = -h.transpose().try_inverse().unwrap() * v1;
+        let s = &h * p * h.transpose() + DMatrix::identity(n, n);
+        let k = p * h.transpose() * s.try_inverse().unwrap();
+        (m + &k * (y - &h * m), p - &k * &h * p)
+    }
+
+    #[test]
+    fn smoothing_moments_match_a_pseudo_observation_for_regular_and_singular_p() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        for n in [2usize, 4, 6] {
+            let g = randn(&mut rng, n, n);
+            let v2 = &g * g.transpose() + DMatrix::identity(n, n) * 0.5;
+            let v1 = randn(&mut rng, n, 1).column(0).into_owned();
+            let m = randn(&mut rng, n, 1).column(0).into_owned();
+            let b = randn(&mut rng, n, n);
+            let regular = &b * b.transpose() * 0.3;
+            // Rows 0 and 1 equal (integers, so the second pivot is exactly 0): singular.
+            let mut singular = DMatrix::<f64>::identity(n, n) * 2.0;
+            for (i, j, v) in [(0, 0, 1.0), (1, 1, 1.0), (0, 1, 1.0), (1, 0, 1.0)] {
+                singular[(i, j)] = v;
+            }
+            assert!(Chol::new(regular.clone()).is_some());
+            assert!(Chol::new(singular.clone()).is_none());
+            for p in [regular, singular] {
+                let (mu, c) = smoothing_moments(&m, &p, &v2, &v1, 0).unwrap();
+                let (mu_ref, c_ref) = pseudo_observation(&m, &p, &v2, &v1);
+                let scale = 1.0 + c_ref.amax() + mu_ref.amax();
+                assert!(
+                    (&mu - &mu_ref).amax() <= 1e-10 * scale,
+                    "n = {n}: {mu} vs {mu_ref}"
+                );
+                assert!(
+                    (&c - &c_ref).amax() <= 1e-10 * scale,
+                    "n = {n}: {c} vs {c_ref}"
+                );
+                assert_eq!(c, c.transpose());
+            }
+        }
     }
 }
