@@ -906,7 +906,7 @@ fn bad_out_targets() {
     assert_eq!(out.status.code(), Some(1));
     assert_eq!(
         stderr(&out),
-        "apcd: error: no/such/dir/p.json: cannot write: No such file or directory (os error 2)\n"
+        "apcd: error: no/such/dir/p.json: cannot write: the directory no/such/dir does not exist\n"
     );
     fs::create_dir(dir.path().join("taken")).unwrap();
     let out = apcd(

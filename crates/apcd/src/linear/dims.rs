@@ -9,62 +9,30 @@
 use nalgebra::allocator::Allocator;
 use nalgebra::{DMatrix, DVector, DefaultAllocator, Dim, OMatrix, OVector, U1};
 
-/// Every allocator the recursions need for state (`N`), action (`M`), joint (`D = N+M`)
-/// and feature (`P`) dimensions.
-pub(crate) trait Alloc<N: Dim, M: Dim, D: Dim, P: Dim>:
-    Allocator<N, N>
-    + Allocator<N, M>
-    + Allocator<N, D>
-    + Allocator<N, P>
-    + Allocator<M, N>
-    + Allocator<M, M>
-    + Allocator<M, D>
-    + Allocator<M, P>
-    + Allocator<D, N>
-    + Allocator<D, M>
-    + Allocator<D, D>
-    + Allocator<D, P>
-    + Allocator<P, N>
-    + Allocator<P, M>
-    + Allocator<P, D>
-    + Allocator<P, P>
-    + Allocator<N>
-    + Allocator<M>
-    + Allocator<D>
-    + Allocator<P>
-    + Allocator<U1, N>
-    + Allocator<U1, M>
-    + Allocator<U1, D>
-    + Allocator<U1, P>
-{
+/// Declares `$name` as an alias of a list of allocator bounds on `DefaultAllocator` (the
+/// trait and its blanket implementation from one list).
+macro_rules! allocator_alias {
+    ($(#[$doc:meta])* $name:ident<$($g:ident),+>: $($bound:path),+ $(,)?) => {
+        $(#[$doc])*
+        pub(crate) trait $name<$($g: Dim),+>: $($bound +)+ {}
+
+        impl<$($g: Dim),+> $name<$($g),+> for DefaultAllocator where
+            DefaultAllocator: $($bound +)+
+        {
+        }
+    };
 }
 
-impl<N: Dim, M: Dim, D: Dim, P: Dim> Alloc<N, M, D, P> for DefaultAllocator where
-    DefaultAllocator: Allocator<N, N>
-        + Allocator<N, M>
-        + Allocator<N, D>
-        + Allocator<N, P>
-        + Allocator<M, N>
-        + Allocator<M, M>
-        + Allocator<M, D>
-        + Allocator<M, P>
-        + Allocator<D, N>
-        + Allocator<D, M>
-        + Allocator<D, D>
-        + Allocator<D, P>
-        + Allocator<P, N>
-        + Allocator<P, M>
-        + Allocator<P, D>
-        + Allocator<P, P>
-        + Allocator<N>
-        + Allocator<M>
-        + Allocator<D>
-        + Allocator<P>
-        + Allocator<U1, N>
-        + Allocator<U1, M>
-        + Allocator<U1, D>
-        + Allocator<U1, P>
-{
+allocator_alias! {
+    /// Every allocator the recursions need for state (`N`), action (`M`), joint (`D = N+M`)
+    /// and feature (`P`) dimensions.
+    Alloc<N, M, D, P>:
+        Allocator<N, N>, Allocator<N, M>, Allocator<N, D>, Allocator<N, P>,
+        Allocator<M, N>, Allocator<M, M>, Allocator<M, D>, Allocator<M, P>,
+        Allocator<D, N>, Allocator<D, M>, Allocator<D, D>, Allocator<D, P>,
+        Allocator<P, N>, Allocator<P, M>, Allocator<P, D>, Allocator<P, P>,
+        Allocator<N>, Allocator<M>, Allocator<D>, Allocator<P>,
+        Allocator<U1, N>, Allocator<U1, M>, Allocator<U1, D>, Allocator<U1, P>,
 }
 
 /// The four dimensions of a linear-Gaussian model, as dimension values.

@@ -5,7 +5,7 @@
 use nalgebra::{Cholesky, DMatrix, DVector};
 
 use super::model::NonlinearModel;
-use super::{small_change, IterationOptions};
+use super::{backtrack, IterationOptions};
 use crate::error::{Error, Result};
 use crate::linear::{LinearGaussianPolicy, LinearGaussianStep};
 
@@ -360,35 +360,20 @@ pub fn ilqr(
     while iterations + 1 < options.max_iterations {
         let back = backward_pass(model, cost, &nominal)?;
         iterations += 1;
-        let mut alpha = 1.0;
-        let mut accepted = false;
-        for _ in 0..=options.max_halvings {
-            // A forward pass that leaves the finite numbers is rejected like a worse one.
-            let j_new = forward_pass(model, &back, &nominal, alpha)
-                .and_then(|c| Ok((cost.trajectory_cost(model, &c)?, c)));
-            let Ok((j_new, cand)) = j_new else {
-                alpha *= 0.5;
-                continue;
-            };
-            if alpha == 1.0 && small_change(j, j_new, options.tolerance) {
-                converged = true;
-                if j_new <= j {
-                    nominal = cand;
-                    j = j_new;
-                    trace.push(j);
-                }
-                accepted = true;
-                break;
-            }
-            if j_new < j {
-                nominal = cand;
-                j = j_new;
-                trace.push(j);
-                accepted = true;
-                break;
-            }
-            alpha *= 0.5;
-        }
+        // A forward pass that leaves the finite numbers is rejected like a worse one.
+        let (accepted, done) = backtrack(
+            &mut nominal,
+            &mut j,
+            &mut trace,
+            options.tolerance,
+            options.max_halvings,
+            |nominal, alpha| {
+                let cand = forward_pass(model, &back, nominal, alpha).ok()?;
+                let j_new = cost.trajectory_cost(model, &cand).ok()?;
+                Some((cand, j_new))
+            },
+        );
+        converged = done;
         if converged || !accepted {
             break;
         }

@@ -106,3 +106,40 @@ impl IterationOptions {
 pub(crate) fn small_change(old: f64, new: f64, tol: f64) -> bool {
     (old - new).abs() <= tol * old.abs()
 }
+
+/// The backtracking line search on the feed-forward step size shared by the N-APCD
+/// iteration and the iLQR teacher (docs/nonlinear.md §9.4, §9.7): tries `α = 1, ½, ¼, …`
+/// (`max_halvings` halvings at most); `candidate(nominal, α)` gives the rolled-out
+/// trajectory and
+/// its objective, or `None` if it left the finite numbers (rejected like a worse one).
+/// At `α = 1` a relative change within `tolerance` ([`small_change`]) is convergence, the
+/// candidate kept if it is no worse; otherwise the first candidate with a lower objective
+/// is accepted. An accepted candidate replaces `nominal` and `j` and its objective is
+/// appended to `trace`. Returns `(accepted, converged)`.
+pub(crate) fn backtrack<T>(
+    nominal: &mut T,
+    j: &mut f64,
+    trace: &mut Vec<f64>,
+    tolerance: f64,
+    max_halvings: usize,
+    mut candidate: impl FnMut(&T, f64) -> Option<(T, f64)>,
+) -> (bool, bool) {
+    let mut alpha = 1.0;
+    for _ in 0..=max_halvings {
+        let Some((cand, j_new)) = candidate(nominal, alpha) else {
+            alpha *= 0.5;
+            continue;
+        };
+        let converged = alpha == 1.0 && small_change(*j, j_new, tolerance);
+        if converged || j_new < *j {
+            if j_new <= *j {
+                *nominal = cand;
+                *j = j_new;
+                trace.push(j_new);
+            }
+            return (true, converged);
+        }
+        alpha *= 0.5;
+    }
+    (false, false)
+}

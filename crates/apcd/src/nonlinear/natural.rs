@@ -5,7 +5,7 @@ use nalgebra::DVector;
 use super::init;
 use super::model::NonlinearModel;
 use super::objective::{FeatureGroups, Objective};
-use super::{small_change, IterationOptions};
+use super::{backtrack, IterationOptions};
 use crate::demos::Demonstrations;
 use crate::error::Result;
 use crate::linear::{self, LinearGaussianPolicy, ValueFunctions};
@@ -114,36 +114,22 @@ pub fn natural(
         let lm = model.linear_model(model.linearise(&nominal)?)?;
         let sol = linear::natural(&lm, demos)?;
         iterations += 1;
-        let mut alpha = 1.0;
-        let mut accepted = false;
-        for _ in 0..=options.max_halvings {
-            // A rollout that leaves the finite numbers is rejected like a worse one.
-            let Ok(cand) = rollout(model, &sol.policy, &nominal, alpha) else {
-                alpha *= 0.5;
-                continue;
-            };
-            let j_new = objective
-                .control_cost(&cand, &groups)
-                .unwrap_or(f64::INFINITY);
-            if alpha == 1.0 && small_change(j, j_new, options.tolerance) {
-                converged = true;
-                if j_new <= j {
-                    nominal = cand;
-                    j = j_new;
-                    trace.push(j);
-                }
-                accepted = true;
-                break;
-            }
-            if j_new < j {
-                nominal = cand;
-                j = j_new;
-                trace.push(j);
-                accepted = true;
-                break;
-            }
-            alpha *= 0.5;
-        }
+        // A rollout that leaves the finite numbers is rejected like a worse one.
+        let (accepted, done) = backtrack(
+            &mut nominal,
+            &mut j,
+            &mut trace,
+            options.tolerance,
+            options.max_halvings,
+            |nominal, alpha| {
+                let cand = rollout(model, &sol.policy, nominal, alpha).ok()?;
+                let j_new = objective
+                    .control_cost(&cand, &groups)
+                    .unwrap_or(f64::INFINITY);
+                Some((cand, j_new))
+            },
+        );
+        converged = done;
         if converged || !accepted {
             break;
         }
