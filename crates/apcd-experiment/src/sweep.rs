@@ -158,31 +158,34 @@ struct Evaluator<'a> {
 }
 
 impl Evaluator<'_> {
-    fn costs<P: apcd::linear::BatchPolicy + ?Sized>(
-        &self,
-        policy: &P,
-        rollout: &mut Rollout,
-    ) -> apcd::Result<Vec<f64>> {
-        self.sim
-            .run_into(policy, &self.noise, ActionMode::Mean, rollout)?;
-        apcd::linear::tracking_costs(
-            rollout,
-            &self.setup.state_weight,
-            &self.setup.action_weight,
-            &self.reference,
-        )
-    }
-
+    /// The policy's mean-action costs on the experiments; with `keep` also the positions
+    /// of its runs (from a full rollout into `rollout`), else from the costs-only
+    /// simulation ([`Simulator::tracking_costs`]: the same costs, without the features).
     fn score<P: apcd::linear::BatchPolicy + ?Sized>(
         &self,
         policy: &P,
         rollout: &mut Rollout,
         keep: bool,
     ) -> apcd::Result<Score> {
-        let costs = self.costs(policy, rollout)?;
+        let (wx, wu) = (&self.setup.state_weight, &self.setup.action_weight);
+        let (costs, detail) = if keep {
+            self.sim
+                .run_into(policy, &self.noise, ActionMode::Mean, rollout)?;
+            let costs = apcd::linear::tracking_costs(rollout, wx, wu, &self.reference)?;
+            (costs.clone(), Some((costs, positions(rollout))))
+        } else {
+            let costs = self.sim.tracking_costs(
+                policy,
+                &self.noise,
+                ActionMode::Mean,
+                wx,
+                wu,
+                &self.reference,
+            )?;
+            (costs, None)
+        };
         let ratio = mean(&costs) / self.teacher_mean;
         let ce_ratio = certainty_equivalent(&costs, self.setup.risk) / self.teacher_ce;
-        let detail = keep.then(|| (costs, positions(rollout)));
         Ok(Score {
             ratio,
             ce_ratio,

@@ -10,7 +10,9 @@ pub use batch::{ActionDraws, ActionMode, BatchPolicy, PerColumn};
 pub use noise::Noise;
 pub use rollout::{tracking_costs, Rollout};
 
-use nalgebra::{Cholesky, DMatrix};
+use rollout::{add_step_costs, TrackingWeights};
+
+use nalgebra::{Cholesky, DMatrix, DVector};
 
 use super::kernels::{affine_noise, block, matvec_acc};
 use super::model::LinearGaussianModel;
@@ -191,6 +193,73 @@ impl Simulator {
         out: &mut Rollout,
         force_dyn: bool,
     ) -> Result<()> {
+        let (n, m, p) = (self.n, self.m, self.p);
+        let runs = noise.runs();
+        self.check_inputs(policy, noise)?;
+        out.reshape(runs, self.horizon, n, m, p);
+        let (bn, bm, bp) = (n * runs, m * runs, p * runs);
+        let mut z = vec![0.0; bp];
+        let mut store = |t: usize, x: &[f64], u: &[f64], z: Option<&[f64]>| {
+            out.states[t * bn..(t + 1) * bn].copy_from_slice(x);
+            out.actions[t * bm..(t + 1) * bm].copy_from_slice(u);
+            if let Some(z) = z {
+                out.features[t * bp..(t + 1) * bp].copy_from_slice(z);
+            }
+        };
+        self.closed_loop(policy, noise, mode, force_dyn, Some(&mut z), &mut store)
+    }
+
+    /// The per-run tracking costs `J_r` of [`tracking_costs`] of the rollout
+    /// [`Simulator::run_into`] would produce, without keeping the rollout and without
+    /// computing the features (which the costs do not read): the same states and actions,
+    /// and the same costs, bit for bit (each step's term is added to `J_r` as soon as
+    /// `x_t` and `u_t` are known, in the order `t = 0, 1, …` as [`tracking_costs`] adds
+    /// them). For scoring many policies, e.g. a sweep, where only the costs are used.
+    ///
+    /// `wx`, `wu` and `reference` are `Wx`, `Wu` and `r_t` of [`tracking_costs`].
+    ///
+    /// # Errors
+    /// As [`tracking_costs`] for the weights and the reference; as
+    /// [`Simulator::run_into`] otherwise, except that no feature is computed, so none is
+    /// reported as not finite.
+    pub fn tracking_costs<P: BatchPolicy + ?Sized>(
+        &self,
+        policy: &P,
+        noise: &Noise,
+        mode: ActionMode,
+        wx: &DMatrix<f64>,
+        wu: &DMatrix<f64>,
+        reference: &Steps<DVector<f64>>,
+    ) -> Result<Vec<f64>> {
+        let weights = TrackingWeights {
+            state: wx,
+            action: wu,
+            reference,
+        };
+        self.tracking_costs_impl(policy, noise, mode, &weights, false)
+    }
+
+    /// [`Simulator::tracking_costs`], optionally with run-time dimensions (`force_dyn`).
+    pub(crate) fn tracking_costs_impl<P: BatchPolicy + ?Sized>(
+        &self,
+        policy: &P,
+        noise: &Noise,
+        mode: ActionMode,
+        weights: &TrackingWeights<'_>,
+        force_dyn: bool,
+    ) -> Result<Vec<f64>> {
+        weights.check(self.n, self.m, self.horizon)?;
+        self.check_inputs(policy, noise)?;
+        let mut costs = vec![0.0; noise.runs()];
+        let mut add = |t: usize, x: &[f64], u: &[f64], _: Option<&[f64]>| {
+            add_step_costs(self.n, self.m, weights, t, x, u, &mut costs);
+        };
+        self.closed_loop(policy, noise, mode, force_dyn, None, &mut add)?;
+        Ok(costs)
+    }
+
+    /// The horizons and dimensions of the policy and the noise against the model's.
+    fn check_inputs<P: BatchPolicy + ?Sized>(&self, policy: &P, noise: &Noise) -> Result<()> {
         let (n, m, p, horizon) = (self.n, self.m, self.p, self.horizon);
         let runs = noise.runs();
         if policy.horizon() != horizon {
@@ -219,13 +288,28 @@ impl Simulator {
             runs,
             p,
             runs,
-        )?;
+        )
+    }
 
-        out.reshape(runs, horizon, n, m, p);
-        let steps = horizon + 1;
-        let (bn, bm, bp) = (n * runs, m * runs, p * runs);
+    /// The closed loop of [`simulate`] on checked inputs: for `t = 0..T`, the actions
+    /// `U_t` of the states `X_t`, the features `Z_t` into `features` if given (skipped
+    /// otherwise), then `visit(t, X_t, U_t, Z_t)`, then `X_{t+1}`. Every block is checked
+    /// finite ([`check_finite`]) before it is visited or used.
+    fn closed_loop<P: BatchPolicy + ?Sized>(
+        &self,
+        policy: &P,
+        noise: &Noise,
+        mode: ActionMode,
+        force_dyn: bool,
+        mut features: Option<&mut [f64]>,
+        visit: &mut dyn FnMut(usize, &[f64], &[f64], Option<&[f64]>),
+    ) -> Result<()> {
+        let (n, m, p, horizon) = (self.n, self.m, self.p, self.horizon);
+        let runs = noise.runs();
+        let (bn, bp) = (n * runs, p * runs);
         let mut x = DMatrix::zeros(n, runs);
         let mut u = DMatrix::zeros(m, runs);
+        let mut next = vec![0.0; bn];
         initial_block(
             n,
             &self.m0,
@@ -235,35 +319,33 @@ impl Simulator {
         );
         let first = noise.first_run();
         check_finite("state", x.as_slice(), n, first, 0)?;
-        out.states[..bn].copy_from_slice(x.as_slice());
-        for t in 0..steps {
+        for t in 0..=horizon {
             match mode {
                 ActionMode::Mean => policy.mean_actions(t, &x, &mut u),
                 ActionMode::Sampled => policy.sample_actions(t, &x, noise.action_draws(t), &mut u),
             }
             shape("policy action", Some(t), u.nrows(), u.ncols(), m, runs)?;
             check_finite("action", u.as_slice(), m, first, t)?;
-            out.actions[t * bm..(t + 1) * bm].copy_from_slice(u.as_slice());
-            let em = self.emission.at(t);
-            let step_emission = StepEmission {
-                g: &em.g,
-                g_off: &em.g_off,
-                noise: &em.noise,
-                draws: block(&noise.measurement, t, bp),
-                out: &mut out.features[t * bp..(t + 1) * bp],
-            };
-            let tr = if t < horizon {
+            let step_emission = features.as_deref_mut().map(|out| {
+                let em = self.emission.at(t);
+                StepEmission {
+                    g: &em.g,
+                    g_off: &em.g_off,
+                    noise: &em.noise,
+                    draws: block(&noise.measurement, t, bp),
+                    out,
+                }
+            });
+            let tr = (t < horizon).then(|| {
                 let tr = self.transition.at(t);
-                Some(StepTransition {
+                StepTransition {
                     f: &tr.f,
                     f_off: &tr.f_off,
                     noise: tr.noise.as_deref(),
                     draws: block(&noise.process, t, bn),
-                    next: &mut out.states[(t + 1) * bn..(t + 2) * bn],
-                })
-            } else {
-                None
-            };
+                    next: &mut next,
+                }
+            });
             dispatch_step(
                 force_dyn,
                 n,
@@ -274,11 +356,13 @@ impl Simulator {
                 step_emission,
                 tr,
             );
-            check_finite("feature", &out.features[t * bp..(t + 1) * bp], p, first, t)?;
+            if let Some(z) = features.as_deref() {
+                check_finite("feature", z, p, first, t)?;
+            }
+            visit(t, x.as_slice(), u.as_slice(), features.as_deref());
             if t < horizon {
-                let next = &out.states[(t + 1) * bn..(t + 2) * bn];
-                check_finite("state", next, n, first, t + 1)?;
-                x.as_mut_slice().copy_from_slice(next);
+                check_finite("state", &next, n, first, t + 1)?;
+                x.as_mut_slice().copy_from_slice(&next);
             }
         }
         Ok(())
@@ -439,7 +523,7 @@ fn dispatch_step(
     p: usize,
     x: &[f64],
     u: &[f64],
-    em: StepEmission<'_>,
+    em: Option<StepEmission<'_>>,
     tr: Option<StepTransition<'_>>,
 ) {
     macro_rules! fixed {
@@ -458,8 +542,9 @@ fn dispatch_step(
     super::dims::size_table!((n, m, p) fixed dynamic)
 }
 
-/// One step of every run: `Z_t = G Ξ_t + g 1ᵀ + chol(R) Eᵛ_t` and, before the horizon,
-/// `X_{t+1} = F Ξ_t + f 1ᵀ + L Eʷ_t`, with `Ξ_t = [X_t; U_t]`.
+/// One step of every run: `Z_t = G Ξ_t + g 1ᵀ + chol(R) Eᵛ_t` (if the features are
+/// wanted) and, before the horizon, `X_{t+1} = F Ξ_t + f 1ᵀ + L Eʷ_t`, with
+/// `Ξ_t = [X_t; U_t]`.
 #[inline(always)]
 fn step_block(
     n: usize,
@@ -467,7 +552,26 @@ fn step_block(
     p: usize,
     x: &[f64],
     u: &[f64],
-    em: StepEmission<'_>,
+    em: Option<StepEmission<'_>>,
+    tr: Option<StepTransition<'_>>,
+) {
+    match (em, tr) {
+        (Some(em), tr) => step_runs(n, m, p, x, u, Some(em), tr),
+        (None, Some(tr)) => step_runs(n, m, p, x, u, None, Some(tr)),
+        (None, None) => {}
+    }
+}
+
+/// [`step_block`]'s loop over the runs (inlined into each case, so that the tests of
+/// which parts are wanted are made once per step).
+#[inline(always)]
+fn step_runs(
+    n: usize,
+    m: usize,
+    p: usize,
+    x: &[f64],
+    u: &[f64],
+    mut em: Option<StepEmission<'_>>,
     mut tr: Option<StepTransition<'_>>,
 ) {
     let d = n + m;
@@ -483,15 +587,17 @@ fn step_block(
     for r in 0..runs {
         xi[..n].copy_from_slice(&x[r * n..(r + 1) * n]);
         xi[n..d].copy_from_slice(&u[r * m..(r + 1) * m]);
-        affine_noise(
-            em.g,
-            p,
-            d,
-            xi,
-            em.g_off,
-            Some((em.noise, &em.draws[r * p..(r + 1) * p])),
-            &mut em.out[r * p..(r + 1) * p],
-        );
+        if let Some(em) = em.as_mut() {
+            affine_noise(
+                em.g,
+                p,
+                d,
+                xi,
+                em.g_off,
+                Some((em.noise, &em.draws[r * p..(r + 1) * p])),
+                &mut em.out[r * p..(r + 1) * p],
+            );
+        }
         if let Some(tr) = tr.as_mut() {
             affine_noise(
                 tr.f,

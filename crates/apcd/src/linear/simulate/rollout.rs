@@ -210,12 +210,42 @@ impl Rollout {
     }
 }
 
+/// The weights and the reference of the tracking cost of docs/derivation.md §4–5
+/// ([`tracking_costs`], [`super::Simulator::tracking_costs`]).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct TrackingWeights<'a> {
+    /// `Wx` (`n × n`).
+    pub(crate) state: &'a DMatrix<f64>,
+    /// `Wu` (`m × m`).
+    pub(crate) action: &'a DMatrix<f64>,
+    /// `r_t`, `t = 0..T` (`Steps::Constant` for a fixed set point).
+    pub(crate) reference: &'a Steps<DVector<f64>>,
+}
+
+impl TrackingWeights<'_> {
+    /// Checks the shapes against `n`, `m` and the `T + 1` steps.
+    ///
+    /// # Errors
+    /// As [`tracking_costs`].
+    pub(super) fn check(&self, n: usize, m: usize, horizon: usize) -> Result<()> {
+        let (wx, wu) = (self.state, self.action);
+        shape("Wx", None, wx.nrows(), wx.ncols(), n, n)?;
+        shape("Wu", None, wu.nrows(), wu.ncols(), m, m)?;
+        self.reference.check_len("reference", horizon + 1)?;
+        for (step, r) in self.reference.entries() {
+            shape("reference", step, r.len(), 1, n, 1)?;
+        }
+        Ok(())
+    }
+}
+
 /// The per-run tracking cost of docs/derivation.md §4–5,
 ///
 /// `J_r = Σ_{t=0}^{T} (x_t − r_t)ᵀ Wx (x_t − r_t) + u_tᵀ Wu u_t`,
 ///
 /// for every run of the rollout (`reference` gives `r_t`; `Steps::Constant` for a fixed
-/// set point).
+/// set point). [`super::Simulator::tracking_costs`] gives the same costs without storing
+/// the rollout.
 ///
 /// # Errors
 /// [`crate::Error::Shape`] if `Wx` is not `n × n`, `Wu` not `m × m` or a reference not of length
@@ -226,87 +256,97 @@ pub fn tracking_costs(
     wu: &DMatrix<f64>,
     reference: &Steps<DVector<f64>>,
 ) -> Result<Vec<f64>> {
-    let (n, m, steps) = (rollout.state_dim, rollout.action_dim, rollout.horizon + 1);
-    shape("Wx", None, wx.nrows(), wx.ncols(), n, n)?;
-    shape("Wu", None, wu.nrows(), wu.ncols(), m, m)?;
-    reference.check_len("reference", steps)?;
-    for (step, r) in reference.entries() {
-        shape("reference", step, r.len(), 1, n, 1)?;
+    let (n, m, runs) = (rollout.state_dim, rollout.action_dim, rollout.runs);
+    let weights = TrackingWeights {
+        state: wx,
+        action: wu,
+        reference,
+    };
+    weights.check(n, m, rollout.horizon)?;
+    let mut costs = vec![0.0; runs];
+    for t in 0..=rollout.horizon {
+        let xs = &rollout.states[t * runs * n..(t + 1) * runs * n];
+        let us = &rollout.actions[t * runs * m..(t + 1) * runs * m];
+        add_step_costs(n, m, &weights, t, xs, us, &mut costs);
     }
-    let (wx, wu) = (wx.as_slice(), wu.as_slice());
-    let mut costs = vec![0.0; rollout.runs];
+    Ok(costs)
+}
+
+/// Adds step `t`'s `(x_t − r_t)ᵀ Wx (x_t − r_t) + u_tᵀ Wu u_t` to the runs' costs, for
+/// the `n × R` states and `m × R` actions of the step (column-major), with literal
+/// dimensions for the table of fixed sizes. Called for `t = 0, 1, …`, it adds every run's
+/// terms in that order.
+pub(super) fn add_step_costs(
+    n: usize,
+    m: usize,
+    weights: &TrackingWeights<'_>,
+    t: usize,
+    xs: &[f64],
+    us: &[f64],
+    costs: &mut [f64],
+) {
+    let (wx, wu) = (weights.state.as_slice(), weights.action.as_slice());
+    let r = weights.reference.at(t).as_slice();
     macro_rules! fixed {
         ($nn:literal, $mm:literal) => {
-            add_costs::<$nn, $mm>(rollout, wx, wu, reference, &mut costs)
+            add_costs::<$nn, $mm>(wx, wu, r, xs, us, costs)
         };
     }
     macro_rules! dynamic {
         ($nv:expr, $mv:expr) => {
-            add_costs_dyn(rollout, wx, wu, reference, &mut costs)
+            add_costs_dyn(n, m, wx, wu, r, xs, us, costs)
         };
     }
     super::super::dims::size_table!((n, m) fixed dynamic);
-    Ok(costs)
 }
 
-/// Adds every step's `(x_t − r_t)ᵀ Wx (x_t − r_t) + u_tᵀ Wu u_t` to the runs' costs,
-/// step-major as the rollout is stored (a run-major walk strides over the whole block at
-/// every step); per run the terms are added in the order `t = 0, 1, …`.
+/// One step of [`add_step_costs`] with run-time dimensions: per run `e = x − r`, then
+/// `J += eᵀ Wx e + uᵀ Wu u`.
+#[allow(clippy::too_many_arguments)]
 fn add_costs_dyn(
-    rollout: &Rollout,
+    n: usize,
+    m: usize,
     wx: &[f64],
     wu: &[f64],
-    reference: &Steps<DVector<f64>>,
+    r: &[f64],
+    xs: &[f64],
+    us: &[f64],
     costs: &mut [f64],
 ) {
-    let (n, m, runs) = (rollout.state_dim, rollout.action_dim, rollout.runs);
     let mut e = vec![0.0; n];
-    for t in 0..=rollout.horizon {
-        let r = reference.at(t).as_slice();
-        let xs = &rollout.states[t * runs * n..(t + 1) * runs * n];
-        let us = &rollout.actions[t * runs * m..(t + 1) * runs * m];
-        for ((j, x), u) in costs
-            .iter_mut()
-            .zip(xs.chunks_exact(n))
-            .zip(us.chunks_exact(m))
-        {
-            for i in 0..n {
-                e[i] = x[i] - r[i];
-            }
-            *j += quad_form(wx, &e) + quad_form(wu, u);
+    for ((j, x), u) in costs
+        .iter_mut()
+        .zip(xs.chunks_exact(n))
+        .zip(us.chunks_exact(m))
+    {
+        for i in 0..n {
+            e[i] = x[i] - r[i];
         }
+        *j += quad_form(wx, &e) + quad_form(wu, u);
     }
 }
 
 /// [`add_costs_dyn`] for fixed `n = N`, `m = M` (the same operations in the same order).
 fn add_costs<const N: usize, const M: usize>(
-    rollout: &Rollout,
     wx: &[f64],
     wu: &[f64],
-    reference: &Steps<DVector<f64>>,
+    r: &[f64],
+    xs: &[f64],
+    us: &[f64],
     costs: &mut [f64],
 ) {
-    let runs = rollout.runs;
     let (wx, wu) = (&wx[..N * N], &wu[..M * M]);
-    for t in 0..=rollout.horizon {
-        let r: &[f64; N] = reference
-            .at(t)
-            .as_slice()
-            .try_into()
-            .expect("r_t of length n");
-        let xs = &rollout.states[t * runs * N..(t + 1) * runs * N];
-        let us = &rollout.actions[t * runs * M..(t + 1) * runs * M];
-        for ((j, x), u) in costs
-            .iter_mut()
-            .zip(xs.chunks_exact(N))
-            .zip(us.chunks_exact(M))
-        {
-            let mut e = [0.0; N];
-            for i in 0..N {
-                e[i] = x[i] - r[i];
-            }
-            let u: &[f64; M] = u.try_into().expect("u_t of length m");
-            *j += quad_form(wx, &e) + quad_form(wu, u);
+    let r: &[f64; N] = r.try_into().expect("r_t of length n");
+    for ((j, x), u) in costs
+        .iter_mut()
+        .zip(xs.chunks_exact(N))
+        .zip(us.chunks_exact(M))
+    {
+        let mut e = [0.0; N];
+        for i in 0..N {
+            e[i] = x[i] - r[i];
         }
+        let u: &[f64; M] = u.try_into().expect("u_t of length m");
+        *j += quad_form(wx, &e) + quad_form(wu, u);
     }
 }
