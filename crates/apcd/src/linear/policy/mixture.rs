@@ -429,16 +429,23 @@ impl MixturePolicy {
                     max[k] = max[k].max(lwc[k]);
                 }
             }
-            // Weights relative to the largest, and their sum.
+            // Weights relative to the largest, and their sum. A component negligible in
+            // every lane is set to 0 without its exponentials (adding 0 to the sums
+            // changes nothing); otherwise the exponentials of all lanes are computed (a
+            // vectorised loop) and the negligible ones replaced by 0.
             let mut sum = [0.0f64; LANES];
             for lwc in lw.chunks_exact_mut(LANES) {
+                let mut d = [0.0f64; LANES];
                 for k in 0..LANES {
-                    let d = lwc[k] - max[k];
-                    lwc[k] = if d < NEGLIGIBLE_LOG_WEIGHT {
-                        0.0
-                    } else {
-                        exp_weight(d)
-                    };
+                    d[k] = lwc[k] - max[k];
+                }
+                if d.iter().all(|&v| v < NEGLIGIBLE_LOG_WEIGHT) {
+                    lwc.fill(0.0);
+                    continue;
+                }
+                for k in 0..LANES {
+                    let e = exp_weight(d[k]);
+                    lwc[k] = if d[k] < NEGLIGIBLE_LOG_WEIGHT { 0.0 } else { e };
                     sum[k] += lwc[k];
                 }
             }
