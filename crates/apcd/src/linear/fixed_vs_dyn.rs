@@ -217,3 +217,68 @@ fn fixed_size_simulation_equals_the_dyn_path() {
         }
     }
 }
+
+/// Random tracking weights and a per-step reference for a model of size `(n, m)`.
+fn tracking_weights(
+    rng: &mut ChaCha8Rng,
+    n: usize,
+    m: usize,
+    horizon: usize,
+) -> (DMatrix<f64>, DMatrix<f64>, Steps<DVector<f64>>) {
+    let wx = spd(rng, n, 2.0);
+    let wu = spd(rng, m, 0.5);
+    let reference = (0..=horizon)
+        .map(|_| normal(rng, n, 1, 1.0).column(0).into_owned())
+        .collect();
+    (wx, wu, Steps::PerStep(reference))
+}
+
+#[test]
+fn costs_only_simulation_equals_the_costs_of_the_full_rollout_bit_for_bit() {
+    // Every entry of the table and two sizes outside it (the run-time kernels); 7 and 1
+    // runs so that the cost kernel's groups of runs leave a remainder or are empty.
+    let mut sizes = table();
+    sizes.extend([(9, 2, 3), (3, 5, 2)]);
+    for (k, (n, m, p)) in sizes.into_iter().enumerate() {
+        let (model, demos) = problem(n, m, p, 400 + k as u64);
+        let mut rng = ChaCha8Rng::seed_from_u64(900 + k as u64);
+        let (wx, wu, reference) = tracking_weights(&mut rng, n, m, model.horizon());
+        let sim = Simulator::new(&model);
+        let lin = natural(&model, &demos).unwrap().policy;
+        let mix = MixturePolicy::new(
+            (0..demos.len())
+                .map(|s| vanilla_component(&model, &demos, s).unwrap())
+                .collect(),
+        );
+        for runs in [7, 1] {
+            let noise = Noise::for_model(&model, runs, 11 + k as u64);
+            for mode in [ActionMode::Mean, ActionMode::Sampled] {
+                let policies: [(&str, &dyn super::BatchPolicy); 2] =
+                    [("linear policy", &lin), ("mixture", &mix)];
+                for (name, policy) in policies {
+                    let what = format!("{name} ({n}, {m}, {p}) {runs} runs {mode:?}");
+                    let mut full = Rollout::new();
+                    sim.run_into(policy, &noise, mode, &mut full).unwrap();
+                    let want = super::tracking_costs(&full, &wx, &wu, &reference).unwrap();
+                    let got = sim
+                        .tracking_costs(policy, &noise, mode, &wx, &wu, &reference)
+                        .unwrap();
+                    assert_eq!(
+                        got.iter().map(|c| c.to_bits()).collect::<Vec<_>>(),
+                        want.iter().map(|c| c.to_bits()).collect::<Vec<_>>(),
+                        "{what}: {got:?} vs {want:?}"
+                    );
+                    let weights = super::simulate::TrackingWeights {
+                        state: &wx,
+                        action: &wu,
+                        reference: &reference,
+                    };
+                    let dynamic = sim
+                        .tracking_costs_impl(policy, &noise, mode, &weights, true)
+                        .unwrap();
+                    close(&format!("{what} (Dyn)"), &got, &dynamic);
+                }
+            }
+        }
+    }
+}

@@ -841,6 +841,45 @@ fn tracking_costs_match_a_direct_sum() {
     );
     let e = tracking_costs(&roll, &wu, &wu, &Steps::Constant(DVector::zeros(4))).unwrap_err();
     assert_eq!(e.to_string(), "Wx: expected 4x4, found 2x2");
+    // The costs-only simulation gives the same costs and checks its arguments alike.
+    let sim = Simulator::new(&model);
+    let noise = Noise::for_model(&model, 6, 4);
+    let direct = sim
+        .tracking_costs(
+            &policy,
+            &noise,
+            ActionMode::Sampled,
+            &wx,
+            &wu,
+            &Steps::PerStep(reference.clone()),
+        )
+        .unwrap();
+    assert_eq!(direct, costs);
+    let e = sim
+        .tracking_costs(
+            &policy,
+            &noise,
+            ActionMode::Sampled,
+            &wx,
+            &wx,
+            &Steps::PerStep(reference.clone()),
+        )
+        .unwrap_err();
+    assert_eq!(e.to_string(), "Wu: expected 2x2, found 4x4");
+    let e = sim
+        .tracking_costs(
+            &policy,
+            &noise,
+            ActionMode::Sampled,
+            &wx,
+            &wu,
+            &Steps::PerStep(reference[..8].to_vec()),
+        )
+        .unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        "reference: expected 9 per-step entries, found 8"
+    );
 }
 
 #[test]

@@ -10,7 +10,8 @@ pub use batch::{ActionDraws, ActionMode, BatchPolicy, PerColumn};
 pub use noise::Noise;
 pub use rollout::{tracking_costs, Rollout};
 
-use rollout::{add_step_costs, TrackingWeights};
+use rollout::add_step_costs;
+pub(crate) use rollout::TrackingWeights;
 
 use nalgebra::{Cholesky, DMatrix, DVector};
 
@@ -382,7 +383,8 @@ fn check_finite(
     first_run: usize,
     step: usize,
 ) -> Result<()> {
-    if block.iter().all(|v| v.is_finite()) {
+    // Without early exit, so that the common all-finite case is one vectorised pass.
+    if block.iter().fold(true, |ok, v| ok & v.is_finite()) {
         return Ok(());
     }
     let r = block

@@ -326,7 +326,14 @@ fn add_costs_dyn(
     }
 }
 
-/// [`add_costs_dyn`] for fixed `n = N`, `m = M` (the same operations in the same order).
+/// Runs per group of [`add_costs`].
+const LANES: usize = 4;
+
+/// [`add_costs_dyn`] for fixed `n = N`, `m = M`: the runs taken [`LANES`] at a time, each
+/// run's terms through the same operations in the same order as [`quad_form`] (lane by
+/// lane, so the loops vectorise across the runs), the remainder run by run.
+// Lane loops are indexed: the same `k` runs over several arrays of a group.
+#[allow(clippy::needless_range_loop)]
 fn add_costs<const N: usize, const M: usize>(
     wx: &[f64],
     wu: &[f64],
@@ -337,10 +344,33 @@ fn add_costs<const N: usize, const M: usize>(
 ) {
     let (wx, wu) = (&wx[..N * N], &wu[..M * M]);
     let r: &[f64; N] = r.try_into().expect("r_t of length n");
-    for ((j, x), u) in costs
+    let groups = costs.len() / LANES;
+    for g in 0..groups {
+        let (xg, ug) = (
+            &xs[g * LANES * N..(g + 1) * LANES * N],
+            &us[g * LANES * M..(g + 1) * LANES * M],
+        );
+        let mut e = [[0.0f64; LANES]; N];
+        let mut v = [[0.0f64; LANES]; M];
+        for k in 0..LANES {
+            for i in 0..N {
+                e[i][k] = xg[k * N + i] - r[i];
+            }
+            for i in 0..M {
+                v[i][k] = ug[k * M + i];
+            }
+        }
+        let qx = lane_quad_form::<N>(wx, &e);
+        let qu = lane_quad_form::<M>(wu, &v);
+        for k in 0..LANES {
+            costs[g * LANES + k] += qx[k] + qu[k];
+        }
+    }
+    let done = groups * LANES;
+    for ((j, x), u) in costs[done..]
         .iter_mut()
-        .zip(xs.chunks_exact(N))
-        .zip(us.chunks_exact(M))
+        .zip(xs[done * N..].chunks_exact(N))
+        .zip(us[done * M..].chunks_exact(M))
     {
         let mut e = [0.0; N];
         for i in 0..N {
@@ -349,4 +379,25 @@ fn add_costs<const N: usize, const M: usize>(
         let u: &[f64; M] = u.try_into().expect("u_t of length m");
         *j += quad_form(wx, &e) + quad_form(wu, u);
     }
+}
+
+/// [`quad_form`] `vᵀ A v` of [`LANES`] vectors at once (`v[i][k]` is entry `i` of vector
+/// `k`), each lane through the same operations in the same order.
+#[inline(always)]
+#[allow(clippy::needless_range_loop)]
+fn lane_quad_form<const D: usize>(a: &[f64], v: &[[f64; LANES]; D]) -> [f64; LANES] {
+    let mut s = [0.0f64; LANES];
+    for c in 0..D {
+        let col = &a[c * D..(c + 1) * D];
+        let mut d = [0.0f64; LANES];
+        for i in 0..D {
+            for k in 0..LANES {
+                d[k] += col[i] * v[i][k];
+            }
+        }
+        for k in 0..LANES {
+            s[k] += d[k] * v[c][k];
+        }
+    }
+    s
 }
