@@ -310,15 +310,32 @@ pub fn read_nonlinear_policy(path: &Path, model: &NonlinearModel) -> Result<Load
     if is_npz(path) {
         return read_policy_for(path, model.gaussian_parts());
     }
+    read_nonlinear_policy_file(path)?.to_policy(model.gaussian_parts(), path)
+}
+
+/// Reads the linear part of a policy file written by `apcd learn` for a nonlinear model,
+/// without a model: the file with the nonlinear extras (`nominal_state`,
+/// `nominal_action`, `iterations`, `converged`) set aside and the rest read as strictly
+/// as a linear policy file ([`crate::linear::read_policy`]; a `.npz` file is read as
+/// one). A linear policy file is read as well. For callers that need the file's own
+/// fields (a library binding listing them); [`read_nonlinear_policy`] checks it against
+/// a model.
+///
+/// # Errors
+/// [`FormatError::Read`], [`FormatError::Json`] (an unknown field other than the
+/// extras is one, named), [`FormatError::Invalid`] for a malformed `.npz` file.
+pub fn read_nonlinear_policy_file(path: &Path) -> Result<PolicyFile> {
+    if is_npz(path) {
+        return crate::linear::read_policy(path);
+    }
     let bytes = crate::io::read_file(path)?;
     let mut value: serde_json::Value = crate::io::from_json(&bytes, path)?;
     strip_nonlinear_extras(&mut value);
-    let file: PolicyFile = serde_json::from_value(value).map_err(|e| FormatError::Json {
+    serde_json::from_value(value).map_err(|e| FormatError::Json {
         path: path.to_path_buf(),
         location: Location::File,
         message: e.to_string(),
-    })?;
-    file.to_policy(model.gaussian_parts(), path)
+    })
 }
 
 /// The fields a nonlinear policy file adds to a linear one: at the top level (natural)

@@ -1002,9 +1002,14 @@ pub(crate) fn read_solution(
     py: Python<'_>,
     path: &std::path::Path,
     model: Option<&linear::LinearGaussianModel>,
+    nonlinear_file: bool,
 ) -> PyResult<Solution> {
     let loaded = py.detach(|| -> apcd_formats::Result<(PolicyFile, LoadedPolicy)> {
-        let file = apcd_formats::linear::read_policy(path)?;
+        let file = if nonlinear_file {
+            apcd_formats::nonlinear::read_nonlinear_policy_file(path)?
+        } else {
+            apcd_formats::linear::read_policy(path)?
+        };
         let own;
         let model = match model {
             Some(m) => m,
@@ -1405,7 +1410,7 @@ pub fn load_policy(
         .is_some_and(|k| k == "discrete");
     let model = opt(model);
     if let Some(m) = model.and_then(nonlinear::nonlinear_model) {
-        let sol = read_solution(py, &path, Some(m.gaussian_parts()))?;
+        let sol = read_solution(py, &path, Some(m.gaussian_parts()), true)?;
         return nonlinear::wrap_loaded(py, &path, sol, json.as_ref());
     }
     if is_discrete {
@@ -1419,7 +1424,16 @@ pub fn load_policy(
         Some(m) => Some(linear_model(m).ok_or_else(|| not_a_model(m))?),
         None => None,
     };
-    let sol = read_solution(py, &path, lm.as_deref())?;
+    // A nonlinear model's file (it records `iterations`, at the top or per component)
+    // is read with its extras set aside; any other file as strictly as a linear one.
+    let nonlinear_file = json.as_ref().is_some_and(|v| {
+        v.get("iterations").is_some()
+            || v.get("components")
+                .and_then(|c| c.as_array())
+                .and_then(|c| c.first())
+                .is_some_and(|c| c.get("iterations").is_some())
+    });
+    let sol = read_solution(py, &path, lm.as_deref(), nonlinear_file)?;
     nonlinear::wrap_loaded(py, &path, sol, json.as_ref())
 }
 

@@ -219,6 +219,16 @@ def test_load_policy_reads_the_file_back(apcd_bin, case, method):
     prefix = "" if method == "natural" else "components[1]."
     assert (e.value.field, e.value.step) == (prefix + "nominal_action", 4)
     assert str(e.value).startswith(f"{bad}: {prefix}nominal_action at step 4")
+    # Beside the nonlinear extras, the file is as strict as a linear one: a misspelt
+    # field is refused, with or without the model.
+    j = json.loads(out.read_text())
+    steps = j["steps"] if method == "natural" else j["components"][0]["steps"]
+    steps[2]["nominal_stat"] = steps[2]["nominal_state"]
+    typo = write(case["dir"] / "typo_policy.json", j)
+    for args in [(typo,), (typo, model)]:
+        with pytest.raises(apcd.ModelError) as e:
+            apcd.load_policy(*args)
+        assert "unknown field `nominal_stat`" in str(e.value)
 
 
 def write(path, j):

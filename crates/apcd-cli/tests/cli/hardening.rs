@@ -278,3 +278,94 @@ fn absurd_declared_sizes_are_errors_not_aborts() {
     let out = learn_with(dir.path(), &path, &grid.join("demos.csv"));
     assert_one_line_error(&out, "expected 1000000000000000 entries");
 }
+
+/// `apcd rollout` of the point-mass example's natural policy (learned into `dir`) to `out`.
+fn rollout_to(dir: &Path, out: &Path) -> Output {
+    let policy = dir.join("natural.json");
+    if !policy.exists() {
+        let learned = learn_to(&policy);
+        assert!(learned.status.success(), "{learned:?}");
+    }
+    Command::new(env!("CARGO_BIN_EXE_apcd"))
+        .arg("rollout")
+        .arg("--model")
+        .arg(example("model.json"))
+        .arg("--policy")
+        .arg(&policy)
+        .args(["--runs", "3", "--seed", "1", "--out"])
+        .arg(out)
+        .output()
+        .expect("run apcd")
+}
+
+#[test]
+fn rollout_out_through_a_symlink_or_into_a_fifo() {
+    let dir = tempfile::tempdir().unwrap();
+    // A symlink: the target is written, the link stays.
+    let real = dir.path().join("real.npz");
+    let link = dir.path().join("runs.npz");
+    std::os::unix::fs::symlink(&real, &link).unwrap();
+    let out = rollout_to(dir.path(), &link);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(fs::symlink_metadata(&link)
+        .unwrap()
+        .file_type()
+        .is_symlink());
+    let written = fs::read(&real).unwrap();
+    assert_eq!(&written[..2], b"PK", "an .npz (zip) archive");
+    // A FIFO: the same bytes go through it and it stays a FIFO.
+    let fifo = dir.path().join("pipe.npz");
+    if !Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .is_ok_and(|s| s.success())
+    {
+        eprintln!("skipped: mkfifo is not available");
+        return;
+    }
+    let reader = {
+        let fifo = fifo.clone();
+        std::thread::spawn(move || fs::read(&fifo).unwrap())
+    };
+    let out = rollout_to(dir.path(), &fifo);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(reader.join().unwrap(), written);
+    assert!(fs::symlink_metadata(&fifo).unwrap().file_type().is_fifo());
+    assert_eq!(
+        files_in(dir.path()),
+        vec!["natural.json", "pipe.npz", "real.npz", "runs.npz"]
+    );
+}
+
+#[test]
+fn reproduce_out_through_a_symlink_keeps_the_link() {
+    let dir = tempfile::tempdir().unwrap();
+    let real = dir.path().join("real");
+    fs::create_dir(&real).unwrap();
+    let link = dir.path().join("results");
+    std::os::unix::fs::symlink(&real, &link).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_apcd"))
+        .args(["reproduce", "--quick", "--out"])
+        .arg(&link)
+        .output()
+        .expect("run apcd");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(fs::symlink_metadata(&link)
+        .unwrap()
+        .file_type()
+        .is_symlink());
+    assert!(files_in(&real).contains(&"results.json".to_string()));
+    assert_eq!(files_in(dir.path()), vec!["real", "results"]);
+}

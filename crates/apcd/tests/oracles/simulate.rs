@@ -1098,3 +1098,51 @@ fn a_diverging_closed_loop_names_the_run_and_the_step() {
     )
     .is_ok());
 }
+
+/// The policy rebuilt from its gains, offsets and covariances alone (what a policy file
+/// holds).
+fn rebuilt(policy: &LinearGaussianPolicy) -> LinearGaussianPolicy {
+    LinearGaussianPolicy::new(
+        (0..=policy.horizon())
+            .map(|t| {
+                LinearGaussianStep::new(
+                    policy.gain(t).into_owned(),
+                    policy.offset(t).into_owned(),
+                    policy.cov(t).into_owned(),
+                )
+                .expect("a positive definite covariance")
+            })
+            .collect(),
+    )
+}
+
+#[test]
+fn a_policy_rebuilt_from_its_covariances_samples_the_same_actions_bit_for_bit() {
+    // The recursions' Cholesky factors of Σ*_t equal those of LinearGaussianStep::new, so
+    // a policy read back from a file draws what the policy the recursions returned draws;
+    // at a size of the fixed-size table and at one outside it.
+    for (n, m, p, seed) in [(4, 2, 2, 120), (5, 3, 2, 121)] {
+        let o = options(n, m, p, 12);
+        let mut r = rng(seed);
+        let model = random_model(&mut r, o);
+        let demos = random_demos(&mut r, 3, o.horizon + 1, p, 0.2);
+        let nat = apcd::linear::natural(&model, &demos).unwrap().policy;
+        let comp = vanilla(&model, &demos).unwrap().components()[1]
+            .policy
+            .clone();
+        for (what, policy) in [("natural", nat), ("vanilla component", comp)] {
+            let again = rebuilt(&policy);
+            for t in 0..=policy.horizon() {
+                assert_eq!(
+                    policy.cov_cholesky(t),
+                    again.cov_cholesky(t),
+                    "{what} ({n}, {m}, {p}) step {t}"
+                );
+            }
+            let noise = Noise::for_model(&model, 5, 8);
+            let a = simulate(&model, &policy, &noise, ActionMode::Sampled).unwrap();
+            let b = simulate(&model, &again, &noise, ActionMode::Sampled).unwrap();
+            assert_eq!(a, b, "{what} ({n}, {m}, {p})");
+        }
+    }
+}

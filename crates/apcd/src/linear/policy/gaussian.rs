@@ -1,10 +1,11 @@
 //! Time-varying linear-Gaussian policies `π_t(u|x) = N(u; K_t x + k_t, Σ_t)`.
 
-use nalgebra::{Cholesky, DMatrix, DMatrixView, DVector, DVectorView};
+use nalgebra::{DMatrix, DMatrixView, DVector, DVectorView};
 use rand::Rng;
 use rand_distr::{Distribution, StandardNormal};
 
 use super::super::kernels::{affine, block_affine, matvec_acc, resize};
+use super::super::solve::Chol;
 use crate::linalg::LN_2PI;
 use crate::policy::Policy;
 
@@ -21,8 +22,12 @@ pub struct LinearGaussianStep {
 impl LinearGaussianStep {
     /// A step with gain `K` (`m × n`), offset `k` and covariance `Σ`; `None` if `Σ` is not
     /// positive definite.
+    ///
+    /// `Σ` is factorised by the same routine as in the recursions, so a policy rebuilt
+    /// from its gains, offsets and covariances (a policy file read back) draws the same
+    /// actions, bit for bit, as the policy the recursions returned.
     pub fn new(gain: DMatrix<f64>, offset: DVector<f64>, cov: DMatrix<f64>) -> Option<Self> {
-        let chol = Cholesky::new(cov.clone())?.unpack();
+        let chol = Chol::new(cov.clone())?.into_l();
         Some(Self {
             gain,
             offset,
