@@ -239,3 +239,101 @@ pub fn vanilla_component(
         objective_trace: trace,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    //! The Levenberg–Marquardt step against the undamped one it must reduce to.
+    use super::*;
+    use crate::linear::{Emission, InitialState, LinearGaussianParams, Prior, Transition};
+    use crate::steps::Steps;
+    use nalgebra::{dmatrix, dvector};
+
+    /// A small linear-Gaussian model (`n = 2`, `m = 1`, `p = 1`), one demonstration with a
+    /// missing step, and a trajectory `ξ̄` to damp towards.
+    fn case() -> (LinearGaussianModel, Demonstrations, Vec<DVector<f64>>) {
+        let horizon = 5;
+        let model = LinearGaussianModel::new(LinearGaussianParams {
+            horizon,
+            state_dim: 2,
+            action_dim: 1,
+            feature_dim: 1,
+            initial: InitialState {
+                mean: dvector![0.3, -0.2],
+                cov: dmatrix![0.2, 0.05; 0.05, 0.1],
+            },
+            transition: Transition {
+                matrix: Steps::Constant(dmatrix![1.0, 0.1, 0.0; -0.1, 0.95, 0.1]),
+                offset: Steps::Constant(dvector![0.01, 0.0]),
+                cov: Steps::Constant(dmatrix![0.01, 0.0; 0.0, 0.02]),
+            },
+            prior: Prior {
+                gain: Steps::Constant(dmatrix![-0.3, -0.1]),
+                offset: Steps::Constant(dvector![0.05]),
+                cov: Steps::Constant(dmatrix![0.5]),
+            },
+            emission: Emission {
+                matrix: Steps::Constant(dmatrix![1.0, 0.0, 0.2]),
+                offset: Steps::Constant(dvector![0.0]),
+                cov: Steps::Constant(dmatrix![0.05]),
+            },
+        })
+        .unwrap();
+        let rows = (0..=horizon)
+            .map(|t| vec![(t != 2).then_some(0.4 - 0.1 * t as f64)])
+            .collect();
+        let demos = Demonstrations::new(1, vec![rows]).unwrap();
+        let xi = (0..=horizon)
+            .map(|t| dvector![0.1 * t as f64, -0.05, 0.2])
+            .collect();
+        (model, demos, xi)
+    }
+
+    /// The largest difference of the smoothed state means and the policies' gains and
+    /// offsets.
+    fn distance(a: &VanillaComponent, b: &VanillaComponent) -> f64 {
+        let mut d: f64 = 0.0;
+        for t in 0..=a.policy.horizon() {
+            d = d
+                .max((a.marginals.mean(t) - b.marginals.mean(t)).amax())
+                .max((a.policy.gain(t) - b.policy.gain(t)).amax())
+                .max((a.policy.offset(t) - b.policy.offset(t)).amax());
+        }
+        d
+    }
+
+    #[test]
+    fn vanishing_damping_is_the_undamped_step() {
+        let (model, demos, xi) = case();
+        let undamped = linear::vanilla_component(&model, &demos, 0).unwrap();
+        let gaps: Vec<f64> = [1e-4, 1e-6, 1e-8]
+            .iter()
+            .map(|&l| {
+                distance(
+                    &damped_component(&model, &demos, 0, &xi, l).unwrap(),
+                    &undamped,
+                )
+            })
+            .collect();
+        // The damped step differs from the undamped one by O(λ): it shrinks with λ, by
+        // about the factor λ does, and is at rounding level at λ = 1e-8.
+        assert!(gaps[0] > 0.0, "{gaps:?}");
+        for w in gaps.windows(2) {
+            let ratio = w[0] / w[1];
+            assert!((30.0..=300.0).contains(&ratio), "{gaps:?}");
+        }
+        assert!(gaps[2] < 1e-7, "{gaps:?}");
+    }
+
+    #[test]
+    fn heavy_damping_holds_the_step_at_the_trajectory() {
+        // As λ → ∞ the pseudo-observations pin the smoothed mean of x_t to ξ̄_t's state part.
+        let (model, demos, xi) = case();
+        let c = damped_component(&model, &demos, 0, &xi, 1e10).unwrap();
+        for (t, x) in xi.iter().enumerate() {
+            let mean = c.marginals.mean(t);
+            for i in 0..2 {
+                assert!((mean[i] - x[i]).abs() < 1e-6, "step {t}: {mean} vs {x}");
+            }
+        }
+    }
+}

@@ -1,0 +1,2 @@
+//! Empty: the crate exists for its build-dependency's features (see Cargo.toml).
+fn main() {}
