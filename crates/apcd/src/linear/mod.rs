@@ -28,6 +28,7 @@ pub use policy::{
     Gaussian, LinearGaussianPolicy, LinearGaussianStep, Marginals, MixturePolicy,
     PreparedComponent, Quadratic, ValueFunctions, VanillaComponent,
 };
+pub(crate) use simulate::check_inputs as check_simulation_inputs;
 pub use simulate::{
     simulate, tracking_costs, ActionDraws, ActionMode, BatchPolicy, Noise, PerColumn, Rollout,
     Simulator,

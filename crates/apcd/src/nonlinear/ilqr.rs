@@ -5,7 +5,7 @@
 use nalgebra::{Cholesky, DMatrix, DVector};
 
 use super::model::NonlinearModel;
-use super::{backtrack, IterationOptions};
+use super::{backtrack, rollout_about, IterationOptions};
 use crate::error::{Error, Result};
 use crate::linear::{LinearGaussianPolicy, LinearGaussianStep};
 
@@ -284,20 +284,9 @@ fn forward_pass(
     nominal: &[DVector<f64>],
     alpha: f64,
 ) -> Result<Vec<DVector<f64>>> {
-    let n = model.state_dim();
-    let d = nominal[0].len();
-    let mut x = model.params().initial.mean.clone();
-    let mut out = Vec::with_capacity(nominal.len());
-    for (t, nom) in nominal.iter().enumerate() {
-        let dx = &x - nom.rows(0, n);
-        let u = nom.rows(n, d - n) + &back.ff[t] * alpha + &back.gains[t] * dx;
-        let xi = DVector::from_iterator(d, x.iter().chain(u.iter()).copied());
-        if t + 1 < nominal.len() {
-            model.transition(t, xi.as_slice(), x.as_mut_slice())?;
-        }
-        out.push(xi);
-    }
-    Ok(out)
+    rollout_about(model, nominal, |t, xbar, ubar, x| {
+        ubar + &back.ff[t] * alpha + &back.gains[t] * (x - xbar)
+    })
 }
 
 /// The open-loop rollout `x_0 = m_0`, `x_{t+1} = f_t(x_t, u_t)` of the actions `u_{0:T}`.

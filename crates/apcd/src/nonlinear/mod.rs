@@ -22,6 +22,10 @@ mod pendulum;
 mod simulate;
 mod vanilla;
 
+use nalgebra::{DVector, DVectorView};
+
+use crate::error::Result;
+
 pub use arm::PlanarArm;
 pub use ilqr::{ilqr, open_loop_rollout, IlqrSolution, TrackingCost};
 pub use model::{
@@ -105,6 +109,38 @@ impl IterationOptions {
 /// `|J_old − J_new| ≤ tol · |J_old|` (with `J_old = 0` only an exact tie counts).
 pub(crate) fn small_change(old: f64, new: f64, tol: f64) -> bool {
     (old - new).abs() <= tol * old.abs()
+}
+
+/// The closed-loop rollout about a nominal trajectory `ξ̄_{0:T}` (`ξ̄_t = (x̄_t, ū_t)`)
+/// that the line searches of the N-APCD and of the iLQR teacher try (docs/nonlinear.md
+/// §9.4, §9.7): `x_0 = m_0`, `u_t = action(t, x̄_t, ū_t, x_t)`, `x_{t+1} = f_t(x_t, u_t)`;
+/// returns `ξ_{0:T}`.
+///
+/// # Errors
+/// A non-finite transition.
+pub(crate) fn rollout_about(
+    model: &NonlinearModel,
+    nominal: &[DVector<f64>],
+    mut action: impl FnMut(
+        usize,
+        DVectorView<'_, f64>,
+        DVectorView<'_, f64>,
+        &DVector<f64>,
+    ) -> DVector<f64>,
+) -> Result<Vec<DVector<f64>>> {
+    let n = model.state_dim();
+    let d = nominal[0].len();
+    let mut x = model.params().initial.mean.clone();
+    let mut out = Vec::with_capacity(nominal.len());
+    for (t, nom) in nominal.iter().enumerate() {
+        let u = action(t, nom.rows(0, n), nom.rows(n, d - n), &x);
+        let xi = DVector::from_iterator(d, x.iter().chain(u.iter()).copied());
+        if t + 1 < nominal.len() {
+            model.transition(t, xi.as_slice(), x.as_mut_slice())?;
+        }
+        out.push(xi);
+    }
+    Ok(out)
 }
 
 /// The backtracking line search on the feed-forward step size shared by the N-APCD

@@ -5,7 +5,7 @@ use nalgebra::DVector;
 use super::init;
 use super::model::NonlinearModel;
 use super::objective::{FeatureGroups, Objective};
-use super::{backtrack, IterationOptions};
+use super::{backtrack, rollout_about, IterationOptions};
 use crate::demos::Demonstrations;
 use crate::error::Result;
 use crate::linear::{self, LinearGaussianPolicy, ValueFunctions};
@@ -45,23 +45,11 @@ fn rollout(
     nominal: &[DVector<f64>],
     alpha: f64,
 ) -> Result<Vec<DVector<f64>>> {
-    let n = model.state_dim();
-    let d = nominal[0].len();
-    let mut x = model.params().initial.mean.clone();
-    let mut out = Vec::with_capacity(nominal.len());
-    for (t, nom) in nominal.iter().enumerate() {
-        let xbar = nom.rows(0, n);
-        let ubar = nom.rows(n, d - n);
+    rollout_about(model, nominal, |t, xbar, ubar, x| {
         let gain = policy.gain(t);
         let dk = gain * xbar + policy.offset(t) - ubar;
-        let u = ubar + dk * alpha + gain * (&x - xbar);
-        let xi = DVector::from_iterator(d, x.iter().chain(u.iter()).copied());
-        if t + 1 < nominal.len() {
-            model.transition(t, xi.as_slice(), x.as_mut_slice())?;
-        }
-        out.push(xi);
-    }
-    Ok(out)
+        ubar + dk * alpha + gain * (x - xbar)
+    })
 }
 
 /// The N-APCD of a nonlinear model (docs/nonlinear.md §9.4).

@@ -76,33 +76,7 @@ pub fn simulate<P: BatchPolicy + ?Sized>(
         model.horizon(),
     );
     let runs = noise.runs();
-    if policy.horizon() != horizon {
-        return Err(Error::StepCount {
-            what: "policy".into(),
-            expected: horizon + 1,
-            found: policy.horizon() + 1,
-        });
-    }
-    if let Some((pn, pm)) = policy.dims() {
-        shape("policy gain", None, pm, pn, m, n)?;
-    }
-    if noise.horizon() != horizon {
-        return Err(Error::StepCount {
-            what: "noise".into(),
-            expected: horizon + 1,
-            found: noise.horizon() + 1,
-        });
-    }
-    shape("noise.initial", None, noise.state_dim(), runs, n, runs)?;
-    shape("noise.action", None, noise.action_dim(), runs, m, runs)?;
-    shape(
-        "noise.measurement",
-        None,
-        noise.feature_dim(),
-        runs,
-        p,
-        runs,
-    )?;
+    crate::linear::check_simulation_inputs(policy, noise, horizon, n, m, p)?;
 
     let factors = Simulator::new(model.gaussian_parts());
     let fun = model.functions();

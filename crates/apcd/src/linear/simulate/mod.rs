@@ -265,35 +265,7 @@ impl Simulator {
 
     /// The horizons and dimensions of the policy and the noise against the model's.
     fn check_inputs<P: BatchPolicy + ?Sized>(&self, policy: &P, noise: &Noise) -> Result<()> {
-        let (n, m, p, horizon) = (self.n, self.m, self.p, self.horizon);
-        let runs = noise.runs();
-        if policy.horizon() != horizon {
-            return Err(Error::StepCount {
-                what: "policy".into(),
-                expected: horizon + 1,
-                found: policy.horizon() + 1,
-            });
-        }
-        if let Some((pn, pm)) = policy.dims() {
-            shape("policy gain", None, pm, pn, m, n)?;
-        }
-        if noise.horizon() != horizon {
-            return Err(Error::StepCount {
-                what: "noise".into(),
-                expected: horizon + 1,
-                found: noise.horizon() + 1,
-            });
-        }
-        shape("noise.initial", None, noise.state_dim(), runs, n, runs)?;
-        shape("noise.action", None, noise.action_dim(), runs, m, runs)?;
-        shape(
-            "noise.measurement",
-            None,
-            noise.feature_dim(),
-            runs,
-            p,
-            runs,
-        )
+        check_inputs(policy, noise, self.horizon, self.n, self.m, self.p)
     }
 
     /// The closed loop of [`simulate`] on checked inputs: for `t = 0..T`, the actions
@@ -372,6 +344,50 @@ impl Simulator {
         }
         Ok(())
     }
+}
+
+/// The horizon and dimensions of a policy and of the noise against a model's (`T`, `n`,
+/// `m`, `p`), for the linear and the nonlinear simulations alike.
+///
+/// # Errors
+/// [`Error::StepCount`] for a policy or noise of another horizon, [`Error::Shape`] for a
+/// gain or a noise block of other dimensions.
+pub(crate) fn check_inputs<P: BatchPolicy + ?Sized>(
+    policy: &P,
+    noise: &Noise,
+    horizon: usize,
+    n: usize,
+    m: usize,
+    p: usize,
+) -> Result<()> {
+    let runs = noise.runs();
+    if policy.horizon() != horizon {
+        return Err(Error::StepCount {
+            what: "policy".into(),
+            expected: horizon + 1,
+            found: policy.horizon() + 1,
+        });
+    }
+    if let Some((pn, pm)) = policy.dims() {
+        shape("policy gain", None, pm, pn, m, n)?;
+    }
+    if noise.horizon() != horizon {
+        return Err(Error::StepCount {
+            what: "noise".into(),
+            expected: horizon + 1,
+            found: noise.horizon() + 1,
+        });
+    }
+    shape("noise.initial", None, noise.state_dim(), runs, n, runs)?;
+    shape("noise.action", None, noise.action_dim(), runs, m, runs)?;
+    shape(
+        "noise.measurement",
+        None,
+        noise.feature_dim(),
+        runs,
+        p,
+        runs,
+    )
 }
 
 /// Checks the `dim × R` block of step `step` (states, actions or features of every run):
