@@ -310,10 +310,10 @@ fn learn_nonlinear(args: &Args, model: &NonlinearModel) -> anyhow::Result<Learne
         }
         Method::Vanilla => {
             let sol = nonlinear::vanilla(model, &demos, &options).with_context(&what)?;
-            let bad = (0..sol.components.len())
-                .filter(|&n| !sol.components[n].converged)
+            let bad = (0..sol.components().len())
+                .filter(|&n| !sol.components()[n].converged)
                 .collect();
-            let its = sol.components.iter().map(|c| c.iterations).collect();
+            let its = sol.components().iter().map(|c| c.iterations).collect();
             (encode_nonlinear_vanilla(&sol), bad, its)
         }
     };

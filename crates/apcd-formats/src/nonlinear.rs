@@ -271,9 +271,9 @@ fn component_json(
 /// step `nominal_state`, `nominal_action` (the smoothed means of `x_t`, `u_t`) and per
 /// component `iterations`, `converged`.
 pub fn encode_nonlinear_vanilla(sol: &NonlinearVanillaSolution) -> String {
-    let first = &sol.components[0].component.policy;
+    let first = &sol.components()[0].component.policy;
     let comps = sol
-        .components
+        .components()
         .iter()
         .map(|c| {
             component_json(
@@ -466,7 +466,7 @@ mod tests {
         let LoadedPolicy::Vanilla(back) = read_nonlinear_policy(&file, &pend).unwrap() else {
             panic!("not vanilla")
         };
-        let want = &van.components[0].component;
+        let want = &van.components()[0].component;
         let got = &back.components()[0];
         for t in 0..=pend.horizon() {
             let (a, b) = (got.policy.step(t), want.policy.step(t));

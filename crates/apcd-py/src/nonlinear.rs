@@ -821,10 +821,9 @@ impl NonlinearVanillaPolicy {
                 }
             })
             .collect();
-        apcd_formats::nonlinear::encode_nonlinear_vanilla(&nl::NonlinearVanillaSolution {
+        apcd_formats::nonlinear::encode_nonlinear_vanilla(&nl::NonlinearVanillaSolution::new(
             components,
-            policy: sol.policy.clone(),
-        })
+        ))
     }
     /// save(path): writes the policy file of `apcd learn` (JSON), atomically.
     fn save(slf: &Bound<'_, Self>, path: PathBuf) -> PyResult<()> {
@@ -927,12 +926,12 @@ pub(crate) fn vanilla(
     let d = lin::demonstrations_for(py, demos, model.feature_dim(), model.horizon())?;
     let options = iterate.options();
     let sol = py.detach(|| nl::vanilla(model, &d, &options)).py()?;
-    let bad: Vec<usize> = (0..sol.components.len())
-        .filter(|&n| !sol.components[n].converged)
+    let bad: Vec<usize> = (0..sol.components().len())
+        .filter(|&n| !sol.components()[n].converged)
         .collect();
     iterate.report(py, "vanilla", &bad)?;
-    let its = sol
-        .components
+    let (components, policy) = sol.into_parts();
+    let its = components
         .into_iter()
         .map(|c| Iteration {
             nominal_state: c.nominal_state,
@@ -942,7 +941,7 @@ pub(crate) fn vanilla(
             objective: Some((c.objective, c.objective_trace)),
         })
         .collect();
-    wrap_vanilla(py, VanillaSolution { policy: sol.policy }, its)
+    wrap_vanilla(py, VanillaSolution { policy }, its)
 }
 
 /// The iteration fields of a nonlinear policy file at `v` (the top level of a natural

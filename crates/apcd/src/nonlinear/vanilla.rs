@@ -37,13 +37,30 @@ pub struct NonlinearVanillaComponent {
 /// mixture.
 #[derive(Debug, Clone)]
 pub struct NonlinearVanillaSolution {
-    /// The components, one per demonstration.
-    pub components: Vec<NonlinearVanillaComponent>,
+    /// The components, one per demonstration ([`NonlinearVanillaSolution::components`]).
+    components: Vec<NonlinearVanillaComponent>,
     /// `π*_t(u|x) = Σ_n w_{n,t}(x) π*^n_t(u|x)` over the linearised components.
     pub policy: MixturePolicy,
 }
 
 impl NonlinearVanillaSolution {
+    /// The solution of `components`: they and their mixture (as [`vanilla`] builds it).
+    pub fn new(components: Vec<NonlinearVanillaComponent>) -> Self {
+        let policy = MixturePolicy::new(components.iter().map(|c| c.component.clone()).collect());
+        Self { components, policy }
+    }
+
+    /// The components, one per demonstration, in the order of the demonstrations (as
+    /// [`crate::linear::VanillaSolution::components`] for a linear model).
+    pub fn components(&self) -> &[NonlinearVanillaComponent] {
+        &self.components
+    }
+
+    /// The components and the mixture, by value (for callers that keep them).
+    pub fn into_parts(self) -> (Vec<NonlinearVanillaComponent>, MixturePolicy) {
+        (self.components, self.policy)
+    }
+
     /// Whether every component converged.
     pub fn converged(&self) -> bool {
         self.components.iter().all(|c| c.converged)
@@ -64,8 +81,7 @@ pub fn vanilla(
     let components = (0..demos.len())
         .map(|n| vanilla_component(model, demos, n, options))
         .collect::<Result<Vec<_>>>()?;
-    let policy = MixturePolicy::new(components.iter().map(|c| c.component.clone()).collect());
-    Ok(NonlinearVanillaSolution { components, policy })
+    Ok(NonlinearVanillaSolution::new(components))
 }
 
 /// The smoothed mean trajectory of a linear V-APCD component:

@@ -162,7 +162,7 @@ fn one_iteration_is_the_exact_linear_vanilla_apcd() {
             let got = nonlinear::vanilla(&nl, &demos, &one_iteration()).unwrap();
             for n in 0..demos.len() {
                 let ctx = format!("{o:?} seed {seed} missing {missing} seq {n}");
-                let c = &got.components[n];
+                let c = &got.components()[n];
                 assert_eq!(c.iterations, 1, "{ctx}");
                 check_component(&c.component, &want.components()[n], 1e-10, &ctx);
             }
@@ -217,8 +217,8 @@ fn finite_difference_fallback_matches_the_analytic_jacobians() {
         // Central differences of an affine function are exact up to rounding,
         // `ε |f| / h ≈ 2·10⁻¹¹` relative with `h = ε^{1/3}`.
         check_component(
-            &without.components[0].component,
-            &with.components[0].component,
+            &without.components()[0].component,
+            &with.components()[0].component,
             1e-8,
             &format!("{o:?} seed {seed}"),
         );

@@ -363,7 +363,7 @@ fn laplace_log_evidence(case: &Case, seq: usize, v: &DVector<f64>) -> f64 {
 fn check_vanilla(case: Case) {
     let sol = nonlinear::vanilla(&case.model, &case.demos, &IterationOptions::default()).unwrap();
     let (n, m) = (case.eq.n, case.eq.m);
-    for (k, c) in sol.components.iter().enumerate() {
+    for (k, c) in sol.components().iter().enumerate() {
         let ctx = format!("{} sequence {k}", case.name);
         assert!(
             c.converged,
