@@ -22,18 +22,13 @@ use apcd::nonlinear::{
 };
 use apcd::{Demonstrations, Error as LibError, Steps};
 use nalgebra::{DMatrix, DVector};
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::report::fmt_number;
 use crate::report::{mean, sample_std};
-use crate::subsets::{draw_subsets, subset_count};
+use crate::subsets::draw_all_subsets;
 use crate::sweep::{first_repeated, ExperimentError, MAX_EXPERIMENT_BYTES};
-
-/// The random stream of the subset draws for `N` (the experiments' noise uses stream 0).
-const SUBSET_STREAM: u64 = 1000;
 
 fn lib<T>(context: impl FnOnce() -> String, r: apcd::Result<T>) -> Result<T, ExperimentError> {
     r.map_err(|source| ExperimentError::Library {
@@ -604,28 +599,6 @@ fn prepare(setup: &ArmSetup, seed: u64) -> Result<Experiments, ExperimentError> 
     })
 }
 
-/// One set of subsets per `N` (stream `SUBSET_STREAM + N` of the seed), reused for every
-/// `σ²` and both methods.
-fn draw_all_subsets(setup: &ArmSetup, cfg: &ArmConfig) -> Vec<(usize, Vec<Vec<usize>>)> {
-    cfg.n
-        .iter()
-        .map(|&n| {
-            let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
-            rng.set_stream(SUBSET_STREAM + n as u64);
-            let mut s = draw_subsets(
-                setup.demo_pool,
-                n,
-                subset_count(setup.demo_pool, n, 0.01),
-                &mut rng,
-            );
-            if let Some(k) = cfg.max_subsets {
-                s.truncate(k);
-            }
-            (n, s)
-        })
-        .collect()
-}
-
 /// One learning task: `(σ² index, N, subset index, subset)`.
 type Job<'a> = (usize, usize, usize, &'a Vec<usize>);
 
@@ -678,7 +651,7 @@ pub fn run(
 ) -> Result<ArmOutput, ExperimentError> {
     cfg.check(setup)?;
     let exp = prepare(setup, cfg.seed)?;
-    let subsets = draw_all_subsets(setup, cfg);
+    let subsets = draw_all_subsets(setup.demo_pool, &cfg.n, cfg.seed, cfg.max_subsets);
     let models = cfg
         .sigma2
         .iter()

@@ -17,26 +17,18 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 
 use crate::arm::{ArmOutput, ArmRow, HandPaths};
-use crate::figures::FigureError;
+use crate::figures::{FigureError, BLUE, PALETTE, TEACHER_RED};
 
 /// Pixel size of `arm.png`.
 pub const ARM_FIGURE_SIZE: (u32, u32) = (1600, 1300);
 /// At most this many runs are drawn per hand-path panel.
 const MAX_RUNS: usize = 20;
 
-const TEACHER_RED: RGBColor = RGBColor(214, 39, 40);
 const GREY: RGBColor = RGBColor(110, 110, 110);
-const BLUE: RGBColor = RGBColor(31, 119, 180);
 const ORANGE: RGBColor = RGBColor(255, 127, 14);
-/// One colour per `N` (no red: red is the teacher's).
-const PALETTE: [RGBColor; 6] = [
-    RGBColor(31, 119, 180),
-    RGBColor(255, 127, 14),
-    RGBColor(44, 160, 44),
-    RGBColor(148, 103, 189),
-    RGBColor(140, 86, 75),
-    RGBColor(227, 119, 194),
-];
+/// One colour per `N`: the first six of the figures' palette (no red: red is the
+/// teacher's).
+const N_COLOURS: usize = 6;
 
 type DrawResult<T = ()> = Result<T, Box<dyn StdError>>;
 
@@ -377,7 +369,7 @@ where
         .label("teacher (iLQR)")
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], TEACHER_RED.stroke_width(3)));
     for (i, (n, rows)) in by_n.iter().enumerate() {
-        let colour = PALETTE[i % PALETTE.len()];
+        let colour = PALETTE[i % N_COLOURS];
         let pts: Vec<(f64, f64)> = rows
             .iter()
             .filter_map(|r| r.ratio_mean.map(|m| (r.sigma2, m)))

@@ -326,13 +326,13 @@ const LEGEND_SIZE: f64 = 17.0;
 const NOTE_SIZE: f64 = 15.0;
 const MARGIN: u32 = 12;
 
-const BLUE: RGBColor = RGBColor(31, 119, 180);
+pub(crate) const BLUE: RGBColor = RGBColor(31, 119, 180);
 const LIGHT_BLUE: RGBColor = RGBColor(23, 190, 207);
 /// The mean of figure 2's feature sequences (dark orange: apart from the blue reference).
 const MEAN_COLOR: RGBColor = RGBColor(213, 94, 0);
-const TEACHER_RED: RGBColor = RGBColor(214, 39, 40);
+pub(crate) const TEACHER_RED: RGBColor = RGBColor(214, 39, 40);
 /// A categorical palette without red (red is the teacher's).
-const PALETTE: [RGBColor; 9] = [
+pub(crate) const PALETTE: [RGBColor; 9] = [
     RGBColor(31, 119, 180),
     RGBColor(255, 127, 14),
     RGBColor(44, 160, 44),

@@ -9,8 +9,12 @@
 //! the probability that `P` distinct subsets drawn uniformly all avoid the experiment. If
 //! that needs more subsets than exist, all `B` subsets are used.
 
-use rand::RngExt;
+use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+
+/// The random stream of the subset draws for `N` is `SUBSET_STREAM + N` (the experiments'
+/// noise uses stream 0).
+const SUBSET_STREAM: u64 = 1000;
 
 /// `C(n, k)` as a float (exact for the sizes used here, up to `C(50, 25) ≈ 1.3·10¹⁴`).
 pub fn binomial(n: usize, k: usize) -> f64 {
@@ -101,6 +105,29 @@ pub fn all_subsets(pool: usize, n: usize) -> Vec<Vec<usize>> {
             s[j] = s[j - 1] + 1;
         }
     }
+}
+
+/// One set of subsets per `N` of `ns`, drawn from `pool` demonstrations with stream
+/// `SUBSET_STREAM + N` of `seed` (so each `N`'s subsets do not depend on the other `N`s),
+/// [`subset_count`] of them at the 1 % threshold, at most `max_subsets` if given; reused
+/// for every `σ²` and both methods.
+pub fn draw_all_subsets(
+    pool: usize,
+    ns: &[usize],
+    seed: u64,
+    max_subsets: Option<usize>,
+) -> Vec<(usize, Vec<Vec<usize>>)> {
+    ns.iter()
+        .map(|&n| {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            rng.set_stream(SUBSET_STREAM + n as u64);
+            let mut s = draw_subsets(pool, n, subset_count(pool, n, 0.01), &mut rng);
+            if let Some(k) = max_subsets {
+                s.truncate(k);
+            }
+            (n, s)
+        })
+        .collect()
 }
 
 #[cfg(test)]

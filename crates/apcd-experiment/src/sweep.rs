@@ -17,17 +17,12 @@ use apcd::linear::{
 use apcd::lqr::{lqer, TrackingController};
 use apcd::{Demonstrations, Steps};
 use nalgebra::DVector;
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
 use crate::figures::StudentFigure;
 use crate::report::{certainty_equivalent, fmt_number, mean, Results, Row, TeacherSummary};
 use crate::setup::PaperSetup;
-use crate::subsets::{draw_subsets, subset_count};
-
-/// The random stream of the subset draws for `N` (the experiments' noise uses stream 0).
-const SUBSET_STREAM: u64 = 1000;
+use crate::subsets::draw_all_subsets;
 
 /// What to sweep.
 #[derive(Debug, Clone, PartialEq)]
@@ -342,28 +337,6 @@ fn prepare_experiments(setup: &PaperSetup, seed: u64) -> Result<Experiments<'_>,
     })
 }
 
-/// One set of subsets per `N` (stream `SUBSET_STREAM + N` of the seed), reused for every
-/// `σ²` and both methods.
-fn draw_all_subsets(setup: &PaperSetup, cfg: &SweepConfig) -> Vec<(usize, Vec<Vec<usize>>)> {
-    cfg.n
-        .iter()
-        .map(|&n| {
-            let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
-            rng.set_stream(SUBSET_STREAM + n as u64);
-            let mut s = draw_subsets(
-                setup.demo_pool,
-                n,
-                subset_count(setup.demo_pool, n, 0.01),
-                &mut rng,
-            );
-            if let Some(k) = cfg.max_subsets {
-                s.truncate(k);
-            }
-            (n, s)
-        })
-        .collect()
-}
-
 /// One learning task: `(N, subset index, subset)`.
 type Job<'a> = (usize, usize, &'a Vec<usize>);
 
@@ -597,7 +570,7 @@ pub fn run(
 ) -> Result<SweepOutput, ExperimentError> {
     cfg.check(setup)?;
     let exp = prepare_experiments(setup, cfg.seed)?;
-    let subsets = draw_all_subsets(setup, cfg);
+    let subsets = draw_all_subsets(setup.demo_pool, &cfg.n, cfg.seed, cfg.max_subsets);
     let per_sigma: u64 = subsets.iter().map(|(_, s)| s.len() as u64).sum();
     let total = 2 * per_sigma * cfg.sigma2.len() as u64 + if cfg.auto { 3 * per_sigma } else { 0 };
     let done = AtomicU64::new(0);

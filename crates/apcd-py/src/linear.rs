@@ -1426,13 +1426,9 @@ pub fn load_policy(
     };
     // A nonlinear model's file (it records `iterations`, at the top or per component)
     // is read with its extras set aside; any other file as strictly as a linear one.
-    let nonlinear_file = json.as_ref().is_some_and(|v| {
-        v.get("iterations").is_some()
-            || v.get("components")
-                .and_then(|c| c.as_array())
-                .and_then(|c| c.first())
-                .is_some_and(|c| c.get("iterations").is_some())
-    });
+    let nonlinear_file = json
+        .as_ref()
+        .is_some_and(nonlinear::is_nonlinear_policy_file);
     let sol = read_solution(py, &path, lm.as_deref(), nonlinear_file)?;
     nonlinear::wrap_loaded(py, &path, sol, json.as_ref())
 }

@@ -1003,6 +1003,16 @@ fn iteration_from_file(
     })
 }
 
+/// Whether the parsed policy file `v` is a nonlinear model's: it records `iterations`, at
+/// the top level (natural) or in its components (vanilla).
+pub(crate) fn is_nonlinear_policy_file(v: &Value) -> bool {
+    v.get("iterations").is_some()
+        || v.get("components")
+            .and_then(|c| c.as_array())
+            .and_then(|c| c.first())
+            .is_some_and(|c| c.get("iterations").is_some())
+}
+
 /// A policy read from a file: a NonlinearNaturalPolicy / NonlinearVanillaPolicy if the
 /// file (`json`, already parsed) is a nonlinear model's (it records `iterations`), else
 /// the linear-Gaussian NaturalPolicy / VanillaPolicy.
@@ -1012,9 +1022,8 @@ pub(crate) fn wrap_loaded(
     sol: Solution,
     json: Option<&Value>,
 ) -> PyResult<Py<PyAny>> {
-    let iterated = |v: &Value| v.get("iterations").is_some();
     match sol {
-        Solution::Natural(s) => match json.filter(|v| iterated(v)) {
+        Solution::Natural(s) => match json.filter(|v| is_nonlinear_policy_file(v)) {
             Some(v) => {
                 let (n, m) = (s.policy.state_dim(), s.policy.action_dim());
                 let it = iteration_from_file(path, v, "", n, m)?;
@@ -1024,8 +1033,8 @@ pub(crate) fn wrap_loaded(
         },
         Solution::Vanilla(s) => {
             let comps = json
-                .and_then(|v| v.get("components")?.as_array())
-                .filter(|c| c.first().is_some_and(iterated));
+                .filter(|v| is_nonlinear_policy_file(v))
+                .and_then(|v| v.get("components")?.as_array());
             match comps {
                 Some(comps) => {
                     let first = &s.components()[0].policy;
