@@ -314,7 +314,7 @@ fn learn_nonlinear(args: &Args, model: &NonlinearModel) -> anyhow::Result<Learne
                 .filter(|&n| !sol.components()[n].converged)
                 .collect();
             let its = sol.components().iter().map(|c| c.iterations).collect();
-            (encode_nonlinear_vanilla(&sol), bad, its)
+            (encode_nonlinear_vanilla(sol.components()), bad, its)
         }
     };
     if !not_converged.is_empty() {

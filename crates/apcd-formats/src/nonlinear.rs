@@ -9,7 +9,7 @@ use std::sync::Arc;
 use apcd::linear::{InitialState, LinearGaussianPolicy, Prior, VanillaComponent};
 use apcd::nonlinear::{
     ModelFunctions, NonlinearModel, NonlinearNaturalSolution, NonlinearParams,
-    NonlinearVanillaSolution, Pendulum, PlanarArm,
+    NonlinearVanillaComponent, Pendulum, PlanarArm,
 };
 use apcd::Steps;
 use nalgebra::{DMatrix, DVector};
@@ -269,11 +269,15 @@ fn component_json(
 
 /// The V-APCD policy file of a nonlinear model: the linear vanilla policy file plus per
 /// step `nominal_state`, `nominal_action` (the smoothed means of `x_t`, `u_t`) and per
-/// component `iterations`, `converged`.
-pub fn encode_nonlinear_vanilla(sol: &NonlinearVanillaSolution) -> String {
-    let first = &sol.components()[0].component.policy;
-    let comps = sol
-        .components()
+/// component `iterations`, `converged`, of the components of a solution
+/// ([`apcd::nonlinear::NonlinearVanillaSolution::components`]; the file holds no more than
+/// they do).
+///
+/// # Panics
+/// If `components` is empty (a solution has one per demonstration, at least one).
+pub fn encode_nonlinear_vanilla(components: &[NonlinearVanillaComponent]) -> String {
+    let first = &components[0].component.policy;
+    let comps = components
         .iter()
         .map(|c| {
             component_json(
@@ -447,7 +451,7 @@ mod tests {
         );
         assert!(text.contains("\"nominal_state\"") && text.contains("\"nominal_action\""));
         let van = apcd::nonlinear::vanilla(&pend, &demos, &o).unwrap();
-        let text = encode_nonlinear_vanilla(&van);
+        let text = encode_nonlinear_vanilla(van.components());
         let dir = std::env::temp_dir().join(format!("apcd-nl-policy-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let file = dir.join("natural.json");

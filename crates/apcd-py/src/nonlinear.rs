@@ -804,7 +804,7 @@ impl NonlinearVanillaPolicy {
     fn to_json(slf: &Bound<'_, Self>) -> String {
         let sol = &slf.as_super().get().sol;
         let its = &slf.get().its;
-        let components = sol
+        let components: Vec<nl::NonlinearVanillaComponent> = sol
             .components()
             .iter()
             .zip(its.iter())
@@ -821,9 +821,7 @@ impl NonlinearVanillaPolicy {
                 }
             })
             .collect();
-        apcd_formats::nonlinear::encode_nonlinear_vanilla(&nl::NonlinearVanillaSolution::new(
-            components,
-        ))
+        apcd_formats::nonlinear::encode_nonlinear_vanilla(&components)
     }
     /// save(path): writes the policy file of `apcd learn` (JSON), atomically.
     fn save(slf: &Bound<'_, Self>, path: PathBuf) -> PyResult<()> {
