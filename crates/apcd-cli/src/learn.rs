@@ -8,12 +8,8 @@ use clap::ValueEnum;
 
 use apcd::discrete::{self, DiscreteModel};
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::Arc;
 
-use apcd::linear::{
-    natural, vanilla, vanilla_component, LinearGaussianModel, MixturePolicy, PreparedComponent,
-    VanillaSolution,
-};
+use apcd::linear::{natural, vanilla, vanilla_component, LinearGaussianModel};
 use apcd::nonlinear::{self, IterationOptions, NonlinearModel};
 use apcd::Demonstrations;
 use apcd_formats::nonlinear::{
@@ -245,14 +241,13 @@ fn learn_linear_gaussian(args: &Args, model: &LinearGaussianModel) -> anyhow::Re
     let policy = match args.method {
         Method::Natural => {
             lfiles::PolicyArrays::natural(&natural(model, &demos).with_context(&what)?)
+                .with_context(&what)?
         }
         Method::Vanilla => {
             let progress = Progress::new("learn", "components")?;
-            let sol = vanilla_in_parallel(model, &demos, &progress).with_context(&what)?;
-            lfiles::PolicyArrays::vanilla(&sol)
+            vanilla_in_parallel(model, &demos, &progress).with_context(&what)?
         }
-    }
-    .with_context(&what)?;
+    };
     Ok(Learned {
         file: PolicyOut::Linear(policy),
         kind: "",
@@ -262,35 +257,45 @@ fn learn_linear_gaussian(args: &Args, model: &LinearGaussianModel) -> anyhow::Re
     })
 }
 
-/// The V-APCD of [`apcd::linear::vanilla`], its components (one per demonstration,
-/// independent of each other) computed on rayon's threads: the same components, in the
-/// same order, bit for bit, whatever the number of threads; an error is the one of the
-/// first failing sequence, as in the serial loop. Each finished component is reported to
-/// `progress` (a bar on a terminal, otherwise a line every few seconds).
+/// The V-APCD of [`apcd::linear::vanilla`] as the arrays of its policy file: the
+/// components (one per demonstration, independent of each other) computed on rayon's
+/// threads, each written into its share of the arrays as soon as it is computed and then
+/// dropped (the mixture's density factors, which only a simulation needs, are never
+/// built). The same arrays, bit for bit, whatever the number of threads; an error is the
+/// one of the first failing sequence, as in the serial loop. Each finished component is
+/// reported to `progress` (a bar on a terminal, otherwise a line every few seconds).
 fn vanilla_in_parallel(
     model: &LinearGaussianModel,
     demos: &Demonstrations,
     progress: &Progress,
-) -> apcd::Result<VanillaSolution> {
+) -> anyhow::Result<lfiles::PolicyArrays> {
     if demos.len() < 2 {
-        return vanilla(model, demos);
+        return Ok(lfiles::PolicyArrays::vanilla(&vanilla(model, demos)?)?);
     }
     demos.check_fits(model.feature_dim(), model.horizon())?;
     let total = demos.len() as u64;
     let done = AtomicU64::new(0);
-    let components: Vec<apcd::Result<Arc<PreparedComponent>>> = (0..demos.len())
+    let mut arrays = lfiles::PolicyArrays::zeroed(
+        lfiles::PolicyMethod::Vanilla,
+        model.horizon(),
+        model.state_dim(),
+        model.action_dim(),
+        demos.len(),
+    );
+    let results: Vec<anyhow::Result<()>> = arrays
+        .component_slots()
         .into_par_iter()
-        .map(|n| {
+        .enumerate()
+        .map(|(n, mut slots)| {
             let c = vanilla_component(model, demos, n)?;
+            slots.fill(&c)?;
             progress.set(done.fetch_add(1, Ordering::Relaxed) + 1, total);
-            Ok(Arc::new(PreparedComponent::new(c)))
+            Ok(())
         })
         .collect();
     progress.finish();
-    let components = components.into_iter().collect::<apcd::Result<Vec<_>>>()?;
-    Ok(VanillaSolution {
-        policy: MixturePolicy::from_prepared(components),
-    })
+    results.into_iter().collect::<anyhow::Result<Vec<()>>>()?;
+    Ok(arrays)
 }
 
 fn learn_nonlinear(args: &Args, model: &NonlinearModel) -> anyhow::Result<Learned> {

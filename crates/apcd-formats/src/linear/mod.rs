@@ -32,7 +32,7 @@ pub use policy::{
     NaturalPolicyFile, NaturalStep, PolicyFile, VanillaComponentFile, VanillaPolicyFile,
     VanillaStep,
 };
-pub use policy_arrays::{PolicyArrays, PolicyMethod};
+pub use policy_arrays::{ComponentSlots, PolicyArrays, PolicyMethod};
 pub use rollout::{
     encode_npy, encode_rollout_npz, read_rollout, write_rollout, write_rollout_arrays,
     RolloutArrays, RolloutLayout, ROLLOUT_ARRAYS,

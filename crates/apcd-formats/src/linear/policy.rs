@@ -507,7 +507,7 @@ mod tests {
     use super::*;
     use apcd::linear::{
         natural, vanilla, Emission, InitialState, LinearGaussianModel, LinearGaussianParams, Prior,
-        Transition,
+        Transition, VanillaComponent,
     };
     use apcd::{Demonstrations, Steps};
     use nalgebra::{dmatrix, dvector, DMatrix};
@@ -758,6 +758,56 @@ mod tests {
         assert_eq!(
             e.to_string(),
             "learned policy: offset at step 2: not a finite number"
+        );
+    }
+
+    #[test]
+    fn vanilla_slots_filled_in_any_order_are_the_serial_arrays_and_name_a_bad_component() {
+        let sol = vanilla(&model(), &demos()).unwrap();
+        let comps: Vec<VanillaComponent> = sol
+            .components()
+            .iter()
+            .map(|c| c.component().clone())
+            .collect();
+        assert!(comps.len() >= 2);
+        let serial = PolicyArrays::vanilla(&sol).unwrap();
+        let p = &comps[0].policy;
+        let zeroed = || {
+            PolicyArrays::zeroed(
+                super::super::PolicyMethod::Vanilla,
+                p.horizon(),
+                p.state_dim(),
+                p.action_dim(),
+                comps.len(),
+            )
+        };
+        // Last component first, as threads may finish them.
+        let mut a = zeroed();
+        for (slots, c) in a.component_slots().iter_mut().zip(&comps).rev() {
+            slots.fill(c).unwrap();
+        }
+        assert_eq!(a, serial);
+        // A NaN in the second component's offset at step 2, and a non-finite evidence.
+        let mut bad = comps[1].clone();
+        let mut steps: Vec<_> = (0..=3).map(|t| bad.policy.step(t)).collect();
+        steps[2] = LinearGaussianStep::new(
+            steps[2].gain().clone_owned(),
+            dvector![f64::NAN],
+            steps[2].cov().clone_owned(),
+        )
+        .unwrap();
+        bad.policy = LinearGaussianPolicy::new(steps);
+        let e = zeroed().component_slots()[1].fill(&bad).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "learned policy: offset at step 2 of component 1: not a finite number"
+        );
+        let mut bad = comps[1].clone();
+        bad.log_likelihood = f64::INFINITY;
+        let e = zeroed().component_slots()[1].fill(&bad).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "learned policy: log_likelihood at step 0 of component 1: not a finite number"
         );
     }
 

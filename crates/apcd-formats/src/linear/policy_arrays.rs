@@ -21,7 +21,10 @@ use std::path::Path;
 
 use nalgebra::{DMatrixView, DVectorView};
 
-use apcd::linear::{NaturalSolution, VanillaSolution};
+use apcd::linear::{
+    LinearGaussianPolicy, Marginals, NaturalSolution, ValueFunctions, VanillaComponent,
+    VanillaSolution,
+};
 
 use super::policy::{
     NaturalPolicyFile, NaturalStep, PolicyFile, VanillaComponentFile, VanillaPolicyFile,
@@ -86,33 +89,36 @@ pub struct PolicyArrays {
     pub log_likelihood: Vec<f64>,
 }
 
-/// Appends a matrix row by row, refusing non-finite numbers.
-fn push_matrix(
-    out: &mut Vec<f64>,
+/// Writes a matrix row by row into `out` (of `rows · cols` entries), refusing non-finite
+/// numbers.
+fn put_matrix(
+    out: &mut [f64],
     a: DMatrixView<'_, f64>,
     fail: impl Fn() -> FormatError,
 ) -> Result<()> {
-    for r in 0..a.nrows() {
-        for c in 0..a.ncols() {
+    let cols = a.ncols();
+    for (r, row) in out.chunks_exact_mut(cols).enumerate() {
+        for (c, o) in row.iter_mut().enumerate() {
             let x = a[(r, c)];
             if !x.is_finite() {
                 return Err(fail());
             }
-            out.push(x);
+            *o = x;
         }
     }
     Ok(())
 }
 
-fn push_vector(
-    out: &mut Vec<f64>,
+/// Writes a vector into `out` (of its length), refusing non-finite numbers.
+fn put_vector(
+    out: &mut [f64],
     v: DVectorView<'_, f64>,
     fail: impl Fn() -> FormatError,
 ) -> Result<()> {
     if !v.iter().all(|x| x.is_finite()) {
         return Err(fail());
     }
-    out.extend(v.iter());
+    out.copy_from_slice(v.as_slice());
     Ok(())
 }
 
@@ -124,25 +130,181 @@ fn non_finite(field: &'static str, component: Option<usize>, step: usize) -> For
     }
 }
 
+/// One component's share of a [`PolicyArrays`]: its part of every array, filled by
+/// [`ComponentSlots::fill`] (natural: [`ComponentSlots::fill_natural`]). The slots of
+/// different components are disjoint, so components can be filled on different threads
+/// ([`PolicyArrays::component_slots`]).
+#[derive(Debug)]
+pub struct ComponentSlots<'a> {
+    /// The component's index (`None` for a natural policy), for messages.
+    index: Option<usize>,
+    steps: usize,
+    gain: &'a mut [f64],
+    offset: &'a mut [f64],
+    cov: &'a mut [f64],
+    value_hessian: &'a mut [f64],
+    value_gradient: &'a mut [f64],
+    /// Empty for a natural policy.
+    state_mean: &'a mut [f64],
+    /// Empty for a natural policy.
+    state_cov: &'a mut [f64],
+    /// `None` for a natural policy.
+    log_likelihood: Option<&'a mut f64>,
+}
+
+impl ComponentSlots<'_> {
+    /// Writes a policy, its value functions and (vanilla) the smoothing marginals, row-major,
+    /// step by step; per step the fields in the order of the file (gain, offset, cov,
+    /// state_mean, state_cov, value_hessian, value_gradient), so the first non-finite
+    /// number met is the one named.
+    fn put(
+        &mut self,
+        p: &LinearGaussianPolicy,
+        val: &ValueFunctions,
+        marginals: Option<&Marginals>,
+    ) -> Result<()> {
+        let steps = self.steps;
+        let (m, n) = (p.action_dim(), p.state_dim());
+        assert_eq!(
+            p.horizon() + 1,
+            steps,
+            "the policy's horizon differs from the arrays'"
+        );
+        assert_eq!(
+            self.gain.len(),
+            steps * m * n,
+            "the policy's dimensions differ from the arrays'"
+        );
+        let index = self.index;
+        for t in 0..steps {
+            let f = |field| move || non_finite(field, index, t);
+            let (mn, mm, nn) = (m * n, m * m, n * n);
+            put_matrix(&mut self.gain[t * mn..(t + 1) * mn], p.gain(t), f("gain"))?;
+            put_vector(
+                &mut self.offset[t * m..(t + 1) * m],
+                p.offset(t),
+                f("offset"),
+            )?;
+            put_matrix(&mut self.cov[t * mm..(t + 1) * mm], p.cov(t), f("cov"))?;
+            if let Some(g) = marginals {
+                let mean = &mut self.state_mean[t * n..(t + 1) * n];
+                put_vector(mean, g.mean(t), f("state_mean"))?;
+                let cov = &mut self.state_cov[t * nn..(t + 1) * nn];
+                put_matrix(cov, g.cov(t), f("state_cov"))?;
+            }
+            let hessian = &mut self.value_hessian[t * nn..(t + 1) * nn];
+            put_matrix(hessian, val.hessian(t), f("value_hessian"))?;
+            let gradient = &mut self.value_gradient[t * n..(t + 1) * n];
+            put_vector(gradient, val.gradient(t), f("value_gradient"))?;
+        }
+        Ok(())
+    }
+
+    /// Writes an N-APCD solution into the slots of a natural [`PolicyArrays`].
+    ///
+    /// # Errors
+    /// [`FormatError::NonFinitePolicy`] naming the field and step of a NaN or infinity.
+    ///
+    /// # Panics
+    /// If the solution's horizon or dimensions differ from the arrays'.
+    pub fn fill_natural(&mut self, sol: &NaturalSolution) -> Result<()> {
+        self.put(&sol.policy, &sol.value, None)
+    }
+
+    /// Writes one V-APCD component (policy, smoothing marginals, value, `log p(Z^n)`) into
+    /// its slots of a vanilla [`PolicyArrays`].
+    ///
+    /// # Errors
+    /// [`FormatError::NonFinitePolicy`] naming the field, step and component of a NaN or
+    /// infinity.
+    ///
+    /// # Panics
+    /// If the component's horizon or dimensions differ from the arrays', or the slots are
+    /// a natural policy's.
+    pub fn fill(&mut self, comp: &VanillaComponent) -> Result<()> {
+        let ll = self
+            .log_likelihood
+            .take()
+            .expect("the slots of a vanilla policy");
+        self.put(&comp.policy, &comp.value, Some(&comp.marginals))?;
+        if !comp.log_likelihood.is_finite() {
+            return Err(non_finite("log_likelihood", self.index, 0));
+        }
+        *ll = comp.log_likelihood;
+        Ok(())
+    }
+}
+
 impl PolicyArrays {
-    fn empty(method: PolicyMethod, horizon: usize, n: usize, m: usize, comps: usize) -> Self {
-        let s = comps * (horizon + 1);
+    /// Arrays of the given sizes, zero-filled, to be filled through
+    /// [`PolicyArrays::component_slots`] (`components` is 1 for a natural policy).
+    pub fn zeroed(
+        method: PolicyMethod,
+        horizon: usize,
+        state_dim: usize,
+        action_dim: usize,
+        components: usize,
+    ) -> Self {
+        let (n, m) = (state_dim, action_dim);
+        let s = components * (horizon + 1);
         let vanilla = method == PolicyMethod::Vanilla;
         Self {
             method,
             horizon,
-            state_dim: n,
-            action_dim: m,
-            components: comps,
-            gain: Vec::with_capacity(s * m * n),
-            offset: Vec::with_capacity(s * m),
-            cov: Vec::with_capacity(s * m * m),
-            state_mean: Vec::with_capacity(if vanilla { s * n } else { 0 }),
-            state_cov: Vec::with_capacity(if vanilla { s * n * n } else { 0 }),
-            value_hessian: Vec::with_capacity(s * n * n),
-            value_gradient: Vec::with_capacity(s * n),
-            log_likelihood: Vec::with_capacity(if vanilla { comps } else { 0 }),
+            state_dim,
+            action_dim,
+            components,
+            gain: vec![0.0; s * m * n],
+            offset: vec![0.0; s * m],
+            cov: vec![0.0; s * m * m],
+            state_mean: vec![0.0; if vanilla { s * n } else { 0 }],
+            state_cov: vec![0.0; if vanilla { s * n * n } else { 0 }],
+            value_hessian: vec![0.0; s * n * n],
+            value_gradient: vec![0.0; s * n],
+            log_likelihood: vec![0.0; if vanilla { components } else { 0 }],
         }
+    }
+
+    /// Every component's share of the arrays, in order (one for a natural policy).
+    pub fn component_slots(&mut self) -> Vec<ComponentSlots<'_>> {
+        let (steps, n, m, k) = (
+            self.horizon + 1,
+            self.state_dim,
+            self.action_dim,
+            self.components,
+        );
+        let vanilla = self.method == PolicyMethod::Vanilla;
+        // `chunks_mut` of an empty slice yields nothing: the natural policy's (empty)
+        // marginal arrays give every slot an empty slice instead.
+        fn chunks(v: &mut [f64], len: usize, k: usize) -> Vec<&mut [f64]> {
+            if v.is_empty() {
+                (0..k).map(|_| <&mut [f64]>::default()).collect()
+            } else {
+                v.chunks_mut(len).collect()
+            }
+        }
+        let mut gain = chunks(&mut self.gain, steps * m * n, k).into_iter();
+        let mut offset = chunks(&mut self.offset, steps * m, k).into_iter();
+        let mut cov = chunks(&mut self.cov, steps * m * m, k).into_iter();
+        let mut value_hessian = chunks(&mut self.value_hessian, steps * n * n, k).into_iter();
+        let mut value_gradient = chunks(&mut self.value_gradient, steps * n, k).into_iter();
+        let mut state_mean = chunks(&mut self.state_mean, steps * n, k).into_iter();
+        let mut state_cov = chunks(&mut self.state_cov, steps * n * n, k).into_iter();
+        let mut log_likelihood = self.log_likelihood.iter_mut();
+        (0..k)
+            .map(|i| ComponentSlots {
+                index: vanilla.then_some(i),
+                steps,
+                gain: gain.next().expect("one chunk per component"),
+                offset: offset.next().expect("one chunk per component"),
+                cov: cov.next().expect("one chunk per component"),
+                value_hessian: value_hessian.next().expect("one chunk per component"),
+                value_gradient: value_gradient.next().expect("one chunk per component"),
+                state_mean: state_mean.next().expect("one chunk per component"),
+                state_cov: state_cov.next().expect("one chunk per component"),
+                log_likelihood: log_likelihood.next(),
+            })
+            .collect()
     }
 
     /// The arrays of an N-APCD solution.
@@ -150,22 +312,15 @@ impl PolicyArrays {
     /// # Errors
     /// [`FormatError::NonFinitePolicy`] naming the field and step of a NaN or infinity.
     pub fn natural(sol: &NaturalSolution) -> Result<Self> {
-        let (p, val) = (&sol.policy, &sol.value);
-        let mut a = Self::empty(
+        let p = &sol.policy;
+        let mut a = Self::zeroed(
             PolicyMethod::Natural,
             p.horizon(),
             p.state_dim(),
             p.action_dim(),
             1,
         );
-        for t in 0..=p.horizon() {
-            let f = |field| move || non_finite(field, None, t);
-            push_matrix(&mut a.gain, p.gain(t), f("gain"))?;
-            push_vector(&mut a.offset, p.offset(t), f("offset"))?;
-            push_matrix(&mut a.cov, p.cov(t), f("cov"))?;
-            push_matrix(&mut a.value_hessian, val.hessian(t), f("value_hessian"))?;
-            push_vector(&mut a.value_gradient, val.gradient(t), f("value_gradient"))?;
-        }
+        a.component_slots()[0].fill_natural(sol)?;
         Ok(a)
     }
 
@@ -178,29 +333,15 @@ impl PolicyArrays {
     pub fn vanilla(sol: &VanillaSolution) -> Result<Self> {
         let comps = sol.components();
         let first = &comps[0].policy;
-        let mut a = Self::empty(
+        let mut a = Self::zeroed(
             PolicyMethod::Vanilla,
             first.horizon(),
             first.state_dim(),
             first.action_dim(),
             comps.len(),
         );
-        for (n, comp) in comps.iter().enumerate() {
-            let (p, val, g) = (&comp.policy, &comp.value, &comp.marginals);
-            for t in 0..=p.horizon() {
-                let f = |field| move || non_finite(field, Some(n), t);
-                push_matrix(&mut a.gain, p.gain(t), f("gain"))?;
-                push_vector(&mut a.offset, p.offset(t), f("offset"))?;
-                push_matrix(&mut a.cov, p.cov(t), f("cov"))?;
-                push_vector(&mut a.state_mean, g.mean(t), f("state_mean"))?;
-                push_matrix(&mut a.state_cov, g.cov(t), f("state_cov"))?;
-                push_matrix(&mut a.value_hessian, val.hessian(t), f("value_hessian"))?;
-                push_vector(&mut a.value_gradient, val.gradient(t), f("value_gradient"))?;
-            }
-            if !comp.log_likelihood.is_finite() {
-                return Err(non_finite("log_likelihood", Some(n), 0));
-            }
-            a.log_likelihood.push(comp.log_likelihood);
+        for (slots, comp) in a.component_slots().iter_mut().zip(comps) {
+            slots.fill(comp)?;
         }
         Ok(a)
     }
