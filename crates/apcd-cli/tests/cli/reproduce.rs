@@ -175,3 +175,72 @@ fn bad_arguments_are_one_line_errors_and_write_nothing() {
         );
     }
 }
+
+/// The AVX2 build of the hot loops (simulation step, tracking costs, mixture mean) and
+/// the portable one (`APCD_SIMD=portable`) give the same bytes: the sweep's outputs and a
+/// rollout of the mixture's mean actions with its features. (On a processor without AVX2
+/// both runs take the portable path.)
+#[test]
+fn the_avx2_and_the_portable_kernels_give_the_same_bytes() {
+    use std::process::Command;
+    let dir = tempfile::tempdir().unwrap();
+    let ex = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../examples/point_mass");
+    for f in ["model.json", "demos.json"] {
+        std::fs::copy(ex.join(f), dir.path().join(f)).unwrap();
+    }
+    let run = |simd: &str, args: &[&str]| {
+        let o = Command::new(env!("CARGO_BIN_EXE_apcd"))
+            .args(args)
+            .env("APCD_SIMD", simd)
+            .current_dir(dir.path())
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    };
+    run(
+        "portable",
+        &[
+            "learn",
+            "--model",
+            "model.json",
+            "--demos",
+            "demos.json",
+            "--method",
+            "vanilla",
+            "--out",
+            "v.json",
+        ],
+    );
+    for simd in ["portable", "avx2"] {
+        run(simd, &["reproduce", "--quick", "--no-auto", "--out", simd]);
+        run(
+            simd,
+            &[
+                "rollout",
+                "--model",
+                "model.json",
+                "--policy",
+                "v.json",
+                "--runs",
+                "9",
+                "--seed",
+                "3",
+                "--out",
+                &format!("{simd}.npz"),
+            ],
+        );
+    }
+    let d = dir.path();
+    for f in ["teacher.json", "results.json", "results.csv", "figure3.svg"] {
+        assert!(
+            std::fs::read(d.join("portable").join(f)).unwrap()
+                == std::fs::read(d.join("avx2").join(f)).unwrap(),
+            "{f} differs between the builds"
+        );
+    }
+    assert!(
+        std::fs::read(d.join("portable.npz")).unwrap()
+            == std::fs::read(d.join("avx2.npz")).unwrap(),
+        "the rollouts differ between the builds"
+    );
+}

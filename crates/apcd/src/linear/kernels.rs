@@ -5,6 +5,25 @@
 
 use nalgebra::DMatrix;
 
+/// Whether the hot loops of the simulation and the mixture policy run their AVX2 build
+/// (docs/derivation.md §3.5 for the mixture; BENCHMARKS.md for the speed): on x86-64
+/// processors that have AVX2, unless the environment variable `APCD_SIMD` is `portable`
+/// (read once). The AVX2 build performs the same operations in the same order, without
+/// fused multiply–adds (Rust never contracts `a * b + c`), on four lanes per instruction
+/// instead of SSE2's two, so both builds give the same numbers bit for bit.
+pub(crate) fn avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        static AVX2: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+        *AVX2.get_or_init(|| {
+            std::env::var_os("APCD_SIMD").is_none_or(|v| v != "portable")
+                && std::arch::is_x86_feature_detected!("avx2")
+        })
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    false
+}
+
 /// Step `t`'s block of `len` entries of per-step data stored contiguously.
 #[inline]
 pub(crate) fn block(data: &[f64], t: usize, len: usize) -> &[f64] {

@@ -8,7 +8,7 @@ use nalgebra::{Cholesky, DMatrix, DVector, SymmetricEigen};
 use rand::Rng;
 
 use super::super::kernels::{
-    affine, exp_weight, matvec_acc, resize, transpose_into, weights_from_log_rows,
+    affine, avx2, exp_weight, matvec_acc, resize, transpose_into, weights_from_log_rows,
     NEGLIGIBLE_LOG_WEIGHT,
 };
 use super::{Gaussian, LinearGaussianPolicy, Marginals, ValueFunctions};
@@ -374,9 +374,41 @@ impl MixturePolicy {
     /// `w_c = exp(lw_c − max) / Σ_k exp(lw_k − max)` and the mean
     /// `u = Σ_c w_c (K_c x + k_c)` stay in local arrays (registers): one pass over the
     /// components' factors per group instead of one pass per component over the block.
+    ///
+    /// Runs the AVX2 build of the same code where [`avx2`] says so (the same numbers).
+    fn blocked_means<const N: usize, const M: usize>(
+        &self,
+        t: usize,
+        xs: &[f64],
+        out: &mut [f64],
+        lw: &mut Vec<f64>,
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        if avx2() {
+            // SAFETY: `avx2()` has checked that the processor has AVX2.
+            return unsafe { self.blocked_means_avx2::<N, M>(t, xs, out, lw) };
+        }
+        self.blocked_means_body::<N, M>(t, xs, out, lw)
+    }
+
+    /// [`MixturePolicy::blocked_means`] compiled for AVX2.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn blocked_means_avx2<const N: usize, const M: usize>(
+        &self,
+        t: usize,
+        xs: &[f64],
+        out: &mut [f64],
+        lw: &mut Vec<f64>,
+    ) {
+        self.blocked_means_body::<N, M>(t, xs, out, lw)
+    }
+
+    /// The body of [`MixturePolicy::blocked_means`].
     // Lane loops are indexed: the same `k` runs over several arrays of a group.
     #[allow(clippy::needless_range_loop)]
-    fn blocked_means<const N: usize, const M: usize>(
+    #[inline(always)]
+    fn blocked_means_body<const N: usize, const M: usize>(
         &self,
         t: usize,
         xs: &[f64],

@@ -15,7 +15,7 @@ pub(crate) use rollout::TrackingWeights;
 
 use nalgebra::{Cholesky, DMatrix, DVector};
 
-use super::kernels::{affine_noise, block, matvec_acc};
+use super::kernels::{affine_noise, avx2, block, matvec_acc};
 use super::model::LinearGaussianModel;
 use crate::error::{Error, Result};
 use crate::linalg::{check_shape as shape, symmetrized};
@@ -536,9 +536,48 @@ struct StepEmission<'a> {
 
 /// Calls [`step_block`] with literal dimensions for the sizes of the table of fixed sizes
 /// (`dims::size_table`), so that the inlined kernels unroll; other sizes (and every size
-/// with `force_dyn`) run the same code with run-time dimensions.
+/// with `force_dyn`) run the same code with run-time dimensions. Runs the AVX2 build of
+/// the same code where [`avx2`] says so (the same numbers).
 #[allow(clippy::too_many_arguments)]
 fn dispatch_step(
+    force_dyn: bool,
+    n: usize,
+    m: usize,
+    p: usize,
+    x: &[f64],
+    u: &[f64],
+    em: Option<StepEmission<'_>>,
+    tr: Option<StepTransition<'_>>,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if avx2() {
+        // SAFETY: `avx2()` has checked that the processor has AVX2.
+        return unsafe { dispatch_step_avx2(force_dyn, n, m, p, x, u, em, tr) };
+    }
+    dispatch_step_body(force_dyn, n, m, p, x, u, em, tr)
+}
+
+/// [`dispatch_step`] compiled for AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
+fn dispatch_step_avx2(
+    force_dyn: bool,
+    n: usize,
+    m: usize,
+    p: usize,
+    x: &[f64],
+    u: &[f64],
+    em: Option<StepEmission<'_>>,
+    tr: Option<StepTransition<'_>>,
+) {
+    dispatch_step_body(force_dyn, n, m, p, x, u, em, tr)
+}
+
+/// The body of [`dispatch_step`].
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn dispatch_step_body(
     force_dyn: bool,
     n: usize,
     m: usize,

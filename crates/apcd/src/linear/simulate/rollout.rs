@@ -3,7 +3,7 @@
 
 use nalgebra::{DMatrix, DMatrixView, DVector, DVectorView, Dyn};
 
-use super::super::kernels::quad_form;
+use super::super::kernels::{avx2, quad_form};
 use crate::demos::Demonstrations;
 use crate::error::Result;
 use crate::linalg::check_shape as shape;
@@ -276,7 +276,42 @@ pub fn tracking_costs(
 /// the `n × R` states and `m × R` actions of the step (column-major), with literal
 /// dimensions for the table of fixed sizes. Called for `t = 0, 1, …`, it adds every run's
 /// terms in that order.
+/// Runs the AVX2 build of the same code where [`avx2`] says so (the same numbers).
 pub(super) fn add_step_costs(
+    n: usize,
+    m: usize,
+    weights: &TrackingWeights<'_>,
+    t: usize,
+    xs: &[f64],
+    us: &[f64],
+    costs: &mut [f64],
+) {
+    #[cfg(target_arch = "x86_64")]
+    if avx2() {
+        // SAFETY: `avx2()` has checked that the processor has AVX2.
+        return unsafe { add_step_costs_avx2(n, m, weights, t, xs, us, costs) };
+    }
+    add_step_costs_body(n, m, weights, t, xs, us, costs)
+}
+
+/// [`add_step_costs`] compiled for AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn add_step_costs_avx2(
+    n: usize,
+    m: usize,
+    weights: &TrackingWeights<'_>,
+    t: usize,
+    xs: &[f64],
+    us: &[f64],
+    costs: &mut [f64],
+) {
+    add_step_costs_body(n, m, weights, t, xs, us, costs)
+}
+
+/// The body of [`add_step_costs`].
+#[inline(always)]
+fn add_step_costs_body(
     n: usize,
     m: usize,
     weights: &TrackingWeights<'_>,
