@@ -403,8 +403,7 @@ fn check_finite(
     first_run: usize,
     step: usize,
 ) -> Result<()> {
-    // Without early exit, so that the common all-finite case is one vectorised pass.
-    if block.iter().fold(true, |ok, v| ok & v.is_finite()) {
+    if all_finite(block) {
         return Ok(());
     }
     let r = block
@@ -416,6 +415,26 @@ fn check_finite(
         run: first_run + r,
         step,
     })
+}
+
+/// Whether every entry is finite: without early exit, so that the common all-finite case
+/// is one vectorised pass (the AVX2 build where [`avx2`] says so).
+fn all_finite(block: &[f64]) -> bool {
+    #[inline(always)]
+    fn body(block: &[f64]) -> bool {
+        block.iter().fold(true, |ok, v| ok & v.is_finite())
+    }
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn body_avx2(block: &[f64]) -> bool {
+        body(block)
+    }
+    #[cfg(target_arch = "x86_64")]
+    if avx2() {
+        // SAFETY: `avx2()` has checked that the processor has AVX2.
+        return unsafe { body_avx2(block) };
+    }
+    body(block)
 }
 
 /// Closed-loop simulation of a linear-Gaussian model under a policy, with **common random

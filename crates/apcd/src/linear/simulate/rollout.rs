@@ -369,6 +369,7 @@ const LANES: usize = 4;
 /// lane, so the loops vectorise across the runs), the remainder run by run.
 // Lane loops are indexed: the same `k` runs over several arrays of a group.
 #[allow(clippy::needless_range_loop)]
+#[inline(always)]
 fn add_costs<const N: usize, const M: usize>(
     wx: &[f64],
     wu: &[f64],
