@@ -239,7 +239,7 @@ pub(crate) fn demonstrations_for(
         ));
     }
     let demos = py
-        .detach(|| Demonstrations::from_nan_array(shape[0], shape[1], shape[2], &data))
+        .detach(|| Demonstrations::from_nan_vec(shape[0], shape[1], shape[2], data))
         .py()?;
     demos.check_fits(p, horizon).py()?;
     Ok(demos)

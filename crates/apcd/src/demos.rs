@@ -1,5 +1,6 @@
 //! Feature-only demonstrations with missing entries (docs/derivation.md §1).
 
+use std::borrow::Cow;
 use std::collections::HashMap;
 
 use crate::error::{Error, Result};
@@ -86,6 +87,30 @@ impl Demonstrations {
         feature_dim: usize,
         data: &[f64],
     ) -> Result<Self> {
+        Self::from_nan(sequences, steps, feature_dim, Cow::Borrowed(data))
+    }
+
+    /// [`Demonstrations::from_nan_array`] taking the array by value: when every entry is
+    /// observed (the common case of recorded data) the array becomes the demonstrations'
+    /// values without a copy.
+    ///
+    /// # Errors
+    /// As [`Demonstrations::from_nan_array`].
+    pub fn from_nan_vec(
+        sequences: usize,
+        steps: usize,
+        feature_dim: usize,
+        data: Vec<f64>,
+    ) -> Result<Self> {
+        Self::from_nan(sequences, steps, feature_dim, Cow::Owned(data))
+    }
+
+    fn from_nan(
+        sequences: usize,
+        steps: usize,
+        feature_dim: usize,
+        data: Cow<'_, [f64]>,
+    ) -> Result<Self> {
         if sequences == 0 {
             return Err(Error::NoSequences);
         }
@@ -113,7 +138,7 @@ impl Demonstrations {
                 feature_dim,
                 steps,
                 sequences,
-                values: data.to_vec(),
+                values: data.into_owned(),
                 pattern: vec![0; sequences * steps],
                 patterns: vec![(0..feature_dim).collect()],
             });
@@ -344,8 +369,9 @@ pub(crate) fn check_fit(
 #[cfg(test)]
 mod tests {
 
-    /// The dense fast path of `from_nan_array` builds exactly what the general path (and
-    /// `new`) builds; NaN entries and non-finite values take the general path.
+    /// The dense fast path of `from_nan_array` (and `from_nan_vec`) builds exactly what the
+    /// general path (and `new`) builds; NaN entries and non-finite values take the general
+    /// path.
     #[test]
     fn nan_arrays_match_rows() {
         let (n, steps, p) = (3, 4, 2);
@@ -376,6 +402,15 @@ mod tests {
         holes[11] = f64::NAN;
         let general = Demonstrations::from_nan_array(n, steps, p, &holes).unwrap();
         assert_eq!(general, Demonstrations::new(p, rows(&holes)).unwrap());
+        // By value: the same, on both paths.
+        assert_eq!(
+            Demonstrations::from_nan_vec(n, steps, p, dense.clone()).unwrap(),
+            fast
+        );
+        assert_eq!(
+            Demonstrations::from_nan_vec(n, steps, p, holes.clone()).unwrap(),
+            general
+        );
         assert_eq!(general.observed(0, 1), &[0]);
         let mut inf = dense;
         inf[5] = f64::INFINITY;

@@ -38,7 +38,7 @@ pub(super) fn demonstrations(
         }
         DemoFormat::Csv => return None,
     };
-    Demonstrations::from_nan_array(sequences, shape.steps(), shape.feature_dim, &data).ok()
+    Demonstrations::from_nan_vec(sequences, shape.steps(), shape.feature_dim, data).ok()
 }
 
 /// `{"sequences": [...], "description": "…"}` into `(N, data)`.

@@ -206,7 +206,7 @@ impl Rollout {
                 data.extend_from_slice(self.feature(r, t).as_slice());
             }
         }
-        Demonstrations::from_nan_array(runs.len(), self.horizon + 1, p, &data)
+        Demonstrations::from_nan_vec(runs.len(), self.horizon + 1, p, data)
     }
 }
 
