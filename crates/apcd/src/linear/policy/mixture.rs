@@ -68,74 +68,53 @@ impl LogDensity {
     /// `log N(x; μ, C)` for `x` of length `n`, with `scratch` of length `n`.
     ///
     /// `C` positive definite: `−½ (‖L⁻¹(x − μ)‖² + log det C + n log 2π)`, by forward
-    /// substitution (multiplying by the precomputed reciprocals of `L`'s diagonal). `C` singular: `−∞` if `x − μ` has a component in the null space larger
-    /// than `10⁻⁹ (1 + ‖x‖ + ‖μ‖)`, else `−½ Σ_i (y_i²/λ_i + log λ_i + log 2π)` with
-    /// `y = Uᵀ(x − μ)` over the range's eigenpairs `(λ_i, U_i)`.
-    #[inline(always)]
+    /// substitution (multiplying by the precomputed reciprocals of `L`'s diagonal): a block
+    /// of one state of [`LogDensity::eval_rows`]. `C` singular: `−∞` if `x − μ` has a
+    /// component in the null space larger than `10⁻⁹ (1 + ‖x‖ + ‖μ‖)`, else
+    /// `−½ Σ_i (y_i²/λ_i + log λ_i + log 2π)` with `y = Uᵀ(x − μ)` over the range's
+    /// eigenpairs `(λ_i, U_i)`.
     pub fn eval_slice(&self, n: usize, x: &[f64], scratch: &mut [f64]) -> f64 {
-        let x = &x[..n];
-        let r = &mut scratch[..n];
-        match self {
-            LogDensity::Full {
-                mean,
-                chol,
-                inv_diag,
-                constant,
-            } => {
-                let l = chol.as_slice();
-                let inv_diag = inv_diag.as_slice();
-                let mut local = [0.0f64; 8];
-                let r: &mut [f64] = if n <= local.len() { &mut local[..n] } else { r };
-                for ((ri, xi), mi) in r.iter_mut().zip(x).zip(mean.as_slice()) {
-                    *ri = xi - mi;
-                }
-                for i in 0..n {
-                    let c = r[i] * inv_diag[i];
-                    r[i] = c;
-                    for j in i + 1..n {
-                        r[j] -= c * l[j + n * i];
-                    }
-                }
-                let mut ss = 0.0;
-                for ri in r.iter() {
-                    ss += ri * ri;
-                }
-                constant - 0.5 * ss
-            }
-            LogDensity::Degenerate {
-                mean,
-                range,
-                eigenvalues,
-                null,
-            } => {
-                let mean = mean.as_slice();
-                for ((ri, xi), mi) in r.iter_mut().zip(x).zip(mean) {
-                    *ri = xi - mi;
-                }
-                let dot = |col: &[f64], r: &[f64]| -> f64 {
-                    let mut d = 0.0;
-                    for (a, b) in col.iter().zip(r) {
-                        d += a * b;
-                    }
-                    d
-                };
-                let norm = |v: &[f64]| dot(v, v).sqrt();
-                let mut off2 = 0.0;
-                for col in null.as_slice().chunks_exact(n) {
-                    let y = dot(col, r);
-                    off2 += y * y;
-                }
-                if off2.sqrt() > 1e-9 * (1.0 + norm(x) + norm(mean)) {
-                    return f64::NEG_INFINITY;
-                }
-                let mut s = 0.0;
-                for (col, &lambda) in range.as_slice().chunks_exact(n).zip(eigenvalues.iter()) {
-                    let y = dot(col, r);
-                    s += y * y / lambda + lambda.ln() + LN_2PI;
-                }
-                -0.5 * s
-            }
+        let mut out = [0.0];
+        self.eval_rows(n, &x[..n], scratch, &mut out);
+        out[0]
+    }
+
+    /// [`LogDensity::eval_slice`] of a singular `C`, with `r` of length `n` as scratch.
+    fn eval_degenerate(
+        n: usize,
+        x: &[f64],
+        r: &mut [f64],
+        mean: &DVector<f64>,
+        range: &DMatrix<f64>,
+        eigenvalues: &DVector<f64>,
+        null: &DMatrix<f64>,
+    ) -> f64 {
+        let (x, r, mean) = (&x[..n], &mut r[..n], mean.as_slice());
+        for ((ri, xi), mi) in r.iter_mut().zip(x).zip(mean) {
+            *ri = xi - mi;
         }
+        let dot = |col: &[f64], r: &[f64]| -> f64 {
+            let mut d = 0.0;
+            for (a, b) in col.iter().zip(r) {
+                d += a * b;
+            }
+            d
+        };
+        let norm = |v: &[f64]| dot(v, v).sqrt();
+        let mut off2 = 0.0;
+        for col in null.as_slice().chunks_exact(n) {
+            let y = dot(col, r);
+            off2 += y * y;
+        }
+        if off2.sqrt() > 1e-9 * (1.0 + norm(x) + norm(mean)) {
+            return f64::NEG_INFINITY;
+        }
+        let mut s = 0.0;
+        for (col, &lambda) in range.as_slice().chunks_exact(n).zip(eigenvalues.iter()) {
+            let y = dot(col, r);
+            s += y * y / lambda + lambda.ln() + LN_2PI;
+        }
+        -0.5 * s
     }
 
     /// [`LogDensity::eval_slice`] for `R` states given as the rows of `xt` (`n × R`
@@ -143,8 +122,9 @@ impl LogDensity {
     /// length `n·R` as scratch.
     ///
     /// For positive definite `C` the forward substitution runs on whole rows (vectorised
-    /// across the states); every entry goes through the same operations, in the same
-    /// order, as in [`LogDensity::eval_slice`], so the results are identical.
+    /// across the states): row `i` is scaled by `1 / L_ii`, its square added to the state's
+    /// sum (in the order `i = 0, 1, …`), and `L_ji ×` row `i` subtracted from every later
+    /// row `j`.
     fn eval_rows(&self, n: usize, xt: &[f64], res: &mut [f64], out: &mut [f64]) {
         let runs = out.len();
         match self {
@@ -166,7 +146,7 @@ impl LogDensity {
                     }
                 }
                 // Row i is final once scaled: its square joins the sum in the order
-                // i = 0, 1, … as in `eval_slice`.
+                // i = 0, 1, ….
                 out.fill(0.0);
                 for i in 0..n {
                     let (head, tail) = res.split_at_mut((i + 1) * runs);
@@ -187,14 +167,18 @@ impl LogDensity {
                     *o = constant - 0.5 * *o;
                 }
             }
-            LogDensity::Degenerate { .. } => {
+            LogDensity::Degenerate {
+                mean,
+                range,
+                eigenvalues,
+                null,
+            } => {
                 let mut x = vec![0.0; n];
-                let mut scratch = vec![0.0; n];
                 for (r, o) in out.iter_mut().enumerate() {
                     for (i, xi) in x.iter_mut().enumerate() {
                         *xi = xt[i * runs + r];
                     }
-                    *o = self.eval_slice(n, &x, &mut scratch);
+                    *o = Self::eval_degenerate(n, &x, res, mean, range, eigenvalues, null);
                 }
             }
         }
