@@ -24,6 +24,45 @@ pub(crate) fn avx2() -> bool {
     false
 }
 
+/// Defines a function whose body is compiled twice, for AVX2 and portably, and which runs
+/// the AVX2 build where [`avx2`] says so (the same numbers bit for bit, see there):
+///
+/// ```text
+/// avx2_or_portable! {
+///     /// Docs.
+///     fn name[const N: usize](x: &[f64], out: &mut [f64]) { body }
+/// }
+/// ```
+///
+/// The generic parameters (const parameters only) go in brackets, empty for none.
+macro_rules! avx2_or_portable {
+    (
+        $(#[$attr:meta])*
+        $vis:vis fn $name:ident [$(const $g:ident: $gt:ty),*]
+            ($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? $body:block
+    ) => {
+        $(#[$attr])*
+        $vis fn $name<$(const $g: $gt),*>($($arg: $ty),*) $(-> $ret)? {
+            #[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
+            #[inline(always)]
+            fn body<$(const $g: $gt),*>($($arg: $ty),*) $(-> $ret)? $body
+            #[cfg(target_arch = "x86_64")]
+            #[allow(clippy::too_many_arguments)]
+            #[target_feature(enable = "avx2")]
+            fn body_avx2<$(const $g: $gt),*>($($arg: $ty),*) $(-> $ret)? {
+                body::<$($g),*>($($arg),*)
+            }
+            #[cfg(target_arch = "x86_64")]
+            if $crate::linear::kernels::avx2() {
+                // SAFETY: `avx2()` has checked that the processor has AVX2.
+                return unsafe { body_avx2::<$($g),*>($($arg),*) };
+            }
+            body::<$($g),*>($($arg),*)
+        }
+    };
+}
+pub(crate) use avx2_or_portable;
+
 /// Step `t`'s block of `len` entries of per-step data stored contiguously.
 #[inline]
 pub(crate) fn block(data: &[f64], t: usize, len: usize) -> &[f64] {

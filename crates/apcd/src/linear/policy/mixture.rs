@@ -8,8 +8,8 @@ use nalgebra::{Cholesky, DMatrix, DVector, SymmetricEigen};
 use rand::Rng;
 
 use super::super::kernels::{
-    affine, avx2, exp_weight, matvec_acc, resize, transpose_into, weights_from_log_rows,
-    NEGLIGIBLE_LOG_WEIGHT,
+    affine, avx2_or_portable, exp_weight, matvec_acc, resize, transpose_into,
+    weights_from_log_rows, NEGLIGIBLE_LOG_WEIGHT,
 };
 use super::{Gaussian, LinearGaussianPolicy, Marginals, ValueFunctions};
 use crate::linalg::{psd_tolerance, LN_2PI};
@@ -352,161 +352,6 @@ impl MixturePolicy {
         (p.state_dim(), p.action_dim())
     }
 
-    /// [`MixturePolicy::mean_actions`] for fixed `(N, M)` when every marginal is positive
-    /// definite: the block is taken [`LANES`] states at a time, and for each group the
-    /// log-weights of all components, their maximum, the weights
-    /// `w_c = exp(lw_c − max) / Σ_k exp(lw_k − max)` and the mean
-    /// `u = Σ_c w_c (K_c x + k_c)` stay in local arrays (registers): one pass over the
-    /// components' factors per group instead of one pass per component over the block.
-    ///
-    /// Runs the AVX2 build of the same code where [`avx2`] says so (the same numbers).
-    fn blocked_means<const N: usize, const M: usize>(
-        &self,
-        t: usize,
-        xs: &[f64],
-        out: &mut [f64],
-        lw: &mut Vec<f64>,
-    ) {
-        #[cfg(target_arch = "x86_64")]
-        if avx2() {
-            // SAFETY: `avx2()` has checked that the processor has AVX2.
-            return unsafe { self.blocked_means_avx2::<N, M>(t, xs, out, lw) };
-        }
-        self.blocked_means_body::<N, M>(t, xs, out, lw)
-    }
-
-    /// [`MixturePolicy::blocked_means`] compiled for AVX2.
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    fn blocked_means_avx2<const N: usize, const M: usize>(
-        &self,
-        t: usize,
-        xs: &[f64],
-        out: &mut [f64],
-        lw: &mut Vec<f64>,
-    ) {
-        self.blocked_means_body::<N, M>(t, xs, out, lw)
-    }
-
-    /// The body of [`MixturePolicy::blocked_means`].
-    // Lane loops are indexed: the same `k` runs over several arrays of a group.
-    #[allow(clippy::needless_range_loop)]
-    #[inline(always)]
-    fn blocked_means_body<const N: usize, const M: usize>(
-        &self,
-        t: usize,
-        xs: &[f64],
-        out: &mut [f64],
-        lw: &mut Vec<f64>,
-    ) {
-        let nc = self.components.len();
-        let stride = N * N + 2 * N + 1;
-        let runs = xs.len() / N;
-        lw.clear();
-        lw.resize(nc * LANES, 0.0);
-        let uniform = 1.0 / nc as f64;
-        for start in (0..runs).step_by(LANES) {
-            let lanes = LANES.min(runs - start);
-            let mut x = [[0.0f64; LANES]; N];
-            for k in 0..lanes {
-                for (i, xi) in x.iter_mut().enumerate() {
-                    xi[k] = xs[(start + k) * N + i];
-                }
-            }
-            // log N(x; μ_c, L_c L_cᵀ) by forward substitution, and the running maximum.
-            let mut max = [f64::NEG_INFINITY; LANES];
-            for (c, lwc) in self.components.iter().zip(lw.chunks_exact_mut(LANES)) {
-                let d = &c.packed.as_deref().expect("positive definite marginals")
-                    [t * stride..(t + 1) * stride];
-                let (mean, rest) = d.split_at(N);
-                let (l, rest) = rest.split_at(N * N);
-                let (inv_diag, constant) = (&rest[..N], rest[N]);
-                let mut r = [[0.0f64; LANES]; N];
-                for i in 0..N {
-                    for k in 0..LANES {
-                        r[i][k] = x[i][k] - mean[i];
-                    }
-                }
-                let mut ss = [0.0f64; LANES];
-                for i in 0..N {
-                    for k in 0..LANES {
-                        r[i][k] *= inv_diag[i];
-                        ss[k] += r[i][k] * r[i][k];
-                    }
-                    for j in i + 1..N {
-                        let lji = l[j + N * i];
-                        for k in 0..LANES {
-                            r[j][k] -= r[i][k] * lji;
-                        }
-                    }
-                }
-                for k in 0..LANES {
-                    lwc[k] = constant - 0.5 * ss[k];
-                    max[k] = max[k].max(lwc[k]);
-                }
-            }
-            // Weights relative to the largest, and their sum. A component negligible in
-            // every lane is set to 0 without its exponentials (adding 0 to the sums
-            // changes nothing); otherwise the exponentials of all lanes are computed (a
-            // vectorised loop) and the negligible ones replaced by 0.
-            let mut sum = [0.0f64; LANES];
-            for lwc in lw.chunks_exact_mut(LANES) {
-                let mut d = [0.0f64; LANES];
-                for k in 0..LANES {
-                    d[k] = lwc[k] - max[k];
-                }
-                if d.iter().all(|&v| v < NEGLIGIBLE_LOG_WEIGHT) {
-                    lwc.fill(0.0);
-                    continue;
-                }
-                for k in 0..LANES {
-                    let e = exp_weight(d[k]);
-                    lwc[k] = if d[k] < NEGLIGIBLE_LOG_WEIGHT { 0.0 } else { e };
-                    sum[k] += lwc[k];
-                }
-            }
-            let mut inv = [0.0f64; LANES];
-            for k in 0..LANES {
-                inv[k] = 1.0 / sum[k];
-            }
-            // u = Σ_c w_c (K_c x + k_c), skipping components of zero weight in every lane.
-            let mut u = [[0.0f64; LANES]; M];
-            for (c, lwc) in self.components.iter().zip(lw.chunks_exact(LANES)) {
-                if lwc.iter().all(|&e| e == 0.0) {
-                    continue;
-                }
-                let p = &c.policy;
-                let (gain, offset) = (p.gain_slice(t), p.offset_slice(t));
-                let mut w = [0.0f64; LANES];
-                for k in 0..LANES {
-                    w[k] = if max[k] == f64::NEG_INFINITY {
-                        uniform
-                    } else {
-                        lwc[k] * inv[k]
-                    };
-                }
-                for (i, ui) in u.iter_mut().enumerate() {
-                    let mut v = [offset[i]; LANES];
-                    for (j, xj) in x.iter().enumerate() {
-                        let a = gain[i + M * j];
-                        for k in 0..LANES {
-                            v[k] += a * xj[k];
-                        }
-                    }
-                    for k in 0..LANES {
-                        // Adding 0 for a zero weight keeps the loop vectorised.
-                        ui[k] += if w[k] != 0.0 { v[k] * w[k] } else { 0.0 };
-                    }
-                }
-            }
-            for k in 0..lanes {
-                for (i, ui) in u.iter().enumerate() {
-                    out[(start + k) * M + i] = ui[k];
-                }
-            }
-        }
-    }
-
     /// The weights of the `R` states given as the rows of `xt` (`n × R` row-major) into
     /// `w` (`N × R` row-major: `w[c·R + r]` is `w_c` of state `r`), with the arithmetic of
     /// [`MixturePolicy::mean_action`].
@@ -555,7 +400,7 @@ impl MixturePolicy {
             let (x, o) = (xs.as_slice(), out.as_mut_slice());
             macro_rules! fixed {
                 ($nn:literal, $mm:literal) => {
-                    return self.blocked_means::<$nn, $mm>(t, x, o, &mut lw)
+                    return blocked_means::<$nn, $mm>(self, t, x, o, &mut lw)
                 };
             }
             macro_rules! dynamic {
@@ -655,6 +500,130 @@ impl MixturePolicy {
             let p = &self.components[pick].policy;
             affine(p.gain_slice(t), m, n, x, p.offset_slice(t), u);
             matvec_acc(p.chol_slice(t), m, m, &normals[r * m..(r + 1) * m], u);
+        }
+    }
+}
+
+avx2_or_portable! {
+    /// [`MixturePolicy::mean_actions`] of `mix` for fixed `(N, M)` when every marginal is
+    /// positive definite: the block is taken [`LANES`] states at a time, and for each group
+    /// the log-weights of all components, their maximum, the weights
+    /// `w_c = exp(lw_c − max) / Σ_k exp(lw_k − max)` and the mean
+    /// `u = Σ_c w_c (K_c x + k_c)` stay in local arrays (registers): one pass over the
+    /// components' factors per group instead of one pass per component over the block.
+    // Lane loops are indexed: the same `k` runs over several arrays of a group.
+    fn blocked_means[const N: usize, const M: usize](
+        mix: &MixturePolicy,
+        t: usize,
+        xs: &[f64],
+        out: &mut [f64],
+        lw: &mut Vec<f64>,
+    ) {
+        let nc = mix.components.len();
+        let stride = N * N + 2 * N + 1;
+        let runs = xs.len() / N;
+        lw.clear();
+        lw.resize(nc * LANES, 0.0);
+        let uniform = 1.0 / nc as f64;
+        for start in (0..runs).step_by(LANES) {
+            let lanes = LANES.min(runs - start);
+            let mut x = [[0.0f64; LANES]; N];
+            for k in 0..lanes {
+                for (i, xi) in x.iter_mut().enumerate() {
+                    xi[k] = xs[(start + k) * N + i];
+                }
+            }
+            // log N(x; μ_c, L_c L_cᵀ) by forward substitution, and the running maximum.
+            let mut max = [f64::NEG_INFINITY; LANES];
+            for (c, lwc) in mix.components.iter().zip(lw.chunks_exact_mut(LANES)) {
+                let d = &c.packed.as_deref().expect("positive definite marginals")
+                    [t * stride..(t + 1) * stride];
+                let (mean, rest) = d.split_at(N);
+                let (l, rest) = rest.split_at(N * N);
+                let (inv_diag, constant) = (&rest[..N], rest[N]);
+                let mut r = [[0.0f64; LANES]; N];
+                for i in 0..N {
+                    for k in 0..LANES {
+                        r[i][k] = x[i][k] - mean[i];
+                    }
+                }
+                let mut ss = [0.0f64; LANES];
+                for i in 0..N {
+                    for k in 0..LANES {
+                        r[i][k] *= inv_diag[i];
+                        ss[k] += r[i][k] * r[i][k];
+                    }
+                    for j in i + 1..N {
+                        let lji = l[j + N * i];
+                        for k in 0..LANES {
+                            r[j][k] -= r[i][k] * lji;
+                        }
+                    }
+                }
+                for k in 0..LANES {
+                    lwc[k] = constant - 0.5 * ss[k];
+                    max[k] = max[k].max(lwc[k]);
+                }
+            }
+            // Weights relative to the largest, and their sum. A component negligible in
+            // every lane is set to 0 without its exponentials (adding 0 to the sums
+            // changes nothing); otherwise the exponentials of all lanes are computed (a
+            // vectorised loop) and the negligible ones replaced by 0.
+            let mut sum = [0.0f64; LANES];
+            for lwc in lw.chunks_exact_mut(LANES) {
+                let mut d = [0.0f64; LANES];
+                for k in 0..LANES {
+                    d[k] = lwc[k] - max[k];
+                }
+                if d.iter().all(|&v| v < NEGLIGIBLE_LOG_WEIGHT) {
+                    lwc.fill(0.0);
+                    continue;
+                }
+                for k in 0..LANES {
+                    let e = exp_weight(d[k]);
+                    lwc[k] = if d[k] < NEGLIGIBLE_LOG_WEIGHT { 0.0 } else { e };
+                    sum[k] += lwc[k];
+                }
+            }
+            let mut inv = [0.0f64; LANES];
+            for k in 0..LANES {
+                inv[k] = 1.0 / sum[k];
+            }
+            // u = Σ_c w_c (K_c x + k_c), skipping components of zero weight in every lane.
+            let mut u = [[0.0f64; LANES]; M];
+            for (c, lwc) in mix.components.iter().zip(lw.chunks_exact(LANES)) {
+                if lwc.iter().all(|&e| e == 0.0) {
+                    continue;
+                }
+                let p = &c.policy;
+                let (gain, offset) = (p.gain_slice(t), p.offset_slice(t));
+                let mut w = [0.0f64; LANES];
+                for k in 0..LANES {
+                    w[k] = if max[k] == f64::NEG_INFINITY {
+                        uniform
+                    } else {
+                        lwc[k] * inv[k]
+                    };
+                }
+                for (i, ui) in u.iter_mut().enumerate() {
+                    let mut v = [offset[i]; LANES];
+                    for (j, xj) in x.iter().enumerate() {
+                        let a = gain[i + M * j];
+                        for k in 0..LANES {
+                            v[k] += a * xj[k];
+                        }
+                    }
+                    for k in 0..LANES {
+                        // Adding 0 for a zero weight keeps the loop vectorised.
+                        ui[k] += if w[k] != 0.0 { v[k] * w[k] } else { 0.0 };
+                    }
+                }
+            }
+            for k in 0..lanes {
+                for (i, ui) in u.iter().enumerate() {
+                    out[(start + k) * M + i] = ui[k];
+                }
+            }
         }
     }
 }
