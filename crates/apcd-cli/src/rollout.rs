@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use anyhow::{bail, Context};
 
 use apcd::discrete::{self, DiscreteModel, Trajectory};
-use apcd::linear::{ActionMode, Noise, Rollout, Simulator};
+use apcd::linear::{ActionMode, Noise, Rollout, RunShape, Simulator};
 use apcd::nonlinear::{self, NonlinearModel};
 use apcd_formats::discrete as dfiles;
 use apcd_formats::linear::{read_policy_for, LoadedPolicy, RolloutLayout};
@@ -148,15 +148,14 @@ fn run_nonlinear(args: &Args, model: &NonlinearModel) -> anyhow::Result<()> {
     );
     check_disk(args, &spec, 8)?;
     let layout = write_rollout_blocks(&args.out, &spec, block_runs(&spec), |first, count| {
-        let noise = Noise::for_runs(
-            first,
+        let shape = RunShape::new(
             count,
             model.horizon(),
             model.state_dim(),
             model.action_dim(),
             model.feature_dim(),
-            args.seed,
         );
+        let noise = Noise::for_runs(first, shape, args.seed);
         let rollout = match &policy {
             LoadedPolicy::Natural(p) => nonlinear::simulate(model, p, &noise, mode),
             LoadedPolicy::Vanilla(p) => nonlinear::simulate(model, p, &noise, mode),

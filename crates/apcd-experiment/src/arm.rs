@@ -477,7 +477,7 @@ struct Score {
 
 /// The true hand paths `h(q_t)` of every run of a rollout.
 fn hand_paths(arm: &PlanarArm, rollout: &Rollout) -> HandPaths {
-    (0..rollout.runs())
+    (0..rollout.shape().runs)
         .map(|r| {
             let s = rollout.run_states(r);
             (0..s.ncols())
@@ -489,7 +489,7 @@ fn hand_paths(arm: &PlanarArm, rollout: &Rollout) -> HandPaths {
 
 /// The recorded features of every run of a rollout.
 fn feature_paths(rollout: &Rollout) -> HandPaths {
-    (0..rollout.runs())
+    (0..rollout.shape().runs)
         .map(|r| {
             let z = rollout.run_features(r);
             (0..z.ncols()).map(|t| [z[(0, t)], z[(1, t)]]).collect()
@@ -501,7 +501,7 @@ impl Evaluator {
     /// The teacher's cost `J = Σ_t c_t` of every run, on the true hand `h(q_t)` and the
     /// actions taken (docs/nonlinear.md §9.7).
     fn costs(&self, rollout: &Rollout) -> Vec<f64> {
-        (0..rollout.runs())
+        (0..rollout.shape().runs)
             .map(|r| {
                 let (s, a) = (rollout.run_states(r), rollout.run_actions(r));
                 (0..s.ncols())
@@ -771,6 +771,7 @@ pub fn run(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use apcd::linear::RunShape;
 
     #[test]
     fn initial_state_and_reference_agree() {
@@ -807,7 +808,7 @@ mod tests {
         let s = ArmSetup::quick();
         let exp = prepare(&s, 5).unwrap();
         let model = &exp.eval.model;
-        let zeros = Noise::zeros(3, s.horizon, 4, 2, 2);
+        let zeros = Noise::zeros(RunShape::new(3, s.horizon, 4, 2, 2));
         let r = nonlinear::simulate(model, &exp.teacher.policy, &zeros, ActionMode::Mean).unwrap();
         for c in exp.eval.costs(&r) {
             assert!((c - exp.teacher.objective).abs() <= 1e-9 * c, "{c}");

@@ -124,7 +124,7 @@ struct Score {
 
 /// The positions `(p_x, p_y)` of every run of a rollout.
 pub fn positions(rollout: &Rollout) -> Vec<Vec<[f64; 2]>> {
-    (0..rollout.runs())
+    (0..rollout.shape().runs)
         .map(|r| {
             let s = rollout.run_states(r);
             (0..s.ncols()).map(|t| [s[(0, t)], s[(1, t)]]).collect()
@@ -134,7 +134,7 @@ pub fn positions(rollout: &Rollout) -> Vec<Vec<[f64; 2]>> {
 
 /// The recorded features of every run of a rollout.
 pub fn features(rollout: &Rollout) -> Vec<Vec<[f64; 2]>> {
-    (0..rollout.runs())
+    (0..rollout.shape().runs)
         .map(|r| {
             let z = rollout.run_features(r);
             (0..z.ncols()).map(|t| [z[(0, t)], z[(1, t)]]).collect()

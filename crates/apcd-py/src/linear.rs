@@ -1165,22 +1165,18 @@ pub(crate) fn rollout_dict<'py>(
     py: Python<'py>,
     rollout: &linear::Rollout,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let runs = rollout.runs();
-    let steps = rollout.horizon() + 1;
+    let shape = rollout.shape();
+    let (runs, steps) = (shape.runs, shape.horizon + 1);
     let out = PyDict::new(py);
     out.set_item(
         "states",
-        to_numpy(
-            py,
-            &[runs, steps, rollout.state_dim()],
-            rollout.states_by_run(),
-        ),
+        to_numpy(py, &[runs, steps, shape.state_dim], rollout.states_by_run()),
     )?;
     out.set_item(
         "actions",
         to_numpy(
             py,
-            &[runs, steps, rollout.action_dim()],
+            &[runs, steps, shape.action_dim],
             rollout.actions_by_run(),
         ),
     )?;
@@ -1188,7 +1184,7 @@ pub(crate) fn rollout_dict<'py>(
         "features",
         to_numpy(
             py,
-            &[runs, steps, rollout.feature_dim()],
+            &[runs, steps, shape.feature_dim],
             rollout.features_by_run(),
         ),
     )?;

@@ -10,7 +10,7 @@ use std::ffi::CString;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use apcd::linear::{InitialState, NaturalSolution, Noise, Prior, VanillaSolution};
+use apcd::linear::{InitialState, NaturalSolution, Noise, Prior, RunShape, VanillaSolution};
 use apcd::nonlinear::{
     self as nl, IterationOptions, ModelFunctions, NonlinearModel, NonlinearParams, Pendulum,
     PlanarArm,
@@ -1068,14 +1068,14 @@ pub(crate) fn simulate<'py>(
     let mode = lin::action_mode(mean_actions);
     let rollout = py
         .detach(|| {
-            let noise = Noise::new(
+            let shape = RunShape::new(
                 runs,
                 model.horizon(),
                 model.state_dim(),
                 model.action_dim(),
                 model.feature_dim(),
-                seed,
             );
+            let noise = Noise::new(shape, seed);
             d.with(|p| nl::simulate(model, p, &noise, mode))
         })
         .py()?;

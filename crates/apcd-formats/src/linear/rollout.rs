@@ -45,14 +45,15 @@ pub struct RolloutArrays {
 impl RolloutArrays {
     /// The arrays of a simulated rollout (run-major, see [`Rollout::states_by_run`]).
     pub fn from_rollout(r: &Rollout) -> Self {
-        let shape = |dim: usize| (r.runs(), r.horizon() + 1, dim);
+        let s = r.shape();
+        let shape = |dim: usize| (s.runs, s.horizon + 1, dim);
         let array = |dim: usize, data: Vec<f64>| {
             Array3::from_shape_vec(shape(dim), data).expect("a rollout's arrays fit its shape")
         };
         Self {
-            states: array(r.state_dim(), r.states_by_run()),
-            actions: array(r.action_dim(), r.actions_by_run()),
-            features: array(r.feature_dim(), r.features_by_run()),
+            states: array(s.state_dim, r.states_by_run()),
+            actions: array(s.action_dim, r.actions_by_run()),
+            features: array(s.feature_dim, r.features_by_run()),
         }
     }
 

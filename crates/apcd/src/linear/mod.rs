@@ -31,7 +31,7 @@ pub use policy::{
 pub(crate) use simulate::check_inputs as check_simulation_inputs;
 pub use simulate::{
     simulate, tracking_costs, ActionDraws, ActionMode, BatchPolicy, Noise, PerColumn, Rollout,
-    Simulator,
+    RunShape, Simulator,
 };
 pub use vanilla::{vanilla, vanilla_component, VanillaSolution};
 

@@ -36,7 +36,7 @@ fn check_block(what: &str, block: &[f64], dim: usize, step: usize) -> Result<()>
     }
 }
 
-/// Simulates `R = noise.runs()` runs of a policy in the nonlinear model
+/// Simulates `R = noise.shape().runs` runs of a policy in the nonlinear model
 /// (docs/nonlinear.md §9), with the draws and conventions of
 /// [`crate::linear::simulate`]:
 ///
@@ -75,13 +75,14 @@ pub fn simulate<P: BatchPolicy + ?Sized>(
         model.feature_dim(),
         model.horizon(),
     );
-    let runs = noise.runs();
+    let runs = noise.shape().runs;
     crate::linear::check_simulation_inputs(policy, noise, horizon, n, m, p)?;
 
     let factors = Simulator::new(model.gaussian_parts());
     let fun = model.functions();
     let mut out = Rollout::new();
-    out.reshape(runs, horizon, n, m, p);
+    // The checked noise has the model's horizon and dimensions.
+    out.reshape(noise.shape());
     let (bn, bm, bp) = (n * runs, m * runs, p * runs);
     let mut x = DMatrix::zeros(n, runs);
     let mut u = DMatrix::zeros(m, runs);

@@ -552,7 +552,7 @@ fn builtin_models_follow_their_equations() {
 /// test's model equations and the same draws, to `1e-12`.
 #[test]
 fn nonlinear_rollout_follows_the_model_equations() {
-    use apcd::linear::{ActionMode, Noise};
+    use apcd::linear::{ActionMode, Noise, RunShape};
     for case in [arm_case(2, vec![1.0, 0.7]), pendulum_case(2)] {
         let p = case.model.params();
         let policy = nonlinear::natural(&case.model, &case.demos, &IterationOptions::default())
@@ -560,7 +560,7 @@ fn nonlinear_rollout_follows_the_model_equations() {
             .policy;
         let (n, m) = (case.eq.n, case.eq.m);
         let runs = 4;
-        let noise = Noise::new(runs, p.horizon, n, m, 2, 5);
+        let noise = Noise::new(RunShape::new(runs, p.horizon, n, m, 2), 5);
         let (l0, lq, lr) = (
             chol_lower(&p.initial.cov),
             chol_lower(p.process_cov.at(0)),

@@ -7,7 +7,7 @@ use crate::common;
 use apcd::linear::{
     simulate, tracking_costs, vanilla, ActionMode, BatchPolicy, Gaussian, LinearGaussianModel,
     LinearGaussianPolicy, LinearGaussianStep, Marginals, MixturePolicy, Noise, PerColumn, Rollout,
-    Simulator, ValueFunctions, VanillaComponent,
+    RunShape, Simulator, ValueFunctions, VanillaComponent,
 };
 use apcd::{Error, Policy, Steps};
 use common::{randn, random_demos, random_model, random_psd, randv, rng, ModelOptions};
@@ -125,7 +125,9 @@ fn at_step(
     t: usize,
     which: fn(&Rollout, usize, usize) -> DVector<f64>,
 ) -> DMatrix<f64> {
-    let cols: Vec<DVector<f64>> = (0..rollout.runs()).map(|r| which(rollout, r, t)).collect();
+    let cols: Vec<DVector<f64>> = (0..rollout.shape().runs)
+        .map(|r| which(rollout, r, t))
+        .collect();
     DMatrix::from_columns(&cols)
 }
 
@@ -142,7 +144,7 @@ fn z_of(r: &Rollout, run: usize, t: usize) -> DVector<f64> {
 /// The worst z-score over all steps of states, actions and features.
 fn worst_z(rollout: &Rollout, moments: &Moments) -> f64 {
     let mut worst: f64 = 0.0;
-    for t in 0..=rollout.horizon() {
+    for t in 0..=rollout.shape().horizon {
         worst = worst.max(z_score(&at_step(rollout, t, x_of), &moments.x[t]));
         worst = worst.max(z_score(&at_step(rollout, t, u_of), &moments.u[t]));
         worst = worst.max(z_score(&at_step(rollout, t, z_of), &moments.z[t]));
@@ -275,8 +277,9 @@ fn residuals(model: &LinearGaussianModel, policy: &LinearGaussianPolicy, r: &Rol
         measurement: vec![],
         process: vec![],
     };
-    for run in 0..r.runs() {
-        for t in 0..=r.horizon() {
+    let shape = r.shape();
+    for run in 0..shape.runs {
+        for t in 0..=shape.horizon {
             let x = r.state(run, t).into_owned();
             let u = r.action(run, t).into_owned();
             let mut xi = DVector::zeros(n + m);
@@ -286,7 +289,7 @@ fn residuals(model: &LinearGaussianModel, policy: &LinearGaussianPolicy, r: &Rol
             out.measurement.push(
                 r.feature(run, t) - pr.emission.matrix.at(t) * &xi - pr.emission.offset.at(t),
             );
-            if t < r.horizon() {
+            if t < shape.horizon {
                 out.process.push(
                     r.state(run, t + 1)
                         - pr.transition.matrix.at(t) * &xi
@@ -394,7 +397,7 @@ fn zero_noise_mean_mode_is_the_deterministic_recursion() {
         let mut r = rng(seed);
         let model = random_model(&mut r, o);
         let policy = random_policy(&mut r, o.n, o.m, o.horizon);
-        let noise = Noise::zeros(3, o.horizon, o.n, o.m, o.p);
+        let noise = Noise::zeros(RunShape::new(3, o.horizon, o.n, o.m, o.p));
         for mode in [ActionMode::Mean, ActionMode::Sampled] {
             let roll = simulate(&model, &policy, &noise, mode).unwrap();
             let pr = model.params();
@@ -421,11 +424,11 @@ fn zero_noise_mean_mode_is_the_deterministic_recursion() {
 
 #[test]
 fn noise_is_deterministic_and_prefix_stable() {
-    let a = Noise::new(20, 30, 4, 2, 3, 77);
-    assert_eq!(a, Noise::new(20, 30, 4, 2, 3, 77));
-    assert_ne!(a, Noise::new(20, 30, 4, 2, 3, 78));
+    let a = Noise::new(RunShape::new(20, 30, 4, 2, 3), 77);
+    assert_eq!(a, Noise::new(RunShape::new(20, 30, 4, 2, 3), 77));
+    assert_ne!(a, Noise::new(RunShape::new(20, 30, 4, 2, 3), 78));
     // Fewer runs or steps: a prefix of each kind of draw.
-    let b = Noise::new(7, 10, 4, 2, 3, 77);
+    let b = Noise::new(RunShape::new(7, 10, 4, 2, 3), 77);
     assert_eq!(b.initial(), a.initial().columns(0, 7));
     for t in 0..10 {
         assert_eq!(b.process(t), a.process(t).columns(0, 7));
@@ -436,7 +439,7 @@ fn noise_is_deterministic_and_prefix_stable() {
         assert_eq!(b.selection(t), &a.selection(t)[..7]);
     }
     // Other dimensions of one kind leave the other kinds' draws alone.
-    let c = Noise::new(20, 30, 4, 5, 3, 77);
+    let c = Noise::new(RunShape::new(20, 30, 4, 5, 3), 77);
     assert_eq!(c.process(4), a.process(4));
     assert_eq!(c.measurement(4), a.measurement(4));
     assert_ne!(c.action(4).rows(0, 2), a.action(4));
@@ -456,7 +459,7 @@ fn noise_is_deterministic_and_prefix_stable() {
     assert_eq!(a.selection(3)[2], 0.5996854127561211);
     assert_eq!(a.process(29)[(3, 19)], -0.5120953985171953);
     assert_eq!(
-        Noise::new(1, 0, 4, 2, 3, 77).initial()[(0, 0)],
+        Noise::new(RunShape::new(1, 0, 4, 2, 3), 77).initial()[(0, 0)],
         a.initial()[(0, 0)]
     );
 }
@@ -710,7 +713,7 @@ fn mismatches_are_errors() {
     let e = simulate(
         &model,
         &policy,
-        &Noise::new(4, 6, 3, 2, 2, 1),
+        &Noise::new(RunShape::new(4, 6, 3, 2, 2), 1),
         ActionMode::Mean,
     )
     .unwrap_err();
@@ -718,7 +721,7 @@ fn mismatches_are_errors() {
     let e = simulate(
         &model,
         &policy,
-        &Noise::new(4, 5, 3, 2, 1, 1),
+        &Noise::new(RunShape::new(4, 5, 3, 2, 1), 1),
         ActionMode::Mean,
     )
     .unwrap_err();
@@ -732,7 +735,11 @@ fn mismatches_are_errors() {
     )
     .unwrap();
     assert_eq!(
-        (empty.runs(), empty.horizon(), empty.states().len()),
+        (
+            empty.shape().runs,
+            empty.shape().horizon,
+            empty.states().len()
+        ),
         (0, 5, 0)
     );
 }

@@ -5,10 +5,12 @@
 mod batch;
 mod noise;
 mod rollout;
+mod shape;
 
 pub use batch::{ActionDraws, ActionMode, BatchPolicy, PerColumn};
 pub use noise::Noise;
 pub use rollout::{tracking_costs, Rollout};
+pub use shape::RunShape;
 
 use rollout::add_step_costs;
 pub(crate) use rollout::TrackingWeights;
@@ -152,7 +154,7 @@ impl Simulator {
         &self.emission.at(t).noise
     }
 
-    /// Simulates `noise.runs()` runs of the policy (see [`Simulator::run_into`]).
+    /// Simulates `noise.shape().runs` runs of the policy (see [`Simulator::run_into`]).
     ///
     /// # Errors
     /// As [`Simulator::run_into`].
@@ -167,7 +169,7 @@ impl Simulator {
         Ok(out)
     }
 
-    /// Simulates `R = noise.runs()` runs of the closed loop of the module docs into `out`
+    /// Simulates `R = noise.shape().runs` runs of the closed loop of the module docs into `out`
     /// (reusing its storage): states, actions and features of every run at every step
     /// `t = 0..T`.
     ///
@@ -199,9 +201,10 @@ impl Simulator {
         force_dyn: bool,
     ) -> Result<()> {
         let (n, m, p) = (self.n, self.m, self.p);
-        let runs = noise.runs();
+        let runs = noise.shape().runs;
         self.check_inputs(policy, noise)?;
-        out.reshape(runs, self.horizon, n, m, p);
+        // The checked noise has the model's horizon and dimensions.
+        out.reshape(noise.shape());
         let (bn, bm, bp) = (n * runs, m * runs, p * runs);
         let mut z = vec![0.0; bp];
         let mut store = |t: usize, x: &[f64], u: &[f64], z: Option<&[f64]>| {
@@ -255,7 +258,7 @@ impl Simulator {
     ) -> Result<Vec<f64>> {
         weights.check(self.n, self.m, self.horizon)?;
         self.check_inputs(policy, noise)?;
-        let mut costs = vec![0.0; noise.runs()];
+        let mut costs = vec![0.0; noise.shape().runs];
         let mut add = |t: usize, x: &[f64], u: &[f64], _: Option<&[f64]>| {
             add_step_costs(self.n, self.m, weights, t, x, u, &mut costs);
         };
@@ -282,7 +285,7 @@ impl Simulator {
         visit: &mut StepVisitor<'_>,
     ) -> Result<()> {
         let (n, m, p, horizon) = (self.n, self.m, self.p, self.horizon);
-        let runs = noise.runs();
+        let runs = noise.shape().runs;
         let (bn, bp) = (n * runs, p * runs);
         let mut x = DMatrix::zeros(n, runs);
         let mut u = DMatrix::zeros(m, runs);
@@ -360,7 +363,8 @@ pub(crate) fn check_inputs<P: BatchPolicy + ?Sized>(
     m: usize,
     p: usize,
 ) -> Result<()> {
-    let runs = noise.runs();
+    let s = noise.shape();
+    let runs = s.runs;
     if policy.horizon() != horizon {
         return Err(Error::StepCount {
             what: "policy".into(),
@@ -371,23 +375,16 @@ pub(crate) fn check_inputs<P: BatchPolicy + ?Sized>(
     if let Some((pn, pm)) = policy.dims() {
         shape("policy gain", None, pm, pn, m, n)?;
     }
-    if noise.horizon() != horizon {
+    if s.horizon != horizon {
         return Err(Error::StepCount {
             what: "noise".into(),
             expected: horizon + 1,
-            found: noise.horizon() + 1,
+            found: s.horizon + 1,
         });
     }
-    shape("noise.initial", None, noise.state_dim(), runs, n, runs)?;
-    shape("noise.action", None, noise.action_dim(), runs, m, runs)?;
-    shape(
-        "noise.measurement",
-        None,
-        noise.feature_dim(),
-        runs,
-        p,
-        runs,
-    )
+    shape("noise.initial", None, s.state_dim, runs, n, runs)?;
+    shape("noise.action", None, s.action_dim, runs, m, runs)?;
+    shape("noise.measurement", None, s.feature_dim, runs, p, runs)
 }
 
 /// Checks the `dim × R` block of step `step` (states, actions or features of every run):

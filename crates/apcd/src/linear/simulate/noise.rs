@@ -7,7 +7,7 @@ use rand_distr::{Distribution, StandardNormal};
 
 use super::super::kernels::block;
 use super::super::model::LinearGaussianModel;
-use super::ActionDraws;
+use super::{ActionDraws, RunShape};
 
 /// The kinds of draws of a [`Noise`], in the order of their ChaCha stream numbers.
 const STREAM_INITIAL: u64 = 0;
@@ -48,11 +48,7 @@ const STREAMS_PER_RUN: u64 = 8;
 pub struct Noise {
     /// The global index of the first run held (0 unless made by [`Noise::for_runs`]).
     first_run: usize,
-    runs: usize,
-    horizon: usize,
-    state_dim: usize,
-    action_dim: usize,
-    feature_dim: usize,
+    shape: RunShape,
     /// `n × R`.
     pub(super) initial: Vec<f64>,
     /// `T` blocks `n × R`.
@@ -96,89 +92,48 @@ fn draw_blocks(
 }
 
 impl Noise {
-    /// The draws of `runs` runs of `horizon` transitions from `seed`, in the order
-    /// documented on [`Noise`].
+    /// The draws of `shape.runs` runs of `shape.horizon` transitions from `seed`, in the
+    /// order documented on [`Noise`].
     ///
     /// ```
-    /// use apcd::linear::Noise;
-    /// let a = Noise::new(100, 1000, 4, 2, 2, 42);
-    /// let b = Noise::new(50, 10, 4, 2, 2, 42);
+    /// use apcd::linear::{Noise, RunShape};
+    /// let a = Noise::new(RunShape::new(100, 1000, 4, 2, 2), 42);
+    /// let b = Noise::new(RunShape::new(50, 10, 4, 2, 2), 42);
     /// // The same seed gives the same draws, and a smaller experiment is a prefix.
     /// assert_eq!(a.process(3).column(7), b.process(3).column(7));
     /// assert_eq!(a.initial().columns(0, 50), b.initial());
     /// ```
-    pub fn new(
-        runs: usize,
-        horizon: usize,
-        state_dim: usize,
-        action_dim: usize,
-        feature_dim: usize,
-        seed: u64,
-    ) -> Self {
-        Self::for_runs(0, runs, horizon, state_dim, action_dim, feature_dim, seed)
+    pub fn new(shape: RunShape, seed: u64) -> Self {
+        Self::for_runs(0, shape, seed)
     }
 
-    /// The draws of the runs `first_run..first_run + runs` of [`Noise::new`] with the same
-    /// seed and dimensions: run `r` of this noise is run `first_run + r` of the whole
+    /// The draws of the runs `first_run..first_run + shape.runs` of [`Noise::new`] with the
+    /// same seed and dimensions: run `r` of this noise is run `first_run + r` of the whole
     /// experiment (its own streams, see [`Noise`]), so a long experiment can be simulated
     /// block of runs by block of runs with the same draws, and errors name the global run
     /// ([`Noise::first_run`]).
     ///
     /// ```
-    /// use apcd::linear::Noise;
-    /// let all = Noise::new(10, 5, 2, 1, 1, 3);
-    /// let block = Noise::for_runs(4, 3, 5, 2, 1, 1, 3);
+    /// use apcd::linear::{Noise, RunShape};
+    /// let all = Noise::new(RunShape::new(10, 5, 2, 1, 1), 3);
+    /// let block = Noise::for_runs(4, RunShape::new(3, 5, 2, 1, 1), 3);
     /// assert_eq!(block.first_run(), 4);
     /// assert_eq!(block.process(2), all.process(2).columns(4, 3));
     /// assert_eq!(block.selection(5), &all.selection(5)[4..7]);
     /// ```
-    pub fn for_runs(
-        first_run: usize,
-        runs: usize,
-        horizon: usize,
-        state_dim: usize,
-        action_dim: usize,
-        feature_dim: usize,
-        seed: u64,
-    ) -> Self {
-        let steps = horizon + 1;
-        let (f, r) = (first_run, runs);
+    pub fn for_runs(first_run: usize, shape: RunShape, seed: u64) -> Self {
+        let steps = shape.horizon + 1;
+        let (first, runs) = (first_run, shape.runs);
+        let normals =
+            |kind, steps, dim| draw_blocks(seed, kind, first, runs, steps, dim, standard_normal);
         Self {
             first_run,
-            runs,
-            horizon,
-            state_dim,
-            action_dim,
-            feature_dim,
-            initial: draw_blocks(seed, STREAM_INITIAL, f, r, 1, state_dim, standard_normal),
-            process: draw_blocks(
-                seed,
-                STREAM_PROCESS,
-                f,
-                r,
-                horizon,
-                state_dim,
-                standard_normal,
-            ),
-            action: draw_blocks(
-                seed,
-                STREAM_ACTION,
-                f,
-                r,
-                steps,
-                action_dim,
-                standard_normal,
-            ),
-            measurement: draw_blocks(
-                seed,
-                STREAM_MEASUREMENT,
-                f,
-                r,
-                steps,
-                feature_dim,
-                standard_normal,
-            ),
-            selection: draw_blocks(seed, STREAM_SELECTION, f, r, steps, 1, |rng| {
+            shape,
+            initial: normals(STREAM_INITIAL, 1, shape.state_dim),
+            process: normals(STREAM_PROCESS, shape.horizon, shape.state_dim),
+            action: normals(STREAM_ACTION, steps, shape.action_dim),
+            measurement: normals(STREAM_MEASUREMENT, steps, shape.feature_dim),
+            selection: draw_blocks(seed, STREAM_SELECTION, first, runs, steps, 1, |rng| {
                 rng.random::<f64>()
             }),
         }
@@ -186,14 +141,7 @@ impl Noise {
 
     /// [`Noise::new`] with the model's horizon and dimensions.
     pub fn for_model(model: &LinearGaussianModel, runs: usize, seed: u64) -> Self {
-        Self::new(
-            runs,
-            model.horizon(),
-            model.state_dim(),
-            model.action_dim(),
-            model.feature_dim(),
-            seed,
-        )
+        Self::new(RunShape::for_model(model, runs), seed)
     }
 
     /// [`Noise::for_runs`] with the model's horizon and dimensions: the runs
@@ -204,40 +152,23 @@ impl Noise {
         runs: usize,
         seed: u64,
     ) -> Self {
-        Self::for_runs(
-            first_run,
-            runs,
-            model.horizon(),
-            model.state_dim(),
-            model.action_dim(),
-            model.feature_dim(),
-            seed,
-        )
+        Self::for_runs(first_run, RunShape::for_model(model, runs), seed)
     }
 
     /// All draws zero (selection draws `s_t = 0`: a mixture picks its first component of
     /// non-zero weight): the simulation is then the noise-free recursion
     /// `x_0 = m_0`, `x_{t+1} = F_t ξ_t + f_t`, `z_t = G_t ξ_t + g_t`.
-    pub fn zeros(
-        runs: usize,
-        horizon: usize,
-        state_dim: usize,
-        action_dim: usize,
-        feature_dim: usize,
-    ) -> Self {
-        let steps = horizon + 1;
+    pub fn zeros(shape: RunShape) -> Self {
+        let (steps, runs) = (shape.horizon + 1, shape.runs);
+        let zeros = |steps: usize, dim: usize| vec![0.0; steps * dim * runs];
         Self {
             first_run: 0,
-            runs,
-            horizon,
-            state_dim,
-            action_dim,
-            feature_dim,
-            initial: vec![0.0; state_dim * runs],
-            process: vec![0.0; horizon * state_dim * runs],
-            action: vec![0.0; steps * action_dim * runs],
-            measurement: vec![0.0; steps * feature_dim * runs],
-            selection: vec![0.0; steps * runs],
+            shape,
+            initial: zeros(1, shape.state_dim),
+            process: zeros(shape.horizon, shape.state_dim),
+            action: zeros(steps, shape.action_dim),
+            measurement: zeros(steps, shape.feature_dim),
+            selection: zeros(steps, 1),
         }
     }
 
@@ -247,34 +178,16 @@ impl Noise {
         self.first_run
     }
 
-    /// `R`, the number of runs.
-    pub fn runs(&self) -> usize {
-        self.runs
-    }
-
-    /// `T`, the number of transitions.
-    pub fn horizon(&self) -> usize {
-        self.horizon
-    }
-
-    /// `n`, the length of the initial and process draws.
-    pub fn state_dim(&self) -> usize {
-        self.state_dim
-    }
-
-    /// `m`, the length of the action draws.
-    pub fn action_dim(&self) -> usize {
-        self.action_dim
-    }
-
-    /// `p`, the length of the measurement draws.
-    pub fn feature_dim(&self) -> usize {
-        self.feature_dim
+    /// The number of runs `R`, the number of transitions `T` and the lengths `n`, `m`, `p`
+    /// of the initial and process, action and measurement draws.
+    pub fn shape(&self) -> RunShape {
+        self.shape
     }
 
     /// The initial draws `e⁰` (`n × R`).
     pub fn initial(&self) -> DMatrixView<'_, f64> {
-        DMatrixView::from_slice(&self.initial, self.state_dim, self.runs)
+        self.shape
+            .step_block(&self.initial, 0, self.shape.state_dim)
     }
 
     /// The process draws `eʷ_t` (`n × R`), `t < T`.
@@ -282,30 +195,25 @@ impl Noise {
     /// # Panics
     /// If `t ≥ T`.
     pub fn process(&self, t: usize) -> DMatrixView<'_, f64> {
-        DMatrixView::from_slice(
-            block(&self.process, t, self.state_dim * self.runs),
-            self.state_dim,
-            self.runs,
-        )
+        self.shape
+            .step_block(&self.process, t, self.shape.state_dim)
     }
 
     /// The action draws `eᵘ_t` (`m × R`), `t ≤ T`.
     pub fn action(&self, t: usize) -> DMatrixView<'_, f64> {
-        DMatrixView::from_slice(self.action_slice(t), self.action_dim, self.runs)
+        self.shape
+            .step_block(&self.action, t, self.shape.action_dim)
     }
 
     /// The measurement draws `eᵛ_t` (`p × R`), `t ≤ T`.
     pub fn measurement(&self, t: usize) -> DMatrixView<'_, f64> {
-        DMatrixView::from_slice(
-            block(&self.measurement, t, self.feature_dim * self.runs),
-            self.feature_dim,
-            self.runs,
-        )
+        self.shape
+            .step_block(&self.measurement, t, self.shape.feature_dim)
     }
 
     /// The selection draws `s_t ∈ [0, 1)` of the `R` runs, `t ≤ T`.
     pub fn selection(&self, t: usize) -> &[f64] {
-        block(&self.selection, t, self.runs)
+        block(&self.selection, t, self.shape.runs)
     }
 
     /// The draws a policy consumes at step `t` in sampled mode.
@@ -317,6 +225,6 @@ impl Noise {
     }
 
     fn action_slice(&self, t: usize) -> &[f64] {
-        block(&self.action, t, self.action_dim * self.runs)
+        block(&self.action, t, self.shape.action_dim * self.shape.runs)
     }
 }

@@ -4,6 +4,7 @@
 use nalgebra::{DMatrix, DMatrixView, DVector, DVectorView, Dyn};
 
 use super::super::kernels::quad_form;
+use super::RunShape;
 use crate::demos::Demonstrations;
 use crate::error::Result;
 use crate::linalg::check_shape as shape;
@@ -21,11 +22,7 @@ use crate::steps::Steps;
 /// (`m`) and features (`p`).
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Rollout {
-    runs: usize,
-    horizon: usize,
-    state_dim: usize,
-    action_dim: usize,
-    feature_dim: usize,
+    shape: RunShape,
     pub(crate) states: Vec<f64>,
     pub(crate) actions: Vec<f64>,
     pub(crate) features: Vec<f64>,
@@ -37,41 +34,18 @@ impl Rollout {
         Self::default()
     }
 
-    pub(crate) fn reshape(&mut self, runs: usize, horizon: usize, n: usize, m: usize, p: usize) {
-        let steps = horizon + 1;
-        self.runs = runs;
-        self.horizon = horizon;
-        self.state_dim = n;
-        self.action_dim = m;
-        self.feature_dim = p;
-        self.states.resize(runs * steps * n, 0.0);
-        self.actions.resize(runs * steps * m, 0.0);
-        self.features.resize(runs * steps * p, 0.0);
+    pub(crate) fn reshape(&mut self, shape: RunShape) {
+        let len = shape.runs * (shape.horizon + 1);
+        self.shape = shape;
+        self.states.resize(len * shape.state_dim, 0.0);
+        self.actions.resize(len * shape.action_dim, 0.0);
+        self.features.resize(len * shape.feature_dim, 0.0);
     }
 
-    /// `R`.
-    pub fn runs(&self) -> usize {
-        self.runs
-    }
-
-    /// `T` (each run has `T + 1` steps).
-    pub fn horizon(&self) -> usize {
-        self.horizon
-    }
-
-    /// `n`.
-    pub fn state_dim(&self) -> usize {
-        self.state_dim
-    }
-
-    /// `m`.
-    pub fn action_dim(&self) -> usize {
-        self.action_dim
-    }
-
-    /// `p`.
-    pub fn feature_dim(&self) -> usize {
-        self.feature_dim
+    /// The number of runs `R`, the number of transitions `T` (each run has `T + 1` steps)
+    /// and the dimensions `n`, `m`, `p` of the states, actions and features.
+    pub fn shape(&self) -> RunShape {
+        self.shape
     }
 
     /// All states, shape `(T+1, R, n)`, row-major.
@@ -89,24 +63,21 @@ impl Rollout {
         &self.features
     }
 
-    fn step_block<'a>(&self, data: &'a [f64], t: usize, dim: usize) -> DMatrixView<'a, f64> {
-        let len = dim * self.runs;
-        DMatrixView::from_slice(&data[t * len..(t + 1) * len], dim, self.runs)
-    }
-
     /// The states of step `t`: the `n × R` block `[x_t of run 0 … run R−1]`.
     pub fn states_at(&self, t: usize) -> DMatrixView<'_, f64> {
-        self.step_block(&self.states, t, self.state_dim)
+        self.shape.step_block(&self.states, t, self.shape.state_dim)
     }
 
     /// The actions of step `t` (`m × R`).
     pub fn actions_at(&self, t: usize) -> DMatrixView<'_, f64> {
-        self.step_block(&self.actions, t, self.action_dim)
+        self.shape
+            .step_block(&self.actions, t, self.shape.action_dim)
     }
 
     /// The features of step `t` (`p × R`).
     pub fn features_at(&self, t: usize) -> DMatrixView<'_, f64> {
-        self.step_block(&self.features, t, self.feature_dim)
+        self.shape
+            .step_block(&self.features, t, self.shape.feature_dim)
     }
 
     fn run_block<'a>(
@@ -115,55 +86,63 @@ impl Rollout {
         r: usize,
         dim: usize,
     ) -> DMatrixView<'a, f64, Dyn, Dyn> {
-        assert!(r < self.runs, "run {r} out of range ({} runs)", self.runs);
+        assert!(
+            r < self.shape.runs,
+            "run {r} out of range ({} runs)",
+            self.shape.runs
+        );
         DMatrixView::from_slice_with_strides_generic(
             &data[r * dim..],
             Dyn(dim),
-            Dyn(self.horizon + 1),
+            Dyn(self.shape.horizon + 1),
             Dyn(1),
-            Dyn(dim * self.runs),
+            Dyn(dim * self.shape.runs),
         )
     }
 
     /// Run `r`'s states: the `n × (T+1)` matrix `[x_0 … x_T]` (a strided view).
     pub fn run_states(&self, r: usize) -> DMatrixView<'_, f64, Dyn, Dyn> {
-        self.run_block(&self.states, r, self.state_dim)
+        self.run_block(&self.states, r, self.shape.state_dim)
     }
 
     /// Run `r`'s actions: the `m × (T+1)` matrix `[u_0 … u_T]`.
     pub fn run_actions(&self, r: usize) -> DMatrixView<'_, f64, Dyn, Dyn> {
-        self.run_block(&self.actions, r, self.action_dim)
+        self.run_block(&self.actions, r, self.shape.action_dim)
     }
 
     /// Run `r`'s features: the `p × (T+1)` matrix `[z_0 … z_T]`.
     pub fn run_features(&self, r: usize) -> DMatrixView<'_, f64, Dyn, Dyn> {
-        self.run_block(&self.features, r, self.feature_dim)
+        self.run_block(&self.features, r, self.shape.feature_dim)
     }
 
     fn entry<'a>(&self, data: &'a [f64], r: usize, t: usize, dim: usize) -> DVectorView<'a, f64> {
-        assert!(r < self.runs, "run {r} out of range ({} runs)", self.runs);
-        let o = (t * self.runs + r) * dim;
+        assert!(
+            r < self.shape.runs,
+            "run {r} out of range ({} runs)",
+            self.shape.runs
+        );
+        let o = (t * self.shape.runs + r) * dim;
         DVectorView::from_slice(&data[o..o + dim], dim)
     }
 
     /// `x_t` of run `r`.
     pub fn state(&self, r: usize, t: usize) -> DVectorView<'_, f64> {
-        self.entry(&self.states, r, t, self.state_dim)
+        self.entry(&self.states, r, t, self.shape.state_dim)
     }
 
     /// `u_t` of run `r`.
     pub fn action(&self, r: usize, t: usize) -> DVectorView<'_, f64> {
-        self.entry(&self.actions, r, t, self.action_dim)
+        self.entry(&self.actions, r, t, self.shape.action_dim)
     }
 
     /// `z_t` of run `r`.
     pub fn feature(&self, r: usize, t: usize) -> DVectorView<'_, f64> {
-        self.entry(&self.features, r, t, self.feature_dim)
+        self.entry(&self.features, r, t, self.shape.feature_dim)
     }
 
     /// `(T+1, R, dim)` → `(R, T+1, dim)`, row-major.
     fn by_run(&self, data: &[f64], dim: usize) -> Vec<f64> {
-        let (runs, steps) = (self.runs, self.horizon + 1);
+        let (runs, steps) = (self.shape.runs, self.shape.horizon + 1);
         let mut out = vec![0.0; data.len()];
         for (t, block) in data.chunks_exact(dim * runs.max(1)).enumerate().take(steps) {
             for (r, v) in block.chunks_exact(dim).enumerate() {
@@ -177,17 +156,17 @@ impl Rollout {
     /// The states as a row-major array of shape `(R, T+1, n)`: entry `i` of `x_t` in run
     /// `r` at `(r·(T+1) + t)·n + i`.
     pub fn states_by_run(&self) -> Vec<f64> {
-        self.by_run(&self.states, self.state_dim)
+        self.by_run(&self.states, self.shape.state_dim)
     }
 
     /// The actions as a row-major array of shape `(R, T+1, m)`.
     pub fn actions_by_run(&self) -> Vec<f64> {
-        self.by_run(&self.actions, self.action_dim)
+        self.by_run(&self.actions, self.shape.action_dim)
     }
 
     /// The features as a row-major array of shape `(R, T+1, p)`.
     pub fn features_by_run(&self) -> Vec<f64> {
-        self.by_run(&self.features, self.feature_dim)
+        self.by_run(&self.features, self.shape.feature_dim)
     }
 
     /// The feature sequences `(z_0 … z_T)` of the given runs as demonstrations (in that
@@ -199,14 +178,14 @@ impl Rollout {
     /// # Panics
     /// If a run is out of range.
     pub fn feature_demonstrations(&self, runs: &[usize]) -> Result<Demonstrations> {
-        let p = self.feature_dim;
-        let mut data = Vec::with_capacity(runs.len() * (self.horizon + 1) * p);
+        let p = self.shape.feature_dim;
+        let mut data = Vec::with_capacity(runs.len() * (self.shape.horizon + 1) * p);
         for &r in runs {
-            for t in 0..=self.horizon {
+            for t in 0..=self.shape.horizon {
                 data.extend_from_slice(self.feature(r, t).as_slice());
             }
         }
-        Demonstrations::from_nan_array(runs.len(), self.horizon + 1, p, &data)
+        Demonstrations::from_nan_array(runs.len(), self.shape.horizon + 1, p, &data)
     }
 }
 
@@ -256,15 +235,21 @@ pub fn tracking_costs(
     wu: &DMatrix<f64>,
     reference: &Steps<DVector<f64>>,
 ) -> Result<Vec<f64>> {
-    let (n, m, runs) = (rollout.state_dim, rollout.action_dim, rollout.runs);
+    let RunShape {
+        runs,
+        horizon,
+        state_dim: n,
+        action_dim: m,
+        ..
+    } = rollout.shape;
     let weights = TrackingWeights {
         state: wx,
         action: wu,
         reference,
     };
-    weights.check(n, m, rollout.horizon)?;
+    weights.check(n, m, horizon)?;
     let mut costs = vec![0.0; runs];
-    for t in 0..=rollout.horizon {
+    for t in 0..=horizon {
         let xs = &rollout.states[t * runs * n..(t + 1) * runs * n];
         let us = &rollout.actions[t * runs * m..(t + 1) * runs * m];
         add_step_costs(n, m, &weights, t, xs, us, &mut costs);
