@@ -1,7 +1,7 @@
 //! Closed-loop simulation of a nonlinear model under a policy, with the common random
 //! numbers of the linear simulation ([`crate::linear::Noise`]): [`simulate`].
 
-use nalgebra::DMatrix;
+use nalgebra::{DMatrix, DMatrixView};
 
 use super::model::NonlinearModel;
 use crate::error::{Error, Result};
@@ -97,12 +97,19 @@ pub fn simulate<P: BatchPolicy + ?Sized>(
         shape("policy action", Some(t), u.nrows(), u.ncols(), m, runs)?;
         check_block("action", u.as_slice(), m, t)?;
         out.actions[t * bm..(t + 1) * bm].copy_from_slice(u.as_slice());
+        let (xs, us) = (x.as_slice(), u.as_slice());
+        // z_t = h_t(x_t, u_t) + chol(R_t) eᵛ_t
         let z = &mut out.features[t * bp..(t + 1) * bp];
-        features(&factors, fun, t, noise, x.as_slice(), u.as_slice(), z);
+        let h = |x: &[f64], u: &[f64], z: &mut [f64]| fun.feature(t, x, u, z);
+        let chol = Some(factors.feature_noise_factor(t));
+        noisy_step((n, m), xs, us, h, chol, noise.measurement(t), z);
         check_block("feature", z, p, t)?;
         if t < horizon {
+            // x_{t+1} = f_t(x_t, u_t) + L_t eʷ_t
             let next = &mut out.states[(t + 1) * bn..(t + 2) * bn];
-            transition(&factors, fun, t, noise, x.as_slice(), u.as_slice(), next);
+            let f = |x: &[f64], u: &[f64], next: &mut [f64]| fun.transition(t, x, u, next);
+            let l = factors.process_noise_factor(t);
+            noisy_step((n, m), xs, us, f, l, noise.process(t), next);
             check_block("state", next, n, t + 1)?;
             x.as_mut_slice().copy_from_slice(next);
         }
@@ -122,42 +129,24 @@ fn initial_states(factors: &Simulator, noise: &Noise, x: &mut [f64]) {
     }
 }
 
-/// `z_t = h_t(x_t, u_t) + chol(R_t) eᵛ_t` for every run.
-fn features(
-    factors: &Simulator,
-    fun: &dyn super::ModelFunctions,
-    t: usize,
-    noise: &Noise,
+/// `out_r = g(x_r, u_r) + L e_r` for every run `r` of the step (`n × R` states `x`,
+/// `m × R` actions `u`, the `dim × R` block `out`), with `e_r` column `r` of the `dim × R`
+/// draws and `L` column-major `dim × dim` (no `L e_r` for `L = None`): the features
+/// `z_t = h_t(x_t, u_t) + chol(R_t) eᵛ_t` and the transition
+/// `x_{t+1} = f_t(x_t, u_t) + L_t eʷ_t` of every run.
+fn noisy_step(
+    (n, m): (usize, usize),
     x: &[f64],
     u: &[f64],
-    z: &mut [f64],
+    g: impl Fn(&[f64], &[f64], &mut [f64]),
+    factor: Option<&[f64]>,
+    draws: DMatrixView<'_, f64>,
+    out: &mut [f64],
 ) {
-    let (n, m, p) = (fun.state_dim(), fun.action_dim(), fun.feature_dim());
-    let draws = noise.measurement(t);
-    let chol = factors.feature_noise_factor(t);
-    for (r, zr) in z.chunks_exact_mut(p).enumerate() {
-        fun.feature(t, &x[r * n..(r + 1) * n], &u[r * m..(r + 1) * m], zr);
-        add_factor_times(chol, draws.column(r).as_slice(), zr);
-    }
-}
-
-/// `x_{t+1} = f_t(x_t, u_t) + L_t eʷ_t` for every run.
-fn transition(
-    factors: &Simulator,
-    fun: &dyn super::ModelFunctions,
-    t: usize,
-    noise: &Noise,
-    x: &[f64],
-    u: &[f64],
-    next: &mut [f64],
-) {
-    let (n, m) = (fun.state_dim(), fun.action_dim());
-    let draws = noise.process(t);
-    let factor = factors.process_noise_factor(t);
-    for (r, xr) in next.chunks_exact_mut(n).enumerate() {
-        fun.transition(t, &x[r * n..(r + 1) * n], &u[r * m..(r + 1) * m], xr);
+    for (r, out_r) in out.chunks_exact_mut(draws.nrows()).enumerate() {
+        g(&x[r * n..(r + 1) * n], &u[r * m..(r + 1) * m], out_r);
         if let Some(l) = factor {
-            add_factor_times(l, draws.column(r).as_slice(), xr);
+            add_factor_times(l, draws.column(r).as_slice(), out_r);
         }
     }
 }
