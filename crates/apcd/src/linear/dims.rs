@@ -35,6 +35,13 @@ allocator_alias! {
         Allocator<U1, N>, Allocator<U1, M>, Allocator<U1, D>, Allocator<U1, P>,
 }
 
+allocator_alias! {
+    /// The allocators of an emission factor of joint (`D`) and feature (`P`) dimensions
+    /// (`emission::EmissionFactor`).
+    EmissionAlloc<D, P>:
+        Allocator<P, D>, Allocator<P, P>, Allocator<D, P>, Allocator<D, D>, Allocator<P>,
+}
+
 /// The four dimensions of a linear-Gaussian model, as dimension values.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Dims<N, M, D, P> {

@@ -8,7 +8,7 @@
 
 use nalgebra::{Cholesky, DMatrix, DefaultAllocator, OMatrix, OVector};
 
-use super::dims::{typed, typed_v, Alloc, Dims};
+use super::dims::{typed, typed_v, Alloc, Dims, EmissionAlloc};
 use super::model::LinearGaussianModel;
 use crate::demos::Demonstrations;
 use crate::error::{Error, Result};
@@ -17,11 +17,7 @@ use crate::error::{Error, Result};
 #[derive(Debug, Clone)]
 pub(crate) struct EmissionFactor<D: nalgebra::Dim, P: nalgebra::Dim>
 where
-    DefaultAllocator: nalgebra::allocator::Allocator<P, D>
-        + nalgebra::allocator::Allocator<P, P>
-        + nalgebra::allocator::Allocator<D, P>
-        + nalgebra::allocator::Allocator<D, D>
-        + nalgebra::allocator::Allocator<P>,
+    DefaultAllocator: EmissionAlloc<D, P>,
 {
     /// `|o|`.
     pub observed: usize,
@@ -39,11 +35,7 @@ where
 
 impl<D: nalgebra::Dim, P: nalgebra::Dim> EmissionFactor<D, P>
 where
-    DefaultAllocator: nalgebra::allocator::Allocator<P, D>
-        + nalgebra::allocator::Allocator<P, P>
-        + nalgebra::allocator::Allocator<D, P>
-        + nalgebra::allocator::Allocator<D, D>
-        + nalgebra::allocator::Allocator<P>,
+    DefaultAllocator: EmissionAlloc<D, P>,
 {
     /// Factorises `R_oo` and forms `G_oᵀ R_oo⁻¹` and `r2` (docs/derivation.md §3.1).
     fn new(
