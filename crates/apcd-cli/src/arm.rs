@@ -101,10 +101,10 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
 
     let t = &out.teacher;
     let teacher = TeacherFile {
-        iterations: t.iterations,
-        converged: t.converged,
-        objective: t.objective,
-        steps: (0..t.nominal_state.len())
+        iterations: t.iteration.iterations,
+        converged: t.iteration.converged,
+        objective: t.iteration.objective,
+        steps: (0..t.iteration.nominal_state.len())
             .map(|k| TeacherStep {
                 gain: t
                     .policy
@@ -113,8 +113,8 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
                     .map(|r| r.iter().copied().collect())
                     .collect(),
                 offset: t.policy.offset(k).iter().copied().collect(),
-                nominal_state: t.nominal_state[k].iter().copied().collect(),
-                nominal_action: t.nominal_action[k].iter().copied().collect(),
+                nominal_state: t.iteration.nominal_state[k].iter().copied().collect(),
+                nominal_action: t.iteration.nominal_action[k].iter().copied().collect(),
             })
             .collect(),
     };

@@ -305,15 +305,27 @@ fn learn_nonlinear(args: &Args, model: &NonlinearModel) -> anyhow::Result<Learne
     let (json, not_converged, iterations) = match args.method {
         Method::Natural => {
             let sol = nonlinear::natural(model, &demos, &options).with_context(&what)?;
-            let bad = if sol.converged { vec![] } else { vec![0] };
-            (encode_nonlinear_natural(&sol), bad, vec![sol.iterations])
+            let bad = if sol.iteration.converged {
+                vec![]
+            } else {
+                vec![0]
+            };
+            (
+                encode_nonlinear_natural(&sol),
+                bad,
+                vec![sol.iteration.iterations],
+            )
         }
         Method::Vanilla => {
             let sol = nonlinear::vanilla(model, &demos, &options).with_context(&what)?;
             let bad = (0..sol.components().len())
-                .filter(|&n| !sol.components()[n].converged)
+                .filter(|&n| !sol.components()[n].iteration.converged)
                 .collect();
-            let its = sol.components().iter().map(|c| c.iterations).collect();
+            let its = sol
+                .components()
+                .iter()
+                .map(|c| c.iteration.iterations)
+                .collect();
             (encode_nonlinear_vanilla(sol.components()), bad, its)
         }
     };

@@ -691,7 +691,8 @@ pub fn run(
             let sol = lib(ctx, nonlinear::natural(&models[k], &d, &cfg.options))?;
             let score = lib(
                 ctx,
-                exp.eval.score(&sol.policy, sol.converged, keep(k, n, i)),
+                exp.eval
+                    .score(&sol.policy, sol.iteration.converged, keep(k, n, i)),
             );
             tick();
             score
@@ -709,7 +710,10 @@ pub fn run(
                 nonlinear::vanilla_component(&models[k], &exp.demos, seq, &cfg.options),
             )?;
             tick();
-            Ok((Arc::new(PreparedComponent::new(c.component)), c.converged))
+            Ok((
+                Arc::new(PreparedComponent::new(c.component)),
+                c.iteration.converged,
+            ))
         })
         .collect::<Result<_, ExperimentError>>()?;
     let component = |k: usize, seq: usize| {
@@ -749,9 +753,9 @@ pub fn run(
     }
     let teacher = ArmTeacher {
         mean_cost: exp.eval.teacher_mean,
-        nominal_cost: exp.teacher.objective,
-        iterations: exp.teacher.iterations,
-        converged: exp.teacher.converged,
+        nominal_cost: exp.teacher.iteration.objective,
+        iterations: exp.teacher.iteration.iterations,
+        converged: exp.teacher.iteration.converged,
     };
     Ok(ArmOutput {
         teacher_hands: hand_paths(&exp.eval.arm, &exp.teacher_rollout),
@@ -811,13 +815,16 @@ mod tests {
         let zeros = Noise::zeros(RunShape::new(3, s.horizon, 4, 2, 2));
         let r = nonlinear::simulate(model, &exp.teacher.policy, &zeros, ActionMode::Mean).unwrap();
         for c in exp.eval.costs(&r) {
-            assert!((c - exp.teacher.objective).abs() <= 1e-9 * c, "{c}");
+            assert!(
+                (c - exp.teacher.iteration.objective).abs() <= 1e-9 * c,
+                "{c}"
+            );
         }
-        assert!(exp.teacher.converged);
+        assert!(exp.teacher.iteration.converged);
         assert!(exp
             .teacher_costs
             .iter()
-            .all(|&c| c != exp.teacher.objective));
+            .all(|&c| c != exp.teacher.iteration.objective));
         // The demonstrations are the first experiments' recorded features.
         assert_eq!(exp.demos.len(), s.demo_pool);
         let z = exp.teacher_rollout.run_features(1);

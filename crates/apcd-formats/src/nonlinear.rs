@@ -8,7 +8,7 @@ use std::sync::Arc;
 
 use apcd::linear::{InitialState, LinearGaussianPolicy, Prior, VanillaComponent};
 use apcd::nonlinear::{
-    ModelFunctions, NonlinearModel, NonlinearNaturalSolution, NonlinearParams,
+    Iteration, ModelFunctions, NonlinearModel, NonlinearNaturalSolution, NonlinearParams,
     NonlinearVanillaComponent, Pendulum, PlanarArm,
 };
 use apcd::Steps;
@@ -221,8 +221,14 @@ pub fn encode_nonlinear_natural(sol: &NonlinearNaturalSolution) -> String {
             let v = sol.value.at(t);
             f.push(("value_hessian", matrix_json(&v.hessian)));
             f.push(("value_gradient", vector_json(&v.gradient)));
-            f.push(("nominal_state", vector_json(&sol.nominal_state[t])));
-            f.push(("nominal_action", vector_json(&sol.nominal_action[t])));
+            f.push((
+                "nominal_state",
+                vector_json(&sol.iteration.nominal_state[t]),
+            ));
+            f.push((
+                "nominal_action",
+                vector_json(&sol.iteration.nominal_action[t]),
+            ));
             obj(f)
         })
         .collect();
@@ -231,20 +237,14 @@ pub fn encode_nonlinear_natural(sol: &NonlinearNaturalSolution) -> String {
         ("horizon", Json::UInt(p.horizon() as u64)),
         ("state_dim", Json::UInt(p.state_dim() as u64)),
         ("action_dim", Json::UInt(p.action_dim() as u64)),
-        ("iterations", Json::UInt(sol.iterations as u64)),
-        ("converged", Json::Bool(sol.converged)),
+        ("iterations", Json::UInt(sol.iteration.iterations as u64)),
+        ("converged", Json::Bool(sol.iteration.converged)),
         ("steps", Json::Array(steps)),
     ])
     .pretty()
 }
 
-fn component_json(
-    c: &VanillaComponent,
-    nominal_state: &[DVector<f64>],
-    nominal_action: &[DVector<f64>],
-    iterations: usize,
-    converged: bool,
-) -> Json {
+fn component_json(c: &VanillaComponent, it: &Iteration) -> Json {
     let steps = (0..=c.policy.horizon())
         .map(|t| {
             let mut f = policy_step(&c.policy, t);
@@ -254,15 +254,15 @@ fn component_json(
             let v = c.value.at(t);
             f.push(("value_hessian", matrix_json(&v.hessian)));
             f.push(("value_gradient", vector_json(&v.gradient)));
-            f.push(("nominal_state", vector_json(&nominal_state[t])));
-            f.push(("nominal_action", vector_json(&nominal_action[t])));
+            f.push(("nominal_state", vector_json(&it.nominal_state[t])));
+            f.push(("nominal_action", vector_json(&it.nominal_action[t])));
             obj(f)
         })
         .collect();
     obj(vec![
         ("log_likelihood", Json::number(c.log_likelihood)),
-        ("iterations", Json::UInt(iterations as u64)),
-        ("converged", Json::Bool(converged)),
+        ("iterations", Json::UInt(it.iterations as u64)),
+        ("converged", Json::Bool(it.converged)),
         ("steps", Json::Array(steps)),
     ])
 }
@@ -279,15 +279,7 @@ pub fn encode_nonlinear_vanilla(components: &[NonlinearVanillaComponent]) -> Str
     let first = &components[0].component.policy;
     let comps = components
         .iter()
-        .map(|c| {
-            component_json(
-                &c.component,
-                &c.nominal_state,
-                &c.nominal_action,
-                c.iterations,
-                c.converged,
-            )
-        })
+        .map(|c| component_json(&c.component, &c.iteration))
         .collect();
     obj(vec![
         ("method", Json::String("vanilla".into())),

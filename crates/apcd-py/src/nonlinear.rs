@@ -616,6 +616,19 @@ struct Iteration {
     objective: Option<(f64, Vec<f64>)>,
 }
 
+impl From<nl::Iteration> for Iteration {
+    /// A library solution's iteration (its objective known).
+    fn from(it: nl::Iteration) -> Self {
+        Self {
+            nominal_state: it.nominal_state,
+            nominal_action: it.nominal_action,
+            iterations: it.iterations,
+            converged: it.converged,
+            objective: Some((it.objective, it.objective_trace)),
+        }
+    }
+}
+
 impl Iteration {
     fn nominal_state<'py>(&self, py: Python<'py>) -> Bound<'py, PyAny> {
         stack_vectors(py, &self.nominal_state)
@@ -631,10 +644,18 @@ impl Iteration {
             .as_ref()
             .map(|(_, trace)| to_numpy(py, &[trace.len()], trace.clone()))
     }
-    /// The objective fields of the library's solutions (NaN and empty when unknown; the
-    /// policy files do not contain them).
-    fn objective_parts(&self) -> (f64, Vec<f64>) {
-        self.objective.clone().unwrap_or((f64::NAN, Vec::new()))
+    /// The iteration of the library's solutions (objective NaN and trace empty when
+    /// unknown; the policy files do not contain them).
+    fn to_library(&self) -> nl::Iteration {
+        let (objective, objective_trace) = self.objective.clone().unwrap_or((f64::NAN, Vec::new()));
+        nl::Iteration {
+            nominal_state: self.nominal_state.clone(),
+            nominal_action: self.nominal_action.clone(),
+            iterations: self.iterations,
+            converged: self.converged,
+            objective,
+            objective_trace,
+        }
     }
 }
 
@@ -719,17 +740,10 @@ impl NonlinearNaturalPolicy {
     /// The library's solution, for the policy file.
     fn solution(slf: &Bound<'_, Self>) -> nl::NonlinearNaturalSolution {
         let sol = &slf.as_super().get().sol;
-        let it = &slf.get().it;
-        let (objective, objective_trace) = it.objective_parts();
         nl::NonlinearNaturalSolution {
             policy: sol.policy.clone(),
             value: sol.value.clone(),
-            nominal_state: it.nominal_state.clone(),
-            nominal_action: it.nominal_action.clone(),
-            iterations: it.iterations,
-            converged: it.converged,
-            objective,
-            objective_trace,
+            iteration: slf.get().it.to_library(),
         }
     }
 }
@@ -808,17 +822,9 @@ impl NonlinearVanillaPolicy {
             .components()
             .iter()
             .zip(its.iter())
-            .map(|(c, it)| {
-                let (objective, objective_trace) = it.objective_parts();
-                nl::NonlinearVanillaComponent {
-                    component: apcd::linear::VanillaComponent::clone(c),
-                    nominal_state: it.nominal_state.clone(),
-                    nominal_action: it.nominal_action.clone(),
-                    iterations: it.iterations,
-                    converged: it.converged,
-                    objective,
-                    objective_trace,
-                }
+            .map(|(c, it)| nl::NonlinearVanillaComponent {
+                component: apcd::linear::VanillaComponent::clone(c),
+                iteration: it.to_library(),
             })
             .collect();
         apcd_formats::nonlinear::encode_nonlinear_vanilla(&components)
@@ -898,15 +904,13 @@ pub(crate) fn natural(
     let d = lin::demonstrations_for(py, demos, model.feature_dim(), model.horizon())?;
     let options = iterate.options();
     let sol = py.detach(|| nl::natural(model, &d, &options)).py()?;
-    let bad = if sol.converged { vec![] } else { vec![0] };
-    iterate.report(py, "natural", &bad)?;
-    let it = Iteration {
-        nominal_state: sol.nominal_state,
-        nominal_action: sol.nominal_action,
-        iterations: sol.iterations,
-        converged: sol.converged,
-        objective: Some((sol.objective, sol.objective_trace)),
+    let bad = if sol.iteration.converged {
+        vec![]
+    } else {
+        vec![0]
     };
+    iterate.report(py, "natural", &bad)?;
+    let it = Iteration::from(sol.iteration);
     let policy = NaturalSolution {
         policy: sol.policy,
         value: sol.value,
@@ -925,19 +929,13 @@ pub(crate) fn vanilla(
     let options = iterate.options();
     let sol = py.detach(|| nl::vanilla(model, &d, &options)).py()?;
     let bad: Vec<usize> = (0..sol.components().len())
-        .filter(|&n| !sol.components()[n].converged)
+        .filter(|&n| !sol.components()[n].iteration.converged)
         .collect();
     iterate.report(py, "vanilla", &bad)?;
     let (components, policy) = sol.into_parts();
     let its = components
         .into_iter()
-        .map(|c| Iteration {
-            nominal_state: c.nominal_state,
-            nominal_action: c.nominal_action,
-            iterations: c.iterations,
-            converged: c.converged,
-            objective: Some((c.objective, c.objective_trace)),
-        })
+        .map(|c| Iteration::from(c.iteration))
         .collect();
     wrap_vanilla(py, VanillaSolution { policy }, its)
 }

@@ -85,12 +85,12 @@ fn bench(c: &mut Criterion) {
     let v = vanilla_component(&model, &one, 0, &options).unwrap();
     eprintln!(
         "V-APCD arm T=1000: {} iterations, converged {}",
-        v.iterations, v.converged
+        v.iteration.iterations, v.iteration.converged
     );
     let n = natural(&model, &fifty, &options).unwrap();
     eprintln!(
         "N-APCD arm T=1000 N=50: {} iterations, converged {}",
-        n.iterations, n.converged
+        n.iteration.iterations, n.iteration.converged
     );
     let mut g = c.benchmark_group("nonlinear");
     g.sample_size(20);

@@ -5,7 +5,7 @@
 use nalgebra::{Cholesky, DMatrix, DVector};
 
 use super::model::NonlinearModel;
-use super::{backtrack, rollout_about, IterationOptions};
+use super::{iterate_line_search, rollout_about, Iteration, IterationOptions};
 use crate::error::{Error, Result};
 use crate::linear::{LinearGaussianPolicy, LinearGaussianStep};
 
@@ -166,24 +166,18 @@ fn check_weight(what: &str, w: &DMatrix<f64>, definite: bool) -> Result<()> {
 /// feedback about it.
 #[derive(Debug, Clone)]
 pub struct IlqrSolution {
-    /// `x̄_t`, `t = 0..=T` (`x̄_0` the model's initial mean).
-    pub nominal_state: Vec<DVector<f64>>,
-    /// `ū_t`, `t = 0..=T`.
-    pub nominal_action: Vec<DVector<f64>>,
     /// The feedback gains `K_t` of the last backward pass (about the final nominal).
     pub gains: Vec<DMatrix<f64>>,
     /// The closed-loop teacher `u_t ~ N(ū_t + K_t (x_t − x̄_t), Q_uu,t⁻¹)`: gain `K_t`,
     /// offset `ū_t − K_t x̄_t`, covariance the inverse of the action Hessian of the
     /// cost-to-go (the mean is the iLQR feedback law; the teacher acts by it).
     pub policy: LinearGaussianPolicy,
-    /// The backward passes run (the final one about the result included).
-    pub iterations: usize,
-    /// Whether the full step changed `J` by at most `tolerance · |J|`.
-    pub converged: bool,
-    /// `J` at the nominal.
-    pub objective: f64,
-    /// `J` at the initial nominal and after every accepted step (non-increasing).
-    pub objective_trace: Vec<f64>,
+    /// The nominal trajectory `x̄_t`, `ū_t` (`x̄_0` the model's initial mean) and how the
+    /// iteration went: `iterations` counts the backward passes (the final one about the
+    /// result included), `converged` says whether the full step changed `J` by at most
+    /// `tolerance · |J|`, `objective` is `J` at the nominal and `objective_trace` `J` at
+    /// the initial nominal and after every accepted step.
+    pub iteration: Iteration,
 }
 
 /// One backward pass: per step the feed-forward `k_t`, the gain `K_t` and `Q_uu,t`.
@@ -341,46 +335,26 @@ pub fn ilqr(
 ) -> Result<IlqrSolution> {
     options.validate()?;
     cost.check_fits(model)?;
-    let mut nominal = open_loop_rollout(model, initial_actions)?;
-    let mut j = cost.trajectory_cost(model, &nominal)?;
-    let mut trace = vec![j];
-    let mut iterations = 0;
-    let mut converged = false;
-    while iterations + 1 < options.max_iterations {
-        let back = backward_pass(model, cost, &nominal)?;
-        iterations += 1;
+    let nominal = open_loop_rollout(model, initial_actions)?;
+    let j = cost.trajectory_cost(model, &nominal)?;
+    let (back, iteration) = iterate_line_search(
+        model.state_dim(),
+        nominal,
+        j,
+        options,
+        |nominal| backward_pass(model, cost, nominal),
         // A forward pass that leaves the finite numbers is rejected like a worse one.
-        let (accepted, done) = backtrack(
-            &mut nominal,
-            &mut j,
-            &mut trace,
-            options.tolerance,
-            options.max_halvings,
-            |nominal, alpha| {
-                let cand = forward_pass(model, &back, nominal, alpha).ok()?;
-                let j_new = cost.trajectory_cost(model, &cand).ok()?;
-                Some((cand, j_new))
-            },
-        );
-        converged = done;
-        if converged || !accepted {
-            break;
-        }
-    }
-    let back = backward_pass(model, cost, &nominal)?;
-    iterations += 1;
-    let n = model.state_dim();
-    let d = nominal[0].len();
-    let nominal_state: Vec<DVector<f64>> =
-        nominal.iter().map(|v| v.rows(0, n).into_owned()).collect();
-    let nominal_action: Vec<DVector<f64>> = nominal
-        .iter()
-        .map(|v| v.rows(n, d - n).into_owned())
-        .collect();
-    let steps = (0..nominal.len())
+        |back, nominal, alpha| {
+            let cand = forward_pass(model, back, nominal, alpha).ok()?;
+            let j_new = cost.trajectory_cost(model, &cand).ok()?;
+            Some((cand, j_new))
+        },
+    )?;
+    let (xs, us) = (&iteration.nominal_state, &iteration.nominal_action);
+    let steps = (0..xs.len())
         .map(|t| {
             let gain = back.gains[t].clone();
-            let offset = &nominal_action[t] - &gain * &nominal_state[t];
+            let offset = &us[t] - &gain * &xs[t];
             let cov = Cholesky::new(back.q_uu[t].clone())
                 .ok_or_else(|| Error::not_pd("Q_uu", Some(t)))?
                 .inverse();
@@ -389,13 +363,8 @@ pub fn ilqr(
         })
         .collect::<Result<Vec<_>>>()?;
     Ok(IlqrSolution {
-        nominal_state,
-        nominal_action,
         gains: back.gains,
         policy: LinearGaussianPolicy::new(steps),
-        iterations,
-        converged,
-        objective: j,
-        objective_trace: trace,
+        iteration,
     })
 }

@@ -106,6 +106,53 @@ impl IterationOptions {
     }
 }
 
+/// The trajectory a nonlinear iteration ended at, and how it went: the part the N-APCD
+/// ([`NonlinearNaturalSolution`]), each V-APCD component ([`NonlinearVanillaComponent`])
+/// and the iLQR teacher ([`IlqrSolution`]) share. Each of them says what its nominal
+/// trajectory, its iterations and its objective are.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Iteration {
+    /// The nominal states `x̄_t`, `t = 0..=T`.
+    pub nominal_state: Vec<DVector<f64>>,
+    /// The nominal actions `ū_t`, `t = 0..=T`.
+    pub nominal_action: Vec<DVector<f64>>,
+    /// The number of linearised solves run, the final one about the nominal included.
+    pub iterations: usize,
+    /// Whether the relative change of the objective fell below the tolerance.
+    pub converged: bool,
+    /// The objective at the nominal.
+    pub objective: f64,
+    /// The objective at the initial nominal and after every accepted step
+    /// (non-increasing).
+    pub objective_trace: Vec<f64>,
+}
+
+impl Iteration {
+    /// The iteration that ended at `nominal` (`ξ̄_t = (x̄_t, ū_t)`, `x̄_t` its first `n`
+    /// entries).
+    pub(crate) fn new(
+        nominal: &[DVector<f64>],
+        n: usize,
+        iterations: usize,
+        converged: bool,
+        objective: f64,
+        objective_trace: Vec<f64>,
+    ) -> Self {
+        let d = nominal[0].len();
+        Self {
+            nominal_state: nominal.iter().map(|v| v.rows(0, n).into_owned()).collect(),
+            nominal_action: nominal
+                .iter()
+                .map(|v| v.rows(n, d - n).into_owned())
+                .collect(),
+            iterations,
+            converged,
+            objective,
+            objective_trace,
+        }
+    }
+}
+
 /// `|J_old − J_new| ≤ tol · |J_old|` (with `J_old = 0` only an exact tie counts).
 pub(crate) fn small_change(old: f64, new: f64, tol: f64) -> bool {
     (old - new).abs() <= tol * old.abs()
@@ -178,4 +225,47 @@ pub(crate) fn backtrack<T>(
         alpha *= 0.5;
     }
     (false, false)
+}
+
+/// The outer iteration shared by the N-APCD and the iLQR teacher (docs/nonlinear.md §9.4,
+/// §9.7), from the nominal `ξ̄_{0:T}` of objective `j`: `solve` about the nominal (the
+/// linearised N-APCD, the backward pass), then the line search [`backtrack`] on
+/// `candidate(solution, ξ̄, α)`; repeated until the line search converges or accepts
+/// nothing, or `max_iterations − 1` solves have run; then a final `solve` about the
+/// result. Returns that final solution and the [`Iteration`] (`x̄_t` the first `n` entries
+/// of `ξ̄_t`).
+///
+/// # Errors
+/// The first error of `solve`.
+pub(crate) fn iterate_line_search<S>(
+    n: usize,
+    mut nominal: Vec<DVector<f64>>,
+    mut j: f64,
+    options: &IterationOptions,
+    mut solve: impl FnMut(&[DVector<f64>]) -> Result<S>,
+    mut candidate: impl FnMut(&S, &[DVector<f64>], f64) -> Option<(Vec<DVector<f64>>, f64)>,
+) -> Result<(S, Iteration)> {
+    let mut trace = vec![j];
+    let mut iterations = 0;
+    let mut converged = false;
+    while iterations + 1 < options.max_iterations {
+        let solution = solve(&nominal)?;
+        iterations += 1;
+        let (accepted, done) = backtrack(
+            &mut nominal,
+            &mut j,
+            &mut trace,
+            options.tolerance,
+            options.max_halvings,
+            |nominal, alpha| candidate(&solution, nominal, alpha),
+        );
+        converged = done;
+        if converged || !accepted {
+            break;
+        }
+    }
+    let solution = solve(&nominal)?;
+    iterations += 1;
+    let iteration = Iteration::new(&nominal, n, iterations, converged, j, trace);
+    Ok((solution, iteration))
 }

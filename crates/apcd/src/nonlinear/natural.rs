@@ -5,7 +5,7 @@ use nalgebra::DVector;
 use super::init;
 use super::model::NonlinearModel;
 use super::objective::{FeatureGroups, Objective};
-use super::{backtrack, rollout_about, IterationOptions};
+use super::{iterate_line_search, rollout_about, Iteration, IterationOptions};
 use crate::demos::Demonstrations;
 use crate::error::Result;
 use crate::linear::{self, LinearGaussianPolicy, ValueFunctions};
@@ -18,18 +18,12 @@ pub struct NonlinearNaturalSolution {
     pub policy: LinearGaussianPolicy,
     /// `V•_t` of the linearised model.
     pub value: ValueFunctions,
-    /// The nominal states `x̄_t` (`x̄_0 = m_0`, `x̄_{t+1} = f_t(x̄_t, ū_t)`), `t = 0..=T`.
-    pub nominal_state: Vec<DVector<f64>>,
-    /// The nominal actions `ū_t`, `t = 0..=T`.
-    pub nominal_action: Vec<DVector<f64>>,
-    /// The number of linearised N-APCD solves (the final one about the nominal included).
-    pub iterations: usize,
-    /// Whether the relative change of the cost fell below the tolerance.
-    pub converged: bool,
-    /// The deterministic cost at the nominal trajectory.
-    pub objective: f64,
-    /// The cost at the initial nominal and after every accepted step (non-increasing).
-    pub objective_trace: Vec<f64>,
+    /// The nominal trajectory (`x̄_0 = m_0`, `x̄_{t+1} = f_t(x̄_t, ū_t)`) and how the
+    /// iteration went: `iterations` counts the linearised N-APCD solves (the final one
+    /// about the nominal included), `converged` says whether the relative change of the
+    /// cost fell below the tolerance, `objective` is the deterministic cost at the nominal
+    /// and `objective_trace` the cost at the initial nominal and after every accepted step.
+    pub iteration: Iteration,
 }
 
 /// Rolls the mean policy through the nonlinear dynamics with the feed-forward step scaled
@@ -95,49 +89,24 @@ pub fn natural(
             j = j_cand;
         }
     }
-    let mut trace = vec![j];
-    let mut iterations = 0;
-    let mut converged = false;
-    while iterations + 1 < options.max_iterations {
-        let lm = model.linear_model(model.linearise(&nominal)?)?;
-        let sol = linear::natural(&lm, demos)?;
-        iterations += 1;
+    let (sol, iteration) = iterate_line_search(
+        model.state_dim(),
+        nominal,
+        j,
+        options,
+        |nominal| linear::natural(&model.linear_model(model.linearise(nominal)?)?, demos),
         // A rollout that leaves the finite numbers is rejected like a worse one.
-        let (accepted, done) = backtrack(
-            &mut nominal,
-            &mut j,
-            &mut trace,
-            options.tolerance,
-            options.max_halvings,
-            |nominal, alpha| {
-                let cand = rollout(model, &sol.policy, nominal, alpha).ok()?;
-                let j_new = objective
-                    .control_cost(&cand, &groups)
-                    .unwrap_or(f64::INFINITY);
-                Some((cand, j_new))
-            },
-        );
-        converged = done;
-        if converged || !accepted {
-            break;
-        }
-    }
-    iterations += 1;
-    let lm = model.linear_model(model.linearise(&nominal)?)?;
-    let sol = linear::natural(&lm, demos)?;
-    let n = model.state_dim();
-    let d = nominal[0].len();
+        |sol, nominal, alpha| {
+            let cand = rollout(model, &sol.policy, nominal, alpha).ok()?;
+            let j_new = objective
+                .control_cost(&cand, &groups)
+                .unwrap_or(f64::INFINITY);
+            Some((cand, j_new))
+        },
+    )?;
     Ok(NonlinearNaturalSolution {
         policy: sol.policy,
         value: sol.value,
-        nominal_state: nominal.iter().map(|v| v.rows(0, n).into_owned()).collect(),
-        nominal_action: nominal
-            .iter()
-            .map(|v| v.rows(n, d - n).into_owned())
-            .collect(),
-        iterations,
-        converged,
-        objective: j,
-        objective_trace: trace,
+        iteration,
     })
 }

@@ -6,7 +6,7 @@ use nalgebra::{DMatrix, DVector};
 use super::init;
 use super::model::NonlinearModel;
 use super::objective::Objective;
-use super::{small_change, IterationOptions};
+use super::{small_change, Iteration, IterationOptions};
 use crate::demos::Demonstrations;
 use crate::error::Result;
 use crate::linear::{self, LinearGaussianModel, MixturePolicy, VanillaComponent};
@@ -18,19 +18,14 @@ pub struct NonlinearVanillaComponent {
     /// Policy `π*^n_t`, value quadratics, smoothing marginals `N(μ_t, C_t)` and the
     /// Laplace `log p(Z^n)`, all of the linearised model.
     pub component: VanillaComponent,
-    /// The smoothed means `μ_t` of `x_t` (the MAP trajectory at convergence), `t = 0..=T`.
-    pub nominal_state: Vec<DVector<f64>>,
-    /// The smoothed means of `u_t`, `K*_t μ_t + k*_t`, `t = 0..=T`.
-    pub nominal_action: Vec<DVector<f64>>,
-    /// The number of linearised V-APCD passes run (rejected steps and the final pass
-    /// included).
-    pub iterations: usize,
-    /// Whether the relative change of the objective fell below the tolerance.
-    pub converged: bool,
-    /// The negative log-posterior `J` (up to its constant) at the smoothed mean.
-    pub objective: f64,
-    /// `J` at the initial trajectory and after every accepted step (non-increasing).
-    pub objective_trace: Vec<f64>,
+    /// The smoothed mean trajectory (the MAP trajectory at convergence): `x̄_t = μ_t`,
+    /// `ū_t = K*_t μ_t + k*_t`; and how the iteration went: `iterations` counts the
+    /// linearised V-APCD passes run (rejected steps and the final pass included),
+    /// `converged` says whether the relative change of the objective fell below the
+    /// tolerance, `objective` is the negative log-posterior `J` (up to its constant) at
+    /// the smoothed mean and `objective_trace` `J` at the initial trajectory and after
+    /// every accepted step.
+    pub iteration: Iteration,
 }
 
 /// The V-APCD of a nonlinear model for `N` demonstrations: the components and their
@@ -63,7 +58,7 @@ impl NonlinearVanillaSolution {
 
     /// Whether every component converged.
     pub fn converged(&self) -> bool {
-        self.components.iter().all(|c| c.converged)
+        self.components.iter().all(|c| c.iteration.converged)
     }
 }
 
@@ -244,15 +239,9 @@ pub fn vanilla_component(
         }
     };
     let n = model.state_dim();
-    let d = xi[0].len();
     Ok(NonlinearVanillaComponent {
         component,
-        nominal_state: xi.iter().map(|v| v.rows(0, n).into_owned()).collect(),
-        nominal_action: xi.iter().map(|v| v.rows(n, d - n).into_owned()).collect(),
-        iterations,
-        converged,
-        objective: j,
-        objective_trace: trace,
+        iteration: Iteration::new(&xi, n, iterations, converged, j, trace),
     })
 }
 

@@ -135,9 +135,9 @@ fn non_convergence_is_reported_not_an_error() {
     };
     let v = nonlinear::vanilla(&model, &demos, &two).unwrap();
     assert!(!v.converged());
-    assert!(v.components().iter().all(|c| c.iterations <= 2));
+    assert!(v.components().iter().all(|c| c.iteration.iterations <= 2));
     let n = nonlinear::natural(&model, &demos, &two).unwrap();
-    assert!(!n.converged);
+    assert!(!n.iteration.converged);
     // With the defaults both converge, and the mixture has one component per sequence.
     let v = nonlinear::vanilla(&model, &demos, &Default::default()).unwrap();
     assert!(v.converged());
@@ -145,6 +145,7 @@ fn non_convergence_is_reported_not_an_error() {
     assert!(
         nonlinear::natural(&model, &demos, &Default::default())
             .unwrap()
+            .iteration
             .converged
     );
 }

@@ -222,20 +222,23 @@ fn check_stationary(name: &str, (model, eq, cost): (NonlinearModel, Equations, T
     let horizon = model.horizon();
     let zeros = vec![DVector::zeros(eq.m); horizon + 1];
     let sol = ilqr(&model, &cost, &zeros, &IterationOptions::default()).unwrap();
-    assert!(sol.converged, "{name}: iLQR did not converge");
+    assert!(sol.iteration.converged, "{name}: iLQR did not converge");
     assert!(
-        sol.objective_trace.windows(2).all(|w| w[1] <= w[0]),
+        sol.iteration
+            .objective_trace
+            .windows(2)
+            .all(|w| w[1] <= w[0]),
         "{name}: objective increased: {:?}",
-        sol.objective_trace
+        sol.iteration.objective_trace
     );
-    let u = stacked(&sol.nominal_action);
+    let u = stacked(&sol.iteration.nominal_action);
     let u0 = stacked(&zeros);
     // The test's own objective at the solution is the library's.
     let j = objective(&eq, &cost, &u);
     assert!(
-        (j - sol.objective).abs() <= 1e-10 * j.abs(),
+        (j - sol.iteration.objective).abs() <= 1e-10 * j.abs(),
         "{name}: J {j} vs {}",
-        sol.objective
+        sol.iteration.objective
     );
     // Stationary: the gradient is tiny compared with the gradient at the start.
     let g0 = fd_gradient(&eq, &cost, &u0).amax();
@@ -255,16 +258,16 @@ fn check_stationary(name: &str, (model, eq, cost): (NonlinearModel, Equations, T
     // The nominal states are the shooting of the nominal actions.
     let mut x = eq.x0.clone();
     for t in 0..=horizon {
-        let d = (DVector::from_column_slice(&x) - &sol.nominal_state[t]).amax();
+        let d = (DVector::from_column_slice(&x) - &sol.iteration.nominal_state[t]).amax();
         assert!(d <= 1e-12, "{name}: nominal state {t} off by {d:e}");
         // The teacher's mean action at the nominal state is the nominal action.
-        let mean = sol.policy.mean_action(t, &sol.nominal_state[t]);
-        let d = (mean - &sol.nominal_action[t]).amax();
+        let mean = sol.policy.mean_action(t, &sol.iteration.nominal_state[t]);
+        let d = (mean - &sol.iteration.nominal_action[t]).amax();
         assert!(
             d <= 1e-10,
             "{name}: policy mean at the nominal off by {d:e}"
         );
-        x = (eq.f)(&x, sol.nominal_action[t].as_slice());
+        x = (eq.f)(&x, sol.iteration.nominal_action[t].as_slice());
     }
 }
 
@@ -334,7 +337,7 @@ fn ilqr_on_a_linear_system_is_the_lqr_tracking_controller() {
         &IterationOptions::default(),
     )
     .unwrap();
-    assert!(sol.converged);
+    assert!(sol.iteration.converged);
     let teacher = lqr(&TrackingProblem {
         a: Steps::Constant(a),
         b: Steps::Constant(b),
@@ -348,7 +351,9 @@ fn ilqr_on_a_linear_system_is_the_lqr_tracking_controller() {
     for t in 0..=horizon {
         let dk = (&sol.gains[t] - &teacher.gains[t]).amax();
         assert!(dk <= 1e-9, "gain {t} differs by {dk:e}");
-        let du = (teacher.control(t, &sol.nominal_state[t]) - &sol.nominal_action[t]).amax();
+        let du = (teacher.control(t, &sol.iteration.nominal_state[t])
+            - &sol.iteration.nominal_action[t])
+            .amax();
         assert!(du <= 1e-9, "action {t} differs by {du:e}");
     }
 }

@@ -163,7 +163,7 @@ fn one_iteration_is_the_exact_linear_vanilla_apcd() {
             for n in 0..demos.len() {
                 let ctx = format!("{o:?} seed {seed} missing {missing} seq {n}");
                 let c = &got.components()[n];
-                assert_eq!(c.iterations, 1, "{ctx}");
+                assert_eq!(c.iteration.iterations, 1, "{ctx}");
                 check_component(&c.component, &want.components()[n], 1e-10, &ctx);
             }
         }
@@ -180,22 +180,26 @@ fn converged_vanilla_stays_exact_and_its_objective_never_increases() {
         let want = linear::vanilla_component(&model, &demos, 0).unwrap();
         let got = nonlinear::vanilla_component(&nl, &demos, 0, &Default::default()).unwrap();
         let ctx = format!("{o:?} seed {seed}");
-        assert!(got.converged, "{ctx}: not converged");
+        assert!(got.iteration.converged, "{ctx}: not converged");
         // One Gauss–Newton step solves a linear problem; the second confirms it.
-        assert!(got.iterations <= 3, "{ctx}: {} iterations", got.iterations);
-        non_increasing(&got.objective_trace, &ctx);
+        assert!(
+            got.iteration.iterations <= 3,
+            "{ctx}: {} iterations",
+            got.iteration.iterations
+        );
+        non_increasing(&got.iteration.objective_trace, &ctx);
         check_component(&got.component, &want, 1e-10, &ctx);
         for t in 0..=o.horizon {
             let mu = want.marginals.at(t).mean;
             assert_close_v(
-                &got.nominal_state[t],
+                &got.iteration.nominal_state[t],
                 &mu,
                 1e-10,
                 &format!("{ctx}: x̂ at {t}"),
             );
             let u = want.policy.step(t).mean(&mu);
             assert_close_v(
-                &got.nominal_action[t],
+                &got.iteration.nominal_action[t],
                 &u,
                 1e-10,
                 &format!("{ctx}: û at {t}"),
@@ -256,15 +260,15 @@ fn one_iteration_is_the_exact_linear_natural_apcd_and_the_nominal_its_mean() {
             let want = linear::natural(&model, &demos).unwrap();
             let ctx = format!("{o:?} seed {seed} missing {missing}");
             let one = nonlinear::natural(&nl, &demos, &one_iteration()).unwrap();
-            assert_eq!(one.iterations, 1, "{ctx}");
+            assert_eq!(one.iteration.iterations, 1, "{ctx}");
             let conv = nonlinear::natural(&nl, &demos, &Default::default()).unwrap();
-            assert!(conv.converged, "{ctx}: not converged");
+            assert!(conv.iteration.converged, "{ctx}: not converged");
             assert!(
-                conv.iterations <= 3,
+                conv.iteration.iterations <= 3,
                 "{ctx}: {} iterations",
-                conv.iterations
+                conv.iteration.iterations
             );
-            non_increasing(&conv.objective_trace, &ctx);
+            non_increasing(&conv.iteration.objective_trace, &ctx);
             let (xs, us) = mean_rollout(&model, &want.policy);
             for (sol, what) in [(&one, "one"), (&conv, "converged")] {
                 for t in 0..=o.horizon {
@@ -280,8 +284,18 @@ fn one_iteration_is_the_exact_linear_natural_apcd_and_the_nominal_its_mean() {
             }
             for t in 0..=o.horizon {
                 let c = format!("{ctx} at {t}");
-                assert_close_v(&conv.nominal_state[t], &xs[t], 1e-10, &format!("{c}: x̄"));
-                assert_close_v(&conv.nominal_action[t], &us[t], 1e-10, &format!("{c}: ū"));
+                assert_close_v(
+                    &conv.iteration.nominal_state[t],
+                    &xs[t],
+                    1e-10,
+                    &format!("{c}: x̄"),
+                );
+                assert_close_v(
+                    &conv.iteration.nominal_action[t],
+                    &us[t],
+                    1e-10,
+                    &format!("{c}: ū"),
+                );
             }
         }
     }

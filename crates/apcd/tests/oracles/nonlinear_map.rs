@@ -366,11 +366,11 @@ fn check_vanilla(case: Case) {
     for (k, c) in sol.components().iter().enumerate() {
         let ctx = format!("{} sequence {k}", case.name);
         assert!(
-            c.converged,
+            c.iteration.converged,
             "{ctx}: not converged in {} iterations",
-            c.iterations
+            c.iteration.iterations
         );
-        for w in c.objective_trace.windows(2) {
+        for w in c.iteration.objective_trace.windows(2) {
             assert!(w[1] <= w[0], "{ctx}: objective increased");
         }
         // The dense solver starts from the prior's mean rollout, as the iteration does.
@@ -392,8 +392,8 @@ fn check_vanilla(case: Case) {
         for t in 0..=case.model.horizon() {
             let x = map.rows(t * (n + m), n);
             let u = map.rows(t * (n + m) + n, m);
-            err = err.max((&c.nominal_state[t] - x).amax());
-            err = err.max((&c.nominal_action[t] - u).amax());
+            err = err.max((&c.iteration.nominal_state[t] - x).amax());
+            err = err.max((&c.iteration.nominal_action[t] - u).amax());
             err = err.max((c.component.marginals.mean(t) - x).amax());
         }
         // Both stop at a stationary point of the same objective: the difference is the
@@ -403,7 +403,7 @@ fn check_vanilla(case: Case) {
         let ll = c.component.log_likelihood;
         eprintln!(
             "{ctx}: {} iterations, |MAP error| {err:.2e}, log p(Z) {ll} vs Laplace {laplace}",
-            c.iterations
+            c.iteration.iterations
         );
         // The linearised model's evidence about the MAP is the Laplace approximation with
         // the Gauss–Newton Hessian (docs/nonlinear.md §9.3).
@@ -412,7 +412,11 @@ fn check_vanilla(case: Case) {
             "{ctx}: log p(Z) {ll} vs Laplace {laplace}"
         );
         // A genuinely nonlinear problem: Gauss–Newton needs more than one step.
-        assert!(c.iterations > 3, "{ctx}: only {} iterations", c.iterations);
+        assert!(
+            c.iteration.iterations > 3,
+            "{ctx}: only {} iterations",
+            c.iteration.iterations
+        );
         assert!(
             err < 1e-6,
             "{ctx}: smoothed mean differs from the dense MAP by {err:.2e}"
@@ -424,11 +428,11 @@ fn check_natural(case: Case) {
     let sol = nonlinear::natural(&case.model, &case.demos, &IterationOptions::default()).unwrap();
     let ctx = case.name;
     assert!(
-        sol.converged,
+        sol.iteration.converged,
         "{ctx}: not converged in {} iterations",
-        sol.iterations
+        sol.iteration.iterations
     );
-    for w in sol.objective_trace.windows(2) {
+    for w in sol.iteration.objective_trace.windows(2) {
         assert!(w[1] <= w[0], "{ctx}: cost increased");
     }
     let m = case.eq.m;
@@ -447,18 +451,18 @@ fn check_natural(case: Case) {
     let traj = shoot(&case, &us);
     let mut err: f64 = 0.0;
     for (t, (x, u)) in traj.iter().enumerate() {
-        err = err.max((&sol.nominal_state[t] - DVector::from_column_slice(x)).amax());
-        err = err.max((&sol.nominal_action[t] - DVector::from_column_slice(u)).amax());
+        err = err.max((&sol.iteration.nominal_state[t] - DVector::from_column_slice(x)).amax());
+        err = err.max((&sol.iteration.nominal_action[t] - DVector::from_column_slice(u)).amax());
         assert_eq!(u.len(), m);
     }
     eprintln!(
         "{ctx}: {} iterations, |optimum error| {err:.2e}",
-        sol.iterations
+        sol.iteration.iterations
     );
     assert!(
-        sol.iterations > 3,
+        sol.iteration.iterations > 3,
         "{ctx}: only {} iterations",
-        sol.iterations
+        sol.iteration.iterations
     );
     assert!(
         err < 1e-6,
@@ -466,9 +470,9 @@ fn check_natural(case: Case) {
     );
     // The final policy's mean at the nominal reproduces the nominal action.
     for t in 0..=case.model.horizon() {
-        let u = sol.policy.step(t).mean(&sol.nominal_state[t]);
+        let u = sol.policy.step(t).mean(&sol.iteration.nominal_state[t]);
         assert!(
-            (&u - &sol.nominal_action[t]).amax() < 1e-6,
+            (&u - &sol.iteration.nominal_action[t]).amax() < 1e-6,
             "{ctx}: policy off nominal at {t}"
         );
     }

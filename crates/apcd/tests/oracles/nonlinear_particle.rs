@@ -71,7 +71,7 @@ fn vanilla_marginals_match_a_particle_smoother() {
     }
     let demos = Demonstrations::new(2, vec![rows]).unwrap();
     let c = nonlinear::vanilla_component(&model, &demos, 0, &Default::default()).unwrap();
-    assert!(c.converged);
+    assert!(c.iteration.converged);
 
     // The pendulum is affine in u, so with u ~ ρ marginalised the transition of x is
     // Gaussian: x' ~ N(f(x, Kx + k), b S bᵀ + Q), b = ∂f/∂u.
