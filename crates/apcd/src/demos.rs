@@ -53,13 +53,7 @@ impl Demonstrations {
         }
         let mut flat = Vec::with_capacity(sequences.len() * steps * feature_dim);
         for (n, seq) in sequences.iter().enumerate() {
-            if seq.len() != steps || steps == 0 {
-                return Err(Error::SequenceLength {
-                    sequence: n,
-                    expected: steps.max(1),
-                    found: seq.len(),
-                });
-            }
+            check_length(n, seq.len(), steps)?;
             for (t, row) in seq.iter().enumerate() {
                 if row.len() != feature_dim {
                     return Err(Error::FeatureWidth {
@@ -312,6 +306,23 @@ impl Demonstrations {
             self.steps,
         )
     }
+}
+
+/// The length check shared by the linear and discrete demonstrations: sequence `n`, of
+/// `len` steps, must have the `steps` steps of the first sequence, and those must be at
+/// least one.
+///
+/// # Errors
+/// [`Error::SequenceLength`] naming the sequence (expecting at least one step).
+pub(crate) fn check_length(n: usize, len: usize, steps: usize) -> Result<()> {
+    if len != steps || steps == 0 {
+        return Err(Error::SequenceLength {
+            sequence: n,
+            expected: steps.max(1),
+            found: len,
+        });
+    }
+    Ok(())
 }
 
 /// The fit check shared by the linear and discrete demonstrations: `width` (the feature

@@ -65,13 +65,7 @@ impl SymbolDemonstrations {
         }
         let mut symbols = Vec::with_capacity(sequences.len() * steps);
         for (n, seq) in sequences.iter().enumerate() {
-            if seq.len() != steps || steps == 0 {
-                return Err(Error::SequenceLength {
-                    sequence: n,
-                    expected: steps.max(1),
-                    found: seq.len(),
-                });
-            }
+            crate::demos::check_length(n, seq.len(), steps)?;
             for (t, z) in seq.iter().enumerate() {
                 symbols.push(match *z {
                     None => MISSING,
