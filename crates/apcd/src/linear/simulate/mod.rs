@@ -531,9 +531,11 @@ struct StepEmission<'a> {
     out: &'a mut [f64],
 }
 
-/// Calls [`step_block`] with literal dimensions for the sizes of the table of fixed sizes
-/// (`dims::size_table`), so that the inlined kernels unroll; other sizes (and every size
-/// with `force_dyn`) run the same code with run-time dimensions.
+/// One step of every run ([`step_runs`]) with literal dimensions for the sizes of the
+/// table of fixed sizes (`dims::size_table`), so that the inlined kernels unroll; other
+/// sizes (and every size with `force_dyn`) run the same code with run-time dimensions.
+/// Each size has a case for the features and the transition, for the transition only
+/// and for neither, so that the tests of which parts are wanted are made once per step.
 #[allow(clippy::too_many_arguments)]
 fn dispatch_step(
     force_dyn: bool,
@@ -545,44 +547,25 @@ fn dispatch_step(
     em: Option<StepEmission<'_>>,
     tr: Option<StepTransition<'_>>,
 ) {
-    macro_rules! fixed {
-        ($nn:literal, $mm:literal, $pp:literal) => {
-            step_block($nn, $mm, $pp, x, u, em, tr)
-        };
-    }
-    macro_rules! dynamic {
+    macro_rules! step_block {
         ($nv:expr, $mv:expr, $pv:expr) => {
-            step_block($nv, $mv, $pv, x, u, em, tr)
+            match (em, tr) {
+                (Some(em), tr) => step_runs($nv, $mv, $pv, x, u, Some(em), tr),
+                (None, Some(tr)) => step_runs($nv, $mv, $pv, x, u, None, Some(tr)),
+                (None, None) => {}
+            }
         };
     }
     if force_dyn {
-        return step_block(n, m, p, x, u, em, tr);
+        return step_block!(n, m, p);
     }
-    super::dims::size_table!((n, m, p) fixed dynamic)
+    super::dims::size_table!((n, m, p) step_block step_block)
 }
 
 /// One step of every run: `Z_t = G Ξ_t + g 1ᵀ + chol(R) Eᵛ_t` (if the features are
 /// wanted) and, before the horizon, `X_{t+1} = F Ξ_t + f 1ᵀ + L Eʷ_t`, with
-/// `Ξ_t = [X_t; U_t]`.
-#[inline(always)]
-fn step_block(
-    n: usize,
-    m: usize,
-    p: usize,
-    x: &[f64],
-    u: &[f64],
-    em: Option<StepEmission<'_>>,
-    tr: Option<StepTransition<'_>>,
-) {
-    match (em, tr) {
-        (Some(em), tr) => step_runs(n, m, p, x, u, Some(em), tr),
-        (None, Some(tr)) => step_runs(n, m, p, x, u, None, Some(tr)),
-        (None, None) => {}
-    }
-}
-
-/// [`step_block`]'s loop over the runs (inlined into each case, so that the tests of
-/// which parts are wanted are made once per step).
+/// `Ξ_t = [X_t; U_t]`: the loop over the runs, inlined into each case of
+/// [`dispatch_step`].
 #[inline(always)]
 fn step_runs(
     n: usize,
