@@ -477,7 +477,7 @@ struct Score {
 
 /// The true hand paths `h(q_t)` of every run of a rollout.
 fn hand_paths(arm: &PlanarArm, rollout: &Rollout) -> HandPaths {
-    (0..rollout.runs())
+    (0..rollout.shape().runs)
         .map(|r| {
             let s = rollout.run_states(r);
             (0..s.ncols())
@@ -489,7 +489,7 @@ fn hand_paths(arm: &PlanarArm, rollout: &Rollout) -> HandPaths {
 
 /// The recorded features of every run of a rollout.
 fn feature_paths(rollout: &Rollout) -> HandPaths {
-    (0..rollout.runs())
+    (0..rollout.shape().runs)
         .map(|r| {
             let z = rollout.run_features(r);
             (0..z.ncols()).map(|t| [z[(0, t)], z[(1, t)]]).collect()
@@ -501,7 +501,7 @@ impl Evaluator {
     /// The teacher's cost `J = Σ_t c_t` of every run, on the true hand `h(q_t)` and the
     /// actions taken (docs/nonlinear.md §9.7).
     fn costs(&self, rollout: &Rollout) -> Vec<f64> {
-        (0..rollout.runs())
+        (0..rollout.shape().runs)
             .map(|r| {
                 let (s, a) = (rollout.run_states(r), rollout.run_actions(r));
                 (0..s.ncols())
@@ -691,7 +691,8 @@ pub fn run(
             let sol = lib(ctx, nonlinear::natural(&models[k], &d, &cfg.options))?;
             let score = lib(
                 ctx,
-                exp.eval.score(&sol.policy, sol.converged, keep(k, n, i)),
+                exp.eval
+                    .score(&sol.policy, sol.iteration.converged, keep(k, n, i)),
             );
             tick();
             score
@@ -709,7 +710,10 @@ pub fn run(
                 nonlinear::vanilla_component(&models[k], &exp.demos, seq, &cfg.options),
             )?;
             tick();
-            Ok((Arc::new(PreparedComponent::new(c.component)), c.converged))
+            Ok((
+                Arc::new(PreparedComponent::new(c.component)),
+                c.iteration.converged,
+            ))
         })
         .collect::<Result<_, ExperimentError>>()?;
     let component = |k: usize, seq: usize| {
@@ -749,9 +753,9 @@ pub fn run(
     }
     let teacher = ArmTeacher {
         mean_cost: exp.eval.teacher_mean,
-        nominal_cost: exp.teacher.objective,
-        iterations: exp.teacher.iterations,
-        converged: exp.teacher.converged,
+        nominal_cost: exp.teacher.iteration.objective,
+        iterations: exp.teacher.iteration.iterations,
+        converged: exp.teacher.iteration.converged,
     };
     Ok(ArmOutput {
         teacher_hands: hand_paths(&exp.eval.arm, &exp.teacher_rollout),
@@ -771,6 +775,7 @@ pub fn run(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use apcd::linear::RunShape;
 
     #[test]
     fn initial_state_and_reference_agree() {
@@ -807,16 +812,19 @@ mod tests {
         let s = ArmSetup::quick();
         let exp = prepare(&s, 5).unwrap();
         let model = &exp.eval.model;
-        let zeros = Noise::zeros(3, s.horizon, 4, 2, 2);
+        let zeros = Noise::zeros(RunShape::new(3, s.horizon, 4, 2, 2));
         let r = nonlinear::simulate(model, &exp.teacher.policy, &zeros, ActionMode::Mean).unwrap();
         for c in exp.eval.costs(&r) {
-            assert!((c - exp.teacher.objective).abs() <= 1e-9 * c, "{c}");
+            assert!(
+                (c - exp.teacher.iteration.objective).abs() <= 1e-9 * c,
+                "{c}"
+            );
         }
-        assert!(exp.teacher.converged);
+        assert!(exp.teacher.iteration.converged);
         assert!(exp
             .teacher_costs
             .iter()
-            .all(|&c| c != exp.teacher.objective));
+            .all(|&c| c != exp.teacher.iteration.objective));
         // The demonstrations are the first experiments' recorded features.
         assert_eq!(exp.demos.len(), s.demo_pool);
         let z = exp.teacher_rollout.run_features(1);

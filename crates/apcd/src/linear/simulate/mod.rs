@@ -5,17 +5,19 @@
 mod batch;
 mod noise;
 mod rollout;
+mod shape;
 
 pub use batch::{ActionDraws, ActionMode, BatchPolicy, PerColumn};
 pub use noise::Noise;
 pub use rollout::{tracking_costs, Rollout};
+pub use shape::RunShape;
 
 use rollout::add_step_costs;
 pub(crate) use rollout::TrackingWeights;
 
 use nalgebra::{Cholesky, DMatrix, DVector};
 
-use super::kernels::{affine_noise, avx2, block, matvec_acc};
+use super::kernels::{affine_noise, avx2_or_portable, block, matvec_acc};
 use super::model::LinearGaussianModel;
 use crate::error::{Error, Result};
 use crate::linalg::{check_shape as shape, symmetrized};
@@ -152,7 +154,7 @@ impl Simulator {
         &self.emission.at(t).noise
     }
 
-    /// Simulates `noise.runs()` runs of the policy (see [`Simulator::run_into`]).
+    /// Simulates `noise.shape().runs` runs of the policy (see [`Simulator::run_into`]).
     ///
     /// # Errors
     /// As [`Simulator::run_into`].
@@ -167,7 +169,7 @@ impl Simulator {
         Ok(out)
     }
 
-    /// Simulates `R = noise.runs()` runs of the closed loop of the module docs into `out`
+    /// Simulates `R = noise.shape().runs` runs of the closed loop of the module docs into `out`
     /// (reusing its storage): states, actions and features of every run at every step
     /// `t = 0..T`.
     ///
@@ -199,9 +201,10 @@ impl Simulator {
         force_dyn: bool,
     ) -> Result<()> {
         let (n, m, p) = (self.n, self.m, self.p);
-        let runs = noise.runs();
+        let runs = noise.shape().runs;
         self.check_inputs(policy, noise)?;
-        out.reshape(runs, self.horizon, n, m, p);
+        // The checked noise has the model's horizon and dimensions.
+        out.reshape(noise.shape());
         let (bn, bm, bp) = (n * runs, m * runs, p * runs);
         let mut z = vec![0.0; bp];
         let mut store = |t: usize, x: &[f64], u: &[f64], z: Option<&[f64]>| {
@@ -255,7 +258,7 @@ impl Simulator {
     ) -> Result<Vec<f64>> {
         weights.check(self.n, self.m, self.horizon)?;
         self.check_inputs(policy, noise)?;
-        let mut costs = vec![0.0; noise.runs()];
+        let mut costs = vec![0.0; noise.shape().runs];
         let mut add = |t: usize, x: &[f64], u: &[f64], _: Option<&[f64]>| {
             add_step_costs(self.n, self.m, weights, t, x, u, &mut costs);
         };
@@ -282,7 +285,7 @@ impl Simulator {
         visit: &mut StepVisitor<'_>,
     ) -> Result<()> {
         let (n, m, p, horizon) = (self.n, self.m, self.p, self.horizon);
-        let runs = noise.runs();
+        let runs = noise.shape().runs;
         let (bn, bp) = (n * runs, p * runs);
         let mut x = DMatrix::zeros(n, runs);
         let mut u = DMatrix::zeros(m, runs);
@@ -360,7 +363,8 @@ pub(crate) fn check_inputs<P: BatchPolicy + ?Sized>(
     m: usize,
     p: usize,
 ) -> Result<()> {
-    let runs = noise.runs();
+    let s = noise.shape();
+    let runs = s.runs;
     if policy.horizon() != horizon {
         return Err(Error::StepCount {
             what: "policy".into(),
@@ -371,23 +375,16 @@ pub(crate) fn check_inputs<P: BatchPolicy + ?Sized>(
     if let Some((pn, pm)) = policy.dims() {
         shape("policy gain", None, pm, pn, m, n)?;
     }
-    if noise.horizon() != horizon {
+    if s.horizon != horizon {
         return Err(Error::StepCount {
             what: "noise".into(),
             expected: horizon + 1,
-            found: noise.horizon() + 1,
+            found: s.horizon + 1,
         });
     }
-    shape("noise.initial", None, noise.state_dim(), runs, n, runs)?;
-    shape("noise.action", None, noise.action_dim(), runs, m, runs)?;
-    shape(
-        "noise.measurement",
-        None,
-        noise.feature_dim(),
-        runs,
-        p,
-        runs,
-    )
+    shape("noise.initial", None, s.state_dim, runs, n, runs)?;
+    shape("noise.action", None, s.action_dim, runs, m, runs)?;
+    shape("noise.measurement", None, s.feature_dim, runs, p, runs)
 }
 
 /// Checks the `dim × R` block of step `step` (states, actions or features of every run):
@@ -417,24 +414,13 @@ fn check_finite(
     })
 }
 
-/// Whether every entry is finite: without early exit, so that the common all-finite case
-/// is one vectorised pass (the AVX2 build where [`avx2`] says so).
-fn all_finite(block: &[f64]) -> bool {
-    #[inline(always)]
-    fn body(block: &[f64]) -> bool {
+avx2_or_portable! {
+    /// Whether every entry is finite: without early exit, so that the common all-finite
+    /// case is one vectorised pass (the AVX2 build where
+    /// [`avx2`](super::kernels::avx2) says so).
+    fn all_finite[](block: &[f64]) -> bool {
         block.iter().fold(true, |ok, v| ok & v.is_finite())
     }
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    fn body_avx2(block: &[f64]) -> bool {
-        body(block)
-    }
-    #[cfg(target_arch = "x86_64")]
-    if avx2() {
-        // SAFETY: `avx2()` has checked that the processor has AVX2.
-        return unsafe { body_avx2(block) };
-    }
-    body(block)
 }
 
 /// Closed-loop simulation of a linear-Gaussian model under a policy, with **common random
@@ -553,97 +539,44 @@ struct StepEmission<'a> {
     out: &'a mut [f64],
 }
 
-/// Calls [`step_block`] with literal dimensions for the sizes of the table of fixed sizes
-/// (`dims::size_table`), so that the inlined kernels unroll; other sizes (and every size
-/// with `force_dyn`) run the same code with run-time dimensions. Runs the AVX2 build of
-/// the same code where [`avx2`] says so (the same numbers).
-#[allow(clippy::too_many_arguments)]
-fn dispatch_step(
-    force_dyn: bool,
-    n: usize,
-    m: usize,
-    p: usize,
-    x: &[f64],
-    u: &[f64],
-    em: Option<StepEmission<'_>>,
-    tr: Option<StepTransition<'_>>,
-) {
-    #[cfg(target_arch = "x86_64")]
-    if avx2() {
-        // SAFETY: `avx2()` has checked that the processor has AVX2.
-        return unsafe { dispatch_step_avx2(force_dyn, n, m, p, x, u, em, tr) };
+avx2_or_portable! {
+    /// One step of every run ([`step_runs`]) with literal dimensions for the sizes of the
+    /// table of fixed sizes (`dims::size_table`), so that the inlined kernels unroll; other
+    /// sizes (and every size with `force_dyn`) run the same code with run-time dimensions.
+    /// Each size has a case for the features and the transition, for the transition only
+    /// and for neither, so that the tests of which parts are wanted are made once per step.
+    /// Runs the AVX2 build where [`avx2`](super::kernels::avx2) says so (the same numbers).
+    #[allow(clippy::too_many_arguments)]
+    fn dispatch_step[](
+        force_dyn: bool,
+        n: usize,
+        m: usize,
+        p: usize,
+        x: &[f64],
+        u: &[f64],
+        em: Option<StepEmission<'_>>,
+        tr: Option<StepTransition<'_>>,
+    ) {
+        macro_rules! step_block {
+            ($nv:expr, $mv:expr, $pv:expr) => {
+                match (em, tr) {
+                    (Some(em), tr) => step_runs($nv, $mv, $pv, x, u, Some(em), tr),
+                    (None, Some(tr)) => step_runs($nv, $mv, $pv, x, u, None, Some(tr)),
+                    (None, None) => {}
+                }
+            };
+        }
+        if force_dyn {
+            return step_block!(n, m, p);
+        }
+        super::dims::size_table!((n, m, p) step_block step_block)
     }
-    dispatch_step_body(force_dyn, n, m, p, x, u, em, tr)
-}
-
-/// [`dispatch_step`] compiled for AVX2.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-#[allow(clippy::too_many_arguments)]
-fn dispatch_step_avx2(
-    force_dyn: bool,
-    n: usize,
-    m: usize,
-    p: usize,
-    x: &[f64],
-    u: &[f64],
-    em: Option<StepEmission<'_>>,
-    tr: Option<StepTransition<'_>>,
-) {
-    dispatch_step_body(force_dyn, n, m, p, x, u, em, tr)
-}
-
-/// The body of [`dispatch_step`].
-#[allow(clippy::too_many_arguments)]
-#[inline(always)]
-fn dispatch_step_body(
-    force_dyn: bool,
-    n: usize,
-    m: usize,
-    p: usize,
-    x: &[f64],
-    u: &[f64],
-    em: Option<StepEmission<'_>>,
-    tr: Option<StepTransition<'_>>,
-) {
-    macro_rules! fixed {
-        ($nn:literal, $mm:literal, $pp:literal) => {
-            step_block($nn, $mm, $pp, x, u, em, tr)
-        };
-    }
-    macro_rules! dynamic {
-        ($nv:expr, $mv:expr, $pv:expr) => {
-            step_block($nv, $mv, $pv, x, u, em, tr)
-        };
-    }
-    if force_dyn {
-        return step_block(n, m, p, x, u, em, tr);
-    }
-    super::dims::size_table!((n, m, p) fixed dynamic)
 }
 
 /// One step of every run: `Z_t = G Ξ_t + g 1ᵀ + chol(R) Eᵛ_t` (if the features are
 /// wanted) and, before the horizon, `X_{t+1} = F Ξ_t + f 1ᵀ + L Eʷ_t`, with
-/// `Ξ_t = [X_t; U_t]`.
-#[inline(always)]
-fn step_block(
-    n: usize,
-    m: usize,
-    p: usize,
-    x: &[f64],
-    u: &[f64],
-    em: Option<StepEmission<'_>>,
-    tr: Option<StepTransition<'_>>,
-) {
-    match (em, tr) {
-        (Some(em), tr) => step_runs(n, m, p, x, u, Some(em), tr),
-        (None, Some(tr)) => step_runs(n, m, p, x, u, None, Some(tr)),
-        (None, None) => {}
-    }
-}
-
-/// [`step_block`]'s loop over the runs (inlined into each case, so that the tests of
-/// which parts are wanted are made once per step).
+/// `Ξ_t = [X_t; U_t]`: the loop over the runs, inlined into each case of
+/// [`dispatch_step`].
 #[inline(always)]
 fn step_runs(
     n: usize,
