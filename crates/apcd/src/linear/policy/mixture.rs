@@ -346,6 +346,21 @@ impl MixturePolicy {
         DVector::from_column_slice(out.as_slice())
     }
 
+    /// `(n, m, R)` of a block of states `xs` (`n × R`).
+    ///
+    /// # Panics
+    /// If `xs` does not have `n` rows.
+    fn block_dims(&self, xs: &DMatrix<f64>) -> (usize, usize, usize) {
+        let (n, m) = self.dims();
+        assert_eq!(
+            xs.nrows(),
+            n,
+            "states of dimension {}, expected {n}",
+            xs.nrows()
+        );
+        (n, m, xs.ncols())
+    }
+
     /// `(n, m)`.
     fn dims(&self) -> (usize, usize) {
         let p = &self.components[0].policy;
@@ -383,14 +398,7 @@ impl MixturePolicy {
     /// # Panics
     /// If `xs` does not have `n` rows.
     pub fn mean_actions(&self, t: usize, xs: &DMatrix<f64>, out: &mut DMatrix<f64>) {
-        let (n, m) = self.dims();
-        assert_eq!(
-            xs.nrows(),
-            n,
-            "states of dimension {}, expected {n}",
-            xs.nrows()
-        );
-        let runs = xs.ncols();
+        let (n, m, runs) = self.block_dims(xs);
         resize(out, m, runs);
         if runs == 0 {
             return;
@@ -463,14 +471,7 @@ impl MixturePolicy {
         uniforms: &[f64],
         out: &mut DMatrix<f64>,
     ) {
-        let (n, m) = self.dims();
-        assert_eq!(
-            xs.nrows(),
-            n,
-            "states of dimension {}, expected {n}",
-            xs.nrows()
-        );
-        let runs = xs.ncols();
+        let (n, m, runs) = self.block_dims(xs);
         assert_eq!(normals.len(), m * runs, "action draws must be m x R");
         assert_eq!(uniforms.len(), runs, "selection draws must be one per run");
         resize(out, m, runs);
