@@ -9,6 +9,7 @@ use crate::linalg::check_shape as shape;
 use crate::linear::{ActionMode, BatchPolicy, Noise, Rollout, Simulator};
 
 /// `out += L e` for a column-major `rows × rows` factor `L`.
+#[inline]
 fn add_factor_times(l: &[f64], e: &[f64], out: &mut [f64]) {
     let rows = out.len();
     for (j, &ej) in e.iter().enumerate() {
