@@ -11,6 +11,8 @@ use nalgebra::DMatrix;
 /// (read once). The AVX2 build performs the same operations in the same order, without
 /// fused multiply–adds (Rust never contracts `a * b + c`), on four lanes per instruction
 /// instead of SSE2's two, so both builds give the same numbers bit for bit.
+// Only the x86-64 builds call it (through `avx2_or_portable!`).
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
 pub(crate) fn avx2() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
