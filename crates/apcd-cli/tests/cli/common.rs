@@ -9,8 +9,14 @@ use serde_json::Value;
 
 /// Runs the `apcd` binary built with these tests in `cwd`.
 pub fn apcd(args: &[&str], cwd: &Path) -> Output {
+    apcd_with_env(args, cwd, &[])
+}
+
+/// [`apcd`] with environment variables set (`(name, value)` pairs).
+pub fn apcd_with_env(args: &[&str], cwd: &Path, vars: &[(&str, &str)]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_apcd"))
         .args(args)
+        .envs(vars.iter().copied())
         .current_dir(cwd)
         .output()
         .expect("run apcd")

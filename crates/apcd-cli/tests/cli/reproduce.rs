@@ -1,7 +1,7 @@
 //! `apcd reproduce --quick` end to end in a temporary directory: every output file, its
 //! shape and sanity, determinism across thread counts, and bad arguments.
 
-use crate::common::{apcd, read_json};
+use crate::common::{apcd, apcd_with_env, copy_of, learn_ok, read_json};
 
 #[test]
 fn quick_reproduce_writes_every_output_and_is_deterministic() {
@@ -182,35 +182,14 @@ fn bad_arguments_are_one_line_errors_and_write_nothing() {
 /// both runs take the portable path.)
 #[test]
 fn the_avx2_and_the_portable_kernels_give_the_same_bytes() {
-    use std::process::Command;
-    let dir = tempfile::tempdir().unwrap();
     let ex = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../examples/point_mass");
-    for f in ["model.json", "demos.json"] {
-        std::fs::copy(ex.join(f), dir.path().join(f)).unwrap();
-    }
+    let dir = copy_of(&ex, &["model.json", "demos.json"]);
     let run = |simd: &str, args: &[&str]| {
-        let o = Command::new(env!("CARGO_BIN_EXE_apcd"))
-            .args(args)
-            .env("APCD_SIMD", simd)
-            .current_dir(dir.path())
-            .output()
-            .unwrap();
+        let o = apcd_with_env(args, dir.path(), &[("APCD_SIMD", simd)]);
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     };
-    run(
-        "portable",
-        &[
-            "learn",
-            "--model",
-            "model.json",
-            "--demos",
-            "demos.json",
-            "--method",
-            "vanilla",
-            "--out",
-            "v.json",
-        ],
-    );
+    let policy = learn_ok(dir.path(), "model.json", "demos.json", "vanilla");
+    std::fs::write(dir.path().join("v.json"), policy).unwrap();
     for simd in ["portable", "avx2"] {
         run(simd, &["reproduce", "--quick", "--no-auto", "--out", simd]);
         run(

@@ -74,9 +74,19 @@ impl LogDensity {
     /// `−½ Σ_i (y_i²/λ_i + log λ_i + log 2π)` with `y = Uᵀ(x − μ)` over the range's
     /// eigenpairs `(λ_i, U_i)`.
     pub fn eval_slice(&self, n: usize, x: &[f64], scratch: &mut [f64]) -> f64 {
-        let mut out = [0.0];
-        self.eval_rows(n, &x[..n], scratch, &mut out);
-        out[0]
+        match self {
+            LogDensity::Full { .. } => {
+                let mut out = [0.0];
+                self.eval_rows(n, &x[..n], scratch, &mut out);
+                out[0]
+            }
+            LogDensity::Degenerate {
+                mean,
+                range,
+                eigenvalues,
+                null,
+            } => Self::eval_degenerate(n, x, scratch, mean, range, eigenvalues, null),
+        }
     }
 
     /// [`LogDensity::eval_slice`] of a singular `C`, with `r` of length `n` as scratch.
