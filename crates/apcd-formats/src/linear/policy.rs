@@ -743,17 +743,22 @@ mod tests {
         );
     }
 
-    #[test]
-    fn non_finite_numbers_are_refused() {
-        let mut sol = natural(&model(), &demos()).unwrap();
-        let mut steps: Vec<_> = (0..=3).map(|t| sol.policy.step(t)).collect();
+    /// `policy` (of the test model's horizon 3) with its offset at step 2 replaced by NaN.
+    fn with_nan_offset_at_step_2(policy: &LinearGaussianPolicy) -> LinearGaussianPolicy {
+        let mut steps: Vec<_> = (0..=3).map(|t| policy.step(t)).collect();
         steps[2] = LinearGaussianStep::new(
             steps[2].gain().clone_owned(),
             dvector![f64::NAN],
             steps[2].cov().clone_owned(),
         )
         .unwrap();
-        sol.policy = LinearGaussianPolicy::new(steps);
+        LinearGaussianPolicy::new(steps)
+    }
+
+    #[test]
+    fn non_finite_numbers_are_refused() {
+        let mut sol = natural(&model(), &demos()).unwrap();
+        sol.policy = with_nan_offset_at_step_2(&sol.policy);
         let e = PolicyFile::natural(&sol).unwrap_err();
         assert_eq!(
             e.to_string(),
@@ -789,14 +794,7 @@ mod tests {
         assert_eq!(a, serial);
         // A NaN in the second component's offset at step 2, and a non-finite evidence.
         let mut bad = comps[1].clone();
-        let mut steps: Vec<_> = (0..=3).map(|t| bad.policy.step(t)).collect();
-        steps[2] = LinearGaussianStep::new(
-            steps[2].gain().clone_owned(),
-            dvector![f64::NAN],
-            steps[2].cov().clone_owned(),
-        )
-        .unwrap();
-        bad.policy = LinearGaussianPolicy::new(steps);
+        bad.policy = with_nan_offset_at_step_2(&bad.policy);
         let e = zeroed().component_slots()[1].fill(&bad).unwrap_err();
         assert_eq!(
             e.to_string(),
