@@ -31,7 +31,9 @@ pub struct Demonstrations {
     sequences: usize,
     /// `values[(n·steps + t)·p + i]`; missing entries hold 0.
     values: Vec<f64>,
-    /// Interned observation pattern of each `(n, t)`.
+    /// Interned observation pattern of each `(n, t)`; empty when there is only one pattern
+    /// (every step observes the same entries, the common case of recorded data), which is
+    /// then the pattern of every step.
     pattern: Vec<u32>,
     /// The observed entry indices of each pattern.
     patterns: Vec<Vec<usize>>,
@@ -133,7 +135,7 @@ impl Demonstrations {
                 steps,
                 sequences,
                 values: data.into_owned(),
-                pattern: vec![0; sequences * steps],
+                pattern: Vec::new(),
                 patterns: vec![(0..feature_dim).collect()],
             });
         }
@@ -202,6 +204,9 @@ impl Demonstrations {
             last = Some(id);
             pattern.push(id);
         }
+        if patterns.len() == 1 {
+            pattern = Vec::new();
+        }
         Ok(Self {
             feature_dim,
             steps,
@@ -234,7 +239,7 @@ impl Demonstrations {
 
     /// Entry `i` of `z^n_t`, `None` where missing.
     pub fn get(&self, n: usize, t: usize, i: usize) -> Option<f64> {
-        let obs = &self.patterns[self.pattern[n * self.steps + t] as usize];
+        let obs = &self.patterns[self.pattern_id(n, t)];
         obs.contains(&i).then(|| self.row(n, t)[i])
     }
 
@@ -254,6 +259,9 @@ impl Demonstrations {
     /// is missing: then the demonstrations carry no information and an APCD is the
     /// prior's closed loop).
     pub fn observed_entries(&self) -> usize {
+        if self.pattern.is_empty() {
+            return self.sequences * self.steps * self.patterns[0].len();
+        }
         self.pattern
             .iter()
             .map(|&id| self.patterns[id as usize].len())
@@ -262,7 +270,11 @@ impl Demonstrations {
 
     /// The interned id of the observation pattern of `z^n_t`.
     pub(crate) fn pattern_id(&self, n: usize, t: usize) -> usize {
-        self.pattern[n * self.steps + t] as usize
+        if self.pattern.is_empty() {
+            0
+        } else {
+            self.pattern[n * self.steps + t] as usize
+        }
     }
 
     /// The observed entry indices of pattern `id`.
@@ -300,7 +312,11 @@ impl Demonstrations {
         }
         let row = self.steps * self.feature_dim;
         let mut values = Vec::with_capacity(which.len() * row);
-        let mut pattern = Vec::with_capacity(which.len() * self.steps);
+        let mut pattern = Vec::with_capacity(if self.pattern.is_empty() {
+            0
+        } else {
+            which.len() * self.steps
+        });
         for &n in which {
             assert!(
                 n < self.sequences,
@@ -308,7 +324,9 @@ impl Demonstrations {
                 self.sequences
             );
             values.extend_from_slice(&self.values[n * row..(n + 1) * row]);
-            pattern.extend_from_slice(&self.pattern[n * self.steps..(n + 1) * self.steps]);
+            if !self.pattern.is_empty() {
+                pattern.extend_from_slice(&self.pattern[n * self.steps..(n + 1) * self.steps]);
+            }
         }
         Ok(Self {
             feature_dim: self.feature_dim,
@@ -423,6 +441,22 @@ mod tests {
             general
         );
         assert_eq!(general.observed(0, 1), &[0]);
+        // The observed-entry count, against counting the rows' entries.
+        let count = |d: &Demonstrations| -> usize {
+            d.to_rows().iter().flatten().flatten().filter(|x| x.is_some()).count()
+        };
+        assert_eq!(fast.observed_entries(), n * steps * p);
+        assert_eq!(general.observed_entries(), count(&general));
+        assert_eq!(general.observed_entries(), n * steps * p - 3);
+        // A selection from fully observed demonstrations is what building its rows gives.
+        let picked = fast.select(&[2, 0]).unwrap();
+        let rows = rows(&dense);
+        assert_eq!(
+            picked,
+            Demonstrations::new(p, vec![rows[2].clone(), rows[0].clone()]).unwrap()
+        );
+        assert_eq!(picked.observed(1, 3), &[0, 1]);
+        assert_eq!(picked.observed_entries(), 2 * steps * p);
         let mut inf = dense;
         inf[5] = f64::INFINITY;
         assert!(matches!(

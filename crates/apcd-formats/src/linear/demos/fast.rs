@@ -4,12 +4,15 @@
 //! caller reads the file again through the located-error readers, which say what is wrong.
 
 use std::fmt;
+use std::fs::File;
+use std::io::{Read, Seek, SeekFrom};
+use std::path::Path;
 
 use serde::de::{self, DeserializeSeed, IgnoredAny, MapAccess, SeqAccess, Visitor};
 
 use apcd::Demonstrations;
 
-use super::npy::read_array;
+use super::npy::{plain_f64_layout, read_array};
 use super::DemoShape;
 use crate::sequences::DemoFormat;
 
@@ -39,6 +42,48 @@ pub(super) fn demonstrations(
         DemoFormat::Csv => return None,
     };
     Demonstrations::from_nan_vec(sequences, shape.steps(), shape.feature_dim, data).ok()
+}
+
+/// The demonstrations of a little-endian float64 `.npy` file in C order of shape
+/// `(N, T+1, p)` that fits `shape`, read from the file straight into their array: the
+/// header from the first bytes, then the data converted chunk by chunk, so that the data is
+/// held in memory once (as numbers), not also as the file's bytes. Any other `.npy` file
+/// (float32, Fortran order, a header this reader does not parse, a size that does not match)
+/// gives `None`, as does a file that cannot be read.
+pub(super) fn npy_file(path: &Path, shape: DemoShape) -> Option<Demonstrations> {
+    /// Enough for NumPy's headers, which pad the header to a multiple of 64 bytes.
+    const HEAD: usize = 4096;
+    /// Bytes converted per read (a multiple of 8).
+    const CHUNK: usize = 1 << 16;
+    let mut file = File::open(path).ok()?;
+    let file_len = file.metadata().ok()?.len();
+    let mut head = Vec::with_capacity(HEAD);
+    (&mut file).take(HEAD as u64).read_to_end(&mut head).ok()?;
+    let (dims, data_start) = plain_f64_layout(&head)?;
+    let &[n, steps, p] = dims.as_slice() else {
+        return None;
+    };
+    if n == 0 || steps != shape.steps() as u64 || p != shape.feature_dim as u64 {
+        return None;
+    }
+    let count = n.checked_mul(steps)?.checked_mul(p)?;
+    if file_len.checked_sub(data_start as u64)? != count.checked_mul(8)? {
+        return None;
+    }
+    let count = usize::try_from(count).ok()?;
+    file.seek(SeekFrom::Start(data_start as u64)).ok()?;
+    let mut data = Vec::with_capacity(count);
+    let mut buf = vec![0u8; CHUNK.min(count * 8)];
+    while data.len() < count {
+        let bytes = &mut buf[..((count - data.len()) * 8).min(CHUNK)];
+        file.read_exact(bytes).ok()?;
+        data.extend(
+            bytes
+                .chunks_exact(8)
+                .map(|b| f64::from_le_bytes(b.try_into().expect("chunks of 8 bytes"))),
+        );
+    }
+    Demonstrations::from_nan_vec(n as usize, shape.steps(), shape.feature_dim, data).ok()
 }
 
 /// `{"sequences": [...], "description": "…"}` into `(N, data)`.
@@ -230,6 +275,123 @@ mod tests {
         assert_eq!(fast.get(0, 2, 1), Some(-3e-7));
         let npy = super::super::encode_demonstrations(&fast, DemoFormat::Npy);
         assert_eq!(demonstrations(&npy, DemoFormat::Npy, SHAPE).unwrap(), fast);
+    }
+
+    /// An `.npy` file of `data` with the header dictionary `dict` (padded as NumPy pads it).
+    fn npy_bytes(dict: &str, data: &[u8]) -> Vec<u8> {
+        let mut header = dict.to_string();
+        while (10 + header.len() + 1) % 64 != 0 {
+            header.push(' ');
+        }
+        header.push('\n');
+        let mut b = b"\x93NUMPY\x01\x00".to_vec();
+        b.extend_from_slice(&(header.len() as u16).to_le_bytes());
+        b.extend_from_slice(header.as_bytes());
+        b.extend_from_slice(data);
+        b
+    }
+
+    fn le_bytes(values: impl IntoIterator<Item = f64>) -> Vec<u8> {
+        values.into_iter().flat_map(f64::to_le_bytes).collect()
+    }
+
+    #[test]
+    fn an_npy_file_read_in_chunks_is_the_array_the_general_reader_reads() {
+        let dir = tempfile::tempdir().unwrap();
+        // 8 193 sequences of 3 steps and 2 features: 393 264 bytes of data, six full
+        // chunks and a partial one; a NaN (missing) and a negative zero among them.
+        let n = 8193;
+        let values: Vec<f64> = (0..n * 6)
+            .map(|i| match i {
+                7 => f64::NAN,
+                8 => -0.0,
+                _ => (i as f64).sin() * 1e3,
+            })
+            .collect();
+        let bytes = npy_bytes(
+            &format!("{{'descr': '<f8', 'fortran_order': False, 'shape': ({n}, 3, 2), }}"),
+            &le_bytes(values.iter().copied()),
+        );
+        let path = dir.path().join("d.npy");
+        std::fs::write(&path, &bytes).unwrap();
+        let direct = npy_file(&path, SHAPE).expect("the direct reader takes this file");
+        assert_eq!(Some(&direct), slow(&bytes, DemoFormat::Npy).as_ref());
+        assert_eq!(direct.get(1, 0, 1), None);
+        assert_eq!(
+            direct.get(1, 1, 0).map(f64::to_bits),
+            Some((-0.0f64).to_bits())
+        );
+        assert_eq!(direct.get(n - 1, 2, 1), Some(values[n * 6 - 1]));
+    }
+
+    #[test]
+    fn an_npy_file_in_any_other_layout_is_left_to_the_general_reader() {
+        let dir = tempfile::tempdir().unwrap();
+        let six = le_bytes((0..6).map(f64::from));
+        let f32s: Vec<u8> = (0..6).flat_map(|i| (i as f32).to_le_bytes()).collect();
+        let c = "{'descr': '<f8', 'fortran_order': False, 'shape': (1, 3, 2), }";
+        let cases: Vec<(&str, Vec<u8>)> = vec![
+            (
+                "float32",
+                npy_bytes(
+                    "{'descr': '<f4', 'fortran_order': False, 'shape': (1, 3, 2), }",
+                    &f32s,
+                ),
+            ),
+            (
+                "big-endian",
+                npy_bytes(
+                    "{'descr': '>f8', 'fortran_order': False, 'shape': (1, 3, 2), }",
+                    &six,
+                ),
+            ),
+            (
+                "Fortran order",
+                npy_bytes(
+                    "{'descr': '<f8', 'fortran_order': True, 'shape': (1, 3, 2), }",
+                    &six,
+                ),
+            ),
+            (
+                "another shape",
+                npy_bytes(
+                    "{'descr': '<f8', 'fortran_order': False, 'shape': (1, 2, 3), }",
+                    &six,
+                ),
+            ),
+            (
+                "two dimensions",
+                npy_bytes(
+                    "{'descr': '<f8', 'fortran_order': False, 'shape': (3, 2), }",
+                    &six,
+                ),
+            ),
+            (
+                "no sequences",
+                npy_bytes(
+                    "{'descr': '<f8', 'fortran_order': False, 'shape': (0, 3, 2), }",
+                    &[],
+                ),
+            ),
+            ("truncated", npy_bytes(c, &six[..40])),
+            (
+                "trailing bytes",
+                npy_bytes(c, &[six.clone(), vec![0; 8]].concat()),
+            ),
+            ("not npy", b"NUMPY".to_vec()),
+        ];
+        for (what, bytes) in cases {
+            let path = dir.path().join("d.npy");
+            std::fs::write(&path, &bytes).unwrap();
+            assert!(npy_file(&path, SHAPE).is_none(), "{what}");
+        }
+        assert!(npy_file(&dir.path().join("missing.npy"), SHAPE).is_none());
+        // The same file in the plain layout is taken, and reads as the general reader reads it.
+        let plain = npy_bytes(c, &six);
+        let path = dir.path().join("d.npy");
+        std::fs::write(&path, &plain).unwrap();
+        let direct = npy_file(&path, SHAPE).expect("the plain layout is taken");
+        assert_eq!(Some(direct), slow(&plain, DemoFormat::Npy));
     }
 
     #[test]

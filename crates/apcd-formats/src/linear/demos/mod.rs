@@ -166,6 +166,11 @@ pub fn read_demonstrations_for(
         horizon,
     };
     let format = DemoFormat::from_path(path)?;
+    if format == DemoFormat::Npy {
+        if let Some(demos) = fast::npy_file(path, expect) {
+            return Ok(demos);
+        }
+    }
     let bytes = crate::io::read_file(path)?;
     if let Some(demos) = fast::demonstrations(&bytes, format, expect) {
         return Ok(demos);

@@ -90,6 +90,18 @@ fn declared_layout(bytes: &[u8]) -> Option<(Vec<u64>, u64, usize)> {
     Some((shape, item, header_start + len))
 }
 
+/// The shape and data offset of an `.npy` file whose header (in `head`, the file's first
+/// bytes) declares little-endian float64 data in C order, the layout NumPy writes by default;
+/// `None` for any other header, or one this does not parse.
+pub(super) fn plain_f64_layout(head: &[u8]) -> Option<(Vec<u64>, usize)> {
+    let (shape, item, data_start) = declared_layout(head)?;
+    let header = String::from_utf8_lossy(head.get(..data_start)?);
+    let compact: String = header.chars().filter(|c| !c.is_whitespace()).collect();
+    let plain =
+        item == 8 && compact.contains("'descr':'<f8'") && compact.contains("'fortran_order':False");
+    plain.then_some((shape, data_start))
+}
+
 /// Refuses a file whose header declares more data than the file holds, before anything is
 /// allocated for it (a 200-byte file may claim a shape of `(3, 10⁹, 2)`).
 fn check_declared_size(bytes: &[u8], path: &Path) -> Result<()> {
