@@ -1,7 +1,7 @@
 //! Benchmarks of the discrete (tabular) recursions at the size of BENCHMARKS.md's discrete section:
 //! `|X| = 100`, `|U| = 10`, `|Z| = 20`, `T = 1000`, `N = 10`.
 //!
-//! `cargo bench -p apcd --bench discrete`
+//! `cargo bench -p apcd-bench --bench discrete`
 //!
 //! The model is dense (every transition, prior and emission probability positive), so
 //! every contraction does its full `X·U·X` work per step; the demonstrations are sampled

@@ -1,7 +1,7 @@
 //! Benchmarks of the nonlinear APCDs (targets in BENCHMARKS.md): the 2-link
 //! planar arm, `T = 1000`, learning from noisy hand positions.
 //!
-//! `cargo bench -p apcd --bench nonlinear -- --warm-up-time 1 --measurement-time 3`
+//! `cargo bench -p apcd-bench --bench nonlinear -- --warm-up-time 1 --measurement-time 3`
 
 use std::sync::Arc;
 

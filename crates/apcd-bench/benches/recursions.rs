@@ -1,6 +1,6 @@
 //! Benchmarks of the linear-Gaussian recursions (targets and results in BENCHMARKS.md).
 //!
-//! `cargo bench -p apcd --bench recursions`
+//! `cargo bench -p apcd-bench --bench recursions`
 //!
 //! With `APCD_BENCH_CLOCK=cpu` the benches measure the thread's CPU time
 //! (`CLOCK_THREAD_CPUTIME_ID`, Linux) instead of wall time, which is what to compare on a

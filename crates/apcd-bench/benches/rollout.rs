@@ -1,7 +1,7 @@
 //! Closed-loop rollouts: 100 runs × 1000 steps of the docs/derivation.md §5 planar mass (n = 4, m = 2,
 //! p = 2) under an N-APCD policy and V-APCD mixtures of 3 and 10 components.
 //!
-//! `cargo bench -p apcd --bench rollout`
+//! `cargo bench -p apcd-bench --bench rollout`
 
 use apcd::linear::{
     natural, vanilla, ActionMode, Emission, InitialState, LinearGaussianModel,
