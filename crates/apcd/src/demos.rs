@@ -129,7 +129,7 @@ impl Demonstrations {
         );
         // Every entry observed and finite (the common case of recorded data): one pattern,
         // the values copied as they are.
-        if data.iter().all(|x| x.is_finite()) {
+        if crate::linear::kernels::all_finite(&data) {
             return Ok(Self {
                 feature_dim,
                 steps,
@@ -443,7 +443,12 @@ mod tests {
         assert_eq!(general.observed(0, 1), &[0]);
         // The observed-entry count, against counting the rows' entries.
         let count = |d: &Demonstrations| -> usize {
-            d.to_rows().iter().flatten().flatten().filter(|x| x.is_some()).count()
+            d.to_rows()
+                .iter()
+                .flatten()
+                .flatten()
+                .filter(|x| x.is_some())
+                .count()
         };
         assert_eq!(fast.observed_entries(), n * steps * p);
         assert_eq!(general.observed_entries(), count(&general));

@@ -562,6 +562,88 @@ mod tests {
         .unwrap()
     }
 
+    /// Every entry of the arrays is where the module's layout says, for a model whose gains
+    /// are not square (`m = 2`, `n = 3`), so that a transposed matrix would show.
+    #[test]
+    fn arrays_are_row_major_in_every_field() {
+        let model = LinearGaussianModel::new(LinearGaussianParams {
+            horizon: 3,
+            state_dim: 3,
+            action_dim: 2,
+            feature_dim: 1,
+            initial: InitialState {
+                mean: dvector![0.1, -0.2, 0.3],
+                cov: DMatrix::identity(3, 3) * 0.1,
+            },
+            transition: Transition {
+                matrix: Steps::Constant(dmatrix![
+                    1.0, 0.1, 0.0, 0.2, 0.0;
+                    0.0, 1.0, 0.1, 0.0, 0.3;
+                    0.1, 0.0, 1.0, 0.1, 0.1
+                ]),
+                offset: Steps::Constant(dvector![0.0, 0.01, 0.0]),
+                cov: Steps::Constant(DMatrix::identity(3, 3) * 1e-3),
+            },
+            prior: Prior {
+                gain: Steps::Constant(dmatrix![0.1, -0.3, 0.2; 0.4, 0.0, -0.1]),
+                offset: Steps::Constant(dvector![0.05, -0.02]),
+                cov: Steps::Constant(dmatrix![2.0, 0.3; 0.3, 1.0]),
+            },
+            emission: Emission {
+                matrix: Steps::Constant(dmatrix![1.0, 0.5, 0.0, 0.2, 0.0]),
+                offset: Steps::Constant(dvector![0.0]),
+                cov: Steps::Constant(dmatrix![0.01]),
+            },
+        })
+        .unwrap();
+        let (n, m, steps) = (3, 2, 4);
+        let nat = natural(&model, &demos()).unwrap();
+        let a = PolicyArrays::natural(&nat).unwrap();
+        for t in 0..steps {
+            let (gain, val) = (nat.policy.gain(t), nat.value.hessian(t));
+            for r in 0..m {
+                for c in 0..n {
+                    assert_eq!(
+                        a.gain[(t * m + r) * n + c],
+                        gain[(r, c)],
+                        "gain ({t}, {r}, {c})"
+                    );
+                }
+                assert_eq!(a.offset[t * m + r], nat.policy.offset(t)[r]);
+                for c in 0..m {
+                    assert_eq!(a.cov[(t * m + r) * m + c], nat.policy.cov(t)[(r, c)]);
+                }
+            }
+            for r in 0..n {
+                for c in 0..n {
+                    assert_eq!(a.value_hessian[(t * n + r) * n + c], val[(r, c)]);
+                }
+                assert_eq!(a.value_gradient[t * n + r], nat.value.gradient(t)[r]);
+            }
+        }
+        assert!((0..steps).any(|t| nat.policy.gain(t)[(0, 1)] != nat.policy.gain(t)[(1, 0)]));
+        let van = vanilla(&model, &demos()).unwrap();
+        let a = PolicyArrays::vanilla(&van).unwrap();
+        for (k, comp) in van.components().iter().enumerate() {
+            for t in 0..steps {
+                let at = k * steps + t;
+                for r in 0..m {
+                    for c in 0..n {
+                        assert_eq!(a.gain[(at * m + r) * n + c], comp.policy.gain(t)[(r, c)]);
+                    }
+                }
+                for r in 0..n {
+                    assert_eq!(a.state_mean[at * n + r], comp.marginals.mean(t)[r]);
+                    for c in 0..n {
+                        let cov = comp.marginals.cov(t)[(r, c)];
+                        assert_eq!(a.state_cov[(at * n + r) * n + c], cov);
+                    }
+                }
+            }
+            assert_eq!(a.log_likelihood[k], comp.log_likelihood);
+        }
+    }
+
     #[test]
     fn natural_layout_matches_the_spec() {
         let sol = natural(&model(), &demos()).unwrap();

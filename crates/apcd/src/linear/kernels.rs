@@ -65,6 +65,14 @@ macro_rules! avx2_or_portable {
 }
 pub(crate) use avx2_or_portable;
 
+avx2_or_portable! {
+    /// Whether every entry is finite: without early exit, so that the common all-finite
+    /// case is one vectorised pass (the AVX2 build where [`avx2`] says so).
+    pub(crate) fn all_finite[](block: &[f64]) -> bool {
+        block.iter().fold(true, |ok, v| ok & v.is_finite())
+    }
+}
+
 /// Step `t`'s block of `len` entries of per-step data stored contiguously.
 #[inline]
 pub(crate) fn block(data: &[f64], t: usize, len: usize) -> &[f64] {

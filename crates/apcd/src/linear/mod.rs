@@ -7,7 +7,7 @@
 mod backward;
 pub(crate) mod dims;
 mod emission;
-mod kernels;
+pub(crate) mod kernels;
 mod model;
 mod natural;
 mod policy;

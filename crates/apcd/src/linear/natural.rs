@@ -30,6 +30,35 @@ where
     sum: OVector<f64, P>,
 }
 
+/// The running sum of pattern `id` among the first `used` groups, or a new empty one
+/// (reusing the allocation of an earlier step's group where there is one).
+fn group_of<'g, P: Dim>(
+    groups: &'g mut Vec<PatternSum<P>>,
+    used: &mut usize,
+    id: usize,
+    p_dim: P,
+) -> &'g mut PatternSum<P>
+where
+    DefaultAllocator: nalgebra::allocator::Allocator<P>,
+{
+    if let Some(i) = groups[..*used].iter().position(|g| g.id == id) {
+        return &mut groups[i];
+    }
+    if *used == groups.len() {
+        groups.push(PatternSum {
+            id,
+            count: 0,
+            sum: OVector::zeros_generic(p_dim, U1),
+        });
+    }
+    let g = &mut groups[*used];
+    g.id = id;
+    g.count = 0;
+    g.sum.fill(0.0);
+    *used += 1;
+    g
+}
+
 /// The emission term averaged over the `N` sequences at step `t` (docs/derivation.md §3.1):
 ///
 /// `r2 = (1/N) Σ_n G_oᵀ R_oo⁻¹ G_o`,  `r1 = −(1/N) Σ_n G_oᵀ R_oo⁻¹ (z^n_o − g_o)`,
@@ -50,30 +79,23 @@ where
 {
     let p_dim = table.dims().p;
     let mut used = 0;
-    for n in 0..demos.len() {
-        let id = demos.pattern_id(n, t);
-        let i = match groups[..used].iter().position(|g| g.id == id) {
-            Some(i) => i,
-            None => {
-                if used == groups.len() {
-                    groups.push(PatternSum {
-                        id,
-                        count: 0,
-                        sum: OVector::zeros_generic(p_dim, U1),
-                    });
-                }
-                let g = &mut groups[used];
-                g.id = id;
-                g.count = 0;
-                g.sum.fill(0.0);
-                used += 1;
-                used - 1
+    if demos.pattern_count() == 1 {
+        // One observation pattern at every step (the common case of recorded data): one
+        // group of all `N` sequences, without a lookup per sequence.
+        let g = group_of(groups, &mut used, 0, p_dim);
+        g.count = demos.len();
+        for n in 0..demos.len() {
+            for (s, z) in g.sum.iter_mut().zip(demos.row(n, t)) {
+                *s += z;
             }
-        };
-        let g = &mut groups[i];
-        g.count += 1;
-        for (s, z) in g.sum.iter_mut().zip(demos.row(n, t)) {
-            *s += z;
+        }
+    } else {
+        for n in 0..demos.len() {
+            let g = group_of(groups, &mut used, demos.pattern_id(n, t), p_dim);
+            g.count += 1;
+            for (s, z) in g.sum.iter_mut().zip(demos.row(n, t)) {
+                *s += z;
+            }
         }
     }
     let inv_n = 1.0 / demos.len() as f64;

@@ -17,7 +17,7 @@ pub(crate) use rollout::TrackingWeights;
 
 use nalgebra::{Cholesky, DMatrix, DVector};
 
-use super::kernels::{affine_noise, avx2_or_portable, block, matvec_acc};
+use super::kernels::{affine_noise, all_finite, avx2_or_portable, block, matvec_acc};
 use super::model::LinearGaussianModel;
 use crate::error::{Error, Result};
 use crate::linalg::{check_shape as shape, symmetrized};
@@ -412,15 +412,6 @@ fn check_finite(
         run: first_run + r,
         step,
     })
-}
-
-avx2_or_portable! {
-    /// Whether every entry is finite: without early exit, so that the common all-finite
-    /// case is one vectorised pass (the AVX2 build where
-    /// [`avx2`](super::kernels::avx2) says so).
-    fn all_finite[](block: &[f64]) -> bool {
-        block.iter().fold(true, |ok, v| ok & v.is_finite())
-    }
 }
 
 /// Closed-loop simulation of a linear-Gaussian model under a policy, with **common random
