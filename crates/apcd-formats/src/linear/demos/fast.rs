@@ -73,7 +73,7 @@ pub(super) fn npy_file(path: &Path, shape: DemoShape) -> Option<Demonstrations> 
     let count = usize::try_from(count).ok()?;
     file.seek(SeekFrom::Start(data_start as u64)).ok()?;
     let mut data = Vec::with_capacity(count);
-    let mut buf = vec![0u8; CHUNK.min(count * 8)];
+    let mut buf = vec![0u8; CHUNK.min(count.saturating_mul(8))];
     while data.len() < count {
         let bytes = &mut buf[..((count - data.len()) * 8).min(CHUNK)];
         file.read_exact(bytes).ok()?;
