@@ -55,6 +55,12 @@ pub(super) fn npy_file(path: &Path, shape: DemoShape) -> Option<Demonstrations> 
     const HEAD: usize = 4096;
     /// Bytes converted per read (a multiple of 8).
     const CHUNK: usize = 1 << 16;
+    // A pipe or a device is left to the general reader, before opening it: it can be read
+    // only once.
+    let meta = std::fs::metadata(path).ok()?;
+    if !meta.is_file() {
+        return None;
+    }
     let mut file = File::open(path).ok()?;
     let file_len = file.metadata().ok()?.len();
     let mut head = Vec::with_capacity(HEAD);
@@ -63,7 +69,7 @@ pub(super) fn npy_file(path: &Path, shape: DemoShape) -> Option<Demonstrations> 
     let &[n, steps, p] = dims.as_slice() else {
         return None;
     };
-    if n == 0 || steps != shape.steps() as u64 || p != shape.feature_dim as u64 {
+    if steps != shape.steps() as u64 || p != shape.feature_dim as u64 {
         return None;
     }
     let count = n.checked_mul(steps)?.checked_mul(p)?;
@@ -248,6 +254,7 @@ impl<'de> Visitor<'de> for Row<'_> {
 
 #[cfg(test)]
 mod tests {
+    use super::super::npy::npy_with_header;
     use super::*;
     use crate::linear::demos::parse_feature_table;
     use std::path::Path;
@@ -277,20 +284,6 @@ mod tests {
         assert_eq!(demonstrations(&npy, DemoFormat::Npy, SHAPE).unwrap(), fast);
     }
 
-    /// An `.npy` file of `data` with the header dictionary `dict` (padded as NumPy pads it).
-    fn npy_bytes(dict: &str, data: &[u8]) -> Vec<u8> {
-        let mut header = dict.to_string();
-        while (10 + header.len() + 1) % 64 != 0 {
-            header.push(' ');
-        }
-        header.push('\n');
-        let mut b = b"\x93NUMPY\x01\x00".to_vec();
-        b.extend_from_slice(&(header.len() as u16).to_le_bytes());
-        b.extend_from_slice(header.as_bytes());
-        b.extend_from_slice(data);
-        b
-    }
-
     fn le_bytes(values: impl IntoIterator<Item = f64>) -> Vec<u8> {
         values.into_iter().flat_map(f64::to_le_bytes).collect()
     }
@@ -308,7 +301,7 @@ mod tests {
                 _ => (i as f64).sin() * 1e3,
             })
             .collect();
-        let bytes = npy_bytes(
+        let bytes = npy_with_header(
             &format!("{{'descr': '<f8', 'fortran_order': False, 'shape': ({n}, 3, 2), }}"),
             &le_bytes(values.iter().copied()),
         );
@@ -328,55 +321,74 @@ mod tests {
     fn an_npy_file_in_any_other_layout_is_left_to_the_general_reader() {
         let dir = tempfile::tempdir().unwrap();
         let six = le_bytes((0..6).map(f64::from));
-        let f32s: Vec<u8> = (0..6).flat_map(|i| (i as f32).to_le_bytes()).collect();
+        let with = |dict: &str| npy_with_header(dict, &six);
         let c = "{'descr': '<f8', 'fortran_order': False, 'shape': (1, 3, 2), }";
+        let mut minor_version_1 = with(c);
+        minor_version_1[7] = 1;
+        let mut no_newline = with(c);
+        let end = no_newline.len() - six.len() - 1;
+        no_newline[end] = b' ';
         let cases: Vec<(&str, Vec<u8>)> = vec![
+            // 48 bytes of data, as many as the shape needs in float64: the dtype refuses.
             (
                 "float32",
-                npy_bytes(
-                    "{'descr': '<f4', 'fortran_order': False, 'shape': (1, 3, 2), }",
-                    &f32s,
-                ),
+                with("{'descr': '<f4', 'fortran_order': False, 'shape': (1, 3, 2), }"),
             ),
             (
                 "big-endian",
-                npy_bytes(
-                    "{'descr': '>f8', 'fortran_order': False, 'shape': (1, 3, 2), }",
-                    &six,
-                ),
+                with("{'descr': '>f8', 'fortran_order': False, 'shape': (1, 3, 2), }"),
+            ),
+            (
+                "native order",
+                with("{'descr': '=f8', 'fortran_order': False, 'shape': (1, 3, 2), }"),
+            ),
+            (
+                "no byte order",
+                with("{'descr': 'f8', 'fortran_order': False, 'shape': (1, 3, 2), }"),
             ),
             (
                 "Fortran order",
-                npy_bytes(
-                    "{'descr': '<f8', 'fortran_order': True, 'shape': (1, 3, 2), }",
-                    &six,
-                ),
+                with("{'descr': '<f8', 'fortran_order': True, 'shape': (1, 3, 2), }"),
             ),
             (
                 "another shape",
-                npy_bytes(
-                    "{'descr': '<f8', 'fortran_order': False, 'shape': (1, 2, 3), }",
-                    &six,
-                ),
+                with("{'descr': '<f8', 'fortran_order': False, 'shape': (1, 2, 3), }"),
             ),
             (
                 "two dimensions",
-                npy_bytes(
-                    "{'descr': '<f8', 'fortran_order': False, 'shape': (3, 2), }",
-                    &six,
+                with("{'descr': '<f8', 'fortran_order': False, 'shape': (3, 2), }"),
+            ),
+            (
+                "keys in another order",
+                with("{'fortran_order': False, 'descr': '<f8', 'shape': (1, 3, 2), }"),
+            ),
+            (
+                "a repeated key",
+                with(
+                    "{'descr': '<f8', 'fortran_order': False, 'shape': (1, 3, 2), 'descr': '<f4'}",
                 ),
             ),
             (
+                "another key",
+                with("{'descr': '<f8', 'fortran_order': False, 'shape': (1, 3, 2), 'x': 1}"),
+            ),
+            (
+                "not ASCII",
+                with("{'descr': '<f8', 'fortran_order': False, 'shape': (1, 3, 2), }\u{a0}"),
+            ),
+            ("minor version 1", minor_version_1),
+            ("no final newline", no_newline),
+            (
                 "no sequences",
-                npy_bytes(
+                npy_with_header(
                     "{'descr': '<f8', 'fortran_order': False, 'shape': (0, 3, 2), }",
                     &[],
                 ),
             ),
-            ("truncated", npy_bytes(c, &six[..40])),
+            ("truncated", npy_with_header(c, &six[..40])),
             (
                 "trailing bytes",
-                npy_bytes(c, &[six.clone(), vec![0; 8]].concat()),
+                npy_with_header(c, &[six.clone(), vec![0; 8]].concat()),
             ),
             ("not npy", b"NUMPY".to_vec()),
         ];
@@ -386,12 +398,19 @@ mod tests {
             assert!(npy_file(&path, SHAPE).is_none(), "{what}");
         }
         assert!(npy_file(&dir.path().join("missing.npy"), SHAPE).is_none());
-        // The same file in the plain layout is taken, and reads as the general reader reads it.
-        let plain = npy_bytes(c, &six);
-        let path = dir.path().join("d.npy");
-        std::fs::write(&path, &plain).unwrap();
-        let direct = npy_file(&path, SHAPE).expect("the plain layout is taken");
-        assert_eq!(Some(direct), slow(&plain, DemoFormat::Npy));
+        assert!(npy_file(dir.path(), SHAPE).is_none(), "a directory");
+        // The same file in the plain layout, with or without the trailing comma, is taken and
+        // reads as the general reader reads it.
+        for dict in [
+            c,
+            "{'descr': '<f8', 'fortran_order': False, 'shape': (1, 3, 2)}",
+        ] {
+            let plain = npy_with_header(dict, &six);
+            let path = dir.path().join("d.npy");
+            std::fs::write(&path, &plain).unwrap();
+            let direct = npy_file(&path, SHAPE).expect("the plain layout is taken");
+            assert_eq!(Some(direct), slow(&plain, DemoFormat::Npy), "{dict}");
+        }
     }
 
     #[test]

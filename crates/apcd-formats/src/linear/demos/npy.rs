@@ -90,16 +90,44 @@ fn declared_layout(bytes: &[u8]) -> Option<(Vec<u64>, u64, usize)> {
     Some((shape, item, header_start + len))
 }
 
-/// The shape and data offset of an `.npy` file whose header (in `head`, the file's first
-/// bytes) declares little-endian float64 data in C order, the layout NumPy writes by default;
-/// `None` for any other header, or one this does not parse.
+/// The shape `(N, T+1, p)` and data offset of an `.npy` file whose header (in `head`, the
+/// file's first bytes) is exactly the one NumPy writes for a 3-dimensional little-endian
+/// float64 array in C order: version `x.0`, an ASCII dictionary with the keys `descr`,
+/// `fortran_order` and `shape` in that order (spaces and a trailing comma as NumPy places
+/// them), padded with spaces and ended by a newline. `None` for any other header, which the
+/// general reader then reads or refuses.
 pub(super) fn plain_f64_layout(head: &[u8]) -> Option<(Vec<u64>, usize)> {
     let (shape, item, data_start) = declared_layout(head)?;
-    let header = String::from_utf8_lossy(head.get(..data_start)?);
-    let compact: String = header.chars().filter(|c| !c.is_whitespace()).collect();
-    let plain =
-        item == 8 && compact.contains("'descr':'<f8'") && compact.contains("'fortran_order':False");
-    plain.then_some((shape, data_start))
+    if *head.get(7)? != 0 || item != 8 || shape.len() != 3 {
+        return None;
+    }
+    let header_start = if head[6] == 1 { 10 } else { 12 };
+    let header = head.get(header_start..data_start)?;
+    let (&last, dict) = header.split_last()?;
+    if last != b'\n' || !dict.is_ascii() {
+        return None;
+    }
+    let compact: Vec<u8> = dict.iter().copied().filter(|&b| b != b' ').collect();
+    let dims = format!("{},{},{}", shape[0], shape[1], shape[2]);
+    let want = format!("{{'descr':'<f8','fortran_order':False,'shape':({dims})");
+    let rest = compact.strip_prefix(want.as_bytes())?;
+    matches!(rest, b"}" | b",}").then_some((shape, data_start))
+}
+
+/// An `.npy` (version 1.0) file of the header dictionary `dict`, padded as NumPy pads it,
+/// followed by the bytes `data`: for tests of headers the writer would not produce.
+#[cfg(test)]
+pub(super) fn npy_with_header(dict: &str, data: &[u8]) -> Vec<u8> {
+    let mut header = dict.to_string();
+    while (10 + header.len() + 1) % 64 != 0 {
+        header.push(' ');
+    }
+    header.push('\n');
+    let mut bytes = b"\x93NUMPY\x01\x00".to_vec();
+    bytes.extend_from_slice(&(header.len() as u16).to_le_bytes());
+    bytes.extend_from_slice(header.as_bytes());
+    bytes.extend_from_slice(data);
+    bytes
 }
 
 /// Refuses a file whose header declares more data than the file holds, before anything is
@@ -282,16 +310,8 @@ mod tests {
 
     /// A header that claims far more data than the file has: refused before allocating.
     fn with_shape(shape: &str) -> Vec<u8> {
-        let mut header = format!("{{'descr': '<f8', 'fortran_order': False, 'shape': {shape}, }}");
-        while (10 + header.len() + 1) % 64 != 0 {
-            header.push(' ');
-        }
-        header.push('\n');
-        let mut bytes = b"\x93NUMPY\x01\x00".to_vec();
-        bytes.extend_from_slice(&(header.len() as u16).to_le_bytes());
-        bytes.extend_from_slice(header.as_bytes());
-        bytes.extend_from_slice(&[0u8; 96]);
-        bytes
+        let dict = format!("{{'descr': '<f8', 'fortran_order': False, 'shape': {shape}, }}");
+        npy_with_header(&dict, &[0u8; 96])
     }
 
     #[test]
