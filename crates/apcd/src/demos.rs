@@ -312,11 +312,7 @@ impl Demonstrations {
         }
         let row = self.steps * self.feature_dim;
         let mut values = Vec::with_capacity(which.len() * row);
-        let mut pattern = Vec::with_capacity(if self.pattern.is_empty() {
-            0
-        } else {
-            which.len() * self.steps
-        });
+        let mut pattern = Vec::new();
         for &n in which {
             assert!(
                 n < self.sequences,
@@ -324,9 +320,9 @@ impl Demonstrations {
                 self.sequences
             );
             values.extend_from_slice(&self.values[n * row..(n + 1) * row]);
-            if !self.pattern.is_empty() {
-                pattern.extend_from_slice(&self.pattern[n * self.steps..(n + 1) * self.steps]);
-            }
+            // Nothing to copy when the demonstrations have one pattern.
+            let ids = self.pattern.get(n * self.steps..(n + 1) * self.steps);
+            pattern.extend_from_slice(ids.unwrap_or_default());
         }
         Ok(Self {
             feature_dim: self.feature_dim,

@@ -52,12 +52,25 @@ fn shape_text(shape: &[usize]) -> String {
     }
 }
 
-/// The shape and item size an `.npy` header declares, and where the data starts; `None`
-/// when the header cannot be read this way (the full reader then reports what is wrong).
-fn declared_layout(bytes: &[u8]) -> Option<(Vec<u64>, u64, usize)> {
+/// What an `.npy` header declares.
+struct Layout {
+    shape: Vec<u64>,
+    /// Bytes per item.
+    item: u64,
+    /// The format's minor version.
+    minor: u8,
+    /// Where the header dictionary (with its padding and newline) lies in the file; the
+    /// data starts at its end.
+    header: std::ops::Range<usize>,
+}
+
+/// The shape and item size an `.npy` header declares, and where the header and the data
+/// lie; `None` when the header cannot be read this way (the full reader then reports what
+/// is wrong).
+fn declared_layout(bytes: &[u8]) -> Option<Layout> {
     let rest = bytes.strip_prefix(b"\x93NUMPY")?;
     let (&major, rest) = rest.split_first()?;
-    let (_minor, rest) = rest.split_first()?;
+    let (&minor, rest) = rest.split_first()?;
     let (len, header_start) = match major {
         1 => (
             u16::from_le_bytes([*rest.first()?, *rest.get(1)?]) as usize,
@@ -69,8 +82,8 @@ fn declared_layout(bytes: &[u8]) -> Option<(Vec<u64>, u64, usize)> {
         }
         _ => return None,
     };
-    let header =
-        std::str::from_utf8(bytes.get(header_start..header_start.checked_add(len)?)?).ok()?;
+    let range = header_start..header_start.checked_add(len)?;
+    let header = std::str::from_utf8(bytes.get(range.clone())?).ok()?;
     let descr = header.split("'descr'").nth(1)?;
     let item: u64 = descr
         .split('\'')
@@ -87,7 +100,12 @@ fn declared_layout(bytes: &[u8]) -> Option<(Vec<u64>, u64, usize)> {
         .filter(|s| !s.is_empty())
         .map(|s| s.trim_end_matches('L').parse::<u64>().ok())
         .collect::<Option<Vec<u64>>>()?;
-    Some((shape, item, header_start + len))
+    Some(Layout {
+        shape,
+        item,
+        minor,
+        header: range,
+    })
 }
 
 /// The shape `(N, T+1, p)` and data offset of an `.npy` file whose header (in `head`, the
@@ -97,21 +115,18 @@ fn declared_layout(bytes: &[u8]) -> Option<(Vec<u64>, u64, usize)> {
 /// them), padded with spaces and ended by a newline. `None` for any other header, which the
 /// general reader then reads or refuses.
 pub(super) fn plain_f64_layout(head: &[u8]) -> Option<(Vec<u64>, usize)> {
-    let (shape, item, data_start) = declared_layout(head)?;
-    if *head.get(7)? != 0 || item != 8 || shape.len() != 3 {
+    let layout = declared_layout(head)?;
+    let &[n, steps, p] = layout.shape.as_slice() else {
         return None;
-    }
-    let header_start = if head[6] == 1 { 10 } else { 12 };
-    let header = head.get(header_start..data_start)?;
-    let (&last, dict) = header.split_last()?;
-    if last != b'\n' || !dict.is_ascii() {
+    };
+    let (&last, dict) = head.get(layout.header.clone())?.split_last()?;
+    if layout.minor != 0 || last != b'\n' || !dict.is_ascii() {
         return None;
     }
     let compact: Vec<u8> = dict.iter().copied().filter(|&b| b != b' ').collect();
-    let dims = format!("{},{},{}", shape[0], shape[1], shape[2]);
-    let want = format!("{{'descr':'<f8','fortran_order':False,'shape':({dims})");
+    let want = format!("{{'descr':'<f8','fortran_order':False,'shape':({n},{steps},{p})");
     let rest = compact.strip_prefix(want.as_bytes())?;
-    matches!(rest, b"}" | b",}").then_some((shape, data_start))
+    matches!(rest, b"}" | b",}").then_some((layout.shape, layout.header.end))
 }
 
 /// An `.npy` (version 1.0) file of the header dictionary `dict`, padded as NumPy pads it,
@@ -133,10 +148,16 @@ pub(super) fn npy_with_header(dict: &str, data: &[u8]) -> Vec<u8> {
 /// Refuses a file whose header declares more data than the file holds, before anything is
 /// allocated for it (a 200-byte file may claim a shape of `(3, 10⁹, 2)`).
 fn check_declared_size(bytes: &[u8], path: &Path) -> Result<()> {
-    let Some((shape, item, data_start)) = declared_layout(bytes) else {
+    let Some(Layout {
+        shape,
+        item,
+        header,
+        ..
+    }) = declared_layout(bytes)
+    else {
         return Ok(());
     };
-    let held = bytes.len().saturating_sub(data_start) as u64;
+    let held = bytes.len().saturating_sub(header.end) as u64;
     let needed = shape.iter().try_fold(item, |acc, &k| acc.checked_mul(k));
     let shape_usize: Vec<usize> = shape.iter().map(|&k| k as usize).collect();
     match needed {
