@@ -74,11 +74,19 @@ where
 /// `fixed!(N, M, P)` (literals) for the listed sizes and `dynamic!(n, m, p)` otherwise;
 /// `size_table!((n, m) fixed dynamic)` matches the `(n, m)` of the entries (state and
 /// action dimensions only), calling `fixed!(N, M)` or `dynamic!(n, m)`.
+///
+/// The entries are the point mass moving in one, two and three dimensions, observed
+/// through its position: `(2, 1, 1)`, `(4, 2, 2)` — the paper's size and that of every
+/// shipped example and recorded data set — and `(6, 3, 3)`. Each entry is compiled into
+/// every recursion, the simulation and the mixture kernel, and costs the library's build
+/// about 6 s on two cores (BENCHMARKS.md, "Build and test time of a fresh clone"); other
+/// sizes run the same code on `Dyn` matrices, 2–7× slower for small models. To make a
+/// size fast, add it here: `fixed_vs_dyn` checks every entry against the `Dyn` path.
 macro_rules! size_table {
     ($($rest:tt)*) => {
         $crate::linear::dims::size_match!(
             { $($rest)* }
-            (1, 1, 1) (2, 1, 1) (2, 1, 2) (2, 2, 2) (3, 1, 1) (4, 2, 2) (4, 2, 4) (6, 3, 3)
+            (2, 1, 1) (4, 2, 2) (6, 3, 3)
         )
     };
 }
