@@ -79,9 +79,10 @@ where
 /// through its position: `(2, 1, 1)`, `(4, 2, 2)` — the paper's size and that of every
 /// shipped example and recorded data set — and `(6, 3, 3)`. Each entry is compiled into
 /// every recursion, the simulation and the mixture kernel, and costs the library's build
-/// about 6 s on two cores (BENCHMARKS.md, "Build and test time of a fresh clone"); other
-/// sizes run the same code on `Dyn` matrices, 2–7× slower for small models. To make a
-/// size fast, add it here: `fixed_vs_dyn` checks every entry against the `Dyn` path.
+/// several seconds on two cores, and the same again in its unit-test build (BENCHMARKS.md,
+/// "Build and test time of a fresh clone"); other sizes run the same code on `Dyn`
+/// matrices, 2–10× slower for small models. To make a size fast, add it here:
+/// `fixed_vs_dyn` checks every entry against the `Dyn` path.
 macro_rules! size_table {
     ($($rest:tt)*) => {
         $crate::linear::dims::size_match!(
