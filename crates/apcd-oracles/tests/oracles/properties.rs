@@ -37,11 +37,16 @@ fn assert_psd(a: &DMatrix<f64>, what: &str) {
     );
 }
 
+/// A random case: the seed of the model and demonstrations, the model's options, the
+/// number of sequences and the share of missing entries.
+type Case = (u64, ModelOptions, usize, f64);
+
 /// Random case `k`: the model's sizes (`n` 1–4, `m` and `p` 1–3), horizon 0–11, constant or
 /// time-varying, the ranks of `Q` and `P0` (0 to full), the seed of the model and its
 /// demonstrations, 1–3 sequences and the share of missing entries (0–0.5), all drawn from
-/// one seeded stream, so that a failing case is rerun alone from its `k`.
-fn case(k: u64) -> (u64, ModelOptions, usize, f64) {
+/// one seeded stream. A failure names its `k`; to rerun that case alone, loop over `k..=k`
+/// instead of `0..CASES`.
+fn case(k: u64) -> Case {
     let mut r = rng(0x9e37_79b9_0000 + k);
     let n = r.random_range(1..5);
     let o = ModelOptions {
@@ -69,7 +74,7 @@ fn natural_covariances_are_spd_and_values_psd() {
         let mut r = rng(seed);
         let model = random_model(&mut r, o);
         let demos = random_demos(&mut r, seqs, o.horizon + 1, o.p, missing);
-        let sol = natural(&model, &demos).unwrap();
+        let sol = natural(&model, &demos).unwrap_or_else(|e| panic!("{}: {e}", at(0, "N-APCD")));
         for t in 0..=o.horizon {
             assert_spd(sol.policy.step(t).cov(), &at(t, "Σ*"));
             assert_psd(&sol.value.at(t).hessian, &at(t, "V2"));
@@ -85,7 +90,7 @@ fn vanilla_covariances_are_spd_and_values_psd() {
         let mut r = rng(seed);
         let model = random_model(&mut r, o);
         let demos = random_demos(&mut r, seqs, o.horizon + 1, o.p, missing);
-        let sol = vanilla(&model, &demos).unwrap();
+        let sol = vanilla(&model, &demos).unwrap_or_else(|e| panic!("{}: {e}", at(0, "V-APCD")));
         for c in sol.components() {
             assert!(c.log_likelihood.is_finite(), "{}", at(0, "log p(Z)"));
             for t in 0..=o.horizon {
@@ -104,21 +109,38 @@ fn vanilla_covariances_are_spd_and_values_psd() {
 
 #[test]
 fn the_cases_cover_every_size_and_rank() {
-    // The stream reaches each size, both kinds of model and the rank extremes (a change
-    // of the drawing that stopped doing so would make the properties above weaker).
+    // The stream reaches every size, both noise-rank extremes of Q and of P0 at every n,
+    // an intermediate rank, both ends of the horizon and of the number of sequences, both
+    // kinds of model and most of the range of the missing share (a change of the drawing
+    // that stopped doing so would make the properties above weaker).
     let cases: Vec<_> = (0..CASES).map(case).collect();
+    let reached = |what: &str, hit: &dyn Fn(&Case) -> bool| {
+        assert!(cases.iter().any(hit), "no case with {what} in {CASES}");
+    };
     for n in 1..5 {
-        assert!(cases.iter().any(|(_, o, _, _)| o.n == n && o.q_rank == 0));
-        assert!(cases
-            .iter()
-            .any(|(_, o, _, _)| o.n == n && o.q_rank == n && o.p0_rank == 0));
+        reached(&format!("n = {n}, rank Q = 0"), &|c| {
+            c.1.n == n && c.1.q_rank == 0
+        });
+        reached(&format!("n = {n}, rank Q = n"), &|c| {
+            c.1.n == n && c.1.q_rank == n
+        });
+        reached(&format!("n = {n}, rank P0 = 0"), &|c| {
+            c.1.n == n && c.1.p0_rank == 0
+        });
+        reached(&format!("n = {n}, rank P0 = n"), &|c| {
+            c.1.n == n && c.1.p0_rank == n
+        });
     }
-    for m in 1..4 {
-        assert!(cases.iter().any(|(_, o, _, _)| o.m == m));
-        assert!(cases.iter().any(|(_, o, _, _)| o.p == m));
+    reached("0 < rank Q < n", &|c| 0 < c.1.q_rank && c.1.q_rank < c.1.n);
+    for k in 1..4 {
+        reached(&format!("m = {k}"), &|c| c.1.m == k);
+        reached(&format!("p = {k}"), &|c| c.1.p == k);
+        reached(&format!("{k} sequences"), &|c| c.2 == k);
     }
-    assert!(cases.iter().any(|(_, o, _, _)| o.horizon == 0));
-    assert!(cases.iter().any(|(_, o, _, _)| o.time_varying));
-    assert!(cases.iter().any(|(_, o, _, _)| !o.time_varying));
-    assert!(cases.iter().any(|&(_, _, s, _)| s == 3));
+    reached("T = 0", &|c| c.1.horizon == 0);
+    reached("T = 11", &|c| c.1.horizon == 11);
+    reached("a time-varying model", &|c| c.1.time_varying);
+    reached("a constant model", &|c| !c.1.time_varying);
+    reached("missing share < 0.05", &|c| c.3 < 0.05);
+    reached("missing share > 0.45", &|c| c.3 > 0.45);
 }

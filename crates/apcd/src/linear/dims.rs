@@ -104,7 +104,7 @@ macro_rules! size_match {
     };
     ({ ($n:expr, $m:expr) $fixed:ident $dynamic:ident }
      $(($nn:literal, $mm:literal, $pp:literal))*) => {{
-        // Entries sharing `(n, m)` repeat a pattern.
+        // Entries that share `(n, m)` (none at present) would repeat a pattern.
         #[allow(unreachable_patterns, unused_variables)]
         let r = match ($n, $m) {
             $(($nn, $mm) => $fixed!($nn, $mm),)*
