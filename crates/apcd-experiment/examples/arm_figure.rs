@@ -51,7 +51,7 @@ fn rollout_paths(dir: &Path, file: &str) -> Vec<Path2> {
         .expect("read model.json")
         .expect("a planar_arm model");
     let rollout = read_rollout(&dir.join(file)).unwrap_or_else(|e| panic!("{e}"));
-    let (runs, steps, n) = rollout.states.dim();
+    let [runs, steps, n] = rollout.states.shape();
     let m = model.action_dim();
     (0..runs.min(MAX_RUNS))
         .map(|r| {

@@ -6,18 +6,16 @@
 //! are one contiguous stretch of its `.npy` data, right after the header, which is known
 //! from the shape before any run is simulated. The files are those the whole arrays would
 //! give ([`crate::linear::write_rollout`] writes a simulated rollout through the same code
-//! as one block): the same `.npy` headers (`ndarray-npy`'s), the same zip records.
+//! as one block): the same `.npy` headers ([`crate::npy::header`]), the same zip records.
 
 use std::fs;
 use std::io::{self, Seek, SeekFrom, Write};
 use std::path::Path;
 
-use ndarray_npy::npy::header::{Header, Layout};
-use ndarray_npy::WritableElement;
-
 use crate::atomic::AtomicFile;
 use crate::error::{FormatError, Location, Result};
 use crate::linear::{RolloutLayout, ROLLOUT_ARRAYS};
+use crate::npy::{self, NpyElement};
 use crate::npz::{fits_zip, local_header, local_header_len, zip_trailer, LOCAL_HEADER_CRC_OFFSET};
 
 /// The shapes of the three arrays of a rollout: `(runs, steps, tail...)` each, with the
@@ -52,17 +50,6 @@ impl RolloutSpec {
 /// The runs `first..first + count` of the three arrays (run-major, as the whole arrays
 /// hold them): `states`, `actions`, `features`, each `count · per-run` entries.
 pub type RolloutBlock<T> = [Vec<T>; 3];
-
-/// The `.npy` header of an array of `T` of `shape` (C order), as `ndarray-npy` writes it.
-fn npy_header<T: WritableElement>(shape: Vec<usize>, path: &Path) -> Result<Vec<u8>> {
-    Header {
-        type_descriptor: T::type_descriptor(),
-        layout: Layout::Standard,
-        shape,
-    }
-    .to_bytes()
-    .map_err(|e| FormatError::invalid(path, Location::File, format!("cannot write: {e}")))
-}
 
 fn write_err(path: &Path) -> impl Fn(io::Error) -> FormatError + '_ {
     move |source| FormatError::Write {
@@ -118,7 +105,7 @@ pub fn write_rollout_blocks<T, E>(
     mut block: impl FnMut(usize, usize) -> std::result::Result<RolloutBlock<T>, E>,
 ) -> std::result::Result<RolloutLayout, E>
 where
-    T: WritableElement,
+    T: NpyElement,
     E: From<FormatError>,
 {
     assert!(block_runs > 0, "a block has at least one run");
@@ -148,7 +135,7 @@ where
             .and_then(|e| e.checked_mul(std::mem::size_of::<T>()))
             .ok_or_else(too_large)?;
         members.push(Member {
-            header: npy_header::<T>(spec.shape(i), path)?,
+            header: npy::header(T::DESCR, &spec.shape(i)),
             per_run,
             start: 0,
             written: 0,
@@ -164,7 +151,7 @@ where
 }
 
 /// The bytes of `count` runs of a member's data, checked against its length.
-fn block_bytes<T: WritableElement>(data: &[T], m: &Member, count: usize, buf: &mut Vec<u8>) {
+fn block_bytes<T: NpyElement>(data: &[T], m: &Member, count: usize, buf: &mut Vec<u8>) {
     assert_eq!(
         data.len(),
         m.per_run * count,
@@ -172,7 +159,7 @@ fn block_bytes<T: WritableElement>(data: &[T], m: &Member, count: usize, buf: &m
         m.per_run
     );
     buf.clear();
-    T::write_slice(data, &mut *buf).expect("writing to memory does not fail");
+    T::extend_le_bytes(data, buf);
 }
 
 /// Calls `block` for every block of runs in order and hands each array's bytes to `put`.
@@ -184,7 +171,7 @@ fn for_each_block<T, E>(
     mut put: impl FnMut(usize, &mut Member, &[u8]) -> Result<()>,
 ) -> std::result::Result<(), E>
 where
-    T: WritableElement,
+    T: NpyElement,
     E: From<FormatError>,
 {
     let mut buf = Vec::new();
@@ -210,7 +197,7 @@ fn write_npz<T, E>(
     block: &mut dyn FnMut(usize, usize) -> std::result::Result<RolloutBlock<T>, E>,
 ) -> std::result::Result<(), E>
 where
-    T: WritableElement,
+    T: NpyElement,
     E: From<FormatError>,
 {
     let names: Vec<String> = ROLLOUT_ARRAYS.iter().map(|n| format!("{n}.npy")).collect();
@@ -277,7 +264,7 @@ fn write_dir<T, E>(
     block: &mut dyn FnMut(usize, usize) -> std::result::Result<RolloutBlock<T>, E>,
 ) -> std::result::Result<(), E>
 where
-    T: WritableElement,
+    T: NpyElement,
     E: From<FormatError>,
 {
     // `dir/` names the same thing as `dir` (and `file/` the file, not an error of its own).
@@ -327,7 +314,7 @@ fn write_dir_files<T, E>(
     block: &mut dyn FnMut(usize, usize) -> std::result::Result<RolloutBlock<T>, E>,
 ) -> std::result::Result<(), E>
 where
-    T: WritableElement,
+    T: NpyElement,
     E: From<FormatError>,
 {
     let targets: Vec<_> = ROLLOUT_ARRAYS
@@ -355,14 +342,17 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::linear::{encode_npy, encode_rollout_npz, read_rollout, RolloutArrays};
-    use ndarray::Array3;
+    use crate::linear::{
+        encode_npy, encode_rollout_npz, read_rollout, RolloutArray, RolloutArrays,
+    };
 
     fn arrays(runs: usize) -> RolloutArrays {
         let a = |d: usize, s: f64| {
-            Array3::from_shape_fn((runs, 6, d), |(r, t, i)| {
-                s * (r * 100 + t * 10 + i) as f64 + 0.1
-            })
+            let data = (0..runs)
+                .flat_map(|r| (0..6).flat_map(move |t| (0..d).map(move |i| (r, t, i))))
+                .map(|(r, t, i)| s * (r * 100 + t * 10 + i) as f64 + 0.1)
+                .collect();
+            RolloutArray::new([runs, 6, d], data)
         };
         RolloutArrays {
             states: a(4, 1.0),
@@ -386,11 +376,9 @@ mod tests {
 
     /// The runs `first..first + count` of the arrays, as a block.
     fn slice(a: &RolloutArrays, first: usize, count: usize) -> RolloutBlock<f64> {
-        let rows = |x: &Array3<f64>| {
-            x.slice(ndarray::s![first..first + count, .., ..])
-                .iter()
-                .copied()
-                .collect()
+        let rows = |x: &RolloutArray| {
+            let per_run = x.shape()[1] * x.shape()[2];
+            x.data()[first * per_run..(first + count) * per_run].to_vec()
         };
         [rows(&a.states), rows(&a.actions), rows(&a.features)]
     }
@@ -424,7 +412,7 @@ mod tests {
             {
                 assert_eq!(
                     fs::read(d.join(format!("{name}.npy"))).unwrap(),
-                    encode_npy(x.view())
+                    encode_npy(x)
                 );
             }
             assert_eq!(read_rollout(&d).unwrap(), a);
@@ -451,17 +439,13 @@ mod tests {
         .unwrap();
         let bytes = fs::read(&p).unwrap();
         let entries = crate::npz::unzip_stored(&bytes).unwrap();
-        use ndarray_npy::ReadNpyExt;
-        let states = ndarray::Array2::<i64>::read_npy(entries[0].1).unwrap();
-        assert_eq!(states.shape(), [5, 3]);
-        assert_eq!(states[[4, 2]], 14);
-        let actions = ndarray::Array2::<i64>::read_npy(entries[1].1).unwrap();
-        assert_eq!(actions[[1, 0]], -6);
-        // The header is numpy's, as ndarray-npy writes a whole array.
-        let mut whole = Vec::new();
-        use ndarray_npy::WriteNpyExt;
-        states.write_npy(&mut whole).unwrap();
-        assert_eq!(entries[0].1, &whole[..]);
+        let (shape, states) = npy::read_i64(entries[0].1).unwrap();
+        assert_eq!(shape, [5, 3]);
+        assert_eq!(states[4 * 3 + 2], 14);
+        let (_, actions) = npy::read_i64(entries[1].1).unwrap();
+        assert_eq!(actions[3], -6);
+        // The bytes of the whole array written at once.
+        assert_eq!(entries[0].1, &npy::encode(&shape, &states)[..]);
     }
 
     #[test]

@@ -58,6 +58,7 @@ mod json;
 pub mod linear;
 mod model;
 pub mod nonlinear;
+mod npy;
 mod npz;
 mod sequences;
 
@@ -67,4 +68,5 @@ pub use atomic::{
 pub use blocks::{write_rollout_blocks, RolloutBlock, RolloutSpec};
 pub use error::{FormatError, Location, Result};
 pub use model::{parse_model, read_model, Model, KIND_DISCRETE, KIND_LINEAR_GAUSSIAN};
+pub use npy::NpyElement;
 pub use sequences::DemoFormat;

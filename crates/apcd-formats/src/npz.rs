@@ -1,17 +1,14 @@
 //! `.npz` archives (uncompressed zip files of `.npy` arrays, as `numpy.savez` writes
 //! them): a minimal zip writer and reader, and the arrays the policy files store.
 //!
-//! This crate writes the zip itself: `ndarray-npy`'s `npz` feature needs the `zip` crate,
-//! which the workspace does not depend on. Each archive must be under 4 GiB (no zip64).
+//! The zip records are written and read here, the `.npy` members by [`crate::npy`]; no
+//! compression (as `numpy.savez`), and each archive must be under 4 GiB (no zip64).
 
 use std::io::{self, Seek, SeekFrom, Write};
 use std::path::Path;
 
-use ndarray::{ArrayD, ArrayViewD, IxDyn};
-use ndarray_npy::npy::header::{Header, Layout};
-use ndarray_npy::{ReadNpyExt, WritableElement, WriteNpyExt};
-
 use crate::error::{FormatError, Location, Result};
+use crate::npy;
 
 // ---------------------------------------------------------------------------------------
 // A minimal zip writer and reader (stored entries, no zip64), enough for .npz files.
@@ -135,24 +132,18 @@ pub(crate) enum NpzMember<'a> {
 
 impl NpzMember<'_> {
     /// The `.npy` header (empty for [`NpzMember::Bytes`]) and the size of the member.
-    fn header(&self) -> io::Result<(Vec<u8>, usize)> {
+    fn header(&self) -> (Vec<u8>, usize) {
         match self {
-            NpzMember::Bytes(b) => Ok((Vec::new(), b.len())),
+            NpzMember::Bytes(b) => (Vec::new(), b.len()),
             NpzMember::F64(shape, data) => {
-                let header = Header {
-                    type_descriptor: <f64 as WritableElement>::type_descriptor(),
-                    layout: Layout::Standard,
-                    shape: shape.clone(),
-                }
-                .to_bytes()
-                .map_err(io::Error::other)?;
+                let header = npy::header(<f64 as npy::NpyElement>::DESCR, shape);
                 assert_eq!(
                     shape.iter().product::<usize>(),
                     data.len(),
                     "the data fit the shape"
                 );
                 let len = header.len() + 8 * data.len();
-                Ok((header, len))
+                (header, len)
             }
         }
     }
@@ -195,7 +186,7 @@ pub(crate) fn write_npz_atomic(
     };
     let mut headers = Vec::with_capacity(members.len());
     for (_, m) in members {
-        headers.push(m.header().map_err(write_err)?);
+        headers.push(m.header());
     }
     if !fits_zip(
         members
@@ -231,7 +222,7 @@ fn write_members<F: Write + Seek>(
             NpzMember::Bytes(b) => c.write_all(b)?,
             NpzMember::F64(_, data) => {
                 c.write_all(header)?;
-                <f64 as WritableElement>::write_slice(data, &mut c).map_err(io::Error::other)?;
+                npy::write_data(data, &mut c)?;
             }
         }
         index.push((c.crc.finalize(), offset as u32));
@@ -321,11 +312,7 @@ pub(crate) fn unzip_stored(b: &[u8]) -> std::result::Result<Vec<(String, &[u8])>
 /// # Panics
 /// If `data` does not have `shape`'s number of entries.
 pub(crate) fn npy_f64(shape: &[usize], data: &[f64]) -> Vec<u8> {
-    let view = ArrayViewD::from_shape(IxDyn(shape), data).expect("the data fit the shape");
-    let mut out = Vec::with_capacity(128 + 8 * data.len());
-    view.write_npy(&mut out)
-        .expect("writing an array to memory does not fail");
-    out
+    npy::encode(shape, data)
 }
 
 /// The width of the byte strings of a `meta` array.
@@ -464,9 +451,8 @@ impl<'a> NpzReader<'a> {
     /// The float64 array `name`, which must have `shape` (`None` entries: any length,
     /// given back in the result).
     pub fn f64(&self, name: &str, shape: &[Option<usize>]) -> Result<(Vec<usize>, Vec<f64>)> {
-        let a = ArrayD::<f64>::read_npy(self.entry(name)?)
+        let (found, data) = npy::read_f64(self.entry(name)?, false)
             .map_err(|e| self.err(name, format!("not a float64 array: {e}")))?;
-        let found = a.shape().to_vec();
         let fits = found.len() == shape.len()
             && found
                 .iter()
@@ -482,11 +468,6 @@ impl<'a> NpzReader<'a> {
                 format!("expected shape ({}), found {found:?}", want.join(", ")),
             ));
         }
-        let data = if a.is_standard_layout() {
-            a.into_raw_vec_and_offset().0
-        } else {
-            a.iter().copied().collect()
-        };
         Ok((found, data))
     }
 

@@ -255,3 +255,34 @@ def test_discrete_model_from_arrays_equals_file(grid_world):
         emission=np.array(j["emission"]),
     )
     assert apcd.vanilla(m2, d).to_json() == apcd.vanilla(grid_world["model"], d).to_json()
+
+
+@pytest.mark.parametrize("layout", ["c", "fortran", "big_endian", "float32", "version_2", "version_3"])
+def test_npy_demonstrations_in_every_layout_numpy_writes(point_mass, tmp_path, layout):
+    """Demonstrations saved by NumPy itself in the layouts an `.npy` file allows (C or
+    Fortran order, either byte order, float32, header versions 1 to 3) read as the array."""
+    demos = point_mass["demos"]
+    if layout == "float32":
+        demos = demos.astype(np.float32)
+    path = tmp_path / "demos.npy"
+    if layout == "fortran":
+        np.save(path, np.asfortranarray(demos))
+    elif layout == "big_endian":
+        np.save(path, demos.astype(">f8"))
+    elif layout.startswith("version_"):
+        with open(path, "wb") as f:
+            np.lib.format.write_array(f, demos, version=(int(layout[-1]), 0))
+    else:
+        np.save(path, demos)
+    want = apcd.natural(point_mass["model"], demos.astype(np.float64))
+    assert apcd.natural(point_mass["model"], path).to_json() == want.to_json()
+
+
+def test_policy_and_rollout_archives_load_in_numpy(point_mass, tmp_path):
+    """The `.npz` files the package writes are what `numpy.load` reads, array for array."""
+    pol = apcd.natural(point_mass["model"], point_mass["demos"])
+    pol.save(tmp_path / "p.npz")
+    with np.load(tmp_path / "p.npz") as z:
+        for key in ["gain", "offset", "cov", "value_hessian", "value_gradient"]:
+            np.testing.assert_array_equal(z[key], getattr(pol, key))
+            assert z[key].dtype == np.float64 and z[key].flags["C_CONTIGUOUS"]

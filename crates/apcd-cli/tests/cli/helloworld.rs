@@ -5,8 +5,9 @@ use std::fs;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use ndarray::{s, Array3};
 use serde_json::{json, Value};
+
+use crate::npy::{read_f64, write_f64, Npy};
 
 fn apcd(args: &[&str], cwd: &Path) -> String {
     let out = Command::new(env!("CARGO_BIN_EXE_apcd"))
@@ -40,15 +41,26 @@ fn student(horizon: usize, m0: [f64; 2]) -> Value {
 #[test]
 fn a_recorded_letter_is_tuned_learned_evaluated_and_cross_validated() {
     let data = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../data/helloworld/h.npy");
-    let full: Array3<f64> = ndarray_npy::read_npy(&data).unwrap();
-    assert_eq!(full.shape(), &[8, 1000, 2]);
-    let y = full.slice(s![.., ..;10, ..]).to_owned();
+    let full = read_f64(&data);
+    assert_eq!(full.shape, [8, 1000, 2]);
+    // Every 10th point of the sequences `seqs`.
+    let every_10th = |seqs: std::ops::Range<usize>| {
+        let mut y = Npy::filled(&[seqs.len(), 100, 2], 0.0);
+        for (k, n) in seqs.enumerate() {
+            for t in 0..100 {
+                for i in 0..2 {
+                    y.set(&[k, t, i], full.at(&[n, 10 * t, i]));
+                }
+            }
+        }
+        y
+    };
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path();
-    ndarray_npy::write_npy(p.join("train.npy"), &y.slice(s![1.., .., ..]).to_owned()).unwrap();
-    ndarray_npy::write_npy(p.join("test.npy"), &y.slice(s![..1, .., ..]).to_owned()).unwrap();
-    ndarray_npy::write_npy(p.join("all.npy"), &y).unwrap();
-    let m0 = [y[[1, 0, 0]], y[[1, 0, 1]]];
+    write_f64(&p.join("train.npy"), &every_10th(1..8));
+    write_f64(&p.join("test.npy"), &every_10th(0..1));
+    write_f64(&p.join("all.npy"), &every_10th(0..8));
+    let m0 = [full.at(&[1, 0, 0]), full.at(&[1, 0, 1])];
     fs::write(p.join("student.json"), student(99, m0).to_string()).unwrap();
 
     let line = apcd(

@@ -3,12 +3,11 @@
 use std::fs;
 use std::path::{Path, PathBuf};
 
-use ndarray::Array3;
-use ndarray_npy::WriteNpyExt;
 use serde_json::{json, Value};
 use tempfile::TempDir;
 
 use crate::common::{apcd, copy_of, files_in, learn, learn_ok, stderr, write_json};
+use crate::npy::Npy;
 
 const HORIZON: usize = 50;
 const STEPS: usize = HORIZON + 1;
@@ -37,22 +36,20 @@ fn demos_value() -> Value {
     serde_json::from_slice(&fs::read(example_dir().join("demos.json")).unwrap()).unwrap()
 }
 
-fn write_npy(dir: &Path, name: &str, a: &Array3<f64>) {
-    let mut bytes = Vec::new();
-    a.write_npy(&mut bytes).unwrap();
-    fs::write(dir.join(name), bytes).unwrap();
+fn write_npy(dir: &Path, name: &str, a: &Npy<f64>) {
+    crate::npy::write_f64(&dir.join(name), a);
 }
 
 /// The example demonstrations as an `(N, T+1, p)` array, NaN for missing.
-fn demos_array() -> Array3<f64> {
+fn demos_array() -> Npy<f64> {
     let v = demos_value();
-    let mut a = Array3::from_elem((SEQUENCES, STEPS, P), f64::NAN);
+    let mut a = Npy::filled(&[SEQUENCES, STEPS, P], f64::NAN);
     for (n, seq) in v["sequences"].as_array().unwrap().iter().enumerate() {
         for (t, row) in seq.as_array().unwrap().iter().enumerate() {
             if let Some(row) = row.as_array() {
                 for (i, x) in row.iter().enumerate() {
                     if let Some(x) = x.as_f64() {
-                        a[(n, t, i)] = x;
+                        a.set(&[n, t, i], x);
                     }
                 }
             }
@@ -730,7 +727,7 @@ fn non_finite_numbers_in_the_model() {
 fn non_finite_demonstrations_in_npy() {
     let dir = workdir();
     let mut a = demos_array();
-    a[(1, 7, 0)] = f64::INFINITY;
+    a.set(&[1, 7, 0], f64::INFINITY);
     write_npy(dir.path(), "inf.npy", &a);
     let msg = check_learn_error(dir.path(), "model.json", "inf.npy", &[]);
     assert_eq!(
@@ -773,8 +770,14 @@ fn demonstrations_of_the_wrong_length() {
     );
     // npy: every sequence one step too long.
     let a = demos_array();
-    let mut long = Array3::from_elem((SEQUENCES, STEPS + 1, P), f64::NAN);
-    long.slice_mut(ndarray::s![.., ..STEPS, ..]).assign(&a);
+    let mut long = Npy::filled(&[SEQUENCES, STEPS + 1, P], f64::NAN);
+    for n in 0..SEQUENCES {
+        for t in 0..STEPS {
+            for i in 0..P {
+                long.set(&[n, t, i], a.at(&[n, t, i]));
+            }
+        }
+    }
     write_npy(dir.path(), "long.npy", &long);
     check_learn_error(
         dir.path(),
@@ -823,7 +826,7 @@ fn demonstrations_of_the_wrong_width() {
         msg,
         "apcd: error: wide.json: sequence 2 at step 9: has 3 features, the model has feature_dim 2"
     );
-    let a = Array3::<f64>::zeros((SEQUENCES, STEPS, 3));
+    let a = Npy::filled(&[SEQUENCES, STEPS, 3], 0.0);
     write_npy(dir.path(), "wide.npy", &a);
     check_learn_error(
         dir.path(),
@@ -876,7 +879,7 @@ fn zero_sequences() {
     let dir = workdir();
     fs::write(dir.path().join("none.json"), "{\"sequences\": []}").unwrap();
     fs::write(dir.path().join("none.csv"), "sequence,step,z0,z1\n").unwrap();
-    write_npy(dir.path(), "none.npy", &Array3::<f64>::zeros((0, STEPS, P)));
+    write_npy(dir.path(), "none.npy", &Npy::filled(&[0, STEPS, P], 0.0));
     for name in ["none.json", "none.csv", "none.npy"] {
         let msg = check_learn_error(dir.path(), "model.json", name, &[]);
         assert_eq!(

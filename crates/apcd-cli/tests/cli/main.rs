@@ -12,6 +12,7 @@ mod helloworld;
 mod learn;
 mod learn_io;
 mod nonlinear;
+mod npy;
 mod reproduce;
 #[cfg(unix)]
 mod reproduce_hardening;

@@ -222,11 +222,14 @@ fn rollout_on_the_arm_example_writes_finite_arrays() {
                 "{err}"
             );
             let r = apcd_formats::linear::read_rollout(&d.join("r.npz")).unwrap();
-            assert_eq!(r.states.dim(), (3, 201, 4));
-            assert_eq!(r.actions.dim(), (3, 201, 2));
-            assert_eq!(r.features.dim(), (3, 201, 2));
+            assert_eq!(r.states.shape(), [3, 201, 4]);
+            assert_eq!(r.actions.shape(), [3, 201, 2]);
+            assert_eq!(r.features.shape(), [3, 201, 2]);
             for a in [&r.states, &r.actions, &r.features] {
-                assert!(a.iter().all(|v| v.is_finite()), "{policy} sample {sample}");
+                assert!(
+                    a.data().iter().all(|v| v.is_finite()),
+                    "{policy} sample {sample}"
+                );
             }
             // The hand stays within 5 cm of the demonstrated circle (radius 0.25 m about
             // (1, 1)) for the natural policy, and within reach for both.
@@ -246,7 +249,7 @@ fn rollout_on_the_arm_example_writes_finite_arrays() {
                     }
                 }
             }
-            first_states.push(r.states.slice(ndarray::s![.., 0, ..]).to_owned());
+            first_states.push(crate::rollout::initial_states(&r.states));
         }
     }
     assert!(first_states.windows(2).all(|w| w[0] == w[1]));

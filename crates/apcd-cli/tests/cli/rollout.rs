@@ -77,6 +77,13 @@ fn rollout_ok(
     err
 }
 
+/// `x_0` of every run.
+pub(crate) fn initial_states(a: &apcd_formats::linear::RolloutArray) -> Vec<f64> {
+    (0..a.shape()[0])
+        .flat_map(|r| a.step(r, 0).to_vec())
+        .collect()
+}
+
 #[test]
 fn learn_then_rollout_writes_the_three_arrays() {
     let dir = workdir();
@@ -92,9 +99,10 @@ fn learn_then_rollout_writes_the_three_arrays() {
     assert_eq!(a.features.shape(), [7, STEPS, 2]);
     assert!(a
         .states
+        .data()
         .iter()
-        .chain(a.actions.iter())
-        .chain(a.features.iter())
+        .chain(a.actions.data())
+        .chain(a.features.data())
         .all(|x| x.is_finite()));
 
     // Mean actions of the natural policy: u_t = K_t x_t + k_t, and the dynamics hold.
@@ -108,11 +116,11 @@ fn learn_then_rollout_writes_the_three_arrays() {
             // A state vector of the policy's own vector type, filled from the array.
             let mut x = policy.gain(t).row(0).transpose();
             for i in 0..4 {
-                x[i] = a.states[(r, t, i)];
+                x[i] = a.states[[r, t, i]];
             }
             let u = policy.mean_action(t, &x);
             for i in 0..2 {
-                assert!((a.actions[(r, t, i)] - u[i]).abs() <= 1e-12 * (1.0 + u[i].abs()));
+                assert!((a.actions[[r, t, i]] - u[i]).abs() <= 1e-12 * (1.0 + u[i].abs()));
             }
         }
     }
@@ -125,10 +133,7 @@ fn learn_then_rollout_writes_the_three_arrays() {
     let v = read_rollout(&d.join("van.npz")).unwrap();
     assert_eq!(v.states.shape(), [7, STEPS, 4]);
     // Common random numbers: the same initial states for every policy and mode.
-    assert_eq!(
-        v.states.slice(ndarray::s![.., 0, ..]),
-        a.states.slice(ndarray::s![.., 0, ..])
-    );
+    assert_eq!(initial_states(&v.states), initial_states(&a.states));
     assert_ne!(v.states, a.states);
 }
 
@@ -155,8 +160,13 @@ fn the_same_seed_gives_identical_output() {
             read_rollout(&d.join("a.npz")).unwrap(),
             read_rollout(&d.join("small.npz")).unwrap(),
         );
-        assert_eq!(small.states, big.states.slice(ndarray::s![..2, .., ..]));
-        assert_eq!(small.features, big.features.slice(ndarray::s![..2, .., ..]));
+        for (small, big) in [
+            (&small.states, &big.states),
+            (&small.features, &big.features),
+        ] {
+            assert_eq!(small.shape()[0], 2);
+            assert_eq!(small.data(), &big.data()[..small.data().len()]);
+        }
     }
     // Sampling changes the actions, not the initial states.
     rollout_ok(d, "natural.json", "5", "11", "sampled.npz", &["--sample"]);
@@ -166,10 +176,7 @@ fn the_same_seed_gives_identical_output() {
         read_rollout(&d.join("mean.npz")).unwrap(),
     );
     assert_ne!(s.actions, m.actions);
-    assert_eq!(
-        s.states.slice(ndarray::s![.., 0, ..]),
-        m.states.slice(ndarray::s![.., 0, ..])
-    );
+    assert_eq!(initial_states(&s.states), initial_states(&m.states));
 }
 
 #[test]
@@ -191,11 +198,8 @@ fn a_directory_target_gets_three_npy_files() {
         read_rollout(&d.join("same.npz")).unwrap()
     );
     // The .npy files are plain float64 arrays of the documented shapes.
-    use ndarray_npy::ReadNpyExt;
-    let states =
-        ndarray::Array3::<f64>::read_npy(fs::File::open(d.join("out/states.npy")).unwrap())
-            .unwrap();
-    assert_eq!(states.shape(), [4, STEPS, 4]);
+    let states = crate::npy::read_f64(&d.join("out/states.npy"));
+    assert_eq!(states.shape, [4, STEPS, 4]);
 }
 
 /// A failing run ([`crate::common::check_error`] with `--out` a new `.npz`, a new

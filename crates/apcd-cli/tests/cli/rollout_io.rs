@@ -8,11 +8,11 @@ use std::path::{Path, PathBuf};
 use apcd::discrete::{self, DiscreteModel};
 use apcd::linear::{simulate, ActionMode, Noise};
 use apcd_formats::linear::{read_model, read_policy_for, write_rollout, LoadedPolicy};
-use ndarray::Array2;
 use serde_json::Value;
 use tempfile::TempDir;
 
 use crate::common::{apcd, check_error, copy_of, files_in, stderr};
+use crate::npy::Npy;
 
 fn example(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -189,8 +189,8 @@ fn an_out_ending_in_npy_is_refused() {
     assert_eq!(files_in(d), before);
 }
 
-fn read_i64(path: &Path) -> Array2<i64> {
-    ndarray_npy::read_npy(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+fn read_i64(path: &Path) -> Npy<i64> {
+    crate::npy::read_i64(path)
 }
 
 /// Discrete rollouts: int64 `(R, T+1)` arrays of valid indices, every transition, action
@@ -223,22 +223,26 @@ fn discrete_rollouts_write_int64_trajectories_of_the_model() {
         let u = read_i64(&d.join("out/actions.npy"));
         let z = read_i64(&d.join("out/features.npy"));
         for a in [&x, &u, &z] {
-            assert_eq!(a.shape(), [runs, steps]);
+            assert_eq!(a.shape, [runs, steps]);
         }
         let table = apcd_formats::discrete::read_policy_for(&d.join(policy), &model).unwrap();
         let mut first = vec![0usize; model.state_dim()];
         for r in 0..runs {
-            first[x[[r, 0]] as usize] += 1;
-            assert!(model.initial()[x[[r, 0]] as usize] > 0.0);
+            first[x.at(&[r, 0]) as usize] += 1;
+            assert!(model.initial()[x.at(&[r, 0]) as usize] > 0.0);
             for t in 0..steps {
-                let (xt, ut, zt) = (x[[r, t]] as usize, u[[r, t]] as usize, z[[r, t]] as usize);
+                let (xt, ut, zt) = (
+                    x.at(&[r, t]) as usize,
+                    u.at(&[r, t]) as usize,
+                    z.at(&[r, t]) as usize,
+                );
                 assert!(
                     xt < model.state_dim() && ut < model.action_dim() && zt < model.feature_dim()
                 );
                 assert!(table.probability(t, xt, ut) > 0.0, "run {r} step {t}");
                 assert!(model.emission_row(t, xt, ut)[zt] > 0.0);
                 if t + 1 < steps {
-                    assert!(model.transition_row(t, xt, ut)[x[[r, t + 1]] as usize] > 0.0);
+                    assert!(model.transition_row(t, xt, ut)[x.at(&[r, t + 1]) as usize] > 0.0);
                 }
             }
         }
@@ -254,7 +258,12 @@ fn discrete_rollouts_write_int64_trajectories_of_the_model() {
         // The library's runs, in order.
         let lib = discrete::simulate_runs(&model, &table, 4, 0, runs).unwrap();
         for (r, run) in lib.iter().enumerate() {
-            let row = |a: &Array2<i64>| a.row(r).iter().map(|&v| v as usize).collect::<Vec<_>>();
+            let row = |a: &Npy<i64>| {
+                a.data[r * steps..(r + 1) * steps]
+                    .iter()
+                    .map(|&v| v as usize)
+                    .collect::<Vec<_>>()
+            };
             assert_eq!(row(&x), run.states);
             assert_eq!(row(&u), run.actions);
             assert_eq!(row(&z), run.features);

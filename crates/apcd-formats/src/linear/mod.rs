@@ -35,5 +35,5 @@ pub use policy::{
 pub use policy_arrays::{ComponentSlots, PolicyArrays, PolicyMethod};
 pub use rollout::{
     encode_npy, encode_rollout_npz, read_rollout, write_rollout, write_rollout_arrays,
-    RolloutArrays, RolloutLayout, ROLLOUT_ARRAYS,
+    RolloutArray, RolloutArrays, RolloutLayout, ROLLOUT_ARRAYS,
 };

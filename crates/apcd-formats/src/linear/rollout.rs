@@ -6,9 +6,8 @@
 //!
 //! - a path ending in `.npz`: one NumPy `.npz` archive (a zip file of `states.npy`,
 //!   `actions.npy`, `features.npy`, stored uncompressed, as `numpy.savez` writes it;
-//!   `numpy.load(path)["states"]`), written atomically. It is written by this module
-//!   itself: `ndarray-npy`'s `npz` feature needs the `zip` crate, which this workspace
-//!   does not depend on. Each array must be under 4 GiB (no zip64);
+//!   `numpy.load(path)["states"]`), written atomically by this crate's own zip writer.
+//!   Each array must be under 4 GiB (no zip64);
 //! - any other path: a directory holding `states.npy`, `actions.npy` and `features.npy`
 //!   (created if missing; each file written atomically; other files left alone).
 //!
@@ -17,13 +16,13 @@
 
 use std::path::Path;
 
-use ndarray::{Array3, ArrayView3};
-use ndarray_npy::{ReadNpyExt, WriteNpyExt};
+use std::ops::Index;
 
 use apcd::linear::Rollout;
 
 use crate::blocks::{write_rollout_blocks, RolloutSpec};
 use crate::error::{FormatError, Location, Result};
+use crate::npy;
 use crate::npz::{unzip_stored, zip_stored};
 #[cfg(test)]
 use std::fs;
@@ -31,25 +30,98 @@ use std::fs;
 /// The array names, in the order they are written.
 pub const ROLLOUT_ARRAYS: [&str; 3] = ["states", "actions", "features"];
 
+/// One array of a rollout file: float64 of shape `(R, T+1, d)`, run-major (C order):
+/// entry `[r, t, i]` is `data[(r·(T+1) + t)·d + i]`.
+///
+/// ```
+/// use apcd_formats::linear::RolloutArray;
+///
+/// let a = RolloutArray::new([2, 3, 1], (0..6).map(f64::from).collect());
+/// assert_eq!(a[[1, 2, 0]], 5.0);
+/// assert_eq!(a.step(1, 0), &[3.0]);
+/// assert_eq!(a.run(0), &[0.0, 1.0, 2.0]);
+/// ```
+#[derive(Debug, Clone, PartialEq)]
+pub struct RolloutArray {
+    shape: [usize; 3],
+    data: Vec<f64>,
+}
+
+impl RolloutArray {
+    /// The array of `shape` `(R, T+1, d)` holding `data` in C order.
+    ///
+    /// # Panics
+    /// If `data` does not have `R·(T+1)·d` entries.
+    pub fn new(shape: [usize; 3], data: Vec<f64>) -> Self {
+        assert_eq!(
+            shape.iter().product::<usize>(),
+            data.len(),
+            "a rollout array's data fit its shape"
+        );
+        Self { shape, data }
+    }
+
+    /// `(R, T+1, d)`.
+    pub fn shape(&self) -> [usize; 3] {
+        self.shape
+    }
+
+    /// The entries in C order.
+    pub fn data(&self) -> &[f64] {
+        &self.data
+    }
+
+    /// The entries in C order, by value.
+    pub fn into_data(self) -> Vec<f64> {
+        self.data
+    }
+
+    /// Run `r`: its `T+1` steps of `d` entries, step-major.
+    ///
+    /// # Panics
+    /// If `r ≥ R`.
+    pub fn run(&self, r: usize) -> &[f64] {
+        let len = self.shape[1] * self.shape[2];
+        &self.data[r * len..(r + 1) * len]
+    }
+
+    /// Step `t` of run `r`: `d` entries.
+    ///
+    /// # Panics
+    /// If `r ≥ R` or `t > T`.
+    pub fn step(&self, r: usize, t: usize) -> &[f64] {
+        assert!(t < self.shape[1], "step {t} of {} steps", self.shape[1]);
+        let d = self.shape[2];
+        &self.run(r)[t * d..(t + 1) * d]
+    }
+}
+
+impl Index<[usize; 3]> for RolloutArray {
+    type Output = f64;
+
+    fn index(&self, [r, t, i]: [usize; 3]) -> &f64 {
+        assert!(i < self.shape[2], "entry {i} of {}", self.shape[2]);
+        &self.step(r, t)[i]
+    }
+}
+
 /// The three arrays of a rollout file, each `(R, T+1, dim)`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RolloutArrays {
     /// `x_t` of run `r` at `[r, t, ..]`, shape `(R, T+1, n)`.
-    pub states: Array3<f64>,
+    pub states: RolloutArray,
     /// `u_t`, shape `(R, T+1, m)`.
-    pub actions: Array3<f64>,
+    pub actions: RolloutArray,
     /// `z_t`, shape `(R, T+1, p)`.
-    pub features: Array3<f64>,
+    pub features: RolloutArray,
 }
 
 impl RolloutArrays {
     /// The arrays of a simulated rollout (run-major, see [`Rollout::states_by_run`]).
     pub fn from_rollout(r: &Rollout) -> Self {
         let s = r.shape();
-        let shape = |dim: usize| (s.runs, s.horizon + 1, dim);
-        let array = |dim: usize, data: Vec<f64>| {
-            Array3::from_shape_vec(shape(dim), data).expect("a rollout's arrays fit its shape")
-        };
+        let array =
+            |dim: usize, data: Vec<f64>| RolloutArray::new([s.runs, s.horizon + 1, dim], data);
         Self {
             states: array(s.state_dim, r.states_by_run()),
             actions: array(s.action_dim, r.actions_by_run()),
@@ -57,7 +129,7 @@ impl RolloutArrays {
         }
     }
 
-    fn named(&self) -> [(&'static str, &Array3<f64>); 3] {
+    fn named(&self) -> [(&'static str, &RolloutArray); 3] {
         [
             ("states", &self.states),
             ("actions", &self.actions),
@@ -87,11 +159,8 @@ impl RolloutLayout {
 }
 
 /// A float64 `.npy` file of the array.
-pub fn encode_npy(a: ArrayView3<'_, f64>) -> Vec<u8> {
-    let mut out = Vec::with_capacity(128 + 8 * a.len());
-    a.write_npy(&mut out)
-        .expect("writing an array to memory does not fail");
-    out
+pub fn encode_npy(a: &RolloutArray) -> Vec<u8> {
+    npy::encode(&a.shape, &a.data)
 }
 
 /// The `.npz` archive of the arrays: a zip file of `states.npy`, `actions.npy` and
@@ -104,7 +173,7 @@ pub fn encode_rollout_npz(arrays: &RolloutArrays, path: &Path) -> Result<Vec<u8>
     let entries: Vec<(String, Vec<u8>)> = arrays
         .named()
         .iter()
-        .map(|(name, a)| (format!("{name}.npy"), encode_npy(a.view())))
+        .map(|(name, a)| (format!("{name}.npy"), encode_npy(a)))
         .collect();
     zip_stored(&entries).ok_or_else(|| {
         FormatError::invalid(
@@ -120,9 +189,8 @@ pub fn encode_rollout_npz(arrays: &RolloutArrays, path: &Path) -> Result<Vec<u8>
 /// `(R, T+1, m)` and `features` `(R, T+1, p)`, run-major.
 ///
 /// - A path ending in `.npz`: one NumPy `.npz` archive (`numpy.load(path)["states"]`),
-///   entries stored uncompressed as `numpy.savez` writes them, written atomically. This
-///   crate writes the zip itself (`ndarray-npy`'s `npz` feature needs the `zip` crate,
-///   which the workspace does not depend on); each array must be under 4 GiB (no zip64).
+///   entries stored uncompressed as `numpy.savez` writes them, written atomically by this
+///   crate's own zip writer; each array must be under 4 GiB (no zip64).
 /// - A path ending in `.npy`: refused (a rollout is three arrays).
 /// - Any other path: a directory (created if missing) receiving `states.npy`,
 ///   `actions.npy` and `features.npy`, each written atomically; other files in it are
@@ -149,19 +217,19 @@ pub fn write_rollout(path: &Path, rollout: &Rollout) -> Result<RolloutLayout> {
 /// # Panics
 /// If the arrays' run or step counts differ.
 pub fn write_rollout_arrays(path: &Path, arrays: &RolloutArrays) -> Result<RolloutLayout> {
-    let s = arrays.states.shape();
+    let s = arrays.states.shape;
     let spec = RolloutSpec {
         runs: s[0],
         steps: s[1],
         tails: [
             vec![s[2]],
-            vec![arrays.actions.shape()[2]],
-            vec![arrays.features.shape()[2]],
+            vec![arrays.actions.shape[2]],
+            vec![arrays.features.shape[2]],
         ],
     };
-    let whole = |a: &Array3<f64>| -> Vec<f64> {
-        assert_eq!(a.shape()[..2], s[..2], "the arrays of one rollout");
-        a.iter().copied().collect()
+    let whole = |a: &RolloutArray| -> Vec<f64> {
+        assert_eq!(a.shape[..2], s[..2], "the arrays of one rollout");
+        a.data.clone()
     };
     write_rollout_blocks(path, &spec, spec.runs.max(1), |_, _| {
         Ok::<_, FormatError>([
@@ -206,15 +274,15 @@ pub fn read_rollout(path: &Path) -> Result<RolloutArrays> {
     let features = arrays.pop().expect("three arrays");
     let actions = arrays.pop().expect("three arrays");
     let states = arrays.pop().expect("three arrays");
-    let (r, s) = (states.shape()[0], states.shape()[1]);
+    let (r, s) = (states.shape[0], states.shape[1]);
     for (name, a) in [("actions", &actions), ("features", &features)] {
-        if a.shape()[..2] != [r, s] {
+        if a.shape[..2] != [r, s] {
             return Err(FormatError::invalid(
                 path,
                 Location::field(name),
                 format!(
                     "shape {:?} does not match the states' ({r}, {s}, ..)",
-                    a.shape()
+                    a.shape
                 ),
             ));
         }
@@ -226,24 +294,32 @@ pub fn read_rollout(path: &Path) -> Result<RolloutArrays> {
     })
 }
 
-fn parse_npy(bytes: &[u8], path: &Path, name: &str) -> Result<Array3<f64>> {
-    Array3::<f64>::read_npy(bytes).map_err(|e| {
+fn parse_npy(bytes: &[u8], path: &Path, name: &str) -> Result<RolloutArray> {
+    let bad = |e: String| {
         FormatError::invalid(
             path,
             Location::field(name),
             format!("not a float64 array of 3 dimensions: {e}"),
         )
-    })
+    };
+    let (shape, data) = npy::read_f64(bytes, false).map_err(|e| bad(e.to_string()))?;
+    let &[runs, steps, d] = shape.as_slice() else {
+        return Err(bad(format!("found shape {}", npy::shape_text(&shape))));
+    };
+    Ok(RolloutArray::new([runs, steps, d], data))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use ndarray::Array3;
 
     fn arrays() -> RolloutArrays {
         let a = |d: usize, s: f64| {
-            Array3::from_shape_fn((3, 5, d), |(r, t, i)| s * (r * 100 + t * 10 + i) as f64)
+            let data = (0..3)
+                .flat_map(|r| (0..5).flat_map(move |t| (0..d).map(move |i| (r, t, i))))
+                .map(|(r, t, i)| s * (r * 100 + t * 10 + i) as f64)
+                .collect();
+            RolloutArray::new([3, 5, d], data)
         };
         RolloutArrays {
             states: a(4, 1.0),

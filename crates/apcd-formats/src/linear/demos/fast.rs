@@ -25,18 +25,13 @@ pub(super) fn demonstrations(
     let (sequences, data) = match format {
         DemoFormat::Json => json(bytes, shape)?,
         DemoFormat::Npy => {
-            let a = read_array(bytes, std::path::Path::new("")).ok()?;
-            let &[n, steps, p] = a.shape() else {
+            let (dims, data) = read_array(bytes, std::path::Path::new("")).ok()?;
+            let &[n, steps, p] = dims.as_slice() else {
                 return None;
             };
             if steps != shape.steps() || p != shape.feature_dim {
                 return None;
             }
-            let data = if a.is_standard_layout() {
-                a.into_raw_vec_and_offset().0
-            } else {
-                a.iter().copied().collect()
-            };
             (n, data)
         }
         DemoFormat::Csv => return None,
