@@ -17,6 +17,7 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 
 use crate::arm::{ArmOutput, ArmRow, HandPaths};
+use crate::canvas::Canvas;
 use crate::figures::{FigureError, BLUE, PALETTE, TEACHER_RED};
 
 /// Pixel size of `arm.png`.
@@ -74,7 +75,7 @@ pub fn arm_figure(out: &ArmOutput, dir: &Path) -> Result<Vec<PathBuf>, FigureErr
     let png = dir.join("arm.png");
     let mut pixels = vec![0u8; size.0 as usize * size.1 as usize * 3];
     {
-        let root = BitMapBackend::with_buffer(&mut pixels, size).into_drawing_area();
+        let root = Canvas::bitmap(&mut pixels, size).into_drawing_area();
         draw(out, &root)
             .and_then(|()| root.present().map_err(Into::into))
             .map_err(|e| FigureError::Draw {
@@ -90,7 +91,7 @@ pub fn arm_figure(out: &ArmOutput, dir: &Path) -> Result<Vec<PathBuf>, FigureErr
     let svg = dir.join("arm.svg");
     let mut text = String::new();
     {
-        let root = SVGBackend::with_string(&mut text, size).into_drawing_area();
+        let root = Canvas::svg(&mut text, size).into_drawing_area();
         draw(out, &root)
             .and_then(|()| root.present().map_err(Into::into))
             .map_err(|e| FigureError::Draw {

@@ -27,6 +27,7 @@ use plotters::coord::{CoordTranslate, Shift};
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
+use crate::canvas::Canvas;
 use crate::report::Row;
 
 /// Figure 2: the teacher.
@@ -256,7 +257,7 @@ fn write_whole(path: &Path, bytes: &[u8]) -> Result<(), FigureError> {
 fn render_png<F: Figure>(fig: &F, size: (u32, u32)) -> Result<Vec<u8>, String> {
     let mut pixels = vec![0u8; size.0 as usize * size.1 as usize * 3];
     let drawn: DrawResult = (|| {
-        let root = BitMapBackend::with_buffer(&mut pixels, size).into_drawing_area();
+        let root = Canvas::bitmap(&mut pixels, size).into_drawing_area();
         root.fill(&WHITE)?;
         fig.draw(&root)?;
         root.present()?;
@@ -279,7 +280,7 @@ fn render_png<F: Figure>(fig: &F, size: (u32, u32)) -> Result<Vec<u8>, String> {
 fn render_svg<F: Figure>(fig: &F, size: (u32, u32)) -> Result<String, String> {
     let mut text = String::new();
     let drawn: DrawResult = (|| {
-        let root = SVGBackend::with_string(&mut text, size).into_drawing_area();
+        let root = Canvas::svg(&mut text, size).into_drawing_area();
         root.fill(&WHITE)?;
         fig.draw(&root)?;
         root.present()?;

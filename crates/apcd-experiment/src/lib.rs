@@ -9,6 +9,7 @@
 
 pub mod arm;
 pub mod arm_figure;
+mod canvas;
 pub mod figures;
 pub mod report;
 pub mod setup;
