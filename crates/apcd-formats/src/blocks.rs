@@ -444,8 +444,14 @@ mod tests {
         assert_eq!(states[4 * 3 + 2], 14);
         let (_, actions) = npy::read_i64(entries[1].1).unwrap();
         assert_eq!(actions[3], -6);
-        // The bytes of the whole array written at once.
-        assert_eq!(entries[0].1, &npy::encode(&shape, &states)[..]);
+        // The header, spelled out: the dictionary, padded to 128 bytes; then the data.
+        let dict = "{'descr': '<i8', 'fortran_order': False, 'shape': (5, 3)}";
+        let mut want = b"\x93NUMPY\x01\x00\x76\x00".to_vec();
+        want.extend_from_slice(dict.as_bytes());
+        want.resize(127, b' ');
+        want.push(b'\n');
+        want.extend((0..15i64).flat_map(i64::to_le_bytes));
+        assert_eq!(entries[0].1, &want[..]);
     }
 
     #[test]

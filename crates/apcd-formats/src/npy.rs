@@ -8,12 +8,13 @@
 //! one after the other in C order (the last index fastest) or, with `fortran_order`, in
 //! Fortran order (the first index fastest).
 //!
-//! [`header`] writes a header as NumPy's `numpy.save` lays it out (padded so that the data
-//! start at a multiple of 64 bytes; the dictionary without NumPy's trailing comma); [`read_f64`] and [`read_i64`] read a
-//! file back into its shape and its entries in C order. The reader parses the dictionary
-//! itself (keys `descr`, `fortran_order`, `shape` in any order, single or double quotes,
-//! any spacing, a trailing comma) and checks the data's size against the shape before it
-//! allocates anything, so a short file claiming a huge shape is refused at once.
+//! [`header`] writes a header as `numpy.save` lays it out (padded so that the data start at
+//! a multiple of 64 bytes; the dictionary without NumPy's trailing comma); [`read_f64`] and
+//! [`read_i64`] read a file back into its shape and its entries in C order. The reader
+//! parses the dictionary itself (keys `descr`, `fortran_order`, `shape` in any order,
+//! single or double quotes, any spacing, a trailing comma, at most 64 dimensions as in
+//! NumPy) and checks the data's size against the shape before it allocates anything, so a
+//! short file claiming a huge shape is refused at once.
 
 use std::fmt;
 
@@ -22,6 +23,9 @@ const MAGIC: &[u8] = b"\x93NUMPY";
 
 /// The data of a file written by [`header`] start at a multiple of this.
 const ALIGN: usize = 64;
+
+/// The most dimensions an array may have (NumPy's own limit, `NPY_MAXDIMS`, is 64).
+const MAX_DIMS: usize = 64;
 
 /// An element type of the arrays this crate writes: float64 (`'<f8'`) or int64
 /// (`'<i8'`), little-endian.
@@ -61,35 +65,34 @@ impl NpyElement for i64 {
 /// The header of an `.npy` file of a C-order array of `shape` with type descriptor
 /// `descr` (magic string to newline): `{'descr': '<f8', 'fortran_order': False,
 /// 'shape': (2, 3)}`, padded with spaces so that the data start at a multiple of 64
-/// bytes; version 1.0, or 2.0 if the header is longer than 65 535 bytes.
+/// bytes. Version 1.0: the header of at most [`MAX_DIMS`] dimensions is far shorter than
+/// version 1's limit of 65 535 bytes.
+///
+/// # Panics
+/// If `shape` has more than [`MAX_DIMS`] dimensions or `descr` is longer than 16 bytes.
 pub fn header(descr: &str, shape: &[usize]) -> Vec<u8> {
-    let dims: Vec<String> = shape.iter().map(usize::to_string).collect();
-    let tuple = match dims.as_slice() {
-        [one] => format!("({one},)"),
-        _ => format!("({})", dims.join(", ")),
-    };
-    let dict = format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {tuple}}}");
-    // Magic (6), version (2), the length (2 bytes in version 1, 4 in version 2), the
-    // dictionary, 1 to 64 spaces and a newline (a whole 64 spaces when the unpadded header
-    // is already aligned, as `numpy.save` pads it).
-    let layout = |length_bytes: usize| {
-        let prefix = MAGIC.len() + 2 + length_bytes;
-        let unpadded = prefix + dict.len() + 1;
-        (prefix, unpadded + (ALIGN - unpadded % ALIGN))
-    };
-    let (major, (prefix, total)) = match layout(2) {
-        (p, t) if t - p <= u16::MAX as usize => (1u8, (p, t)),
-        _ => (2u8, layout(4)),
-    };
+    assert!(
+        shape.len() <= MAX_DIMS && descr.len() <= 16,
+        "an .npy header of NumPy's limits"
+    );
+    let dict = format!(
+        "{{'descr': '{descr}', 'fortran_order': False, 'shape': {}}}",
+        shape_text(shape)
+    );
+    // Magic (6), version (2), the length (2), the dictionary, 1 to 64 spaces and a newline
+    // (a whole 64 spaces when the unpadded header is already aligned, as `numpy.save` pads
+    // it).
+    let prefix = MAGIC.len() + 2 + 2;
+    let unpadded = prefix + dict.len() + 1;
+    let total = unpadded + (ALIGN - unpadded % ALIGN);
     let mut out = Vec::with_capacity(total);
     out.extend_from_slice(MAGIC);
-    out.extend_from_slice(&[major, 0]);
-    let len = total - prefix;
-    if major == 1 {
-        out.extend_from_slice(&(len as u16).to_le_bytes());
-    } else {
-        out.extend_from_slice(&(len as u32).to_le_bytes());
-    }
+    out.extend_from_slice(&[1, 0]);
+    out.extend_from_slice(
+        &u16::try_from(total - prefix)
+            .expect("a short header")
+            .to_le_bytes(),
+    );
     out.extend_from_slice(dict.as_bytes());
     out.resize(total - 1, b' ');
     out.push(b'\n');
@@ -275,7 +278,7 @@ pub fn parse_header(bytes: &[u8]) -> Result<Header, NpyError> {
     if major < 3 && !text.is_ascii() {
         return Err(bad("non-ASCII text in the header of a version 1 or 2 file"));
     }
-    let dict = text.trim_end_matches([' ', '\t', '\n', '\r', '\x0c', '\x00']);
+    let dict = text.trim_end_matches([' ', '\t', '\n', '\r', '\x0c']);
     let fields = parse_dict(dict).map_err(NpyError::Header)?;
     let item = descr_item(&fields.descr);
     let kind = match fields.descr.as_str() {
@@ -321,6 +324,7 @@ fn parse_dict(text: &str) -> Result<Fields, String> {
         s: text.as_bytes(),
         i: 0,
     };
+    p.skip_space();
     p.expect(b'{')?;
     let (mut descr, mut fortran, mut shape) = (None, None, None);
     loop {
@@ -432,14 +436,19 @@ impl Parser<'_> {
         Err("'fortran_order' is not True or False".into())
     }
 
-    /// A tuple of non-negative integers: `()`, `(3,)`, `(2, 3)`, `(2, 3,)`.
+    /// A tuple of at most [`MAX_DIMS`] non-negative integers: `()`, `(3,)`, `(2, 3)`,
+    /// `(2, 3,)` (Python's `(3)` is a number, not a tuple).
     fn tuple(&mut self) -> Result<Vec<u64>, String> {
         self.expect(b'(')?;
         let mut dims = Vec::new();
+        let mut comma = false;
         loop {
             self.skip_space();
             if self.eat(b')') {
                 break;
+            }
+            if dims.len() == MAX_DIMS {
+                return Err(format!("'shape' has more than {MAX_DIMS} dimensions"));
             }
             let start = self.i;
             while self.s.get(self.i).is_some_and(u8::is_ascii_digit) {
@@ -453,12 +462,16 @@ impl Parser<'_> {
             // Python 2 wrote long integers with an L.
             let _ = self.eat(b'L');
             self.skip_space();
-            if self.eat(b',') {
+            comma = self.eat(b',');
+            if comma {
                 continue;
             }
             self.skip_space();
             self.expect(b')')?;
             break;
+        }
+        if dims.len() == 1 && !comma {
+            return Err("'shape' is not a tuple (a single dimension needs a comma: (3,))".into());
         }
         Ok(dims)
     }
@@ -473,8 +486,9 @@ fn entry_count(h: &Header, bytes: &[u8]) -> Result<usize, NpyError> {
     let held = (bytes.len() - h.data_start) as u64;
     let count = h.shape.iter().try_fold(1u64, |a, &k| a.checked_mul(k));
     let needed = count.and_then(|c| c.checked_mul(h.item));
+    let dims_fit = h.shape.iter().all(|&k| usize::try_from(k).is_ok());
     match (count, needed) {
-        (Some(c), Some(n)) if n == held => {
+        (Some(c), Some(n)) if n == held && dims_fit => {
             usize::try_from(c).map_err(|_| size_error(h, needed, held))
         }
         _ => Err(size_error(h, needed, held)),
@@ -493,34 +507,38 @@ fn size_error(h: &Header, needed: Option<u64>, held: u64) -> NpyError {
 /// The entries `raw` (in the file's order) in C order: a Fortran-order array's entries
 /// reordered, a C-order array's returned as they are.
 fn c_order<T: Copy>(shape: &[usize], raw: Vec<T>, fortran: bool) -> Vec<T> {
-    if !fortran || shape.len() < 2 {
+    if !fortran || shape.len() < 2 || raw.is_empty() {
         return raw;
     }
-    // Entry at C index c has multi-index (i0, …, i_{d-1}); its Fortran offset is
-    // Σ i_k · Π_{j<k} shape_j.
+    // The entry with multi-index (i_0, …, i_{d-1}) lies at Σ_k i_k · s_k in Fortran order,
+    // s_k = Π_{j<k} shape_j (no overflow: the product of all dimensions, the entry count,
+    // fits, and none is 0 here). Visiting the indices in C order (the last fastest), the
+    // offset moves by s_k when i_k steps up and back by (shape_k − 1) · s_k when it wraps.
     let d = shape.len();
-    let mut fstride = vec![1usize; d];
+    let mut stride = vec![1usize; d];
     for k in 1..d {
-        fstride[k] = fstride[k - 1] * shape[k - 1];
+        stride[k] = stride[k - 1] * shape[k - 1];
     }
     let mut out = Vec::with_capacity(raw.len());
     let mut idx = vec![0usize; d];
+    let mut off = 0usize;
     for _ in 0..raw.len() {
-        let off: usize = idx.iter().zip(&fstride).map(|(i, s)| i * s).sum();
         out.push(raw[off]);
         for k in (0..d).rev() {
             idx[k] += 1;
             if idx[k] < shape[k] {
+                off += stride[k];
                 break;
             }
             idx[k] = 0;
+            off -= (shape[k] - 1) * stride[k];
         }
     }
     out
 }
 
 fn shape_usize(h: &Header) -> Vec<usize> {
-    // Every dimension fits: their product (the entry count) does.
+    // `entry_count` checked that every dimension fits a `usize`.
     h.shape.iter().map(|&k| k as usize).collect()
 }
 
@@ -617,8 +635,9 @@ pub(crate) fn with_dict(dict: &str, data: &[u8]) -> Vec<u8> {
 mod tests {
     use super::*;
 
-    /// `numpy.save` (NumPy 2) of `numpy.arange(6.0).reshape(2, 3)`: the independent
-    /// reference for the header layout. NumPy writes a trailing `, ` before `}`.
+    /// The 176 bytes `numpy.save` (NumPy 2.4.6) writes for `numpy.arange(6.0).reshape(2, 3)`,
+    /// compared with NumPy's output when this test was written: the independent reference
+    /// for the header layout. NumPy writes a trailing `, ` before `}`.
     fn numpy_2x3() -> Vec<u8> {
         let dict = "{'descr': '<f8', 'fortran_order': False, 'shape': (2, 3), }";
         let mut b = b"\x93NUMPY\x01\x00\x76\x00".to_vec();
@@ -664,18 +683,11 @@ mod tests {
             let ints: Vec<i64> = (0..n as i64).map(|k| k * 7 - 3).collect();
             assert_eq!(read_i64(&encode(&shape, &ints)).unwrap(), (shape, ints));
         }
-        // A header beyond 65 535 bytes needs version 2.0 (a four-byte length).
-        let long = encode(&[1; 30_000], &[2.5]);
-        let h = parse_header(&long).unwrap();
-        assert_eq!((h.version, h.data_start % 64), ((2, 0), 0));
-        assert_eq!(
-            read_f64(&long, false).unwrap(),
-            (vec![1; 30_000], vec![2.5])
-        );
-        assert_eq!(
-            parse_header(&encode(&[1; 20_000], &[2.5])).unwrap().version,
-            (1, 0)
-        );
+        // The most dimensions NumPy allows, each as large as can be written.
+        let widest = header("<f8", &[usize::MAX; MAX_DIMS]);
+        let h = parse_header(&widest).unwrap();
+        assert_eq!((h.version, h.data_start), ((1, 0), widest.len()));
+        assert_eq!(h.shape, vec![usize::MAX as u64; MAX_DIMS]);
         let text = |h: Vec<u8>| String::from_utf8(h[10..].to_vec()).unwrap();
         assert!(text(header("<f8", &[4]))
             .starts_with("{'descr': '<f8', 'fortran_order': False, 'shape': (4,)}   "));
@@ -775,6 +787,10 @@ mod tests {
                 "twice",
             ),
             ("{'descr: '<f8'", "expected ':'"),
+            (
+                "{'descr': '<f8', 'fortran_order': False, 'shape': (1)}",
+                "needs a comma",
+            ),
         ] {
             let e = err(&with_dict(dict, &d));
             assert!(
@@ -795,6 +811,33 @@ mod tests {
             &d,
         ));
         assert!(e.contains("more bytes than can be counted"), "{e}");
+        let many = format!(
+            "{{'descr': '<f8', 'fortran_order': True, 'shape': ({}1,)}}",
+            "1, ".repeat(MAX_DIMS)
+        );
+        assert!(err(&with_dict(&many, &d)).contains("more than 64 dimensions"));
+        // NumPy's padding is spaces: a NUL in it is refused.
+        let mut nul = with_dict(
+            "{'descr': '<f8', 'fortran_order': False, 'shape': (1,)}",
+            &d,
+        );
+        nul[100] = 0;
+        assert!(err(&nul).contains("not a valid .npy file"));
+        // Leading spaces, which Python's parser skips, are accepted.
+        let lead = with_dict(
+            " {'descr': '<f8', 'fortran_order': False, 'shape': (1,)}",
+            &d,
+        );
+        assert_eq!(read_f64(&lead, false).unwrap(), (vec![1], vec![0.0]));
+        // A version 2.0 header (a four-byte length) reads as version 1.0 does.
+        let v1 = numpy_2x3();
+        let mut v2 = b"\x93NUMPY\x02\x00".to_vec();
+        v2.extend_from_slice(&(0x74u32).to_le_bytes());
+        v2.extend_from_slice(&v1[10..]);
+        v2.drain(100..102); // two spaces less of padding: the data start at 128 again
+        let h = parse_header(&v2).unwrap();
+        assert_eq!((h.version, h.data_start), ((2, 0), 128));
+        assert_eq!(read_f64(&v2, false).unwrap(), read_f64(&v1, false).unwrap());
         // Too much data is refused as well.
         let mut long = numpy_2x3();
         long.extend_from_slice(&[0; 8]);

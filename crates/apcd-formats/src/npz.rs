@@ -348,39 +348,18 @@ pub(crate) fn npy_strings(items: &[&str]) -> Vec<u8> {
 /// The strings of a `.npy` array of byte strings (`|S<k>`, one dimension), `None` if the
 /// bytes are not such an array.
 fn parse_npy_strings(b: &[u8]) -> Option<Vec<String>> {
-    if b.get(..6)? != b"\x93NUMPY" {
+    let h = npy::parse_header(b).ok()?;
+    let width = h
+        .descr
+        .strip_prefix("|S")
+        .or_else(|| h.descr.strip_prefix('S'))?
+        .parse::<usize>()
+        .ok()?;
+    let &[count] = h.shape.as_slice() else {
         return None;
-    }
-    let (len, start) = match b.get(6)? {
-        1 => (
-            u16::from_le_bytes(b.get(8..10)?.try_into().ok()?) as usize,
-            10,
-        ),
-        2 | 3 => (
-            u32::from_le_bytes(b.get(8..12)?.try_into().ok()?) as usize,
-            12,
-        ),
-        _ => return None,
     };
-    let header = std::str::from_utf8(b.get(start..start + len)?).ok()?;
-    let descr = header.split("'descr':").nth(1)?.trim_start();
-    let width: usize = descr
-        .strip_prefix("'|S")
-        .or_else(|| descr.strip_prefix("'S"))?
-        .split('\'')
-        .next()?
-        .parse()
-        .ok()?;
-    let shape = header.split("'shape':").nth(1)?.trim_start();
-    let count: usize = shape
-        .strip_prefix('(')?
-        .split(',')
-        .next()?
-        .trim()
-        .parse()
-        .ok()?;
-    let data = b.get(start + len..)?;
-    if width == 0 || data.len() != width * count {
+    let data = &b[h.data_start..];
+    if width == 0 || Some(data.len() as u64) != (width as u64).checked_mul(count) {
         return None;
     }
     data.chunks(width)

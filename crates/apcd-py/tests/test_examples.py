@@ -278,11 +278,24 @@ def test_npy_demonstrations_in_every_layout_numpy_writes(point_mass, tmp_path, l
     assert apcd.natural(point_mass["model"], path).to_json() == want.to_json()
 
 
-def test_policy_and_rollout_archives_load_in_numpy(point_mass, tmp_path):
-    """The `.npz` files the package writes are what `numpy.load` reads, array for array."""
+def test_policy_archives_and_discrete_rollouts_load_in_numpy(apcd_bin, point_mass, grid_world, tmp_path):
+    """The `.npz` policy files the package writes and the int64 `.npy` arrays of a
+    discrete rollout are what `numpy.load` reads (the float64 rollouts are compared with
+    `numpy.load` in test_simulate_equals_apcd_rollout)."""
     pol = apcd.natural(point_mass["model"], point_mass["demos"])
     pol.save(tmp_path / "p.npz")
     with np.load(tmp_path / "p.npz") as z:
         for key in ["gain", "offset", "cov", "value_hessian", "value_gradient"]:
             np.testing.assert_array_equal(z[key], getattr(pol, key))
             assert z[key].dtype == np.float64 and z[key].flags["C_CONTIGUOUS"]
+    policy = tmp_path / "grid.json"
+    run_cli(apcd_bin, "learn", "--model", grid_world["model_path"], "--demos", grid_world["dir"] / "demos.json",
+            "--method", "natural", "--out", policy)
+    run_cli(apcd_bin, "rollout", "--model", grid_world["model_path"], "--policy", policy, "--runs", 6,
+            "--seed", 3, "--out", tmp_path / "roll")
+    sim = apcd.simulate(grid_world["model"], apcd.load_policy(policy), runs=6, seed=3, sample=True)
+    T = grid_world["model"].horizon
+    for key in ["states", "actions", "features"]:
+        a = np.load(tmp_path / "roll" / f"{key}.npy")
+        assert a.dtype == np.int64 and a.shape == (6, T + 1)
+        np.testing.assert_array_equal(a, sim[key])

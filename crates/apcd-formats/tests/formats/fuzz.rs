@@ -258,9 +258,67 @@ fn demonstrations_csv() {
     });
 }
 
+/// An `.npy` file of header `dict` (version `major`.0, padded to 64 bytes) and `data`.
+fn npy(major: u8, dict: &str, data: &[u8]) -> Vec<u8> {
+    let prefix = if major == 1 { 10 } else { 12 };
+    let mut header = dict.to_string();
+    while (prefix + header.len() + 1) % 64 != 0 {
+        header.push(' ');
+    }
+    header.push('\n');
+    let mut b = b"\x93NUMPY".to_vec();
+    b.extend_from_slice(&[major, 0]);
+    if major == 1 {
+        b.extend_from_slice(&(header.len() as u16).to_le_bytes());
+    } else {
+        b.extend_from_slice(&(header.len() as u32).to_le_bytes());
+    }
+    b.extend_from_slice(header.as_bytes());
+    b.extend_from_slice(data);
+    b
+}
+
 #[test]
 fn demonstrations_npy() {
-    let corpus = vec![example("point_mass/demos.npy")];
+    // The shipped file, and the other layouts a reader meets: Fortran order, big-endian,
+    // float32, version 2.0 and 3.0 headers, NumPy's trailing comma.
+    let f8: Vec<u8> = (0..12)
+        .flat_map(|k| (k as f64 * 0.5).to_le_bytes())
+        .collect();
+    let be: Vec<u8> = (0..12)
+        .flat_map(|k| (k as f64 - 3.0).to_be_bytes())
+        .collect();
+    let f4: Vec<u8> = (0..12)
+        .flat_map(|k| (k as f32 * 0.25).to_le_bytes())
+        .collect();
+    let corpus = vec![
+        example("point_mass/demos.npy"),
+        npy(
+            1,
+            "{'descr': '<f8', 'fortran_order': True, 'shape': (2, 3, 2), }",
+            &f8,
+        ),
+        npy(
+            1,
+            "{'descr': '>f8', 'fortran_order': False, 'shape': (3, 2, 2), }",
+            &be,
+        ),
+        npy(
+            1,
+            "{'descr': '<f4', 'fortran_order': True, 'shape': (1, 6, 2), }",
+            &f4,
+        ),
+        npy(
+            2,
+            "{'descr': '<f8', 'fortran_order': False, 'shape': (2, 2, 3)}",
+            &f8,
+        ),
+        npy(
+            3,
+            "{'descr': '<f8', 'fortran_order': True, 'shape': (1, 4, 3), }",
+            &f8,
+        ),
+    ];
     fuzz("demos-npy", &corpus, |b| {
         parse_feature_table(b, DemoFormat::Npy, Path::new("d.npy"), None).map(|_| ())
     });

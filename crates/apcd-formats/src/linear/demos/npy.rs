@@ -76,6 +76,16 @@ pub(super) fn parse(bytes: &[u8], path: &Path, expect: Option<DemoShape>) -> Res
             ));
         }
     }
+    if n_seq > 0 && (steps == 0 || p == 0) {
+        // Nothing to read but a count of empty sequences, which may be any number.
+        return Err(invalid(
+            path,
+            format!(
+                "array of shape {}: a sequence needs at least one step and one feature",
+                npy::shape_text(&shape)
+            ),
+        ));
+    }
     let mut sequences = Vec::with_capacity(n_seq);
     for n in 0..n_seq {
         let mut rows = Vec::with_capacity(steps);
@@ -185,6 +195,18 @@ mod tests {
             e.starts_with("d.npy: the header declares shape (2, 2, 2)"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn empty_sequences_are_refused_whatever_their_number() {
+        for shape in ["(1099511627776, 0, 2)", "(3, 51, 0)"] {
+            let dict = format!("{{'descr': '<f8', 'fortran_order': False, 'shape': {shape}, }}");
+            let e = read(&npy_with_header(&dict, &[])).unwrap_err().to_string();
+            assert_eq!(
+                e,
+                format!("d.npy: array of shape {shape}: a sequence needs at least one step and one feature")
+            );
+        }
     }
 
     /// A header that claims far more data than the file has: refused before allocating.
