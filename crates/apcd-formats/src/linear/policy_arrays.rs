@@ -56,9 +56,21 @@ impl PolicyMethod {
     }
 }
 
-/// A linear-Gaussian policy file as flat row-major arrays (see [the module](self) for the
-/// shapes). For a natural policy `components == 1` and the arrays of the vanilla
-/// marginals and log-likelihoods are empty.
+/// A linear-Gaussian policy file as flat row-major arrays. For a natural policy
+/// `components == 1` and the arrays of the vanilla marginals and log-likelihoods are
+/// empty. As a `.npz` archive (float64, row-major, `T+1` steps, `N` components):
+///
+/// ```text
+/// meta            |S16 (2,)        [b"natural" or b"vanilla", b"linear_gaussian"]
+/// gain            (T+1, m, n)      natural; vanilla (N, T+1, m, n)
+/// offset          (T+1, m)                          (N, T+1, m)
+/// cov             (T+1, m, m)                       (N, T+1, m, m)
+/// value_hessian   (T+1, n, n)                       (N, T+1, n, n)
+/// value_gradient  (T+1, n)                          (N, T+1, n)
+/// state_mean                        vanilla only    (N, T+1, n)
+/// state_cov                                         (N, T+1, n, n)
+/// log_likelihood                                    (N,)
+/// ```
 #[derive(Debug, Clone, PartialEq)]
 pub struct PolicyArrays {
     /// Natural or vanilla.
@@ -376,7 +388,7 @@ impl PolicyArrays {
         v
     }
 
-    /// The `.npz` archive (see [the module](self) for its layout).
+    /// The `.npz` archive (see [`PolicyArrays`] for its layout).
     ///
     /// # Errors
     /// [`FormatError::Invalid`] naming `path` beyond the 4 GiB limit of a zip file.
