@@ -357,9 +357,9 @@ fn check_policy(model: &LinearGaussianModel, policy: &LinearGaussianPolicy) -> R
 /// loop of the linear-Gaussian policy `π` in `model` (docs/derivation.md §8.1).
 ///
 /// The forward filter starts from `x_0 ~ N(m_0, P_0)`; at every step it augments the
-/// belief with `u_t ~ π_t(·|x_t)` ([`augment`]), conditions on the observed entries of
-/// `z_t` ([`condition`], adding the prediction-error term) and propagates through `τ_t`
-/// ([`predict`]). Missing entries are marginalised; a fully missing step adds nothing.
+/// belief with `u_t ~ π_t(·|x_t)` (`augment`), conditions on the observed entries of
+/// `z_t` (`condition`, adding the prediction-error term) and propagates through `τ_t`
+/// (`predict`). Missing entries are marginalised; a fully missing step adds nothing.
 ///
 /// # Errors
 /// Demonstrations or a policy that do not fit the model; an innovation covariance that is

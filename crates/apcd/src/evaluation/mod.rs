@@ -6,7 +6,7 @@
 //!   posterior mean of `x_0` given the first features, and noise-free closed loops;
 //! - [`particle`]: a seeded bootstrap particle-filter estimate of `log p(Z; π)` with its
 //!   standard error, for any policy (V-APCD mixtures);
-//! - [`tune`]: maximising `Σ_n log p(Z^n)` over log-scale scalars (`σ²`, factors on `R_t`
+//! - [`tune`](mod@tune): maximising `Σ_n log p(Z^n)` over log-scale scalars (`σ²`, factors on `R_t`
 //!   and `Q_t`);
 //! - [`cv`]: held-out scores of a learned policy and leave-one-out / K-fold
 //!   cross-validation with tuning inside each fold.

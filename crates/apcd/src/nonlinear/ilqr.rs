@@ -317,7 +317,7 @@ pub fn open_loop_rollout(
 /// (docs/nonlinear.md §9.7).
 ///
 /// From the open-loop rollout of `initial_actions`, repeat: the Gauss–Newton backward
-/// pass about the nominal ([`backward_pass`]), then forward passes with
+/// pass about the nominal (`backward_pass`), then forward passes with
 /// `α = 1, ½, ¼, …` (at most `max_halvings` halvings), accepting the first that lowers
 /// `J`; stop, converged, when the full step changes `J` by at most `tolerance · |J|`;
 /// stop, not converged, at `max_iterations` passes or when no `α` lowers `J`. At
