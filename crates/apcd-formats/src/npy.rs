@@ -42,25 +42,22 @@ mod private {
     impl Sealed for i64 {}
 }
 
-impl NpyElement for f64 {
-    const DESCR: &'static str = "<f8";
-    fn extend_le_bytes(data: &[Self], out: &mut Vec<u8>) {
-        out.reserve(8 * data.len());
-        for x in data {
-            out.extend_from_slice(&x.to_le_bytes());
+macro_rules! npy_element {
+    ($t:ty, $descr:literal) => {
+        impl NpyElement for $t {
+            const DESCR: &'static str = $descr;
+            fn extend_le_bytes(data: &[Self], out: &mut Vec<u8>) {
+                out.reserve(std::mem::size_of::<$t>() * data.len());
+                for x in data {
+                    out.extend_from_slice(&x.to_le_bytes());
+                }
+            }
         }
-    }
+    };
 }
 
-impl NpyElement for i64 {
-    const DESCR: &'static str = "<i8";
-    fn extend_le_bytes(data: &[Self], out: &mut Vec<u8>) {
-        out.reserve(8 * data.len());
-        for x in data {
-            out.extend_from_slice(&x.to_le_bytes());
-        }
-    }
-}
+npy_element!(f64, "<f8");
+npy_element!(i64, "<i8");
 
 /// The header of an `.npy` file of a C-order array of `shape` with type descriptor
 /// `descr` (magic string to newline): `{'descr': '<f8', 'fortran_order': False,
@@ -160,7 +157,6 @@ impl fmt::Display for NpyError {
                 needed,
                 held,
             } => {
-                let shape: Vec<usize> = shape.iter().map(|&k| k as usize).collect();
                 let needed = match needed {
                     Some(b) => bytes_text(*b),
                     None => "more bytes than can be counted".to_string(),
@@ -168,7 +164,7 @@ impl fmt::Display for NpyError {
                 write!(
                     f,
                     "the header declares shape {} of {item}-byte numbers ({needed}), but the file holds {held} bytes of data",
-                    shape_text(&shape)
+                    shape_text(shape)
                 )
             }
         }
@@ -176,8 +172,8 @@ impl fmt::Display for NpyError {
 }
 
 /// A shape as Python writes a tuple: `(2, 3)`, `(4,)`, `()`.
-pub fn shape_text(shape: &[usize]) -> String {
-    let parts: Vec<String> = shape.iter().map(usize::to_string).collect();
+pub fn shape_text<D: ToString>(shape: &[D]) -> String {
+    let parts: Vec<String> = shape.iter().map(D::to_string).collect();
     if parts.len() == 1 {
         format!("({},)", parts[0])
     } else {
@@ -244,31 +240,23 @@ pub fn parse_header(bytes: &[u8]) -> Result<Header, NpyError> {
         [major, minor, ..] => (*major, *minor),
         _ => return Err(bad("the file ends inside the header")),
     };
-    let (len, start) = match (major, minor) {
-        (1, 0) => (
-            u16::from_le_bytes(
-                rest.get(2..4)
-                    .ok_or_else(|| bad("the file ends inside the header"))?
-                    .try_into()
-                    .expect("two bytes"),
-            ) as usize,
-            10usize,
-        ),
-        (2 | 3, 0) => (
-            u32::from_le_bytes(
-                rest.get(2..6)
-                    .ok_or_else(|| bad("the file ends inside the header"))?
-                    .try_into()
-                    .expect("four bytes"),
-            ) as usize,
-            12usize,
-        ),
+    // The header's length: two bytes in version 1, four in versions 2 and 3 (little-endian).
+    let width = match (major, minor) {
+        (1, 0) => 2,
+        (2 | 3, 0) => 4,
         _ => {
             return Err(NpyError::Header(format!(
                 "unknown version number: {major}.{minor}"
             )))
         }
     };
+    let len = rest
+        .get(2..2 + width)
+        .ok_or_else(|| bad("the file ends inside the header"))?
+        .iter()
+        .rev()
+        .fold(0usize, |acc, &b| acc << 8 | b as usize);
+    let start = MAGIC.len() + 2 + width;
     let end = start
         .checked_add(len)
         .filter(|&e| e <= bytes.len())
@@ -480,19 +468,24 @@ impl Parser<'_> {
 /// An array read from an `.npy` file: its shape and its entries in C order.
 pub type Array<T> = (Vec<usize>, Vec<T>);
 
-/// Checks that the data after the header have the size the shape needs, and gives the
-/// number of entries.
-fn entry_count(h: &Header, bytes: &[u8]) -> Result<usize, NpyError> {
+/// The shape, after checking that the data after the header have the size it needs and
+/// that every dimension fits a `usize`.
+fn checked_shape(h: &Header, bytes: &[u8]) -> Result<Vec<usize>, NpyError> {
     let held = (bytes.len() - h.data_start) as u64;
     let count = h.shape.iter().try_fold(1u64, |a, &k| a.checked_mul(k));
     let needed = count.and_then(|c| c.checked_mul(h.item));
-    let dims_fit = h.shape.iter().all(|&k| usize::try_from(k).is_ok());
-    match (count, needed) {
-        (Some(c), Some(n)) if n == held && dims_fit => {
-            usize::try_from(c).map_err(|_| size_error(h, needed, held))
-        }
+    let shape: Option<Vec<usize>> = h.shape.iter().map(|&k| usize::try_from(k).ok()).collect();
+    match (count.map(usize::try_from), needed, shape) {
+        (Some(Ok(_)), Some(n), Some(shape)) if n == held => Ok(shape),
         _ => Err(size_error(h, needed, held)),
     }
+}
+
+/// The entries of `data`, `N` bytes each, converted by `from`.
+fn decode<const N: usize, T>(data: &[u8], from: impl Fn([u8; N]) -> T) -> Vec<T> {
+    data.chunks_exact(N)
+        .map(|b| from(b.try_into().expect("chunks of N bytes")))
+        .collect()
 }
 
 fn size_error(h: &Header, needed: Option<u64>, held: u64) -> NpyError {
@@ -537,11 +530,6 @@ fn c_order<T: Copy>(shape: &[usize], raw: Vec<T>, fortran: bool) -> Vec<T> {
     out
 }
 
-fn shape_usize(h: &Header) -> Vec<usize> {
-    // `entry_count` checked that every dimension fits a `usize`.
-    h.shape.iter().map(|&k| k as usize).collect()
-}
-
 /// The float64 array of an `.npy` file (`<f8` or `>f8`; also `<f4`/`>f4`, converted
 /// exactly, if `float32` is set), in C order whatever the file's order.
 ///
@@ -555,33 +543,14 @@ pub fn read_f64(bytes: &[u8], float32: bool) -> Result<Array<f64>, NpyError> {
         Some((Kind::F32, big)) if float32 => big,
         _ => return Err(NpyError::Dtype(format!("'{}'", h.descr))),
     };
-    let count = entry_count(&h, bytes)?;
+    let shape = checked_shape(&h, bytes)?;
     let data = &bytes[h.data_start..];
-    let raw: Vec<f64> = if h.item == 8 {
-        data.chunks_exact(8)
-            .map(|b| {
-                let b: [u8; 8] = b.try_into().expect("chunks of 8 bytes");
-                if big {
-                    f64::from_be_bytes(b)
-                } else {
-                    f64::from_le_bytes(b)
-                }
-            })
-            .collect()
-    } else {
-        data.chunks_exact(4)
-            .map(|b| {
-                let b: [u8; 4] = b.try_into().expect("chunks of 4 bytes");
-                f64::from(if big {
-                    f32::from_be_bytes(b)
-                } else {
-                    f32::from_le_bytes(b)
-                })
-            })
-            .collect()
+    let raw: Vec<f64> = match (h.item, big) {
+        (8, false) => decode(data, f64::from_le_bytes),
+        (8, true) => decode(data, f64::from_be_bytes),
+        (_, false) => decode(data, |b| f64::from(f32::from_le_bytes(b))),
+        (_, true) => decode(data, |b| f64::from(f32::from_be_bytes(b))),
     };
-    debug_assert_eq!(raw.len(), count);
-    let shape = shape_usize(&h);
     let values = c_order(&shape, raw, h.fortran_order);
     Ok((shape, values))
 }
@@ -598,19 +567,16 @@ pub fn read_i64(bytes: &[u8]) -> Result<Array<i64>, NpyError> {
         Some((Kind::I64, big)) => big,
         _ => return Err(NpyError::Dtype(format!("'{}'", h.descr))),
     };
-    entry_count(&h, bytes)?;
-    let raw: Vec<i64> = bytes[h.data_start..]
-        .chunks_exact(8)
-        .map(|b| {
-            let b: [u8; 8] = b.try_into().expect("chunks of 8 bytes");
-            if big {
-                i64::from_be_bytes(b)
-            } else {
-                i64::from_le_bytes(b)
-            }
-        })
-        .collect();
-    let shape = shape_usize(&h);
+    let shape = checked_shape(&h, bytes)?;
+    let data = &bytes[h.data_start..];
+    let raw = decode(
+        data,
+        if big {
+            i64::from_be_bytes
+        } else {
+            i64::from_le_bytes
+        },
+    );
     let values = c_order(&shape, raw, h.fortran_order);
     Ok((shape, values))
 }

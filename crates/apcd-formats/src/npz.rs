@@ -307,14 +307,6 @@ pub(crate) fn unzip_stored(b: &[u8]) -> std::result::Result<Vec<(String, &[u8])>
     Ok(entries)
 }
 
-/// The `.npy` file of a float64 array of `shape` holding `data` (row-major).
-///
-/// # Panics
-/// If `data` does not have `shape`'s number of entries.
-pub(crate) fn npy_f64(shape: &[usize], data: &[f64]) -> Vec<u8> {
-    npy::encode(shape, data)
-}
-
 /// The width of the byte strings of a `meta` array.
 const META_WIDTH: usize = 16;
 
@@ -479,14 +471,17 @@ mod tests {
             parse_npy_strings(&b).unwrap(),
             vec!["natural".to_string(), "linear_gaussian".to_string()]
         );
-        assert!(parse_npy_strings(&npy_f64(&[2], &[1.0, 2.0])).is_none());
+        assert!(parse_npy_strings(&npy::encode(&[2], &[1.0, 2.0])).is_none());
         assert!(parse_npy_strings(b"junk").is_none());
     }
 
     #[test]
     fn arrays_are_read_by_name_and_shape() {
         let zip = zip_stored(&[
-            ("a.npy".into(), npy_f64(&[2, 3], &[1., 2., 3., 4., 5., 6.])),
+            (
+                "a.npy".into(),
+                npy::encode(&[2, 3], &[1., 2., 3., 4., 5., 6.]),
+            ),
             ("meta.npy".into(), npy_strings(&["x"])),
         ])
         .unwrap();

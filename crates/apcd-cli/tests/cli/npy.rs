@@ -92,28 +92,24 @@ fn parts(path: &Path) -> (String, Vec<usize>, Vec<u8>) {
     (descr, shape, b[10 + len..].to_vec())
 }
 
-/// Reads a float64 array (`<f8`, C order).
-pub fn read_f64(path: &Path) -> Npy<f64> {
-    let (descr, shape, data) = parts(path);
-    assert_eq!(descr, "<f8", "{}", path.display());
+/// Reads an array of 8-byte entries of type `descr` (C order), converted by `from`.
+fn read<T>(path: &Path, descr: &str, from: fn([u8; 8]) -> T) -> Npy<T> {
+    let (found, shape, data) = parts(path);
+    assert_eq!(found, descr, "{}", path.display());
     let data = data
         .chunks_exact(8)
-        .map(|c| f64::from_le_bytes(c.try_into().unwrap()))
-        .collect();
-    let a = Npy { shape, data };
-    assert_eq!(a.data.len(), a.shape.iter().product::<usize>());
-    a
+        .map(|c| from(c.try_into().unwrap()))
+        .collect::<Vec<T>>();
+    assert_eq!(data.len(), shape.iter().product::<usize>());
+    Npy { shape, data }
+}
+
+/// Reads a float64 array (`<f8`, C order).
+pub fn read_f64(path: &Path) -> Npy<f64> {
+    read(path, "<f8", f64::from_le_bytes)
 }
 
 /// Reads an int64 array (`<i8`, C order).
 pub fn read_i64(path: &Path) -> Npy<i64> {
-    let (descr, shape, data) = parts(path);
-    assert_eq!(descr, "<i8", "{}", path.display());
-    let data = data
-        .chunks_exact(8)
-        .map(|c| i64::from_le_bytes(c.try_into().unwrap()))
-        .collect();
-    let a = Npy { shape, data };
-    assert_eq!(a.data.len(), a.shape.iter().product::<usize>());
-    a
+    read(path, "<i8", i64::from_le_bytes)
 }

@@ -915,7 +915,8 @@ mod tests {
 
     #[test]
     fn bad_npz_files_give_one_line_errors() {
-        use crate::npz::{npy_f64, npy_strings, zip_stored};
+        use crate::npy;
+        use crate::npz::{npy_strings, zip_stored};
         let (m, d) = (model(), demos());
         let arrays = PolicyArrays::vanilla(&vanilla(&m, &d).unwrap()).unwrap();
         let path = Path::new("p.npz");
@@ -957,7 +958,7 @@ mod tests {
         );
         assert_eq!(
             err(&rebuild(&|n, b| Some(if n == "offset.npy" {
-                npy_f64(&[2, 4, 2], &[0.0; 16])
+                npy::encode(&[2, 4, 2], &[0.0; 16])
             } else {
                 b.to_vec()
             }))),
@@ -999,7 +1000,8 @@ mod tests {
 
     #[test]
     fn unknown_fields_and_arrays_are_refused() {
-        use crate::npz::{npy_f64, unzip_stored, zip_stored};
+        use crate::npy;
+        use crate::npz::{unzip_stored, zip_stored};
         let (m, d) = (model(), demos());
         let nat = PolicyArrays::natural(&natural(&m, &d).unwrap()).unwrap();
         let van = PolicyArrays::vanilla(&vanilla(&m, &d).unwrap()).unwrap();
@@ -1049,7 +1051,7 @@ mod tests {
                 .into_iter()
                 .map(|(n, b)| (n, b.to_vec()))
                 .collect();
-            entries.push((format!("{extra}.npy"), npy_f64(&[1], &[0.0])));
+            entries.push((format!("{extra}.npy"), npy::encode(&[1], &[0.0])));
             let e = PolicyArrays::from_npz(&zip_stored(&entries).unwrap(), npz)
                 .unwrap_err()
                 .to_string();

@@ -32,7 +32,8 @@ use super::policy::{
 };
 use crate::error::{FormatError, Location, Result};
 use crate::model::KIND_LINEAR_GAUSSIAN;
-use crate::npz::{npy_f64, npy_strings, write_npz_atomic, zip_stored, NpzMember, NpzReader};
+use crate::npy;
+use crate::npz::{npy_strings, write_npz_atomic, zip_stored, NpzMember, NpzReader};
 
 /// The message for a policy beyond the 4 GiB limit of a zip file without zip64.
 const TOO_LARGE: &str = "the policy is too large for a .npz file (4 GiB limit); write JSON instead";
@@ -398,7 +399,7 @@ impl PolicyArrays {
             npy_strings(&[self.method.name(), KIND_LINEAR_GAUSSIAN]),
         )];
         for (name, shape, data) in self.named() {
-            entries.push((format!("{name}.npy"), npy_f64(&shape, data)));
+            entries.push((format!("{name}.npy"), npy::encode(&shape, data)));
         }
         zip_stored(&entries).ok_or_else(|| FormatError::invalid(path, Location::File, TOO_LARGE))
     }
