@@ -1,4 +1,4 @@
-//! What `apcd learn` says about the demonstrations (issue 10, item 8): the V-APCD summary
+//! What `apcd learn` says about the demonstrations: the V-APCD summary
 //! tells the (step, state) pairs the prior cannot reach from the initial distribution apart
 //! from those the demonstrations rule out, and demonstrations that observe nothing at all
 //! give a warning on standard error (learning still succeeds: the policy is the prior).

@@ -1,4 +1,4 @@
-//! `apcd reproduce` against careless and hostile use (issue 10): the output directory is
+//! `apcd reproduce` against careless and hostile use: the output directory is
 //! checked first and replaced whole, figure 3 is never stale, repeated list values and
 //! impossible sizes are one-line errors, numbers print readably, progress is visible off a
 //! terminal, and the table explains itself. Every run is a small sweep of the real binary.
