@@ -232,22 +232,26 @@ fn quadratic_cost(p: &TrackingProblem, x0: &Initial, pol: &Affine) -> QuadraticC
     let mut qa = DMatrix::zeros(r, r);
     let mut qb = DVector::zeros(r);
     let mut qc = 0.0;
-    let mut add = |c_mat: &DMatrix<f64>, d: &DVector<f64>, w: &DMatrix<f64>| {
-        // (C z + d)ᵀ W (C z + d)
-        let wc = w * c_mat;
-        qa += c_mat.transpose() * &wc;
-        qb += wc.transpose() * d;
+    // (C z + d)ᵀ W (C z + d), where only the first `used` columns of `C` can be nonzero
+    // (the noise of the steps so far): the rest of `qa` and `qb` gets nothing.
+    let mut add = |c_mat: &DMatrix<f64>, d: &DVector<f64>, w: &DMatrix<f64>, used: usize| {
+        let c_used = c_mat.columns(0, used);
+        let wc = w * c_used;
+        let mut qa_used = qa.view_mut((0, 0), (used, used));
+        qa_used += c_used.transpose() * &wc;
+        let mut qb_used = qb.rows_mut(0, used);
+        qb_used += wc.transpose() * d;
         qc += d.dot(&(w * d));
     };
     for t in 0..=horizon {
-        add(&phi, &(&mean - &p.reference[t]), wx);
+        add(&phi, &(&mean - &p.reference[t]), wx, col);
         if t == horizon {
             break;
         }
         let (l, o) = (&pol.gains[t], &pol.offsets[t]);
         let u_phi = l * &phi;
         let u_mean = l * &mean + o;
-        add(&u_phi, &u_mean, wu);
+        add(&u_phi, &u_mean, wu, col);
         let (a, b) = (p.a.at(t), p.b.at(t));
         let next_phi = a * &phi + b * &u_phi;
         mean = a * &mean + b * u_mean;
@@ -318,6 +322,20 @@ fn ce_of_quadratic(q: &QuadraticCost, risk: f64) -> Objective {
 
 fn objective(p: &TrackingProblem, x0: &Initial, pol: &Affine, risk: f64) -> Objective {
     ce_of_quadratic(&quadratic_cost(p, x0, pol), risk)
+}
+
+/// [`Objective::margin`] alone, `min_i (1 − λ a_i)` of the same quadratic form, from the
+/// eigenvalues without the eigenvectors, the certainty equivalent or the cumulants (on the
+/// paper's horizons `A` is several hundred wide, and the full decomposition and `A²`, `A³`
+/// took most of a test's time).
+fn margin(p: &TrackingProblem, x0: &Initial, pol: &Affine, risk: f64) -> f64 {
+    let a = quadratic_cost(p, x0, pol).a;
+    if a.nrows() == 0 {
+        return 1.0;
+    }
+    a.symmetric_eigenvalues()
+        .iter()
+        .fold(1.0, |m: f64, &ai| m.min(1.0 - risk * ai))
 }
 
 /// `x_0 = x` exactly.
@@ -1666,20 +1684,18 @@ fn paper_setting_puts_the_lqr_beyond_its_risk_threshold() {
     let x = DVector::zeros(4);
     let below = truncated(lo);
     let above = truncated(hi);
-    let m_below = objective(
+    let m_below = margin(
         &below,
         &point(&x),
         &Affine::of(&lqr(&below).unwrap(), 0),
         p.risk,
-    )
-    .margin;
-    let m_above = objective(
+    );
+    let m_above = margin(
         &above,
         &point(&x),
         &Affine::of(&lqr(&above).unwrap(), 0),
         p.risk,
-    )
-    .margin;
+    );
     eprintln!(
         "paper setting: LQR objective finite up to T = {lo}, infinite from T = {hi}; oracle margins {m_below:.3e}, {m_above:.3e}"
     );
