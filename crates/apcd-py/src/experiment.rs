@@ -62,10 +62,19 @@ fn paper_setup(experiments: usize) -> PyResult<PaperSetup> {
     Ok(setup)
 }
 
+/// A row of `results.json` as a dictionary, with the same keys: an evidence-tuned row has
+/// `"sigma2": "auto"`, the per-subset `sigma2_tuned` and their `sigma2_tuned_geomean`.
 fn row_dict<'py>(py: Python<'py>, r: &Row) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     d.set_item("method", &r.method)?;
-    d.set_item("sigma2", r.sigma2)?;
+    match &r.sigma2_tuned {
+        Some(tuned) => {
+            d.set_item("sigma2", "auto")?;
+            d.set_item("sigma2_tuned", tuned)?;
+            d.set_item("sigma2_tuned_geomean", r.sigma2)?;
+        }
+        None => d.set_item("sigma2", r.sigma2)?,
+    }
     d.set_item("n", r.n)?;
     d.set_item("subsets", r.subsets)?;
     d.set_item("ratio_mean", r.ratio_mean)?;
@@ -76,9 +85,10 @@ fn row_dict<'py>(py: Python<'py>, r: &Row) -> PyResult<Bound<'py, PyDict>> {
     Ok(d)
 }
 
-/// `apcd reproduce` without files: `(teacher summary, rows)` as dictionaries.
+/// `apcd reproduce` without files: `(teacher summary, rows)` as dictionaries; `auto`
+/// adds the evidence-tuned rows, as the command does unless given `--no-auto`.
 #[pyfunction]
-#[pyo3(signature = (quick=false, seed=1, sigma2=None, n=None, max_subsets=None, experiments=None, threads=None))]
+#[pyo3(signature = (quick=false, seed=1, sigma2=None, n=None, max_subsets=None, experiments=None, threads=None, auto=false))]
 #[allow(clippy::too_many_arguments)]
 fn _reproduce<'py>(
     py: Python<'py>,
@@ -89,12 +99,14 @@ fn _reproduce<'py>(
     max_subsets: Option<usize>,
     experiments: Option<usize>,
     threads: Option<usize>,
+    auto: bool,
 ) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyList>)> {
     let mut cfg = if quick {
         SweepConfig::quick(seed)
     } else {
         SweepConfig::full(seed)
     };
+    cfg.auto = auto;
     if let Some(s) = sigma2 {
         cfg.sigma2 = s;
     }

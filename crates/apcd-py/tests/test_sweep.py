@@ -28,10 +28,10 @@ def test_tasks_are_small_and_picklable():
 
 
 def test_in_process_equals_reproduce_and_the_command(in_process, apcd_bin, tmp_path):
-    rows = experiment.reproduce(sigma2=GRID["sigma2"], n=GRID["n"], max_subsets=2, seed=3)
+    rows = experiment.reproduce(sigma2=GRID["sigma2"], n=GRID["n"], max_subsets=2, seed=3, auto=False)
     assert in_process == list(rows)
     assert set(rows.teacher) == {"mean_cost", "certainty_equivalent"}
-    # The Python sweep has the fixed-σ² rows only; the command's evidence-tuned
+    # The task sweep has the fixed-σ² rows only: the command's evidence-tuned
     # ("sigma2": "auto") rows are left out here with --no-auto.
     run_cli(apcd_bin, "reproduce", "--seed", 3, "--sigma2", "1e2,1e4", "--n", "1,3", "--max-subsets", 2,
             "--no-auto", "--out", tmp_path)
@@ -39,9 +39,28 @@ def test_in_process_equals_reproduce_and_the_command(in_process, apcd_bin, tmp_p
     assert cli["rows"] == in_process
     assert cli["teacher"] == rows.teacher
     # The quick sweep of the command, through the same entry point.
-    assert experiment.reproduce(quick=True, seed=3, n=[1], sigma2=[1e2]) == [
+    assert experiment.reproduce(quick=True, seed=3, n=[1], sigma2=[1e2], auto=False) == [
         r for r in experiment.sweep({"sigma2": [1e2], "n": [1], "subsets": 4, "seed": 3})
     ]
+
+
+def test_reproduce_has_the_evidence_tuned_rows_of_the_command(in_process, apcd_bin, tmp_path):
+    # By default, as the command without --no-auto: every row of its results.json,
+    # the fixed-σ² ones (those of the task sweep) and per method and N one "auto" row.
+    rows = experiment.reproduce(sigma2=GRID["sigma2"], n=GRID["n"], max_subsets=2, seed=3)
+    run_cli(apcd_bin, "reproduce", "--seed", 3, "--sigma2", "1e2,1e4", "--n", "1,3", "--max-subsets", 2,
+            "--out", tmp_path)
+    cli = json.loads((tmp_path / "results.json").read_text())
+    assert list(rows) == cli["rows"]
+    assert rows.teacher == cli["teacher"]
+    auto = [r for r in rows if r["sigma2"] == "auto"]
+    assert [(r["method"], r["n"]) for r in auto] == [(m, k) for m in ("natural", "vanilla") for k in (1, 3)]
+    for r in auto:
+        tuned = r["sigma2_tuned"]
+        assert len(tuned) == r["subsets"] == 2 and all(s > 0 for s in tuned)
+        geomean = (tuned[0] * tuned[1]) ** 0.5
+        assert abs(r["sigma2_tuned_geomean"] - geomean) <= 1e-12 * geomean
+    assert [r for r in rows if r["sigma2"] != "auto"] == in_process
 
 
 def test_one_thread_equals_many(in_process):

@@ -37,8 +37,9 @@ FULL_GRID: Dict[str, Any] = {
 
 class Results(list):
     """The rows of ``results.json`` (a list of dicts: method, sigma2, n, subsets,
-    ratio_mean, ratio_std, ratio_min, ratio_max, ce_ratio_mean), with the teacher's
-    summary as ``teacher`` (mean_cost, certainty_equivalent)."""
+    ratio_mean, ratio_std, ratio_min, ratio_max, ce_ratio_mean; an evidence-tuned row has
+    sigma2 "auto", sigma2_tuned and sigma2_tuned_geomean), with the teacher's summary as
+    ``teacher`` (mean_cost, certainty_equivalent)."""
 
     teacher: Dict[str, float]
 
@@ -55,6 +56,7 @@ def reproduce(
     max_subsets: Optional[int] = None,
     experiments: Optional[int] = None,
     threads: Optional[int] = None,
+    auto: bool = True,
 ) -> Results:
     """The paper's experiment as ``apcd reproduce`` runs it (without writing files).
 
@@ -63,7 +65,10 @@ def reproduce(
     ``sigma2``, ``n``, ``max_subsets``, ``experiments`` override the set-up as the
     command's options do. Returns the rows of ``results.json``: per (method, sigma2, N)
     the mean over subsets of mean_J(student)/mean_J(teacher), its spread, and the
-    certainty-equivalent ratio.
+    certainty-equivalent ratio. With ``auto`` (the default, as for the command) each
+    method and N also gets the evidence-tuned row: ``"sigma2": "auto"``, the sigma2 tuned
+    on each subset's demonstrations in ``sigma2_tuned`` and their geometric mean in
+    ``sigma2_tuned_geomean``; ``auto=False`` is the command's ``--no-auto``.
     """
     teacher, rows = _apcd._reproduce(
         quick=quick,
@@ -73,6 +78,7 @@ def reproduce(
         max_subsets=max_subsets,
         experiments=experiments,
         threads=threads,
+        auto=bool(auto),
     )
     return Results(rows, teacher)
 
@@ -134,7 +140,8 @@ def sweep(grid: Mapping[str, Any], executor: Optional[Executor] = None, threads:
     one per core). Otherwise each task is submitted with ``executor.map(run_task, tasks)``
     to any ``concurrent.futures.Executor`` (``ProcessPoolExecutor``, a Dask cluster's
     ``client.get_executor()``, Ray's); the rows are identical either way, and identical
-    to ``reproduce`` for the same configuration.
+    to ``reproduce(..., auto=False)`` for the same configuration (the evidence-tuned rows
+    tune sigma2 per subset, which is not one task of this grid).
     """
     task_list = tasks(grid)
     if executor is None:
