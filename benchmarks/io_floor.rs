@@ -2,8 +2,10 @@
 //! input and output of a natural `learn`, and no learning. It reads the model and the
 //! demonstrations whole, writes as many bytes as the policy file to a temporary file beside
 //! the output and renames it over the output, and prints one line on standard error — the
-//! system calls of `apcd learn --demos demos.npy --out p.npz` — with nothing parsed or
-//! computed. Whatever this takes on a machine, no implementation of `learn` can beat.
+//! essential system calls of `apcd learn --model model.json --demos demos.npy --out p.npz`
+//! (a subset: `learn`'s atomic writer also checks the target, creates the temporary file
+//! exclusively, copies the permissions and writes in several calls) — with nothing parsed
+//! or computed. Whatever this takes on a machine, no implementation of `learn` can beat.
 //!
 //! Standard library only, so it builds without cargo:
 //!

@@ -88,7 +88,7 @@ fn row_dict<'py>(py: Python<'py>, r: &Row) -> PyResult<Bound<'py, PyDict>> {
 /// `apcd reproduce` without files: `(teacher summary, rows)` as dictionaries; `auto`
 /// adds the evidence-tuned rows, as the command does unless given `--no-auto`.
 #[pyfunction]
-#[pyo3(signature = (quick=false, seed=1, sigma2=None, n=None, max_subsets=None, experiments=None, threads=None, auto=false))]
+#[pyo3(signature = (quick=false, seed=1, sigma2=None, n=None, max_subsets=None, experiments=None, threads=None, auto=true))]
 #[allow(clippy::too_many_arguments)]
 fn _reproduce<'py>(
     py: Python<'py>,

@@ -1,6 +1,7 @@
 """The paper's sweep: in process, on a ProcessPoolExecutor and on a local Dask cluster the
-rows are bit-for-bit identical, and identical to `apcd.experiment.reproduce` (the sweep
-of `apcd reproduce`) and to the command's results.json."""
+rows are bit-for-bit identical, and identical to `apcd.experiment.reproduce(auto=False)`
+(the sweep of `apcd reproduce --no-auto`) and to the command's results.json; with its
+evidence-tuned rows, `reproduce` equals the command's results.json without --no-auto."""
 
 import json
 import pickle

@@ -324,7 +324,7 @@ def _reproduce(
     max_subsets: Optional[int] = None,
     experiments: Optional[int] = None,
     threads: Optional[int] = None,
-    auto: bool = False,
+    auto: bool = True,
 ) -> Tuple[Dict[str, float], List[Dict[str, Any]]]: ...
 def _sweep_tasks(
     methods: List[str], sigma2: List[float], n: List[int], max_subsets: Optional[int], seed: int, experiments: int
