@@ -316,19 +316,8 @@ const META_WIDTH: usize = 16;
 /// # Panics
 /// If a string is longer than 16 bytes.
 pub(crate) fn npy_strings(items: &[&str]) -> Vec<u8> {
-    let header = format!(
-        "{{'descr': '|S{META_WIDTH}', 'fortran_order': False, 'shape': ({},), }}",
-        items.len()
-    );
-    // Magic (6), version (2), header length (2), header padded to a multiple of 64, '\n'.
-    let unpadded = 10 + header.len() + 1;
-    let total = unpadded.div_ceil(64) * 64;
-    let mut out = Vec::with_capacity(total + META_WIDTH * items.len());
-    out.extend_from_slice(b"\x93NUMPY\x01\x00");
-    out.extend_from_slice(&((total - 10) as u16).to_le_bytes());
-    out.extend_from_slice(header.as_bytes());
-    out.resize(total - 1, b' ');
-    out.push(b'\n');
+    let mut out = npy::header(&format!("|S{META_WIDTH}"), &[items.len()]);
+    out.reserve(META_WIDTH * items.len());
     for s in items {
         assert!(s.len() <= META_WIDTH, "a meta string has at most 16 bytes");
         out.extend_from_slice(s.as_bytes());

@@ -244,15 +244,7 @@ fn assert_one_line_error(out: &Output, expected: &str) {
 fn absurd_declared_sizes_are_errors_not_aborts() {
     let dir = tempfile::tempdir().unwrap();
     // An .npy header claiming (3, 10⁹, 2) float64 in a 212-byte file.
-    let mut header =
-        "{'descr': '<f8', 'fortran_order': False, 'shape': (3, 1000000000, 2), }".to_string();
-    while (10 + header.len() + 1) % 64 != 0 {
-        header.push(' ');
-    }
-    header.push('\n');
-    let mut npy = b"\x93NUMPY\x01\x00".to_vec();
-    npy.extend_from_slice(&(header.len() as u16).to_le_bytes());
-    npy.extend_from_slice(header.as_bytes());
+    let mut npy = crate::npy::bytes_of("<f8", &[3, 1_000_000_000, 2], &[]);
     npy.resize(212, 0);
     let demos = dir.path().join("huge.npy");
     fs::write(&demos, &npy).unwrap();

@@ -39,7 +39,9 @@ impl<T: Copy> Npy<T> {
     }
 }
 
-fn bytes_of(descr: &str, shape: &[usize], data: &[u8]) -> Vec<u8> {
+/// The `.npy` file of a C-order array of type `descr` (e.g. `<f8`) and `shape` whose data
+/// are the bytes `data` (which need not fit the shape: for tests of malformed files).
+pub fn bytes_of(descr: &str, shape: &[usize], data: &[u8]) -> Vec<u8> {
     let dims: Vec<String> = shape.iter().map(|d| d.to_string()).collect();
     let tuple = if dims.len() == 1 {
         format!("({},)", dims[0])
