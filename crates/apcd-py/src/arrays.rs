@@ -1,9 +1,16 @@
 //! NumPy arrays in and out.
 //!
-//! Inputs are converted once to C-contiguous `float64` (integer arrays and non-contiguous
-//! or Fortran-ordered arrays are copied; complex, boolean, string and object arrays are
-//! rejected with a `TypeError` naming the parameter). Outputs are built from the Rust
-//! storage in one pass and handed to NumPy without a further copy.
+//! Inputs are converted once to `float64` in C (row-major) order, whatever their memory
+//! layout: a C-contiguous `float64` array is copied as it is; a Fortran-ordered, strided or
+//! reversed view of one is read element by element in index order; anything else (integer
+//! and other float widths, other byte orders, nested lists, pandas frames) goes through
+//! `numpy.asarray(a, float64, order="C")` (not `ascontiguousarray`, which turns a 0-D
+//! array into a 1-D one). Every layout of the same values therefore gives the
+//! same entries, bit for bit. Complex, boolean, string and object arrays are rejected with a
+//! `TypeError` naming the parameter, and so are masked arrays (`numpy.ma`), whose mask would
+//! otherwise be dropped without a word — except for demonstrations, where a masked entry is a
+//! missing one ([`unmasked_demonstrations`]). Outputs are built from the Rust storage in one
+//! pass and handed to NumPy without a further copy.
 
 use apcd::Steps;
 use nalgebra::{DMatrix, DVector};
@@ -11,7 +18,8 @@ use numpy::ndarray::{Array, IxDyn};
 use numpy::{IntoPyArray, PyArrayDyn, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::exceptions::PyTypeError;
 use pyo3::prelude::*;
-use pyo3::types::PyAny;
+use pyo3::sync::PyOnceLock;
+use pyo3::types::{PyAny, PyDict, PyModule, PyType};
 
 use crate::errors::{model_error, Place};
 
@@ -59,14 +67,9 @@ pub struct Floats {
 /// Converts any array-like of real numbers to C-contiguous float64 (copying only when it
 /// is not already that), naming `what` in errors.
 pub fn floats(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<Floats> {
-    if let Ok(a) = obj.cast::<PyArrayDyn<f64>>() {
-        let ro = a.readonly();
-        if let Ok(s) = ro.as_slice() {
-            return Ok(Floats {
-                shape: ro.shape().to_vec(),
-                data: s.to_vec(),
-            });
-        }
+    refuse_masked(obj, what)?;
+    if let Some(f) = native_floats(obj) {
+        return Ok(f);
     }
     let py = obj.py();
     let np = py.import("numpy")?;
@@ -83,7 +86,7 @@ pub fn floats(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<Floats> {
             "{what}: expected an array of real numbers, found dtype {dtype}"
         )));
     }
-    let conv = np.call_method1("ascontiguousarray", (arr, np.getattr("float64")?))?;
+    let conv = c_order(&np, &arr, "float64")?;
     let a = conv.cast::<PyArrayDyn<f64>>()?;
     let ro = a.readonly();
     Ok(Floats {
@@ -92,9 +95,85 @@ pub fn floats(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<Floats> {
     })
 }
 
+/// The entries of a native-endian `float64` NumPy array in C (index) order, whatever its
+/// strides: a C-contiguous array is copied in one piece, any other layout (Fortran order,
+/// a transposed, sliced or reversed view) element by element in index order. `None` for
+/// anything that is not such an array.
+///
+/// NumPy calls both C- and Fortran-contiguous arrays "contiguous", and a slice of the
+/// buffer of a Fortran array holds the entries in column order: only a C-contiguous array
+/// may be copied as a slice.
+fn native_floats(obj: &Bound<'_, PyAny>) -> Option<Floats> {
+    let a = obj.cast::<PyArrayDyn<f64>>().ok()?;
+    let ro = a.readonly();
+    let shape = ro.shape().to_vec();
+    let data = match ro.as_slice() {
+        Ok(s) if ro.is_c_contiguous() => s.to_vec(),
+        _ => ro.as_array().iter().copied().collect(),
+    };
+    Some(Floats { shape, data })
+}
+
+/// `numpy.asarray(arr, dtype, order="C")`: a C-contiguous array of `dtype` with the shape
+/// of `arr`, 0-D included.
+fn c_order<'py>(
+    np: &Bound<'py, PyModule>,
+    arr: &Bound<'py, PyAny>,
+    dtype: &str,
+) -> PyResult<Bound<'py, PyAny>> {
+    let kwargs = PyDict::new(np.py());
+    kwargs.set_item("dtype", dtype)?;
+    kwargs.set_item("order", "C")?;
+    np.call_method("asarray", (arr,), Some(&kwargs))
+}
+
+/// `numpy.ma.MaskedArray`, looked up once.
+fn masked_array_type<'py>(py: Python<'py>) -> PyResult<&'py Bound<'py, PyType>> {
+    static TYPE: PyOnceLock<Py<PyType>> = PyOnceLock::new();
+    TYPE.import(py, "numpy.ma", "MaskedArray")
+}
+
+/// Whether `obj` is a masked array (`numpy.ma.MaskedArray` or a subclass).
+fn is_masked(obj: &Bound<'_, PyAny>) -> PyResult<bool> {
+    obj.is_instance(masked_array_type(obj.py())?)
+}
+
+/// A `TypeError` for a masked array where a mask has no meaning: reading its data would
+/// drop the mask silently.
+fn refuse_masked(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<()> {
+    if is_masked(obj)? {
+        return Err(PyTypeError::new_err(format!(
+            "{what}: a masked array (numpy.ma) is not accepted here; pass an ordinary array \
+             (for example a.filled(value)) so that no mask is dropped silently"
+        )));
+    }
+    Ok(())
+}
+
+/// Demonstrations with their mask honoured: a masked array becomes an ordinary one whose
+/// masked entries are `missing` (NaN for features, -1 for symbols), in `dtype`; anything
+/// else is returned as it is.
+pub fn unmasked_demonstrations<'py>(
+    obj: &Bound<'py, PyAny>,
+    dtype: &str,
+    missing: impl IntoPyObject<'py>,
+) -> PyResult<Bound<'py, PyAny>> {
+    if !is_masked(obj)? {
+        return Ok(obj.clone());
+    }
+    let converted = obj.call_method1("astype", (dtype,)).map_err(|e| {
+        PyTypeError::new_err(format!(
+            "demonstrations: a masked array that cannot be read as {dtype} ({})",
+            e.value(obj.py())
+        ))
+    })?;
+    converted.call_method1("filled", (missing,))
+}
+
 /// Converts an array-like of integers (a NumPy integer array, or floats that are whole
 /// numbers) to `i64` in C order, naming `what` in errors.
 pub fn integers(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<(Vec<usize>, Vec<i64>)> {
+    refuse_masked(obj, what)?;
     let py = obj.py();
     let np = py.import("numpy")?;
     let arr = np.call_method1("asarray", (obj,)).map_err(|e| {
@@ -110,7 +189,7 @@ pub fn integers(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<(Vec<usize>, Vec
             "{what}: expected an integer array (symbols, -1 for missing), found dtype {dtype}"
         )));
     }
-    let conv = np.call_method1("ascontiguousarray", (arr, np.getattr("int64")?))?;
+    let conv = c_order(&np, &arr, "int64")?;
     let a = conv.cast::<PyArrayDyn<i64>>()?;
     let ro = a.readonly();
     Ok((ro.shape().to_vec(), ro.as_slice()?.to_vec()))

@@ -149,6 +149,8 @@ fn demonstrations(
             .detach(|| apcd_formats::discrete::read_demonstrations_for(&path, z, horizon))
             .py();
     }
+    // A masked entry is a missing one.
+    let obj = &crate::arrays::unmasked_demonstrations(obj, "int64", -1i64)?;
     let (shape, data) = integers(obj, "demonstrations")?;
     if shape.len() != 2 {
         return Err(model_error(

@@ -19,8 +19,8 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::arrays::{
-    floats, matrix_arg, matrix_steps, push_rows, push_view, shape_error, to_numpy, vector_arg,
-    vector_steps, Floats,
+    floats, matrix_arg, matrix_steps, push_rows, push_view, shape_error, to_numpy,
+    unmasked_demonstrations, vector_arg, vector_steps, Floats,
 };
 use crate::discrete;
 use crate::errors::{model_error, type_name, LibResult, Place};
@@ -215,10 +215,13 @@ pub(crate) fn demonstrations_for(
             .detach(|| apcd_formats::linear::read_demonstrations_for(&path, p, horizon))
             .py();
     }
-    // A C-contiguous float64 array is read in place (no copy before the library's own).
+    // A masked entry is a missing one.
+    let obj = &unmasked_demonstrations(obj, "float64", f64::NAN)?;
+    // A C-contiguous float64 array is read in place (no copy before the library's own); any
+    // other layout is put in C order by `floats`.
     if let Ok(a) = obj.cast::<PyArrayDyn<f64>>() {
         let ro = a.readonly();
-        if let (Ok(data), 3) = (ro.as_slice(), ro.ndim()) {
+        if let (Ok(data), true, 3) = (ro.as_slice(), ro.is_c_contiguous(), ro.ndim()) {
             let shape = ro.shape().to_vec();
             let demos = py
                 .detach(|| Demonstrations::from_nan_array(shape[0], shape[1], shape[2], data))
