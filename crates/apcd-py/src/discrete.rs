@@ -526,7 +526,7 @@ pub(crate) fn simulate<'py>(
     policy: &Bound<'py, PyAny>,
     runs: usize,
     seed: u64,
-    mean_actions: bool,
+    most_likely: bool,
 ) -> PyResult<Bound<'py, PyDict>> {
     let Ok(p) = policy.cast::<DiscretePolicy>() else {
         return Err(PyTypeError::new_err(
@@ -550,14 +550,13 @@ pub(crate) fn simulate<'py>(
             let mut xs = Vec::with_capacity(runs * steps);
             let mut us = Vec::with_capacity(runs * steps);
             let mut zs = Vec::with_capacity(runs * steps);
-            for r in 0..runs {
-                let mut rng = ChaCha8Rng::seed_from_u64(seed);
-                rng.set_stream(r as u64);
-                let run = if mean_actions {
-                    discrete::simulate(m, &MostLikely(&tab), &mut rng)
-                } else {
-                    discrete::simulate(m, &*tab, &mut rng)
-                }?;
+            // The runs of `apcd rollout`: run r from stream r of the seed.
+            let trajectories = if most_likely {
+                discrete::simulate_runs(m, &MostLikely(&tab), seed, 0, runs)
+            } else {
+                discrete::simulate_runs(m, &*tab, seed, 0, runs)
+            }?;
+            for run in trajectories {
                 xs.extend(run.states.iter().map(|&v| v as i64));
                 us.extend(run.actions.iter().map(|&v| v as i64));
                 zs.extend(run.features.iter().map(|&v| v as i64));

@@ -1104,29 +1104,33 @@ pub(crate) fn driver(obj: &Bound<'_, PyAny>) -> PyResult<Driver> {
 ///     z_t = G [x_t; u_t] + g + chol(R) v_t;  x_{t+1} = F [x_t; u_t] + f + L_t w_t
 ///
 /// Returns {"states": (R, T+1, n), "actions": (R, T+1, m), "features": (R, T+1, p)}
-/// (for a DiscreteModel: integer arrays (R, T+1)). `sample=True` (as `apcd rollout
-/// --sample`) or `mean_actions=False` draws the actions from the policy.
+/// (for a DiscreteModel: integer arrays (R, T+1)). The defaults are those of `apcd
+/// rollout`: Gaussian policies act by their mean action, discrete ones draw theirs (a table
+/// has no mean action). `sample=True` (as `apcd rollout --sample`) or `mean_actions=False`
+/// draws the actions of any policy; `mean_actions=True` on a discrete model takes each
+/// step's most likely action instead (no command-line equivalent).
 ///
 /// For a PlanarArm or Pendulum the same draws drive the nonlinear model (docs/nonlinear.md
 /// §9): z_t = h_t(x_t, u_t) + chol(R_t) v_t, x_{t+1} = f_t(x_t, u_t) + L_t w_t, exactly as
 /// `apcd rollout`; a run that diverges raises ModelError naming the run and the step.
 #[pyfunction]
-#[pyo3(signature = (model, policy, runs=1, seed=0, mean_actions=true, sample=false))]
+#[pyo3(signature = (model, policy, runs=1, seed=0, mean_actions=None, sample=false))]
 pub fn simulate<'py>(
     py: Python<'py>,
     model: &Bound<'py, PyAny>,
     policy: &Bound<'py, PyAny>,
     runs: usize,
     seed: u64,
-    mean_actions: bool,
+    mean_actions: Option<bool>,
     sample: bool,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let mean_actions = mean_actions && !sample;
+    if let Some(m) = discrete::discrete_model(model) {
+        let most_likely = mean_actions.unwrap_or(false) && !sample;
+        return discrete::simulate(py, &m, policy, runs, seed, most_likely);
+    }
+    let mean_actions = mean_actions.unwrap_or(true) && !sample;
     if let Some(m) = nonlinear::nonlinear_model(model) {
         return nonlinear::simulate(py, &m, policy, runs, seed, mean_actions);
-    }
-    if let Some(m) = discrete::discrete_model(model) {
-        return discrete::simulate(py, &m, policy, runs, seed, mean_actions);
     }
     let Some(m) = linear_model(model) else {
         return Err(not_a_model(model));

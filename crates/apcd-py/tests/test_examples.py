@@ -299,3 +299,23 @@ def test_policy_archives_and_discrete_rollouts_load_in_numpy(apcd_bin, point_mas
         a = np.load(tmp_path / "roll" / f"{key}.npy")
         assert a.dtype == np.int64 and a.shape == (6, T + 1)
         np.testing.assert_array_equal(a, sim[key])
+
+
+def test_simulate_defaults_are_apcd_rollout_defaults(apcd_bin, point_mass, grid_world, tmp_path):
+    """`apcd.simulate(model, policy, runs, seed)` with no other argument gives the arrays of
+    `apcd rollout` with no other flag, for a linear-Gaussian model (mean actions) and a
+    discrete one (drawn actions: a table has no mean action). Discrete `mean_actions=True`
+    is the most likely action, which no command gives, and differs."""
+    for name, case in [("linear", point_mass), ("discrete", grid_world)]:
+        demos = case["dir"] / ("demos.npy" if name == "linear" else "demos.json")
+        policy = tmp_path / f"{name}.json"
+        run_cli(apcd_bin, "learn", "--model", case["model_path"], "--demos", demos,
+                "--method", "vanilla", "--out", policy)
+        run_cli(apcd_bin, "rollout", "--model", case["model_path"], "--policy", policy,
+                "--runs", 5, "--seed", 9, "--out", tmp_path / name)
+        sim = apcd.simulate(case["model"], apcd.load_policy(policy), runs=5, seed=9)
+        for key in ["states", "actions", "features"]:
+            np.testing.assert_array_equal(np.load(tmp_path / name / f"{key}.npy"), sim[key])
+    most_likely = apcd.simulate(grid_world["model"], apcd.load_policy(tmp_path / "discrete.json"),
+                                runs=5, seed=9, mean_actions=True)
+    assert not np.array_equal(most_likely["actions"], sim["actions"])

@@ -311,7 +311,7 @@ def simulate(
     policy: Policy,
     runs: int = 1,
     seed: int = 0,
-    mean_actions: bool = True,
+    mean_actions: Optional[bool] = None,
     sample: bool = False,
 ) -> Dict[str, npt.NDArray[Any]]: ...
 def lqer(A: Param, B: Param, W: Param, Wx: ArrayLike, Wu: ArrayLike, reference: ArrayLike, risk: float) -> TrackingController: ...
