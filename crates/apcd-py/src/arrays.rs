@@ -127,6 +127,28 @@ fn c_order<'py>(
     np.call_method("asarray", (arr,), Some(&kwargs))
 }
 
+/// A `uint64` array with an entry above `i64::MAX` refused, naming the entry as the
+/// unsigned number it is (the conversion to `int64` would wrap it to a negative one).
+fn refuse_beyond_int64(arr: &Bound<'_, PyAny>, what: &str) -> PyResult<()> {
+    let dtype = arr.getattr("dtype")?;
+    let unsigned_64 = dtype.getattr("kind")?.extract::<String>()? == "u"
+        && dtype.getattr("itemsize")?.extract::<usize>()? == 8;
+    if !unsigned_64 || arr.getattr("size")?.extract::<usize>()? == 0 {
+        return Ok(());
+    }
+    let largest: u64 = arr.call_method0("max")?.extract()?;
+    if largest > i64::MAX as u64 {
+        return Err(model_error(
+            &format!(
+                "{what}: {largest} is larger than any symbol or index (at most {})",
+                i64::MAX
+            ),
+            Place::field(what),
+        ));
+    }
+    Ok(())
+}
+
 /// `numpy.ma.MaskedArray`, looked up once.
 fn masked_array_type<'py>(py: Python<'py>) -> PyResult<&'py Bound<'py, PyType>> {
     static TYPE: PyOnceLock<Py<PyType>> = PyOnceLock::new();
@@ -189,6 +211,7 @@ pub fn integers(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<(Vec<usize>, Vec
             "{what}: expected an integer array (symbols, -1 for missing), found dtype {dtype}"
         )));
     }
+    refuse_beyond_int64(&arr, what)?;
     let conv = c_order(&np, &arr, "int64")?;
     let a = conv.cast::<PyArrayDyn<i64>>()?;
     let ro = a.readonly();

@@ -116,6 +116,13 @@ impl PyDiscreteModel {
     fn to_json(&self) -> String {
         apcd_formats::discrete::encode_model(self.inner.params(), None)
     }
+    /// save(path): writes the model file of the command line (JSON, atomically), which
+    /// `load_model` reads back to the same model.
+    fn save(&self, py: Python<'_>, path: PathBuf) -> PyResult<()> {
+        let model = self.inner.clone();
+        py.detach(|| apcd_formats::discrete::write_model(&path, model.params(), None))
+            .py()
+    }
     fn __repr__(&self) -> String {
         format!(
             "apcd.DiscreteModel(horizon={}, states={}, actions={}, features={})",
@@ -341,7 +348,7 @@ impl DiscretePolicy {
     ) -> PyResult<Bound<'py, PyAny>> {
         check_step(t, self.horizon())?;
         let xs = self.states(x, "X")?;
-        let (_, us) = integers(u, "U")?;
+        let us = symbols(u, "U", "action", self.policy.action_dim())?;
         if us.len() != xs.len() {
             return Err(model_error(
                 &format!("U: {} actions for {} states", us.len(), xs.len()),
@@ -351,13 +358,7 @@ impl DiscretePolicy {
         let out: Vec<f64> = xs
             .iter()
             .zip(&us)
-            .map(|(&s, &a)| {
-                if a < 0 {
-                    f64::NEG_INFINITY
-                } else {
-                    self.policy.log_density(t, &s, &(a as usize))
-                }
-            })
+            .map(|(&s, &a)| self.policy.log_density(t, &s, &a))
             .collect();
         let len = out.len();
         Ok(to_numpy(py, &[len], out))
@@ -405,21 +406,23 @@ impl DiscretePolicy {
 
 impl DiscretePolicy {
     fn states(&self, x: &Bound<'_, PyAny>, what: &str) -> PyResult<Vec<usize>> {
-        let (_, xs) = integers(x, what)?;
-        let k = self.policy.state_dim();
-        xs.iter()
-            .map(|&s| {
-                if s >= 0 && (s as usize) < k {
-                    Ok(s as usize)
-                } else {
-                    Err(model_error(
-                        &format!("{what}: state {s} is not in 0..{k}"),
-                        Place::field(what),
-                    ))
-                }
-            })
-            .collect()
+        symbols(x, what, "state", self.policy.state_dim())
     }
+}
+
+/// The entries of an integer array-like as symbols in `0..count` (states or actions),
+/// each checked: a value out of range is an error naming it, never a probability of 0.
+fn symbols(x: &Bound<'_, PyAny>, what: &str, noun: &str, count: usize) -> PyResult<Vec<usize>> {
+    let (_, xs) = integers(x, what)?;
+    xs.iter()
+        .map(|&s| match usize::try_from(s) {
+            Ok(s) if s < count => Ok(s),
+            _ => Err(model_error(
+                &format!("{what}: {noun} {s} is not in 0..{count}"),
+                Place::field(what),
+            )),
+        })
+        .collect()
 }
 
 pub(crate) fn natural(

@@ -151,10 +151,12 @@ pub fn format_error(e: FormatError) -> PyErr {
     model_error(&e.to_string(), place)
 }
 
-/// The Python type name of `obj`, for `TypeError` messages.
+/// The Python type name of `obj` as the user would write it, for `TypeError` messages:
+/// `apcd.DiscreteModel` for the package's classes (so that "expected apcd.X, found
+/// apcd.Y" compares like with like), `str`, `numpy.ndarray` for others.
 pub fn type_name(obj: &Bound<'_, PyAny>) -> String {
     obj.get_type()
-        .name()
+        .fully_qualified_name()
         .map(|n| n.to_string())
         .unwrap_or_default()
 }

@@ -1412,6 +1412,9 @@ pub fn load_policy(
         .and_then(|v| v.get("kind").and_then(|k| k.as_str()))
         .is_some_and(|k| k == "discrete");
     let model = opt(model);
+    if let Some(m) = model {
+        check_policy_kind(&path, is_discrete, m)?;
+    }
     if let Some(m) = model.and_then(nonlinear::nonlinear_model) {
         let sol = read_solution(py, &path, Some(m.gaussian_parts()), true)?;
         return nonlinear::wrap_loaded(py, &path, sol, json.as_ref());
@@ -1434,6 +1437,43 @@ pub fn load_policy(
         .is_some_and(nonlinear::is_nonlinear_policy_file);
     let sol = read_solution(py, &path, lm.as_deref(), nonlinear_file)?;
     nonlinear::wrap_loaded(py, &path, sol, json.as_ref())
+}
+
+/// A discrete policy file goes with a discrete model, a Gaussian one (linear-Gaussian or
+/// nonlinear) with any other: a mismatch is one line naming both kinds, before the file is
+/// parsed against the wrong schema (whose message would name fields the user never wrote).
+fn check_policy_kind(
+    path: &std::path::Path,
+    discrete_file: bool,
+    model: &Bound<'_, PyAny>,
+) -> PyResult<()> {
+    let known = discrete::discrete_model(model).is_some()
+        || linear_model(model).is_some()
+        || nonlinear::nonlinear_model(model).is_some();
+    if !known {
+        return Err(not_a_model(model));
+    }
+    let kind: String = model.getattr("kind")?.extract()?;
+    let model_kind = if kind == "linear_gaussian" {
+        "linear-Gaussian"
+    } else {
+        kind.as_str()
+    };
+    let (file_kind, fits) = if discrete_file {
+        ("a discrete policy file", model_kind == "discrete")
+    } else {
+        ("a linear-Gaussian policy file", model_kind != "discrete")
+    };
+    if fits {
+        return Ok(());
+    }
+    Err(model_error(
+        &format!(
+            "{}: {file_kind}; the model is {model_kind} (a policy for another model?)",
+            path.display()
+        ),
+        Place::field("model"),
+    ))
 }
 
 /// A linear-Gaussian policy as a NaturalPolicy or VanillaPolicy.

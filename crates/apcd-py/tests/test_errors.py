@@ -243,3 +243,40 @@ def test_discrete_errors(grid_world):
     pol = apcd.natural(m, d)
     with pytest.raises(apcd.ModelError):
         pol.mean_action(0, np.array([20]))
+
+
+def test_discrete_symbols_out_of_range_are_errors(grid_world):
+    """An action outside 0..U (or a negative one) is an error naming it, not a log
+    probability of -inf; a uint64 entry beyond int64 is named as the unsigned number it
+    is, not wrapped to a negative one."""
+    pol = apcd.natural(grid_world["model"], grid_world["demos"])
+    U = grid_world["model"].actions
+    with pytest.raises(apcd.ModelError, match=f"U: action {U} is not in 0..{U}") as e:
+        pol.log_prob(0, [0], [U])
+    assert e.value.field == "U"
+    with pytest.raises(apcd.ModelError, match=f"U: action -1 is not in 0..{U}"):
+        pol.log_prob(0, [0], [-1])
+    assert np.isfinite(pol.log_prob(0, [0], [U - 1])).all()
+    big = np.array([2**63 + 5], dtype=np.uint64)
+    with pytest.raises(apcd.ModelError, match="X: 9223372036854775813 is larger than any symbol"):
+        pol.mean_action(0, big)
+    with pytest.raises(apcd.ModelError, match="demonstrations: 9223372036854775813 is larger"):
+        apcd.natural(grid_world["model"], np.full((1, grid_world["model"].horizon + 1), 2**63 + 5, dtype=np.uint64))
+
+
+def test_policy_file_of_another_kind_says_so(point_mass, grid_world, tmp_path):
+    """A discrete policy file with a linear-Gaussian model and the reverse: one line naming
+    both kinds, not a schema error about fields the user never wrote ("unknown field
+    `kind`") nor "expected apcd.LinearGaussianModel ... found LinearGaussianModel"."""
+    apcd.natural(point_mass["model"], point_mass["demos"]).save(tmp_path / "linear.json")
+    apcd.natural(grid_world["model"], grid_world["demos"]).save(tmp_path / "discrete.json")
+    arm = apcd.load_model(point_mass["dir"].parent / "arm" / "model.json")
+    with pytest.raises(apcd.ModelError, match="a discrete policy file; the model is linear-Gaussian") as e:
+        apcd.load_policy(tmp_path / "discrete.json", point_mass["model"])
+    assert e.value.field == "model"
+    with pytest.raises(apcd.ModelError, match="a discrete policy file; the model is planar_arm"):
+        apcd.load_policy(tmp_path / "discrete.json", arm)
+    with pytest.raises(apcd.ModelError, match="a linear-Gaussian policy file; the model is discrete"):
+        apcd.load_policy(tmp_path / "linear.json", grid_world["model"])
+    with pytest.raises(TypeError, match="expected apcd.LinearGaussianModel.*found str"):
+        apcd.load_policy(tmp_path / "linear.json", "model.json")

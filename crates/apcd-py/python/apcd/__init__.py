@@ -31,6 +31,9 @@ with ``nominal_state``, ``nominal_action``, ``iterations`` and ``converged``; a 
 that does not converge warns with ``ConvergenceWarning``. ``apcd.experiment`` reproduces the paper's experiment and runs its sweep
 on any ``concurrent.futures`` executor.
 
+Models and policies pickle and deep-copy through the bytes of their files (``_pickle``),
+so they can be sent to process pools and Dask workers.
+
 Bad input raises ``ModelError`` (a ``ValueError`` with ``field`` and ``step``) with the
 command line's one-line message, or ``TypeError`` for arrays that are not real numbers.
 The Rust code runs without the GIL, so Python threads learn in parallel.
@@ -64,7 +67,9 @@ from ._apcd import (
     simulate,
     vanilla,
 )
-from . import experiment
+from . import _pickle, experiment
+
+_pickle.register()
 
 __all__ = [
     "ConvergenceWarning",
