@@ -14,6 +14,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::arrays::{floats, integers, table_steps, to_numpy, to_numpy_i64};
 use crate::errors::{model_error, LibResult, Place};
+use crate::interrupt::compute;
 use crate::linear::{as_path, check_step, seed_or_random};
 
 /// A discrete (tabular) model over finite states X, actions U and feature symbols Z
@@ -427,15 +428,17 @@ fn symbols(x: &Bound<'_, PyAny>, what: &str, noun: &str, count: usize) -> PyResu
 
 pub(crate) fn natural(
     py: Python<'_>,
-    m: &discrete::DiscreteModel,
+    m: &Arc<discrete::DiscreteModel>,
     demos: &Bound<'_, PyAny>,
 ) -> PyResult<Py<PyAny>> {
     let d = demonstrations(py, demos, m)?;
-    let (file, policy) = py.detach(|| -> PyResult<_> {
-        let sol = discrete::natural(m, &d).py()?;
+    let cost = table_cost(m, 1);
+    let m = m.clone();
+    let (file, policy) = compute(py, cost, move || -> PyResult<_> {
+        let sol = discrete::natural(&m, &d).py()?;
         let file = DiscretePolicyFile::natural(&sol).py()?;
         Ok((file, sol.policy))
-    })?;
+    })??;
     Ok(Py::new(
         py,
         DiscretePolicy {
@@ -448,15 +451,17 @@ pub(crate) fn natural(
 
 pub(crate) fn vanilla(
     py: Python<'_>,
-    m: &discrete::DiscreteModel,
+    m: &Arc<discrete::DiscreteModel>,
     demos: &Bound<'_, PyAny>,
 ) -> PyResult<Py<PyAny>> {
     let d = demonstrations(py, demos, m)?;
-    let (file, policy) = py.detach(|| -> PyResult<_> {
-        let sol = discrete::vanilla(m, &d).py()?;
+    let cost = table_cost(m, d.len());
+    let m = m.clone();
+    let (file, policy) = compute(py, cost, move || -> PyResult<_> {
+        let sol = discrete::vanilla(&m, &d).py()?;
         let file = DiscretePolicyFile::vanilla(&sol).py()?;
         Ok((file, sol.policy))
-    })?;
+    })??;
     Ok(Py::new(
         py,
         DiscretePolicy {
@@ -469,19 +474,27 @@ pub(crate) fn vanilla(
 
 pub(crate) fn log_evidence<'py>(
     py: Python<'py>,
-    m: &discrete::DiscreteModel,
+    m: &Arc<discrete::DiscreteModel>,
     demos: &Bound<'py, PyAny>,
 ) -> PyResult<Bound<'py, PyAny>> {
     let d = demonstrations(py, demos, m)?;
-    let ll = py
-        .detach(|| -> apcd::Result<Vec<f64>> {
-            (0..d.len())
-                .map(|n| discrete::vanilla_component(m, &d, n).map(|c| c.log_likelihood))
-                .collect()
-        })
-        .py()?;
+    let cost = table_cost(m, d.len());
+    let m = m.clone();
+    let ll = compute(py, cost, move || -> apcd::Result<Vec<f64>> {
+        (0..d.len())
+            .map(|n| discrete::vanilla_component(&m, &d, n).map(|c| c.log_likelihood))
+            .collect()
+    })?
+    .py()?;
     let len = ll.len();
     Ok(to_numpy(py, &[len], ll))
+}
+
+/// The cost estimate of `sequences` forward-backward passes over the tables:
+/// `sequences · (T+1) · X² · U`.
+fn table_cost(m: &discrete::DiscreteModel, sequences: usize) -> f64 {
+    let (x, u) = (m.state_dim() as f64, m.action_dim() as f64);
+    sequences as f64 * (m.horizon() as f64 + 1.0) * x * x * u
 }
 
 pub(crate) fn load_policy(
@@ -536,7 +549,8 @@ pub(crate) fn simulate<'py>(
             "policy: a DiscreteModel is simulated with a DiscretePolicy",
         ));
     };
-    crate::linear::check_runs(runs)?;
+    // States, actions and features (int64), and the trajectories they are copied from.
+    crate::linear::check_runs(py, runs, m.horizon() + 1, 6)?;
     let tab = p.get().policy.clone();
     if tab.horizon() != m.horizon()
         || tab.state_dim() != m.state_dim()
@@ -548,25 +562,26 @@ pub(crate) fn simulate<'py>(
         ));
     }
     let steps = m.horizon() + 1;
-    let (xs, us, zs) = py
-        .detach(|| -> apcd::Result<_> {
-            let mut xs = Vec::with_capacity(runs * steps);
-            let mut us = Vec::with_capacity(runs * steps);
-            let mut zs = Vec::with_capacity(runs * steps);
-            // The runs of `apcd rollout`: run r from stream r of the seed.
-            let trajectories = if most_likely {
-                discrete::simulate_runs(m, &MostLikely(&tab), seed, 0, runs)
-            } else {
-                discrete::simulate_runs(m, &*tab, seed, 0, runs)
-            }?;
-            for run in trajectories {
-                xs.extend(run.states.iter().map(|&v| v as i64));
-                us.extend(run.actions.iter().map(|&v| v as i64));
-                zs.extend(run.features.iter().map(|&v| v as i64));
-            }
-            Ok((xs, us, zs))
-        })
-        .py()?;
+    let cost = runs as f64 * table_cost(m, 1) / m.state_dim().max(1) as f64;
+    let m = m.clone();
+    let (xs, us, zs) = compute(py, cost, move || -> apcd::Result<_> {
+        let mut xs = Vec::with_capacity(runs * steps);
+        let mut us = Vec::with_capacity(runs * steps);
+        let mut zs = Vec::with_capacity(runs * steps);
+        // The runs of `apcd rollout`: run r from stream r of the seed.
+        let trajectories = if most_likely {
+            discrete::simulate_runs(&m, &MostLikely(&tab), seed, 0, runs)
+        } else {
+            discrete::simulate_runs(&m, &*tab, seed, 0, runs)
+        }?;
+        for run in trajectories {
+            xs.extend(run.states.iter().map(|&v| v as i64));
+            us.extend(run.actions.iter().map(|&v| v as i64));
+            zs.extend(run.features.iter().map(|&v| v as i64));
+        }
+        Ok((xs, us, zs))
+    })?
+    .py()?;
     let out = PyDict::new(py);
     out.set_item("states", to_numpy_i64(py, &[runs, steps], xs))?;
     out.set_item("actions", to_numpy_i64(py, &[runs, steps], us))?;

@@ -24,6 +24,8 @@ use apcd_experiment::sweep::{self, SweepConfig};
 use nalgebra::DVector;
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
+
+use crate::interrupt::{compute, compute_cancellable};
 use pyo3::types::{PyDict, PyList};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -120,19 +122,19 @@ fn _reproduce<'py>(
         return Err(config_error("threads: must be at least 1"));
     }
     let setup = paper_setup(experiments.unwrap_or(PaperSetup::default().experiments))?;
-    let out = py
-        .detach(|| {
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(threads.unwrap_or(0))
-                .build()
-                .map_err(|e| {
-                    apcd_experiment::sweep::ExperimentError::Config(format!(
-                        "cannot start the worker threads: {e}"
-                    ))
-                })?;
-            pool.install(|| sweep::run(&setup, &cfg, &|_, _| {}))
-        })
-        .map_err(experiment_error)?;
+    // A sweep takes seconds to minutes: Ctrl-C interrupts it (crate::interrupt).
+    let out = compute(py, f64::INFINITY, move || {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads.unwrap_or(0))
+            .build()
+            .map_err(|e| {
+                apcd_experiment::sweep::ExperimentError::Config(format!(
+                    "cannot start the worker threads: {e}"
+                ))
+            })?;
+        pool.install(|| sweep::run(&setup, &cfg, &|_, _| {}))
+    })?
+    .map_err(experiment_error)?;
     let teacher = PyDict::new(py);
     teacher.set_item("mean_cost", out.results.teacher.mean_cost)?;
     teacher.set_item(
@@ -449,7 +451,7 @@ fn _sweep_tasks<'py>(
 #[pyfunction]
 fn _run_task(py: Python<'_>, task: &Bound<'_, PyDict>) -> PyResult<(f64, f64)> {
     let t = Task::from_dict(task)?;
-    py.detach(|| run_task(&t)).map_err(config_error)
+    compute(py, f64::INFINITY, move || run_task(&t))?.map_err(config_error)
 }
 
 /// Runs all tasks in this process on Rust threads, in order.
@@ -467,18 +469,25 @@ fn _run_tasks(
     if threads == Some(0) {
         return Err(config_error("threads: must be at least 1"));
     }
-    py.detach(|| {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads.unwrap_or(0))
-            .build()
-            .map_err(|e| format!("cannot start the worker threads: {e}"))?;
-        pool.install(|| {
-            tasks
-                .par_iter()
-                .map(run_task)
-                .collect::<Result<Vec<_>, String>>()
-        })
-    })
+    // Tasks not started when Ctrl-C interrupts the wait are skipped (crate::interrupt).
+    compute_cancellable(py, f64::INFINITY, move |cancel| {
+        let run = || -> Result<Vec<_>, String> {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads.unwrap_or(0))
+                .build()
+                .map_err(|e| format!("cannot start the worker threads: {e}"))?;
+            pool.install(|| {
+                tasks
+                    .par_iter()
+                    .map(|t| match cancel.requested() {
+                        true => Err("interrupted".to_string()),
+                        false => run_task(t),
+                    })
+                    .collect()
+            })
+        };
+        Some(run())
+    })?
     .map_err(config_error)
 }
 

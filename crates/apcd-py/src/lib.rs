@@ -18,6 +18,7 @@ mod arrays;
 mod discrete;
 mod errors;
 mod experiment;
+mod interrupt;
 mod linear;
 mod nonlinear;
 

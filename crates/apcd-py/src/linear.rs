@@ -24,6 +24,7 @@ use crate::arrays::{
 };
 use crate::discrete;
 use crate::errors::{model_error, type_name, LibResult, Place};
+use crate::interrupt::{compute, compute_cancellable, gaussian_cost, Cancel};
 use crate::nonlinear;
 
 /// A linear-Gaussian model (see docs/derivation.md §3):
@@ -300,7 +301,8 @@ pub fn natural(
     iteration.check_exact(model)?;
     if let Some(m) = linear_model(model) {
         let d = demonstrations(py, demos, &m)?;
-        let sol = py.detach(|| linear::natural(&m, &d)).py()?;
+        let cost = gaussian_cost(1, d.steps(), width(&m));
+        let sol = compute(py, cost, move || linear::natural(&m, &d))?.py()?;
         return Ok(Py::new(py, NaturalPolicy::from(sol))?.into_any());
     }
     if let Some(m) = discrete::discrete_model(model) {
@@ -344,7 +346,18 @@ pub fn vanilla(
     iteration.check_exact(model)?;
     if let Some(m) = linear_model(model) {
         let d = demonstrations(py, demos, &m)?;
-        let sol = py.detach(|| linear::vanilla(&m, &d)).py()?;
+        let cost = gaussian_cost(d.len(), d.steps(), width(&m));
+        // linear::vanilla one component at a time, stopping when interrupted.
+        let sol = compute_cancellable(py, cost, move |cancel| {
+            each_sequence(d.len(), cancel, |n| linear::vanilla_component(&m, &d, n)).map(
+                |components| {
+                    components.map(|c| VanillaSolution {
+                        policy: MixturePolicy::new(c),
+                    })
+                },
+            )
+        })?
+        .py()?;
         return Ok(Py::new(py, VanillaPolicy::from(sol))?.into_any());
     }
     if let Some(m) = discrete::discrete_model(model) {
@@ -363,13 +376,13 @@ pub fn log_evidence<'py>(
 ) -> PyResult<Bound<'py, PyAny>> {
     if let Some(m) = linear_model(model) {
         let d = demonstrations(py, demos, &m)?;
-        let ll = py
-            .detach(|| -> apcd::Result<Vec<f64>> {
-                (0..d.len())
-                    .map(|n| linear::vanilla_component(&m, &d, n).map(|c| c.log_likelihood))
-                    .collect()
+        let cost = gaussian_cost(d.len(), d.steps(), width(&m));
+        let ll = compute_cancellable(py, cost, move |cancel| {
+            each_sequence(d.len(), cancel, |n| {
+                linear::vanilla_component(&m, &d, n).map(|c| c.log_likelihood)
             })
-            .py()?;
+        })?
+        .py()?;
         let len = ll.len();
         return Ok(to_numpy(py, &[len], ll));
     }
@@ -1075,6 +1088,14 @@ impl Driver {
             Driver::Teacher(c) => f(&PerColumn(&**c)),
         }
     }
+
+    /// The number of Gaussian components the policy mixes (1 but for a vanilla policy).
+    pub(crate) fn components(&self) -> usize {
+        match self {
+            Driver::Vanilla(s) => s.components().len(),
+            _ => 1,
+        }
+    }
 }
 
 /// The policy behind `obj` (any learned Gaussian policy, or a tracking controller).
@@ -1135,16 +1156,51 @@ pub fn simulate<'py>(
     let Some(m) = linear_model(model) else {
         return Err(not_a_model(model));
     };
-    check_runs(runs)?;
+    // States, actions, features, and their draws (initial, process, action, feature,
+    // selection) per step.
+    let (n, mm, p) = (m.state_dim(), m.action_dim(), m.feature_dim());
+    check_runs(py, runs, m.horizon() + 1, 3 * n + 2 * mm + 2 * p + 1)?;
     let d = driver(policy)?;
     let mode = action_mode(mean_actions);
-    let rollout = py
-        .detach(|| {
-            let noise = Noise::for_model(&m, runs, seed);
-            d.with(|p| linear::simulate(&m, p, &noise, mode))
-        })
-        .py()?;
+    let cost = simulation_cost(runs, m.horizon() + 1, n + mm + p, d.components());
+    let rollout = compute(py, cost, move || {
+        let noise = Noise::for_model(&m, runs, seed);
+        d.with(|p| linear::simulate(&m, p, &noise, mode))
+    })?
+    .py()?;
     rollout_dict(py, &rollout)
+}
+
+/// `per_sequence(n)` for n = 0..count in order, stopping at the first error, or with
+/// `None` (inside `Ok`) as soon as `cancel` is requested: the loop of the library's vanilla
+/// APCD, one component at a time.
+pub(crate) fn each_sequence<T>(
+    count: usize,
+    cancel: &Cancel,
+    mut per_sequence: impl FnMut(usize) -> apcd::Result<T>,
+) -> Option<apcd::Result<Vec<T>>> {
+    let mut out = Vec::with_capacity(count);
+    for n in 0..count {
+        if cancel.requested() {
+            return None;
+        }
+        match per_sequence(n) {
+            Ok(v) => out.push(v),
+            Err(e) => return Some(Err(e)),
+        }
+    }
+    Some(Ok(out))
+}
+
+/// The width `n + m + p` of a linear-Gaussian model, for cost estimates.
+fn width(m: &linear::LinearGaussianModel) -> usize {
+    m.state_dim() + m.action_dim() + m.feature_dim()
+}
+
+/// The cost estimate of `runs` closed-loop runs of `steps` steps, `width` numbers a step,
+/// under a policy of `components` components: `runs · steps · width² · components`.
+pub(crate) fn simulation_cost(runs: usize, steps: usize, width: usize, components: usize) -> f64 {
+    runs as f64 * steps as f64 * (width as f64).powi(2) * components.max(1) as f64
 }
 
 /// `ActionMode::Mean` or `ActionMode::Sampled`.
@@ -1156,15 +1212,66 @@ pub(crate) fn action_mode(mean_actions: bool) -> ActionMode {
     }
 }
 
-/// `runs` checked to be at least 1.
-pub(crate) fn check_runs(runs: usize) -> PyResult<()> {
+/// `runs` checked to be at least 1 and to fit in memory: `runs · steps · per_step`
+/// numbers of 8 bytes (the arrays returned and the draws behind them) must not exceed the
+/// machine's physical memory. Checked before anything is allocated, so that a huge count
+/// is an error, not an abort of the interpreter (an allocation that fails aborts).
+pub(crate) fn check_runs(
+    py: Python<'_>,
+    runs: usize,
+    steps: usize,
+    per_step: usize,
+) -> PyResult<()> {
     if runs == 0 {
         return Err(model_error(
             "runs: must be at least 1",
             Place::field("runs"),
         ));
     }
+    let memory = physical_memory(py);
+    let need = (runs as u128) * (steps as u128) * (per_step as u128) * 8;
+    if need > memory {
+        return Err(model_error(
+            &format!(
+                "runs: {runs} runs of {steps} steps need about {} of memory (the arrays and \
+                 their draws), more than this machine's {}; simulate fewer runs at a time \
+                 (apcd rollout writes any number of runs to disk in blocks)",
+                bytes_text(need),
+                bytes_text(memory)
+            ),
+            Place::field("runs"),
+        ));
+    }
     Ok(())
+}
+
+/// The machine's physical memory in bytes (`os.sysconf`), or 2⁴⁰ if it cannot be read.
+fn physical_memory(py: Python<'_>) -> u128 {
+    let read = || -> PyResult<u128> {
+        let os = py.import("os")?;
+        let pages: u128 = os.call_method1("sysconf", ("SC_PHYS_PAGES",))?.extract()?;
+        let size: u128 = os.call_method1("sysconf", ("SC_PAGE_SIZE",))?.extract()?;
+        Ok(pages * size)
+    };
+    read().unwrap_or(1 << 40)
+}
+
+/// A byte count in short decimal units ("4.9 TB").
+fn bytes_text(bytes: u128) -> String {
+    let units = ["bytes", "kB", "MB", "GB", "TB", "PB", "EB", "ZB", "YB"];
+    let mut value = bytes as f64;
+    let mut unit = 0;
+    while value >= 1000.0 && unit + 1 < units.len() {
+        value /= 1000.0;
+        unit += 1;
+    }
+    if unit == 0 {
+        format!("{bytes} bytes")
+    } else if value >= 1000.0 {
+        format!("{value:.3e} {}", units[unit])
+    } else {
+        format!("{value:.1} {}", units[unit])
+    }
 }
 
 /// A rollout as {"states": (R, T+1, n), "actions": (R, T+1, m), "features": (R, T+1, p)}.

@@ -27,6 +27,7 @@ use serde_json::Value;
 
 use crate::arrays::{matrix_arg, matrix_steps, shape_error, to_numpy, vector_arg, vector_steps};
 use crate::errors::{format_error, model_error, type_name, ConvergenceWarning, LibResult, Place};
+use crate::interrupt::{compute, compute_cancellable, gaussian_cost};
 use crate::linear::{
     self as lin, stack_vectors, NaturalPolicy, Solution, VanillaComponent, VanillaPolicy,
 };
@@ -903,7 +904,9 @@ pub(crate) fn natural(
 ) -> PyResult<Py<PyAny>> {
     let d = lin::demonstrations_for(py, demos, model.feature_dim(), model.horizon())?;
     let options = iterate.options();
-    let sol = py.detach(|| nl::natural(model, &d, &options)).py()?;
+    let cost = iterated_cost(model, 1, d.steps(), &options);
+    let m = model.clone();
+    let sol = compute(py, cost, move || nl::natural(&m, &d, &options))?.py()?;
     let bad = if sol.iteration.converged {
         vec![]
     } else {
@@ -927,7 +930,17 @@ pub(crate) fn vanilla(
 ) -> PyResult<Py<PyAny>> {
     let d = lin::demonstrations_for(py, demos, model.feature_dim(), model.horizon())?;
     let options = iterate.options();
-    let sol = py.detach(|| nl::vanilla(model, &d, &options)).py()?;
+    let cost = iterated_cost(model, d.len(), d.steps(), &options);
+    let m = model.clone();
+    // nl::vanilla one component at a time, stopping when interrupted.
+    let sol = compute_cancellable(py, cost, move |cancel| {
+        // (demonstrations_for has checked that the demonstrations fit the model.)
+        lin::each_sequence(d.len(), cancel, |n| {
+            nl::vanilla_component(&m, &d, n, &options)
+        })
+        .map(|c| c.map(nl::NonlinearVanillaSolution::new))
+    })?
+    .py()?;
     let bad: Vec<usize> = (0..sol.components().len())
         .filter(|&n| !sol.components()[n].iteration.converged)
         .collect();
@@ -1061,23 +1074,31 @@ pub(crate) fn simulate<'py>(
     seed: u64,
     mean_actions: bool,
 ) -> PyResult<Bound<'py, PyDict>> {
-    lin::check_runs(runs)?;
+    let (n, m, p) = (model.state_dim(), model.action_dim(), model.feature_dim());
+    lin::check_runs(py, runs, model.horizon() + 1, 3 * n + 2 * m + 2 * p + 1)?;
     let d = lin::driver(policy)?;
     let mode = lin::action_mode(mean_actions);
-    let rollout = py
-        .detach(|| {
-            let shape = RunShape::new(
-                runs,
-                model.horizon(),
-                model.state_dim(),
-                model.action_dim(),
-                model.feature_dim(),
-            );
-            let noise = Noise::new(shape, seed);
-            d.with(|p| nl::simulate(model, p, &noise, mode))
-        })
-        .py()?;
+    let cost = lin::simulation_cost(runs, model.horizon() + 1, n + m + p, d.components());
+    let model = model.clone();
+    let rollout = compute(py, cost, move || {
+        let shape = RunShape::new(runs, model.horizon(), n, m, p);
+        let noise = Noise::new(shape, seed);
+        d.with(|policy| nl::simulate(&model, policy, &noise, mode))
+    })?
+    .py()?;
     lin::rollout_dict(py, &rollout)
+}
+
+/// The cost estimate of an iterated APCD: `max_iterations` linearised passes of
+/// `sequences` sequences (see [`gaussian_cost`]).
+fn iterated_cost(
+    model: &NonlinearModel,
+    sequences: usize,
+    steps: usize,
+    options: &IterationOptions,
+) -> f64 {
+    let width = model.state_dim() + model.action_dim() + model.feature_dim();
+    options.max_iterations as f64 * gaussian_cost(sequences, steps, width)
 }
 
 pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
