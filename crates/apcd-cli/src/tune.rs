@@ -4,14 +4,16 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Context};
 
-use apcd::evaluation::{tune, TuneParam, TuneSettings};
+use apcd::evaluation::{tune, TuneParam, TuneResult, TuneSettings};
 use apcd_formats::linear::{read_demonstrations_for, write_model};
 use apcd_formats::{read_model, Model};
 
 pub const LONG_ABOUT: &str = "\
 Maximise the evidence sum_n log p(Z^n) of the demonstrations under the model's prior
 closed loop (u ~ rho; exact, by a Kalman filter) over the named scalars, on a log10 scale
-(a coarse grid per parameter, then golden-section search; coordinate after coordinate):
+(a coarse grid per parameter, then golden-section search, coordinate after coordinate;
+for several parameters then joint Newton steps, so that the order of --params does not
+matter):
 
   sigma2          the prior covariance becomes S_t = sigma2 I at every step
                   (searched in [1e-6, 1e10])
@@ -22,8 +24,12 @@ closed loop (u ~ rho; exact, by a Kalman filter) over the named scalars, on a lo
 (a normal model file) is written atomically to --out; the values and the evidence go to
 standard error as one line, and with --report as JSON
 {\"params\": {name: value}, \"log_evidence\", \"log_evidence_per_step\", \"at_bound\": [names],
- \"evaluations\"}. A value at an end of its range is reported (the evidence keeps
-growing beyond it).";
+ \"flat\": [names], \"ridges\": [{name: direction}], \"evaluations\"}. A value at an end of
+its range is reported (the evidence keeps growing beyond it). A parameter the evidence does
+not depend on (no observed feature sees it, or nothing is observed) is flat: not tuned and
+left as the model has it. A ridge is a direction in log10 along which the evidence changes
+by less than 0.5 over a decade: the parameters it mixes are not separately identified by
+these demonstrations (docs/derivation.md 8.3).";
 
 /// `apcd tune` options.
 #[derive(Debug, clap::Args)]
@@ -88,11 +94,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     let description = format!(
         "tuned by apcd tune on {}: {}",
         args.demos.display(),
-        res.values
-            .iter()
-            .map(|(p, v)| format!("{} = {v:.6e}", p.name()))
-            .collect::<Vec<_>>()
-            .join(", ")
+        values_text(&res)
     );
     if let Some(path) = &args.report {
         let mut values = serde_json::Map::new();
@@ -104,6 +106,11 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
             "log_evidence": res.log_evidence,
             "log_evidence_per_step": res.log_evidence / steps.max(1) as f64,
             "at_bound": res.at_bound.iter().map(|p| p.name()).collect::<Vec<_>>(),
+            "flat": res.flat.iter().map(|p| p.name()).collect::<Vec<_>>(),
+            "ridges": res.ridges.iter().map(|r| {
+                r.iter().map(|(p, c)| (p.name().to_string(), serde_json::json!(c)))
+                    .collect::<serde_json::Map<_, _>>()
+            }).collect::<Vec<_>>(),
             "evaluations": res.evaluations,
         });
         apcd_formats::write_atomic(path, format!("{report:#}\n").as_bytes())?;
@@ -122,18 +129,68 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         )
     };
     eprintln!(
-        "apcd: tuned {}; log evidence {:.6} ({:.6} per step, {} sequences, {} evaluations){} -> {}",
-        res.values
-            .iter()
-            .map(|(p, v)| format!("{} = {v:.6e}", p.name()))
-            .collect::<Vec<_>>()
-            .join(", "),
+        "apcd: tuned {}; log evidence {:.4e} ({:.4e} per step, {} sequences, {} evaluations){}{}{} -> {}",
+        values_text(&res),
         res.log_evidence,
         res.log_evidence / steps.max(1) as f64,
         demos.len(),
         res.evaluations,
         bound,
+        flat_text(&res),
+        ridges_text(&res),
         args.out.display()
     );
     Ok(())
+}
+
+/// `sigma2 = 4.8135e1, feature_scale = 9.7172e-1`, or `nothing` when every parameter is
+/// flat.
+fn values_text(res: &TuneResult) -> String {
+    if res.values.is_empty() {
+        return "nothing".into();
+    }
+    res.values
+        .iter()
+        .map(|(p, v)| format!("{} = {v:.6e}", p.name()))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// ` (flat, left as in the model: sigma2)` for the parameters the evidence does not depend
+/// on (docs/derivation.md §8.3), or nothing.
+fn flat_text(res: &TuneResult) -> String {
+    if res.flat.is_empty() {
+        return String::new();
+    }
+    let names: Vec<&str> = res.flat.iter().map(|p| p.name()).collect();
+    format!(
+        " (the evidence does not depend on {}: left as in the model)",
+        names.join(", ")
+    )
+}
+
+/// ` (not separately identified: sigma2 and process_scale, along (0.707, -0.707) in
+/// log10)` for each ridge at the optimum (docs/derivation.md §8.3), or nothing.
+fn ridges_text(res: &TuneResult) -> String {
+    res.ridges
+        .iter()
+        .map(|r| {
+            let mixed: Vec<&str> = r
+                .iter()
+                .filter(|(_, c)| c.abs() > 0.1)
+                .map(|(p, _)| p.name())
+                .collect();
+            // (A component that rounds to zero is printed as 0.000, not -0.000.)
+            let direction: Vec<String> = r
+                .iter()
+                .map(|&(_, c)| format!("{:.3}", if c.abs() < 5e-4 { 0.0 } else { c }))
+                .collect();
+            format!(
+                " (not identified by the demonstrations: {} along ({}) in log10 changes the evidence by less than {} a decade)",
+                mixed.join(" and "),
+                direction.join(", "),
+                apcd::evaluation::IDENTIFIED
+            )
+        })
+        .collect()
 }

@@ -487,7 +487,13 @@ fn tune_subsets(
             let ctx = || format!("tuning σ², N = {n}, subset {i}");
             let t = lib(ctx, cache.tune(s, &settings))?;
             tick();
-            Ok(t.values[0].1)
+            // σ² is flat only if the demonstrations say nothing about the actions.
+            t.values.first().map(|v| v.1).ok_or_else(|| {
+                ExperimentError::Config(format!(
+                    "{}: the evidence does not depend on σ²",
+                    ctx()
+                ))
+            })
         })
         .collect()
 }

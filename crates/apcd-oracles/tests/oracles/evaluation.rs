@@ -532,3 +532,215 @@ fn cross_validation_prefers_the_true_sigma2() {
     assert!(held(true_sigma2) > held(true_sigma2 * 10.0));
     assert!(held(true_sigma2) > held(true_sigma2 / 10.0));
 }
+
+/// A parameter the evidence does not depend on is reported flat and left as the model has
+/// it: `σ²` when the feature that sees the action is never observed (the action moves
+/// nothing else: `F = 0`), and every parameter when nothing at all is observed. The model's
+/// `S` stays `σ² = 1` (it was set to the middle of the search range, 10², before).
+#[test]
+fn tuning_reports_flat_parameters_and_leaves_them_alone() {
+    let horizon = 12;
+    let demos = closed_form_demos(7, 4, horizon, 2.0, 1.5);
+    let second_only: Vec<Vec<Vec<Option<f64>>>> = demos
+        .to_rows()
+        .into_iter()
+        .map(|s| s.into_iter().map(|row| vec![None, row[1]]).collect())
+        .collect();
+    let second_only = Demonstrations::new(2, second_only).unwrap();
+    let model = closed_form_model(horizon, 1.0, 0.5, 2.0, 0.3);
+    let settings = TuneSettings::default();
+
+    let res = tune(&model, &second_only, &[TuneParam::Sigma2], &settings).unwrap();
+    assert_eq!(res.flat, vec![TuneParam::Sigma2]);
+    assert!(res.values.is_empty() && res.at_bound.is_empty() && res.ridges.is_empty());
+    assert_eq!(res.model.params(), model.params(), "the model is unchanged");
+
+    // With a parameter that matters beside it, that one is tuned, the flat one left.
+    let res = tune(
+        &model,
+        &second_only,
+        &[TuneParam::Sigma2, TuneParam::ProcessScale],
+        &settings,
+    )
+    .unwrap();
+    assert_eq!(res.flat, vec![TuneParam::Sigma2]);
+    assert_eq!(res.values.len(), 1);
+    assert_eq!(res.values[0].0, TuneParam::ProcessScale);
+    assert_eq!(res.model.params().prior.cov, model.params().prior.cov);
+
+    // Nothing observed: every parameter is flat, the evidence is log 1 = 0.
+    let nothing = Demonstrations::new(2, vec![vec![vec![None, None]; horizon + 1]; 2]).unwrap();
+    let all = [
+        TuneParam::Sigma2,
+        TuneParam::FeatureScale,
+        TuneParam::ProcessScale,
+    ];
+    let res = tune(&model, &nothing, &all, &settings).unwrap();
+    assert_eq!(res.flat, all.to_vec());
+    assert_eq!(res.log_evidence, 0.0);
+    assert_eq!(res.model.params(), model.params());
+}
+
+/// `σ²` and a factor on `R` that only ever add up (`z = u + v`, the other feature never
+/// observed, so `var z = σ² + c r`) are one identified combination: both orders of the
+/// parameters reach the closed-form maximum of the evidence (`σ² + c r = mean z²`) and
+/// report the ridge, whose direction is the tangent of `σ² + c r = const`.
+#[test]
+fn tuning_reports_parameters_that_are_not_separately_identified() {
+    let (horizon, r) = (20, 0.5);
+    let demos = closed_form_demos(11, 5, horizon, 2.0, 1.5);
+    let first_only: Vec<Vec<Vec<Option<f64>>>> = demos
+        .to_rows()
+        .into_iter()
+        .map(|s| s.into_iter().map(|row| vec![row[0], None]).collect())
+        .collect();
+    let first_only = Demonstrations::new(2, first_only).unwrap();
+    let mut sum = 0.0;
+    for s in 0..first_only.len() {
+        for t in 0..=horizon {
+            sum += first_only.row(s, t)[0].powi(2);
+        }
+    }
+    let variance = sum / (first_only.len() * (horizon + 1)) as f64;
+    let model = closed_form_model(horizon, 1.0, r, 2.0, 0.3);
+    let best = {
+        // The maximum: any (σ², c) with σ² + c r = mean z², e.g. c = 1.
+        let m = closed_form_model(horizon, variance - r, r, 2.0, 0.3);
+        log_evidence(&m, &first_only).unwrap().iter().sum::<f64>()
+    };
+    for params in [
+        [TuneParam::Sigma2, TuneParam::FeatureScale],
+        [TuneParam::FeatureScale, TuneParam::Sigma2],
+    ] {
+        let res = tune(&model, &first_only, &params, &TuneSettings::default()).unwrap();
+        assert!(
+            (res.log_evidence - best).abs() <= 1e-9 * best.abs(),
+            "{params:?}: {} vs the maximum {best}",
+            res.log_evidence
+        );
+        let value = |p| res.values.iter().find(|v| v.0 == p).unwrap().1;
+        let total = value(TuneParam::Sigma2) + value(TuneParam::FeatureScale) * r;
+        assert!(
+            (total / variance - 1.0).abs() < 1e-4,
+            "{params:?}: σ² + c r = {total}"
+        );
+        assert_eq!(res.ridges.len(), 1, "{params:?}: {:?}", res.ridges);
+        // The ridge σ² + c r = const in log10 units: its tangent (v_σ, v_c) satisfies
+        // v_σ σ² + v_c c r = 0.
+        let along = |p| res.ridges[0].iter().find(|v| v.0 == p).unwrap().1;
+        let (s2, c) = (value(TuneParam::Sigma2), value(TuneParam::FeatureScale));
+        let tangent = along(TuneParam::Sigma2) * s2 + along(TuneParam::FeatureScale) * c * r;
+        assert!(tangent.abs() < 1e-2 * total, "{params:?}: {:?}", res.ridges);
+    }
+}
+
+/// A point mass `x = (p, v)` pushed by its action and by Brownian force noise, its
+/// position observed: the prior's `σ²` and the factor on `Q` both drive the force, so the
+/// evidence has a long curved ridge between them. The joint search finds the same `σ²`
+/// whichever parameter comes first (the coordinate search stopped at 47 in one order and
+/// 98 in the other on the point-mass example), and no point of a fine brute-force grid
+/// around its answer has a higher evidence.
+#[test]
+fn joint_tuning_does_not_depend_on_the_order_of_the_parameters() {
+    let (horizon, dt, r) = (30, 0.1, 0.01);
+    let model_with = |sigma2: f64, q: f64| {
+        LinearGaussianModel::new(LinearGaussianParams {
+            horizon,
+            state_dim: 2,
+            action_dim: 1,
+            feature_dim: 1,
+            initial: InitialState {
+                mean: DVector::zeros(2),
+                cov: DMatrix::identity(2, 2) * 0.01,
+            },
+            transition: Transition {
+                matrix: Steps::Constant(DMatrix::from_row_slice(
+                    2,
+                    3,
+                    &[1.0, dt, dt * dt / 2.0, 0.0, 1.0, dt],
+                )),
+                offset: Steps::Constant(DVector::zeros(2)),
+                cov: Steps::Constant(DMatrix::from_row_slice(
+                    2,
+                    2,
+                    &[
+                        q * dt.powi(3) / 3.0,
+                        q * dt * dt / 2.0,
+                        q * dt * dt / 2.0,
+                        q * dt,
+                    ],
+                )),
+            },
+            prior: Prior {
+                gain: Steps::Constant(DMatrix::zeros(1, 2)),
+                offset: Steps::Constant(DVector::zeros(1)),
+                cov: Steps::Constant(DMatrix::from_element(1, 1, sigma2)),
+            },
+            emission: Emission {
+                matrix: Steps::Constant(DMatrix::from_row_slice(1, 3, &[1.0, 0.0, 0.0])),
+                offset: Steps::Constant(DVector::zeros(1)),
+                cov: Steps::Constant(DMatrix::from_element(1, 1, r)),
+            },
+        })
+        .unwrap()
+    };
+    // Demonstrations drawn here (σ² = 4, q = 1), independently of the library's simulation.
+    let mut g = rng(2026);
+    let seqs = (0..6)
+        .map(|_| {
+            let (mut p, mut v) = (0.1 * normal(&mut g), 0.1 * normal(&mut g));
+            (0..=horizon)
+                .map(|_| {
+                    let z = p + r.sqrt() * normal(&mut g);
+                    let u = 2.0 * normal(&mut g);
+                    // Brownian force over dt: the exact (p, v) increments of Q = [dt³/3, dt²/2; dt²/2, dt].
+                    let (a, b) = (normal(&mut g), normal(&mut g));
+                    let wv = dt.sqrt() * a;
+                    let wp = dt.powf(1.5) * (a / 2.0 + b / (2.0 * 3f64.sqrt()));
+                    p += dt * v + dt * dt / 2.0 * u + wp;
+                    v += dt * u + wv;
+                    vec![Some(z)]
+                })
+                .collect()
+        })
+        .collect();
+    let demos = Demonstrations::new(1, seqs).unwrap();
+    let model = model_with(1.0, 1.0);
+    let settings = TuneSettings::default();
+    let a = tune(
+        &model,
+        &demos,
+        &[TuneParam::Sigma2, TuneParam::ProcessScale],
+        &settings,
+    )
+    .unwrap();
+    let b = tune(
+        &model,
+        &demos,
+        &[TuneParam::ProcessScale, TuneParam::Sigma2],
+        &settings,
+    )
+    .unwrap();
+    let value =
+        |res: &apcd::evaluation::TuneResult, p| res.values.iter().find(|v| v.0 == p).unwrap().1;
+    let (sa, sb) = (value(&a, TuneParam::Sigma2), value(&b, TuneParam::Sigma2));
+    assert!((sa / sb - 1.0).abs() < 0.01, "sigma2 {sa} vs {sb}");
+    assert!((a.log_evidence - b.log_evidence).abs() < 1e-6 * a.log_evidence.abs());
+    // Brute force: a grid of 0.02 decades over ±1 decade around a's answer.
+    let (ls, lq) = (sa.log10(), value(&a, TuneParam::ProcessScale).log10());
+    let mut grid_best = f64::NEG_INFINITY;
+    for i in -50..=50 {
+        for j in -50..=50 {
+            let m = model_with(
+                10f64.powf(ls + 0.02 * i as f64),
+                10f64.powf((lq + 0.02 * j as f64).max(-8.0)),
+            );
+            grid_best = grid_best.max(log_evidence(&m, &demos).unwrap().iter().sum());
+        }
+    }
+    assert!(
+        a.log_evidence >= grid_best - 1e-6 * grid_best.abs(),
+        "tuned {} below the grid's {grid_best}",
+        a.log_evidence
+    );
+}

@@ -22,4 +22,6 @@ pub use closed_loop::{
 };
 pub use cv::{cross_validate, evaluate, CvSettings, DemoScore, EvalPolicy, HeldOut, Method};
 pub use particle::{particle_log_likelihood, ParticleEstimate, ParticleSettings};
-pub use tune::{apply_params, tune, EvidenceCache, TuneParam, TuneResult, TuneSettings};
+pub use tune::{
+    apply_params, tune, EvidenceCache, TuneParam, TuneResult, TuneSettings, IDENTIFIED,
+};

@@ -4,7 +4,7 @@
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex, OnceLock};
 
-use nalgebra::DMatrix;
+use nalgebra::{DMatrix, DVector, SymmetricEigen};
 
 use crate::demos::Demonstrations;
 use crate::error::{Error, Result};
@@ -83,12 +83,22 @@ impl Default for TuneSettings {
 /// The tuned values, the evidence there and the tuned model.
 #[derive(Debug, Clone)]
 pub struct TuneResult {
-    /// The value of every tuned parameter (not its logarithm), in the order asked for.
+    /// The value of every tuned parameter (not its logarithm), in the order asked for;
+    /// the flat ones ([`TuneResult::flat`]) are left out: the model keeps its own.
     pub values: Vec<(TuneParam, f64)>,
     /// `Σ_n log p(Z^n)` of the tuned model.
     pub log_evidence: f64,
     /// The parameters whose optimum lies at an end of the search range.
     pub at_bound: Vec<TuneParam>,
+    /// The parameters the evidence does not depend on (equal on their whole grid, e.g.
+    /// `sigma2` when no feature sees the action or nothing is observed): not tuned, the
+    /// model's value left as it was.
+    pub flat: Vec<TuneParam>,
+    /// Combinations of the tuned parameters the evidence hardly tells apart: unit
+    /// directions in `log10` space (one entry per tuned parameter, in order) along which
+    /// the evidence changes by less than [`IDENTIFIED`] over one decade at the optimum
+    /// (a ridge: the parameters are not separately identified).
+    pub ridges: Vec<Vec<(TuneParam, f64)>>,
     /// The number of evidence evaluations.
     pub evaluations: usize,
     /// The model with the tuned values.
@@ -149,6 +159,14 @@ fn finite_or_neg_inf(s: f64) -> f64 {
         s
     }
 }
+
+/// The change of the evidence over one decade (`½ |λ|` for a curvature `λ` in `log10`
+/// units) below which a direction counts as not identified: a likelihood ratio of `e^½`.
+pub const IDENTIFIED: f64 = 0.5;
+
+/// Relative spread of the evidence over a parameter's whole grid below which the
+/// parameter counts as flat (rounding, not information).
+const FLAT: f64 = 1e-12;
 
 /// The model at `log10` values `x` of `params` ([`apply_params`] of `10^x`).
 fn model_at(
@@ -248,44 +266,122 @@ fn check_params(params: &[TuneParam]) -> Result<()> {
     Ok(())
 }
 
-/// The search of [`tune`] on the objective `eval` (the evidence at `log10` values).
+/// The search of [`tune`] on the objective `eval` (the evidence at `log10` values):
+/// coordinate sweeps of grid and golden-section search ([`coordinate_sweeps`]), for more
+/// than one parameter a joint refinement by projected Newton steps ([`refine_jointly`],
+/// so that the result does not depend on the order of the parameters on a ridge), then the
+/// curvature at the optimum for the ridges ([`ridges_at`]). Flat parameters are skipped
+/// and left as the model has them.
 fn search(
     base: &LinearGaussianParams,
     params: &[TuneParam],
     settings: &TuneSettings,
     eval: &mut dyn FnMut(&[f64]) -> f64,
 ) -> Result<TuneResult> {
-    let range = |p: TuneParam| range_of(settings, p);
+    let ranges: Vec<(f64, f64)> = params.iter().map(|&p| range_of(settings, p)).collect();
     let mut evaluations = 0usize;
     let mut eval = |x: &[f64]| {
         evaluations += 1;
         eval(x)
     };
-    let mut x = start(params, &range);
+    let mut x = start(params, &|p| range_of(settings, p));
     let mut fx = eval(&x);
-    let sweeps = if params.len() == 1 {
+    let mut flat = vec![false; params.len()];
+    coordinate_sweeps(settings, &ranges, &mut eval, &mut x, &mut fx, &mut flat);
+    if !fx.is_finite() {
+        return Err(Error::Invalid {
+            what: "tune".into(),
+            step: None,
+            message: "the evidence is not finite anywhere in the search range".into(),
+        });
+    }
+    let free: Vec<usize> = (0..params.len()).filter(|&k| !flat[k]).collect();
+    if free.len() > 1 {
+        refine_jointly(&ranges, &free, &mut eval, &mut x, &mut fx);
+    }
+    let ridges = if free.is_empty() {
+        Vec::new()
+    } else {
+        ridges_at(&ranges, &free, &mut eval, &x, fx)
+            .into_iter()
+            .map(|v| free.iter().zip(v).map(|(&k, c)| (params[k], c)).collect())
+            .collect()
+    };
+    let values: Vec<(TuneParam, f64)> = free
+        .iter()
+        .map(|&k| (params[k], 10f64.powf(x[k])))
+        .collect();
+    let at_bound = free
+        .iter()
+        .filter(|&&k| {
+            let (lo, hi) = ranges[k];
+            (x[k] - lo).abs() < 2.0 * settings.tolerance
+                || (hi - x[k]).abs() < 2.0 * settings.tolerance
+        })
+        .map(|&k| params[k])
+        .collect();
+    let model = apply_params(base, &values)?;
+    Ok(TuneResult {
+        values,
+        log_evidence: fx,
+        at_bound,
+        flat: (0..params.len())
+            .filter(|&k| flat[k])
+            .map(|k| params[k])
+            .collect(),
+        ridges,
+        evaluations,
+        model,
+    })
+}
+
+/// Coordinate sweeps (docs/derivation.md §8.3): for each coordinate in turn a coarse grid
+/// over its range, then golden-section search in the bracket of one grid step either side
+/// of the best grid point; repeated for `settings.sweeps` sweeps (one for a single
+/// parameter) or until a sweep improves the evidence by less than `1e-9` relatively. A
+/// coordinate whose grid is flat (every value within [`FLAT`] of the others) is marked in
+/// `flat` and not moved.
+fn coordinate_sweeps(
+    settings: &TuneSettings,
+    ranges: &[(f64, f64)],
+    eval: &mut dyn FnMut(&[f64]) -> f64,
+    x: &mut [f64],
+    fx: &mut f64,
+    flat: &mut [bool],
+) {
+    let sweeps = if x.len() == 1 {
         1
     } else {
         settings.sweeps.max(1)
     };
     for _ in 0..sweeps {
-        let before = fx;
-        for k in 0..params.len() {
-            let (lo, hi) = range(params[k]);
+        let before = *fx;
+        for k in 0..x.len() {
+            if flat[k] {
+                continue;
+            }
+            let (lo, hi) = ranges[k];
             let (steps, h) = grid(lo, hi, settings.grid_step);
-            let mut grid_best = (x[k], fx);
+            let mut grid_best = (x[k], *fx);
+            let (mut low, mut high) = (*fx, *fx);
             for i in 0..=steps {
-                let mut y = x.clone();
+                let mut y = x.to_vec();
                 y[k] = lo + i as f64 * h;
                 let v = eval(&y);
+                low = low.min(v);
+                high = high.max(v);
                 if v > grid_best.1 {
                     grid_best = (y[k], v);
                 }
             }
+            if high.is_finite() && low.is_finite() && high - low <= FLAT * high.abs().max(1.0) {
+                flat[k] = true;
+                continue;
+            }
             let (a, b) = ((grid_best.0 - h).max(lo), (grid_best.0 + h).min(hi));
             let (xk, fk) = golden_max(
                 |l| {
-                    let mut y = x.clone();
+                    let mut y = x.to_vec();
                     y[k] = l;
                     eval(&y)
                 },
@@ -294,44 +390,149 @@ fn search(
                 settings.tolerance,
                 grid_best,
             );
-            if fk >= fx {
+            if fk >= *fx {
                 x[k] = xk;
-                fx = fk;
+                *fx = fk;
             }
         }
-        if fx.is_finite() && (fx - before).abs() <= 1e-9 * fx.abs().max(1.0) {
+        if fx.is_finite() && (*fx - before).abs() <= 1e-9 * fx.abs().max(1.0) {
             break;
         }
     }
-    if !fx.is_finite() {
-        return Err(Error::Invalid {
-            what: "tune".into(),
-            step: None,
-            message: "the evidence is not finite anywhere in the search range".into(),
-        });
+}
+
+/// The step of the finite differences in `log10` units.
+const DIFF_STEP: f64 = 1e-2;
+
+/// The gradient and Hessian of `eval` at `x` in the coordinates `free` (central finite
+/// differences of step [`DIFF_STEP`], the points shifted inside the box where `x` is
+/// within a step of a bound). `None` if a value is not finite.
+fn derivatives(
+    ranges: &[(f64, f64)],
+    free: &[usize],
+    eval: &mut dyn FnMut(&[f64]) -> f64,
+    x: &[f64],
+    fx: f64,
+) -> Option<(DVector<f64>, DMatrix<f64>)> {
+    let k = free.len();
+    let h = DIFF_STEP;
+    // The centre of the stencil, at least one step inside the box.
+    let mut c = x.to_vec();
+    for &i in free {
+        let (lo, hi) = ranges[i];
+        c[i] = c[i].clamp(lo + h, hi - h);
     }
-    let values: Vec<(TuneParam, f64)> = params
-        .iter()
-        .zip(&x)
-        .map(|(&p, &l)| (p, 10f64.powf(l)))
-        .collect();
-    let at_bound = params
-        .iter()
-        .zip(&x)
-        .filter(|(&p, &l)| {
-            let (lo, hi) = range(p);
-            (l - lo).abs() < 2.0 * settings.tolerance || (hi - l).abs() < 2.0 * settings.tolerance
+    let at = |eval: &mut dyn FnMut(&[f64]) -> f64, shifts: &[(usize, f64)]| {
+        let mut y = c.clone();
+        for &(i, d) in shifts {
+            y[free[i]] += d;
+        }
+        eval(&y)
+    };
+    let f0 = if c == x { fx } else { at(eval, &[]) };
+    let mut g = DVector::zeros(k);
+    let mut hess = DMatrix::zeros(k, k);
+    for i in 0..k {
+        let (fp, fm) = (at(eval, &[(i, h)]), at(eval, &[(i, -h)]));
+        g[i] = (fp - fm) / (2.0 * h);
+        hess[(i, i)] = (fp - 2.0 * f0 + fm) / (h * h);
+        for j in 0..i {
+            let fpp = at(eval, &[(i, h), (j, h)]);
+            let fpm = at(eval, &[(i, h), (j, -h)]);
+            let fmp = at(eval, &[(i, -h), (j, h)]);
+            let fmm = at(eval, &[(i, -h), (j, -h)]);
+            let v = (fpp - fpm - fmp + fmm) / (4.0 * h * h);
+            hess[(i, j)] = v;
+            hess[(j, i)] = v;
+        }
+    }
+    (g.iter().chain(hess.iter()).all(|v| v.is_finite()) && f0.is_finite()).then_some((g, hess))
+}
+
+/// Joint refinement after the coordinate sweeps (docs/derivation.md §8.3): up to 30
+/// projected Newton steps on the `log10` values of `free`, `s = −Σ_i (vᵢᵀg / λᵢ) vᵢ` over
+/// the eigenpairs of the Hessian with `λᵢ < 0`, and a gradient step `(vᵢᵀg) vᵢ` along the
+/// others (flat or convex: a ridge is followed, not stopped at); each step capped at one
+/// decade, projected onto the box and halved until it improves the evidence. Coordinate
+/// search zig-zags on a ridge and stops where the order of the parameters leaves it; this
+/// moves along the ridge to the joint optimum.
+fn refine_jointly(
+    ranges: &[(f64, f64)],
+    free: &[usize],
+    eval: &mut dyn FnMut(&[f64]) -> f64,
+    x: &mut [f64],
+    fx: &mut f64,
+) {
+    for _ in 0..30 {
+        let Some((g, hess)) = derivatives(ranges, free, eval, x, *fx) else {
+            return;
+        };
+        let eig = SymmetricEigen::new(hess);
+        let mut step = DVector::zeros(free.len());
+        for i in 0..free.len() {
+            let v = eig.eigenvectors.column(i);
+            let along = v.dot(&g);
+            let lambda = eig.eigenvalues[i];
+            step += if lambda < -1e-12 {
+                -along / lambda
+            } else {
+                along
+            } * v;
+        }
+        let longest = step.amax();
+        if longest > 1.0 {
+            step /= longest;
+        }
+        let mut improved = false;
+        for _ in 0..20 {
+            let mut y = x.to_vec();
+            for (i, &k) in free.iter().enumerate() {
+                let (lo, hi) = ranges[k];
+                y[k] = (y[k] + step[i]).clamp(lo, hi);
+            }
+            let v = eval(&y);
+            if v > *fx {
+                let gain = v - *fx;
+                x.copy_from_slice(&y);
+                *fx = v;
+                improved = gain > 1e-10 * fx.abs().max(1.0);
+                break;
+            }
+            step /= 2.0;
+        }
+        if !improved {
+            return;
+        }
+    }
+}
+
+/// The ridges at the optimum `x`: the unit eigenvectors (in the coordinates `free`) of the
+/// evidence's Hessian in `log10` units whose curvature changes the evidence by less than
+/// [`IDENTIFIED`] over a decade, `½ |λ| < IDENTIFIED`. Only for two or more coordinates
+/// (a single flat one is reported as flat).
+fn ridges_at(
+    ranges: &[(f64, f64)],
+    free: &[usize],
+    eval: &mut dyn FnMut(&[f64]) -> f64,
+    x: &[f64],
+    fx: f64,
+) -> Vec<Vec<f64>> {
+    if free.len() < 2 {
+        return Vec::new();
+    }
+    let Some((_, hess)) = derivatives(ranges, free, eval, x, fx) else {
+        return Vec::new();
+    };
+    let eig = SymmetricEigen::new(hess);
+    (0..free.len())
+        .filter(|&i| 0.5 * eig.eigenvalues[i].abs() < IDENTIFIED)
+        .map(|i| {
+            let v = eig.eigenvectors.column(i);
+            // The sign fixed by the largest entry, positive.
+            let sign = if v[v.iamax()] < 0.0 { -1.0 } else { 1.0 };
+            v.iter().map(|c| sign * c).collect()
         })
-        .map(|(&p, _)| p)
-        .collect();
-    let model = apply_params(base, &values)?;
-    Ok(TuneResult {
-        values,
-        log_evidence: fx,
-        at_bound,
-        evaluations,
-        model,
-    })
+        .collect()
 }
 
 /// The start of the search: factors at 1, `σ²` at the middle of its range (replaced by
