@@ -489,10 +489,7 @@ fn tune_subsets(
             tick();
             // σ² is flat only if the demonstrations say nothing about the actions.
             t.values.first().map(|v| v.1).ok_or_else(|| {
-                ExperimentError::Config(format!(
-                    "{}: the evidence does not depend on σ²",
-                    ctx()
-                ))
+                ExperimentError::Config(format!("{}: the evidence does not depend on σ²", ctx()))
             })
         })
         .collect()

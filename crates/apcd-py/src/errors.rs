@@ -87,6 +87,7 @@ pub fn library_place(e: &apcd::Error) -> Place {
         | E::NotFinite { what, step }
         | E::NotSymmetric { what, step, .. }
         | E::NotPositiveDefinite { what, step }
+        | E::Overflow { what, step, .. }
         | E::NotPositiveSemidefinite { what, step, .. }
         | E::Invalid { what, step, .. } => Place {
             field: Some(what.clone()),

@@ -211,6 +211,19 @@ pub enum Error {
         /// What is wrong.
         message: String,
     },
+    /// A quantity of a recursion left the range of double precision (an entry beyond
+    /// `±1.8e308`, or the NaN an infinity makes): the model's scales are too far apart, not
+    /// a matrix that is "not positive definite". `cause` names the model field of the most
+    /// extreme scale, once the error has passed the entry point that knows the model.
+    #[error("{what}{}: overflows double precision{}", AtStep(*step), Cause(cause))]
+    Overflow {
+        /// The quantity inside the recursion, e.g. `"policy precision S⁻¹ + Quu"`.
+        what: String,
+        /// The step.
+        step: Step,
+        /// E.g. `"transition.F has entries of 1e150"`.
+        cause: Option<String>,
+    },
     /// The risk-sensitive (LQER) recursion broke down ("neurotic breakdown", docs/derivation.md §4):
     /// `N = I − λ W_t P_{t+1}` has an eigenvalue `≤ 0` at `step`, so `E[exp(λ/2 · J)]` is
     /// infinite for every policy; a smaller risk parameter `λ` is needed.
@@ -225,11 +238,61 @@ pub enum Error {
     },
 }
 
+/// Writes `" (cause)"` for `Some(cause)`.
+struct Cause<'a>(&'a Option<String>);
+
+impl fmt::Display for Cause<'_> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self.0 {
+            Some(c) => write!(f, " ({c})"),
+            None => Ok(()),
+        }
+    }
+}
+
 impl Error {
     pub(crate) fn not_pd(what: impl Into<String>, step: Step) -> Self {
         Error::NotPositiveDefinite {
             what: what.into(),
             step,
+        }
+    }
+
+    /// The error for a matrix whose factorisation failed: [`Error::Overflow`] if an entry
+    /// is not finite (the inputs were finite, so a number overflowed on the way) or beyond
+    /// `√f64::MAX ≈ 1.3e154`, where the products of a factorisation overflow or round away
+    /// everything smaller; else [`Error::NotPositiveDefinite`].
+    pub(crate) fn not_pd_or_overflow<'a>(
+        what: impl Into<String>,
+        step: Step,
+        entries: impl IntoIterator<Item = &'a f64>,
+    ) -> Self {
+        let sqrt_max = f64::MAX.sqrt();
+        if entries.into_iter().all(|v| v.abs() <= sqrt_max) {
+            Self::not_pd(what, step)
+        } else {
+            Error::Overflow {
+                what: what.into(),
+                step,
+                cause: None,
+            }
+        }
+    }
+
+    /// An [`Error::Overflow`] without a cause gets `cause()` (the entry point that knows
+    /// the model names its most extreme field); any other error is returned as it is.
+    pub(crate) fn with_overflow_cause(self, cause: impl FnOnce() -> String) -> Self {
+        match self {
+            Error::Overflow {
+                what,
+                step,
+                cause: None,
+            } => Error::Overflow {
+                what,
+                step,
+                cause: Some(cause()),
+            },
+            e => e,
         }
     }
 }

@@ -25,6 +25,7 @@ mod nonlinear_ilqr;
 mod nonlinear_linear;
 mod nonlinear_map;
 mod nonlinear_particle;
+mod overflow;
 mod policy_objects;
 mod properties;
 mod simulate;

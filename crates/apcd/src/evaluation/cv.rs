@@ -181,6 +181,11 @@ pub fn cross_validate(
                 what: format!("fold {fold}: {what}"),
                 step,
             },
+            Error::Overflow { what, step, cause } => Error::Overflow {
+                what: format!("fold {fold}: {what}"),
+                step,
+                cause,
+            },
             e => e,
         };
         let (fold_model, tuned) = if settings.tune.is_empty() {

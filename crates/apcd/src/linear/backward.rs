@@ -112,8 +112,11 @@ where
         // Y = V2 L, S = I + Lᵀ Y = L_S L_Sᵀ, W = L_S⁻¹ Yᵀ.
         let y = &self.v2 * l;
         let s = l.tr_mul(&y) + OMatrix::<f64, N, N>::identity_generic(n, n);
-        let ls =
-            Chol::new(s).ok_or_else(|| Error::not_pd("I + Lᵀ V2 L (vanilla step)", Some(step)))?;
+        // (On failure only, S again: a non-finite entry is an overflow.)
+        let ls = Chol::new(s).ok_or_else(|| {
+            let again = l.tr_mul(&(&self.v2 * l));
+            Error::not_pd_or_overflow("I + Lᵀ V2 L (vanilla step)", Some(step), again.iter())
+        })?;
         let w = ls.lower_solve(y.transpose());
         // M V2 = V2 − WᵀW;  v = V2 f + V1, M v = v − Wᵀ L_S⁻¹ Lᵀ v.
         let mut mv2 = &self.v2 - w.tr_mul(&w);
@@ -147,8 +150,9 @@ where
         let Dims { n, m, .. } = self.dims;
         let nv = n.value();
         let prec = &prior.s_inv + self.q2.generic_view((nv, nv), (m, m));
-        let lp = Chol::new(prec)
-            .ok_or_else(|| Error::not_pd("policy precision S⁻¹ + Quu", Some(step)))?;
+        let lp = Chol::new(prec).ok_or_else(|| {
+            Error::not_pd_or_overflow("policy precision S⁻¹ + Quu", Some(step), self.q2.iter())
+        })?;
         // Y = L_π⁻¹ B, y = L_π⁻¹ b; K* = L_π⁻ᵀ Y, k* = L_π⁻ᵀ y.
         let yb = lp.lower_solve(&prior.s_inv_gain - self.q2.generic_view((nv, 0), (m, n)));
         let yv = lp.lower_solve(&prior.s_inv_offset - self.q1.generic_view((nv, 0), (m, U1)));
@@ -157,8 +161,12 @@ where
         let z = lp.lower_inverse();
         let mut cov = z.tr_mul(&z);
         symmetrize(&mut cov);
+        // Σ* is the inverse of a positive definite matrix: it fails only when Quu is too
+        // large for double precision (Σ* underflows).
         let cov_chol = Chol::new(cov.clone())
-            .ok_or_else(|| Error::not_pd("policy covariance Σ*", Some(step)))?
+            .ok_or_else(|| {
+                Error::not_pd_or_overflow("policy covariance Σ*", Some(step), self.q2.iter())
+            })?
             .into_l();
         // V2 = Qxx + KᵀS⁻¹K − YᵀY, V1 = Qx + KᵀS⁻¹k − Yᵀy.
         self.v2 = self.q2.generic_view((0, 0), (n, n)) + &prior.gain_quad - yb.tr_mul(&yb);

@@ -188,6 +188,75 @@ fn prior_terms(prior: &Prior, chol: &Steps<Cholesky<f64, Dyn>>, steps: usize) ->
     }
 }
 
+impl LinearGaussianParams {
+    /// The field of the most extreme scale, for a message about an overflow: the largest
+    /// entry in magnitude of any field, or the smallest diagonal entry of a covariance
+    /// that is inverted (`emission.R`, `prior.S`: a precision of its reciprocal), whichever
+    /// is further from 1 in orders of magnitude. E.g. `"transition.F has entries of
+    /// 1e150"`, `"emission.R has a diagonal entry of 1e-300"`.
+    pub fn most_extreme_field(&self) -> String {
+        let largest = |m: &DMatrix<f64>| m.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        let largest_v = |v: &DVector<f64>| v.iter().fold(0.0f64, |a, x| a.max(x.abs()));
+        let smallest_diag =
+            |m: &DMatrix<f64>| m.diagonal().iter().fold(f64::INFINITY, |a, v| a.min(*v));
+        let mut big: Vec<(&str, f64)> = vec![
+            ("initial.mean", largest_v(&self.initial.mean)),
+            ("initial.cov", largest(&self.initial.cov)),
+        ];
+        let mut steps = |name: &'static str, s: &Steps<DMatrix<f64>>| {
+            big.push((
+                name,
+                s.entries().map(|(_, m)| largest(m)).fold(0.0, f64::max),
+            ));
+        };
+        steps("transition.F", &self.transition.matrix);
+        steps("transition.Q", &self.transition.cov);
+        steps("prior.K", &self.prior.gain);
+        steps("prior.S", &self.prior.cov);
+        steps("emission.G", &self.emission.matrix);
+        steps("emission.R", &self.emission.cov);
+        for (name, s) in [
+            ("transition.f", &self.transition.offset),
+            ("prior.k", &self.prior.offset),
+            ("emission.g", &self.emission.offset),
+        ] {
+            big.push((
+                name,
+                s.entries().map(|(_, v)| largest_v(v)).fold(0.0, f64::max),
+            ));
+        }
+        let small = [
+            ("prior.S", &self.prior.cov),
+            ("emission.R", &self.emission.cov),
+        ]
+        .map(|(name, s)| {
+            let d = s
+                .entries()
+                .map(|(_, m)| smallest_diag(m))
+                .fold(f64::INFINITY, f64::min);
+            (name, d)
+        });
+        let (name, value) = big
+            .into_iter()
+            .filter(|(_, v)| *v > 0.0)
+            .max_by(|a, b| a.1.total_cmp(&b.1))
+            .unwrap_or(("transition.F", 0.0));
+        let (small_name, small_value) = small
+            .into_iter()
+            .filter(|(_, v)| *v > 0.0 && v.is_finite())
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .unwrap_or(("emission.R", 1.0));
+        if small_value > 0.0 && -small_value.log10() > value.log10() {
+            format!(
+                "{small_name} has a diagonal entry of {}",
+                crate::error::Num(small_value)
+            )
+        } else {
+            format!("{name} has entries of {}", crate::error::Num(value))
+        }
+    }
+}
+
 impl LinearGaussianModel {
     /// Validates the parameters and builds the model.
     ///

@@ -156,6 +156,7 @@ pub fn natural(model: &LinearGaussianModel, demos: &Demonstrations) -> Result<Na
         model.feature_dim(),
         natural_impl(model, demos)
     )
+    .map_err(|e| e.with_overflow_cause(|| model.params().most_extreme_field()))
 }
 
 pub(super) fn natural_impl<N: Dim, M: Dim, D: Dim, P: Dim>(

@@ -99,6 +99,7 @@ pub fn vanilla_component(
         model.feature_dim(),
         vanilla_component_impl(model, demos, seq)
     )
+    .map_err(|e| e.with_overflow_cause(|| model.params().most_extreme_field()))
 }
 
 pub(super) fn vanilla_component_impl<N: Dim, M: Dim, D: Dim, P: Dim>(
@@ -117,6 +118,11 @@ where
         Error::NotPositiveDefinite { what, step } => Error::NotPositiveDefinite {
             what: format!("{what} (sequence {seq})"),
             step,
+        },
+        Error::Overflow { what, step, cause } => Error::Overflow {
+            what: format!("{what} (sequence {seq})"),
+            step,
+            cause,
         },
         e => e,
     };
@@ -280,8 +286,12 @@ where
         let pht = &self.cov * h.transpose();
         let mut s_y = &h * &pht + gu * (s * &gut) + &f.r;
         symmetrize(&mut s_y);
-        let ly = Chol::new(s_y)
-            .ok_or_else(|| Error::not_pd("innovation covariance G P Gᵀ + R", Some(t)))?;
+        let ly = Chol::new(s_y).ok_or_else(|| {
+            // (On failure only, the matrix again: a non-finite entry is an overflow.)
+            let again = &h * &pht + gu * (s * &gut);
+            let what = "innovation covariance G P Gᵀ + R";
+            Error::not_pd_or_overflow(what, Some(t), again.iter().chain(self.cov.iter()))
+        })?;
         let w = ly.lower_solve(y);
         let log_term = -0.5 * (w.norm_squared() + ly.log_det() + f.observed as f64 * LN_2PI);
         self.innovation = Some(Innovation { ly, w, pht, gut });
@@ -362,8 +372,10 @@ where
             let l = l.into_l();
             let v2l = v2 * &l;
             let s = l.tr_mul(&v2l) + OMatrix::<f64, N, N>::identity_generic(n, n);
-            let ls =
-                Chol::new(s).ok_or_else(|| Error::not_pd("I + Lᵀ V2 L (smoothing)", Some(step)))?;
+            let ls = Chol::new(s).ok_or_else(|| {
+                let again = l.tr_mul(&v2l);
+                Error::not_pd_or_overflow("I + Lᵀ V2 L (smoothing)", Some(step), again.iter())
+            })?;
             let w = ls.lower_solve(l.transpose());
             let c = w.tr_mul(&w);
             let mu = &y - w.tr_mul(&ls.lower_solve(v2l.tr_mul(&y)));
