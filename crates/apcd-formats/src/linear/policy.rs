@@ -213,26 +213,69 @@ impl LoadedPolicy {
 const SYMMETRY_RTOL: f64 = 1e-9;
 
 /// Reads the fields of one component (or of a natural policy) back, with errors naming
-/// the field, the step and the component.
+/// the field, the step and the component. This is the one validation of a policy file,
+/// JSON or `.npz` ([`PolicyFile::to_policy`]): shapes against the model, finite numbers
+/// (a `.npz` array can hold NaN or infinity, JSON cannot), symmetric positive definite
+/// `cov`, symmetric positive semidefinite `state_cov`.
 struct Back<'a> {
     path: &'a Path,
-    /// `"components[n]."` for a vanilla component, `""` otherwise.
-    prefix: String,
+    /// The vanilla component, `None` for a natural policy.
+    component: Option<usize>,
+    /// Whether the file is a `.npz` archive: fields are then named by their array
+    /// (`gain at step 2, component 1`), in JSON by their path (`components[1].gain at
+    /// step 2`).
+    npz: bool,
     n: usize,
     m: usize,
 }
 
+/// The first entry of `values` that is not a finite number, with its index.
+fn first_non_finite(values: impl IntoIterator<Item = f64>) -> Option<(usize, f64)> {
+    values.into_iter().enumerate().find(|(_, x)| !x.is_finite())
+}
+
 impl Back<'_> {
     fn err(&self, field: &str, step: Option<usize>, message: impl Into<String>) -> FormatError {
-        FormatError::invalid(
-            self.path,
-            Location::Field {
-                field: format!("{}{field}", self.prefix),
+        let location = match (self.component, self.npz) {
+            (Some(c), true) => Location::Field {
+                field: field.to_string(),
+                step,
+                detail: Some(format!("component {c}")),
+            },
+            (Some(c), false) => Location::Field {
+                field: format!("components[{c}].{field}"),
                 step,
                 detail: None,
             },
-            message,
-        )
+            (None, _) => Location::Field {
+                field: field.to_string(),
+                step,
+                detail: None,
+            },
+        };
+        FormatError::invalid(self.path, location, message)
+    }
+
+    /// Refuses a NaN or an infinity in a field, naming the entry (`at` gives its position
+    /// from its index).
+    fn finite(
+        &self,
+        field: &str,
+        t: Option<usize>,
+        values: impl IntoIterator<Item = f64>,
+        at: impl Fn(usize) -> String,
+    ) -> Result<()> {
+        match first_non_finite(values) {
+            None => Ok(()),
+            Some((i, x)) => {
+                Err(self.err(field, t, format!("not a finite number ({x:?}{})", at(i))))
+            }
+        }
+    }
+
+    /// `log p(Z^n)` of a vanilla component: a finite number.
+    fn log_likelihood(&self, x: f64) -> Result<()> {
+        self.finite("log_likelihood", None, [x], |_| String::new())
     }
 
     fn matrix(
@@ -266,6 +309,9 @@ impl Back<'_> {
             ));
         }
         let flat: Vec<f64> = rows.iter().flatten().copied().collect();
+        self.finite(field, Some(t), flat.iter().copied(), |i| {
+            format!(" at row {}, column {}", i / c, i % c)
+        })?;
         Ok(DMatrix::from_row_slice(r, c, &flat))
     }
 
@@ -287,6 +333,9 @@ impl Back<'_> {
                 ),
             ));
         }
+        self.finite(field, Some(t), v.iter().copied(), |i| {
+            format!(" at entry {i}")
+        })?;
         Ok(DVector::from_column_slice(v))
     }
 
@@ -426,10 +475,17 @@ impl PolicyFile {
                 ));
             }
         }
-        let back = |prefix: String| Back { path, prefix, n, m };
+        let npz = is_npz(path);
+        let back = |component: Option<usize>| Back {
+            path,
+            component,
+            npz,
+            n,
+            m,
+        };
         match self {
             PolicyFile::Natural(p) => {
-                let b = back(String::new());
+                let b = back(None);
                 b.step_count(p.steps.len(), horizon)?;
                 let steps = p
                     .steps
@@ -455,7 +511,7 @@ impl PolicyFile {
                     .iter()
                     .enumerate()
                     .map(|(c, comp)| {
-                        let b = back(format!("components[{c}]."));
+                        let b = back(Some(c));
                         b.step_count(comp.steps.len(), horizon)?;
                         let mut steps = Vec::with_capacity(comp.steps.len());
                         let mut values = Vec::with_capacity(comp.steps.len());
@@ -465,6 +521,7 @@ impl PolicyFile {
                             values.push(b.value(t, &s.value_hessian, &s.value_gradient)?);
                             marginals.push(b.marginal(t, &s.state_mean, &s.state_cov)?);
                         }
+                        b.log_likelihood(comp.log_likelihood)?;
                         Ok(VanillaComponent {
                             policy: LinearGaussianPolicy::new(steps),
                             value: ValueFunctions::from_quadratics(&values),
@@ -512,7 +569,7 @@ mod tests {
     use apcd::{Demonstrations, Steps};
     use nalgebra::{dmatrix, dvector, DMatrix};
 
-    fn model() -> LinearGaussianModel {
+    pub(super) fn model() -> LinearGaussianModel {
         LinearGaussianModel::new(LinearGaussianParams {
             horizon: 3,
             state_dim: 2,
@@ -541,7 +598,7 @@ mod tests {
         .unwrap()
     }
 
-    fn demos() -> Demonstrations {
+    pub(super) fn demos() -> Demonstrations {
         Demonstrations::new(
             1,
             vec![
@@ -1062,5 +1119,94 @@ mod tests {
                 "{e}"
             );
         }
+    }
+}
+
+#[cfg(test)]
+mod npz_validation_tests {
+    //! Issue 23, item 4: a `.npz` policy is read with the checks of a JSON policy
+    //! (finite numbers, symmetric positive (semi)definite covariances), naming the array,
+    //! the step and the component.
+    use super::tests::{demos, model};
+    use super::*;
+    use apcd::linear::{natural, vanilla};
+
+    /// `arrays` with `array[index] = value`, written as `.npz` and read back for the model.
+    fn read_edited(
+        arrays: &PolicyArrays,
+        edit: impl Fn(&mut PolicyArrays),
+    ) -> std::result::Result<LoadedPolicy, String> {
+        let mut a = arrays.clone();
+        edit(&mut a);
+        let path = Path::new("p.npz");
+        let bytes = a.to_npz(path).unwrap();
+        PolicyArrays::from_npz(&bytes, path)
+            .and_then(|a| a.to_file().to_policy(&model(), path))
+            .map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn npz_policies_with_non_finite_numbers_are_refused_naming_array_step_and_component() {
+        let (m, d) = (model(), demos());
+        let nat = PolicyArrays::natural(&natural(&m, &d).unwrap()).unwrap();
+        let van = PolicyArrays::vanilla(&vanilla(&m, &d).unwrap()).unwrap();
+        assert!(read_edited(&nat, |_| {}).is_ok());
+        assert!(read_edited(&van, |_| {}).is_ok());
+        // Natural: n = 2, m = 1, 4 steps. gain (4, 1, 2): entry (2, 0, 1) is index 5.
+        assert_eq!(
+            read_edited(&nat, |a| a.gain[5] = f64::NAN).unwrap_err(),
+            "p.npz: gain at step 2: not a finite number (NaN at row 0, column 1)"
+        );
+        assert_eq!(
+            read_edited(&nat, |a| a.offset[3] = f64::INFINITY).unwrap_err(),
+            "p.npz: offset at step 3: not a finite number (inf at entry 0)"
+        );
+        assert_eq!(
+            read_edited(&nat, |a| a.cov[1] = f64::NAN).unwrap_err(),
+            "p.npz: cov at step 1: not a finite number (NaN at row 0, column 0)"
+        );
+        assert_eq!(
+            read_edited(&nat, |a| a.value_hessian[4 + 3] = f64::NEG_INFINITY).unwrap_err(),
+            "p.npz: value_hessian at step 1: not a finite number (-inf at row 1, column 1)"
+        );
+        assert_eq!(
+            read_edited(&nat, |a| a.value_gradient[0] = f64::NAN).unwrap_err(),
+            "p.npz: value_gradient at step 0: not a finite number (NaN at entry 0)"
+        );
+        // Vanilla: 2 components of 4 steps; component 1, step 2 is block 6.
+        assert_eq!(
+            read_edited(&van, |a| a.gain[6 * 2 + 1] = f64::NAN).unwrap_err(),
+            "p.npz: gain at step 2, component 1: not a finite number (NaN at row 0, column 1)"
+        );
+        assert_eq!(
+            read_edited(&van, |a| a.state_mean[6 * 2] = f64::NAN).unwrap_err(),
+            "p.npz: state_mean at step 2, component 1: not a finite number (NaN at entry 0)"
+        );
+        assert_eq!(
+            read_edited(&van, |a| a.state_cov[3 * 4 + 1] = f64::NAN).unwrap_err(),
+            "p.npz: state_cov at step 3, component 0: not a finite number (NaN at row 0, column 1)"
+        );
+        assert_eq!(
+            read_edited(&van, |a| a.log_likelihood[1] = f64::NAN).unwrap_err(),
+            "p.npz: log_likelihood, component 1: not a finite number (NaN)"
+        );
+        // The covariance checks of a JSON policy, named the same way.
+        assert_eq!(
+            read_edited(&van, |a| a.cov[5] = -1.0).unwrap_err(),
+            "p.npz: cov at step 1, component 1: not positive definite"
+        );
+        let e = read_edited(&van, |a| a.state_cov[4 + 1] += 1.0).unwrap_err();
+        assert!(
+            e.starts_with("p.npz: state_cov at step 1, component 0: not symmetric"),
+            "{e}"
+        );
+        let e = read_edited(&van, |a| {
+            a.state_cov[4..8].copy_from_slice(&[1.0, 0.0, 0.0, -1.0]);
+        })
+        .unwrap_err();
+        assert!(
+            e.starts_with("p.npz: state_cov at step 1, component 0: not positive semidefinite"),
+            "{e}"
+        );
     }
 }
