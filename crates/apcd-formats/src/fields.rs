@@ -109,7 +109,28 @@ impl<'a> Obj<'a> {
             )),
         }
     }
+
+    /// The model's `"horizon"`: a non-negative integer of at most [`MAX_HORIZON`], so
+    /// that `horizon + 1` steps is a number (`u64::MAX` would wrap to 0).
+    pub fn horizon(&self) -> Result<usize> {
+        let beyond = |h: &dyn std::fmt::Display| {
+            FormatError::invalid(
+                self.file,
+                Location::field(self.child("horizon")),
+                format!("{h} is beyond the limit of {MAX_HORIZON} steps"),
+            )
+        };
+        match self.required("horizon")? {
+            Json::UInt(u) if *u > MAX_HORIZON as u64 => Err(beyond(u)),
+            _ => self.usize("horizon"),
+        }
+    }
 }
+
+/// The largest horizon a model file may declare: `horizon + 1` steps of at least one
+/// number each, far beyond any file this program can hold in memory, and small enough
+/// that `horizon + 1` (and the sizes derived from it) never overflow.
+pub(crate) const MAX_HORIZON: usize = 1_000_000_000;
 
 /// `"a, b or c"` with quotes.
 fn list(items: &[&str]) -> String {

@@ -26,12 +26,23 @@ pub(crate) fn json_line<T: Serialize>(value: &T) -> String {
     s
 }
 
-/// A value deserialized from JSON by serde (structure and types only).
+/// The UTF-8 byte-order mark some editors (Windows Notepad, Excel's "CSV UTF-8") put at
+/// the start of a text file.
+const UTF8_BOM: &[u8] = b"\xEF\xBB\xBF";
+
+/// The bytes of a text file without a leading UTF-8 byte-order mark: JSON files are read
+/// with one as CSV files are (the `csv` reader skips it; JSON itself does not allow it).
+pub(crate) fn without_bom(bytes: &[u8]) -> &[u8] {
+    bytes.strip_prefix(UTF8_BOM).unwrap_or(bytes)
+}
+
+/// A value deserialized from JSON by serde (structure and types only; a leading
+/// byte-order mark is skipped).
 ///
 /// # Errors
 /// [`FormatError::Json`] with the parser's line and column.
 pub(crate) fn from_json<T: DeserializeOwned>(bytes: &[u8], path: &Path) -> Result<T> {
-    serde_json::from_slice(bytes).map_err(|e| FormatError::Json {
+    serde_json::from_slice(without_bom(bytes)).map_err(|e| FormatError::Json {
         path: path.to_path_buf(),
         location: Location::File,
         message: e.to_string(),

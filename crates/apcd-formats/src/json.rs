@@ -172,10 +172,10 @@ pub(crate) fn format_f64(x: f64) -> String {
     serde_json::to_string(&x).unwrap_or_else(|_| "null".into())
 }
 
-/// Parses a whole JSON document.
+/// Parses a whole JSON document (a leading UTF-8 byte-order mark is skipped).
 pub(crate) fn parse(bytes: &[u8]) -> Result<Json, ParseFailure> {
     let path = RefCell::new(Vec::new());
-    let mut de = serde_json::Deserializer::from_slice(bytes);
+    let mut de = serde_json::Deserializer::from_slice(crate::io::without_bom(bytes));
     let result = Seed { path: &path }
         .deserialize(&mut de)
         .and_then(|v| de.end().map(|()| v));

@@ -56,10 +56,13 @@ mod fields;
 mod io;
 mod json;
 pub mod linear;
+#[cfg(test)]
+mod message_tests;
 mod model;
 pub mod nonlinear;
 mod npy;
 mod npz;
+mod policy_kind;
 mod sequences;
 
 pub use atomic::{

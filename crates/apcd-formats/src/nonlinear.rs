@@ -19,6 +19,7 @@ use crate::fields::{location_of_path, matrix, steps, vector, Obj};
 use crate::json::{self, Json};
 use crate::linear::model::{matrix_json, vector_json};
 use crate::linear::{is_npz, read_policy_for, LoadedPolicy, PolicyFile};
+use crate::policy_kind::{self, Context, Reader};
 
 /// The `"kind"` of a planar arm model.
 pub const KIND_PLANAR_ARM: &str = "planar_arm";
@@ -129,7 +130,7 @@ pub fn parse_nonlinear_model(bytes: &[u8], path: &Path) -> Result<NonlinearModel
         }
     };
     let (n, m) = (functions.state_dim(), functions.action_dim());
-    let horizon = obj.usize("horizon")?;
+    let horizon = obj.horizon()?;
     let ini = Obj::new(obj.required("initial")?, "initial", path)?;
     ini.check_keys(&["mean", "cov"])?;
     let initial = InitialState {
@@ -306,7 +307,7 @@ pub fn read_nonlinear_policy(path: &Path, model: &NonlinearModel) -> Result<Load
     if is_npz(path) {
         return read_policy_for(path, model.gaussian_parts());
     }
-    read_nonlinear_policy_file(path)?.to_policy(model.gaussian_parts(), path)
+    read_nonlinear_policy_file_in(path, Context::Model)?.to_policy(model.gaussian_parts(), path)
 }
 
 /// Reads the linear part of a policy file written by `apcd learn` for a nonlinear model,
@@ -321,16 +322,26 @@ pub fn read_nonlinear_policy(path: &Path, model: &NonlinearModel) -> Result<Load
 /// [`FormatError::Read`], [`FormatError::Json`] (an unknown field other than the
 /// extras is one, named), [`FormatError::Invalid`] for a malformed `.npz` file.
 pub fn read_nonlinear_policy_file(path: &Path) -> Result<PolicyFile> {
+    read_nonlinear_policy_file_in(path, Context::File)
+}
+
+/// [`read_nonlinear_policy_file`]; a file of another kind (discrete) or whose method
+/// disagrees with its layout is refused saying so, in `context`.
+fn read_nonlinear_policy_file_in(path: &Path, context: Context) -> Result<PolicyFile> {
     if is_npz(path) {
-        return crate::linear::read_policy(path);
+        return crate::linear::policy::read_policy_in(path, context);
     }
     let bytes = crate::io::read_file(path)?;
-    let mut value: serde_json::Value = crate::io::from_json(&bytes, path)?;
+    let diagnosed =
+        |e| policy_kind::diagnose(&bytes, path, Reader::Nonlinear, context).unwrap_or(e);
+    let mut value: serde_json::Value = crate::io::from_json(&bytes, path).map_err(diagnosed)?;
     strip_nonlinear_extras(&mut value);
-    serde_json::from_value(value).map_err(|e| FormatError::Json {
-        path: path.to_path_buf(),
-        location: Location::File,
-        message: e.to_string(),
+    serde_json::from_value(value).map_err(|e| {
+        diagnosed(FormatError::Json {
+            path: path.to_path_buf(),
+            location: Location::File,
+            message: e.to_string(),
+        })
     })
 }
 

@@ -172,7 +172,7 @@ fn discrete_params(obj: &Obj<'_>, path: &Path) -> Result<DiscreteParams> {
             ));
         }
     }
-    let horizon = obj.usize("horizon")?;
+    let horizon = obj.horizon()?;
     let x = obj.usize("states")?;
     let u = obj.usize("actions")?;
     let z = obj.usize("features")?;

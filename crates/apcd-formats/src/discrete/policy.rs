@@ -8,6 +8,7 @@ use apcd::discrete::{DiscreteModel, NaturalSolution, TabularPolicy, VanillaSolut
 
 use crate::atomic::write_atomic;
 use crate::error::{FormatError, Location, Result};
+use crate::policy_kind::{self, Context, Reader};
 
 // Policies
 
@@ -245,16 +246,29 @@ impl PolicyFile {
 /// # Errors
 /// [`FormatError::Json`] with the parser's line and column.
 pub fn parse_policy(bytes: &[u8], path: &Path) -> Result<PolicyFile> {
+    parse_policy_in(bytes, path, Context::File)
+}
+
+/// [`parse_policy`]; a file of another kind (linear-Gaussian, a nonlinear model's) or
+/// whose method disagrees with its layout is refused saying so, in `context`.
+fn parse_policy_in(bytes: &[u8], path: &Path, context: Context) -> Result<PolicyFile> {
     crate::io::from_json(bytes, path)
+        .map_err(|e| policy_kind::diagnose(bytes, path, Reader::Discrete, context).unwrap_or(e))
 }
 
 /// Reads a discrete policy file (see [`parse_policy`]).
 ///
 /// # Errors
-/// [`FormatError::Read`], [`FormatError::Json`].
+/// [`FormatError::Read`], [`FormatError::Json`], [`FormatError::Invalid`] for a policy
+/// file of another kind, named as such.
 pub fn read_policy(path: &Path) -> Result<PolicyFile> {
+    read_policy_in(path, Context::File)
+}
+
+/// [`read_policy`], with messages in `context`.
+fn read_policy_in(path: &Path, context: Context) -> Result<PolicyFile> {
     let bytes = crate::io::read_file(path)?;
-    parse_policy(&bytes, path)
+    parse_policy_in(&bytes, path, context)
 }
 
 /// Reads a discrete policy file and converts the policy that acts (the mixture for the
@@ -273,7 +287,7 @@ pub fn read_policy_for(path: &Path, model: &DiscreteModel) -> Result<TabularPoli
             "discrete policies are JSON files (.npz is for linear-Gaussian policies)",
         ));
     }
-    let file = read_policy(path)?;
+    let file = read_policy_in(path, Context::Model)?;
     let steps = file.steps();
     if steps.len() != model.horizon() + 1 {
         return Err(FormatError::invalid(

@@ -16,7 +16,7 @@
 
 mod demos;
 pub(crate) mod model;
-mod policy;
+pub(crate) mod policy;
 mod policy_arrays;
 mod rollout;
 

@@ -93,7 +93,7 @@ pub(crate) fn linear_gaussian_params(obj: &Obj<'_>, path: &Path) -> Result<Linea
             ));
         }
     }
-    let horizon = obj.usize("horizon")?;
+    let horizon = obj.horizon()?;
     let n = obj.usize("state_dim")?;
     let m = obj.usize("action_dim")?;
     let p = obj.usize("feature_dim")?;

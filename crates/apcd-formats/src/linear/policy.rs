@@ -13,6 +13,7 @@ use apcd::linear::{
 use super::policy_arrays::PolicyArrays;
 use crate::atomic::write_atomic_with;
 use crate::error::{FormatError, Location, Result};
+use crate::policy_kind::{self, Context, Reader};
 
 /// A policy file: `{"method": "natural", …}` or `{"method": "vanilla", …}` (docs/derivation.md §6).
 ///
@@ -157,7 +158,15 @@ impl PolicyFile {
 /// # Errors
 /// [`FormatError::Json`] with the parser's line and column.
 pub fn parse_policy(bytes: &[u8], path: &Path) -> Result<PolicyFile> {
-    crate::io::from_json(bytes, path)
+    parse_policy_in(bytes, path, Context::File)
+}
+
+/// [`parse_policy`]; a file of another kind (discrete, a nonlinear model's) or whose
+/// method disagrees with its layout is refused saying so, in `context`.
+fn parse_policy_in(bytes: &[u8], path: &Path, context: Context) -> Result<PolicyFile> {
+    crate::io::from_json(bytes, path).map_err(|e| {
+        policy_kind::diagnose(bytes, path, Reader::LinearGaussian, context).unwrap_or(e)
+    })
 }
 
 /// Reads a policy file: a `.npz` archive by its extension ([`PolicyArrays::from_npz`]),
@@ -165,13 +174,19 @@ pub fn parse_policy(bytes: &[u8], path: &Path) -> Result<PolicyFile> {
 ///
 /// # Errors
 /// [`FormatError::Read`], [`FormatError::Json`], [`FormatError::Invalid`] for a
-/// malformed `.npz` file.
+/// malformed `.npz` file or a policy file of another kind (`"kind": "discrete"`, a
+/// nonlinear model's), named as such.
 pub fn read_policy(path: &Path) -> Result<PolicyFile> {
+    read_policy_in(path, Context::File)
+}
+
+/// [`read_policy`], with messages in `context`.
+pub(crate) fn read_policy_in(path: &Path, context: Context) -> Result<PolicyFile> {
     let bytes = crate::io::read_file(path)?;
     if is_npz(path) {
         Ok(PolicyArrays::from_npz(&bytes, path)?.to_file())
     } else {
-        parse_policy(&bytes, path)
+        parse_policy_in(&bytes, path, context)
     }
 }
 
@@ -542,7 +557,7 @@ impl PolicyFile {
 /// # Errors
 /// As both.
 pub fn read_policy_for(path: &Path, model: &LinearGaussianModel) -> Result<LoadedPolicy> {
-    read_policy(path)?.to_policy(model, path)
+    read_policy_in(path, Context::Model)?.to_policy(model, path)
 }
 
 /// Writes a policy file atomically: a `.npz` archive if `path` ends in `.npz`
@@ -1207,6 +1222,87 @@ mod npz_validation_tests {
         assert!(
             e.starts_with("p.npz: state_cov at step 1, component 0: not positive semidefinite"),
             "{e}"
+        );
+    }
+}
+
+#[cfg(test)]
+mod npz_shape_tests {
+    //! Issue 23, item 17: a `.npz` whose arrays disagree on a size names the array that
+    //! disagrees with the others (in the documented order), not the first one read after
+    //! the gain.
+    use super::tests::{demos, model};
+    use super::*;
+    use crate::npy;
+    use crate::npz::{unzip_stored, zip_stored};
+    use apcd::linear::{natural, vanilla};
+
+    /// The archive of `arrays` with array `name` replaced by `shape` (zeros).
+    fn with_shape(arrays: &PolicyArrays, name: &str, shape: &[usize]) -> String {
+        let path = Path::new("p.npz");
+        let good = arrays.to_npz(path).unwrap();
+        let entries: Vec<(String, Vec<u8>)> = unzip_stored(&good)
+            .unwrap()
+            .into_iter()
+            .map(|(n, b)| {
+                if n == format!("{name}.npy") {
+                    let zeros = vec![0.0; shape.iter().product()];
+                    (n, npy::encode(shape, &zeros))
+                } else {
+                    (n, b.to_vec())
+                }
+            })
+            .collect();
+        PolicyArrays::from_npz(&zip_stored(&entries).unwrap(), path)
+            .unwrap_err()
+            .to_string()
+    }
+
+    #[test]
+    fn the_array_that_disagrees_with_the_others_is_named() {
+        let (m, d) = (model(), demos());
+        let nat = PolicyArrays::natural(&natural(&m, &d).unwrap()).unwrap();
+        let van = PolicyArrays::vanilla(&vanilla(&m, &d).unwrap()).unwrap();
+        // Vanilla: N = 2 components, T + 1 = 4 steps, m = 1, n = 2.
+        assert_eq!(
+            with_shape(&van, "gain", &[1, 4, 1, 2]),
+            "p.npz: gain: expected shape (2, 4, 1, 2), found [1, 4, 1, 2]"
+        );
+        assert_eq!(
+            with_shape(&van, "offset", &[3, 4, 1]),
+            "p.npz: offset: expected shape (2, 4, 1), found [3, 4, 1]"
+        );
+        assert_eq!(
+            with_shape(&van, "log_likelihood", &[3]),
+            "p.npz: log_likelihood: expected shape (2), found [3]"
+        );
+        assert_eq!(
+            with_shape(&van, "gain", &[2, 3, 1, 2]),
+            "p.npz: gain: expected shape (2, 4, 1, 2), found [2, 3, 1, 2]"
+        );
+        assert_eq!(
+            with_shape(&van, "value_hessian", &[2, 4, 3, 3]),
+            "p.npz: value_hessian: expected shape (2, 4, 2, 2), found [2, 4, 3, 3]"
+        );
+        // Natural: T + 1 = 4 steps.
+        assert_eq!(
+            with_shape(&nat, "gain", &[3, 1, 2]),
+            "p.npz: gain: expected shape (4, 1, 2), found [3, 1, 2]"
+        );
+        assert_eq!(
+            with_shape(&nat, "gain", &[4, 1, 3]),
+            "p.npz: gain: expected shape (4, 1, 2), found [4, 1, 3]"
+        );
+        // A tie (m is in gain, offset and cov: two against one of the three arrays'
+        // four entries, cov counting twice) goes to the earliest array's size.
+        assert_eq!(
+            with_shape(&nat, "cov", &[4, 2, 2]),
+            "p.npz: cov: expected shape (4, 1, 1), found [4, 2, 2]"
+        );
+        // A wrong number of dimensions is named as before.
+        assert_eq!(
+            with_shape(&van, "state_cov", &[2, 4, 4]),
+            "p.npz: state_cov: expected shape (_, _, _, _), found [2, 4, 4]"
         );
     }
 }

@@ -248,6 +248,135 @@ impl ComponentSlots<'_> {
     }
 }
 
+/// The sizes of a policy's arrays: `N` (1 for a natural policy), `T + 1`, `m`, `n`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Sizes {
+    comps: usize,
+    steps: usize,
+    m: usize,
+    n: usize,
+}
+
+/// One of the sizes of [`Sizes`], as a dimension of an array names it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Dim {
+    Comps,
+    Steps,
+    M,
+    N,
+}
+
+/// One array of a `.npz` policy as read: its name, the size each dimension stands for,
+/// its shape and its data.
+struct ReadArray {
+    name: &'static str,
+    dims: Vec<Dim>,
+    shape: Vec<usize>,
+    data: Vec<f64>,
+}
+
+/// The arrays of a `.npz` policy in the documented order (gain, offset, cov,
+/// value_hessian, value_gradient; vanilla: state_mean, state_cov, log_likelihood).
+struct ReadArrays {
+    arrays: Vec<ReadArray>,
+}
+
+/// The arrays of a `.npz` policy, in the documented order, each with the sizes its
+/// dimensions stand for (`vanilla`: a leading component axis, and the marginals and
+/// log-likelihoods).
+fn array_dims(vanilla: bool) -> Vec<(&'static str, Vec<Dim>)> {
+    use Dim::{Comps, Steps, M, N};
+    let lead = |rest: &[Dim]| -> Vec<Dim> {
+        let mut d = if vanilla {
+            vec![Comps, Steps]
+        } else {
+            vec![Steps]
+        };
+        d.extend_from_slice(rest);
+        d
+    };
+    let mut v = vec![
+        ("gain", lead(&[M, N])),
+        ("offset", lead(&[M])),
+        ("cov", lead(&[M, M])),
+        ("value_hessian", lead(&[N, N])),
+        ("value_gradient", lead(&[N])),
+    ];
+    if vanilla {
+        v.push(("state_mean", lead(&[N])));
+        v.push(("state_cov", lead(&[N, N])));
+        v.push(("log_likelihood", vec![Comps]));
+    }
+    v
+}
+
+/// Reads every float64 array of the policy with its number of dimensions checked (the
+/// first array in the documented order that is not float64 or has another number of
+/// dimensions is named).
+fn read_sizes(r: &NpzReader<'_>, vanilla: bool) -> Result<ReadArrays> {
+    let mut arrays = Vec::new();
+    for (name, dims) in array_dims(vanilla) {
+        let (shape, data) = r.f64(name, &vec![None; dims.len()])?;
+        arrays.push(ReadArray {
+            name,
+            dims,
+            shape,
+            data,
+        });
+    }
+    Ok(ReadArrays { arrays })
+}
+
+impl ReadArrays {
+    /// The sizes most of the arrays' dimensions agree on (a tie goes to the size met
+    /// first in the documented order), and an error naming the first array, in that
+    /// order, whose shape is not theirs.
+    fn agreed(&self, r: &NpzReader<'_>) -> Result<Sizes> {
+        let vote = |want: Dim| -> usize {
+            let mut counts: Vec<(usize, usize)> = Vec::new();
+            for a in &self.arrays {
+                for (d, &k) in a.dims.iter().zip(&a.shape) {
+                    if *d == want {
+                        match counts.iter_mut().find(|(v, _)| *v == k) {
+                            Some((_, c)) => *c += 1,
+                            None => counts.push((k, 1)),
+                        }
+                    }
+                }
+            }
+            // The first of the most frequent: `max_by_key` keeps the last maximum.
+            counts
+                .iter()
+                .rev()
+                .max_by_key(|(_, c)| *c)
+                .map_or(1, |(v, _)| *v)
+        };
+        let sizes = Sizes {
+            comps: vote(Dim::Comps),
+            steps: vote(Dim::Steps),
+            m: vote(Dim::M),
+            n: vote(Dim::N),
+        };
+        let size = |d: &Dim| match d {
+            Dim::Comps => sizes.comps,
+            Dim::Steps => sizes.steps,
+            Dim::M => sizes.m,
+            Dim::N => sizes.n,
+        };
+        for a in &self.arrays {
+            let want: Vec<usize> = a.dims.iter().map(size).collect();
+            if a.shape != want {
+                let want: Vec<String> = want.iter().map(usize::to_string).collect();
+                return Err(r.err(
+                    a.name,
+                    format!("expected shape ({}), found {:?}", want.join(", "), a.shape),
+                ));
+            }
+        }
+        Ok(sizes)
+    }
+}
+
 impl PolicyArrays {
     /// Arrays of the given sizes, zero-filled, to be filled through
     /// [`PolicyArrays::component_slots`] (`components` is 1 for a natural policy).
@@ -428,7 +557,12 @@ impl PolicyArrays {
     /// uncompressed zip archive, a missing or malformed `meta`, a method or kind other
     /// than a linear-Gaussian `natural` or `vanilla`, a missing array, an array that is
     /// not one of the method's (unknown members are refused, as unknown JSON fields are),
-    /// one that is not float64, or shapes that disagree.
+    /// one that is not float64, or shapes that disagree. The sizes (`N`, `T+1`, `m`, `n`)
+    /// are those most of the arrays' dimensions have (a tie goes to the size met first);
+    /// the array named is the first, in the order gain, offset, cov, value_hessian,
+    /// value_gradient, state_mean, state_cov, log_likelihood, that is not of those sizes.
+    /// The numbers are checked (finite, covariances definite) when the policy is
+    /// converted for a model ([`PolicyFile::to_policy`]), as those of a JSON file.
     pub fn from_npz(bytes: &[u8], path: &Path) -> Result<Self> {
         let r = NpzReader::new(bytes, path)?;
         let meta = r.strings("meta")?;
@@ -470,51 +604,35 @@ impl PolicyArrays {
             members.extend(["state_mean", "state_cov", "log_likelihood"]);
         }
         r.only(&members)?;
-        // The gain fixes N, T+1, m and n; every other array must agree.
-        let lead = usize::from(vanilla);
-        let any = vec![None; lead + 3];
-        let (shape, gain) = r.f64("gain", &any)?;
-        let (comps, steps) = if vanilla {
-            (shape[0], shape[1])
-        } else {
-            (1, shape[0])
-        };
-        let (m, n) = (shape[lead + 1], shape[lead + 2]);
+        let sizes = read_sizes(&r, vanilla)?;
+        let Sizes { comps, steps, m, n } = sizes.agreed(&r)?;
         if steps == 0 {
             return Err(r.err("gain", "no steps"));
         }
         if vanilla && comps == 0 {
             return Err(r.err("gain", "a vanilla policy needs at least one component"));
         }
-        let want = |rest: &[usize]| -> Vec<Option<usize>> {
-            let mut s = if vanilla {
-                vec![Some(comps), Some(steps)]
-            } else {
-                vec![Some(steps)]
-            };
-            s.extend(rest.iter().map(|&d| Some(d)));
-            s
-        };
-        let get = |name: &str, rest: &[usize]| r.f64(name, &want(rest)).map(|(_, d)| d);
+        let mut arrays = sizes.arrays.into_iter().map(|a| a.data);
+        let mut next = || arrays.next().expect("one array per member");
         let mut a = Self {
             method,
             horizon: steps - 1,
             state_dim: n,
             action_dim: m,
             components: comps,
-            gain,
-            offset: get("offset", &[m])?,
-            cov: get("cov", &[m, m])?,
+            gain: next(),
+            offset: next(),
+            cov: next(),
             state_mean: Vec::new(),
             state_cov: Vec::new(),
-            value_hessian: get("value_hessian", &[n, n])?,
-            value_gradient: get("value_gradient", &[n])?,
+            value_hessian: next(),
+            value_gradient: next(),
             log_likelihood: Vec::new(),
         };
         if vanilla {
-            a.state_mean = get("state_mean", &[n])?;
-            a.state_cov = get("state_cov", &[n, n])?;
-            a.log_likelihood = r.f64("log_likelihood", &[Some(comps)])?.1;
+            a.state_mean = next();
+            a.state_cov = next();
+            a.log_likelihood = next();
         }
         Ok(a)
     }

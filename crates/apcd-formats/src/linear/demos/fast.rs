@@ -94,7 +94,7 @@ fn json(bytes: &[u8], shape: DemoShape) -> Option<(usize, Vec<f64>)> {
         data: Vec::with_capacity(bytes.len() / 8),
         sequences: 0,
     };
-    let mut de = serde_json::Deserializer::from_slice(bytes);
+    let mut de = serde_json::Deserializer::from_slice(crate::io::without_bom(bytes));
     de::Deserializer::deserialize_map(&mut de, Top(&mut out)).ok()?;
     de.end().ok()?;
     Some((out.sequences, out.data))
