@@ -13,8 +13,17 @@
 //!
 //! Temporary files still open are listed in a process-wide registry, so that a signal handler
 //! of the command line can remove them ([`remove_pending_temp_files`]) when the user presses
-//! Ctrl-C.
+//! Ctrl-C. A writer killed outright (`kill -9`, a power cut) cannot remove its temporary file
+//! `.NAME.PID.K.tmp`: the next write to the same target, on Linux, removes those whose
+//! writer is gone ([`remove_stale_temp_files`]).
+//!
+//! Durability: the temporary file is synced (`fsync`) before the rename and the directory
+//! after it, so that once a write has returned, a power cut leaves the new file, complete,
+//! not an empty or truncated one. This costs a short `apcd learn` a few milliseconds of
+//! waiting on the disk (measured in `BENCHMARKS.md`, "Durable writes").
 
+#[cfg(test)]
+use std::cell::RefCell;
 use std::fs::{self, File, OpenOptions};
 use std::io::{self, BufWriter, Write};
 use std::path::{Path, PathBuf};
@@ -48,6 +57,18 @@ pub fn exit_removing_temp_files(code: i32) -> ! {
     let mut list = pending();
     remove_listed(&mut list);
     std::process::exit(code)
+}
+
+/// [`remove_pending_temp_files`] for the entries under `dir` only: the tests run in
+/// parallel in one process, and removing every pending file would break the other tests'
+/// writes under way.
+#[cfg(test)]
+fn remove_pending_temp_files_under(dir: &Path) -> usize {
+    let mut list = pending();
+    let (mut under, rest): (Vec<PathBuf>, Vec<PathBuf>) =
+        list.drain(..).partition(|p| p.starts_with(dir));
+    *list = rest;
+    remove_listed(&mut under)
 }
 
 fn remove_listed(list: &mut Vec<PathBuf>) -> usize {
@@ -88,11 +109,13 @@ impl TempGuard {
         &self.path
     }
 
-    /// Renames the temporary path onto `target`; from then on it is no longer removed.
+    /// Renames the temporary path onto `target` (from then on it is no longer removed) and
+    /// syncs the directory, so that the new name is on the disk too ([`sync_dir`]).
     pub(crate) fn persist(mut self, target: &Path) -> io::Result<()> {
         fs::rename(&self.path, target)?;
+        record(|| Event::Rename(self.path.clone(), target.to_path_buf()));
         self.disarm();
-        Ok(())
+        sync_dir(parent_dir(target))
     }
 
     fn disarm(&mut self) {
@@ -114,15 +137,169 @@ impl Drop for TempGuard {
     }
 }
 
+/// What an atomic write did to the disk, in order, as the tests of this module see it.
+#[derive(Debug, Clone, PartialEq)]
+#[cfg_attr(not(test), allow(dead_code))]
+pub(crate) enum Event {
+    /// The temporary file was synced.
+    SyncFile(PathBuf),
+    /// The temporary file was renamed onto the target.
+    Rename(PathBuf, PathBuf),
+    /// The target's directory was synced.
+    SyncDir(PathBuf),
+}
+
+#[cfg(test)]
+thread_local! {
+    static EVENTS: RefCell<Vec<Event>> = const { RefCell::new(Vec::new()) };
+}
+
+/// Records an event for the tests (nothing outside them).
+fn record(_event: impl FnOnce() -> Event) {
+    #[cfg(test)]
+    EVENTS.with(|e| e.borrow_mut().push(_event()));
+}
+
+/// The events recorded on this thread since the last call.
+#[cfg(test)]
+pub(crate) fn take_events() -> Vec<Event> {
+    EVENTS.with(|e| std::mem::take(&mut *e.borrow_mut()))
+}
+
+/// Syncs the written temporary file `temp` to the disk (`fsync`), before it is renamed
+/// into place: otherwise a power cut soon after the rename can leave the target empty or
+/// truncated (the rename may reach the disk before the data).
+fn sync_file(file: &File, temp: &Path) -> io::Result<()> {
+    file.sync_all()?;
+    record(|| Event::SyncFile(temp.to_path_buf()));
+    Ok(())
+}
+
+/// Syncs a directory (`fsync` of the directory), after a rename into it, so that the new
+/// name survives a power cut. File systems that cannot sync a directory (they answer
+/// `EINVAL`) are left as they are; any other error is returned.
+fn sync_dir(dir: &Path) -> io::Result<()> {
+    #[cfg(unix)]
+    match File::open(dir)?.sync_all() {
+        Err(e) if e.kind() != io::ErrorKind::InvalidInput => return Err(e),
+        _ => {}
+    }
+    record(|| Event::SyncDir(dir.to_path_buf()));
+    Ok(())
+}
+
 /// A name for a temporary entry next to `name` that is unique in this process.
 fn temp_name(name: &str, k: u64) -> String {
     format!(".{name}.{}.{k}.tmp", std::process::id())
 }
 
+/// The process id in `entry` if it is exactly the name of a temporary file of a writer of
+/// `name` ([`temp_name`]: `.NAME.PID.K.tmp`, PID and K decimal digits).
+fn temp_file_pid(entry: &str, name: &str) -> Option<u32> {
+    let rest = entry
+        .strip_prefix('.')?
+        .strip_prefix(name)?
+        .strip_prefix('.')?
+        .strip_suffix(".tmp")?;
+    let (pid, k) = rest.split_once('.')?;
+    let digits = |s: &str| !s.is_empty() && s.bytes().all(|b| b.is_ascii_digit());
+    if !digits(pid) || !digits(k) {
+        return None;
+    }
+    pid.parse().ok()
+}
+
+/// Linux's `USER_HZ`, the unit of the start times in `/proc/PID/stat`: 100 on every
+/// architecture Rust builds Linux programs for.
+#[cfg(target_os = "linux")]
+const USER_HZ: u64 = 100;
+
+/// When process `pid` started, in seconds since the epoch, rounded down (`/proc/stat`'s
+/// boot time and the 22nd field of `/proc/PID/stat`); `None` if it cannot be read (the
+/// process is gone, or `/proc` is not there).
+#[cfg(target_os = "linux")]
+fn process_start(pid: u32) -> Option<u64> {
+    let stat = fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // `pid (comm) state ppid …`: the command name may hold spaces and parentheses.
+    let after = &stat[stat.rfind(')')? + 1..];
+    let ticks: u64 = after.split_whitespace().nth(19)?.parse().ok()?;
+    let boot: u64 = fs::read_to_string("/proc/stat")
+        .ok()?
+        .lines()
+        .find_map(|l| l.strip_prefix("btime "))?
+        .trim()
+        .parse()
+        .ok()?;
+    Some(boot + ticks / USER_HZ)
+}
+
+/// Whether the temporary file `meta` of process `pid` can no longer be written by its
+/// writer: no process has that id (`/proc/PID` is not there), or the one that has it now
+/// started more than 2 s after the file was last written to (an id used again; the
+/// margin covers the whole seconds of the boot time). This process's own files are
+/// never stale.
+#[cfg(target_os = "linux")]
+fn writer_is_gone(pid: u32, meta: &fs::Metadata) -> bool {
+    if pid == std::process::id() {
+        return false;
+    }
+    if !Path::new(&format!("/proc/{pid}")).exists() {
+        return true;
+    }
+    let written = meta
+        .modified()
+        .ok()
+        .and_then(|m| m.duration_since(std::time::UNIX_EPOCH).ok());
+    match (process_start(pid), written) {
+        (Some(start), Some(written)) => start > written.as_secs().saturating_add(2),
+        _ => false,
+    }
+}
+
+/// Removes from `dir` the temporary files of earlier writes to `name` whose writer is
+/// gone ([`writer_is_gone`]), left by a process killed outright (`kill -9`, an
+/// out-of-memory kill) while it wrote: only regular files named exactly as this module
+/// names them for `name` and owned by this process's user; another writer's live file is
+/// kept. Best effort: an entry that cannot be read or removed is left as it is, and
+/// nothing happens where `/proc` is not mounted (or off Linux).
+pub(crate) fn remove_stale_temp_files(dir: &Path, name: &str) {
+    #[cfg(target_os = "linux")]
+    {
+        use std::os::unix::fs::MetadataExt;
+        // `/proc/self` belongs to this process's effective user.
+        let Ok(me) = fs::metadata("/proc/self") else {
+            return;
+        };
+        let Ok(entries) = fs::read_dir(dir) else {
+            return;
+        };
+        for entry in entries.flatten() {
+            let file_name = entry.file_name();
+            let Some(pid) = file_name
+                .to_str()
+                .and_then(|entry| temp_file_pid(entry, name))
+            else {
+                continue;
+            };
+            let Ok(meta) = entry.metadata() else {
+                continue;
+            };
+            if meta.file_type().is_file() && meta.uid() == me.uid() && writer_is_gone(pid, &meta) {
+                let _ = fs::remove_file(entry.path());
+            }
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    let _ = (dir, name);
+}
+
 static COUNTER: AtomicU64 = AtomicU64::new(0);
 
-/// Creates a new, uniquely named temporary file in `dir`, next to `name`.
+/// Creates a new, uniquely named temporary file in `dir`, next to `name`, after removing
+/// the temporary files that killed writers of `name` left there
+/// ([`remove_stale_temp_files`]).
 fn create_temp(dir: &Path, name: &str) -> io::Result<(File, TempGuard)> {
+    remove_stale_temp_files(dir, name);
     let mut last = None;
     for _ in 0..100 {
         let path = dir.join(temp_name(name, COUNTER.fetch_add(1, Ordering::Relaxed)));
@@ -250,9 +427,9 @@ fn write_replace(
             let _ = fs::set_permissions(guard.path(), meta.permissions());
         }
     }
+    sync_file(&file, guard.path())?;
     drop(file);
-    guard.persist(path)?;
-    Ok(())
+    guard.persist(path)
 }
 
 fn write_direct(
@@ -328,6 +505,7 @@ impl AtomicFile {
                         let _ = fs::set_permissions(self.guard.path(), meta.permissions());
                     }
                 }
+                sync_file(&self.file, self.guard.path())?;
                 drop(self.file);
                 self.guard.persist(p)
             }
@@ -374,15 +552,19 @@ fn parent_dir(path: &Path) -> &Path {
 }
 
 /// Writes `path` atomically through `write`: the contents go to a temporary file in the
-/// same directory, which is flushed and renamed over `path`. On any error
+/// same directory, which is flushed, synced to the disk (`fsync`) and renamed over
+/// `path`, and the directory is synced after the rename. On any error before the rename
 /// (including one returned by `write`) the temporary file is removed and `path` is left as
-/// it was, so a reader sees either the old file, or nothing, or the complete new one.
+/// it was, so a reader sees either the old file, or nothing, or the complete new one; once
+/// the call has returned `Ok`, a power cut does not undo or truncate the new file.
 /// A symbolic link is followed (the file it points to is replaced, the link kept); a FIFO,
-/// character device or socket is written directly (see the module documentation).
+/// character device or socket is written directly, without syncing (see the module
+/// documentation). Temporary files of earlier writes to `path` whose writer was killed
+/// are removed ([`remove_stale_temp_files`]).
 ///
-/// The file is not synced to disk (`fsync`): that protects against a power failure, not
-/// against a failing or interrupted process, and it made a short `apcd learn` wait tens of
-/// milliseconds on the disk.
+/// The syncs were left out for a while (they made a short `apcd learn` wait on the disk):
+/// they are what the atomic rename needs to mean anything after a power cut, so they are
+/// back, and their cost is in `BENCHMARKS.md` ("Durable writes").
 ///
 /// # Errors
 /// [`FormatError::Write`] naming `path`.
@@ -619,14 +801,147 @@ mod tests {
                 .cloned()
                 .collect();
             assert_eq!(listed.len(), 1, "{listed:?}");
-            // What a signal handler does while the write is under way.
-            assert!(remove_pending_temp_files() >= 1);
+            // What a signal handler does while the write is under way (for this test's
+            // directory only: the other tests, in this process, are writing too).
+            assert_eq!(remove_pending_temp_files_under(dir.path()), 1);
             assert!(!listed[0].exists());
             Err(io::Error::other("interrupted"))
         });
         assert!(e.is_err());
         assert!(entries(dir.path()).is_empty());
         assert!(pending().iter().all(|q| !q.starts_with(dir.path())));
+    }
+
+    /// Issue 23, item 15: the temporary files a killed writer left next to the target
+    /// (`.NAME.PID.K.tmp`) are removed by the next write to that target, if their writer
+    /// is gone; a live writer's, this process's, other targets' and other names are kept.
+    #[cfg(target_os = "linux")]
+    #[test]
+    fn temp_files_of_writers_that_are_gone_are_removed_by_the_next_write() {
+        use std::process::Command;
+        let dir = tempfile::tempdir().unwrap();
+        let d = dir.path();
+        // A writer that is gone: a child that has exited and been waited for.
+        let mut gone = Command::new("true").spawn().unwrap();
+        let dead = gone.id();
+        gone.wait().unwrap();
+        // A writer still running.
+        let mut live = Command::new("sleep").arg("60").spawn().unwrap();
+        let alive = live.id();
+        let me = std::process::id();
+        let stale = [
+            format!(".p.json.{dead}.0.tmp"),
+            format!(".p.json.{dead}.17.tmp"),
+        ];
+        let kept = [
+            format!(".p.json.{alive}.0.tmp"),
+            format!(".p.json.{me}.999999.tmp"),
+            format!(".q.json.{dead}.0.tmp"),
+            format!(".p.json.{dead}.0.tmp.bak"),
+            format!("p.json.{dead}.0.tmp"),
+            format!(".p.json.{dead}.x.tmp"),
+            format!(".p.json.{dead}..tmp"),
+            format!(".p.json.+{dead}.0.tmp"),
+            "other".to_string(),
+        ];
+        for name in stale.iter().chain(&kept) {
+            fs::write(d.join(name), b"partial").unwrap();
+        }
+        // A directory of that name is not a temporary file of this writer.
+        fs::create_dir(d.join(format!(".p.json.{dead}.5.tmp"))).unwrap();
+        write_atomic(&d.join("p.json"), b"done").unwrap();
+        let mut want: Vec<String> = kept.to_vec();
+        want.push(format!(".p.json.{dead}.5.tmp"));
+        want.push("p.json".into());
+        want.sort();
+        assert_eq!(entries(d), want);
+        // The streaming writer (`.npz` policies, rollouts) does the same.
+        fs::write(d.join(format!(".p.json.{dead}.3.tmp")), b"partial").unwrap();
+        let mut f = AtomicFile::create(&d.join("p.json")).unwrap();
+        f.write_all(b"again").unwrap();
+        f.commit().unwrap();
+        assert_eq!(entries(d), want);
+        assert_eq!(fs::read(d.join("p.json")).unwrap(), b"again");
+        // Once the live writer is gone too, its file goes with the next write.
+        live.kill().unwrap();
+        live.wait().unwrap();
+        write_atomic(&d.join("p.json"), b"done").unwrap();
+        want.retain(|n| *n != format!(".p.json.{alive}.0.tmp"));
+        assert_eq!(entries(d), want);
+    }
+
+    /// A process id in use again by a process that started after the temporary file was
+    /// last written to cannot be its writer: the file is removed.
+    #[cfg(target_os = "linux")]
+    #[test]
+    fn a_temp_file_older_than_the_process_that_has_its_pid_now_is_removed() {
+        use std::process::Command;
+        use std::time::{Duration, SystemTime};
+        let dir = tempfile::tempdir().unwrap();
+        let d = dir.path();
+        let mut live = Command::new("sleep").arg("60").spawn().unwrap();
+        let alive = live.id();
+        let old = d.join(format!(".p.json.{alive}.0.tmp"));
+        let f = File::create(&old).unwrap();
+        f.set_modified(SystemTime::now() - Duration::from_secs(3600))
+            .unwrap();
+        drop(f);
+        let recent = d.join(format!(".p.json.{alive}.1.tmp"));
+        fs::write(&recent, b"being written").unwrap();
+        write_atomic(&d.join("p.json"), b"done").unwrap();
+        live.kill().unwrap();
+        live.wait().unwrap();
+        assert!(!old.exists());
+        assert!(recent.exists());
+    }
+
+    /// Issue 23, item 16: a replaced file is synced before the rename and its directory
+    /// after it (both writers); a FIFO written in place is not synced.
+    #[test]
+    fn files_are_synced_before_the_rename_and_the_directory_after() {
+        let dir = tempfile::tempdir().unwrap();
+        let d = dir.path();
+        let p = d.join("a.json");
+        let temp_of = |events: &[Event]| match events.first() {
+            Some(Event::SyncFile(t)) => t.clone(),
+            other => panic!("{other:?}"),
+        };
+        for round in 0..2 {
+            take_events();
+            write_atomic(&p, b"x").unwrap();
+            let events = take_events();
+            let temp = temp_of(&events);
+            assert!(temp.starts_with(d) && temp != p, "{temp:?}");
+            assert_eq!(
+                events,
+                vec![
+                    Event::SyncFile(temp.clone()),
+                    Event::Rename(temp, p.clone()),
+                    Event::SyncDir(d.to_path_buf()),
+                ],
+                "round {round}"
+            );
+            take_events();
+            let mut f = AtomicFile::create(&p).unwrap();
+            f.write_all(b"y").unwrap();
+            f.commit().unwrap();
+            let events = take_events();
+            let temp = temp_of(&events);
+            assert_eq!(
+                events,
+                vec![
+                    Event::SyncFile(temp.clone()),
+                    Event::Rename(temp, p.clone()),
+                    Event::SyncDir(d.to_path_buf()),
+                ]
+            );
+        }
+        // A relative path in the working directory syncs ".".
+        assert_eq!(parent_dir(Path::new("a.json")), Path::new("."));
+        // A failing writer syncs and renames nothing.
+        take_events();
+        let _ = write_atomic_with(&p, |_| Err(io::Error::other("boom")));
+        assert_eq!(take_events(), vec![]);
     }
 
     #[test]

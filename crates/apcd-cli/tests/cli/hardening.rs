@@ -128,7 +128,7 @@ fn out_to_a_directory_says_so() {
 
 /// A model whose vanilla policy file is large (n = 12, T = 3000, 12 sequences: ~200 MB of
 /// JSON), so that the write takes long enough to be interrupted part-way.
-fn write_large_problem(dir: &Path) -> (PathBuf, PathBuf) {
+pub(crate) fn write_large_problem(dir: &Path) -> (PathBuf, PathBuf) {
     let (n, m, p, horizon, seqs) = (12usize, 2usize, 2usize, 3000usize, 12usize);
     let eye = |k: usize, s: f64| -> Vec<Vec<f64>> {
         (0..k)

@@ -7,6 +7,8 @@ mod demo_messages;
 mod discrete;
 mod evaluation;
 #[cfg(unix)]
+mod formats_hardening;
+#[cfg(unix)]
 mod hardening;
 mod helloworld;
 mod learn;
