@@ -245,6 +245,19 @@ fn write_members<F: Write + Seek>(
     Ok(index)
 }
 
+/// The longest entry name a message shows whole.
+const SHOWN_NAME: usize = 40;
+
+/// An entry name for a message: at most [`SHOWN_NAME`] characters, then `…` (a corrupt
+/// central directory can give a name of 64 KiB of binary).
+fn shown(name: &str) -> String {
+    let mut s: String = name.chars().take(SHOWN_NAME).collect();
+    if s.len() < name.len() {
+        s.push('…');
+    }
+    s
+}
+
 fn u16_at(b: &[u8], o: usize) -> Option<u16> {
     Some(u16::from_le_bytes(b.get(o..o + 2)?.try_into().ok()?))
 }
@@ -284,7 +297,8 @@ pub(crate) fn unzip_stored(b: &[u8]) -> std::result::Result<Vec<(String, &[u8])>
         let name = String::from_utf8_lossy(name).into_owned();
         if method != 0 || csize != usize_ {
             return Err(format!(
-                "entry '{name}' is compressed; only uncompressed .npz files (numpy.savez) are supported"
+                "entry '{}' is compressed; only uncompressed .npz files (numpy.savez) are supported",
+                shown(&name)
             ));
         }
         if csize == u32::MAX as usize || local == u32::MAX as usize {
@@ -299,7 +313,10 @@ pub(crate) fn unzip_stored(b: &[u8]) -> std::result::Result<Vec<(String, &[u8])>
             + u16_at(b, local + 28).ok_or_else(bad)? as usize;
         let data = b.get(start..start + csize).ok_or_else(bad)?;
         if crc32(data) != crc {
-            return Err(format!("entry '{name}' is corrupt (CRC mismatch)"));
+            return Err(format!(
+                "entry '{}' is corrupt (CRC mismatch)",
+                shown(&name)
+            ));
         }
         entries.push((name, data));
         o += 46 + name_len + extra_len + comment_len;
@@ -383,7 +400,7 @@ impl<'a> NpzReader<'a> {
                     Location::File,
                     format!(
                         "unknown array '{}' (expected {})",
-                        entry.strip_suffix(".npy").unwrap_or(entry),
+                        shown(entry.strip_suffix(".npy").unwrap_or(entry)),
                         expected.join(", ")
                     ),
                 ));
@@ -446,6 +463,41 @@ mod tests {
     fn crc32_matches_the_standard_check_value() {
         assert_eq!(crc32(b"123456789"), 0xCBF4_3926);
         assert_eq!(crc32(b""), 0);
+    }
+
+    #[test]
+    fn long_entry_names_are_shortened_in_messages() {
+        let long = "x".repeat(1000);
+        let zip = zip_stored(&[(long.clone(), b"data".to_vec())]).unwrap();
+        let path = Path::new("p.npz");
+        let e = NpzReader::new(&zip, path)
+            .unwrap()
+            .only(&["gain"])
+            .unwrap_err()
+            .to_string();
+        assert_eq!(
+            e,
+            format!(
+                "p.npz: unknown array '{}…' (expected 'gain')",
+                "x".repeat(40)
+            )
+        );
+        // A compressed entry, and one whose CRC does not match.
+        let mut b = zip.clone();
+        let method = b.len() - 22 - (46 + long.len()) + 10;
+        b[method] = 8;
+        let e = unzip_stored(&b).unwrap_err();
+        assert!(
+            e.starts_with(&format!("entry '{}…' is compressed", "x".repeat(40))),
+            "{e}"
+        );
+        let mut b = zip;
+        b[30 + long.len()] ^= 1;
+        let e = unzip_stored(&b).unwrap_err();
+        assert_eq!(
+            e,
+            format!("entry '{}…' is corrupt (CRC mismatch)", "x".repeat(40))
+        );
     }
 
     #[test]

@@ -1299,6 +1299,28 @@ mod npz_shape_tests {
             with_shape(&nat, "cov", &[4, 2, 2]),
             "p.npz: cov: expected shape (4, 1, 1), found [4, 2, 2]"
         );
+        // Empty arrays of a huge number of steps: a policy needs m, n >= 1 (so that the
+        // steps are bounded by the data), refused before anything of their size exists.
+        let steps = 1_000_000_000_000usize;
+        let mut entries = vec![(
+            "meta.npy".to_string(),
+            crate::npz::npy_strings(&["natural", "linear_gaussian"]),
+        )];
+        for (name, shape) in [
+            ("gain", vec![steps, 0, 0]),
+            ("offset", vec![steps, 0]),
+            ("cov", vec![steps, 0, 0]),
+            ("value_hessian", vec![steps, 0, 0]),
+            ("value_gradient", vec![steps, 0]),
+        ] {
+            entries.push((format!("{name}.npy"), npy::encode::<f64>(&shape, &[])));
+        }
+        let path = Path::new("p.npz");
+        let e = PolicyArrays::from_npz(&zip_stored(&entries).unwrap(), path).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "p.npz: gain: a policy needs action_dim and state_dim of at least 1, found shape [1000000000000, 0, 0]"
+        );
         // A wrong number of dimensions is named as before.
         assert_eq!(
             with_shape(&van, "state_cov", &[2, 4, 4]),

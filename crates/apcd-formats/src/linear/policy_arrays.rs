@@ -557,7 +557,8 @@ impl PolicyArrays {
     /// uncompressed zip archive, a missing or malformed `meta`, a method or kind other
     /// than a linear-Gaussian `natural` or `vanilla`, a missing array, an array that is
     /// not one of the method's (unknown members are refused, as unknown JSON fields are),
-    /// one that is not float64, or shapes that disagree. The sizes (`N`, `T+1`, `m`, `n`)
+    /// one that is not float64, shapes that disagree, no steps, no components, or an
+    /// `action_dim` or `state_dim` of 0. The sizes (`N`, `T+1`, `m`, `n`)
     /// are those most of the arrays' dimensions have (a tie goes to the size met first);
     /// the array named is the first, in the order gain, offset, cov, value_hessian,
     /// value_gradient, state_mean, state_cov, log_likelihood, that is not of those sizes.
@@ -606,6 +607,17 @@ impl PolicyArrays {
         r.only(&members)?;
         let sizes = read_sizes(&r, vanilla)?;
         let Sizes { comps, steps, m, n } = sizes.agreed(&r)?;
+        if m == 0 || n == 0 {
+            // The library has no policies of no actions or no states; and with empty arrays
+            // the number of steps would be bounded by nothing (to_file makes one per step).
+            return Err(r.err(
+                "gain",
+                format!(
+                    "a policy needs action_dim and state_dim of at least 1, found shape {:?}",
+                    sizes.arrays[0].shape
+                ),
+            ));
+        }
         if steps == 0 {
             return Err(r.err("gain", "no steps"));
         }

@@ -1,9 +1,11 @@
 //! Mutation fuzzing of every parser: model files (linear-Gaussian and discrete),
 //! demonstrations (JSON, CSV, `.npy`; real-valued and symbols) and policy files (linear and
-//! discrete). Inputs are the shipped examples and small hand-made files, mutated by a seeded
-//! stream (byte edits, interesting-number substitutions, truncation, splicing). Every input
-//! must give `Ok` or an error whose message is one line of reasonable length: no panic, no
-//! abort (an allocation failure kills the test binary), no hang.
+//! discrete, JSON and `.npz`). Inputs are the shipped examples and small hand-made files,
+//! mutated by a seeded stream (byte edits, interesting-number substitutions, truncation,
+//! splicing; for `.npz` archives also edits of the members, which are zipped again with
+//! correct CRCs so that the mutations reach the arrays). Every input must give `Ok` or an
+//! error whose message is one line of reasonable length: no panic, no abort (an allocation
+//! failure kills the test binary), no hang.
 //!
 //! The default is 100 000 inputs per parser (`APCD_FUZZ_INPUTS` sets another number, e.g.
 //! `APCD_FUZZ_INPUTS=10000000 cargo test --release -p apcd-formats --test formats -- fuzz` for a long
@@ -13,11 +15,17 @@
 use std::panic::{self, AssertUnwindSafe};
 use std::path::{Path, PathBuf};
 
+use apcd::linear::{
+    natural, vanilla, Emission, InitialState, LinearGaussianModel, LinearGaussianParams, Prior,
+    Transition,
+};
+use apcd::{Demonstrations, Steps};
 use apcd_formats::discrete::{
     parse_demonstrations as parse_symbol_demonstrations, parse_policy as parse_discrete_policy,
 };
-use apcd_formats::linear::{parse_feature_table, parse_policy};
-use apcd_formats::{parse_model, DemoFormat, FormatError};
+use apcd_formats::linear::{parse_feature_table, parse_policy, PolicyArrays};
+use apcd_formats::{parse_model, DemoFormat, FormatError, Model};
+use nalgebra::{DMatrix, DVector};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -148,8 +156,19 @@ fn mutate(rng: &mut ChaCha8Rng, base: &[u8], corpus: &[Vec<u8>]) -> Vec<u8> {
     v
 }
 
-/// Runs `parse` on `inputs()` mutations of `corpus`; every error must be one line.
+/// Runs `parse` on `inputs()` mutations of `corpus` (by [`mutate`]); every error must be
+/// one line.
 fn fuzz(name: &str, corpus: &[Vec<u8>], parse: impl Fn(&[u8]) -> Result<(), FormatError>) {
+    fuzz_with(name, corpus, mutate, parse)
+}
+
+/// [`fuzz`] with another mutator (`mutator(rng, base, corpus)` gives one input).
+fn fuzz_with(
+    name: &str,
+    corpus: &[Vec<u8>],
+    mutator: impl Fn(&mut ChaCha8Rng, &[u8], &[Vec<u8>]) -> Vec<u8>,
+    parse: impl Fn(&[u8]) -> Result<(), FormatError>,
+) {
     // The unmutated inputs must parse: otherwise the mutations explore nothing useful.
     for (i, c) in corpus.iter().enumerate() {
         if let Err(e) = parse(c) {
@@ -160,7 +179,7 @@ fn fuzz(name: &str, corpus: &[Vec<u8>], parse: impl Fn(&[u8]) -> Result<(), Form
     let (mut ok, mut rejected) = (0usize, 0usize);
     for k in 0..inputs() {
         let base = &corpus[rng.random_range(0..corpus.len())];
-        let input = mutate(&mut rng, base, corpus);
+        let input = mutator(&mut rng, base, corpus);
         let outcome = panic::catch_unwind(AssertUnwindSafe(|| parse(&input)));
         let problem = match outcome {
             Ok(Ok(())) => {
@@ -371,5 +390,330 @@ fn discrete_policy_files() {
     let corpus = vec![DISCRETE_POLICY.as_bytes().to_vec()];
     fuzz("discrete-policy", &corpus, |b| {
         parse_discrete_policy(b, Path::new("p.json")).map(|_| ())
+    });
+}
+
+// ---------------------------------------------------------------------------------------
+// `.npz` policy files: the zip reader, the `.npy` members, the shapes and the numbers.
+// ---------------------------------------------------------------------------------------
+
+/// The stored (uncompressed) entries of a zip archive, as the archives of the corpus are
+/// written (no comment, no extra fields); `None` for anything else.
+fn unzip(b: &[u8]) -> Option<Vec<(Vec<u8>, Vec<u8>)>> {
+    let u16_at = |o: usize| Some(u16::from_le_bytes(b.get(o..o + 2)?.try_into().ok()?) as usize);
+    let u32_at = |o: usize| Some(u32::from_le_bytes(b.get(o..o + 4)?.try_into().ok()?) as usize);
+    let eocd = b.len().checked_sub(22)?;
+    let (count, mut o) = (u16_at(eocd + 10)?, u32_at(eocd + 16)?);
+    let mut entries = Vec::new();
+    for _ in 0..count {
+        let (size, name_len, local) = (u32_at(o + 20)?, u16_at(o + 28)?, u32_at(o + 42)?);
+        let name = b.get(o + 46..o + 46 + name_len)?.to_vec();
+        let start = local + 30 + u16_at(local + 26)? + u16_at(local + 28)?;
+        entries.push((name, b.get(start..start + size)?.to_vec()));
+        o += 46 + name_len + u16_at(o + 30)? + u16_at(o + 32)?;
+    }
+    Some(entries)
+}
+
+/// A zip archive of stored entries with correct CRC-32s (what `numpy.savez` writes).
+fn zip(entries: &[(Vec<u8>, Vec<u8>)]) -> Vec<u8> {
+    let (mut out, mut central) = (Vec::new(), Vec::new());
+    let le16 = |v: &mut Vec<u8>, x: usize| v.extend_from_slice(&(x as u16).to_le_bytes());
+    let le32 = |v: &mut Vec<u8>, x: usize| v.extend_from_slice(&(x as u32).to_le_bytes());
+    for (name, data) in entries {
+        let (crc, offset) = (crc32fast::hash(data) as usize, out.len());
+        le32(&mut out, 0x0403_4b50);
+        for x in [20, 0, 0, 0, 0x21] {
+            le16(&mut out, x);
+        }
+        for x in [crc, data.len(), data.len()] {
+            le32(&mut out, x);
+        }
+        le16(&mut out, name.len());
+        le16(&mut out, 0);
+        out.extend_from_slice(name);
+        out.extend_from_slice(data);
+        le32(&mut central, 0x0201_4b50);
+        for x in [20, 20, 0, 0, 0, 0x21] {
+            le16(&mut central, x);
+        }
+        for x in [crc, data.len(), data.len()] {
+            le32(&mut central, x);
+        }
+        for x in [name.len(), 0, 0, 0, 0] {
+            le16(&mut central, x);
+        }
+        le32(&mut central, 0);
+        le32(&mut central, offset);
+        central.extend_from_slice(name);
+    }
+    let cd_offset = out.len();
+    out.extend_from_slice(&central);
+    le32(&mut out, 0x0605_4b50);
+    for x in [0, 0, entries.len(), entries.len()] {
+        le16(&mut out, x);
+    }
+    le32(&mut out, central.len());
+    le32(&mut out, cd_offset);
+    le16(&mut out, 0);
+    out
+}
+
+/// Numbers a policy array must not hold, or that break the checks: NaN, infinities,
+/// negative or huge variances, the extremes of `f64`.
+const NUMBERS: &[f64] = &[
+    f64::NAN,
+    f64::INFINITY,
+    f64::NEG_INFINITY,
+    0.0,
+    -0.0,
+    -1.0,
+    1e308,
+    -1e308,
+    5e-324,
+    1e-300,
+    1e300,
+];
+
+/// The member names a policy archive has or might have.
+const MEMBERS: &[&str] = &[
+    "meta.npy",
+    "gain.npy",
+    "offset.npy",
+    "cov.npy",
+    "value_hessian.npy",
+    "value_gradient.npy",
+    "state_mean.npy",
+    "state_cov.npy",
+    "log_likelihood.npy",
+    "weights.npy",
+    "gain",
+];
+
+/// Where the data of a version 1.0 `.npy` member start (after its header), if it is one.
+fn npy_data_start(member: &[u8]) -> Option<usize> {
+    if member.get(..8)? != b"\x93NUMPY\x01\x00" {
+        return None;
+    }
+    Some(10 + u16::from_le_bytes([*member.get(8)?, *member.get(9)?]) as usize)
+}
+
+/// Writes one of [`NUMBERS`] over a random entry of a float64 member's data (not the
+/// byte strings of `meta`).
+fn overwrite_number(rng: &mut ChaCha8Rng, member: &mut [u8]) {
+    let Some(start) = npy_data_start(member) else {
+        return;
+    };
+    let is_f64 = member
+        .get(10..start)
+        .is_some_and(|h| h.windows(5).any(|w| w == b"'<f8'"));
+    if is_f64 && member.len() >= start + 8 {
+        let slots = (member.len() - start) / 8;
+        let at = start + 8 * rng.random_range(0..slots);
+        let x = NUMBERS[rng.random_range(0..NUMBERS.len())];
+        member[at..at + 8].copy_from_slice(&x.to_le_bytes());
+    }
+}
+
+/// A float64 `.npy` member with one dimension of its shape changed (by one, to 0 or to 1)
+/// and data of the new size (the old data, cut or repeated): shapes that disagree between
+/// arrays, in files that are otherwise well formed.
+fn reshape(rng: &mut ChaCha8Rng, member: &[u8]) -> Option<Vec<u8>> {
+    let start = npy_data_start(member)?;
+    let header = std::str::from_utf8(member.get(10..start)?).ok()?;
+    let open = header.find("'shape': (")? + "'shape': (".len();
+    let close = open + header[open..].find(')')?;
+    let mut shape: Vec<usize> = header[open..close]
+        .split(',')
+        .map(str::trim)
+        .filter(|d| !d.is_empty())
+        .map(|d| d.parse().ok())
+        .collect::<Option<_>>()?;
+    if shape.is_empty() {
+        return None;
+    }
+    let i = rng.random_range(0..shape.len());
+    shape[i] = match rng.random_range(0..4) {
+        0 => shape[i] + 1,
+        1 => shape[i].saturating_sub(1),
+        2 => 0,
+        _ => 1,
+    };
+    let dims: Vec<String> = shape.iter().map(usize::to_string).collect();
+    let tuple = match dims.len() {
+        1 => format!("({},)", dims[0]),
+        _ => format!("({})", dims.join(", ")),
+    };
+    let old = member.get(start..)?;
+    // At most 1 MB of data: a mutated header may declare any size.
+    let len = shape
+        .iter()
+        .try_fold(8usize, |a, &d| a.checked_mul(d))
+        .filter(|&l| l <= 1 << 20)?;
+    let data: Vec<u8> = old.iter().copied().cycle().take(len).collect();
+    if data.len() < len {
+        return None;
+    }
+    let dict = format!("{{'descr': '<f8', 'fortran_order': False, 'shape': {tuple}, }}");
+    Some(npy(1, &dict, &data))
+}
+
+/// One mutation of a `.npz` archive: mostly of its members, zipped again with correct
+/// CRCs so that the mutations reach the arrays: numbers written over entries of well-formed
+/// arrays (NaN, infinities, negative variances), shapes changed consistently, members
+/// dropped, renamed, duplicated or taken from another archive, a member's bytes mutated as
+/// any file's ([`mutate`]); sometimes the archive's own bytes.
+fn mutate_npz(rng: &mut ChaCha8Rng, base: &[u8], corpus: &[Vec<u8>]) -> Vec<u8> {
+    let Some(mut entries) = unzip(base) else {
+        return mutate(rng, base, corpus);
+    };
+    if entries.is_empty() || rng.random_range(0..10) == 0 {
+        return mutate(rng, base, corpus);
+    }
+    // Only numbers: the archive stays well formed, the checks of the values are reached.
+    if rng.random_range(0..3) == 0 {
+        for _ in 0..1 + rng.random_range(0..3) {
+            let i = rng.random_range(0..entries.len());
+            overwrite_number(rng, &mut entries[i].1);
+        }
+        return zip(&entries);
+    }
+    let edits = 1 + rng.random_range(0..3);
+    for _ in 0..edits {
+        if entries.is_empty() {
+            break;
+        }
+        let i = rng.random_range(0..entries.len());
+        match rng.random_range(0..10) {
+            // The member's bytes (header dictionary, shape, data) as any file's.
+            0 | 1 => {
+                let other: Vec<Vec<u8>> = entries.iter().map(|(_, d)| d.clone()).collect();
+                entries[i].1 = mutate(rng, &entries[i].1, &other);
+            }
+            2 | 3 => overwrite_number(rng, &mut entries[i].1),
+            4 | 5 => {
+                if let Some(m) = reshape(rng, &entries[i].1) {
+                    entries[i].1 = m;
+                }
+            }
+            // Drop a member.
+            6 => {
+                entries.remove(i);
+            }
+            // Rename or duplicate a member.
+            7 => {
+                let name = MEMBERS[rng.random_range(0..MEMBERS.len())]
+                    .as_bytes()
+                    .to_vec();
+                if rng.random() {
+                    entries[i].0 = name;
+                } else {
+                    let data = entries[i].1.clone();
+                    entries.push((name, data));
+                }
+            }
+            // A member of another archive (a natural policy's array in a vanilla one).
+            _ => {
+                let other = &corpus[rng.random_range(0..corpus.len())];
+                if let Some(o) = unzip(other).filter(|o| !o.is_empty()) {
+                    let (name, data) = o[rng.random_range(0..o.len())].clone();
+                    match entries.iter_mut().find(|(n, _)| *n == name) {
+                        Some(e) => e.1 = data,
+                        None => entries.push((name, data)),
+                    }
+                }
+            }
+        }
+    }
+    let out = zip(&entries);
+    if rng.random_range(0..16) == 0 {
+        mutate(rng, &out, corpus)
+    } else {
+        out
+    }
+}
+
+/// A linear-Gaussian model of the given horizon and dimensions (zero dynamics, unit prior
+/// and emission covariances), to check a policy file against its own sizes as a library
+/// reading it without a model does.
+fn shape_model(horizon: usize, n: usize, m: usize) -> Option<LinearGaussianModel> {
+    LinearGaussianModel::new(LinearGaussianParams {
+        horizon,
+        state_dim: n,
+        action_dim: m,
+        feature_dim: 1,
+        initial: InitialState {
+            mean: DVector::zeros(n),
+            cov: DMatrix::zeros(n, n),
+        },
+        transition: Transition {
+            matrix: Steps::Constant(DMatrix::zeros(n, n + m)),
+            offset: Steps::Constant(DVector::zeros(n)),
+            cov: Steps::Constant(DMatrix::zeros(n, n)),
+        },
+        prior: Prior {
+            gain: Steps::Constant(DMatrix::zeros(m, n)),
+            offset: Steps::Constant(DVector::zeros(m)),
+            cov: Steps::Constant(DMatrix::identity(m, m)),
+        },
+        emission: Emission {
+            matrix: Steps::Constant(DMatrix::zeros(1, n + m)),
+            offset: Steps::Constant(DVector::zeros(1)),
+            cov: Steps::Constant(DMatrix::identity(1, 1)),
+        },
+    })
+    .ok()
+}
+
+/// The `.npz` archives of a natural and a vanilla policy of [`SMALL_MODEL`] (two
+/// sequences, one with missing entries), and of a vanilla policy with one component.
+fn npz_corpus() -> Vec<Vec<u8>> {
+    let Model::LinearGaussian(model) =
+        parse_model(SMALL_MODEL.as_bytes(), Path::new("m.json")).unwrap()
+    else {
+        unreachable!()
+    };
+    let seq = |z: [Option<f64>; 4]| z.iter().map(|&x| vec![x]).collect::<Vec<_>>();
+    let two = Demonstrations::new(
+        1,
+        vec![
+            seq([Some(0.0), Some(0.1), None, Some(0.3)]),
+            seq([Some(0.0), None, Some(-0.2), None]),
+        ],
+    )
+    .unwrap();
+    let one = Demonstrations::new(1, vec![seq([Some(0.5), None, None, Some(1.0)])]).unwrap();
+    let path = Path::new("p.npz");
+    vec![
+        PolicyArrays::natural(&natural(&model, &two).unwrap())
+            .unwrap()
+            .to_npz(path)
+            .unwrap(),
+        PolicyArrays::vanilla(&vanilla(&model, &two).unwrap())
+            .unwrap()
+            .to_npz(path)
+            .unwrap(),
+        PolicyArrays::vanilla(&vanilla(&model, &one).unwrap())
+            .unwrap()
+            .to_npz(path)
+            .unwrap(),
+    ]
+}
+
+/// The `.npz` policy reader (`PolicyArrays::from_npz`) and the checks of every policy
+/// file read back for a model (`PolicyFile::to_policy`, against a model of the file's
+/// own sizes, as `load_policy` without a model does): no panic, no abort, one-line errors.
+#[test]
+fn npz_policy_files() {
+    let corpus = npz_corpus();
+    let path = Path::new("p.npz");
+    fuzz_with("policy-npz", &corpus, mutate_npz, |b| {
+        let arrays = PolicyArrays::from_npz(b, path)?;
+        let file = arrays.to_file();
+        let (h, n, m) = (arrays.horizon, arrays.state_dim, arrays.action_dim);
+        if let Some(model) = shape_model(h, n, m) {
+            file.to_policy(&model, path)?;
+        }
+        Ok(())
     });
 }
