@@ -47,6 +47,7 @@ struct Top {
     components: Option<Vec<ComponentKeys>>,
 }
 
+/// The fields of a vanilla component that tell a nonlinear model's file.
 #[derive(Deserialize)]
 struct ComponentKeys {
     iterations: Option<IgnoredAny>,
@@ -54,6 +55,7 @@ struct ComponentKeys {
     steps: Option<Vec<StepKeys>>,
 }
 
+/// The fields of a step that tell a nonlinear model's file.
 #[derive(Deserialize)]
 struct StepKeys {
     nominal_state: Option<IgnoredAny>,

@@ -260,9 +260,13 @@ struct Sizes {
 /// One of the sizes of [`Sizes`], as a dimension of an array names it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Dim {
+    /// `N`, the components (vanilla).
     Comps,
+    /// `T + 1`, the steps.
     Steps,
+    /// `m`, the action dimension.
     M,
+    /// `n`, the state dimension.
     N,
 }
 
