@@ -218,6 +218,12 @@ pub fn integers(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<(Vec<usize>, Vec
     Ok((ro.shape().to_vec(), ro.as_slice()?.to_vec()))
 }
 
+/// The bytes of a file without a leading UTF-8 byte-order mark, which the formats' readers
+/// skip too (the kind of a file is read from them before its reader is chosen).
+pub fn without_bom(bytes: &[u8]) -> &[u8] {
+    bytes.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(bytes)
+}
+
 /// A shape error naming the field (and step).
 pub fn shape_error(what: &str, step: Option<usize>, message: String) -> PyErr {
     let at = step.map(|t| format!(" at step {t}")).unwrap_or_default();

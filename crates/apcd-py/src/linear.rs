@@ -20,7 +20,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::arrays::{
     floats, matrix_arg, matrix_steps, push_rows, push_view, shape_error, to_numpy,
-    unmasked_demonstrations, vector_arg, vector_steps, Floats,
+    unmasked_demonstrations, vector_arg, vector_steps, without_bom, Floats,
 };
 use crate::discrete;
 use crate::errors::{model_error, type_name, LibResult, Place};
@@ -1513,7 +1513,7 @@ pub fn load_policy(
             source,
         })
     })?;
-    let json = serde_json::from_slice::<serde_json::Value>(&bytes).ok();
+    let json = serde_json::from_slice::<serde_json::Value>(without_bom(&bytes)).ok();
     let is_discrete = json
         .as_ref()
         .and_then(|v| v.get("kind").and_then(|k| k.as_str()))

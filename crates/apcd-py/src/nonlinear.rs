@@ -508,12 +508,15 @@ pub(crate) fn read_model(py: Python<'_>, path: &Path) -> PyResult<Option<Py<PyAn
             source,
         })
     })?;
-    let Some(json) = serde_json::from_slice::<Value>(&bytes).ok().filter(|v| {
-        matches!(
-            v.get("kind").and_then(Value::as_str),
-            Some(KIND_PLANAR_ARM | KIND_PENDULUM)
-        )
-    }) else {
+    let Some(json) = serde_json::from_slice::<Value>(crate::arrays::without_bom(&bytes))
+        .ok()
+        .filter(|v| {
+            matches!(
+                v.get("kind").and_then(Value::as_str),
+                Some(KIND_PLANAR_ARM | KIND_PENDULUM)
+            )
+        })
+    else {
         return Ok(None);
     };
     let model = py

@@ -319,3 +319,24 @@ def test_simulate_defaults_are_apcd_rollout_defaults(apcd_bin, point_mass, grid_
     most_likely = apcd.simulate(grid_world["model"], apcd.load_policy(tmp_path / "discrete.json"),
                                 runs=5, seed=9, mean_actions=True)
     assert not np.array_equal(most_likely["actions"], sim["actions"])
+
+
+def test_files_with_a_byte_order_mark_are_read(point_mass, grid_world, tmp_path):
+    """JSON model and policy files that start with a UTF-8 byte-order mark (as some Windows
+    editors write them) are read as without it, for every kind: the kind is detected after
+    the mark, so a discrete file is not sent to the linear-Gaussian reader."""
+    bom = b"\xef\xbb\xbf"
+    for name, case in [("linear", point_mass), ("discrete", grid_world)]:
+        model_file = tmp_path / f"{name}_model.json"
+        model_file.write_bytes(bom + case["model_path"].read_bytes())
+        model = apcd.load_model(model_file)
+        assert model.to_json() == case["model"].to_json()
+        pol = apcd.natural(case["model"], case["demos"])
+        pol.save(tmp_path / f"{name}.json")
+        marked = tmp_path / f"{name}_bom.json"
+        marked.write_bytes(bom + (tmp_path / f"{name}.json").read_bytes())
+        assert apcd.load_policy(marked).to_json() == pol.to_json()
+        assert apcd.load_policy(marked, model).to_json() == pol.to_json()
+    arm_file = tmp_path / "arm.json"
+    arm_file.write_bytes(bom + (point_mass["dir"].parent / "arm" / "model.json").read_bytes())
+    assert apcd.load_model(arm_file).kind == "planar_arm"
