@@ -10,6 +10,7 @@ mod cv;
 mod evaluate;
 mod learn;
 mod output_dir;
+mod outputs;
 mod progress;
 mod reproduce;
 mod rollout;

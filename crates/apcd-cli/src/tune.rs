@@ -64,6 +64,10 @@ pub fn parse_params(list: &str, option: &str) -> anyhow::Result<Vec<TuneParam>> 
 }
 
 pub fn run(args: &Args) -> anyhow::Result<()> {
+    crate::outputs::refuse_same_file(&[
+        ("--out", Some(args.out.as_path())),
+        ("--report", args.report.as_deref()),
+    ])?;
     let params = parse_params(&args.params, "--params")?;
     let model = match read_model(&args.model)? {
         Model::LinearGaussian(m) => m,

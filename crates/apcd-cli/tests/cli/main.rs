@@ -18,3 +18,4 @@ mod reproduce;
 mod reproduce_hardening;
 mod rollout;
 mod rollout_io;
+mod second_hardening;
