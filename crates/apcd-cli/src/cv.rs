@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Context};
 
-use apcd::evaluation::{cross_validate, CvSettings, DemoScore, Method, TuneSettings};
+use apcd::evaluation::{cross_validate, CvSettings, DemoScore, Method, ScoreSummary, TuneSettings};
 use apcd_formats::linear::read_demonstrations_for;
 use apcd_formats::{read_model, Model};
 
@@ -22,7 +22,8 @@ Report (JSON, atomically to --out):
  \"demos\": [{log_likelihood, log_likelihood_se, rmse_mean_path, rmse_from_start, steps,
              \"demo\", \"fold\", \"tuned\": {name: value}}, ... one per demonstration],
  \"mean_log_likelihood_per_step\", \"mean_rmse\" (mean rmse_from_start),
- \"mean_rmse_mean_path\"}";
+ \"mean_rmse_mean_path\"}
+The means are over the sequences with an observed entry, as in `apcd evaluate`.";
 
 /// `apcd cv` options.
 #[derive(Debug, clap::Args)]
@@ -98,7 +99,12 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     })?;
     let folds = args.folds.unwrap_or(demos.len());
     let refs: Vec<&DemoScore> = held.iter().map(|h| &h.score).collect();
-    let (ll, rmse, rmse_mean) = summary(&refs);
+    let ScoreSummary {
+        mean_log_likelihood_per_step: ll,
+        mean_rmse: rmse,
+        mean_rmse_mean_path: rmse_mean,
+        ..
+    } = summary(&refs, &args.demos)?;
     let method_name = match method {
         Method::Natural => "natural",
         Method::Vanilla => "vanilla",

@@ -1,10 +1,12 @@
 //! `apcd evaluate`: score a learned policy on (held-out) demonstrations.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context};
 
-use apcd::evaluation::{evaluate, DemoScore, EvalPolicy, ParticleSettings};
+use apcd::evaluation::{
+    evaluate, summarize_scores, DemoScore, EvalPolicy, ParticleSettings, ScoreSummary,
+};
 use apcd_formats::linear::{read_demonstrations_for, read_policy_for, LoadedPolicy};
 use apcd_formats::{read_model, Model};
 
@@ -28,7 +30,10 @@ Report (JSON, atomically to --out, else standard output):
 {\"demos\": [{log_likelihood, log_likelihood_se, rmse_mean_path, rmse_from_start, steps}, ...],
  \"mean_log_likelihood_per_step\": sum log p / sum steps,
  \"mean_rmse\": mean rmse_from_start, \"mean_rmse_mean_path\": mean rmse_mean_path,
- \"method\", \"exact\"}";
+ \"method\", \"exact\"}
+A sequence with no observed entry has null RMSEs and is left out of the means (one note
+on standard error names it); if no sequence has an observed entry the report is refused
+(exit 1, nothing written).";
 
 /// `apcd evaluate` options.
 #[derive(Debug, clap::Args)]
@@ -90,6 +95,7 @@ pub fn score_json(
         "log_likelihood_se".into(),
         serde_json::json!(s.log_likelihood_se),
     );
+    // `null` for a sequence with nothing observed (it has no RMSE).
     o.insert("rmse_mean_path".into(), serde_json::json!(s.rmse_mean_path));
     o.insert(
         "rmse_from_start".into(),
@@ -100,17 +106,32 @@ pub fn score_json(
     serde_json::Value::Object(o)
 }
 
-/// The summary fields: `mean_log_likelihood_per_step` (Σ log p / Σ steps), `mean_rmse`
-/// (mean `rmse_from_start`), `mean_rmse_mean_path`.
-pub fn summary(scores: &[&DemoScore]) -> (f64, f64, f64) {
-    let ll: f64 = scores.iter().map(|s| s.log_likelihood).sum();
-    let steps: usize = scores.iter().map(|s| s.steps).sum();
-    let k = scores.len() as f64;
-    (
-        ll / steps.max(1) as f64,
-        scores.iter().map(|s| s.rmse_from_start).sum::<f64>() / k,
-        scores.iter().map(|s| s.rmse_mean_path).sum::<f64>() / k,
-    )
+/// The summary fields over the demonstrations with an observed entry
+/// ([`summarize_scores`]); the ones left out are named in one line on standard error.
+/// `demos` names the demonstrations file.
+///
+/// # Errors
+/// No demonstration has an observed entry (the report would be empty).
+pub fn summary(scores: &[&DemoScore], demos: &Path) -> anyhow::Result<ScoreSummary> {
+    let s =
+        summarize_scores(scores.iter().copied()).with_context(|| demos.display().to_string())?;
+    if !s.skipped.is_empty() {
+        let k = s.skipped.len();
+        eprintln!(
+            "apcd: note: {} {} of {} {} no observed entry, left out of the means ({} of {} sequences scored)",
+            if k == 1 { "sequence" } else { "sequences" },
+            s.skipped
+                .iter()
+                .map(usize::to_string)
+                .collect::<Vec<_>>()
+                .join(", "),
+            demos.display(),
+            if k == 1 { "has" } else { "have" },
+            s.scored,
+            s.scored + k,
+        );
+    }
+    Ok(s)
 }
 
 /// Writes `json` atomically to `out`, or to standard output.
@@ -163,7 +184,12 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     };
     let scores = scores.with_context(what)?;
     let refs: Vec<&DemoScore> = scores.iter().collect();
-    let (ll, rmse, rmse_mean) = summary(&refs);
+    let ScoreSummary {
+        mean_log_likelihood_per_step: ll,
+        mean_rmse: rmse,
+        mean_rmse_mean_path: rmse_mean,
+        ..
+    } = summary(&refs, &args.demos)?;
     let report = serde_json::json!({
         "method": policy.method(),
         "exact": exact,

@@ -31,26 +31,101 @@ pub struct DemoScore {
     /// Its standard error (0 when exact).
     pub log_likelihood_se: f64,
     /// The RMSE between the features of the noise-free closed loop from `m_0` (the mean
-    /// rollout of a linear-Gaussian policy) and the demonstration.
-    pub rmse_mean_path: f64,
-    /// The RMSE of the noise-free closed loop started at `E[x_0 | z_0]`.
-    pub rmse_from_start: f64,
+    /// rollout of a linear-Gaussian policy) and the demonstration; `None` when the
+    /// demonstration has no observed entry (there is nothing to compare).
+    pub rmse_mean_path: Option<f64>,
+    /// The RMSE of the noise-free closed loop started at `E[x_0 | z_0]`; `None` when the
+    /// demonstration has no observed entry.
+    pub rmse_from_start: Option<f64>,
     /// The number of steps with at least one observed feature.
     pub steps: usize,
 }
 
+/// The averages of a report over scored demonstrations ([`summarize_scores`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScoreSummary {
+    /// `Σ_n log p(Z^n; π) / Σ_n steps_n` over the demonstrations with an observed entry.
+    pub mean_log_likelihood_per_step: f64,
+    /// The mean of `rmse_from_start` over the demonstrations with an observed entry.
+    pub mean_rmse: f64,
+    /// The mean of `rmse_mean_path` over the demonstrations with an observed entry.
+    pub mean_rmse_mean_path: f64,
+    /// How many demonstrations the averages are over.
+    pub scored: usize,
+    /// The positions (0-based, in the order given) of the demonstrations left out because
+    /// none of their entries is observed.
+    pub skipped: Vec<usize>,
+}
+
+/// The report's averages (docs/derivation.md §8.5) over the demonstrations that have at
+/// least one observed entry: `Σ log p / Σ steps`, the mean `rmse_from_start` and the mean
+/// `rmse_mean_path`. A demonstration with nothing observed has no RMSE and contributes
+/// `log p = 0` over 0 steps; it is left out and listed in [`ScoreSummary::skipped`]
+/// (callers say so), instead of making every mean undefined.
+///
+/// # Errors
+/// [`Error::Invalid`] when no demonstration has an observed entry (the report would have
+/// nothing in it), or when there are no scores at all.
+pub fn summarize_scores<'a>(
+    scores: impl IntoIterator<Item = &'a DemoScore>,
+) -> Result<ScoreSummary> {
+    let mut skipped = Vec::new();
+    let (mut ll, mut steps, mut rmse, mut rmse_mean, mut scored) = (0.0, 0usize, 0.0, 0.0, 0usize);
+    let mut total = 0usize;
+    for (i, s) in scores.into_iter().enumerate() {
+        total += 1;
+        match (s.steps, s.rmse_from_start, s.rmse_mean_path) {
+            (k, Some(from), Some(mean)) if k > 0 => {
+                ll += s.log_likelihood;
+                steps += k;
+                rmse += from;
+                rmse_mean += mean;
+                scored += 1;
+            }
+            _ => skipped.push(i),
+        }
+    }
+    if scored == 0 {
+        return Err(Error::Invalid {
+            what: "demonstrations".into(),
+            step: None,
+            message: match total {
+                0 => "none to score".into(),
+                1 => "the only sequence has no observed entry; the report would have nothing in it"
+                    .into(),
+                _ => format!(
+                    "none of the {total} sequences has an observed entry; the report would have nothing in it"
+                ),
+            },
+        });
+    }
+    let k = scored as f64;
+    Ok(ScoreSummary {
+        mean_log_likelihood_per_step: ll / steps as f64,
+        mean_rmse: rmse / k,
+        mean_rmse_mean_path: rmse_mean / k,
+        scored,
+        skipped,
+    })
+}
+
+/// The RMSE of the noise-free closed loop from `x0` against demonstration `seq`
+/// ([`feature_rmse`] of [`noise_free_closed_loop`]); `None` when nothing of it is observed.
 fn rmse_from<P>(
     model: &LinearGaussianModel,
     policy: &P,
     x0: &DVector<f64>,
     demos: &Demonstrations,
     seq: usize,
-) -> f64
+) -> Option<f64>
 where
     P: Policy<State = DVector<f64>, Action = DVector<f64>> + ?Sized,
 {
+    if observed_steps(demos, seq) == 0 {
+        return None;
+    }
     let (xs, us) = noise_free_closed_loop(model, policy, x0);
-    feature_rmse(&feature_path(model, &xs, &us), demos, seq)
+    Some(feature_rmse(&feature_path(model, &xs, &us), demos, seq))
 }
 
 /// Scores every demonstration under a learned policy (docs/derivation.md §8.5): its
@@ -224,4 +299,41 @@ pub fn cross_validate(
         .into_iter()
         .map(|h| h.expect("every demonstration is in a fold"))
         .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{summarize_scores, DemoScore};
+
+    fn score(ll: f64, rmse: Option<(f64, f64)>, steps: usize) -> DemoScore {
+        DemoScore {
+            log_likelihood: ll,
+            log_likelihood_se: 0.0,
+            rmse_mean_path: rmse.map(|r| r.0),
+            rmse_from_start: rmse.map(|r| r.1),
+            steps,
+        }
+    }
+
+    #[test]
+    fn the_means_leave_out_sequences_with_nothing_observed() {
+        let scores = [
+            score(-3.0, Some((1.0, 0.5)), 2),
+            score(0.0, None, 0),
+            score(-9.0, Some((3.0, 1.5)), 4),
+        ];
+        let s = summarize_scores(&scores).unwrap();
+        // (-3 - 9) / (2 + 4); (0.5 + 1.5) / 2; (1 + 3) / 2.
+        assert_eq!(s.mean_log_likelihood_per_step, -2.0);
+        assert_eq!(s.mean_rmse, 1.0);
+        assert_eq!(s.mean_rmse_mean_path, 2.0);
+        assert_eq!((s.scored, s.skipped), (2, vec![1]));
+    }
+
+    #[test]
+    fn a_summary_with_nothing_observed_is_an_error() {
+        let e = summarize_scores(&[score(0.0, None, 0), score(0.0, None, 0)]).unwrap_err();
+        assert!(e.to_string().contains("none of the 2 sequences"), "{e}");
+        assert!(summarize_scores(&[]).is_err());
+    }
 }

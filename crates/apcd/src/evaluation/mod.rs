@@ -20,6 +20,9 @@ pub use closed_loop::{
     closed_loop_log_likelihood, feature_path, feature_rmse, log_evidence, noise_free_closed_loop,
     observed_steps, posterior_initial_mean, prior_policy,
 };
-pub use cv::{cross_validate, evaluate, CvSettings, DemoScore, EvalPolicy, HeldOut, Method};
+pub use cv::{
+    cross_validate, evaluate, summarize_scores, CvSettings, DemoScore, EvalPolicy, HeldOut, Method,
+    ScoreSummary,
+};
 pub use particle::{particle_log_likelihood, ParticleEstimate, ParticleSettings};
 pub use tune::{apply_params, tune, EvidenceCache, TuneParam, TuneResult, TuneSettings};
