@@ -75,19 +75,17 @@ fn config(args: &Args) -> anyhow::Result<(ArmSetup, ArmConfig)> {
         setup.demo_pool = m / 2;
     }
     cfg.check(&setup)?;
-    if args.threads == Some(0) {
-        bail!("--threads must be at least 1");
-    }
     Ok((setup, cfg))
 }
 
 /// Runs the arm experiment with the options of `apcd reproduce` and writes
 /// `arm_teacher.json`, `arm_results.json`, `arm_results.csv`, `arm.png` and `arm.svg`
-/// into `--out`.
-pub fn run(args: &Args) -> anyhow::Result<()> {
+/// into `--out`, on `threads` worker threads (0: one per core; checked by
+/// [`crate::reproduce::worker_threads`]).
+pub fn run(args: &Args, threads: usize) -> anyhow::Result<()> {
     let (setup, cfg) = config(args)?;
     let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(args.threads.unwrap_or(0))
+        .num_threads(threads)
         .build()
         .context("cannot start the worker threads")?;
     let progress = Progress::new("reproduce --experiment arm", "solves")?;

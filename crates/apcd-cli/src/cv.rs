@@ -6,7 +6,6 @@ use anyhow::{bail, Context};
 
 use apcd::evaluation::{cross_validate, CvSettings, DemoScore, Method, ScoreSummary, TuneSettings};
 use apcd_formats::linear::read_demonstrations_for;
-use apcd_formats::{read_model, Model};
 
 use crate::evaluate::{emit, score_json, summary, ParticleArgs};
 use crate::learn::Method as LearnMethod;
@@ -56,14 +55,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         Some(list) => crate::tune::parse_params(list, "--tune")?,
         None => Vec::new(),
     };
-    let model = match read_model(&args.model)? {
-        Model::LinearGaussian(m) => m,
-        other => bail!(
-            "{}: `apcd cv` needs a linear-Gaussian model, found \"{}\"",
-            args.model.display(),
-            other.kind()
-        ),
-    };
+    let model = crate::evaluate::read_linear_gaussian(&args.model, "cv")?;
     let demos = read_demonstrations_for(&args.demos, model.feature_dim(), model.horizon())?;
     if let Some(k) = args.folds {
         if k < 2 || k > demos.len() {

@@ -2,13 +2,14 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{bail, Context};
+use anyhow::Context;
 
 use apcd::evaluation::{
     evaluate, summarize_scores, DemoScore, EvalPolicy, ParticleSettings, ScoreSummary,
 };
+use apcd::linear::LinearGaussianModel;
 use apcd_formats::linear::{read_demonstrations_for, read_policy_for, LoadedPolicy};
-use apcd_formats::{read_model, Model};
+use apcd_formats::{limits, read_model, Model, KIND_LINEAR_GAUSSIAN};
 
 pub const LONG_ABOUT: &str = "\
 Score a policy written by `apcd learn` on demonstrations (typically ones it was not
@@ -54,31 +55,42 @@ pub struct Args {
     pub particles: ParticleArgs,
 }
 
-/// The particle filter's settings (vanilla policies).
+/// The particle filter's settings (vanilla policies). The counts are parsed as any
+/// integer (negative ones too) so that [`ParticleArgs::settings`] can name what is wrong.
 #[derive(Debug, Clone, clap::Args)]
 pub struct ParticleArgs {
-    /// Particles per replica of the particle filter (vanilla policies).
-    #[arg(long, value_name = "P", default_value_t = 500)]
-    pub particles: usize,
-    /// Independent replicas of the particle filter (at least 2; the standard error).
-    #[arg(long, value_name = "R", default_value_t = 4)]
-    pub replicas: usize,
+    /// Particles per replica of the particle filter (vanilla policies; at most 1000000).
+    #[arg(
+        long,
+        value_name = "P",
+        default_value_t = 500,
+        allow_negative_numbers = true
+    )]
+    pub particles: i128,
+    /// Independent replicas of the particle filter (at least 2, the standard error; at most
+    /// 10000).
+    #[arg(
+        long,
+        value_name = "R",
+        default_value_t = 4,
+        allow_negative_numbers = true
+    )]
+    pub replicas: i128,
     /// The seed of the particle filter.
     #[arg(long, value_name = "S", default_value_t = 0)]
     pub seed: u64,
 }
 
 impl ParticleArgs {
+    /// The settings, each count within its limit ([`limits::check_particles`],
+    /// [`limits::check_replicas`]) before anything is allocated.
+    ///
+    /// # Errors
+    /// A count out of its range, naming the flag, the value and the limit.
     pub fn settings(&self) -> anyhow::Result<ParticleSettings> {
-        if self.particles == 0 {
-            bail!("--particles: must be at least 1");
-        }
-        if self.replicas < 2 {
-            bail!("--replicas: must be at least 2 (the standard error needs two)");
-        }
         Ok(ParticleSettings {
-            particles: self.particles,
-            replicas: self.replicas,
+            particles: limits::check_particles("--particles", self.particles)?,
+            replicas: limits::check_replicas("--replicas", self.replicas)?,
             seed: self.seed,
         })
     }
@@ -153,16 +165,38 @@ pub fn emit(out: Option<&PathBuf>, json: &serde_json::Value) -> anyhow::Result<S
     }
 }
 
+/// Reads `path` as the linear-Gaussian model that `apcd {command}` needs. Any other
+/// kind, known (`discrete`, `planar_arm`, `pendulum`) or not, is one line naming the only
+/// kind accepted and the one found, instead of the model reader's list of every kind it
+/// reads.
+///
+/// # Errors
+/// Another kind of model; an unreadable or invalid model file.
+pub fn read_linear_gaussian(path: &Path, command: &str) -> anyhow::Result<LinearGaussianModel> {
+    let refuse = |kind: &str| {
+        anyhow::anyhow!(
+            "{}: `apcd {command}` needs a linear-Gaussian model (\"kind\": \"{KIND_LINEAR_GAUSSIAN}\", or no \"kind\"), found \"{kind}\"",
+            path.display()
+        )
+    };
+    // The kind first, from the file's top-level object (a file that is not one is left
+    // to the reader's own messages).
+    let kind = std::fs::read(path)
+        .ok()
+        .and_then(|bytes| serde_json::from_slice::<serde_json::Value>(&bytes).ok())
+        .and_then(|v| v.get("kind").and_then(|k| k.as_str().map(str::to_owned)));
+    if let Some(kind) = kind.filter(|k| k != KIND_LINEAR_GAUSSIAN) {
+        return Err(refuse(&kind));
+    }
+    match read_model(path)? {
+        Model::LinearGaussian(m) => Ok(m),
+        other => Err(refuse(other.kind())),
+    }
+}
+
 pub fn run(args: &Args) -> anyhow::Result<()> {
     let particles = args.particles.settings()?;
-    let model = match read_model(&args.model)? {
-        Model::LinearGaussian(m) => m,
-        other => bail!(
-            "{}: `apcd evaluate` needs a linear-Gaussian model, found \"{}\"",
-            args.model.display(),
-            other.kind()
-        ),
-    };
+    let model = read_linear_gaussian(&args.model, "evaluate")?;
     let policy = read_policy_for(&args.policy, &model)?;
     let demos = read_demonstrations_for(&args.demos, model.feature_dim(), model.horizon())?;
     let what = || {

@@ -8,7 +8,7 @@ use apcd_experiment::figures::{figure2, figure3_with_rows, figure4, SweepFigure,
 use apcd_experiment::report::{fmt_scientific, legend, population_ce_is_infinite};
 use apcd_experiment::setup::PaperSetup;
 use apcd_experiment::sweep::{self, features, positions, SweepConfig, SweepOutput};
-use apcd_formats::write_atomic;
+use apcd_formats::{limits, write_atomic};
 use serde::Serialize;
 
 use crate::output_dir::OutputDir;
@@ -36,7 +36,9 @@ the full sweep (sigma2 = 1e0..1e6, N = 1,2,3,5,10,20,50); --quick runs sigma2 = 
 N = 1,3,10 with at most 4 subsets each. Each value of --sigma2 and --n may be given once (a
 repeated value is an error). Figure 3 shows the policies at sigma2 = 1e4, N = 3; a sweep
 without both draws no figure 3, says so, and removes the figure 3 of an earlier run from
---out. Results are identical for any --threads and for the same --seed.
+--out. Results are identical for any --threads and for the same --seed; --threads is at
+most 4 per available core and at most 256 (a count above the cores is a warning: the
+extra threads only slow the run down).
 
 --out is checked before the computation (it must be a directory, or a new name, that can be
 written); the files are assembled in a temporary directory and moved into place at the end,
@@ -90,9 +92,9 @@ pub struct Args {
     /// Leave out the evidence-tuned rows (sigma2 = auto).
     #[arg(long)]
     pub no_auto: bool,
-    /// Worker threads (default: one per core).
-    #[arg(long, value_name = "K")]
-    pub threads: Option<usize>,
+    /// Worker threads (default: one per core; at most 4 per core and 256).
+    #[arg(long, value_name = "K", allow_negative_numbers = true)]
+    pub threads: Option<i128>,
 }
 
 #[derive(Serialize)]
@@ -148,9 +150,6 @@ pub(crate) fn count(k: usize, one: &str, many: &str) -> String {
 /// core). The sweep's own checks ([`SweepConfig::check`]) run later, on the worker pool
 /// (its memory estimate counts the threads); here only what concerns the flags together.
 fn config(args: &Args) -> anyhow::Result<(PaperSetup, SweepConfig)> {
-    if args.threads == Some(0) {
-        bail!("--threads must be at least 1");
-    }
     let mut cfg = if args.quick {
         SweepConfig::quick(args.seed)
     } else {
@@ -167,10 +166,10 @@ fn config(args: &Args) -> anyhow::Result<(PaperSetup, SweepConfig)> {
     }
     cfg.highlight = FIGURE3;
     cfg.auto = !args.no_auto;
-    let mut setup = PaperSetup::default();
+    let setup = args
+        .experiments
+        .map_or_else(PaperSetup::default, PaperSetup::with_experiments);
     if let Some(m) = args.experiments {
-        setup.experiments = m;
-        setup.demo_pool = m / 2;
         // A default N list that the smaller pool cannot serve: the fix is --n, not N.
         if args.n.is_none() && m >= 2 {
             if let Some(&n) = cfg.n.iter().find(|&&n| n > setup.demo_pool) {
@@ -261,13 +260,30 @@ fn write_outputs(
     Ok(written)
 }
 
+/// The number of worker threads of `--threads` (0: one per core), checked before any work
+/// ([`limits::check_threads`]: at least 1, at most [`limits::thread_limit`]); a count above
+/// the available cores is one warning line on standard error.
+///
+/// # Errors
+/// A count out of its range, naming `--threads`, the limit and the cores.
+pub(crate) fn worker_threads(threads: Option<i128>) -> anyhow::Result<usize> {
+    let Some(k) = threads else {
+        return Ok(0);
+    };
+    if let Some(warning) = limits::check_threads("--threads", k)? {
+        eprintln!("apcd: warning: {warning}");
+    }
+    Ok(k as usize)
+}
+
 pub fn run(args: &Args) -> anyhow::Result<()> {
+    let threads = worker_threads(args.threads)?;
     if args.experiment == Experiment::Arm {
-        return crate::arm::run(args);
+        return crate::arm::run(args, threads);
     }
     let (setup, cfg) = config(args)?;
     let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(args.threads.unwrap_or(0))
+        .num_threads(threads)
         .build()
         .context("cannot start the worker threads")?;
     pool.install(|| cfg.check(&setup))?;

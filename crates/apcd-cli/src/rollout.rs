@@ -10,7 +10,7 @@ use apcd::nonlinear::{self, NonlinearModel};
 use apcd_formats::discrete as dfiles;
 use apcd_formats::linear::{read_policy_for, LoadedPolicy, RolloutLayout};
 use apcd_formats::nonlinear::{read_nonlinear_model, read_nonlinear_policy};
-use apcd_formats::{read_model, write_rollout_blocks, Model, RolloutBlock, RolloutSpec};
+use apcd_formats::{limits, read_model, write_rollout_blocks, Model, RolloutBlock, RolloutSpec};
 
 pub const LONG_ABOUT: &str = "\
 Simulate R closed-loop runs of a policy written by `apcd learn` in the model it was
@@ -69,9 +69,10 @@ pub struct Args {
     /// The policy file written by `apcd learn` (natural or vanilla).
     #[arg(long, value_name = "FILE")]
     pub policy: PathBuf,
-    /// The number of runs R.
-    #[arg(long, value_name = "R")]
-    pub runs: usize,
+    /// The number of runs R (parsed as any integer, so that a negative one is named by the
+    /// validation).
+    #[arg(long, value_name = "R", allow_negative_numbers = true)]
+    pub runs: i128,
     /// The seed of the noise.
     #[arg(long, value_name = "S")]
     pub seed: u64,
@@ -92,15 +93,14 @@ fn plural(n: usize, word: &str) -> String {
 }
 
 pub fn run(args: &Args) -> anyhow::Result<()> {
-    if args.runs == 0 {
-        bail!("--runs: must be at least 1");
-    }
+    // At least one run; the most is set by the free disk space ([`check_disk`]).
+    let runs = limits::check_count("--runs", args.runs, 1, usize::MAX, "runs")?;
     if let Some(model) = read_nonlinear_model(&args.model)? {
-        return run_nonlinear(args, &model);
+        return run_nonlinear(args, runs, &model);
     }
     let model = match read_model(&args.model)? {
         Model::LinearGaussian(m) => m,
-        Model::Discrete(m) => return run_discrete(args, &m),
+        Model::Discrete(m) => return run_discrete(args, runs, &m),
         other => bail!(
             "{}: `apcd rollout` cannot simulate a \"{}\" model",
             args.model.display(),
@@ -111,7 +111,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     let sim = Simulator::new(&model);
     let mode = mode(args);
     let spec = float_spec(
-        args,
+        runs,
         model.horizon(),
         [model.state_dim(), model.action_dim(), model.feature_dim()],
     );
@@ -128,6 +128,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     })?;
     summary(
         args,
+        runs,
         &method(&policy, false),
         model.horizon(),
         !args.sample,
@@ -138,11 +139,11 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
 
 /// `apcd rollout` for a `planar_arm` or `pendulum` model: the policy file's affine policy
 /// through the nonlinear dynamics ([`nonlinear::simulate`]).
-fn run_nonlinear(args: &Args, model: &NonlinearModel) -> anyhow::Result<()> {
+fn run_nonlinear(args: &Args, runs: usize, model: &NonlinearModel) -> anyhow::Result<()> {
     let policy = read_nonlinear_policy(&args.policy, model)?;
     let mode = mode(args);
     let spec = float_spec(
-        args,
+        runs,
         model.horizon(),
         [model.state_dim(), model.action_dim(), model.feature_dim()],
     );
@@ -176,6 +177,7 @@ fn run_nonlinear(args: &Args, model: &NonlinearModel) -> anyhow::Result<()> {
     })?;
     summary(
         args,
+        runs,
         &method(&policy, true),
         model.horizon(),
         !args.sample,
@@ -187,13 +189,13 @@ fn run_nonlinear(args: &Args, model: &NonlinearModel) -> anyhow::Result<()> {
 /// `apcd rollout` for a discrete model: the policy file's policy (for V-APCD the
 /// mixture) sampled in the closed loop, run `r` from its own ChaCha8 stream
 /// ([`discrete::simulate_runs`]); states, actions and features as int64 `(R, T+1)`.
-fn run_discrete(args: &Args, model: &DiscreteModel) -> anyhow::Result<()> {
+fn run_discrete(args: &Args, runs: usize, model: &DiscreteModel) -> anyhow::Result<()> {
     let policy = dfiles::read_policy_for(&args.policy, model)?;
     // For the summary line (the file is small; read_policy_for checked it).
     let file = dfiles::read_policy(&args.policy)?;
     let steps = model.horizon() + 1;
     let spec = RolloutSpec {
-        runs: args.runs,
+        runs,
         steps,
         tails: [vec![], vec![], vec![]],
     };
@@ -220,14 +222,14 @@ fn run_discrete(args: &Args, model: &DiscreteModel) -> anyhow::Result<()> {
             plural(v.components.len(), "component")
         ),
     };
-    summary(args, &method, model.horizon(), false, layout);
+    summary(args, runs, &method, model.horizon(), false, layout);
     Ok(())
 }
 
 /// The float64 arrays `(R, T+1, n)`, `(R, T+1, m)`, `(R, T+1, p)`.
-fn float_spec(args: &Args, horizon: usize, dims: [usize; 3]) -> RolloutSpec {
+fn float_spec(runs: usize, horizon: usize, dims: [usize; 3]) -> RolloutSpec {
     RolloutSpec {
-        runs: args.runs,
+        runs,
         steps: horizon + 1,
         tails: dims.map(|d| vec![d]),
     }
@@ -254,7 +256,7 @@ fn check_disk(args: &Args, spec: &RolloutSpec, element: usize) -> anyhow::Result
         if bytes > free as u128 {
             bail!(
                 "--runs {}: the rollout would need {} of disk space, more than is free where --out is",
-                args.runs,
+                spec.runs,
                 human_bytes(bytes)
             );
         }
@@ -335,10 +337,17 @@ fn method(policy: &LoadedPolicy, nonlinear: bool) -> String {
 }
 
 /// The summary line on standard error (`mean`: the actions are the policy's means).
-fn summary(args: &Args, method: &str, horizon: usize, mean: bool, layout: RolloutLayout) {
+fn summary(
+    args: &Args,
+    runs: usize,
+    method: &str,
+    horizon: usize,
+    mean: bool,
+    layout: RolloutLayout,
+) {
     eprintln!(
         "apcd: rollout of {method}, {} x {} steps, {} actions, seed {} -> {}{}",
-        plural(args.runs, "run"),
+        plural(runs, "run"),
         horizon + 1,
         if mean { "mean" } else { "sampled" },
         args.seed,

@@ -6,7 +6,6 @@ use anyhow::{bail, Context};
 
 use apcd::evaluation::{tune, TuneParam, TuneSettings};
 use apcd_formats::linear::{read_demonstrations_for, write_model};
-use apcd_formats::{read_model, Model};
 
 pub const LONG_ABOUT: &str = "\
 Maximise the evidence sum_n log p(Z^n) of the demonstrations under the model's prior
@@ -69,14 +68,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         ("--report", args.report.as_deref()),
     ])?;
     let params = parse_params(&args.params, "--params")?;
-    let model = match read_model(&args.model)? {
-        Model::LinearGaussian(m) => m,
-        other => bail!(
-            "{}: `apcd tune` needs a linear-Gaussian model, found \"{}\"",
-            args.model.display(),
-            other.kind()
-        ),
-    };
+    let model = crate::evaluate::read_linear_gaussian(&args.model, "tune")?;
     let demos = read_demonstrations_for(&args.demos, model.feature_dim(), model.horizon())?;
     let res = tune(&model, &demos, &params, &TuneSettings::default()).with_context(|| {
         format!(

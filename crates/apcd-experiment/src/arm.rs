@@ -28,7 +28,8 @@ use serde::{Deserialize, Serialize};
 use crate::report::fmt_number;
 use crate::report::{mean, sample_std};
 use crate::subsets::draw_all_subsets;
-use crate::sweep::{first_repeated, ExperimentError, MAX_EXPERIMENT_BYTES};
+use crate::sweep::{first_repeated, ExperimentError};
+use apcd_formats::limits::MAX_EXPERIMENT_BYTES;
 
 fn lib<T>(context: impl FnOnce() -> String, r: apcd::Result<T>) -> Result<T, ExperimentError> {
     r.map_err(|source| ExperimentError::Library {

@@ -52,6 +52,17 @@ impl Default for PaperSetup {
 }
 
 impl PaperSetup {
+    /// The paper's set-up with `experiments` experiments, the first half (rounded down)
+    /// providing the demonstrations. Not checked here: [`crate::sweep::SweepConfig::check`]
+    /// refuses fewer than 2 and more than fit in memory, before anything is allocated.
+    pub fn with_experiments(experiments: usize) -> Self {
+        Self {
+            experiments,
+            demo_pool: experiments / 2,
+            ..Self::default()
+        }
+    }
+
     /// `A = [[I, Δt I], [0, I]]` (exact zero-order hold of the double integrator).
     pub fn a(&self) -> DMatrix<f64> {
         let mut a = DMatrix::identity(4, 4);

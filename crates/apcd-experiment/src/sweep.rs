@@ -190,8 +190,9 @@ impl Evaluator<'_> {
 }
 
 /// The most memory [`SweepConfig::check`] lets the sweep's experiments take (8 GiB): their
-/// noise, the teacher's rollout and figure data, and one working rollout per thread.
-pub const MAX_EXPERIMENT_BYTES: u64 = 8 << 30;
+/// noise, the teacher's rollout and figure data, and one working rollout per thread. It
+/// lives with the other count limits in [`apcd_formats::limits`].
+pub use apcd_formats::limits::MAX_EXPERIMENT_BYTES;
 
 impl SweepConfig {
     /// Checks that the sweep can run on `setup` (the one place these checks live; the
@@ -205,6 +206,22 @@ impl SweepConfig {
     /// # Errors
     /// [`ExperimentError::Config`] naming the first offending value.
     pub fn check(&self, setup: &PaperSetup) -> Result<(), ExperimentError> {
+        self.check_for_threads(setup, rayon::current_num_threads())
+    }
+
+    /// [`SweepConfig::check`] for a sweep that will run on `threads` worker threads (the
+    /// memory estimate counts one working rollout per thread), for callers that check
+    /// before their thread pool exists (the Python bindings' task lists: pass the threads
+    /// that will run the tasks, 1 for one task at a time). The one place the sweep's
+    /// configuration is validated.
+    ///
+    /// # Errors
+    /// [`ExperimentError::Config`] naming the first offending value.
+    pub fn check_for_threads(
+        &self,
+        setup: &PaperSetup,
+        threads: usize,
+    ) -> Result<(), ExperimentError> {
         let bad = |msg: String| Err(ExperimentError::Config(msg));
         let m = setup.experiments;
         if m < setup.demo_pool || setup.demo_pool == 0 {
@@ -213,7 +230,7 @@ impl SweepConfig {
                 setup.demo_pool
             ));
         }
-        let threads = rayon::current_num_threads();
+        let threads = threads.max(1);
         let per = setup.bytes_per_experiment(threads);
         if (m as u64)
             .checked_mul(per)
@@ -636,4 +653,41 @@ pub fn run(
         },
         highlight,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::SweepConfig;
+    use crate::setup::PaperSetup;
+
+    /// The checks callers without a thread pool use (the Python task lists) refuse what
+    /// `apcd reproduce` refuses, before anything is allocated.
+    #[test]
+    fn the_shared_check_refuses_huge_counts_and_repeated_values() {
+        let cfg = SweepConfig::quick(1);
+        let huge = PaperSetup::with_experiments(1_000_000_000);
+        let e = cfg.check_for_threads(&huge, 1).unwrap_err().to_string();
+        assert!(
+            e.contains("1000000000 experiments would need about") && e.contains("at most"),
+            "{e}"
+        );
+        let e = cfg
+            .check_for_threads(&PaperSetup::with_experiments(1), 1)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("1 experiments cannot provide 0 demonstrations"),
+            "{e}"
+        );
+        let mut twice = cfg.clone();
+        twice.sigma2 = vec![1e2, 1e4, 1e2];
+        let e = twice
+            .check_for_threads(&PaperSetup::default(), 1)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("listed twice"), "{e}");
+        assert!(cfg
+            .check_for_threads(&PaperSetup::with_experiments(20), 4)
+            .is_ok());
+    }
 }

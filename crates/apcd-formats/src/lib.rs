@@ -55,6 +55,7 @@ mod error;
 mod fields;
 mod io;
 mod json;
+pub mod limits;
 pub mod linear;
 mod model;
 pub mod nonlinear;

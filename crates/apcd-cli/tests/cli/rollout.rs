@@ -293,7 +293,7 @@ fn bad_inputs_give_one_error_line_and_no_output() {
         d,
         &args("natural.json", "0"),
         1,
-        &["--runs: must be at least 1"],
+        &["--runs 0: must be at least 1"],
     );
     check_error(
         d,

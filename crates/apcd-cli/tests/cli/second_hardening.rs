@@ -280,3 +280,216 @@ fn cv_averages_over_the_observed_sequences() {
         ll / steps as f64
     ));
 }
+
+/// `evaluate` of a vanilla policy of the point mass with `extra` flags, to `r.json`.
+fn evaluate_vanilla(dir: &Path, extra: &[&str]) -> std::process::Output {
+    if !dir.join("vanilla.json").exists() {
+        let out = apcd(
+            &[
+                "learn",
+                "--model",
+                "model.json",
+                "--demos",
+                "demos.json",
+                "--method",
+                "vanilla",
+                "--out",
+                "vanilla.json",
+            ],
+            dir,
+        );
+        assert!(out.status.success(), "{}", stderr(&out));
+    }
+    let mut a = vec![
+        "evaluate",
+        "--model",
+        "model.json",
+        "--policy",
+        "vanilla.json",
+        "--demos",
+        "demos.json",
+        "--out",
+        "r.json",
+    ];
+    a.extend(extra);
+    apcd(&a, dir)
+}
+
+const HUGE: [&str; 2] = ["100000000000", "18446744073709551615"];
+
+#[test]
+fn particle_counts_are_bounded_before_anything_is_allocated() {
+    let dir = point_mass();
+    let p = dir.path();
+    for value in HUGE {
+        let out = evaluate_vanilla(p, &["--particles", value]);
+        fails(
+            &out,
+            1,
+            &[&format!("--particles {value}"), "at most 1000000 particles"],
+        );
+        let out = evaluate_vanilla(p, &["--replicas", value]);
+        fails(
+            &out,
+            1,
+            &[&format!("--replicas {value}"), "at most 10000 replicas"],
+        );
+        let out = apcd(
+            &[
+                "cv",
+                "--model",
+                "model.json",
+                "--demos",
+                "demos.json",
+                "--method",
+                "vanilla",
+                "--out",
+                "cv.json",
+                "--particles",
+                value,
+            ],
+            p,
+        );
+        fails(&out, 1, &["--particles", "at most 1000000 particles"]);
+    }
+    assert!(!p.join("r.json").exists() && !p.join("cv.json").exists());
+}
+
+#[test]
+fn negative_counts_are_numbers_the_validation_names() {
+    let dir = point_mass();
+    let p = dir.path();
+    fails(
+        &evaluate_vanilla(p, &["--particles", "-1"]),
+        1,
+        &["--particles -1", "at least 1"],
+    );
+    fails(
+        &evaluate_vanilla(p, &["--replicas", "-3"]),
+        1,
+        &["--replicas -3", "at least 2"],
+    );
+    learn_natural(p);
+    let out = apcd(
+        &[
+            "rollout",
+            "--model",
+            "model.json",
+            "--policy",
+            "natural.json",
+            "--runs",
+            "-1",
+            "--seed",
+            "1",
+            "--out",
+            "r.npz",
+        ],
+        p,
+    );
+    fails(&out, 1, &["--runs -1", "must be at least 1"]);
+    let out = apcd(&["reproduce", "--out", "res", "--threads", "-2"], p);
+    fails(&out, 1, &["--threads -2", "must be at least 1"]);
+    assert!(!p.join("r.npz").exists() && !p.join("res").exists());
+}
+
+#[test]
+fn reproduce_refuses_thread_counts_far_beyond_the_cores() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path();
+    for threads in ["5000", "1000", "257"] {
+        let out = apcd(
+            &["reproduce", "--quick", "--out", "res", "--threads", threads],
+            p,
+        );
+        fails(
+            &out,
+            1,
+            &[
+                &format!("--threads {threads}"),
+                "worker threads are allowed",
+            ],
+        );
+        let out = apcd(
+            &[
+                "reproduce",
+                "--experiment",
+                "arm",
+                "--quick",
+                "--out",
+                "res",
+                "--threads",
+                threads,
+            ],
+            p,
+        );
+        fails(
+            &out,
+            1,
+            &[
+                &format!("--threads {threads}"),
+                "worker threads are allowed",
+            ],
+        );
+    }
+    assert!(files_in(p).is_empty());
+}
+
+#[test]
+fn reproduce_warns_when_the_threads_outnumber_the_cores() {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let threads = (cores + 1).to_string();
+    let dir = tempfile::tempdir().unwrap();
+    let out = apcd(
+        &[
+            "reproduce",
+            "--quick",
+            "--no-auto",
+            "--sigma2",
+            "1e4",
+            "--n",
+            "1",
+            "--max-subsets",
+            "1",
+            "--experiments",
+            "4",
+            "--out",
+            "res",
+            "--threads",
+            &threads,
+        ],
+        dir.path(),
+    );
+    let err = stderr(&out);
+    assert!(out.status.success(), "{err}");
+    let warnings: Vec<&str> = err.lines().filter(|l| l.contains("warning")).collect();
+    assert_eq!(warnings.len(), 1, "{err}");
+    assert!(
+        warnings[0].contains(&format!("--threads {threads}"))
+            && warnings[0].contains(&format!("{cores} available core")),
+        "{err}"
+    );
+}
+
+#[test]
+fn linear_gaussian_commands_name_the_one_kind_they_accept() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path();
+    fs::copy(example("arm").join("model.json"), p.join("arm.json")).unwrap();
+    fs::copy(example("arm").join("demos.json"), p.join("demos.json")).unwrap();
+    let cases: [&[&str]; 3] = [
+        &["evaluate", "--policy", "policy.json", "--out", "r.json"],
+        &["tune", "--params", "sigma2", "--out", "r.json"],
+        &["cv", "--method", "natural", "--out", "r.json"],
+    ];
+    for case in cases {
+        let mut a = case.to_vec();
+        a.extend(["--model", "arm.json", "--demos", "demos.json"]);
+        let err = fails(
+            &apcd(&a, p),
+            1,
+            &["needs a linear-Gaussian model", "found \"planar_arm\""],
+        );
+        assert!(!err.contains("discrete"), "{err}");
+    }
+    assert!(!p.join("r.json").exists());
+}
