@@ -40,7 +40,7 @@ pub struct Args {
     #[arg(long, value_name = "LIST")]
     pub tune: Option<String>,
     /// K folds (default: leave-one-out).
-    #[arg(long, value_name = "K")]
+    #[arg(long, value_name = "K", allow_negative_numbers = true)]
     pub folds: Option<usize>,
     /// Where to write the report (atomically).
     #[arg(long, value_name = "FILE")]

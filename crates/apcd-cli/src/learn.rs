@@ -101,7 +101,7 @@ pub struct Args {
     pub tolerance: f64,
     /// Nonlinear models: at most this many linearised solves (per demonstration for
     /// vanilla).
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, default_value_t = 100, allow_negative_numbers = true)]
     pub max_iterations: usize,
     /// Nonlinear models: fail (write nothing, exit 1) unless every iteration converged.
     #[arg(long)]

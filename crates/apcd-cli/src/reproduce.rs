@@ -81,13 +81,18 @@ pub struct Args {
     #[arg(long, value_delimiter = ',', value_name = "LIST")]
     pub sigma2: Option<Vec<f64>>,
     /// Numbers of demonstrations, comma-separated (e.g. 1,3,10), each at most once.
-    #[arg(long, value_delimiter = ',', value_name = "LIST")]
+    #[arg(
+        long,
+        value_delimiter = ',',
+        value_name = "LIST",
+        allow_negative_numbers = true
+    )]
     pub n: Option<Vec<usize>>,
     /// At most K subsets per N.
-    #[arg(long, value_name = "K")]
+    #[arg(long, value_name = "K", allow_negative_numbers = true)]
     pub max_subsets: Option<usize>,
     /// Number of experiments M (the first M/2 provide demonstrations; default 100).
-    #[arg(long, value_name = "M")]
+    #[arg(long, value_name = "M", allow_negative_numbers = true)]
     pub experiments: Option<usize>,
     /// Leave out the evidence-tuned rows (sigma2 = auto).
     #[arg(long)]

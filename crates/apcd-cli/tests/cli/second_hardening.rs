@@ -389,6 +389,32 @@ fn negative_counts_are_numbers_the_validation_names() {
     fails(&out, 1, &["--runs -1", "must be at least 1"]);
     let out = apcd(&["reproduce", "--out", "res", "--threads", "-2"], p);
     fails(&out, 1, &["--threads -2", "must be at least 1"]);
+    // The other counts are unsigned: clap's one line names the flag and the value.
+    for (flag, value) in [
+        ("--max-subsets", "-1"),
+        ("--experiments", "-4"),
+        ("--n", "-3"),
+    ] {
+        let out = apcd(&["reproduce", "--out", "res", flag, value], p);
+        fails(&out, 2, &[&format!("invalid value '{value}' for '{flag}")]);
+    }
+    let out = apcd(
+        &[
+            "cv",
+            "--model",
+            "model.json",
+            "--demos",
+            "demos.json",
+            "--method",
+            "natural",
+            "--out",
+            "cv.json",
+            "--folds",
+            "-1",
+        ],
+        p,
+    );
+    fails(&out, 2, &["invalid value '-1' for '--folds"]);
     assert!(!p.join("r.npz").exists() && !p.join("res").exists());
 }
 
