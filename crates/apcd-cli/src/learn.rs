@@ -10,10 +10,11 @@ use apcd::discrete::{self, DiscreteModel};
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use apcd::linear::{natural, vanilla, vanilla_component, LinearGaussianModel};
-use apcd::nonlinear::{self, IterationOptions, NonlinearModel};
+use apcd::nonlinear::{self, IterationOptions, NonlinearModel, Outcome};
 use apcd::Demonstrations;
 use apcd_formats::nonlinear::{
-    encode_nonlinear_natural, encode_nonlinear_vanilla, read_nonlinear_model,
+    encode_nonlinear_natural_with_outcome, encode_nonlinear_vanilla_with_outcome,
+    read_nonlinear_model,
 };
 use apcd_formats::{discrete as dfiles, linear as lfiles, read_model, Model};
 use rayon::prelude::*;
@@ -52,9 +53,14 @@ docs/nonlinear.md): the same policy files, about the final linearisation, plus p
 \"nominal_state\" and \"nominal_action\" (natural: the nominal trajectory; vanilla: the
 smoothed means of x_t and u_t) and \"iterations\", \"converged\" (top level for natural,
 per component for vanilla). --tolerance (default 1e-12, relative change of the
-objective) and --max-iterations (default 100) control the iterations; a run that does
-not converge says so on standard error and in the file, and is an error only with
---require-convergence.
+objective) and --max-iterations (default 100, every linearised solve counted, the final
+one included) control the iterations. Each ends in one of three ways (docs/nonlinear.md
+section 9.5): converged (the change fell within --tolerance); stalled at the floor of
+rounding (no step changes the objective by more than its rounding, about 6e-14
+relative, so a finer tolerance cannot be met: a note, the result is as good as float64
+allows); or stopped at the iteration limit (a warning, an error with
+--require-convergence). A run that did not converge also has \"outcome\": \"stalled\" or
+\"iteration_limit\" in the file next to \"converged\".
 
 On success one summary line goes to standard error. On bad input (unreadable file, wrong
 shapes or step counts, a covariance that is not positive (semi)definite, a distribution
@@ -103,7 +109,8 @@ pub struct Args {
     /// vanilla).
     #[arg(long, default_value_t = 100, allow_negative_numbers = true)]
     pub max_iterations: usize,
-    /// Nonlinear models: fail (write nothing, exit 1) unless every iteration converged.
+    /// Nonlinear models: fail (write nothing, exit 1) if an iteration stopped at the
+    /// iteration limit (one that stalled at the floor of rounding is accepted).
     #[arg(long)]
     pub require_convergence: bool,
 }
@@ -307,64 +314,95 @@ fn learn_nonlinear(args: &Args, model: &NonlinearModel) -> anyhow::Result<Learne
         max_iterations: args.max_iterations,
         ..Default::default()
     };
-    let (json, not_converged, iterations) = match args.method {
+    let max = args.max_iterations;
+    // The outcome and the iterations of the natural iteration, or of each component.
+    let (json, runs): (String, Vec<(Outcome, usize)>) = match args.method {
         Method::Natural => {
             let sol = nonlinear::natural(model, &demos, &options).with_context(&what)?;
-            let bad = if sol.iteration.converged {
-                vec![]
-            } else {
-                vec![0]
-            };
+            let it = &sol.iteration;
             (
-                encode_nonlinear_natural(&sol),
-                bad,
-                vec![sol.iteration.iterations],
+                encode_nonlinear_natural_with_outcome(&sol, max),
+                vec![(it.outcome(max), it.iterations)],
             )
         }
         Method::Vanilla => {
             let sol = nonlinear::vanilla(model, &demos, &options).with_context(&what)?;
-            let bad = (0..sol.components().len())
-                .filter(|&n| !sol.components()[n].iteration.converged)
-                .collect();
-            let its = sol
+            let runs = sol
                 .components()
                 .iter()
-                .map(|c| c.iteration.iterations)
+                .map(|c| (c.iteration.outcome(max), c.iteration.iterations))
                 .collect();
-            (encode_nonlinear_vanilla(sol.components()), bad, its)
+            (
+                encode_nonlinear_vanilla_with_outcome(sol.components(), max),
+                runs,
+            )
         }
     };
-    if !not_converged.is_empty() {
-        let which = match args.method {
-            Method::Natural => "the iteration".to_string(),
-            Method::Vanilla => format!("sequence(s) {not_converged:?}"),
-        };
-        let msg = format!(
-            "{}: {which} did not converge within {} iterations (tolerance {:e})",
-            what(),
-            args.max_iterations,
-            args.tolerance
-        );
-        if args.require_convergence {
-            bail!("{msg}");
-        }
-        eprintln!("apcd: warning: {msg}");
-    }
+    report_outcomes(args, &what(), &runs)?;
+    let worst = [
+        Outcome::IterationLimit,
+        Outcome::Stalled,
+        Outcome::Converged,
+    ]
+    .into_iter()
+    .find(|o| runs.iter().any(|r| r.0 == *o))
+    .unwrap_or(Outcome::Converged);
     Ok(Learned {
         file: PolicyOut::Nonlinear(json),
         kind: " (nonlinear)",
         horizon: model.horizon(),
         sequences: demos.len(),
         note: format!(
-            ", {} iterations{}",
-            iterations.iter().max().copied().unwrap_or(0),
-            if not_converged.is_empty() {
-                ", converged"
-            } else {
-                ", NOT converged"
+            ", {} iterations, {}",
+            runs.iter().map(|r| r.1).max().unwrap_or(0),
+            match worst {
+                Outcome::Converged => "converged",
+                Outcome::Stalled => "stalled at the floor of rounding",
+                Outcome::IterationLimit => "NOT converged (iteration limit)",
             }
         ),
     })
+}
+
+/// The lines on standard error for runs that did not converge (`runs`: the outcome and
+/// the iterations of the natural iteration, or of each vanilla component): one per
+/// outcome, naming the sequences for vanilla. Stopped at the iteration limit is a warning,
+/// and an error with `--require-convergence`; stalled at the floor of rounding (no step
+/// lowers the objective beyond its rounding, so a tolerance finer than that cannot be met)
+/// is a note, since no further iteration could improve the result.
+///
+/// # Errors
+/// An iteration stopped at the limit under `--require-convergence`.
+fn report_outcomes(args: &Args, what: &str, runs: &[(Outcome, usize)]) -> anyhow::Result<()> {
+    let which = |outcome: Outcome| -> Option<(String, usize)> {
+        let seqs: Vec<usize> = (0..runs.len()).filter(|&n| runs[n].0 == outcome).collect();
+        let most = seqs.iter().map(|&n| runs[n].1).max()?;
+        Some((
+            match args.method {
+                Method::Natural => "the iteration".to_string(),
+                Method::Vanilla => format!("sequence(s) {seqs:?}"),
+            },
+            most,
+        ))
+    };
+    if let Some((who, n)) = which(Outcome::Stalled) {
+        eprintln!(
+            "apcd: note: {what}: {who} stalled at the floor of rounding after {n} iterations: no step lowers the objective by more than its rounding (about {:.0e} relative), so the tolerance {:e} cannot be met; the result is as good as float64 allows",
+            nonlinear::ROUNDING_FLOOR,
+            args.tolerance
+        );
+    }
+    if let Some((who, _)) = which(Outcome::IterationLimit) {
+        let msg = format!(
+            "{what}: {who} did not converge: stopped at the iteration limit of {} iterations (tolerance {:e})",
+            args.max_iterations, args.tolerance
+        );
+        if args.require_convergence {
+            bail!("{msg}");
+        }
+        eprintln!("apcd: warning: {msg}");
+    }
+    Ok(())
 }
 
 fn learn_discrete(args: &Args, model: &DiscreteModel) -> anyhow::Result<Learned> {

@@ -212,8 +212,39 @@ fn policy_step(p: &LinearGaussianPolicy, t: usize) -> Vec<(&'static str, Json)> 
 
 /// The N-APCD policy file of a nonlinear model: the linear natural policy file (about the
 /// final linearisation) plus per step `nominal_state`, `nominal_action`, and at the top
-/// level `iterations`, `converged`.
+/// level `iterations`, `converged`. (Without the run's `max_iterations` the outcome of a
+/// run that did not converge is not known: [`encode_nonlinear_natural_with_outcome`]
+/// writes it.)
 pub fn encode_nonlinear_natural(sol: &NonlinearNaturalSolution) -> String {
+    natural_json(sol, None)
+}
+
+/// [`encode_nonlinear_natural`] for a run with `max_iterations`, plus, after
+/// `converged`, the `outcome` of a run that did not converge (`"stalled"` or
+/// `"iteration_limit"`, [`Iteration::outcome`]); a converged run's file has no `outcome`
+/// (it is the file [`encode_nonlinear_natural`] writes), and a file without one reads as
+/// before.
+pub fn encode_nonlinear_natural_with_outcome(
+    sol: &NonlinearNaturalSolution,
+    max_iterations: usize,
+) -> String {
+    natural_json(sol, Some(max_iterations))
+}
+
+/// `iterations`, `converged` and, for a run of known `max_iterations` that did not
+/// converge, `outcome`.
+fn run_fields(it: &Iteration, max_iterations: Option<usize>) -> Vec<(&'static str, Json)> {
+    let mut f = vec![
+        ("iterations", Json::UInt(it.iterations as u64)),
+        ("converged", Json::Bool(it.converged)),
+    ];
+    if let Some(max) = max_iterations.filter(|_| !it.converged) {
+        f.push(("outcome", Json::String(it.outcome(max).name().into())));
+    }
+    f
+}
+
+fn natural_json(sol: &NonlinearNaturalSolution, max_iterations: Option<usize>) -> String {
     let p = &sol.policy;
     let steps = (0..=p.horizon())
         .map(|t| {
@@ -232,19 +263,18 @@ pub fn encode_nonlinear_natural(sol: &NonlinearNaturalSolution) -> String {
             obj(f)
         })
         .collect();
-    obj(vec![
+    let mut top = vec![
         ("method", Json::String("natural".into())),
         ("horizon", Json::UInt(p.horizon() as u64)),
         ("state_dim", Json::UInt(p.state_dim() as u64)),
         ("action_dim", Json::UInt(p.action_dim() as u64)),
-        ("iterations", Json::UInt(sol.iteration.iterations as u64)),
-        ("converged", Json::Bool(sol.iteration.converged)),
-        ("steps", Json::Array(steps)),
-    ])
-    .pretty()
+    ];
+    top.extend(run_fields(&sol.iteration, max_iterations));
+    top.push(("steps", Json::Array(steps)));
+    obj(top).pretty()
 }
 
-fn component_json(c: &VanillaComponent, it: &Iteration) -> Json {
+fn component_json(c: &VanillaComponent, it: &Iteration, max_iterations: Option<usize>) -> Json {
     let steps = (0..=c.policy.horizon())
         .map(|t| {
             let mut f = policy_step(&c.policy, t);
@@ -259,12 +289,10 @@ fn component_json(c: &VanillaComponent, it: &Iteration) -> Json {
             obj(f)
         })
         .collect();
-    obj(vec![
-        ("log_likelihood", Json::number(c.log_likelihood)),
-        ("iterations", Json::UInt(it.iterations as u64)),
-        ("converged", Json::Bool(it.converged)),
-        ("steps", Json::Array(steps)),
-    ])
+    let mut fields = vec![("log_likelihood", Json::number(c.log_likelihood))];
+    fields.extend(run_fields(it, max_iterations));
+    fields.push(("steps", Json::Array(steps)));
+    obj(fields)
 }
 
 /// The V-APCD policy file of a nonlinear model: the linear vanilla policy file plus per
@@ -276,10 +304,26 @@ fn component_json(c: &VanillaComponent, it: &Iteration) -> Json {
 /// # Panics
 /// If `components` is empty (a solution has one per demonstration, at least one).
 pub fn encode_nonlinear_vanilla(components: &[NonlinearVanillaComponent]) -> String {
+    vanilla_json(components, None)
+}
+
+/// [`encode_nonlinear_vanilla`] for a run with `max_iterations`, plus the `outcome` of
+/// each component that did not converge, as [`encode_nonlinear_natural_with_outcome`].
+///
+/// # Panics
+/// If `components` is empty.
+pub fn encode_nonlinear_vanilla_with_outcome(
+    components: &[NonlinearVanillaComponent],
+    max_iterations: usize,
+) -> String {
+    vanilla_json(components, Some(max_iterations))
+}
+
+fn vanilla_json(components: &[NonlinearVanillaComponent], max_iterations: Option<usize>) -> String {
     let first = &components[0].component.policy;
     let comps = components
         .iter()
-        .map(|c| component_json(&c.component, &c.iteration))
+        .map(|c| component_json(&c.component, &c.iteration, max_iterations))
         .collect();
     obj(vec![
         ("method", Json::String("vanilla".into())),
@@ -296,8 +340,8 @@ pub fn encode_nonlinear_vanilla(components: &[NonlinearVanillaComponent]) -> Str
 /// and, for V-APCD, each component's `state_mean`, `state_cov` for the mixture weights,
 /// exactly as a linear policy file ([`crate::linear::read_policy_for`] against the
 /// model's horizon and dimensions). The nonlinear extras (`nominal_state`,
-/// `nominal_action`, `iterations`, `converged`) describe how the policy was found and are
-/// not needed to act; a linear policy file of the right dimensions is read as well.
+/// `nominal_action`, `iterations`, `converged`, `outcome`) describe how the policy was
+/// found and are not needed to act; a linear policy file of the right dimensions is read as well.
 ///
 /// # Errors
 /// As [`crate::linear::read_policy_for`]: an unreadable or malformed file, or a policy
@@ -311,7 +355,7 @@ pub fn read_nonlinear_policy(path: &Path, model: &NonlinearModel) -> Result<Load
 
 /// Reads the linear part of a policy file written by `apcd learn` for a nonlinear model,
 /// without a model: the file with the nonlinear extras (`nominal_state`,
-/// `nominal_action`, `iterations`, `converged`) set aside and the rest read as strictly
+/// `nominal_action`, `iterations`, `converged`, `outcome`) set aside and the rest read as strictly
 /// as a linear policy file ([`crate::linear::read_policy`]; a `.npz` file is read as
 /// one). A linear policy file is read as well. For callers that need the file's own
 /// fields (a library binding listing them); [`read_nonlinear_policy`] checks it against
@@ -336,7 +380,7 @@ pub fn read_nonlinear_policy_file(path: &Path) -> Result<PolicyFile> {
 
 /// The fields a nonlinear policy file adds to a linear one: at the top level (natural)
 /// or per component (vanilla), and per step.
-const NONLINEAR_RUN_FIELDS: [&str; 2] = ["iterations", "converged"];
+const NONLINEAR_RUN_FIELDS: [&str; 3] = ["iterations", "converged", "outcome"];
 const NONLINEAR_STEP_FIELDS: [&str; 2] = ["nominal_state", "nominal_action"];
 
 /// Removes the nonlinear extras where [`encode_nonlinear_natural`] and

@@ -519,3 +519,124 @@ fn linear_gaussian_commands_name_the_one_kind_they_accept() {
     }
     assert!(!p.join("r.json").exists());
 }
+
+/// A temporary directory with the arm example's model and demonstrations.
+fn arm() -> TempDir {
+    let dir = tempfile::tempdir().unwrap();
+    for name in ["model.json", "demos.json"] {
+        fs::copy(example("arm").join(name), dir.path().join(name)).unwrap();
+    }
+    dir
+}
+
+fn learn_arm(dir: &Path, method: &str, extra: &[&str]) -> std::process::Output {
+    let mut a = vec![
+        "learn",
+        "--model",
+        "model.json",
+        "--demos",
+        "demos.json",
+        "--method",
+        method,
+    ];
+    a.extend(extra);
+    apcd(&a, dir)
+}
+
+#[test]
+fn a_tolerance_below_rounding_stalls_instead_of_running_to_the_limit() {
+    let dir = arm();
+    let p = dir.path();
+    for tolerance in ["0", "1e-300"] {
+        for strict in [false, true] {
+            let mut extra = vec![
+                "--tolerance",
+                tolerance,
+                "--max-iterations",
+                "300",
+                "--out",
+                "n.json",
+            ];
+            if strict {
+                extra.push("--require-convergence");
+            }
+            let out = learn_arm(p, "natural", &extra);
+            let err = stderr(&out);
+            assert!(out.status.success(), "{err}");
+            assert!(!err.contains("did not converge"), "{err}");
+            assert!(!err.contains("300 iterations"), "{err}");
+            assert!(err.contains("stalled at the floor of rounding"), "{err}");
+            let file = read_json(&p.join("n.json"));
+            assert_eq!(file["outcome"], "stalled", "{err}");
+            assert_eq!(file["converged"], false);
+            let iterations = file["iterations"].as_u64().unwrap();
+            assert!(iterations < 300, "{iterations}");
+            assert!(
+                err.contains(&format!("{iterations} iterations")),
+                "the message and the file count differently: {err}"
+            );
+        }
+    }
+    // The stalled policy file still reads (rollout), and a converged run has no outcome
+    // field (its file is as before).
+    let out = apcd(
+        &[
+            "rollout",
+            "--model",
+            "model.json",
+            "--policy",
+            "n.json",
+            "--runs",
+            "2",
+            "--seed",
+            "1",
+            "--out",
+            "r.npz",
+        ],
+        p,
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
+    let out = learn_arm(p, "natural", &["--out", "c.json"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let file = read_json(&p.join("c.json"));
+    assert_eq!(file["converged"], true);
+    assert!(file.get("outcome").is_none(), "{}", file["outcome"]);
+}
+
+#[test]
+fn the_iteration_limit_is_counted_as_the_message_says() {
+    let dir = arm();
+    let p = dir.path();
+    let out = learn_arm(p, "vanilla", &["--max-iterations", "20", "--out", "v.json"]);
+    let err = stderr(&out);
+    assert!(out.status.success(), "{err}");
+    let file = read_json(&p.join("v.json"));
+    for c in file["components"].as_array().unwrap() {
+        assert_eq!(c["iterations"], 20, "{err}");
+        assert_eq!(c["outcome"], "iteration_limit");
+        assert_eq!(c["converged"], false);
+    }
+    assert!(
+        err.contains("stopped at the iteration limit of 20 iterations"),
+        "{err}"
+    );
+    assert!(err.contains(", 20 iterations, "), "{err}");
+    assert!(!err.contains("19 iterations"), "{err}");
+    let out = learn_arm(
+        p,
+        "vanilla",
+        &[
+            "--max-iterations",
+            "20",
+            "--require-convergence",
+            "--out",
+            "strict.json",
+        ],
+    );
+    fails(
+        &out,
+        1,
+        &["stopped at the iteration limit of 20 iterations"],
+    );
+    assert!(!p.join("strict.json").exists());
+}

@@ -106,6 +106,65 @@ impl IterationOptions {
     }
 }
 
+/// The smallest relative change of an objective that its evaluation resolves,
+/// `256 ε ≈ 5.7·10⁻¹⁴` (docs/nonlinear.md §9.4, "How an iteration ends"): the objectives
+/// are sums over the `T + 1` steps (and the demonstrations) of terms each rounded to
+/// `ε = 2.2·10⁻¹⁶` relative, and at the optimum of the arm example steps that change
+/// nothing else move them by up to `3·10⁻¹⁵`. An iteration whose step changes the objective by less than this (relative)
+/// has *stalled at the floor of rounding*: a tolerance below it cannot be met, and no
+/// further progress is possible.
+pub const ROUNDING_FLOOR: f64 = 256.0 * f64::EPSILON;
+
+/// How a nonlinear iteration ended (docs/nonlinear.md §9.4, "How an iteration ends"),
+/// from [`Iteration::outcome`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Outcome {
+    /// The relative change of the objective fell within the tolerance.
+    Converged,
+    /// Stopped before the iteration limit without meeting the tolerance because no step
+    /// lowers the objective by more than its rounding any more ([`ROUNDING_FLOOR`]; the
+    /// N-APCD and iLQR line search also when no step down to `2^-max_halvings` of the full
+    /// one lowers it): the tolerance is finer than float64 resolves here.
+    Stalled,
+    /// The iteration limit was reached before either.
+    IterationLimit,
+}
+
+impl Outcome {
+    /// The name in policy files: `converged`, `stalled`, `iteration_limit`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Outcome::Converged => "converged",
+            Outcome::Stalled => "stalled",
+            Outcome::IterationLimit => "iteration_limit",
+        }
+    }
+
+    /// The outcome of a [`Outcome::name`]; `None` for any other text.
+    pub fn parse(name: &str) -> Option<Self> {
+        [
+            Outcome::Converged,
+            Outcome::Stalled,
+            Outcome::IterationLimit,
+        ]
+        .into_iter()
+        .find(|o| o.name() == name)
+    }
+}
+
+/// Whether a step from objective `old` to `new` ends the iteration, and how: converged
+/// when the relative change is within `tolerance` ([`small_change`]), stalled when it is
+/// within [`ROUNDING_FLOOR`] but not the (finer) tolerance; `None` otherwise.
+pub(crate) fn stop_outcome(old: f64, new: f64, tolerance: f64) -> Option<Outcome> {
+    if small_change(old, new, tolerance) {
+        Some(Outcome::Converged)
+    } else if small_change(old, new, ROUNDING_FLOOR) {
+        Some(Outcome::Stalled)
+    } else {
+        None
+    }
+}
+
 /// The trajectory a nonlinear iteration ended at, and how it went: the part the N-APCD
 /// ([`NonlinearNaturalSolution`]), each V-APCD component ([`NonlinearVanillaComponent`])
 /// and the iLQR teacher ([`IlqrSolution`]) share. Each of them says what its nominal
@@ -125,6 +184,24 @@ pub struct Iteration {
     /// The objective at the initial nominal and after every accepted step
     /// (non-increasing).
     pub objective_trace: Vec<f64>,
+}
+
+impl Iteration {
+    /// How the iteration ended, for the `max_iterations` it ran with
+    /// ([`IterationOptions::max_iterations`]): [`Outcome::Converged`] if it converged;
+    /// otherwise [`Outcome::IterationLimit`] if it used all `max_iterations` solves (the
+    /// iterations count them one way: every linearised solve run, the final one about the
+    /// result included), and [`Outcome::Stalled`] if it stopped before (it does so only
+    /// when no step lowers the objective beyond its rounding).
+    pub fn outcome(&self, max_iterations: usize) -> Outcome {
+        if self.converged {
+            Outcome::Converged
+        } else if self.iterations >= max_iterations {
+            Outcome::IterationLimit
+        } else {
+            Outcome::Stalled
+        }
+    }
 }
 
 impl Iteration {
@@ -190,15 +267,27 @@ pub(crate) fn rollout_about(
     Ok(out)
 }
 
+/// The result of one line search ([`backtrack`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Search {
+    /// A step lowered the objective; iterate on.
+    Accepted,
+    /// The full step's change ended the iteration ([`stop_outcome`]: converged or
+    /// stalled); the candidate was kept if it is no worse.
+    Stop(Outcome),
+    /// No step lowered the objective: stalled.
+    NothingLower,
+}
+
 /// The backtracking line search on the feed-forward step size shared by the N-APCD
 /// iteration and the iLQR teacher (docs/nonlinear.md §9.4, §9.7): tries `α = 1, ½, ¼, …`
 /// (`max_halvings` halvings at most); `candidate(nominal, α)` gives the rolled-out
 /// trajectory and
 /// its objective, or `None` if it left the finite numbers (rejected like a worse one).
-/// At `α = 1` a relative change within `tolerance` ([`small_change`]) is convergence, the
-/// candidate kept if it is no worse; otherwise the first candidate with a lower objective
-/// is accepted. An accepted candidate replaces `nominal` and `j` and its objective is
-/// appended to `trace`. Returns `(accepted, converged)`.
+/// At `α = 1` a relative change within `tolerance` is convergence and one within
+/// [`ROUNDING_FLOOR`] a stall ([`stop_outcome`]), the candidate kept if it is no worse;
+/// otherwise the first candidate with a lower objective is accepted. An accepted candidate
+/// replaces `nominal` and `j` and its objective is appended to `trace`.
 pub(crate) fn backtrack<T>(
     nominal: &mut T,
     j: &mut f64,
@@ -206,33 +295,38 @@ pub(crate) fn backtrack<T>(
     tolerance: f64,
     max_halvings: usize,
     mut candidate: impl FnMut(&T, f64) -> Option<(T, f64)>,
-) -> (bool, bool) {
+) -> Search {
     let mut alpha = 1.0;
     for _ in 0..=max_halvings {
         let Some((cand, j_new)) = candidate(nominal, alpha) else {
             alpha *= 0.5;
             continue;
         };
-        let converged = alpha == 1.0 && small_change(*j, j_new, tolerance);
-        if converged || j_new < *j {
+        let stop = if alpha == 1.0 {
+            stop_outcome(*j, j_new, tolerance)
+        } else {
+            None
+        };
+        if stop.is_some() || j_new < *j {
             if j_new <= *j {
                 *nominal = cand;
                 *j = j_new;
                 trace.push(j_new);
             }
-            return (true, converged);
+            return stop.map_or(Search::Accepted, Search::Stop);
         }
         alpha *= 0.5;
     }
-    (false, false)
+    Search::NothingLower
 }
 
 /// The outer iteration shared by the N-APCD and the iLQR teacher (docs/nonlinear.md §9.4,
 /// §9.7), from the nominal `ξ̄_{0:T}` of objective `j`: `solve` about the nominal (the
 /// linearised N-APCD, the backward pass), then the line search [`backtrack`] on
-/// `candidate(solution, ξ̄, α)`; repeated until the line search converges or accepts
-/// nothing, or `max_iterations − 1` solves have run; then a final `solve` about the
-/// result. Returns that final solution and the [`Iteration`] (`x̄_t` the first `n` entries
+/// `candidate(solution, ξ̄, α)`; repeated until the line search converges, stalls or
+/// accepts nothing (stalled), or `max_iterations − 1` solves have run; then a final
+/// `solve` about the result (so that an iteration stopped by the limit has run exactly
+/// `max_iterations` solves, [`Iteration::outcome`]). Returns that final solution and the [`Iteration`] (`x̄_t` the first `n` entries
 /// of `ξ̄_t`).
 ///
 /// # Errors
@@ -251,7 +345,7 @@ pub(crate) fn iterate_line_search<S>(
     while iterations + 1 < options.max_iterations {
         let solution = solve(&nominal)?;
         iterations += 1;
-        let (accepted, done) = backtrack(
+        let search = backtrack(
             &mut nominal,
             &mut j,
             &mut trace,
@@ -259,8 +353,8 @@ pub(crate) fn iterate_line_search<S>(
             options.max_halvings,
             |nominal, alpha| candidate(&solution, nominal, alpha),
         );
-        converged = done;
-        if converged || !accepted {
+        converged = search == Search::Stop(Outcome::Converged);
+        if search != Search::Accepted {
             break;
         }
     }
@@ -268,4 +362,41 @@ pub(crate) fn iterate_line_search<S>(
     iterations += 1;
     let iteration = Iteration::new(&nominal, n, iterations, converged, j, trace);
     Ok((solution, iteration))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{stop_outcome, Iteration, IterationOptions, Outcome, ROUNDING_FLOOR};
+    use nalgebra::DVector;
+
+    #[test]
+    fn a_change_within_rounding_is_a_stall_unless_the_tolerance_admits_it() {
+        let j = 219.0;
+        let tiny = j * (1.0 + 4.0 * f64::EPSILON);
+        assert_eq!(stop_outcome(j, tiny, 1e-12), Some(Outcome::Converged));
+        assert_eq!(stop_outcome(j, tiny, 0.0), Some(Outcome::Stalled));
+        assert_eq!(stop_outcome(j, j * (1.0 - 1e-12), 1e-300), None);
+        assert_eq!(stop_outcome(j, j, 0.0), Some(Outcome::Converged));
+        // The default tolerance is above the floor: default runs stop as converged.
+        assert!(ROUNDING_FLOOR < IterationOptions::default().tolerance);
+    }
+
+    #[test]
+    fn the_outcome_counts_iterations_against_the_limit() {
+        let nominal = vec![DVector::from_vec(vec![0.0, 1.0]); 3];
+        let it = |iterations, converged| {
+            Iteration::new(&nominal, 1, iterations, converged, 1.0, vec![1.0])
+        };
+        assert_eq!(it(20, false).outcome(20), Outcome::IterationLimit);
+        assert_eq!(it(4, false).outcome(300), Outcome::Stalled);
+        assert_eq!(it(20, true).outcome(20), Outcome::Converged);
+        for o in [
+            Outcome::Converged,
+            Outcome::Stalled,
+            Outcome::IterationLimit,
+        ] {
+            assert_eq!(Outcome::parse(o.name()), Some(o));
+        }
+        assert_eq!(Outcome::parse("done"), None);
+    }
 }

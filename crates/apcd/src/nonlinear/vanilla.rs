@@ -6,7 +6,7 @@ use nalgebra::{DMatrix, DVector};
 use super::init;
 use super::model::NonlinearModel;
 use super::objective::Objective;
-use super::{small_change, Iteration, IterationOptions};
+use super::{stop_outcome, Iteration, IterationOptions, Outcome};
 use crate::demos::Demonstrations;
 use crate::error::Result;
 use crate::linear::{self, LinearGaussianModel, MixturePolicy, VanillaComponent};
@@ -146,8 +146,9 @@ fn damped_component(
 /// trajectory `ξ̄`, run the exact linear-Gaussian V-APCD (backward pass and forward filter)
 /// — with Levenberg–Marquardt pseudo-observations of `ξ̄` when `λ > 0` — and take its
 /// smoothed mean as the candidate; accept it if it lowers the exact negative log-posterior
-/// `J`, else raise `λ`. Stop when `J` changes by less than `tolerance` relative, or after
-/// `max_iterations` passes. The result is the undamped linear V-APCD about the final
+/// `J`, else raise `λ`. Stop when `J` changes by less than `tolerance` relative
+/// (converged), by less than its rounding ([`super::ROUNDING_FLOOR`], stalled), or after
+/// `max_iterations` passes, the final one included. The result is the undamped linear V-APCD about the final
 /// trajectory: at convergence its smoothed mean is the MAP of `p(x, u | Z^n)` and its
 /// `log p(Z^n)` the Laplace approximation.
 ///
@@ -183,7 +184,16 @@ pub fn vanilla_component(
     let mut converged = false;
     // The undamped pass whose smoothed mean is the current `xi`, if there is one.
     let mut current: Option<VanillaComponent> = None;
-    while iterations + 1 < options.max_iterations {
+    // Every pass counts against `max_iterations`, the final undamped one about the result
+    // included: one pass is kept for it unless the current component already is that
+    // pass and the next one is undamped (accepted, it is the new current one; rejected,
+    // the current one stays), so that a run stopped by the limit has run exactly
+    // `max_iterations` passes.
+    let reserve = |current: &Option<VanillaComponent>, lambda: f64| {
+        usize::from(current.is_none() || lambda != 0.0)
+    };
+    let mut stopped = false;
+    while iterations + reserve(&current, lambda) < options.max_iterations {
         let lm = model.linear_model(model.linearise(&xi)?)?;
         iterations += 1;
         let comp = if lambda == 0.0 {
@@ -197,11 +207,13 @@ pub fn vanilla_component(
             .posterior(&cand, demos, seq)
             .unwrap_or(f64::INFINITY);
         let undamped = lambda == 0.0;
-        // A small change counts as convergence for an undamped step, or for a damped
-        // one that no longer lowers `J` (a heavily damped step that still does may just
-        // be short).
-        if small_change(j, j_new, options.tolerance) && (undamped || j_new >= j) {
-            converged = true;
+        // A small change counts as convergence (or, within the rounding of `J` but not
+        // the finer tolerance, as a stall) for an undamped step, or for a damped one that
+        // no longer lowers `J` (a heavily damped step that still does may just be short).
+        let stop = stop_outcome(j, j_new, options.tolerance).filter(|_| undamped || j_new >= j);
+        if let Some(outcome) = stop {
+            converged = outcome == Outcome::Converged;
+            stopped = true;
             if j_new <= j {
                 xi = cand;
                 j = j_new;
@@ -226,6 +238,11 @@ pub fn vanilla_component(
                 lambda * options.damping_factor
             };
         }
+    }
+    // Stopped by the limit one pass short of it (the last pass was damped or rejected
+    // after a damped one): the final pass about the result is that last one.
+    if !stopped && iterations < options.max_iterations {
+        current = None;
     }
     let component = match current {
         Some(c) => c,
