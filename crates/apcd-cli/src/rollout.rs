@@ -95,6 +95,7 @@ fn plural(n: usize, word: &str) -> String {
 pub fn run(args: &Args) -> anyhow::Result<()> {
     // At least one run; the most is set by the free disk space ([`check_disk`]).
     let runs = limits::check_count("--runs", args.runs, 1, usize::MAX, "runs")?;
+    crate::learn::refuse_unknown_kind(&args.model, "rollout")?;
     if let Some(model) = read_nonlinear_model(&args.model)? {
         return run_nonlinear(args, runs, &model);
     }

@@ -640,3 +640,53 @@ fn the_iteration_limit_is_counted_as_the_message_says() {
     );
     assert!(!p.join("strict.json").exists());
 }
+
+#[test]
+fn learn_and_rollout_list_every_kind_they_read() {
+    let dir = point_mass();
+    let p = dir.path();
+    learn_natural(p);
+    let mut m = read_json(&p.join("model.json"));
+    m["kind"] = "pendulm".into();
+    fs::write(p.join("bad.json"), m.to_string()).unwrap();
+    let kinds = "\"linear_gaussian\", \"discrete\", \"planar_arm\", \"pendulum\"";
+    let out = apcd(
+        &[
+            "learn",
+            "--model",
+            "bad.json",
+            "--demos",
+            "demos.json",
+            "--method",
+            "natural",
+        ],
+        p,
+    );
+    fails(
+        &out,
+        1,
+        &["bad.json", "unknown model kind \"pendulm\"", kinds],
+    );
+    let out = apcd(
+        &[
+            "rollout",
+            "--model",
+            "bad.json",
+            "--policy",
+            "natural.json",
+            "--runs",
+            "1",
+            "--seed",
+            "1",
+            "--out",
+            "r.npz",
+        ],
+        p,
+    );
+    fails(
+        &out,
+        1,
+        &["bad.json", "unknown model kind \"pendulm\"", kinds],
+    );
+    assert!(!p.join("r.npz").exists());
+}
