@@ -32,6 +32,12 @@ pub const MAX_THREADS_PER_CORE: usize = 4;
 /// `SweepConfig::check` and `ArmConfig::check` turn it into a number of experiments).
 pub const MAX_EXPERIMENT_BYTES: u64 = 8 << 30;
 
+/// The most memory a result built whole in memory may take (8 GiB): a count of runs (or
+/// of anything else) whose arrays are returned at once, not written in blocks as
+/// `apcd rollout` writes them, is refused beyond it ([`check_in_memory`]) instead of
+/// aborting when the allocation fails.
+pub const MAX_IN_MEMORY_BYTES: u64 = 8 << 30;
+
 /// A count beyond its limit, or below its minimum.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 #[error("{name} {value}: {message}")]
@@ -92,6 +98,36 @@ pub fn check_replicas(name: &str, value: i128) -> Result<usize, CountError> {
         });
     }
     check_count(name, value, 2, MAX_REPLICAS, "replicas")
+}
+
+/// Checks a count of at least 1 whose result is held in memory whole, `bytes_each` bytes
+/// per unit (for example runs of `T + 1` steps of `n + m + p` float64 values:
+/// `8 (T + 1)(n + m + p)`): at most [`MAX_IN_MEMORY_BYTES`] in all. `what` names a unit
+/// in the plural (`"runs"`).
+///
+/// # Errors
+/// [`CountError`] naming `name`, the value, the memory it would take and the most that
+/// fit.
+pub fn check_in_memory(
+    name: &str,
+    value: i128,
+    bytes_each: u64,
+    what: &str,
+) -> Result<usize, CountError> {
+    let most = MAX_IN_MEMORY_BYTES / bytes_each.max(1);
+    let count = check_count(name, value, 1, usize::MAX, what)?;
+    if count as u128 * bytes_each as u128 > MAX_IN_MEMORY_BYTES as u128 {
+        return Err(CountError {
+            name: name.to_string(),
+            value,
+            message: format!(
+                "{what} of {bytes_each} bytes each would need {:.1} GiB of memory; at most {most} fit in {} GiB",
+                count as f64 * bytes_each as f64 / (1u64 << 30) as f64,
+                MAX_IN_MEMORY_BYTES >> 30
+            ),
+        });
+    }
+    Ok(count)
 }
 
 /// The cores available to this process (1 if unknown).
@@ -167,6 +203,22 @@ mod tests {
             .contains("at least 2"));
         assert!(check_replicas("r", MAX_REPLICAS as i128 + 1).is_err());
         assert_eq!(check_replicas("r", 2), Ok(2));
+    }
+
+    #[test]
+    fn results_held_in_memory_are_bounded_by_their_bytes() {
+        let per_run = 8 * 51 * 8; // 51 steps of 8 float64 values
+        assert_eq!(check_in_memory("runs", 1000, per_run, "runs"), Ok(1000));
+        let e = check_in_memory("runs", 1_000_000_000_000, per_run, "runs").unwrap_err();
+        assert!(
+            e.to_string()
+                .starts_with("runs 1000000000000: runs of 3264 bytes each would need")
+                && e.message
+                    .contains(&format!("at most {} fit in 8 GiB", (8u64 << 30) / per_run)),
+            "{e}"
+        );
+        assert!(check_in_memory("runs", 0, per_run, "runs").is_err());
+        assert!(check_in_memory("runs", -5, per_run, "runs").is_err());
     }
 
     #[test]
