@@ -320,7 +320,9 @@ pub fn open_loop_rollout(
 /// pass about the nominal (`backward_pass`), then forward passes with
 /// `α = 1, ½, ¼, …` (at most `max_halvings` halvings), accepting the first that lowers
 /// `J`; stop, converged, when the full step changes `J` by at most `tolerance · |J|`;
-/// stop, not converged, at `max_iterations` passes or when no `α` lowers `J`. At
+/// stalled when it changes `J` by no more than its rounding
+/// ([`super::ROUNDING_FLOOR`]) or no `α` lowers `J`; at the limit after `max_iterations`
+/// passes ([`Iteration::outcome`] tells them apart). At
 /// convergence `k_t ≈ 0` and the nominal is a stationary point of `J(u_{0:T})`. The
 /// returned gains are those of a final backward pass about the nominal.
 ///

@@ -54,8 +54,10 @@ fn rollout(
 /// search on the feed-forward term (`α = 1, ½, ¼, …`), accepting the first rollout that
 /// lowers the deterministic cost
 /// `Σ_t [ (1/N) Σ_n ½‖z^n_t − h_t(ξ_t)‖²_{R_t⁻¹} + ½‖u_t − K_t x_t − k_t‖²_{S_t⁻¹} ]`.
-/// Stop when the cost changes by less than `tolerance` relative, or after `max_iterations`
-/// solves. The result is the linear N-APCD about the final nominal; at convergence the
+/// Stop when the cost changes by less than `tolerance` relative (converged), by no more
+/// than its rounding or not at all under any step (stalled, [`super::ROUNDING_FLOOR`]), or
+/// after `max_iterations` solves, the final one included ([`Iteration::outcome`]). The
+/// result is the linear N-APCD about the final nominal; at convergence the
 /// nominal is a stationary point of the deterministic problem (for a linear model, the
 /// exact N-APCD's mean trajectory).
 ///
