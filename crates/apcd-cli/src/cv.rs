@@ -4,9 +4,8 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Context};
 
-use apcd::evaluation::{cross_validate, CvSettings, DemoScore, Method, TuneSettings};
+use apcd::evaluation::{cross_validate, CvSettings, DemoScore, Method, ScoreSummary, TuneSettings};
 use apcd_formats::linear::read_demonstrations_for;
-use apcd_formats::{read_model, Model};
 
 use crate::evaluate::{emit, score_json, summary, ParticleArgs};
 use crate::learn::Method as LearnMethod;
@@ -22,7 +21,8 @@ Report (JSON, atomically to --out):
  \"demos\": [{log_likelihood, log_likelihood_se, rmse_mean_path, rmse_from_start, steps,
              \"demo\", \"fold\", \"tuned\": {name: value}}, ... one per demonstration],
  \"mean_log_likelihood_per_step\", \"mean_rmse\" (mean rmse_from_start),
- \"mean_rmse_mean_path\"}";
+ \"mean_rmse_mean_path\"}
+The means are over the sequences with an observed entry, as in `apcd evaluate`.";
 
 /// `apcd cv` options.
 #[derive(Debug, clap::Args)]
@@ -40,7 +40,7 @@ pub struct Args {
     #[arg(long, value_name = "LIST")]
     pub tune: Option<String>,
     /// K folds (default: leave-one-out).
-    #[arg(long, value_name = "K")]
+    #[arg(long, value_name = "K", allow_negative_numbers = true)]
     pub folds: Option<usize>,
     /// Where to write the report (atomically).
     #[arg(long, value_name = "FILE")]
@@ -55,14 +55,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         Some(list) => crate::tune::parse_params(list, "--tune")?,
         None => Vec::new(),
     };
-    let model = match read_model(&args.model)? {
-        Model::LinearGaussian(m) => m,
-        other => bail!(
-            "{}: `apcd cv` needs a linear-Gaussian model, found \"{}\"",
-            args.model.display(),
-            other.kind()
-        ),
-    };
+    let model = crate::evaluate::read_linear_gaussian(&args.model, "cv")?;
     let demos = read_demonstrations_for(&args.demos, model.feature_dim(), model.horizon())?;
     if let Some(k) = args.folds {
         if k < 2 || k > demos.len() {
@@ -98,7 +91,12 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     })?;
     let folds = args.folds.unwrap_or(demos.len());
     let refs: Vec<&DemoScore> = held.iter().map(|h| &h.score).collect();
-    let (ll, rmse, rmse_mean) = summary(&refs);
+    let ScoreSummary {
+        mean_log_likelihood_per_step: ll,
+        mean_rmse: rmse,
+        mean_rmse_mean_path: rmse_mean,
+        ..
+    } = summary(&refs, &args.demos)?;
     let method_name = match method {
         Method::Natural => "natural",
         Method::Vanilla => "vanilla",

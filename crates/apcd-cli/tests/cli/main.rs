@@ -20,4 +20,5 @@ mod reproduce;
 mod reproduce_hardening;
 mod rollout;
 mod rollout_io;
+mod second_hardening;
 mod tune_search;
