@@ -39,6 +39,28 @@ fn config_error(msg: impl Into<String>) -> PyErr {
     PyValueError::new_err(msg.into())
 }
 
+/// The worker threads asked for, checked as `apcd reproduce --threads` checks them
+/// (`apcd_formats::limits::check_threads`: at least 1, at most 4 per core and 256); a count
+/// above the cores warns with a `RuntimeWarning`.
+fn check_threads(threads: Option<usize>) -> PyResult<()> {
+    let Some(t) = threads else {
+        return Ok(());
+    };
+    match apcd_formats::limits::check_threads("threads", t as i128) {
+        Ok(None) => Ok(()),
+        Ok(Some(warning)) => Python::attach(|py| {
+            let text = std::ffi::CString::new(warning).expect("no NUL in the warning");
+            PyErr::warn(
+                py,
+                &py.get_type::<pyo3::exceptions::PyRuntimeWarning>(),
+                &text,
+                1,
+            )
+        }),
+        Err(e) => Err(config_error(e.to_string())),
+    }
+}
+
 fn experiment_error(e: apcd_experiment::sweep::ExperimentError) -> PyErr {
     match e {
         apcd_experiment::sweep::ExperimentError::Library { context, source } => {
@@ -118,9 +140,7 @@ fn _reproduce<'py>(
     if let Some(k) = max_subsets {
         cfg.max_subsets = Some(k);
     }
-    if threads == Some(0) {
-        return Err(config_error("threads: must be at least 1"));
-    }
+    check_threads(threads)?;
     let setup = paper_setup(experiments.unwrap_or(PaperSetup::default().experiments))?;
     // A sweep takes seconds to minutes: Ctrl-C interrupts it (crate::interrupt).
     let out = compute(py, f64::INFINITY, move || {
@@ -209,20 +229,17 @@ fn grid_tasks(
             "sweep: method {m:?} is not \"natural\" or \"vanilla\""
         )));
     }
-    if let Some(&bad) = ns.iter().find(|&&n| n == 0 || n > setup.demo_pool) {
-        return Err(config_error(format!(
-            "sweep: N = {bad} is not in 1..={}",
-            setup.demo_pool
-        )));
-    }
-    if let Some(&bad) = sigma2.iter().find(|s| !(s.is_finite() && **s > 0.0)) {
-        return Err(config_error(format!(
-            "sweep: σ² = {bad} is not a positive number"
-        )));
-    }
-    if max_subsets == Some(0) {
-        return Err(config_error("sweep: at most 0 subsets"));
-    }
+    // The sweep's one validation, that of `apcd reproduce` (N, σ² and their repeats, the
+    // subsets, the experiments' memory), for tasks run one at a time per process.
+    let config = SweepConfig {
+        sigma2: sigma2.to_vec(),
+        n: ns.to_vec(),
+        max_subsets,
+        ..SweepConfig::full(seed)
+    };
+    config
+        .check_for_threads(&setup, 1)
+        .map_err(|e| config_error(format!("sweep: {e}")))?;
     let subsets: Vec<(usize, Vec<Vec<usize>>)> = ns
         .iter()
         .map(|&n| {
@@ -466,9 +483,7 @@ fn _run_tasks(
         .iter()
         .map(Task::from_dict)
         .collect::<PyResult<Vec<_>>>()?;
-    if threads == Some(0) {
-        return Err(config_error("threads: must be at least 1"));
-    }
+    check_threads(threads)?;
     // Tasks not started when Ctrl-C interrupts the wait are skipped (crate::interrupt).
     compute_cancellable(py, f64::INFINITY, move |cancel| {
         let run = || -> Result<Vec<_>, String> {

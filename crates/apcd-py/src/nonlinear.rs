@@ -12,8 +12,8 @@ use std::sync::Arc;
 
 use apcd::linear::{InitialState, NaturalSolution, Noise, Prior, RunShape, VanillaSolution};
 use apcd::nonlinear::{
-    self as nl, IterationOptions, ModelFunctions, NonlinearModel, NonlinearParams, Pendulum,
-    PlanarArm,
+    self as nl, IterationOptions, ModelFunctions, NonlinearModel, NonlinearParams, Outcome,
+    Pendulum, PlanarArm,
 };
 use apcd::Steps;
 use apcd_formats::nonlinear::{KIND_PENDULUM, KIND_PLANAR_ARM};
@@ -574,28 +574,30 @@ impl Iterate {
         )))
     }
 
-    /// Reports the components (or, for natural, the iteration: `[0]`) that did not
-    /// converge with the command line's message: an `apcd.ConvergenceWarning`, or
-    /// ModelError with `require_convergence`.
-    fn report(&self, py: Python<'_>, method: &str, not_converged: &[usize]) -> PyResult<()> {
-        if not_converged.is_empty() {
+    /// Reports the components (or, for natural, the iteration: `[0]`) that stopped at the
+    /// iteration limit with the command line's message: an `apcd.ConvergenceWarning`, or
+    /// ModelError with `require_convergence`. A run that stalled at the floor of rounding
+    /// is not reported (as `apcd learn`, which prints a note: no iteration could improve
+    /// it); its `outcome` says "stalled".
+    fn report(&self, py: Python<'_>, method: &str, at_limit: &[usize]) -> PyResult<()> {
+        if at_limit.is_empty() {
             return Ok(());
         }
         let options = self.options();
         let which = if method == "natural" {
             "the iteration".to_string()
         } else {
-            format!("sequence(s) {not_converged:?}")
+            format!("sequence(s) {at_limit:?}")
         };
         let message = format!(
-            "{method} APCD: {which} did not converge within {} iterations (tolerance {:e})",
+            "{method} APCD: {which} did not converge: stopped at the iteration limit of {} iterations (tolerance {:e})",
             options.max_iterations, options.tolerance
         );
         if self.require_convergence {
             return Err(model_error(
                 &message,
                 Place {
-                    sequence: (method == "vanilla").then_some(not_converged[0]),
+                    sequence: (method == "vanilla").then_some(at_limit[0]),
                     ..Place::default()
                 },
             ));
@@ -615,20 +617,34 @@ struct Iteration {
     iterations: usize,
     /// Whether the relative change of the objective fell below the tolerance.
     converged: bool,
+    /// How the iteration ended (docs/nonlinear.md §9.4, "How an iteration ends").
+    outcome: Outcome,
     /// The objective at the result and its trace; `None` for a policy read from a file
     /// (the file does not record them).
     objective: Option<(f64, Vec<f64>)>,
 }
 
-impl From<nl::Iteration> for Iteration {
-    /// A library solution's iteration (its objective known).
-    fn from(it: nl::Iteration) -> Self {
+impl Iteration {
+    /// A library solution's iteration (its objective known), run with `max_iterations`.
+    fn from_run(it: nl::Iteration, max_iterations: usize) -> Self {
         Self {
+            outcome: it.outcome(max_iterations),
             nominal_state: it.nominal_state,
             nominal_action: it.nominal_action,
             iterations: it.iterations,
             converged: it.converged,
             objective: Some((it.objective, it.objective_trace)),
+        }
+    }
+
+    /// The iteration limit that gives this iteration's outcome to
+    /// [`nl::Iteration::outcome`], for the file encoders of `apcd learn` (which write the
+    /// outcome of a run that did not converge): its own count when it stopped there,
+    /// beyond any count otherwise.
+    fn limit_for_outcome(&self) -> usize {
+        match self.outcome {
+            Outcome::IterationLimit => self.iterations,
+            Outcome::Converged | Outcome::Stalled => usize::MAX,
         }
     }
 }
@@ -691,6 +707,13 @@ macro_rules! iteration_methods {
             #[getter]
             fn converged(&self) -> bool {
                 self.$it().converged
+            }
+            /// How the iteration ended: "converged", "stalled" (no step lowers the
+            /// objective beyond its rounding: the tolerance is finer than float64
+            /// resolves, the result as good as it gets) or "iteration_limit".
+            #[getter]
+            fn outcome(&self) -> &'static str {
+                self.$it().outcome.name()
             }
             /// The objective at the result (natural: the deterministic cost; vanilla: the
             /// negative log-posterior up to its constant); None if read from a file.
@@ -755,7 +778,8 @@ impl NonlinearNaturalPolicy {
 iteration_methods!(NonlinearNaturalPolicy, it, {
     /// The policy file of `apcd learn` for this model (JSON text).
     fn to_json(slf: &Bound<'_, Self>) -> String {
-        apcd_formats::nonlinear::encode_nonlinear_natural(&Self::solution(slf))
+        let limit = slf.get().it.limit_for_outcome();
+        apcd_formats::nonlinear::encode_nonlinear_natural_with_outcome(&Self::solution(slf), limit)
     }
     /// save(path): writes the policy file of `apcd learn` (JSON), atomically.
     fn save(slf: &Bound<'_, Self>, path: PathBuf) -> PyResult<()> {
@@ -831,7 +855,14 @@ impl NonlinearVanillaPolicy {
                 iteration: it.to_library(),
             })
             .collect();
-        apcd_formats::nonlinear::encode_nonlinear_vanilla(&components)
+        // One limit for all components: each one's outcome from its own count.
+        let limit = its
+            .iter()
+            .filter(|it| it.outcome == Outcome::IterationLimit)
+            .map(|it| it.iterations)
+            .min()
+            .unwrap_or(usize::MAX);
+        apcd_formats::nonlinear::encode_nonlinear_vanilla_with_outcome(&components, limit)
     }
     /// save(path): writes the policy file of `apcd learn` (JSON), atomically.
     fn save(slf: &Bound<'_, Self>, path: PathBuf) -> PyResult<()> {
@@ -910,13 +941,13 @@ pub(crate) fn natural(
     let cost = iterated_cost(model, 1, d.steps(), &options);
     let m = model.clone();
     let sol = compute(py, cost, move || nl::natural(&m, &d, &options))?.py()?;
-    let bad = if sol.iteration.converged {
-        vec![]
-    } else {
+    let it = Iteration::from_run(sol.iteration, options.max_iterations);
+    let at_limit = if it.outcome == Outcome::IterationLimit {
         vec![0]
+    } else {
+        vec![]
     };
-    iterate.report(py, "natural", &bad)?;
-    let it = Iteration::from(sol.iteration);
+    iterate.report(py, "natural", &at_limit)?;
     let policy = NaturalSolution {
         policy: sol.policy,
         value: sol.value,
@@ -944,15 +975,15 @@ pub(crate) fn vanilla(
         .map(|c| c.map(nl::NonlinearVanillaSolution::new))
     })?
     .py()?;
-    let bad: Vec<usize> = (0..sol.components().len())
-        .filter(|&n| !sol.components()[n].iteration.converged)
-        .collect();
-    iterate.report(py, "vanilla", &bad)?;
     let (components, policy) = sol.into_parts();
-    let its = components
+    let its: Vec<Iteration> = components
         .into_iter()
-        .map(|c| Iteration::from(c.iteration))
+        .map(|c| Iteration::from_run(c.iteration, options.max_iterations))
         .collect();
+    let at_limit: Vec<usize> = (0..its.len())
+        .filter(|&n| its[n].outcome == Outcome::IterationLimit)
+        .collect();
+    iterate.report(py, "vanilla", &at_limit)?;
     wrap_vanilla(py, VanillaSolution { policy }, its)
 }
 
@@ -1006,11 +1037,30 @@ fn iteration_from_file(
         nominal_state.push(numbers(s, t, "nominal_state", n)?);
         nominal_action.push(numbers(s, t, "nominal_action", m)?);
     }
+    // A file of a run that did not converge names its outcome; one written before the
+    // outcome was recorded reads as stopped at the limit.
+    let outcome = match v.get("outcome") {
+        None if converged => Outcome::Converged,
+        None => Outcome::IterationLimit,
+        Some(o) => o
+            .as_str()
+            .and_then(Outcome::parse)
+            .filter(|o| (*o == Outcome::Converged) == converged)
+            .ok_or_else(|| {
+                bad(
+                    "outcome",
+                    None,
+                    "expected \"stalled\" or \"iteration_limit\" (for a run that did not converge)"
+                        .into(),
+                )
+            })?,
+    };
     Ok(Iteration {
         nominal_state,
         nominal_action,
         iterations: iterations as usize,
         converged,
+        outcome,
         objective: None,
     })
 }

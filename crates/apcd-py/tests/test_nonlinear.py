@@ -470,10 +470,12 @@ def test_non_convergence_is_reported_like_apcd_learn(apcd_bin, case, method):
     assert str(w.message) == f"{method} APCD: {tail}"
     assert pol.to_json() == out.read_text()
     if method == "natural":
-        assert not pol.converged and pol.iterations == 2
-        assert "the iteration did not converge within 2 iterations (tolerance 1e-12)" in tail
+        assert not pol.converged and pol.iterations == 2 and pol.outcome == "iteration_limit"
+        assert "the iteration did not converge: stopped at the iteration limit of 2 iterations (tolerance 1e-12)" in tail
     else:
-        assert not pol.converged.any() and (pol.iterations <= 2).all()
+        assert not pol.converged.any() and (pol.iterations == 2).all()
+        assert {c.outcome for c in pol.components} == {"iteration_limit"}
+    assert apcd.load_policy(out).to_json() == out.read_text()
     # Required: ModelError with the command line's message, nothing returned.
     r = run_cli(apcd_bin, "learn", "--model", case["model_path"], "--demos", case["demos_path"], "--method",
                 method, "--max-iterations", 2, "--require-convergence", "--out", case["dir"] / "x.json", check=False)
@@ -655,3 +657,27 @@ def test_vanilla_components_are_at_the_map_trajectory(case):
         assert abs(J(v) - comp.objective) <= 1e-12 * abs(J(v))
         away = v + 1e-3 * np.random.default_rng(c).standard_normal(v.shape)  # not stationary
         assert np.abs(grad(v)).max() < 1e-7 * np.abs(grad(away)).max()
+
+
+@pytest.mark.parametrize("method", ["natural", "vanilla"])
+def test_a_tolerance_below_rounding_stalls_like_apcd_learn(apcd_bin, method, tmp_path):
+    """With tolerance 0 no run can converge; one that stops because no step lowers the
+    objective beyond its rounding is "stalled", as `apcd learn` says: no ConvergenceWarning,
+    require_convergence accepts it, the file (with its "outcome") is the command's byte for
+    byte and reads back with the same outcome."""
+    d = EXAMPLES / "arm"
+    out = tmp_path / "p.json"
+    r = run_cli(apcd_bin, "learn", "--model", d / "model.json", "--demos", d / "demos.json", "--method", method,
+                "--tolerance", 0, "--max-iterations", 400, "--require-convergence", "--out", out)
+    assert "stalled at the floor of rounding" in r.stderr
+    model = apcd.load_model(d / "model.json")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", apcd.ConvergenceWarning)
+        pol = apcd.__dict__[method](model, d / "demos.json", tolerance=0.0, max_iterations=400,
+                                    require_convergence=True)
+    outcomes = {pol.outcome} if method == "natural" else {c.outcome for c in pol.components}
+    assert outcomes == {"stalled"}
+    assert pol.to_json() == out.read_text()
+    back = apcd.load_policy(out)
+    assert back.to_json() == out.read_text()
+    assert (back.outcome if method == "natural" else back.components[0].outcome) == "stalled"

@@ -94,3 +94,28 @@ def test_grid_errors():
     ):
         with pytest.raises(ValueError):
             experiment.tasks(grid)
+
+
+def test_sweep_and_reproduce_share_one_validation(apcd_bin, tmp_path):
+    """`experiment.sweep` refuses what `apcd reproduce` refuses, with the command's words:
+    repeated σ², a fractional N (it was truncated to 1), 10**9 experiments (they aborted the
+    interpreter), thread counts far beyond the cores."""
+    def cli_error(*args):
+        r = run_cli(apcd_bin, "reproduce", *args, "--out", tmp_path / "x", check=False)
+        assert r.returncode != 0
+        return r.stderr.strip()
+
+    with pytest.raises(ValueError, match="is listed twice") as e:
+        experiment.sweep({"sigma2": [1e2, 1e2], "n": [1]})
+    assert "apcd: error: " + str(e.value).removeprefix("sweep: ") == cli_error("--sigma2", "1e2,1e2", "--n", "1")
+    with pytest.raises(ValueError, match=r"sweep: n = 1.7 is not a whole number"):
+        experiment.sweep({"sigma2": [1e2], "n": [1.7]})
+    with pytest.raises(ValueError, match="sweep: n = -1 is negative"):
+        experiment.tasks({"sigma2": [1e2], "n": [-1]})
+    with pytest.raises(ValueError, match="1000000000 experiments would need about"):
+        experiment.sweep({"sigma2": [1e2], "n": [1], "experiments": 10**9})
+    assert "1000000000 experiments would need about" in cli_error("--experiments", "1000000000", "--n", "1")
+    with pytest.raises(ValueError, match="at most .* worker threads"):
+        experiment.sweep({"sigma2": [1e2], "n": [1], "subsets": 1}, threads=5000)
+    with pytest.raises(ValueError, match="at most .* worker threads"):
+        experiment.reproduce(quick=True, threads=5000)

@@ -17,6 +17,7 @@ own cost, on the same 100 experiments (common random numbers).
 
 from __future__ import annotations
 
+import numbers
 from concurrent.futures import Executor
 from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 
@@ -96,16 +97,26 @@ def _grid(grid: Mapping[str, Any]) -> Tuple[List[str], List[float], List[int], O
 
     methods = [str(m) for m in listed(grid.get("method", ["natural", "vanilla"]))]
     sigma2 = [float(s) for s in listed(grid["sigma2"])]
-    ns = [int(k) for k in listed(grid["n"])]
+    ns = [_count("n", k) for k in listed(grid["n"])]
     subsets = grid.get("subsets")
     return (
         methods,
         sigma2,
         ns,
-        None if subsets is None else int(subsets),
-        int(grid.get("seed", 1)),
-        int(grid.get("experiments", 100)),
+        None if subsets is None else _count("subsets", subsets),
+        _count("seed", grid.get("seed", 1)),
+        _count("experiments", grid.get("experiments", 100)),
     )
+
+
+def _count(name: str, value: Any) -> int:
+    """A non-negative whole number, as the command line reads one: ``1.7`` (or ``True``) is
+    refused, not truncated; the ranges are checked by the sweep's own validation."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise ValueError(f"sweep: {name} = {value!r} is not a whole number")
+    if value < 0:
+        raise ValueError(f"sweep: {name} = {value} is negative")
+    return int(value)
 
 
 def tasks(grid: Mapping[str, Any]) -> List[Dict[str, Any]]:
