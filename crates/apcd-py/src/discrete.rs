@@ -550,7 +550,7 @@ pub(crate) fn simulate<'py>(
         ));
     };
     // States, actions and features (int64), and the trajectories they are copied from.
-    crate::linear::check_runs(py, runs, m.horizon() + 1, 6)?;
+    crate::linear::check_runs(runs, m.horizon() + 1, 6)?;
     let tab = p.get().policy.clone();
     if tab.horizon() != m.horizon()
         || tab.state_dim() != m.state_dim()

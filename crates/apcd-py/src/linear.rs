@@ -1159,7 +1159,7 @@ pub fn simulate<'py>(
     // States, actions, features, and their draws (initial, process, action, feature,
     // selection) per step.
     let (n, mm, p) = (m.state_dim(), m.action_dim(), m.feature_dim());
-    check_runs(py, runs, m.horizon() + 1, 3 * n + 2 * mm + 2 * p + 1)?;
+    check_runs(runs, m.horizon() + 1, 3 * n + 2 * mm + 2 * p + 1)?;
     let d = driver(policy)?;
     let mode = action_mode(mean_actions);
     let cost = simulation_cost(runs, m.horizon() + 1, n + mm + p, d.components());
@@ -1213,65 +1213,18 @@ pub(crate) fn action_mode(mean_actions: bool) -> ActionMode {
 }
 
 /// `runs` checked to be at least 1 and to fit in memory: `runs · steps · per_step`
-/// numbers of 8 bytes (the arrays returned and the draws behind them) must not exceed the
-/// machine's physical memory. Checked before anything is allocated, so that a huge count
-/// is an error, not an abort of the interpreter (an allocation that fails aborts).
-pub(crate) fn check_runs(
-    py: Python<'_>,
-    runs: usize,
-    steps: usize,
-    per_step: usize,
-) -> PyResult<()> {
-    if runs == 0 {
-        return Err(model_error(
-            "runs: must be at least 1",
-            Place::field("runs"),
-        ));
-    }
-    let memory = physical_memory(py);
-    let need = (runs as u128) * (steps as u128) * (per_step as u128) * 8;
-    if need > memory {
-        return Err(model_error(
-            &format!(
-                "runs: {runs} runs of {steps} steps need about {} of memory (the arrays and \
-                 their draws), more than this machine's {}; simulate fewer runs at a time \
-                 (apcd rollout writes any number of runs to disk in blocks)",
-                bytes_text(need),
-                bytes_text(memory)
-            ),
-            Place::field("runs"),
-        ));
-    }
-    Ok(())
-}
-
-/// The machine's physical memory in bytes (`os.sysconf`), or 2⁴⁰ if it cannot be read.
-fn physical_memory(py: Python<'_>) -> u128 {
-    let read = || -> PyResult<u128> {
-        let os = py.import("os")?;
-        let pages: u128 = os.call_method1("sysconf", ("SC_PHYS_PAGES",))?.extract()?;
-        let size: u128 = os.call_method1("sysconf", ("SC_PAGE_SIZE",))?.extract()?;
-        Ok(pages * size)
-    };
-    read().unwrap_or(1 << 40)
-}
-
-/// A byte count in short decimal units ("4.9 TB").
-fn bytes_text(bytes: u128) -> String {
-    let units = ["bytes", "kB", "MB", "GB", "TB", "PB", "EB", "ZB", "YB"];
-    let mut value = bytes as f64;
-    let mut unit = 0;
-    while value >= 1000.0 && unit + 1 < units.len() {
-        value /= 1000.0;
-        unit += 1;
-    }
-    if unit == 0 {
-        format!("{bytes} bytes")
-    } else if value >= 1000.0 {
-        format!("{value:.3e} {}", units[unit])
-    } else {
-        format!("{value:.1} {}", units[unit])
-    }
+/// numbers of 8 bytes (the arrays returned and the draws behind them) within the limit of
+/// results held in memory that the command line applies too
+/// (`apcd_formats::limits::check_in_memory`). Checked before anything is allocated, so that
+/// a huge count is an error, not an abort of the interpreter (an allocation that fails
+/// aborts).
+pub(crate) fn check_runs(runs: usize, steps: usize, per_step: usize) -> PyResult<()> {
+    let bytes_each = (steps as u64)
+        .saturating_mul(per_step as u64)
+        .saturating_mul(8);
+    apcd_formats::limits::check_in_memory("runs", runs as i128, bytes_each, "runs")
+        .map(|_| ())
+        .map_err(|e| model_error(&e.to_string(), Place::field("runs")))
 }
 
 /// A rollout as {"states": (R, T+1, n), "actions": (R, T+1, m), "features": (R, T+1, p)}.

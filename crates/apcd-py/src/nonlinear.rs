@@ -1128,7 +1128,7 @@ pub(crate) fn simulate<'py>(
     mean_actions: bool,
 ) -> PyResult<Bound<'py, PyDict>> {
     let (n, m, p) = (model.state_dim(), model.action_dim(), model.feature_dim());
-    lin::check_runs(py, runs, model.horizon() + 1, 3 * n + 2 * m + 2 * p + 1)?;
+    lin::check_runs(runs, model.horizon() + 1, 3 * n + 2 * m + 2 * p + 1)?;
     let d = lin::driver(policy)?;
     let mode = lin::action_mode(mean_actions);
     let cost = lin::simulation_cost(runs, model.horizon() + 1, n + m + p, d.components());

@@ -283,15 +283,16 @@ def test_policy_file_of_another_kind_says_so(point_mass, grid_world, tmp_path):
 
 
 def test_huge_run_counts_are_errors_before_any_allocation(point_mass, grid_world):
-    """`simulate` with more runs than memory holds raises ModelError naming `runs` and
-    the sizes (it aborted the interpreter, or raised PanicException for a discrete model);
-    a count beyond the machine word is Python's OverflowError."""
+    """`simulate` with more runs than the limit of results held in memory (that of the
+    command line, apcd_formats::limits) raises ModelError naming `runs` and the sizes (it
+    aborted the interpreter, or raised PanicException for a discrete model); a count beyond
+    the machine word is Python's OverflowError."""
     pol = apcd.natural(point_mass["model"], point_mass["demos"])
-    with pytest.raises(apcd.ModelError, match=r"runs: 1000000000000 runs of 51 steps need about .* of memory") as e:
+    with pytest.raises(apcd.ModelError, match=r"runs 1000000000000: runs of 8568 bytes each would need .* GiB of memory; at most \d+ fit in 8 GiB") as e:
         apcd.simulate(point_mass["model"], pol, runs=10**12)
     assert e.value.field == "runs"
     dpol = apcd.natural(grid_world["model"], grid_world["demos"])
-    with pytest.raises(apcd.ModelError, match="runs: 4611686018427387904 runs"):
+    with pytest.raises(apcd.ModelError, match="runs 4611686018427387904: runs of"):
         apcd.simulate(grid_world["model"], dpol, runs=2**62)
     with pytest.raises(OverflowError):
         apcd.simulate(point_mass["model"], pol, runs=2**64)
