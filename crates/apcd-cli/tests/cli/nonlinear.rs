@@ -160,6 +160,47 @@ fn ok(args: &[&str], dir: &Path) -> String {
     err
 }
 
+/// The shipped arm example converges with the defaults (issue 23 item 10): both methods
+/// with `--require-convergence` and no other option, every V-APCD component converged in
+/// a handful of iterations, and nothing on standard error but the summary line.
+#[test]
+fn the_arm_example_converges_with_the_defaults() {
+    let dir = arm_example();
+    let d = dir.path();
+    for method in ["natural", "vanilla"] {
+        let err = ok(
+            &[
+                "learn",
+                "--model",
+                "model.json",
+                "--demos",
+                "demos.json",
+                "--method",
+                method,
+                "--require-convergence",
+                "--out",
+                "p.json",
+            ],
+            d,
+        );
+        assert_eq!(err.lines().count(), 1, "{method}: {err}");
+        assert!(err.contains(", converged ->"), "{method}: {err}");
+        let p: Value =
+            serde_json::from_str(&fs::read_to_string(d.join("p.json")).unwrap()).unwrap();
+        let runs = if method == "natural" {
+            vec![p.clone()]
+        } else {
+            p["components"].as_array().unwrap().clone()
+        };
+        assert_eq!(runs.len(), if method == "natural" { 1 } else { 5 });
+        for (k, r) in runs.iter().enumerate() {
+            assert_eq!(r["converged"], json!(true), "{method} {k}");
+            let it = r["iterations"].as_u64().unwrap();
+            assert!((2..=10).contains(&it), "{method} {k}: {it} iterations");
+        }
+    }
+}
+
 /// `apcd rollout` on the arm example: both policies, mean and sampled actions, arrays of
 /// the documented shapes, all finite, the same initial states for both policies (common
 /// random numbers), and the hand features near the demonstrated circle.

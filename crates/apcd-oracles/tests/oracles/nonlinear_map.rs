@@ -596,3 +596,144 @@ fn nonlinear_rollout_follows_the_model_equations() {
         }
     }
 }
+
+/// The shipped example `examples/arm/` (`model.json`, `demos.json`), read with the test's
+/// own parsing of the JSON (a `planar_arm` with constant matrices and a prior of `S` only).
+fn shipped_arm_case() -> Case {
+    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../../examples/arm");
+    let read = |name: &str| -> serde_json::Value {
+        let text = std::fs::read_to_string(format!("{dir}/{name}")).unwrap();
+        serde_json::from_str(&text).unwrap()
+    };
+    let (model, demos) = (read("model.json"), read("demos.json"));
+    let vector = |v: &serde_json::Value| -> Vec<f64> {
+        v.as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect()
+    };
+    let matrix = |v: &serde_json::Value| {
+        let rows: Vec<Vec<f64>> = v.as_array().unwrap().iter().map(vector).collect();
+        DMatrix::from_fn(rows.len(), rows[0].len(), |i, j| rows[i][j])
+    };
+    let links = vector(&model["links"]);
+    let base = vector(&model["base"]);
+    let base = [base[0], base[1]];
+    let dt = model["dt"].as_f64().unwrap();
+    let l = links.len();
+    let s = matrix(&model["prior"]["S"]);
+    let model = NonlinearModel::new(NonlinearParams {
+        horizon: model["horizon"].as_u64().unwrap() as usize,
+        functions: Arc::new(PlanarArm::new(links.clone(), base, dt).unwrap()),
+        initial: InitialState {
+            mean: DVector::from_vec(vector(&model["initial"]["mean"])),
+            cov: matrix(&model["initial"]["cov"]),
+        },
+        process_cov: Steps::Constant(matrix(&model["process_cov"])),
+        prior: Prior {
+            gain: Steps::Constant(DMatrix::zeros(l, 2 * l)),
+            offset: Steps::Constant(DVector::zeros(l)),
+            cov: Steps::Constant(s),
+        },
+        feature_cov: Steps::Constant(matrix(&model["feature_cov"])),
+    })
+    .unwrap();
+    let seqs = demos["sequences"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| {
+            s.as_array()
+                .unwrap()
+                .iter()
+                .map(|row| row.as_array().unwrap().iter().map(|v| v.as_f64()).collect())
+                .collect()
+        })
+        .collect();
+    Case {
+        name: "examples/arm",
+        model,
+        eq: arm_equations(links, base, dt),
+        demos: Demonstrations::new(2, seqs).unwrap(),
+    }
+}
+
+/// Stationarity of `½‖r(v)‖²` (the negative log-posterior `J` of sequence `seq`, with the
+/// test's own equations, `posterior_residual`) at the stacked trajectory `v`: with the
+/// gradient `g_j = Σ_i r_i ∂r_i/∂v_j` and the Gauss–Newton curvature
+/// `H_jj = Σ_i (∂r_i/∂v_j)²` (central differences), `Σ_j g_j² / (2 H_jj)`, what Newton
+/// steps along the coordinates one at a time would lower `J` by, relative to `J`.
+fn relative_decrease(case: &Case, seq: usize, v: &DVector<f64>) -> f64 {
+    let res = |v: &DVector<f64>| DVector::from_vec(posterior_residual(case, seq, v));
+    let r0 = res(v);
+    let mut decrease = 0.0;
+    for j in 0..v.len() {
+        let h = 1e-6 * v[j].abs().max(1.0);
+        let (mut vp, mut vm) = (v.clone(), v.clone());
+        vp[j] += h;
+        vm[j] -= h;
+        let col = (res(&vp) - res(&vm)) / (2.0 * h);
+        let g = col.dot(&r0);
+        decrease += g * g / (2.0 * col.norm_squared());
+    }
+    decrease / (0.5 * r0.norm_squared())
+}
+
+/// The shipped arm example converges with the default options (issue 23 item 10), to a
+/// stationary point of each demonstration's negative log-posterior (the test's own
+/// equations) on the demonstrations' branch of the inverse kinematics: elbow down
+/// (`q_2 < 0`) as `m_0` and the teacher, with the hand within 5 cm of every demonstrated
+/// position (the noise is 1 cm per coordinate, so the farthest of 201 is about 3.3 cm;
+/// the elbow-up local minimum that the iteration used to find is 11 cm off at step 30).
+#[test]
+fn shipped_arm_example_converges_with_the_defaults() {
+    let case = shipped_arm_case();
+    let options = IterationOptions::default();
+    let sol = nonlinear::vanilla(&case.model, &case.demos, &options).unwrap();
+    let n = case.eq.n;
+    for (k, c) in sol.components().iter().enumerate() {
+        let it = &c.iteration;
+        let ctx = format!("examples/arm sequence {k}");
+        assert!(
+            it.converged,
+            "{ctx}: {:?} after {} iterations",
+            it.outcome(options.max_iterations),
+            it.iterations
+        );
+        let v = DVector::from_iterator(
+            it.nominal_state.len() * (n + case.eq.m),
+            it.nominal_state
+                .iter()
+                .zip(&it.nominal_action)
+                .flat_map(|(x, u)| x.iter().chain(u.iter()).copied().collect::<Vec<_>>()),
+        );
+        let j = 0.5 * DVector::from_vec(posterior_residual(&case, k, &v)).norm_squared();
+        let decrease = relative_decrease(&case, k, &v);
+        let mut far: f64 = 0.0;
+        for (t, x) in it.nominal_state.iter().enumerate() {
+            assert!(x[1] < 0.0, "{ctx}: elbow up at step {t}: {x}");
+            let h = (case.eq.h)(x.as_slice(), &[]);
+            let z = case.demos.row(k, t);
+            far = far.max(((z[0] - h[0]).powi(2) + (z[1] - h[1]).powi(2)).sqrt());
+        }
+        eprintln!(
+            "{ctx}: {} iterations, J {j:.6} (iteration's {:.6}), coordinate-wise Newton decrease {decrease:.2e} of J, \
+             farthest hand {far:.4} m",
+            it.iterations, it.objective
+        );
+        assert!(
+            (j - it.objective).abs() < 1e-9 * j,
+            "{ctx}: J {j} vs {}",
+            it.objective
+        );
+        assert!(
+            decrease < 1e-12,
+            "{ctx}: Newton steps would lower J by {decrease:.2e} of it"
+        );
+        assert!(
+            far < 0.05,
+            "{ctx}: hand {far} m from a demonstrated position"
+        );
+    }
+}

@@ -3,6 +3,8 @@
 use nalgebra::{Cholesky, DMatrix, DVector};
 
 use super::model::NonlinearModel;
+use super::natural::natural;
+use super::IterationOptions;
 use crate::demos::Demonstrations;
 use crate::error::{Error, Result};
 
@@ -93,4 +95,33 @@ pub(crate) fn mean_sequence(demos: &Demonstrations) -> Result<Demonstrations> {
         })
         .collect();
     Demonstrations::new(p, vec![rows])
+}
+
+/// The nominal trajectory of the N-APCD of demonstration `seq` alone, as a starting
+/// trajectory of its V-APCD component (docs/nonlinear.md §9.3, "Starting point"): the
+/// stationary point `ξ̄_{0:T}` of
+///
+/// `C(ξ) = Σ_t [ ½‖z_{t,o} − h_{t,o}(ξ_t)‖²_{R_{t,oo}⁻¹} + ½‖u_t − K_t x_t − k_t‖²_{S_t⁻¹} ]`
+/// s.t. `x_0 = m_0`, `x_{t+1} = f_t(ξ_t)` (§9.4 with `N = 1`),
+///
+/// which is the negative log-posterior `J` of §9.3 restricted to the trajectories without
+/// initial or process noise, where its first two terms vanish. It is found by the N-APCD
+/// iteration with `options` (converged or not, its nominal is only a start).
+///
+/// # Errors
+/// As [`natural`].
+pub(crate) fn natural_nominal(
+    model: &NonlinearModel,
+    demos: &Demonstrations,
+    seq: usize,
+    options: &IterationOptions,
+) -> Result<Vec<DVector<f64>>> {
+    let sol = natural(model, &demos.select(&[seq])?, options)?;
+    let it = &sol.iteration;
+    Ok(it
+        .nominal_state
+        .iter()
+        .zip(&it.nominal_action)
+        .map(|(x, u)| DVector::from_iterator(x.len() + u.len(), x.iter().chain(u.iter()).copied()))
+        .collect())
 }

@@ -139,10 +139,43 @@ fn damped_component(
     linear::vanilla_component(&aug, &aug_demos, 0)
 }
 
+/// The starting trajectory of a V-APCD component and its negative log-posterior `J`
+/// (docs/nonlinear.md §9.3, "Starting point"): of the prior's mean rollout
+/// (`x_0 = m_0`, `u_t = K_t x_t + k_t`, `x_{t+1} = f_t(ξ_t)`), the extended Kalman filter's
+/// means ([`init::ekf_means`]) and the nominal of the N-APCD of demonstration `seq` alone
+/// ([`init::natural_nominal`]), the one with the lowest `J` (the first of equals).
+///
+/// # Errors
+/// A non-finite model evaluation on the prior's rollout. (The filter and the N-APCD are
+/// only candidates: one that fails, or whose `J` is not finite, is left out.)
+fn starting_trajectory(
+    model: &NonlinearModel,
+    objective: &Objective<'_>,
+    demos: &Demonstrations,
+    seq: usize,
+    options: &IterationOptions,
+) -> Result<(Vec<DVector<f64>>, f64)> {
+    let mut xi = model.prior_rollout()?;
+    let mut j = objective.posterior(&xi, demos, seq)?;
+    let candidates = [
+        init::ekf_means(model, demos, seq),
+        init::natural_nominal(model, demos, seq, options),
+    ];
+    for cand in candidates.into_iter().flatten() {
+        if let Ok(j_cand) = objective.posterior(&cand, demos, seq) {
+            if j_cand < j {
+                xi = cand;
+                j = j_cand;
+            }
+        }
+    }
+    Ok((xi, j))
+}
+
 /// One V-APCD component of a nonlinear model by iterated posterior linearisation
 /// (docs/nonlinear.md §9.3).
 ///
-/// From the prior's mean rollout, repeat: linearise `f_t`, `h_t` about the current
+/// From the best of three starting trajectories ([`starting_trajectory`]), repeat: linearise `f_t`, `h_t` about the current
 /// trajectory `ξ̄`, run the exact linear-Gaussian V-APCD (backward pass and forward filter)
 /// — with Levenberg–Marquardt pseudo-observations of `ξ̄` when `λ > 0` — and take its
 /// smoothed mean as the candidate; accept it if it lowers the exact negative log-posterior
@@ -165,19 +198,7 @@ pub fn vanilla_component(
     demos.check_fits(model.feature_dim(), model.horizon())?;
     assert!(seq < demos.len(), "sequence {seq} out of range");
     let objective = Objective::new(model);
-    // Start from the better of the prior's mean rollout and the extended Kalman filter's
-    // means.
-    let mut xi = model.prior_rollout()?;
-    let mut j = objective.posterior(&xi, demos, seq)?;
-    // (The filter is only a starting point: if it fails, the rollout is used.)
-    if let Ok(ekf) = init::ekf_means(model, demos, seq) {
-        if let Ok(j_ekf) = objective.posterior(&ekf, demos, seq) {
-            if j_ekf < j {
-                xi = ekf;
-                j = j_ekf;
-            }
-        }
-    }
+    let (mut xi, mut j) = starting_trajectory(model, &objective, demos, seq, options)?;
     let mut trace = vec![j];
     let mut lambda = options.initial_damping;
     let mut iterations = 0;
