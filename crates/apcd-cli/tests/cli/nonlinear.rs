@@ -203,7 +203,7 @@ fn the_arm_example_converges_with_the_defaults() {
 
 /// `apcd rollout` on the arm example: both policies, mean and sampled actions, arrays of
 /// the documented shapes, all finite, the same initial states for both policies (common
-/// random numbers), and the hand features near the demonstrated circle.
+/// random numbers), and the hand features near the demonstrated circle for both.
 #[test]
 fn rollout_on_the_arm_example_writes_finite_arrays() {
     let dir = arm_example();
@@ -231,8 +231,6 @@ fn rollout_on_the_arm_example_writes_finite_arrays() {
             "demos.json",
             "--method",
             "vanilla",
-            "--max-iterations",
-            "300",
             "--out",
             "vanilla.json",
         ],
@@ -272,8 +270,10 @@ fn rollout_on_the_arm_example_writes_finite_arrays() {
                     "{policy} sample {sample}"
                 );
             }
-            // The hand stays within 5 cm of the demonstrated circle (radius 0.25 m about
-            // (1, 1)) for the natural policy, and within reach for both.
+            // With mean actions the hand stays within 5 cm of the demonstrated circle
+            // (radius 0.25 m about (1, 1)) for both policies (the V-APCD's used to leave
+            // it by 13 cm, its components fitted to the elbow-up branch, issue 23 item
+            // 10), and within reach with sampled actions too.
             for run in 0..3 {
                 for t in 0..=200 {
                     let (x, y) = (r.features[[run, t, 0]], r.features[[run, t, 1]]);
@@ -282,10 +282,10 @@ fn rollout_on_the_arm_example_writes_finite_arrays() {
                         (x * x + y * y).sqrt() <= 1.8 + 0.1,
                         "{policy}: out of reach"
                     );
-                    if policy == "natural.json" && !sample {
+                    if !sample {
                         assert!(
                             (rad - 0.25).abs() < 0.05,
-                            "run {run} step {t}: radius {rad}"
+                            "{policy} run {run} step {t}: radius {rad}"
                         );
                     }
                 }
