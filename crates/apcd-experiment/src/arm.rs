@@ -14,7 +14,8 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
 use apcd::linear::{
-    ActionMode, BatchPolicy, InitialState, MixturePolicy, Noise, PreparedComponent, Prior, Rollout,
+    self as exact, ActionMode, BatchPolicy, InitialState, LinearGaussianModel, MixturePolicy,
+    Noise, PreparedComponent, Prior, Rollout,
 };
 use apcd::nonlinear::{
     self, ilqr, IlqrSolution, IterationOptions, NonlinearModel, NonlinearParams, PlanarArm,
@@ -308,7 +309,9 @@ impl ArmSetup {
 /// One `(method, σ², N)` cell over its subsets.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ArmRow {
-    /// `"natural"` or `"vanilla"`.
+    /// `"natural"` or `"vanilla"` (the nonlinear APCDs), `"natural_linearised"` or
+    /// `"vanilla_linearised"` (the exact linear APCDs of the arm linearised about the
+    /// teacher's nominal, [`linearised_models`]).
     pub method: String,
     /// The prior variance.
     pub sigma2: f64,
@@ -397,12 +400,12 @@ impl ArmResults {
             }
         );
         s.push_str(&format!(
-            "{:<8} {:>8} {:>3} {:>3} {:>9} {:>9} {:>9} {:>9} {:>5} {:>5}\n",
+            "{:<18} {:>8} {:>3} {:>3} {:>9} {:>9} {:>9} {:>9} {:>5} {:>5}\n",
             "method", "sigma2", "N", "P", "ratio", "std", "min", "max", "conv", "div"
         ));
         for r in &self.rows {
             s.push_str(&format!(
-                "{:<8} {:>8.0e} {:>3} {:>3} {:>9} {:>9} {:>9} {:>9} {:>5} {:>5}\n",
+                "{:<18} {:>8.0e} {:>3} {:>3} {:>9} {:>9} {:>9} {:>9} {:>5} {:>5}\n",
                 r.method,
                 r.sigma2,
                 r.n,
@@ -600,6 +603,33 @@ fn prepare(setup: &ArmSetup, seed: u64) -> Result<Experiments, ExperimentError> 
     })
 }
 
+/// The student models linearised about the teacher's nominal trajectory
+/// `ξ̄_t = (x̄_t, ū_t)`, one per `σ²` (docs/nonlinear.md §9.8, "The linearised check"):
+/// `x_{t+1} = A_t x_t + B_t u_t + (f(ξ̄_t) − A_t x̄_t − B_t ū_t) + w_t`,
+/// `z_t = H_t x_t + (h(x̄_t) − H_t x̄_t) + v_t`, with `(A_t, B_t)`, `H_t` the Jacobians at
+/// `ξ̄_t` and every Gaussian part (`P_0`, `Q`, `R`, the prior `N(0, σ² I)`) the student's.
+/// The exact linear-Gaussian APCDs of these models (docs/derivation.md §3) are what the
+/// nonlinear ones would learn if the arm were linear about the teacher's motion.
+///
+/// # Errors
+/// A non-finite model evaluation or Jacobian on the nominal.
+fn linearised_models(
+    models: &[NonlinearModel],
+    teacher: &IlqrSolution,
+) -> apcd::Result<Vec<LinearGaussianModel>> {
+    let it = &teacher.iteration;
+    let nominal: Vec<DVector<f64>> = it
+        .nominal_state
+        .iter()
+        .zip(&it.nominal_action)
+        .map(|(x, u)| DVector::from_iterator(x.len() + u.len(), x.iter().chain(u.iter()).copied()))
+        .collect();
+    models
+        .iter()
+        .map(|m| m.linear_model(m.linearise(&nominal)?))
+        .collect()
+}
+
 /// One learning task: `(σ² index, N, subset index, subset)`.
 type Job<'a> = (usize, usize, usize, &'a Vec<usize>);
 
@@ -640,8 +670,10 @@ fn collect_rows(
 /// Steps: [`ArmConfig::check`]; the iLQR teacher, its rollouts and the demonstrations;
 /// the subsets per `N`; the student models per `σ²`; the N-APCD of every `(σ², subset)`,
 /// scored; the V-APCD component of every `(σ², used demonstration)` (a component depends
-/// only on both), then the mixture of every `(σ², subset)`, scored; the rows (natural
-/// first).
+/// only on both), then the mixture of every `(σ², subset)`, scored; the same two with the
+/// exact linear APCDs of the students linearised about the teacher's nominal
+/// ([`linearised_models`]), scored in the nonlinear arm; the rows (natural, vanilla,
+/// natural_linearised, vanilla_linearised).
 ///
 /// # Errors
 /// A model or recursion failure (naming `σ²` and the subset), or an unusable configuration.
@@ -679,7 +711,7 @@ pub fn run(
                 .flat_map(move |(n, ss)| ss.iter().enumerate().map(move |(i, s)| (k, *n, i, s)))
         })
         .collect();
-    let total = (2 * jobs.len() + used.len() * cfg.sigma2.len()) as u64;
+    let total = 2 * (2 * jobs.len() + used.len() * cfg.sigma2.len()) as u64;
     let done = AtomicU64::new(0);
     let tick = || progress(done.fetch_add(1, Ordering::Relaxed) + 1, total);
     let keep = |k: usize, n: usize, i: usize| i == 0 && (cfg.sigma2[k], n) == cfg.highlight;
@@ -736,9 +768,79 @@ pub fn run(
         })
         .collect::<Result<_, _>>()?;
 
+    let linear = lib(
+        || "the students linearised about the teacher's nominal".into(),
+        linearised_models(&models, &exp.teacher),
+    )?;
+    let natural_linearised: Vec<Score> = jobs
+        .par_iter()
+        .map(|&(k, n, i, s)| {
+            let ctx = || {
+                format!(
+                    "linearised N-APCD, σ² = {}, N = {n}, subset {i}",
+                    cfg.sigma2[k]
+                )
+            };
+            let d = lib(ctx, exp.demos.select(s))?;
+            let sol = lib(ctx, exact::natural(&linear[k], &d))?;
+            let score = lib(ctx, exp.eval.score(&sol.policy, true, false));
+            tick();
+            score
+        })
+        .collect::<Result<_, _>>()?;
+    let linear_components: Vec<Arc<PreparedComponent>> = component_jobs
+        .par_iter()
+        .map(|&(k, seq)| {
+            let c = lib(
+                || format!("linearised V-APCD component {seq}, σ² = {}", cfg.sigma2[k]),
+                exact::vanilla_component(&linear[k], &exp.demos, seq),
+            )?;
+            tick();
+            Ok(Arc::new(PreparedComponent::new(c)))
+        })
+        .collect::<Result<_, ExperimentError>>()?;
+    let vanilla_linearised: Vec<Score> = jobs
+        .par_iter()
+        .map(|&(k, n, i, s)| {
+            let parts = s
+                .iter()
+                .map(|seq| {
+                    let j = used.binary_search(seq).expect("sequence is used");
+                    linear_components[k * used.len() + j].clone()
+                })
+                .collect();
+            let score = lib(
+                || {
+                    format!(
+                        "linearised V-APCD, σ² = {}, N = {n}, subset {i}",
+                        cfg.sigma2[k]
+                    )
+                },
+                exp.eval
+                    .score(&MixturePolicy::from_prepared(parts), true, false),
+            );
+            tick();
+            score
+        })
+        .collect::<Result<_, _>>()?;
+
     let mut rows = Vec::new();
     collect_rows("natural", cfg, &subsets, &natural, &mut rows);
     collect_rows("vanilla", cfg, &subsets, &vanilla, &mut rows);
+    collect_rows(
+        "natural_linearised",
+        cfg,
+        &subsets,
+        &natural_linearised,
+        &mut rows,
+    );
+    collect_rows(
+        "vanilla_linearised",
+        cfg,
+        &subsets,
+        &vanilla_linearised,
+        &mut rows,
+    );
     let mut highlight = Vec::new();
     for (method, scores) in [("natural", &natural), ("vanilla", &vanilla)] {
         for (job, score) in jobs.iter().zip(scores.iter()) {

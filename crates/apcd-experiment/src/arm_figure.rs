@@ -6,6 +6,7 @@
 //! the hand paths of the two students kept at the highlighted `(σ², N)`; (bottom) per
 //! method (V-APCD left, N-APCD right) the mean cost ratio against `σ²` (log axis), one
 //! curve per `N` with bars from the smallest to the largest ratio over the subsets, the
+//! same method linearised about the teacher's nominal as squares on dashed curves, the
 //! teacher as a red line at 1. Each file is written whole (temporary file, then rename).
 
 use std::collections::BTreeMap;
@@ -174,13 +175,15 @@ where
         .iter()
         .zip([("vanilla", "V-APCD"), ("natural", "N-APCD")])
     {
-        let rows: Vec<&ArmRow> = out
-            .results
-            .rows
-            .iter()
-            .filter(|r| r.method == method)
-            .collect();
-        ratio_panel(area, name, &rows)?;
+        let of = |m: &str| -> Vec<&ArmRow> {
+            out.results.rows.iter().filter(|r| r.method == m).collect()
+        };
+        ratio_panel(
+            area,
+            name,
+            &of(method),
+            &of(&format!("{method}_linearised")),
+        )?;
     }
     Ok(())
 }
@@ -278,21 +281,22 @@ where
 }
 
 /// The mean ratio against `σ²` per `N`, with min–max bars, log x, log y when the values
-/// span more than a factor of 20.
+/// span more than a factor of 20; the same method linearised about the teacher's nominal
+/// (`linearised`, docs/nonlinear.md §9.8) as squares of the same colours on thin dashed
+/// black curves (where the two agree, the squares frame the dots).
 fn ratio_panel<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
     name: &str,
     rows: &[&ArmRow],
+    linearised: &[&ArmRow],
 ) -> DrawResult
 where
     DB::ErrorType: 'static,
 {
-    let mut by_n: BTreeMap<usize, Vec<&ArmRow>> = BTreeMap::new();
-    for r in rows {
-        by_n.entry(r.n).or_default().push(r);
-    }
+    let (by_n, lin_by_n) = (by_n(rows), by_n(linearised));
     let finite: Vec<&ArmRow> = rows
         .iter()
+        .chain(linearised)
         .copied()
         .filter(|r| r.ratio_mean.is_some())
         .collect();
@@ -331,7 +335,7 @@ where
             .axis_desc_style(font(18.0, false))
             .light_line_style(RGBColor(235, 235, 235))
             .draw()?;
-        draw_curves(&mut chart, &by_n, s0, s1)?;
+        draw_curves(&mut chart, &by_n, &lin_by_n, s0, s1)?;
     } else {
         let pad = (y1 - y0).max(0.05) * 0.08;
         let mut chart = builder
@@ -345,14 +349,24 @@ where
             .axis_desc_style(font(18.0, false))
             .light_line_style(RGBColor(235, 235, 235))
             .draw()?;
-        draw_curves(&mut chart, &by_n, s0, s1)?;
+        draw_curves(&mut chart, &by_n, &lin_by_n, s0, s1)?;
     }
     Ok(())
+}
+
+/// `rows` grouped by `N`, in their order.
+fn by_n<'r>(rows: &[&'r ArmRow]) -> BTreeMap<usize, Vec<&'r ArmRow>> {
+    let mut by_n: BTreeMap<usize, Vec<&ArmRow>> = BTreeMap::new();
+    for r in rows {
+        by_n.entry(r.n).or_default().push(*r);
+    }
+    by_n
 }
 
 fn draw_curves<'a, DB, X, Y>(
     chart: &mut ChartContext<'a, DB, Cartesian2d<X, Y>>,
     by_n: &BTreeMap<usize, Vec<&ArmRow>>,
+    linearised: &BTreeMap<usize, Vec<&ArmRow>>,
     s0: f64,
     s1: f64,
 ) -> DrawResult
@@ -391,6 +405,31 @@ where
                 ))?;
             }
         }
+        if let Some(lin) = linearised.get(n) {
+            let pts: Vec<(f64, f64)> = lin
+                .iter()
+                .filter_map(|r| r.ratio_mean.map(|m| (r.sigma2, m)))
+                .collect();
+            chart.draw_series(DashedLineSeries::new(
+                pts.clone(),
+                6,
+                5,
+                BLACK.mix(0.8).stroke_width(1),
+            ))?;
+            chart.draw_series(pts.iter().map(|&(x, y)| {
+                EmptyElement::at((x, y))
+                    + Rectangle::new([(-8, -8), (8, 8)], colour.stroke_width(2))
+            }))?;
+        }
+    }
+    if !linearised.is_empty() {
+        chart
+            .draw_series(std::iter::empty::<Circle<(f64, f64), i32>>())?
+            .label("squares, dashed: linearised about the teacher")
+            .legend(|(x, y)| {
+                EmptyElement::at((x + 10, y))
+                    + Rectangle::new([(-6, -6), (6, 6)], BLACK.stroke_width(2))
+            });
     }
     chart
         .configure_series_labels()

@@ -14,7 +14,7 @@ fn quick(dir: &Path, out: &str, extra: &[&str]) {
     let run = apcd(&args, dir);
     assert!(run.status.success(), "{}", stderr(&run));
     assert!(
-        stderr(&run).contains("apcd: arm experiment: 16 policies on 10 experiments"),
+        stderr(&run).contains("apcd: arm experiment: 32 policies on 10 experiments"),
         "{}",
         stderr(&run)
     );
@@ -75,16 +75,23 @@ fn quick_arm_experiment_writes_every_output_and_is_deterministic() {
         }
     }
 
-    // The rows: 2 methods × 2 σ² × 2 N, each with 2 subsets, finite ratios; no learned
-    // policy costs less than 0.9 of the teacher's or diverges; at σ² = 10 both methods
-    // come within 30 % of the teacher.
+    // The rows: 4 methods (the nonlinear APCDs and the exact linear ones of the arm
+    // linearised about the teacher) × 2 σ² × 2 N, each with 2 subsets, finite ratios; no
+    // learned policy costs less than 0.9 of the teacher's or diverges; at σ² = 10 every
+    // method comes within 30 % of the teacher.
     let r = read_json(&a.join("arm_results.json"));
     assert!(r["teacher"]["mean_cost"].as_f64().unwrap() > 0.0);
     assert_eq!(r["teacher"]["converged"], true);
     let rows = r["rows"].as_array().unwrap();
-    assert_eq!(rows.len(), 8);
+    assert_eq!(rows.len(), 16);
+    let methods = [
+        "natural",
+        "vanilla",
+        "natural_linearised",
+        "vanilla_linearised",
+    ];
     for row in rows {
-        assert!(["natural", "vanilla"].contains(&row["method"].as_str().unwrap()));
+        assert!(methods.contains(&row["method"].as_str().unwrap()));
         assert_eq!(row["subsets"], 2);
         assert_eq!(row["diverged"], 0);
         let (lo, mean, hi) = (
@@ -98,9 +105,30 @@ fn quick_arm_experiment_writes_every_output_and_is_deterministic() {
             assert!(mean < 1.3, "{row}");
         }
     }
+    // The linearised check (docs/nonlinear.md §9.8): each nonlinear APCD's mean ratio is
+    // within 1 % of the exact linear APCD of the arm linearised about the teacher's
+    // nominal, in the same cell (rows in the same order per method).
+    for (nonlinear, linearised) in rows[..8].iter().zip(&rows[8..]) {
+        assert_eq!(
+            format!("{}_linearised", nonlinear["method"].as_str().unwrap()),
+            linearised["method"].as_str().unwrap()
+        );
+        assert_eq!(
+            (&nonlinear["sigma2"], &nonlinear["n"]),
+            (&linearised["sigma2"], &linearised["n"])
+        );
+        let (a, b) = (
+            ratio(nonlinear, "ratio_mean"),
+            ratio(linearised, "ratio_mean"),
+        );
+        assert!(
+            (a - b).abs() <= 0.01 * b,
+            "{nonlinear} against {linearised}"
+        );
+    }
     let csv = std::fs::read_to_string(a.join("arm_results.csv")).unwrap();
     assert!(csv.starts_with("method,sigma2,n,subsets,ratio_mean,"));
-    assert_eq!(csv.lines().count(), 9);
+    assert_eq!(csv.lines().count(), 17);
 }
 
 #[test]
