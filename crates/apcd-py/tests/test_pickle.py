@@ -34,7 +34,7 @@ def cases():
         process_cov=1e-5 * np.eye(2), prior_S=np.eye(1), feature_cov=1e-3 * np.eye(2))
     out = {"point_mass": pm, "per_step": per_step, "grid_world": gw, "arm": arm, "pendulum": pend}
     with pytest.warns(apcd.ConvergenceWarning):
-        arm_v = apcd.vanilla(arm, arm_demos, max_iterations=5)
+        arm_v = apcd.vanilla(arm, arm_demos, max_iterations=2)
     out.update({
         "natural": apcd.natural(pm, demos),
         "vanilla": apcd.vanilla(pm, demos),

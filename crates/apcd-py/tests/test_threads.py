@@ -100,10 +100,15 @@ def _assert_interrupted_promptly(call, work_seconds):
 
 
 def _components_for(seconds, one_component):
-    """How many components make `seconds` of work, from the time of one."""
-    start = time.perf_counter()
-    one_component()
-    return max(2, int(seconds / (time.perf_counter() - start)) + 1)
+    """How many components make `seconds` of work, from the time of one (the fastest of
+    three calls: the first can carry one-time costs, and a loaded machine slows any one
+    call, so that one timing alone can make far less than `seconds` of work)."""
+    times = []
+    for _ in range(3):
+        start = time.perf_counter()
+        one_component()
+        times.append(time.perf_counter() - start)
+    return max(2, int(seconds / min(times)) + 1)
 
 
 def test_ctrl_c_interrupts_a_long_vanilla_apcd():

@@ -605,39 +605,37 @@ fn a_tolerance_below_rounding_stalls_instead_of_running_to_the_limit() {
 
 #[test]
 fn the_iteration_limit_is_counted_as_the_message_says() {
+    // A limit below the 3–4 iterations each component needs from its start
+    // (docs/nonlinear.md §9.3), so that every component stops at it.
     let dir = arm();
     let p = dir.path();
-    let out = learn_arm(p, "vanilla", &["--max-iterations", "20", "--out", "v.json"]);
+    let out = learn_arm(p, "vanilla", &["--max-iterations", "2", "--out", "v.json"]);
     let err = stderr(&out);
     assert!(out.status.success(), "{err}");
     let file = read_json(&p.join("v.json"));
     for c in file["components"].as_array().unwrap() {
-        assert_eq!(c["iterations"], 20, "{err}");
+        assert_eq!(c["iterations"], 2, "{err}");
         assert_eq!(c["outcome"], "iteration_limit");
         assert_eq!(c["converged"], false);
     }
     assert!(
-        err.contains("stopped at the iteration limit of 20 iterations"),
+        err.contains("stopped at the iteration limit of 2 iterations"),
         "{err}"
     );
-    assert!(err.contains(", 20 iterations, "), "{err}");
-    assert!(!err.contains("19 iterations"), "{err}");
+    assert!(err.contains(", 2 iterations, "), "{err}");
+    assert!(!err.contains(" 1 iterations"), "{err}");
     let out = learn_arm(
         p,
         "vanilla",
         &[
             "--max-iterations",
-            "20",
+            "2",
             "--require-convergence",
             "--out",
             "strict.json",
         ],
     );
-    fails(
-        &out,
-        1,
-        &["stopped at the iteration limit of 20 iterations"],
-    );
+    fails(&out, 1, &["stopped at the iteration limit of 2 iterations"]);
     assert!(!p.join("strict.json").exists());
 }
 
