@@ -14,7 +14,6 @@ use apcd::nonlinear::{self, IterationOptions, NonlinearModel, Outcome};
 use apcd::Demonstrations;
 use apcd_formats::nonlinear::{
     encode_nonlinear_natural_with_outcome, encode_nonlinear_vanilla_with_outcome,
-    read_nonlinear_model,
 };
 use apcd_formats::{discrete as dfiles, linear as lfiles, read_model, Model};
 use rayon::prelude::*;
@@ -115,39 +114,6 @@ pub struct Args {
     pub require_convergence: bool,
 }
 
-/// Every model kind `apcd learn` and `apcd rollout` read.
-const KINDS: [&str; 4] = [
-    apcd_formats::KIND_LINEAR_GAUSSIAN,
-    apcd_formats::KIND_DISCRETE,
-    apcd_formats::nonlinear::KIND_PLANAR_ARM,
-    apcd_formats::nonlinear::KIND_PENDULUM,
-];
-
-/// Refuses a model file whose `"kind"` is none of the kinds `apcd {command}` reads, with
-/// one line listing all of them (the model readers each list only their own). A file
-/// that is not a JSON object with a string `"kind"` is left to the readers.
-///
-/// # Errors
-/// An unknown kind, naming the file, the kind and the kinds accepted.
-pub(crate) fn refuse_unknown_kind(path: &std::path::Path, command: &str) -> anyhow::Result<()> {
-    let kind = std::fs::read(path)
-        .ok()
-        .and_then(|bytes| serde_json::from_slice::<serde_json::Value>(&bytes).ok())
-        .and_then(|v| v.get("kind").and_then(|k| k.as_str().map(str::to_owned)));
-    match kind {
-        Some(kind) if !KINDS.contains(&kind.as_str()) => bail!(
-            "{}: kind: unknown model kind \"{kind}\" (`apcd {command}` reads {})",
-            path.display(),
-            KINDS
-                .iter()
-                .map(|k| format!("\"{k}\""))
-                .collect::<Vec<_>>()
-                .join(", ")
-        ),
-        _ => Ok(()),
-    }
-}
-
 fn plural(n: usize, word: &str) -> String {
     if n == 1 {
         format!("1 {word}")
@@ -203,25 +169,17 @@ struct Learned {
 }
 
 pub fn run(args: &Args) -> anyhow::Result<()> {
-    refuse_unknown_kind(&args.model, "learn")?;
-    let learned = if let Some(m) = read_nonlinear_model(&args.model)? {
-        learn_nonlinear(args, &m)?
-    } else {
-        learn_other(args)?
-    };
-    write_learned(args, learned)
-}
-
-fn learn_other(args: &Args) -> anyhow::Result<Learned> {
-    Ok(match read_model(&args.model)? {
+    let learned = match read_model(&args.model)? {
         Model::LinearGaussian(m) => learn_linear_gaussian(args, &m)?,
         Model::Discrete(m) => learn_discrete(args, &m)?,
+        Model::Nonlinear(m) => learn_nonlinear(args, &m.model)?,
         other => bail!(
             "{}: `apcd learn` cannot learn from a \"{}\" model",
             args.model.display(),
             other.kind()
         ),
-    })
+    };
+    write_learned(args, learned)
 }
 
 fn write_learned(args: &Args, learned: Learned) -> anyhow::Result<()> {

@@ -9,7 +9,7 @@ use apcd::linear::{ActionMode, Noise, Rollout, RunShape, Simulator};
 use apcd::nonlinear::{self, NonlinearModel};
 use apcd_formats::discrete as dfiles;
 use apcd_formats::linear::{read_policy_for, LoadedPolicy, RolloutLayout};
-use apcd_formats::nonlinear::{read_nonlinear_model, read_nonlinear_policy};
+use apcd_formats::nonlinear::read_nonlinear_policy;
 use apcd_formats::{limits, read_model, write_rollout_blocks, Model, RolloutBlock, RolloutSpec};
 
 pub const LONG_ABOUT: &str = "\
@@ -95,13 +95,10 @@ fn plural(n: usize, word: &str) -> String {
 pub fn run(args: &Args) -> anyhow::Result<()> {
     // At least one run; the most is set by the free disk space ([`check_disk`]).
     let runs = limits::check_count("--runs", args.runs, 1, usize::MAX, "runs")?;
-    crate::learn::refuse_unknown_kind(&args.model, "rollout")?;
-    if let Some(model) = read_nonlinear_model(&args.model)? {
-        return run_nonlinear(args, runs, &model);
-    }
     let model = match read_model(&args.model)? {
         Model::LinearGaussian(m) => m,
         Model::Discrete(m) => return run_discrete(args, runs, &m),
+        Model::Nonlinear(m) => return run_nonlinear(args, runs, &m.model),
         other => bail!(
             "{}: `apcd rollout` cannot simulate a \"{}\" model",
             args.model.display(),

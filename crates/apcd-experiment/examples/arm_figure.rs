@@ -14,7 +14,7 @@
 use std::path::{Path, PathBuf};
 
 use apcd_formats::linear::{read_demonstrations, read_rollout};
-use apcd_formats::nonlinear::read_nonlinear_model;
+use apcd_formats::read_model;
 use plotters::prelude::*;
 
 type Path2 = Vec<(f64, f64)>;
@@ -47,9 +47,8 @@ fn demo_paths(dir: &Path) -> Vec<Path2> {
 
 /// The noise-free hand `h(x_t)` of every simulated state of a rollout file.
 fn rollout_paths(dir: &Path, file: &str) -> Vec<Path2> {
-    let model = read_nonlinear_model(&dir.join("model.json"))
-        .expect("read model.json")
-        .expect("a planar_arm model");
+    let model = read_model(&dir.join("model.json")).expect("read model.json");
+    let model = model.as_nonlinear().expect("a planar_arm model");
     let rollout = read_rollout(&dir.join(file)).unwrap_or_else(|e| panic!("{e}"));
     let [runs, steps, n] = rollout.states.shape();
     let m = model.action_dim();

@@ -71,6 +71,8 @@ pub use atomic::{
 };
 pub use blocks::{write_rollout_blocks, RolloutBlock, RolloutSpec};
 pub use error::{FormatError, Location, Result};
-pub use model::{parse_model, read_model, Model, KIND_DISCRETE, KIND_LINEAR_GAUSSIAN};
+pub use model::{
+    encode_model, model_kinds, parse_model, read_model, Model, KIND_DISCRETE, KIND_LINEAR_GAUSSIAN,
+};
 pub use npy::NpyElement;
 pub use sequences::DemoFormat;

@@ -161,11 +161,11 @@ fn a_policy_file_of_another_kind_says_which_kind_it_is() {
         );
     }
     // Read for a nonlinear model.
-    let pendulum =
-        nonlinear::parse_nonlinear_model(PENDULUM_MODEL.as_bytes(), Path::new("m.json")).unwrap();
+    let pendulum = parse_model(PENDULUM_MODEL.as_bytes(), Path::new("m.json")).unwrap();
+    let pendulum = pendulum.as_nonlinear().unwrap();
     let p = file(d, "dn.json", &dis_nat);
     assert_eq!(
-        one_line(nonlinear::read_nonlinear_policy(&p, &pendulum).unwrap_err()),
+        one_line(nonlinear::read_nonlinear_policy(&p, pendulum).unwrap_err()),
         format!(
             "{}: a discrete policy file (\"kind\": \"discrete\"); the model is nonlinear",
             shown(&p)
@@ -222,7 +222,7 @@ fn a_horizon_beyond_the_limit_is_an_error_naming_it_and_the_limit() {
             );
         }
     }
-    let e = nonlinear::parse_nonlinear_model(
+    let e = parse_model(
         with(PENDULUM_MODEL, u64::MAX.to_string()).as_bytes(),
         Path::new("m.json"),
     )
@@ -262,7 +262,7 @@ fn json_files_with_a_byte_order_mark_are_read_as_csv_files_are() {
         let b = parse_model(&with_bom(text), path).unwrap();
         assert_eq!(format!("{a:?}"), format!("{b:?}"));
     }
-    nonlinear::parse_nonlinear_model(&with_bom(PENDULUM_MODEL), path).unwrap();
+    parse_model(&with_bom(PENDULUM_MODEL), path).unwrap();
     // Demonstrations: JSON (the located reader and the fast path for a model), CSV.
     let demos = r#"{"sequences": [[[0.5], null, [1.5]], [[1], [2], [3]]]}"#;
     let table =

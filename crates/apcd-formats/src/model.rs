@@ -1,14 +1,18 @@
 //! Model files (docs/derivation.md §6): JSON, dispatched on an optional `"kind"` field to the readers
-//! of [`crate::linear`] and [`crate::discrete`].
+//! of [`crate::linear`], [`crate::discrete`] and [`crate::nonlinear`] — the one place a
+//! model kind is recognised (the command line and Python read and write every model
+//! through [`read_model`] and [`encode_model`]).
 
 use std::path::Path;
 
 use apcd::discrete::DiscreteModel;
 use apcd::linear::LinearGaussianModel;
+use apcd::nonlinear::NonlinearModel;
 
 use crate::error::{FormatError, Location, Result};
 use crate::fields::{location_of_path, Obj};
 use crate::json::{self, Json};
+use crate::nonlinear::{Nonlinear, NONLINEAR_KINDS};
 
 /// The `"kind"` of a linear-Gaussian model (also the default when `"kind"` is absent).
 pub const KIND_LINEAR_GAUSSIAN: &str = "linear_gaussian";
@@ -16,7 +20,14 @@ pub const KIND_LINEAR_GAUSSIAN: &str = "linear_gaussian";
 pub const KIND_DISCRETE: &str = "discrete";
 
 /// The fields whose values are vectors (a single index into them is an entry, not a row).
-const VECTOR_FIELDS: &[&str] = &["initial.mean", "transition.f", "prior.k", "emission.g"];
+const VECTOR_FIELDS: &[&str] = &[
+    "initial.mean",
+    "transition.f",
+    "prior.k",
+    "emission.g",
+    "links",
+    "base",
+];
 
 /// A model read from a file: one variant per model kind.
 #[derive(Debug, Clone)]
@@ -29,6 +40,8 @@ pub enum Model {
     LinearGaussian(LinearGaussianModel),
     /// `"kind": "discrete"`: finite state, action and feature spaces.
     Discrete(DiscreteModel),
+    /// A nonlinear kind (`"planar_arm"`, `"pendulum"`): docs/nonlinear.md §9.
+    Nonlinear(Nonlinear),
 }
 
 impl Model {
@@ -37,6 +50,15 @@ impl Model {
         match self {
             Model::LinearGaussian(_) => KIND_LINEAR_GAUSSIAN,
             Model::Discrete(_) => KIND_DISCRETE,
+            Model::Nonlinear(m) => m.kind.name(),
+        }
+    }
+
+    /// The library's nonlinear model, for a nonlinear kind.
+    pub fn as_nonlinear(&self) -> Option<&NonlinearModel> {
+        match self {
+            Model::Nonlinear(m) => Some(&m.model),
+            _ => None,
         }
     }
 
@@ -45,6 +67,7 @@ impl Model {
         match self {
             Model::LinearGaussian(m) => m.horizon(),
             Model::Discrete(m) => m.horizon(),
+            Model::Nonlinear(m) => m.model.horizon(),
         }
     }
 
@@ -53,7 +76,26 @@ impl Model {
         match self {
             Model::LinearGaussian(m) => m.feature_dim(),
             Model::Discrete(_) => 1,
+            Model::Nonlinear(m) => m.model.feature_dim(),
         }
+    }
+}
+
+/// Every model kind [`read_model`] accepts, in the order messages list them.
+pub fn model_kinds() -> Vec<&'static str> {
+    let mut kinds = vec![KIND_LINEAR_GAUSSIAN, KIND_DISCRETE];
+    kinds.extend(NONLINEAR_KINDS);
+    kinds
+}
+
+/// Encodes `model` as its model file, whatever its kind (docs/derivation.md §6,
+/// docs/nonlinear.md §9.5), with an optional top-level `"description"`; reading the text
+/// back with [`parse_model`] gives the same model bit for bit.
+pub fn encode_model(model: &Model, description: Option<&str>) -> String {
+    match model {
+        Model::LinearGaussian(m) => crate::linear::encode_model(m.params(), description),
+        Model::Discrete(m) => crate::discrete::encode_model(m.params(), description),
+        Model::Nonlinear(m) => crate::nonlinear::encode_nonlinear_model(m, description),
     }
 }
 
@@ -61,7 +103,8 @@ impl Model {
 ///
 /// The optional top-level `"kind"` selects the model kind: absent or
 /// `"linear_gaussian"` for a linear-Gaussian model, `"discrete"` for a discrete one (see
-/// [`crate::discrete::read_model`] for its fields). Besides the fields of docs/derivation.md §6 a model may carry a
+/// [`crate::discrete::read_model`] for its fields), `"planar_arm"` or `"pendulum"` for a
+/// nonlinear one (docs/nonlinear.md §9.5). Besides the fields of docs/derivation.md §6 a model may carry a
 /// top-level `"description"` string; any other unknown field is an error (a misspelt
 /// optional field would otherwise silently be zero).
 ///
@@ -108,12 +151,20 @@ pub fn parse_model(bytes: &[u8], path: &Path) -> Result<Model> {
                 })
         }
         KIND_DISCRETE => crate::discrete::discrete_model(&obj, path).map(Model::Discrete),
+        k if NONLINEAR_KINDS.contains(&k) => {
+            crate::nonlinear::parse_nonlinear(&obj, k, path).map(Model::Nonlinear)
+        }
         other => Err(FormatError::invalid(
             path,
             Location::field("kind"),
             format!(
-                "unknown model kind {} (expected \"{KIND_LINEAR_GAUSSIAN}\" or \"{KIND_DISCRETE}\")",
-                crate::error::quoted(other)
+                "unknown model kind {} (expected one of {})",
+                crate::error::quoted(other),
+                model_kinds()
+                    .iter()
+                    .map(|k| format!("\"{k}\""))
+                    .collect::<Vec<_>>()
+                    .join(", ")
             ),
         )),
     }

@@ -1,7 +1,6 @@
-//! Nonlinear model files (`"kind": "planar_arm"` and `"kind": "pendulum"`) and the policy
-//! files of the nonlinear APCDs (docs/nonlinear.md §9.5).
-//!
-//! `apcd learn` tries [`read_nonlinear_model`] before [`crate::read_model`].
+//! Nonlinear model files (`"kind": "planar_arm"` and `"kind": "pendulum"`, read by
+//! [`crate::read_model`] like every model kind) and the policy files of the nonlinear
+//! APCDs (docs/nonlinear.md §9.5).
 
 use std::path::Path;
 use std::sync::Arc;
@@ -15,9 +14,9 @@ use apcd::Steps;
 use nalgebra::{DMatrix, DVector};
 
 use crate::error::{FormatError, Location, Result};
-use crate::fields::{location_of_path, matrix, steps, vector, Obj};
-use crate::json::{self, Json};
-use crate::linear::model::{matrix_json, vector_json};
+use crate::fields::{matrix, steps, vector, Obj};
+use crate::json::Json;
+use crate::linear::model::{matrix_json, steps_json, vector_json};
 use crate::linear::{is_npz, read_policy_for, LoadedPolicy, PolicyFile};
 use crate::policy_kind::{self, Context, Reader};
 
@@ -45,36 +44,99 @@ fn num(obj: &Obj<'_>, key: &str, path: &Path) -> Result<f64> {
     })
 }
 
-/// Parses a `planar_arm` or `pendulum` model file; `path` is only used in messages.
+/// The functions `f_t`, `h_t` of a nonlinear model kind, with the parameters its model file
+/// gives them (docs/nonlinear.md §9.5): one variant per `"kind"`. A new nonlinear kind is a
+/// new variant here, its parser in [`parse_nonlinear`] and its fields in
+/// [`NonlinearKind::file_fields`].
+#[derive(Debug, Clone)]
+#[non_exhaustive]
+pub enum NonlinearKind {
+    /// `"kind": "planar_arm"`.
+    PlanarArm(PlanarArm),
+    /// `"kind": "pendulum"`.
+    Pendulum(Pendulum),
+}
+
+impl NonlinearKind {
+    /// The `"kind"` of the model file.
+    pub fn name(&self) -> &'static str {
+        match self {
+            NonlinearKind::PlanarArm(_) => KIND_PLANAR_ARM,
+            NonlinearKind::Pendulum(_) => KIND_PENDULUM,
+        }
+    }
+
+    /// The functions, for the library's [`NonlinearModel`].
+    pub fn functions(&self) -> Arc<dyn ModelFunctions> {
+        match self {
+            NonlinearKind::PlanarArm(a) => Arc::new(a.clone()),
+            NonlinearKind::Pendulum(p) => Arc::new(p.clone()),
+        }
+    }
+
+    /// The model file's fields that are this kind's own, in the order they are written.
+    fn file_fields(&self) -> Vec<(&'static str, Json)> {
+        let nums = |v: &[f64]| Json::Array(v.iter().map(|&x| Json::number(x)).collect());
+        match self {
+            NonlinearKind::PlanarArm(a) => vec![
+                ("dt", Json::number(a.dt())),
+                ("links", nums(a.links())),
+                ("base", nums(&a.base())),
+            ],
+            NonlinearKind::Pendulum(p) => vec![
+                ("dt", Json::number(p.dt)),
+                ("length", Json::number(p.length)),
+                ("mass", Json::number(p.mass)),
+                ("gravity", Json::number(p.gravity)),
+                ("damping", Json::number(p.damping)),
+            ],
+        }
+    }
+}
+
+/// A nonlinear model read from its file: the kind with its parameters and the library's
+/// model built from them (the same functions).
+#[derive(Debug, Clone)]
+pub struct Nonlinear {
+    /// The kind and its parameters.
+    pub kind: NonlinearKind,
+    /// The validated model.
+    pub model: NonlinearModel,
+}
+
+impl Nonlinear {
+    /// The model of `kind` with the Gaussian parts `params` (whose `functions` are
+    /// replaced by the kind's).
+    ///
+    /// # Errors
+    /// What [`NonlinearModel::new`] rejects.
+    pub fn new(kind: NonlinearKind, mut params: NonlinearParams) -> apcd::Result<Self> {
+        params.functions = kind.functions();
+        Ok(Self {
+            model: NonlinearModel::new(params)?,
+            kind,
+        })
+    }
+}
+
+/// The kinds [`parse_nonlinear`] reads.
+pub(crate) const NONLINEAR_KINDS: &[&str] = &[KIND_PLANAR_ARM, KIND_PENDULUM];
+
+/// Reads the object `obj` of a model file whose `"kind"` is `kind`, one of
+/// [`NONLINEAR_KINDS`]; `path` is only used in messages.
 ///
 /// `{"kind": "planar_arm", "horizon", "dt", "links": [l_1, l_2(, l_3)], "base": [b_x, b_y],
 /// "initial": {"mean", "cov"}, "process_cov", "prior": {"K", "k", "S"}, "feature_cov"}`,
 /// `{"kind": "pendulum", "horizon", "dt", "length", "mass", "gravity", "damping",
 /// "initial", "process_cov", "prior", "feature_cov"}`; each matrix constant or
 /// `{"per_step": […]}` (`T` entries for `process_cov`, `T + 1` for the prior and
-/// `feature_cov`); `K` and `k` may be left out (zeros).
+/// `feature_cov`); `K` and `k` may be left out (zeros); an optional `"description"`.
 ///
 /// # Errors
-/// Malformed JSON, a missing, unknown or mistyped field, or a model the library rejects
-/// (wrong shapes or step counts, a covariance that is not positive (semi)definite, a
-/// non-positive length, …), each naming the field and the step.
-pub fn parse_nonlinear_model(bytes: &[u8], path: &Path) -> Result<NonlinearModel> {
-    let root = json::parse(bytes).map_err(|e| FormatError::Json {
-        path: path.to_path_buf(),
-        location: location_of_path(&e.path, &["mean", "k", "links", "base"]),
-        message: e.message,
-    })?;
-    let obj = Obj::new(&root, "", path)?;
-    let kind = match obj.get("kind") {
-        Some(Json::String(s)) => s.clone(),
-        _ => {
-            return Err(FormatError::invalid(
-                path,
-                Location::field("kind"),
-                format!("expected \"{KIND_PLANAR_ARM}\" or \"{KIND_PENDULUM}\""),
-            ))
-        }
-    };
+/// A missing, unknown or mistyped field, or a model the library rejects (wrong shapes or
+/// step counts, a covariance that is not positive (semi)definite, a non-positive length,
+/// …), each naming the field and the step.
+pub(crate) fn parse_nonlinear(obj: &Obj<'_>, kind: &str, path: &Path) -> Result<Nonlinear> {
     let common = [
         "kind",
         "description",
@@ -85,7 +147,7 @@ pub fn parse_nonlinear_model(bytes: &[u8], path: &Path) -> Result<NonlinearModel
         "prior",
         "feature_cov",
     ];
-    let functions: Arc<dyn ModelFunctions> = match kind.as_str() {
+    let kind = match kind {
         KIND_PLANAR_ARM => {
             let mut keys = common.to_vec();
             keys.extend(["links", "base"]);
@@ -99,36 +161,33 @@ pub fn parse_nonlinear_model(bytes: &[u8], path: &Path) -> Result<NonlinearModel
                     format!("expected 2 numbers, found {}", base.len()),
                 ));
             }
-            Arc::new(
-                PlanarArm::new(links.as_slice().to_vec(), [base[0], base[1]], num(&obj, "dt", path)?)
-                    .map_err(model_error(path))?,
+            NonlinearKind::PlanarArm(
+                PlanarArm::new(
+                    links.as_slice().to_vec(),
+                    [base[0], base[1]],
+                    num(obj, "dt", path)?,
+                )
+                .map_err(model_error(path))?,
             )
         }
         KIND_PENDULUM => {
             let mut keys = common.to_vec();
             keys.extend(["length", "mass", "gravity", "damping"]);
             obj.check_keys(&keys)?;
-            Arc::new(
+            NonlinearKind::Pendulum(
                 Pendulum::new(
-                    num(&obj, "dt", path)?,
-                    num(&obj, "length", path)?,
-                    num(&obj, "mass", path)?,
-                    num(&obj, "gravity", path)?,
-                    num(&obj, "damping", path)?,
+                    num(obj, "dt", path)?,
+                    num(obj, "length", path)?,
+                    num(obj, "mass", path)?,
+                    num(obj, "gravity", path)?,
+                    num(obj, "damping", path)?,
                 )
                 .map_err(model_error(path))?,
             )
         }
-        other => {
-            return Err(FormatError::invalid(
-                path,
-                Location::field("kind"),
-                format!(
-                    "unknown model kind \"{other}\" (expected \"{KIND_PLANAR_ARM}\" or \"{KIND_PENDULUM}\")"
-                ),
-            ))
-        }
+        other => unreachable!("parse_nonlinear called for kind {other:?}"),
     };
+    let functions = kind.functions();
     let (n, m) = (functions.state_dim(), functions.action_dim());
     let horizon = obj.horizon()?;
     let ini = Obj::new(obj.required("initial")?, "initial", path)?;
@@ -152,45 +211,57 @@ pub fn parse_nonlinear_model(bytes: &[u8], path: &Path) -> Result<NonlinearModel
     };
     let process_cov = steps(obj.required("process_cov")?, path, "process_cov", matrix)?;
     let feature_cov = steps(obj.required("feature_cov")?, path, "feature_cov", matrix)?;
-    NonlinearModel::new(NonlinearParams {
+    let params = NonlinearParams {
         horizon,
         functions,
         initial,
         process_cov,
         prior,
         feature_cov,
-    })
-    .map_err(model_error(path))
+    };
+    Nonlinear::new(kind, params).map_err(model_error(path))
 }
 
-/// Reads `path` as a nonlinear model if its `"kind"` is `planar_arm` or `pendulum`;
-/// `None` for any other file (which [`crate::read_model`] then reads).
-///
-/// # Errors
-/// An unreadable file, or a nonlinear model file that [`parse_nonlinear_model`] rejects.
-pub fn read_nonlinear_model(path: &Path) -> Result<Option<NonlinearModel>> {
-    let bytes = std::fs::read(path).map_err(|source| FormatError::Read {
-        path: path.to_path_buf(),
-        source,
-    })?;
-    let kind = match json::parse(&bytes) {
-        Ok(Json::Object(fields)) => {
-            fields
-                .iter()
-                .find(|(k, _)| k == "kind")
-                .and_then(|(_, v)| match v {
-                    Json::String(s) => Some(s.clone()),
-                    _ => None,
-                })
-        }
-        _ => None,
-    };
-    match kind.as_deref() {
-        Some(KIND_PLANAR_ARM) | Some(KIND_PENDULUM) => {
-            parse_nonlinear_model(&bytes, path).map(Some)
-        }
-        _ => Ok(None),
+/// Encodes a nonlinear model as its model file (docs/nonlinear.md §9.5): `"kind"`, an
+/// optional `"description"`, `"horizon"`, the kind's own fields, `initial`, `process_cov`,
+/// `prior` (`K`, `k`, `S`), `feature_cov`, one matrix row per line, per-step parameters as
+/// `{"per_step": [...]}`. Reading the text back with [`crate::parse_model`] gives the same
+/// model bit for bit.
+pub fn encode_nonlinear_model(model: &Nonlinear, description: Option<&str>) -> String {
+    let p = model.model.params();
+    let mut top: Vec<(String, Json)> =
+        vec![("kind".into(), Json::String(model.kind.name().into()))];
+    if let Some(d) = description {
+        top.push(("description".into(), Json::String(d.into())));
     }
+    top.push(("horizon".into(), Json::UInt(p.horizon as u64)));
+    for (k, v) in model.kind.file_fields() {
+        top.push((k.into(), v));
+    }
+    top.push((
+        "initial".into(),
+        obj(vec![
+            ("mean", vector_json(&p.initial.mean)),
+            ("cov", matrix_json(&p.initial.cov)),
+        ]),
+    ));
+    top.push((
+        "process_cov".into(),
+        steps_json(&p.process_cov, matrix_json),
+    ));
+    top.push((
+        "prior".into(),
+        obj(vec![
+            ("K", steps_json(&p.prior.gain, matrix_json)),
+            ("k", steps_json(&p.prior.offset, vector_json)),
+            ("S", steps_json(&p.prior.cov, matrix_json)),
+        ]),
+    ));
+    top.push((
+        "feature_cov".into(),
+        steps_json(&p.feature_cov, matrix_json),
+    ));
+    Json::Object(top).pretty()
 }
 
 fn obj(fields: Vec<(&str, Json)>) -> Json {
@@ -445,9 +516,46 @@ mod tests {
         "feature_cov": [[0.01,0],[0,0.01]]}"#;
 
     fn err(text: &str) -> String {
-        parse_nonlinear_model(text.as_bytes(), Path::new("m.json"))
+        crate::parse_model(text.as_bytes(), Path::new("m.json"))
             .unwrap_err()
             .to_string()
+    }
+
+    /// The nonlinear model of a model file's text.
+    fn parse_nonlinear_model(text: &[u8], path: &Path) -> Result<NonlinearModel> {
+        match crate::parse_model(text, path)? {
+            crate::Model::Nonlinear(m) => Ok(m.model),
+            other => panic!("a {} model", other.kind()),
+        }
+    }
+
+    #[test]
+    fn encoded_models_read_back_bit_for_bit() {
+        // The encoder against the parser (an independent path: the parsed file's numbers,
+        // not the encoder's), for both kinds, constant and per-step parameters.
+        for text in [ARM, PENDULUM] {
+            let Ok(crate::Model::Nonlinear(a)) =
+                crate::parse_model(text.as_bytes(), Path::new("m.json"))
+            else {
+                panic!("not nonlinear")
+            };
+            let encoded = encode_nonlinear_model(&a, Some("d"));
+            let Ok(crate::Model::Nonlinear(b)) =
+                crate::parse_model(encoded.as_bytes(), Path::new("e.json"))
+            else {
+                panic!("{encoded}")
+            };
+            assert_eq!(a.kind.name(), b.kind.name());
+            assert_eq!(format!("{:?}", a.kind), format!("{:?}", b.kind));
+            let (pa, pb) = (a.model.params(), b.model.params());
+            assert_eq!(pa.horizon, pb.horizon);
+            assert_eq!(pa.initial, pb.initial);
+            assert_eq!(pa.process_cov, pb.process_cov);
+            assert_eq!(pa.prior, pb.prior);
+            assert_eq!(pa.feature_cov, pb.feature_cov);
+            // Encoding is a fixed point.
+            assert_eq!(encode_nonlinear_model(&b, Some("d")), encoded);
+        }
     }
 
     #[test]
@@ -489,7 +597,7 @@ mod tests {
         let o = apcd::nonlinear::IterationOptions::default();
         let nat = apcd::nonlinear::natural(&pend, &demos, &o).unwrap();
         let text = encode_nonlinear_natural(&nat);
-        let v = json::parse(text.as_bytes()).unwrap();
+        let v = crate::json::parse(text.as_bytes()).unwrap();
         let Json::Object(top) = &v else { panic!() };
         let keys: Vec<&str> = top.iter().map(|(k, _)| k.as_str()).collect();
         assert!(
@@ -547,7 +655,11 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("m.json");
         std::fs::write(&path, PENDULUM).unwrap();
-        let model = read_nonlinear_model(&path).unwrap().unwrap();
+        let model = crate::read_model(&path)
+            .unwrap()
+            .as_nonlinear()
+            .unwrap()
+            .clone();
         // A natural policy file of the pendulum (T = 2, n = 2, m = 1) with the extras.
         let step = serde_json::json!({"gain": [[-1.0, -0.5]], "offset": [0.1], "cov": [[0.5]],
             "value_hessian": [[1.0, 0.0], [0.0, 1.0]], "value_gradient": [0.0, 0.0],

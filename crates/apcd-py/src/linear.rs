@@ -1429,15 +1429,13 @@ pub fn lqr(
 /// (file, field, step).
 #[pyfunction]
 pub fn load_model(py: Python<'_>, path: PathBuf) -> PyResult<Py<PyAny>> {
-    if let Some(m) = nonlinear::read_model(py, &path)? {
-        return Ok(m);
-    }
     let model = py.detach(|| apcd_formats::read_model(&path)).py()?;
     match model {
         apcd_formats::Model::LinearGaussian(m) => {
             Ok(Py::new(py, PyLinearGaussianModel { inner: Arc::new(m) })?.into_any())
         }
         apcd_formats::Model::Discrete(m) => discrete::wrap_model(py, m),
+        apcd_formats::Model::Nonlinear(m) => nonlinear::wrap_model(py, m),
         other => Err(model_error(
             &format!(
                 "{}: kind: \"{}\" models are not supported",

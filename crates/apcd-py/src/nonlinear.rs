@@ -12,12 +12,11 @@ use std::sync::Arc;
 
 use apcd::linear::{InitialState, NaturalSolution, Noise, Prior, RunShape, VanillaSolution};
 use apcd::nonlinear::{
-    self as nl, IterationOptions, ModelFunctions, NonlinearModel, NonlinearParams, Outcome,
-    Pendulum, PlanarArm,
+    self as nl, IterationOptions, NonlinearModel, NonlinearParams, Outcome, Pendulum, PlanarArm,
 };
 use apcd::Steps;
-use apcd_formats::nonlinear::{KIND_PENDULUM, KIND_PLANAR_ARM};
-use apcd_formats::FormatError;
+use apcd_formats::nonlinear::{Nonlinear, NonlinearKind};
+use apcd_formats::Model;
 use nalgebra::{DMatrix, DVector};
 use numpy::IntoPyArray;
 use pyo3::exceptions::PyTypeError;
@@ -26,109 +25,18 @@ use pyo3::types::{PyAny, PyDict};
 use serde_json::Value;
 
 use crate::arrays::{matrix_arg, matrix_steps, shape_error, to_numpy, vector_arg, vector_steps};
-use crate::errors::{format_error, model_error, type_name, ConvergenceWarning, LibResult, Place};
+use crate::errors::{model_error, type_name, ConvergenceWarning, LibResult, Place};
 use crate::interrupt::{compute, compute_cancellable, gaussian_cost};
 use crate::linear::{
     self as lin, stack_vectors, NaturalPolicy, Solution, VanillaComponent, VanillaPolicy,
 };
 
-/// The functions `f_t`, `h_t` of a built-in nonlinear model, with their parameters.
-#[derive(Debug, Clone)]
-enum Functions {
-    PlanarArm(PlanarArm),
-    Pendulum(Pendulum),
-}
-
-impl Functions {
-    /// The `"kind"` of the model file.
-    fn name(&self) -> &'static str {
-        match self {
-            Functions::PlanarArm(_) => KIND_PLANAR_ARM,
-            Functions::Pendulum(_) => KIND_PENDULUM,
-        }
-    }
-
-    /// The Python class.
-    fn class(&self) -> &'static str {
-        match self {
-            Functions::PlanarArm(_) => "PlanarArm",
-            Functions::Pendulum(_) => "Pendulum",
-        }
-    }
-
-    /// The functions for the library's model.
-    fn shared(&self) -> Arc<dyn ModelFunctions> {
-        match self {
-            Functions::PlanarArm(a) => Arc::new(a.clone()),
-            Functions::Pendulum(p) => Arc::new(p.clone()),
-        }
-    }
-
-    /// The parameters of the model file `v` (one that `apcd-formats` has accepted).
-    fn from_file(v: &Value) -> Option<Self> {
-        let num = |key: &str| v.get(key)?.as_f64();
-        let nums = |key: &str| -> Option<Vec<f64>> {
-            v.get(key)?.as_array()?.iter().map(Value::as_f64).collect()
-        };
-        match v.get("kind")?.as_str()? {
-            KIND_PLANAR_ARM => {
-                let base = nums("base")?;
-                let arm =
-                    PlanarArm::new(nums("links")?, [*base.first()?, *base.get(1)?], num("dt")?);
-                arm.ok().map(Functions::PlanarArm)
-            }
-            KIND_PENDULUM => Pendulum::new(
-                num("dt")?,
-                num("length")?,
-                num("mass")?,
-                num("gravity")?,
-                num("damping")?,
-            )
-            .ok()
-            .map(Functions::Pendulum),
-            _ => None,
-        }
-    }
-
-    /// The fields of the model file that are the kind's own.
-    fn file_fields(&self) -> Vec<(&'static str, Value)> {
-        match self {
-            Functions::PlanarArm(a) => vec![
-                ("dt", a.dt().into()),
-                ("links", a.links().to_vec().into()),
-                ("base", a.base().to_vec().into()),
-            ],
-            Functions::Pendulum(p) => vec![
-                ("dt", p.dt.into()),
-                ("length", p.length.into()),
-                ("mass", p.mass.into()),
-                ("gravity", p.gravity.into()),
-                ("damping", p.damping.into()),
-            ],
-        }
-    }
-}
-
-/// A matrix as JSON rows.
-fn matrix_json(m: &DMatrix<f64>) -> Value {
-    (0..m.nrows())
-        .map(|i| m.row(i).iter().copied().collect::<Vec<f64>>())
-        .collect::<Vec<_>>()
-        .into()
-}
-
-/// A vector as a JSON array.
-fn vector_json(v: &DVector<f64>) -> Value {
-    v.as_slice().to_vec().into()
-}
-
-/// A parameter as in the model files: the value, or `{"per_step": [...]}`.
-fn steps_json<T>(s: &Steps<T>, one: impl Fn(&T) -> Value) -> Value {
-    match s {
-        Steps::Constant(v) => one(v),
-        Steps::PerStep(vs) => {
-            serde_json::json!({ "per_step": vs.iter().map(one).collect::<Vec<_>>() })
-        }
+/// The Python class of a nonlinear kind.
+fn class_name(kind: &NonlinearKind) -> &'static str {
+    match kind {
+        NonlinearKind::PlanarArm(_) => "PlanarArm",
+        NonlinearKind::Pendulum(_) => "Pendulum",
+        _ => "NonlinearModel",
     }
 }
 
@@ -143,7 +51,7 @@ fn steps_json<T>(s: &Steps<T>, one: impl Fn(&T) -> Value) -> Value {
 #[pyclass(module = "apcd", name = "NonlinearModel", frozen, subclass)]
 pub struct PyNonlinearModel {
     pub(crate) inner: Arc<NonlinearModel>,
-    functions: Functions,
+    kind: NonlinearKind,
 }
 
 /// A 1-D argument of length `len`, naming `what` in errors.
@@ -184,45 +92,18 @@ impl PyNonlinearModel {
     /// `"planar_arm"` or `"pendulum"`, as in the model file.
     #[getter]
     fn kind(&self) -> &'static str {
-        self.functions.name()
+        self.kind.name()
     }
     /// The model as the JSON model file `apcd learn` reads (numbers written so that they
     /// read back exactly).
     fn to_json(&self) -> String {
-        let p = self.inner.params();
-        let mut file = serde_json::Map::new();
-        file.insert("kind".into(), self.functions.name().into());
-        file.insert("horizon".into(), p.horizon.into());
-        for (k, v) in self.functions.file_fields() {
-            file.insert(k.into(), v);
-        }
-        file.insert(
-            "initial".into(),
-            serde_json::json!({
-                "mean": vector_json(&p.initial.mean),
-                "cov": matrix_json(&p.initial.cov),
+        apcd_formats::encode_model(
+            &Model::Nonlinear(Nonlinear {
+                kind: self.kind.clone(),
+                model: (*self.inner).clone(),
             }),
-        );
-        file.insert(
-            "process_cov".into(),
-            steps_json(&p.process_cov, matrix_json),
-        );
-        file.insert(
-            "prior".into(),
-            serde_json::json!({
-                "K": steps_json(&p.prior.gain, matrix_json),
-                "k": steps_json(&p.prior.offset, vector_json),
-                "S": steps_json(&p.prior.cov, matrix_json),
-            }),
-        );
-        file.insert(
-            "feature_cov".into(),
-            steps_json(&p.feature_cov, matrix_json),
-        );
-        let mut text = serde_json::to_string_pretty(&Value::Object(file))
-            .expect("a JSON value of finite numbers serializes");
-        text.push('\n');
-        text
+            None,
+        )
     }
     /// Writes the model file (JSON, atomically).
     fn save(&self, py: Python<'_>, path: PathBuf) -> PyResult<()> {
@@ -269,7 +150,7 @@ impl PyNonlinearModel {
     fn __repr__(&self) -> String {
         format!(
             "apcd.{}(horizon={}, state_dim={}, action_dim={}, feature_dim={})",
-            self.functions.class(),
+            class_name(&self.kind),
             self.inner.horizon(),
             self.inner.state_dim(),
             self.inner.action_dim(),
@@ -294,7 +175,7 @@ impl PyNonlinearModel {
 fn build(
     py: Python<'_>,
     horizon: usize,
-    functions: Functions,
+    kind: NonlinearKind,
     initial_mean: &Bound<'_, PyAny>,
     initial_cov: &Bound<'_, PyAny>,
     process_cov: &Bound<'_, PyAny>,
@@ -303,7 +184,7 @@ fn build(
     prior_cov: &Bound<'_, PyAny>,
     feature_cov: &Bound<'_, PyAny>,
 ) -> PyResult<PyNonlinearModel> {
-    let shared = functions.shared();
+    let shared = kind.functions();
     let (n, m) = (shared.state_dim(), shared.action_dim());
     let initial = InitialState {
         mean: vector_arg(initial_mean, "initial.mean")?,
@@ -331,7 +212,7 @@ fn build(
     let model = py.detach(|| NonlinearModel::new(params)).py()?;
     Ok(PyNonlinearModel {
         inner: Arc::new(model),
-        functions,
+        kind,
     })
 }
 
@@ -373,7 +254,7 @@ impl PyPlanarArm {
         let model = build(
             py,
             horizon,
-            Functions::PlanarArm(arm),
+            NonlinearKind::PlanarArm(arm),
             initial_mean,
             initial_cov,
             process_cov,
@@ -404,17 +285,17 @@ impl PyPlanarArm {
 
 /// The arm of a PlanarArm.
 fn arm<'a>(slf: &'a Bound<'_, PyPlanarArm>) -> &'a PlanarArm {
-    match &slf.as_super().get().functions {
-        Functions::PlanarArm(a) => a,
-        Functions::Pendulum(_) => unreachable!("a PlanarArm is built with an arm"),
+    match &slf.as_super().get().kind {
+        NonlinearKind::PlanarArm(a) => a,
+        _ => unreachable!("a PlanarArm is built with an arm"),
     }
 }
 
 /// The pendulum of a Pendulum.
 fn pendulum<'a>(slf: &'a Bound<'_, PyPendulum>) -> &'a Pendulum {
-    match &slf.as_super().get().functions {
-        Functions::Pendulum(p) => p,
-        Functions::PlanarArm(_) => unreachable!("a Pendulum is built with a pendulum"),
+    match &slf.as_super().get().kind {
+        NonlinearKind::Pendulum(p) => p,
+        _ => unreachable!("a Pendulum is built with a pendulum"),
     }
 }
 
@@ -454,7 +335,7 @@ impl PyPendulum {
         let model = build(
             py,
             horizon,
-            Functions::Pendulum(pendulum),
+            NonlinearKind::Pendulum(pendulum),
             initial_mean,
             initial_cov,
             process_cov,
@@ -499,46 +380,20 @@ pub(crate) fn nonlinear_model(obj: &Bound<'_, PyAny>) -> Option<Arc<NonlinearMod
         .map(|m| m.get().inner.clone())
 }
 
-/// Reads `path` as a nonlinear model if its `"kind"` is `planar_arm` or `pendulum` (as
-/// `apcd learn` does, with its messages); `None` for any other file.
-pub(crate) fn read_model(py: Python<'_>, path: &Path) -> PyResult<Option<Py<PyAny>>> {
-    let bytes = std::fs::read(path).map_err(|source| {
-        format_error(FormatError::Read {
-            path: path.to_path_buf(),
-            source,
-        })
-    })?;
-    let Some(json) = serde_json::from_slice::<Value>(crate::arrays::without_bom(&bytes))
-        .ok()
-        .filter(|v| {
-            matches!(
-                v.get("kind").and_then(Value::as_str),
-                Some(KIND_PLANAR_ARM | KIND_PENDULUM)
-            )
-        })
-    else {
-        return Ok(None);
-    };
-    let model = py
-        .detach(|| apcd_formats::nonlinear::parse_nonlinear_model(&bytes, path))
-        .py()?;
-    // The file is valid, so its parameters are there.
-    let functions = Functions::from_file(&json).ok_or_else(|| {
-        model_error(
-            &format!("{}: cannot read the model's parameters", path.display()),
-            Place::default(),
-        )
-    })?;
-    let is_arm = matches!(functions, Functions::PlanarArm(_));
+/// The Python object of a nonlinear model read by `apcd_formats::read_model`: a
+/// PlanarArm or a Pendulum.
+pub(crate) fn wrap_model(py: Python<'_>, model: Nonlinear) -> PyResult<Py<PyAny>> {
+    let Nonlinear { kind, model } = model;
+    let is_arm = matches!(kind, NonlinearKind::PlanarArm(_));
     let base = PyClassInitializer::from(PyNonlinearModel {
         inner: Arc::new(model),
-        functions,
+        kind,
     });
-    Ok(Some(if is_arm {
+    Ok(if is_arm {
         Py::new(py, base.add_subclass(PyPlanarArm {}))?.into_any()
     } else {
         Py::new(py, base.add_subclass(PyPendulum {}))?.into_any()
-    }))
+    })
 }
 
 /// The iteration options of `natural` / `vanilla` as given from Python.

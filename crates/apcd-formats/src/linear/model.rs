@@ -178,7 +178,7 @@ pub(crate) fn vector_json(v: &DVector<f64>) -> Json {
     Json::Array(v.iter().map(|&x| Json::number(x)).collect())
 }
 
-fn steps_json<T>(s: &Steps<T>, one: fn(&T) -> Json) -> Json {
+pub(crate) fn steps_json<T>(s: &Steps<T>, one: fn(&T) -> Json) -> Json {
     match s {
         Steps::Constant(v) => one(v),
         Steps::PerStep(vs) => Json::Object(vec![(
@@ -341,7 +341,7 @@ mod tests {
         assert!(err(&with_kind("\"discrete\"")).starts_with("m.json: state_dim: unknown field"));
         assert_eq!(
             err(&with_kind("\"tabular\"")),
-            "m.json: kind: unknown model kind \"tabular\" (expected \"linear_gaussian\" or \"discrete\")"
+            "m.json: kind: unknown model kind \"tabular\" (expected one of \"linear_gaussian\", \"discrete\", \"planar_arm\", \"pendulum\")"
         );
         assert_eq!(
             err(&with_kind("3")),
