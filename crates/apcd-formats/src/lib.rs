@@ -65,6 +65,7 @@ mod npy;
 mod npz;
 mod policy_kind;
 mod sequences;
+pub mod urdf;
 
 pub use atomic::{
     exit_removing_temp_files, remove_pending_temp_files, write_atomic, write_atomic_with,

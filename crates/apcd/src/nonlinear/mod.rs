@@ -19,6 +19,7 @@ mod model;
 mod natural;
 mod objective;
 mod pendulum;
+mod serial_arm;
 mod simulate;
 mod vanilla;
 
@@ -34,6 +35,7 @@ pub use model::{
 };
 pub use natural::{natural, NonlinearNaturalSolution};
 pub use pendulum::Pendulum;
+pub use serial_arm::{rotation_from_rpy, ArmFeature, ChainJoint, JointMotion, SerialArm};
 pub use simulate::simulate;
 pub use vanilla::{
     vanilla, vanilla_component, NonlinearVanillaComponent, NonlinearVanillaSolution,
