@@ -17,9 +17,11 @@ VENV=.venv
 if [ ! -x "$VENV/bin/python" ]; then
     "$PYTHON" -m venv "$VENV"
     "$VENV/bin/python" -m pip install --quiet --upgrade pip
-    "$VENV/bin/python" -m pip install --quiet "maturin==1.16.*" pytest numpy scipy matplotlib \
-        "dask[distributed]" movement-primitives pykalman
 fi
+# The test dependencies (quick when they are already there, so an older venv gets new ones):
+# pin is Pinocchio, the reference kinematics of the serial-arm tests.
+"$VENV/bin/python" -m pip install --quiet "maturin==1.16.*" pytest numpy scipy matplotlib \
+    "dask[distributed]" movement-primitives pykalman pin
 export PATH="$PWD/$VENV/bin:$PATH"
 # The package, rebuilt from this checkout (fast when cargo's artifacts are current).
 "$VENV/bin/python" -m pip install --quiet --no-build-isolation --no-deps --force-reinstall ./crates/apcd-py

@@ -7,8 +7,8 @@ use std::sync::Arc;
 
 use apcd::linear::{InitialState, LinearGaussianPolicy, Prior, VanillaComponent};
 use apcd::nonlinear::{
-    Iteration, ModelFunctions, NonlinearModel, NonlinearNaturalSolution, NonlinearParams,
-    NonlinearVanillaComponent, Pendulum, PlanarArm,
+    ArmFeature, Iteration, ModelFunctions, NonlinearModel, NonlinearNaturalSolution,
+    NonlinearParams, NonlinearVanillaComponent, Pendulum, PlanarArm, SerialArm,
 };
 use apcd::Steps;
 use nalgebra::{DMatrix, DVector};
@@ -24,6 +24,21 @@ use crate::policy_kind::{self, Context, Reader};
 pub const KIND_PLANAR_ARM: &str = "planar_arm";
 /// The `"kind"` of a pendulum model.
 pub const KIND_PENDULUM: &str = "pendulum";
+/// The `"kind"` of a serial arm read from a URDF (docs/nonlinear.md §9.9).
+pub const KIND_SERIAL_ARM: &str = "serial_arm";
+
+/// A serial arm and the model file's fields that name its URDF chain.
+#[derive(Debug, Clone)]
+pub struct SerialArmFile {
+    /// The arm.
+    pub arm: SerialArm,
+    /// `"urdf"` as written: a path relative to the model file, or absolute.
+    pub urdf: String,
+    /// `"base_link"`.
+    pub base_link: String,
+    /// `"tip_link"`.
+    pub tip_link: String,
+}
 
 fn model_error(path: &Path) -> impl Fn(apcd::Error) -> FormatError + '_ {
     move |source| FormatError::Model {
@@ -55,6 +70,8 @@ pub enum NonlinearKind {
     PlanarArm(PlanarArm),
     /// `"kind": "pendulum"`.
     Pendulum(Pendulum),
+    /// `"kind": "serial_arm"`.
+    SerialArm(SerialArmFile),
 }
 
 impl NonlinearKind {
@@ -63,6 +80,7 @@ impl NonlinearKind {
         match self {
             NonlinearKind::PlanarArm(_) => KIND_PLANAR_ARM,
             NonlinearKind::Pendulum(_) => KIND_PENDULUM,
+            NonlinearKind::SerialArm(_) => KIND_SERIAL_ARM,
         }
     }
 
@@ -71,6 +89,7 @@ impl NonlinearKind {
         match self {
             NonlinearKind::PlanarArm(a) => Arc::new(a.clone()),
             NonlinearKind::Pendulum(p) => Arc::new(p.clone()),
+            NonlinearKind::SerialArm(a) => Arc::new(a.arm.clone()),
         }
     }
 
@@ -89,6 +108,22 @@ impl NonlinearKind {
                 ("mass", Json::number(p.mass)),
                 ("gravity", Json::number(p.gravity)),
                 ("damping", Json::number(p.damping)),
+            ],
+            NonlinearKind::SerialArm(a) => vec![
+                ("dt", Json::number(a.arm.dt())),
+                ("urdf", Json::String(a.urdf.clone())),
+                ("base_link", Json::String(a.base_link.clone())),
+                ("tip_link", Json::String(a.tip_link.clone())),
+                (
+                    "features",
+                    Json::Array(
+                        a.arm
+                            .features()
+                            .iter()
+                            .map(|f| Json::String(f.name().into()))
+                            .collect(),
+                    ),
+                ),
             ],
         }
     }
@@ -120,7 +155,77 @@ impl Nonlinear {
 }
 
 /// The kinds [`parse_nonlinear`] reads.
-pub(crate) const NONLINEAR_KINDS: &[&str] = &[KIND_PLANAR_ARM, KIND_PENDULUM];
+pub(crate) const NONLINEAR_KINDS: &[&str] = &[KIND_PLANAR_ARM, KIND_PENDULUM, KIND_SERIAL_ARM];
+
+/// A required string.
+fn string(obj: &Obj<'_>, key: &str, path: &Path) -> Result<String> {
+    match obj.required(key)? {
+        Json::String(s) => Ok(s.clone()),
+        other => Err(FormatError::invalid(
+            path,
+            Location::field(obj.child(key)),
+            format!("expected a string, found {}", other.describe()),
+        )),
+    }
+}
+
+/// The serial arm of a `serial_arm` model file (docs/nonlinear.md §9.9): the chain from
+/// `"base_link"` to `"tip_link"` of the URDF file `"urdf"` (relative to the model file's
+/// directory, or absolute), with the feature blocks `"features"` (default
+/// `["position"]`) and `"dt"`.
+///
+/// # Errors
+/// A missing or mistyped field, an unknown feature, an unreadable or invalid URDF (named
+/// with its own path and element), a chain the library rejects.
+fn serial_arm(obj: &Obj<'_>, path: &Path) -> Result<SerialArmFile> {
+    let urdf = string(obj, "urdf", path)?;
+    let base_link = string(obj, "base_link", path)?;
+    let tip_link = string(obj, "tip_link", path)?;
+    let features = match obj.get("features") {
+        None => vec![ArmFeature::Position],
+        Some(Json::Array(items)) => items
+            .iter()
+            .enumerate()
+            .map(|(i, v)| match v {
+                Json::String(s) => ArmFeature::parse(s).ok_or_else(|| {
+                    FormatError::invalid(
+                        path,
+                        Location::field(format!("features[{i}]")),
+                        format!(
+                            "unknown feature \"{s}\" (expected \"position\", \"axis_z\" or \"joints\")"
+                        ),
+                    )
+                }),
+                other => Err(FormatError::invalid(
+                    path,
+                    Location::field(format!("features[{i}]")),
+                    format!("expected a string, found {}", other.describe()),
+                )),
+            })
+            .collect::<Result<_>>()?,
+        Some(other) => {
+            return Err(FormatError::invalid(
+                path,
+                Location::field("features"),
+                format!("expected a list of feature names, found {}", other.describe()),
+            ))
+        }
+    };
+    let file = Path::new(&urdf);
+    let resolved = if file.is_absolute() {
+        file.to_path_buf()
+    } else {
+        path.parent().unwrap_or(Path::new("")).join(file)
+    };
+    let chain = crate::urdf::read_urdf(&resolved)?.chain(&base_link, &tip_link, &resolved)?;
+    let arm = SerialArm::new(chain, features, num(obj, "dt", path)?).map_err(model_error(path))?;
+    Ok(SerialArmFile {
+        arm,
+        urdf,
+        base_link,
+        tip_link,
+    })
+}
 
 /// Reads the object `obj` of a model file whose `"kind"` is `kind`, one of
 /// [`NONLINEAR_KINDS`]; `path` is only used in messages.
@@ -184,6 +289,12 @@ pub(crate) fn parse_nonlinear(obj: &Obj<'_>, kind: &str, path: &Path) -> Result<
                 )
                 .map_err(model_error(path))?,
             )
+        }
+        KIND_SERIAL_ARM => {
+            let mut keys = common.to_vec();
+            keys.extend(["urdf", "base_link", "tip_link", "features"]);
+            obj.check_keys(&keys)?;
+            NonlinearKind::SerialArm(serial_arm(obj, path)?)
         }
         other => unreachable!("parse_nonlinear called for kind {other:?}"),
     };

@@ -21,6 +21,7 @@ mod experiment;
 mod interrupt;
 mod linear;
 mod nonlinear;
+mod serial_arm;
 
 use pyo3::prelude::*;
 

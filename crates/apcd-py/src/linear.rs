@@ -1435,7 +1435,7 @@ pub fn load_model(py: Python<'_>, path: PathBuf) -> PyResult<Py<PyAny>> {
             Ok(Py::new(py, PyLinearGaussianModel { inner: Arc::new(m) })?.into_any())
         }
         apcd_formats::Model::Discrete(m) => discrete::wrap_model(py, m),
-        apcd_formats::Model::Nonlinear(m) => nonlinear::wrap_model(py, m),
+        apcd_formats::Model::Nonlinear(m) => nonlinear::wrap_model(py, m, &path),
         other => Err(model_error(
             &format!(
                 "{}: kind: \"{}\" models are not supported",

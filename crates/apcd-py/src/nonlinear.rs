@@ -15,7 +15,7 @@ use apcd::nonlinear::{
     self as nl, IterationOptions, NonlinearModel, NonlinearParams, Outcome, Pendulum, PlanarArm,
 };
 use apcd::Steps;
-use apcd_formats::nonlinear::{Nonlinear, NonlinearKind};
+use apcd_formats::nonlinear::{Nonlinear, NonlinearKind, KIND_PLANAR_ARM, KIND_SERIAL_ARM};
 use apcd_formats::Model;
 use nalgebra::{DMatrix, DVector};
 use numpy::IntoPyArray;
@@ -36,6 +36,7 @@ fn class_name(kind: &NonlinearKind) -> &'static str {
     match kind {
         NonlinearKind::PlanarArm(_) => "PlanarArm",
         NonlinearKind::Pendulum(_) => "Pendulum",
+        NonlinearKind::SerialArm(_) => "SerialArm",
         _ => "NonlinearModel",
     }
 }
@@ -160,6 +161,11 @@ impl PyNonlinearModel {
 }
 
 impl PyNonlinearModel {
+    /// The kind and its parameters.
+    pub(crate) fn nonlinear_kind(&self) -> &NonlinearKind {
+        &self.kind
+    }
+
     /// `ξ = (x, u)` from a state and an action.
     fn point(&self, x: &Bound<'_, PyAny>, u: &Bound<'_, PyAny>) -> PyResult<Vec<f64>> {
         let x = vector_of(x, "x", self.inner.state_dim())?;
@@ -172,7 +178,7 @@ impl PyNonlinearModel {
 /// files (`initial.mean`, `initial.cov`, `process_cov`, `prior.K`, `prior.k`, `prior.S`,
 /// `feature_cov`); `K` and `k` default to zeros.
 #[allow(clippy::too_many_arguments)]
-fn build(
+pub(crate) fn build(
     py: Python<'_>,
     horizon: usize,
     kind: NonlinearKind,
@@ -382,17 +388,25 @@ pub(crate) fn nonlinear_model(obj: &Bound<'_, PyAny>) -> Option<Arc<NonlinearMod
 
 /// The Python object of a nonlinear model read by `apcd_formats::read_model`: a
 /// PlanarArm or a Pendulum.
-pub(crate) fn wrap_model(py: Python<'_>, model: Nonlinear) -> PyResult<Py<PyAny>> {
-    let Nonlinear { kind, model } = model;
-    let is_arm = matches!(kind, NonlinearKind::PlanarArm(_));
+pub(crate) fn wrap_model(py: Python<'_>, model: Nonlinear, path: &Path) -> PyResult<Py<PyAny>> {
+    let Nonlinear { mut kind, model } = model;
+    if let NonlinearKind::SerialArm(a) = &mut kind {
+        // Absolute, so that the model written by `save` works from any directory.
+        if let Ok(p) = std::fs::canonicalize(path.parent().unwrap_or(Path::new("")).join(&a.urdf)) {
+            a.urdf = p.to_string_lossy().into_owned();
+        }
+    }
+    let name = kind.name();
     let base = PyClassInitializer::from(PyNonlinearModel {
         inner: Arc::new(model),
         kind,
     });
-    Ok(if is_arm {
-        Py::new(py, base.add_subclass(PyPlanarArm {}))?.into_any()
-    } else {
-        Py::new(py, base.add_subclass(PyPendulum {}))?.into_any()
+    Ok(match name {
+        KIND_PLANAR_ARM => Py::new(py, base.add_subclass(PyPlanarArm {}))?.into_any(),
+        KIND_SERIAL_ARM => {
+            Py::new(py, base.add_subclass(crate::serial_arm::PySerialArm {}))?.into_any()
+        }
+        _ => Py::new(py, base.add_subclass(PyPendulum {}))?.into_any(),
     })
 }
 
@@ -1013,6 +1027,7 @@ pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyNonlinearModel>()?;
     m.add_class::<PyPlanarArm>()?;
     m.add_class::<PyPendulum>()?;
+    m.add_class::<crate::serial_arm::PySerialArm>()?;
     m.add_class::<NonlinearNaturalPolicy>()?;
     m.add_class::<NonlinearVanillaPolicy>()?;
     m.add_class::<NonlinearVanillaComponent>()?;

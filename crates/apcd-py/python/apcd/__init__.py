@@ -21,8 +21,10 @@ a parameter that changes with the step) or from the JSON files of the ``apcd`` c
 ``load_policy``) and are simulated with the common random numbers of ``apcd rollout``
 (``simulate``).
 
-Nonlinear models (``PlanarArm``, ``Pendulum``, both ``NonlinearModel``; or
-``load_model`` of a ``planar_arm`` / ``pendulum`` file) get both APCDs by iterated
+Nonlinear models (``PlanarArm``, ``Pendulum``, ``SerialArm`` — any robot arm from its
+URDF, with batched ``forward_kinematics``, ``jacobian`` and ``tip_pose`` —, all
+``NonlinearModel``; or ``load_model`` of a ``planar_arm`` / ``pendulum`` / ``serial_arm``
+file) get both APCDs by iterated
 linearisation, exactly as ``apcd learn``: ``natural`` (iLQR-like) and ``vanilla``
 (Gauss-Newton/Levenberg-Marquardt smoother per demonstration) take ``tolerance``,
 ``max_iterations`` and ``require_convergence`` and return ``NonlinearNaturalPolicy`` /
@@ -54,6 +56,7 @@ from ._apcd import (
     Pendulum,
     PerStep,
     PlanarArm,
+    SerialArm,
     TrackingController,
     VanillaComponent,
     VanillaPolicy,
@@ -84,6 +87,7 @@ __all__ = [
     "NonlinearVanillaComponent",
     "NonlinearVanillaPolicy",
     "Pendulum",
+    "SerialArm",
     "PerStep",
     "PlanarArm",
     "TrackingController",

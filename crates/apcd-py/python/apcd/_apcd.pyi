@@ -1,7 +1,7 @@
 """Type stubs of the extension module apcd._apcd (re-exported by `apcd`)."""
 
 import os
-from typing import Any, Dict, List, Optional, Tuple, Union
+from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 import numpy.typing as npt
@@ -157,6 +157,42 @@ class Pendulum(NonlinearModel):
     def gravity(self) -> float: ...
     @property
     def damping(self) -> float: ...
+
+class SerialArm(NonlinearModel):
+    def __init__(
+        self,
+        *,
+        urdf: PathLike,
+        base_link: str,
+        tip_link: str,
+        horizon: int,
+        dt: float,
+        initial_mean: ArrayLike,
+        initial_cov: ArrayLike,
+        process_cov: Param,
+        prior_S: Param,
+        feature_cov: Param,
+        features: Sequence[str] = ("position",),
+        prior_K: Optional[Param] = None,
+        prior_k: Optional[Param] = None,
+    ) -> None: ...
+    def forward_kinematics(self, q: ArrayLike) -> FloatArray: ...
+    def jacobian(self, q: ArrayLike) -> FloatArray: ...
+    def tip_pose(self, q: ArrayLike) -> Tuple[FloatArray, FloatArray]: ...
+    @property
+    def urdf(self) -> str: ...
+    @property
+    def base_link(self) -> str: ...
+    @property
+    def tip_link(self) -> str: ...
+    @property
+    def features(self) -> List[str]: ...
+    @property
+    def joint_names(self) -> List[str]: ...
+    @property
+    def joint_limits(self) -> FloatArray: ...
+    @property
+    def dt(self) -> float: ...
 
 Model = Union[LinearGaussianModel, DiscreteModel, NonlinearModel]
 Demos = Union[ArrayLike, PathLike]

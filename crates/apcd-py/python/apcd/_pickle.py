@@ -75,6 +75,7 @@ _REDUCERS = {
     _apcd.DiscreteModel: _reduce_model,
     _apcd.PlanarArm: _reduce_model,
     _apcd.Pendulum: _reduce_model,
+    _apcd.SerialArm: _reduce_model,
     _apcd.NaturalPolicy: _reduce_policy(".npz"),
     _apcd.VanillaPolicy: _reduce_policy(".npz"),
     _apcd.NonlinearNaturalPolicy: _reduce_policy(".json"),

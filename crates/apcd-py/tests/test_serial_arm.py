@@ -1,0 +1,147 @@
+"""apcd.SerialArm (docs/nonlinear.md §9.9): the Franka Panda from its URDF, its forward
+kinematics and Jacobians against Pinocchio (an independent implementation), batched over
+leading axes and any memory layout; model files; errors naming the URDF element."""
+
+import json
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+import apcd
+
+from conftest import EXAMPLES, run_cli
+
+URDF = EXAMPLES / "panda" / "panda.urdf"
+N = 7
+
+
+def panda(features=("position", "axis_z", "joints"), horizon=4, tip="panda_hand"):
+    return apcd.SerialArm(
+        urdf=URDF, base_link="panda_link0", tip_link=tip, features=list(features),
+        horizon=horizon, dt=0.05, initial_mean=np.zeros(2 * N),
+        initial_cov=1e-4 * np.eye(2 * N), process_cov=1e-6 * np.eye(2 * N),
+        prior_S=np.eye(N), feature_cov=1e-4 * np.eye(3 * len(features) + (N - 3) * ("joints" in features)))
+
+
+@pytest.fixture(scope="module")
+def reference():
+    """Pinocchio's model of the same URDF (it also has the two finger joints, which
+    follow the hand and do not move it: set to 0)."""
+    model = pin.buildModelFromUrdf(str(URDF))
+    return model, model.createData(), model.getFrameId("panda_hand")
+
+
+def pin_pose_and_jacobian(reference, q):
+    model, data, frame = reference
+    qq = np.concatenate([q, np.zeros(model.nq - N)])
+    pin.framesForwardKinematics(model, data, qq)
+    pin.computeJointJacobians(model, data, qq)
+    pose = data.oMf[frame]
+    jac = pin.getFrameJacobian(model, data, frame, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:, :N]
+    return pose.rotation.copy(), pose.translation.copy(), jac
+
+
+def random_q(rng, arm, size):
+    lo, hi = arm.joint_limits.T
+    return rng.uniform(lo, hi, size=size + (N,))
+
+
+def test_the_panda_chain_is_read_from_its_urdf():
+    arm = panda()
+    assert arm.kind == "serial_arm"
+    assert arm.joint_names == [f"panda_joint{i}" for i in range(1, 8)]
+    assert arm.state_dim == 14 and arm.action_dim == 7 and arm.feature_dim == 13
+    assert arm.joint_limits[3].tolist() == [-3.1416, 0.0]
+    assert arm.features == ["position", "axis_z", "joints"]
+
+
+def test_forward_kinematics_and_jacobians_match_pinocchio(reference):
+    arm = panda()
+    rng = np.random.default_rng(7)
+    qs = random_q(rng, arm, (200,))
+    h = arm.forward_kinematics(qs)
+    jac = arm.jacobian(qs)
+    rot, pos = arm.tip_pose(qs)
+    assert h.shape == (200, 13) and jac.shape == (200, 13, 7)
+    for i, q in enumerate(qs):
+        r, p, j6 = pin_pose_and_jacobian(reference, q)
+        np.testing.assert_allclose(pos[i], p, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(rot[i], r, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(h[i, :3], p, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(h[i, 3:6], r[:, 2], rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(h[i, 6:], q)
+        # ∂p/∂q is Pinocchio's linear part; ∂z/∂q = ω_j × z from its angular part.
+        np.testing.assert_allclose(jac[i, :3], j6[:3], rtol=0, atol=1e-12)
+        dz = np.cross(j6[3:].T, r[:, 2]).T
+        np.testing.assert_allclose(jac[i, 3:6], dz, rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(jac[i, 6:], np.eye(N))
+
+
+def test_a_tip_before_the_hand_and_the_model_features(reference):
+    # The chain to panda_link7 (the flange without the fixed hand joints): against the
+    # joint frame in Pinocchio; and the model's feature() is forward_kinematics.
+    arm = panda(features=("position",), tip="panda_link7")
+    model, data, _ = reference
+    q = random_q(np.random.default_rng(1), arm, ())
+    pin.forwardKinematics(model, data, np.concatenate([q, np.zeros(model.nq - N)]))
+    np.testing.assert_allclose(
+        arm.forward_kinematics(q), data.oMi[model.getJointId("panda_joint7")].translation,
+        rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(arm.feature(0, np.concatenate([q, np.ones(N)]), np.ones(N)),
+                                  arm.forward_kinematics(q))
+
+
+def test_batches_and_layouts_give_the_same_numbers():
+    arm = panda()
+    q = random_q(np.random.default_rng(3), arm, (4, 5))
+    want = arm.jacobian(np.ascontiguousarray(q))
+    assert want.shape == (4, 5, 13, 7)
+    for layout in (np.asfortranarray(q), q[::-1][::-1], np.swapaxes(np.swapaxes(q, 0, 1).copy(), 0, 1)):
+        np.testing.assert_array_equal(arm.jacobian(layout), want)
+    np.testing.assert_array_equal(arm.forward_kinematics(q[1, 2]), arm.forward_kinematics(q)[1, 2])
+
+
+def test_bad_inputs_are_errors(tmp_path):
+    arm = panda()
+    with pytest.raises(ValueError, match=r"q: expected shape \(\.\.\., 7\)"):
+        arm.forward_kinematics(np.zeros(6))
+    with pytest.raises(ValueError, match="not a finite number"):
+        arm.jacobian(np.full(7, np.nan))
+    with pytest.raises(ValueError, match="unknown feature \"orientation\""):
+        panda(features=("orientation",))
+    with pytest.raises(apcd.ModelError, match="link hand: the tip_link is not a <link>"):
+        panda(tip="hand")
+    with pytest.raises(apcd.ModelError, match="joint panda_finger_joint1"):
+        text = URDF.read_text().replace('<joint name="panda_finger_joint1" type="prismatic">',
+                                        '<joint name="panda_finger_joint1" type="floating">')
+        (tmp_path / "p.urdf").write_text(text)
+        apcd.SerialArm(urdf=tmp_path / "p.urdf", base_link="panda_link0",
+                       tip_link="panda_leftfinger", horizon=2, dt=0.05,
+                       initial_mean=np.zeros(16), initial_cov=np.eye(16),
+                       process_cov=np.eye(16), prior_S=np.eye(8), feature_cov=np.eye(3))
+
+
+def test_model_files_round_trip_and_resolve_the_urdf_beside_them(tmp_path, apcd_bin):
+    arm = panda(features=("position", "axis_z"))
+    (tmp_path / "sub").mkdir()
+    text = json.loads(arm.to_json())
+    assert text["kind"] == "serial_arm" and text["features"] == ["position", "axis_z"]
+    # A model file with the URDF path relative to it, read by Python and by the command.
+    (tmp_path / "sub" / "panda.urdf").write_text(URDF.read_text())
+    text["urdf"] = "panda.urdf"
+    (tmp_path / "sub" / "model.json").write_text(json.dumps(text))
+    loaded = apcd.load_model(tmp_path / "sub" / "model.json")
+    assert isinstance(loaded, apcd.SerialArm)
+    q = np.linspace(-0.5, 0.5, 7)
+    np.testing.assert_array_equal(loaded.forward_kinematics(q), arm.forward_kinematics(q))
+    loaded.save(tmp_path / "copy.json")  # elsewhere: the URDF path is absolute
+    again = apcd.load_model(tmp_path / "copy.json")
+    np.testing.assert_array_equal(again.jacobian(q), arm.jacobian(q))
+    # apcd learn reads the kind (a few steps of demonstrated hand positions).
+    demos = {"sequences": [[arm.forward_kinematics(q * s).tolist() for s in np.linspace(0, 1, 5)]]}
+    (tmp_path / "sub" / "demos.json").write_text(json.dumps(demos))
+    out = run_cli(apcd_bin, "learn", "--model", tmp_path / "sub" / "model.json",
+                  "--demos", tmp_path / "sub" / "demos.json", "--method", "natural",
+                  "--out", tmp_path / "p.json")
+    assert "natural APCD (nonlinear), horizon 4" in out.stderr, out.stderr
