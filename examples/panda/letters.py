@@ -1,0 +1,195 @@
+"""The Franka Panda learns to write the HelloWorld letters from recorded hand positions
+only (docs/nonlinear.md §9.9): both APCDs in joint space, evaluated leave-one-out in
+apcd's own model of the arm (the physics-engine execution is the next step, issue 21).
+
+    python examples/panda/letters.py [--data ../shared/data/helloworld] [--letters h,e,l,o]
+
+Set-up (fixed beforehand, not tuned): each demonstration (1000 points, cm) resampled to
+T + 1 = 100 points, Δt = 0.05 s (5 s per letter), in metres; the letters stay where they
+were written in the base frame `panda_link0` (x ≈ 0.33–0.46 m, y ≈ −0.10–0.09 m) on the
+plane z = 0.25 m; features the hand's position (3) and its z axis (3), which the
+demonstrations give as (x, y, 0.25) and (0, 0, −1) — pen down. Feature noise 3 mm on the
+position, 0.03 on the axis; prior on the joint accelerations N(0, I) (rad/s²)²; process
+noise 10⁻⁴ rad and 10⁻³ rad/s per step; the start posture is the damped-least-squares
+inverse kinematics of the demonstrations' mean first point from the Panda's ready
+posture, with covariance 10⁻⁶. For each demonstration: both APCDs learn from the other 7,
+and the learned policy's noise-free mean-action closed loop starts from the inverse
+kinematics of the held-out demonstration's own first point; the score is the hand path's
+RMSE against the held-out demonstration in the writing plane (cm) — beside the same RMSE
+of the mean of the other 7 demonstrations, the path a policy that follows the average
+demonstration would draw —, and the joint-limit violations (joint positions outside the
+URDF's limits over all steps, counted, not clipped).
+
+Writes `letters.json` (per letter and method: RMSE mean and spread over the 8 folds,
+iterations, violations) and `letters.png` beside this script (or in --out).
+"""
+
+import argparse
+import json
+import pathlib
+import time
+
+import numpy as np
+
+import apcd
+
+HERE = pathlib.Path(__file__).resolve().parent
+ROOT = HERE.parents[1]
+URDF = HERE / "panda.urdf"
+N_JOINTS = 7
+#: The Panda's "ready" posture (franka_ros), the start of the inverse kinematics.
+Q_READY = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])
+PLANE_Z = 0.25
+T = 99
+DT = 0.05
+
+
+def model(start_q, horizon=T):
+    """The student: the Panda's chain panda_link0 → panda_hand, features position and z axis."""
+    n = N_JOINTS
+    return apcd.SerialArm(
+        urdf=URDF, base_link="panda_link0", tip_link="panda_hand",
+        features=["position", "axis_z"], horizon=horizon, dt=DT,
+        initial_mean=np.concatenate([start_q, np.zeros(n)]),
+        initial_cov=1e-6 * np.eye(2 * n),
+        process_cov=np.diag([1e-8] * n + [1e-6] * n),
+        prior_S=np.eye(n),
+        feature_cov=np.diag([0.003**2] * 3 + [0.03**2] * 3))
+
+
+def inverse_kinematics(arm, target, q=Q_READY, iterations=200, damping=1e-4):
+    """Damped least squares, q ← q + Jᵀ (J Jᵀ + λ I)⁻¹ (target − h(q)), on the position and
+    the z axis; returns q and the final residual norm."""
+    q = q.copy()
+    for _ in range(iterations):
+        e = target - arm.forward_kinematics(q)
+        if np.linalg.norm(e) < 1e-10:
+            break
+        J = arm.jacobian(q)
+        q = q + J.T @ np.linalg.solve(J @ J.T + damping * np.eye(len(e)), e)
+    return q, float(np.linalg.norm(target - arm.forward_kinematics(q)))
+
+
+def demonstrations(data, letter):
+    """The letter's demonstrations as feature sequences (N, T + 1, 6)."""
+    raw = np.load(data / f"{letter}.npy")  # (8, 1000, 2), cm
+    idx = np.linspace(0, raw.shape[1] - 1, T + 1).round().astype(int)
+    xy = raw[:, idx, :] / 100.0
+    shape = xy.shape[:2]
+    return np.concatenate(
+        [xy, np.full(shape + (1,), PLANE_Z), np.zeros(shape + (2,)), -np.ones(shape + (1,))], axis=2)
+
+
+def closed_loop(arm, policy, start_q):
+    """The noise-free closed loop x_{t+1} = f(x_t, mean action), from (start_q, 0)."""
+    n = N_JOINTS
+    x = np.concatenate([start_q, np.zeros(n)])
+    states = [x]
+    for t in range(T):
+        u = policy.mean_action(t, x)
+        x = arm.transition(t, x, u)
+        states.append(x)
+    return np.array(states)
+
+
+def violations(arm, states):
+    lo, hi = arm.joint_limits.T
+    q = states[:, :N_JOINTS]
+    return int(np.sum((q < lo) | (q > hi)))
+
+
+def run_letter(data, letter):
+    demos = demonstrations(data, letter)
+    probe = model(Q_READY)
+    out = {"rmse_cm": {}, "iterations": {}, "violations": {}, "paths": {}}
+    for method in ("natural", "vanilla"):
+        rmse, iters, viol, paths = [], [], 0, []
+        for k in range(len(demos)):
+            train = np.delete(demos, k, axis=0)
+            q0, _ = inverse_kinematics(probe, train[:, 0].mean(axis=0))
+            arm = model(q0)
+            policy = getattr(apcd, method)(arm, train)
+            iters.append(policy.iterations if method == "natural"
+                         else max(c.iterations for c in policy.components))
+            start, residual = inverse_kinematics(probe, demos[k, 0])
+            assert residual < 1e-8, residual
+            states = closed_loop(arm, policy, start)
+            hand = arm.forward_kinematics(states[:, :N_JOINTS])
+            rmse.append(100 * np.sqrt(np.mean(np.sum((hand[:, :2] - demos[k, :, :2]) ** 2, axis=1))))
+            viol += violations(arm, states)
+            paths.append(hand[:, :2])
+        out["rmse_cm"][method] = {"mean": float(np.mean(rmse)), "std": float(np.std(rmse, ddof=1)),
+                                  "folds": [float(r) for r in rmse]}
+        out["iterations"][method] = iters
+        out["violations"][method] = viol
+        out["paths"][method] = paths
+    # The reference a joint-space policy should reach: the mean of the other 7
+    # demonstrations' hand paths, itself (what the N-APCD's nominal tracks).
+    ref = [100 * np.sqrt(np.mean(np.sum((np.delete(demos, k, axis=0)[:, :, :2].mean(axis=0)
+                                          - demos[k, :, :2]) ** 2, axis=1)))
+           for k in range(len(demos))]
+    out["rmse_cm"]["mean_of_others"] = {"mean": float(np.mean(ref)), "std": float(np.std(ref, ddof=1)),
+                                        "folds": [float(r) for r in ref]}
+    out["demos"] = demos[:, :, :2]
+    return out
+
+
+def figure(results, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    letters = list(results)
+    fig, axes = plt.subplots(1, len(letters), figsize=(4 * len(letters), 5.4))
+    for ax, letter in zip(np.atleast_1d(axes), letters):
+        r = results[letter]
+        for i, d in enumerate(r["demos"]):
+            ax.plot(100 * d[:, 0], 100 * d[:, 1], color="0.6", lw=1,
+                    label="held-out demonstrations" if i == 0 else None)
+        for method, colour, name in (("natural", "tab:blue", "N-APCD"), ("vanilla", "tab:orange", "V-APCD")):
+            for i, p in enumerate(r["paths"][method]):
+                ax.plot(100 * p[:, 0], 100 * p[:, 1], color=colour, lw=1.2, alpha=0.8,
+                        label=f"{name}: {r['rmse_cm'][method]['mean']:.2f} cm" if i == 0 else None)
+        ax.set_title(f"'{letter}': hand paths, leave-one-out")
+        # The writer faced the robot: the letters read with x growing to the left.
+        ax.set_xlabel("x in panda_link0 (cm), growing to the left")
+        ax.set_ylabel("y in panda_link0 (cm)")
+        ax.set_aspect("equal")
+        ax.invert_xaxis()
+        ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=1)
+    fig.suptitle("Franka Panda, joint-space APCDs from hand positions only (apcd's model, no physics yet)")
+    fig.tight_layout()
+    tmp = path.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=100)
+    tmp.replace(path)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--data", type=pathlib.Path, default=ROOT.parent / "shared" / "data" / "helloworld")
+    ap.add_argument("--letters", default="h,e,l,o")
+    ap.add_argument("--out", type=pathlib.Path, default=HERE)
+    args = ap.parse_args()
+    if not args.data.is_dir():
+        ap.error(f"--data {args.data}: not a directory (the HelloWorld letters, see its README)")
+    results = {}
+    start = time.perf_counter()
+    for letter in args.letters.split(","):
+        results[letter] = run_letter(args.data, letter)
+        r = results[letter]
+        print(f"{letter}: N-APCD {r['rmse_cm']['natural']['mean']:.2f} ± {r['rmse_cm']['natural']['std']:.2f} cm, "
+              f"V-APCD {r['rmse_cm']['vanilla']['mean']:.2f} ± {r['rmse_cm']['vanilla']['std']:.2f} cm, "
+              f"(mean of the other demonstrations {r['rmse_cm']['mean_of_others']['mean']:.2f} cm), "
+              f"joint-limit violations {r['violations']['natural']} / {r['violations']['vanilla']}")
+    args.out.mkdir(parents=True, exist_ok=True)
+    summary = {k: {f: v[f] for f in ("rmse_cm", "iterations", "violations")} for k, v in results.items()}
+    tmp = args.out / "letters.json.tmp"
+    tmp.write_text(json.dumps(summary, indent=1) + "\n")
+    tmp.replace(args.out / "letters.json")
+    figure(results, args.out / "letters.png")
+    print(f"{len(results)} letters in {time.perf_counter() - start:.1f} s -> {args.out}/letters.json, letters.png")
+
+
+if __name__ == "__main__":
+    main()
