@@ -1,6 +1,7 @@
 """The Franka Panda learns to write the HelloWorld letters from recorded hand positions
 only (docs/nonlinear.md §9.9): both APCDs in joint space, evaluated leave-one-out in
-apcd's own model of the arm (the physics-engine execution is the next step, issue 21).
+apcd's own model of the arm and executed in a physics engine (PyBullet, computed torque at
+1 kHz, `physics.py`).
 
     python examples/panda/letters.py [--data ../shared/data/helloworld] [--letters h,e,l,o]
 
@@ -15,7 +16,8 @@ inverse kinematics of the demonstrations' mean first point from the Panda's read
 posture, with covariance 10⁻⁶. For each demonstration: both APCDs learn from the other 7,
 and the learned policy's noise-free mean-action closed loop starts from the inverse
 kinematics of the held-out demonstration's own first point; the score is the hand path's
-RMSE against the held-out demonstration in the writing plane (cm) — beside the same RMSE
+RMSE against the held-out demonstration in the writing plane (cm), in apcd's model and
+executed on PyBullet's Panda — beside the same RMSE
 of the mean of the other 7 demonstrations, the path a policy that follows the average
 demonstration would draw —, and the joint-limit violations (joint positions outside the
 URDF's limits over all steps, counted, not clipped).
@@ -32,6 +34,8 @@ import time
 import numpy as np
 
 import apcd
+
+import physics
 
 HERE = pathlib.Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
@@ -101,9 +105,11 @@ def violations(arm, states):
 def run_letter(data, letter):
     demos = demonstrations(data, letter)
     probe = model(Q_READY)
-    out = {"rmse_cm": {}, "iterations": {}, "violations": {}, "paths": {}}
+    out = {"rmse_cm": {}, "rmse_cm_pybullet": {}, "model_vs_pybullet_mm": {}, "iterations": {},
+           "violations": {}, "paths": {}, "paths_pybullet": {}}
+    sim = physics.PandaSim()
     for method in ("natural", "vanilla"):
-        rmse, iters, viol, paths = [], [], 0, []
+        rmse, rmse_sim, gap, iters, viol, paths, paths_sim = [], [], 0.0, [], 0, [], []
         for k in range(len(demos)):
             train = np.delete(demos, k, axis=0)
             q0, _ = inverse_kinematics(probe, train[:, 0].mean(axis=0))
@@ -118,8 +124,18 @@ def run_letter(data, letter):
             rmse.append(100 * np.sqrt(np.mean(np.sum((hand[:, :2] - demos[k, :, :2]) ** 2, axis=1))))
             viol += violations(arm, states)
             paths.append(hand[:, :2])
+            sim_states, sim_hand = physics.execute(policy, start, T, DT, sim)
+            rmse_sim.append(100 * np.sqrt(np.mean(np.sum((sim_hand[:, :2] - demos[k, :, :2]) ** 2, axis=1))))
+            gap = max(gap, 1000 * float(np.abs(sim_hand - hand[:, :3]).max()))
+            viol += violations(arm, sim_states)
+            paths_sim.append(sim_hand[:, :2])
         out["rmse_cm"][method] = {"mean": float(np.mean(rmse)), "std": float(np.std(rmse, ddof=1)),
                                   "folds": [float(r) for r in rmse]}
+        out["rmse_cm_pybullet"][method] = {"mean": float(np.mean(rmse_sim)),
+                                           "std": float(np.std(rmse_sim, ddof=1)),
+                                           "folds": [float(r) for r in rmse_sim]}
+        out["model_vs_pybullet_mm"][method] = gap
+        out["paths_pybullet"][method] = paths_sim
         out["iterations"][method] = iters
         out["violations"][method] = viol
         out["paths"][method] = paths
@@ -131,6 +147,7 @@ def run_letter(data, letter):
     out["rmse_cm"]["mean_of_others"] = {"mean": float(np.mean(ref)), "std": float(np.std(ref, ddof=1)),
                                         "folds": [float(r) for r in ref]}
     out["demos"] = demos[:, :, :2]
+    sim.close()
     return out
 
 
@@ -148,9 +165,10 @@ def figure(results, path):
             ax.plot(100 * d[:, 0], 100 * d[:, 1], color="0.6", lw=1,
                     label="held-out demonstrations" if i == 0 else None)
         for method, colour, name in (("natural", "tab:blue", "N-APCD"), ("vanilla", "tab:orange", "V-APCD")):
-            for i, p in enumerate(r["paths"][method]):
+            for i, p in enumerate(r["paths_pybullet"][method]):
                 ax.plot(100 * p[:, 0], 100 * p[:, 1], color=colour, lw=1.2, alpha=0.8,
-                        label=f"{name}: {r['rmse_cm'][method]['mean']:.2f} cm" if i == 0 else None)
+                        label=f"{name} on PyBullet: {r['rmse_cm_pybullet'][method]['mean']:.2f} cm"
+                        if i == 0 else None)
         ax.set_title(f"'{letter}': hand paths, leave-one-out")
         # The writer faced the robot: the letters read with x growing to the left.
         ax.set_xlabel("x in panda_link0 (cm), growing to the left")
@@ -158,7 +176,7 @@ def figure(results, path):
         ax.set_aspect("equal")
         ax.invert_xaxis()
         ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=1)
-    fig.suptitle("Franka Panda, joint-space APCDs from hand positions only (apcd's model, no physics yet)")
+    fig.suptitle("Franka Panda in PyBullet (computed torque, 1 kHz): joint-space APCDs learned from hand positions only")
     fig.tight_layout()
     tmp = path.with_suffix(".tmp.png")
     fig.savefig(tmp, dpi=100)
@@ -178,12 +196,16 @@ def main():
     for letter in args.letters.split(","):
         results[letter] = run_letter(args.data, letter)
         r = results[letter]
-        print(f"{letter}: N-APCD {r['rmse_cm']['natural']['mean']:.2f} ± {r['rmse_cm']['natural']['std']:.2f} cm, "
-              f"V-APCD {r['rmse_cm']['vanilla']['mean']:.2f} ± {r['rmse_cm']['vanilla']['std']:.2f} cm, "
+        print(f"{letter}: N-APCD {r['rmse_cm']['natural']['mean']:.2f} ± {r['rmse_cm']['natural']['std']:.2f} cm "
+              f"(PyBullet {r['rmse_cm_pybullet']['natural']['mean']:.2f}), "
+              f"V-APCD {r['rmse_cm']['vanilla']['mean']:.2f} ± {r['rmse_cm']['vanilla']['std']:.2f} cm "
+              f"(PyBullet {r['rmse_cm_pybullet']['vanilla']['mean']:.2f}), "
+              f"model vs PyBullet at most {max(r['model_vs_pybullet_mm'].values()):.3f} mm, "
               f"(mean of the other demonstrations {r['rmse_cm']['mean_of_others']['mean']:.2f} cm), "
               f"joint-limit violations {r['violations']['natural']} / {r['violations']['vanilla']}")
     args.out.mkdir(parents=True, exist_ok=True)
-    summary = {k: {f: v[f] for f in ("rmse_cm", "iterations", "violations")} for k, v in results.items()}
+    summary = {k: {f: v[f] for f in ("rmse_cm", "rmse_cm_pybullet", "model_vs_pybullet_mm", "iterations",
+                                     "violations")} for k, v in results.items()}
     tmp = args.out / "letters.json.tmp"
     tmp.write_text(json.dumps(summary, indent=1) + "\n")
     tmp.replace(args.out / "letters.json")

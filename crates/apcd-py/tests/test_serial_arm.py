@@ -145,3 +145,35 @@ def test_model_files_round_trip_and_resolve_the_urdf_beside_them(tmp_path, apcd_
                   "--demos", tmp_path / "sub" / "demos.json", "--method", "natural",
                   "--out", tmp_path / "p.json")
     assert "natural APCD (nonlinear), horizon 4" in out.stderr, out.stderr
+
+
+def test_a_learned_policy_runs_the_same_on_pybullets_panda():
+    """The N-APCD of a short hand motion, executed on PyBullet's Panda (its own rigid-body
+    dynamics, computed torque at 1 kHz, examples/panda/physics.py), moves the hand as the
+    policy's closed loop in apcd's model does (the double integrator is what computed
+    torque makes of the arm), to a fraction of a millimetre."""
+    import sys
+
+    sys.path.insert(0, str(EXAMPLES / "panda"))
+    import physics
+
+    start = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])
+    arm = apcd.SerialArm(
+        urdf=URDF, base_link="panda_link0", tip_link="panda_hand", features=["position"],
+        horizon=20, dt=0.05, initial_mean=np.concatenate([start, np.zeros(N)]),
+        initial_cov=1e-6 * np.eye(2 * N), process_cov=np.diag([1e-8] * N + [1e-6] * N),
+        prior_S=np.eye(N), feature_cov=1e-5 * np.eye(3))
+    p0 = arm.forward_kinematics(start)
+    s = np.linspace(0, 1, 21)[:, None]
+    demos = (p0 + s * np.array([0.05, 0.08, -0.04]))[None]  # a 10 cm straight stroke
+    policy = apcd.natural(arm, demos)
+    x = np.concatenate([start, np.zeros(N)])
+    model_hand = [arm.forward_kinematics(start)]
+    for t in range(20):
+        x = arm.transition(t, x, policy.mean_action(t, x))
+        model_hand.append(arm.forward_kinematics(x[:N]))
+    states, hands = physics.execute(policy, start, 20, 0.05)
+    assert states.shape == (21, 14) and hands.shape == (21, 3)
+    assert np.abs(hands - np.array(model_hand)).max() < 5e-4
+    # It did move: the stroke's end, within 2 cm.
+    assert np.linalg.norm(hands[-1] - demos[0, -1]) < 0.02
