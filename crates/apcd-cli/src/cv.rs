@@ -4,11 +4,14 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Context};
 
-use apcd::evaluation::{cross_validate, CvSettings, DemoScore, Method, ScoreSummary, TuneSettings};
+use apcd::evaluation::{
+    cross_validate_with_progress, CvSettings, DemoScore, Method, ScoreSummary, TuneSettings,
+};
 use apcd_formats::linear::read_demonstrations_for;
 
 use crate::evaluate::{emit, score_json, summary, ParticleArgs};
 use crate::learn::Method as LearnMethod;
+use crate::progress::Progress;
 
 pub const LONG_ABOUT: &str = "\
 Cross-validate learning: for each fold (leave-one-out by default; --folds K puts
@@ -82,7 +85,10 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         folds: args.folds,
         particles,
     };
-    let held = cross_validate(&model, &demos, &settings).with_context(|| {
+    let progress = Progress::new("cv", "folds")?;
+    let held = cross_validate_with_progress(&model, &demos, &settings, &|d, t| progress.set(d, t));
+    progress.finish();
+    let held = held.with_context(|| {
         format!(
             "cross-validating on {} with {}",
             args.demos.display(),

@@ -5,11 +5,13 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 
 use apcd::evaluation::{
-    evaluate, summarize_scores, DemoScore, EvalPolicy, ParticleSettings, ScoreSummary,
+    evaluate_with_progress, summarize_scores, DemoScore, EvalPolicy, ParticleSettings, ScoreSummary,
 };
 use apcd::linear::LinearGaussianModel;
 use apcd_formats::linear::{read_demonstrations_for, read_policy_for, LoadedPolicy};
 use apcd_formats::{limits, read_model, Model, KIND_LINEAR_GAUSSIAN};
+
+use crate::progress::Progress;
 
 pub const LONG_ABOUT: &str = "\
 Score a policy written by `apcd learn` on demonstrations (typically ones it was not
@@ -93,6 +95,17 @@ impl ParticleArgs {
             replicas: limits::check_replicas("--replicas", self.replicas)?,
             seed: self.seed,
         })
+    }
+}
+
+/// The unit of the progress of scoring with `policy` ([`evaluation_units`]):
+/// demonstrations for a linear-Gaussian policy, particle-filter replicas for a mixture.
+///
+/// [`evaluation_units`]: apcd::evaluation::evaluation_units
+pub fn progress_unit(policy: EvalPolicy<'_>) -> &'static str {
+    match policy {
+        EvalPolicy::Linear(_) => "demonstrations",
+        EvalPolicy::Mixture(_) => "particle-filter replicas",
     }
 }
 
@@ -206,16 +219,15 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
             args.demos.display()
         )
     };
-    let (scores, exact) = match &policy {
-        LoadedPolicy::Natural(p) => (
-            evaluate(&model, EvalPolicy::Linear(p), &demos, particles),
-            true,
-        ),
-        LoadedPolicy::Vanilla(p) => (
-            evaluate(&model, EvalPolicy::Mixture(p), &demos, particles),
-            false,
-        ),
+    let (eval_policy, exact) = match &policy {
+        LoadedPolicy::Natural(p) => (EvalPolicy::Linear(p), true),
+        LoadedPolicy::Vanilla(p) => (EvalPolicy::Mixture(p), false),
     };
+    let progress = Progress::new("evaluate", progress_unit(eval_policy))?;
+    let scores = evaluate_with_progress(&model, eval_policy, &demos, particles, &|d, t| {
+        progress.set(d, t)
+    });
+    progress.finish();
     let scores = scores.with_context(what)?;
     let refs: Vec<&DemoScore> = scores.iter().collect();
     let ScoreSummary {

@@ -9,7 +9,8 @@
 //! them off). [`Progress::set`] may be called from any thread.
 //!
 //! Used by `reproduce` (set from the sweep's worker threads), `reproduce --experiment arm`
-//! and `learn`'s vanilla components (set as each component finishes).
+//! and `learn`'s vanilla components (set as each component finishes), `evaluate` (per
+//! demonstration, or per particle-filter replica for a mixture) and `cv` (per fold).
 
 use std::io::IsTerminal;
 use std::sync::Mutex;

@@ -414,3 +414,95 @@ fn bad_requests_are_one_line_errors_and_write_nothing() {
         &["natural.json"],
     );
 }
+
+/// Off a terminal, `evaluate` reports its particle-filter replicas (vanilla) or
+/// demonstrations (natural) and `cv` its folds, a line every `APCD_PROGRESS_INTERVAL`
+/// seconds, and the reports are the same as without them.
+#[test]
+fn evaluate_and_cv_off_a_terminal_print_progress_lines() {
+    let dir = workdir();
+    let p = dir.path();
+    for method in ["natural", "vanilla"] {
+        let learn = apcd(
+            &[
+                "learn",
+                "--model",
+                "model.json",
+                "--demos",
+                "demos.json",
+                "--method",
+                method,
+                "--out",
+            ]
+            .iter()
+            .copied()
+            .chain([format!("{method}.json").as_str()])
+            .collect::<Vec<_>>(),
+            p,
+        );
+        assert!(learn.status.success(), "{}", stderr(&learn));
+    }
+    let demos = read_demonstrations_for(&p.join("demos.json"), 2, 50).unwrap();
+    let n = demos.len();
+    // (arguments, unit, total units): every unit takes more than a nanosecond, so a line
+    // follows each one but the last.
+    let cases: [(Vec<&str>, &str, usize); 3] = [
+        (
+            vec!["evaluate", "--policy", "natural.json", "--particles", "10"],
+            "demonstrations",
+            n,
+        ),
+        (
+            vec![
+                "evaluate",
+                "--policy",
+                "vanilla.json",
+                "--particles",
+                "10",
+                "--replicas",
+                "3",
+            ],
+            "particle-filter replicas",
+            3 * n,
+        ),
+        (
+            vec!["cv", "--method", "natural", "--particles", "10"],
+            "folds",
+            n,
+        ),
+    ];
+    for (args, unit, total) in cases {
+        let command = args[0];
+        let run = |interval: &str, out: &str| {
+            let mut a = args.clone();
+            a.extend([
+                "--model",
+                "model.json",
+                "--demos",
+                "demos.json",
+                "--out",
+                out,
+            ]);
+            let o = crate::common::apcd_with_env(&a, p, &[("APCD_PROGRESS_INTERVAL", interval)]);
+            assert!(o.status.success(), "{a:?}: {}", stderr(&o));
+            (stderr(&o), fs::read(p.join(out)).unwrap())
+        };
+        let (quiet, quiet_report) = run("0", "quiet.json");
+        assert!(!quiet.contains(&format!(" {unit} (")), "{quiet}");
+        let (loud, loud_report) = run("0.000000001", "loud.json");
+        let prefix = format!("apcd: {command}: ");
+        let lines: Vec<&str> = loud
+            .lines()
+            .filter(|l| l.starts_with(&prefix) && l.contains(&format!(" {unit} (")))
+            .collect();
+        assert_eq!(lines.len(), total - 1, "{command} {unit}: {loud}");
+        assert!(
+            lines[0].starts_with(&format!("{prefix}1/{total} {unit} (")),
+            "{loud}"
+        );
+        assert_eq!(
+            quiet_report, loud_report,
+            "{command} {unit}: the reports differ"
+        );
+    }
+}

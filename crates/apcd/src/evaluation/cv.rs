@@ -11,7 +11,7 @@ use super::closed_loop::{
     closed_loop_log_likelihood, feature_path, feature_rmse, noise_free_closed_loop, observed_steps,
     posterior_initial_mean,
 };
-use super::particle::{particle_log_likelihood, ParticleSettings};
+use super::particle::{particle_log_likelihood_with_progress, ParticleSettings};
 use super::tune::{tune, TuneParam, TuneSettings};
 
 /// A learned policy to evaluate.
@@ -140,20 +140,59 @@ pub fn evaluate(
     demos: &Demonstrations,
     particles: ParticleSettings,
 ) -> Result<Vec<DemoScore>> {
+    evaluate_with_progress(model, policy, demos, particles, &|_, _| {})
+}
+
+/// The units of work of [`evaluate_with_progress`] on `demos`: one per demonstration for
+/// a linear-Gaussian policy, one per particle-filter replica (`R` per demonstration) for
+/// a mixture.
+pub fn evaluation_units(policy: EvalPolicy<'_>, demos: usize, particles: ParticleSettings) -> u64 {
+    match policy {
+        EvalPolicy::Linear(_) => demos as u64,
+        EvalPolicy::Mixture(_) => demos as u64 * particles.replicas as u64,
+    }
+}
+
+/// [`evaluate`], calling `progress(done, total)` as the work advances (for a caller's
+/// progress report; the library prints nothing): after each demonstration for a
+/// linear-Gaussian policy, after each particle-filter replica for a mixture, with
+/// `total` = [`evaluation_units`]. The scores are the same.
+///
+/// # Errors
+/// As [`evaluate`].
+pub fn evaluate_with_progress(
+    model: &LinearGaussianModel,
+    policy: EvalPolicy<'_>,
+    demos: &Demonstrations,
+    particles: ParticleSettings,
+    progress: &dyn Fn(u64, u64),
+) -> Result<Vec<DemoScore>> {
     demos.check_fits(model.feature_dim(), model.horizon())?;
     let m0 = &model.params().initial.mean;
+    let total = evaluation_units(policy, demos.len(), particles);
+    let done = std::cell::Cell::new(0u64);
+    let tick = || {
+        done.set(done.get() + 1);
+        progress(done.get(), total);
+    };
     (0..demos.len())
         .map(|n| {
             let start = posterior_initial_mean(model, demos, n)?;
             let (ll, se, mean, from) = match policy {
-                EvalPolicy::Linear(p) => (
-                    closed_loop_log_likelihood(model, p, demos, n)?,
-                    0.0,
-                    rmse_from(model, p, m0, demos, n),
-                    rmse_from(model, p, &start, demos, n),
-                ),
+                EvalPolicy::Linear(p) => {
+                    let scores = (
+                        closed_loop_log_likelihood(model, p, demos, n)?,
+                        0.0,
+                        rmse_from(model, p, m0, demos, n),
+                        rmse_from(model, p, &start, demos, n),
+                    );
+                    tick();
+                    scores
+                }
                 EvalPolicy::Mixture(p) => {
-                    let est = particle_log_likelihood(model, p, demos, n, particles)?;
+                    let est = particle_log_likelihood_with_progress(
+                        model, p, demos, n, particles, &tick,
+                    )?;
                     (
                         est.log_likelihood,
                         est.standard_error,
@@ -222,6 +261,20 @@ pub fn cross_validate(
     model: &LinearGaussianModel,
     demos: &Demonstrations,
     settings: &CvSettings,
+) -> Result<Vec<HeldOut>> {
+    cross_validate_with_progress(model, demos, settings, &|_, _| {})
+}
+
+/// [`cross_validate`], calling `progress(done, K)` after each of the `K` folds (for a
+/// caller's progress report; the library prints nothing). The scores are the same.
+///
+/// # Errors
+/// As [`cross_validate`].
+pub fn cross_validate_with_progress(
+    model: &LinearGaussianModel,
+    demos: &Demonstrations,
+    settings: &CvSettings,
+    progress: &dyn Fn(u64, u64),
 ) -> Result<Vec<HeldOut>> {
     demos.check_fits(model.feature_dim(), model.horizon())?;
     let n = demos.len();
@@ -299,6 +352,7 @@ pub fn cross_validate(
                 score,
             });
         }
+        progress(fold as u64 + 1, k as u64);
     }
     Ok(out
         .into_iter()

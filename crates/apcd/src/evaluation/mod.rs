@@ -21,10 +21,14 @@ pub use closed_loop::{
     observed_steps, posterior_initial_mean, prior_policy,
 };
 pub use cv::{
-    cross_validate, evaluate, summarize_scores, CvSettings, DemoScore, EvalPolicy, HeldOut, Method,
+    cross_validate, cross_validate_with_progress, evaluate, evaluate_with_progress,
+    evaluation_units, summarize_scores, CvSettings, DemoScore, EvalPolicy, HeldOut, Method,
     ScoreSummary,
 };
-pub use particle::{particle_log_likelihood, ParticleEstimate, ParticleSettings};
+pub use particle::{
+    particle_log_likelihood, particle_log_likelihood_with_progress, ParticleEstimate,
+    ParticleSettings,
+};
 pub use tune::{
     apply_params, tune, EvidenceCache, TuneParam, TuneResult, TuneSettings, IDENTIFIED,
 };

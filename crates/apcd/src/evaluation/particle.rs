@@ -188,6 +188,25 @@ pub fn particle_log_likelihood<P>(
 where
     P: Policy<State = DVector<f64>, Action = DVector<f64>> + ?Sized,
 {
+    particle_log_likelihood_with_progress(model, policy, demos, seq, settings, &|| {})
+}
+
+/// [`particle_log_likelihood`], calling `replica_done()` after each replica (for a
+/// caller's progress report; the library prints nothing). The estimate is the same.
+///
+/// # Errors
+/// As [`particle_log_likelihood`].
+pub fn particle_log_likelihood_with_progress<P>(
+    model: &LinearGaussianModel,
+    policy: &P,
+    demos: &Demonstrations,
+    seq: usize,
+    settings: ParticleSettings,
+    replica_done: &dyn Fn(),
+) -> Result<ParticleEstimate>
+where
+    P: Policy<State = DVector<f64>, Action = DVector<f64>> + ?Sized,
+{
     demos.check_fits(model.feature_dim(), model.horizon())?;
     if policy.horizon() != model.horizon() {
         return Err(Error::Invalid {
@@ -208,7 +227,9 @@ where
         .map(|r| {
             let mut rng = ChaCha8Rng::seed_from_u64(settings.seed);
             rng.set_stream(((seq as u64) << 32) + r as u64);
-            replica(model, policy, demos, seq, settings.particles, &mut rng)
+            let l = replica(model, policy, demos, seq, settings.particles, &mut rng);
+            replica_done();
+            l
         })
         .collect();
     if logs.iter().any(|l| !l.is_finite()) {
