@@ -1,7 +1,7 @@
 //! The V-APCD mixture policy `π*_t(u|x) = Σ_n w_{n,t}(x) π*^n_t(u|x)` (see
 //! docs/derivation.md §3.5).
 
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 
 use nalgebra::{Cholesky, DMatrix, DVector, SymmetricEigen};
 
@@ -13,7 +13,21 @@ use super::super::kernels::{
 };
 use super::{Gaussian, LinearGaussianPolicy, Marginals, ValueFunctions};
 use crate::linalg::{psd_tolerance, LN_2PI};
-use crate::policy::{log_sum_exp, normalize_log_weights, Policy};
+use crate::policy::{log_sum_exp, log_sum_exp_iter, normalize_log_weights, Policy};
+
+/// A computed log-density `v` of a state, `−∞` in place of NaN when the state is finite
+/// (`finite()`): for a finite state and finite factors the evaluation gives NaN only
+/// through an overflow (`∞ − ∞`, `∞ · 0`), where the squared distance it computes exceeds
+/// the largest double over `n²`: the density is 0 to the precision of any representable
+/// weight (docs/derivation.md §3.5 "Overflow"). A NaN state keeps its NaN.
+#[inline(always)]
+fn nan_of_overflow(v: f64, finite: impl FnOnce() -> bool) -> f64 {
+    if v.is_nan() && finite() {
+        f64::NEG_INFINITY
+    } else {
+        v
+    }
+}
 
 /// `log N(x; μ, C)` evaluator for a possibly singular `C`: on the support
 /// `μ + range(C)` the density of the non-degenerate part, `−∞` off it.
@@ -65,6 +79,13 @@ impl LogDensity {
         }
     }
 
+    /// `μ`.
+    fn mean(&self) -> &[f64] {
+        match self {
+            LogDensity::Full { mean, .. } | LogDensity::Degenerate { mean, .. } => mean.as_slice(),
+        }
+    }
+
     /// `log N(x; μ, C)` for `x` of length `n`, with `scratch` of length `n`.
     ///
     /// `C` positive definite: `−½ (‖L⁻¹(x − μ)‖² + log det C + n log 2π)`, by forward
@@ -72,7 +93,8 @@ impl LogDensity {
     /// of one state of [`LogDensity::eval_rows`]. `C` singular: `−∞` if `x − μ` has a
     /// component in the null space larger than `10⁻⁹ (1 + ‖x‖ + ‖μ‖)`, else
     /// `−½ Σ_i (y_i²/λ_i + log λ_i + log 2π)` with `y = Uᵀ(x − μ)` over the range's
-    /// eigenpairs `(λ_i, U_i)`.
+    /// eigenpairs `(λ_i, U_i)`. For a finite `x` a NaN of overflow is `−∞`
+    /// ([`nan_of_overflow`]).
     pub fn eval_slice(&self, n: usize, x: &[f64], scratch: &mut [f64]) -> f64 {
         match self {
             LogDensity::Full { .. } => {
@@ -87,6 +109,45 @@ impl LogDensity {
                 null,
             } => Self::eval_degenerate(n, x, scratch, mean, range, eigenvalues, null),
         }
+    }
+
+    /// [`LogDensity::eval_slice`], or `None` once the log-density is proved below `cut`
+    /// (docs/derivation.md §3.5 "Pruning"): for positive definite `C`, the forward
+    /// substitution of [`LogDensity::eval_rows`] for one state, stopped after row `i` if
+    /// `c − ½ Σ_{k≤i} y_k² < cut` (the terms still to come are squares, and rounded
+    /// addition of a non-negative term never decreases the sum, so the final value is at
+    /// most this; a NaN of overflow is `−∞`). Not stopped, the value is that of
+    /// [`LogDensity::eval_slice`] bit for bit (the same operations in the same order). A
+    /// singular `C` is evaluated whole.
+    pub(crate) fn eval_below(&self, n: usize, x: &[f64], r: &mut [f64], cut: f64) -> Option<f64> {
+        let LogDensity::Full {
+            mean,
+            chol,
+            inv_diag,
+            constant,
+        } = self
+        else {
+            return Some(self.eval_slice(n, x, r));
+        };
+        let (l, r) = (chol.as_slice(), &mut r[..n]);
+        for ((v, &xv), &mi) in r.iter_mut().zip(&x[..n]).zip(mean.iter()) {
+            *v = xv - mi;
+        }
+        let mut ss = 0.0;
+        for i in 0..n {
+            r[i] *= inv_diag[i];
+            ss += r[i] * r[i];
+            if constant - 0.5 * ss < cut {
+                return None;
+            }
+            let ri = r[i];
+            for j in i + 1..n {
+                r[j] -= ri * l[j + n * i];
+            }
+        }
+        Some(nan_of_overflow(constant - 0.5 * ss, || {
+            x[..n].iter().all(|v| v.is_finite())
+        }))
     }
 
     /// [`LogDensity::eval_slice`] of a singular `C`, with `r` of length `n` as scratch.
@@ -124,7 +185,7 @@ impl LogDensity {
             let y = dot(col, r);
             s += y * y / lambda + lambda.ln() + LN_2PI;
         }
-        -0.5 * s
+        nan_of_overflow(-0.5 * s, || x.iter().all(|v| v.is_finite()))
     }
 
     /// [`LogDensity::eval_slice`] for `R` states given as the rows of `xt` (`n × R`
@@ -134,7 +195,7 @@ impl LogDensity {
     /// For positive definite `C` the forward substitution runs on whole rows (vectorised
     /// across the states): row `i` is scaled by `1 / L_ii`, its square added to the state's
     /// sum (in the order `i = 0, 1, …`), and `L_ji ×` row `i` subtracted from every later
-    /// row `j`.
+    /// row `j`. A NaN of overflow of a finite state is `−∞` ([`nan_of_overflow`]).
     fn eval_rows(&self, n: usize, xt: &[f64], res: &mut [f64], out: &mut [f64]) {
         let runs = out.len();
         match self {
@@ -173,8 +234,10 @@ impl LogDensity {
                         }
                     }
                 }
-                for o in out.iter_mut() {
-                    *o = constant - 0.5 * *o;
+                for (r, o) in out.iter_mut().enumerate() {
+                    *o = nan_of_overflow(constant - 0.5 * *o, || {
+                        xt.chunks_exact(runs).all(|row| row[r].is_finite())
+                    });
                 }
             }
             LogDensity::Degenerate {
@@ -227,6 +290,84 @@ pub struct PreparedComponent {
     /// column-major), `1 / diag L_t` (`n`), the constant, contiguously (stride
     /// `n² + 2n + 1`), for the blocked kernel.
     packed: Option<Vec<f64>>,
+    /// Per step, `(h_t, c_t)` of the guess `c_t − h_t ‖x − μ_t‖²` at the log-density that
+    /// picks the pruning's seed ([`density_guess_factors`], docs/derivation.md §3.5
+    /// "Pruning").
+    guesses: Vec<[f64; 2]>,
+}
+
+/// The factors `(h, c)` of the guess `G(x) = c − h ‖x − μ‖²` at `log N(x; μ, C)` that
+/// picks the pruning's seed, the component whose exact log-density sets the first cut
+/// (docs/derivation.md §3.5 "Pruning"). Only how much is pruned depends on it, never a
+/// result, so it need not bound anything: for positive definite `C = L Lᵀ`,
+/// `h = 1 / (2 ‖L‖_F²)` (`‖L‖_F² = tr C ≥ λ_max(C)`) and `c` the density's constant; for a
+/// singular `C`, `h = 1 / (2 λ_max)` and `c = −½ Σ_i (log λ_i + log 2π)` over its range.
+pub(crate) fn density_guess_factors(d: &LogDensity) -> [f64; 2] {
+    let [h, c] = match d {
+        LogDensity::Full { chol, constant, .. } => [0.5 / chol.norm_squared(), *constant],
+        LogDensity::Degenerate { eigenvalues, .. } => [
+            0.5 / eigenvalues.max(),
+            -0.5 * eigenvalues.iter().map(|l| l.ln() + LN_2PI).sum::<f64>(),
+        ],
+    };
+    if h.is_finite() && c.is_finite() {
+        [h, c]
+    } else {
+        [0.0, f64::NEG_INFINITY]
+    }
+}
+
+/// How [`MixturePolicy::mean_actions_with`] computes the means (the same numbers by
+/// every path; for the tests of the pruning, docs/derivation.md §3.5 "Pruning").
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum MeanPath {
+    /// The register-blocked kernel where it applies (fixed sizes, positive definite
+    /// marginals), pruning components of weight 0.
+    Pruned,
+    /// The register-blocked kernel where it applies, every component evaluated whole.
+    Blocked,
+    /// The row-wise path of every size ([`LogDensity::eval_rows`] over the block),
+    /// every component evaluated whole.
+    Rows,
+}
+
+/// Mixtures with fewer components are evaluated without pruning (the same numbers: the
+/// pruning only saves work, docs/derivation.md §3.5 "Pruning").
+const PRUNE_MIN_COMPONENTS: usize = 16;
+
+/// Components whose log-density is below the largest by more than 73 get weight exactly
+/// 0 in the mean ([`NEGLIGIBLE_LOG_WEIGHT`] − 1, one unit of margin for rounding the
+/// difference).
+const MEAN_CUT: f64 = NEGLIGIBLE_LOG_WEIGHT - 1.0;
+
+/// Components whose log-density is below the largest by more than 746 have `exp` of their
+/// relative log-weight exactly 0 (`e^{−746} < 2^{−1075}`, half the smallest subnormal):
+/// the cut of the sampling and log-sum-exp paths.
+const EXP_ZERO_CUT: f64 = -746.0;
+
+/// The seed's guess `G(x) = c − h ‖x − μ‖²` ([`density_guess_factors`]).
+#[inline(always)]
+fn density_guess(x: &[f64], mean: &[f64], [h, c]: [f64; 2]) -> f64 {
+    let mut d = 0.0;
+    for (xi, mi) in x.iter().zip(mean) {
+        let r = xi - mi;
+        d += r * r;
+    }
+    c - h * d
+}
+
+/// The cut `θ = M₀ − 10⁻⁸ |M₀| + T − 1` (rounded) below which a prefix of a component's
+/// evaluation proves its relative log-weight below `T` (docs/derivation.md §3.5
+/// "Pruning"), for `M₀` a computed log-density (at most the largest): the subtracted
+/// margin exceeds the rounding of the expression, so `θ ≤ M₀ + T` exactly. `−∞` when
+/// `M₀` is not finite: nothing is pruned.
+#[inline(always)]
+fn prune_cut(m0: f64, t: f64) -> f64 {
+    if m0.is_finite() {
+        m0 - 1e-8 * m0.abs() + t - 1.0
+    } else {
+        f64::NEG_INFINITY
+    }
 }
 
 impl PreparedComponent {
@@ -256,10 +397,12 @@ impl PreparedComponent {
             })
             .collect::<Option<Vec<Vec<f64>>>>()
             .map(|v| v.concat());
+        let guesses = densities.iter().map(density_guess_factors).collect();
         Self {
             component,
             densities,
             packed,
+            guesses,
         }
     }
 
@@ -285,6 +428,9 @@ impl std::ops::Deref for PreparedComponent {
 #[derive(Debug, Clone)]
 pub struct MixturePolicy {
     components: Vec<Arc<PreparedComponent>>,
+    /// Per step, built on first use ([`MixturePolicy::guess_table`]): every component's
+    /// `μ_t`, `h_t`, `c_t` (stride `n + 2`) for the pruning's seed, contiguously.
+    guess_tables: Vec<OnceLock<Vec<f64>>>,
 }
 
 impl MixturePolicy {
@@ -315,7 +461,11 @@ impl MixturePolicy {
             components.iter().all(|c| c.marginals.len() == steps),
             "mixture components must share the horizon"
         );
-        Self { components }
+        let guess_tables = (0..steps).map(|_| OnceLock::new()).collect();
+        Self {
+            components,
+            guess_tables,
+        }
     }
 
     /// The components, one per demonstration (each dereferences to its
@@ -324,7 +474,9 @@ impl MixturePolicy {
         &self.components
     }
 
-    /// `log w_{n,t}(x)` for every component `n` (log-sum-exp normalised).
+    /// `log w_{n,t}(x)` for every component `n` (log-sum-exp normalised; a component
+    /// whose evaluation overflows at a finite state has log-density `−∞`,
+    /// docs/derivation.md §3.5 "Overflow").
     pub fn log_weights(&self, t: usize, x: &DVector<f64>) -> Vec<f64> {
         let n = x.len();
         let mut scratch = vec![0.0; n];
@@ -341,11 +493,119 @@ impl MixturePolicy {
         lw
     }
 
+    /// The components that may carry weight at `x`, with their log-densities
+    /// `log p(x_t = x | Z^n)` (computed as in [`MixturePolicy::log_weights`]), in the
+    /// order of the components: every component but those whose evaluation
+    /// ([`LogDensity::eval_below`]) stops because a prefix of it proves the log-density
+    /// below the largest by more than `−cut` (docs/derivation.md §3.5 "Pruning"). The
+    /// seed, the component of the largest guess ([`density_guess_factors`]), is evaluated
+    /// first; its log-density `M₀` sets the cut ([`prune_cut`]), and each larger
+    /// log-density met raises it. Mixtures of fewer than [`PRUNE_MIN_COMPONENTS`]
+    /// components, and states that are not finite, are not pruned.
+    fn weight_carriers(&self, t: usize, x: &[f64], cut: f64) -> Vec<(usize, f64)> {
+        let n = x.len();
+        let mut scratch = vec![0.0; n];
+        let nc = self.components.len();
+        if nc < PRUNE_MIN_COMPONENTS || !x.iter().all(|v| v.is_finite()) {
+            return (0..nc)
+                .map(|i| {
+                    let c = &self.components[i];
+                    (i, c.densities[t].eval_slice(n, x, &mut scratch))
+                })
+                .collect();
+        }
+        let seed = self.seed(t, x);
+        let m0 = self.components[seed].densities[t].eval_slice(n, x, &mut scratch);
+        // The running maximum of the computed log-densities (at most the largest).
+        let mut max = m0;
+        let mut bar = prune_cut(max, cut);
+        let mut carriers = Vec::new();
+        for (i, c) in self.components.iter().enumerate() {
+            let l = if i == seed {
+                m0
+            } else {
+                match c.densities[t].eval_below(n, x, &mut scratch, bar) {
+                    Some(l) => l,
+                    None => continue,
+                }
+            };
+            if l > max {
+                max = l;
+                bar = prune_cut(max, cut);
+            }
+            carriers.push((i, l));
+        }
+        carriers
+    }
+
+    /// The pruning's seed at `x`: the first component of the largest guess
+    /// `c − h ‖x − μ‖²` ([`density_guess_factors`]) at step `t` (component 0 if no guess
+    /// is above `−∞`). Any component would do; one near the largest log-density prunes
+    /// the most.
+    fn seed(&self, t: usize, x: &[f64]) -> usize {
+        let n = x.len();
+        let mut seed = (0, f64::NEG_INFINITY);
+        for (i, row) in self.guess_table(t).chunks_exact(n + 2).enumerate() {
+            let g = density_guess(x, &row[..n], [row[n], row[n + 1]]);
+            if g > seed.1 {
+                seed = (i, g);
+            }
+        }
+        seed.0
+    }
+
+    /// Step `t`'s table of the seed's guesses (built on first use): for every component,
+    /// `μ_t` (`n`), then `h_t` and `c_t` of [`density_guess_factors`], contiguously.
+    fn guess_table(&self, t: usize) -> &[f64] {
+        self.guess_tables[t].get_or_init(|| {
+            let mut table = Vec::new();
+            for c in &self.components {
+                table.extend_from_slice(c.densities[t].mean());
+                table.extend_from_slice(&c.guesses[t]);
+            }
+            table
+        })
+    }
+
+    /// [`Policy::sample`]'s choice of component at `x` given the uniform draw `r`: the
+    /// first `i` with `Σ_{k≤i} exp(lw_k) > r` for the normalised log-weights `lw` of
+    /// [`MixturePolicy::log_weights`] (the last component if none), computed over the
+    /// components that may carry weight ([`MixturePolicy::weight_carriers`] with the cut
+    /// of exact zeros, [`EXP_ZERO_CUT`]): the others add exactly 0 to the log-sum-exp
+    /// and to the running sum, so the choice is the same (docs/derivation.md §3.5
+    /// "Pruning").
+    fn pick_component(&self, t: usize, x: &DVector<f64>, r: f64) -> usize {
+        let nc = self.components.len();
+        let carriers = self.weight_carriers(t, x.as_slice(), EXP_ZERO_CUT);
+        let lse = log_sum_exp_iter(carriers.iter().map(|&(_, l)| l));
+        let mut acc = 0.0;
+        if lse == f64::NEG_INFINITY {
+            // Off the support of every marginal (nothing was pruned): uniform weights.
+            let u = -(nc as f64).ln();
+            for i in 0..nc {
+                acc += u.exp();
+                if r < acc {
+                    return i;
+                }
+            }
+            return nc - 1;
+        }
+        for (i, l) in carriers {
+            acc += (l - lse).exp();
+            if r < acc {
+                return i;
+            }
+        }
+        nc - 1
+    }
+
     /// The mixture mean `Σ_n w_{n,t}(x) (K*_n x + k*_n)`.
     ///
     /// The weights are formed as `exp(lw_n − max_k lw_k)` normalised by their sum (the
     /// exponential by a polynomial within 2 ulp of `f64::exp`, vectorisable in the batched
-    /// path); components whose weight is below `e^{−72}` of the largest are skipped.
+    /// path); components whose weight is below `e^{−72}` of the largest are skipped. In a
+    /// mixture of 16 components or more the evaluation of those more than 73 nats below
+    /// the largest stops early (docs/derivation.md §3.5 "Pruning": the same numbers).
     pub fn mean_action(&self, t: usize, x: &DVector<f64>) -> DVector<f64> {
         let (n, m) = self.dims();
         assert_eq!(x.len(), n, "state of length {}, expected {n}", x.len());
@@ -408,17 +668,34 @@ impl MixturePolicy {
     /// # Panics
     /// If `xs` does not have `n` rows.
     pub fn mean_actions(&self, t: usize, xs: &DMatrix<f64>, out: &mut DMatrix<f64>) {
+        let path = if self.components.len() >= PRUNE_MIN_COMPONENTS {
+            MeanPath::Pruned
+        } else {
+            MeanPath::Blocked
+        };
+        self.mean_actions_with(t, xs, out, path);
+    }
+
+    /// [`MixturePolicy::mean_actions`] by `path`: the same numbers by every path.
+    pub(crate) fn mean_actions_with(
+        &self,
+        t: usize,
+        xs: &DMatrix<f64>,
+        out: &mut DMatrix<f64>,
+        path: MeanPath,
+    ) {
         let (n, m, runs) = self.block_dims(xs);
         resize(out, m, runs);
         if runs == 0 {
             return;
         }
-        if self.components.iter().all(|c| c.packed.is_some()) {
+        let prune = path == MeanPath::Pruned;
+        if path != MeanPath::Rows && self.components.iter().all(|c| c.packed.is_some()) {
             let mut lw = Vec::new();
             let (x, o) = (xs.as_slice(), out.as_mut_slice());
             macro_rules! fixed {
                 ($nn:literal, $mm:literal) => {
-                    return blocked_means::<$nn, $mm>(self, t, x, o, &mut lw)
+                    return blocked_means::<$nn, $mm>(self, t, x, o, &mut lw, prune)
                 };
             }
             macro_rules! dynamic {
@@ -522,6 +799,9 @@ avx2_or_portable! {
     /// `w_c = exp(lw_c − max) / Σ_k exp(lw_k − max)` and the mean
     /// `u = Σ_c w_c (K_c x + k_c)` stay in local arrays (registers): one pass over the
     /// components' factors per group instead of one pass per component over the block.
+    /// If `prune`, the evaluation of a component stops once a prefix of the forward
+    /// substitution proves it below the cut in every lane: it would get weight 0 in every
+    /// lane (docs/derivation.md §3.5 "Pruning").
     // Lane loops are indexed: the same `k` runs over several arrays of a group.
     fn blocked_means[const N: usize, const M: usize](
         mix: &MixturePolicy,
@@ -529,6 +809,7 @@ avx2_or_portable! {
         xs: &[f64],
         out: &mut [f64],
         lw: &mut Vec<f64>,
+        prune: bool,
     ) {
         let nc = mix.components.len();
         let stride = N * N + 2 * N + 1;
@@ -538,15 +819,30 @@ avx2_or_portable! {
         let uniform = 1.0 / nc as f64;
         for start in (0..runs).step_by(LANES) {
             let lanes = LANES.min(runs - start);
+            // The padding lanes of a last, partial group repeat its first state: they
+            // are computed and never written, and no lane's result depends on another's
+            // (a lane's weights, sums and means are its own; a component skipped in every
+            // lane adds what it would add otherwise, +0 to sums that are never −0), so
+            // the padding changes no result, and with copies it prunes nothing the real
+            // lanes keep.
             let mut x = [[0.0f64; LANES]; N];
-            for k in 0..lanes {
+            for k in 0..LANES {
+                let src = start + if k < lanes { k } else { 0 };
                 for (i, xi) in x.iter_mut().enumerate() {
-                    xi[k] = xs[(start + k) * N + i];
+                    xi[k] = xs[src * N + i];
                 }
             }
-            // log N(x; μ_c, L_c L_cᵀ) by forward substitution, and the running maximum.
-            let mut max = [f64::NEG_INFINITY; LANES];
-            for (c, lwc) in mix.components.iter().zip(lw.chunks_exact_mut(LANES)) {
+            let mut finite = [true; LANES];
+            for k in 0..LANES {
+                finite[k] = x.iter().all(|xi| xi[k].is_finite());
+            }
+            // Groups of finite states only are pruned.
+            let prune = prune && finite.iter().all(|&f| f);
+            // log N(x; μ_c, L_c L_cᵀ) by forward substitution for every lane, or `None`
+            // once every lane is proved below its `cut` (after a row, `c − ½ Σ y²` so far
+            // is at least the final value: docs/derivation.md §3.5 "Pruning"). Not
+            // stopped, the same operations in the same order as without pruning.
+            let log_density = |c: &PreparedComponent, cut: &[f64; LANES]| -> Option<[f64; LANES]> {
                 let d = &c.packed.as_deref().expect("positive definite marginals")
                     [t * stride..(t + 1) * stride];
                 let (mean, rest) = d.split_at(N);
@@ -564,6 +860,9 @@ avx2_or_portable! {
                         r[i][k] *= inv_diag[i];
                         ss[k] += r[i][k] * r[i][k];
                     }
+                    if prune && (0..LANES).all(|k| constant - 0.5 * ss[k] < cut[k]) {
+                        return None;
+                    }
                     for j in i + 1..N {
                         let lji = l[j + N * i];
                         for k in 0..LANES {
@@ -571,8 +870,58 @@ avx2_or_portable! {
                         }
                     }
                 }
+                let mut out = [0.0f64; LANES];
                 for k in 0..LANES {
-                    lwc[k] = constant - 0.5 * ss[k];
+                    out[k] = nan_of_overflow(constant - 0.5 * ss[k], || finite[k]);
+                }
+                Some(out)
+            };
+            // The pruning: per lane the log-density of the seed
+            // ([`MixturePolicy::seed`]) starts the running maximum `top`, and the cut under
+            // it.
+            let mut cut = [f64::NEG_INFINITY; LANES];
+            let mut top = [f64::NEG_INFINITY; LANES];
+            if prune {
+                let none = [f64::NEG_INFINITY; LANES];
+                let mut last: Option<(usize, [f64; LANES])> = None;
+                for k in 0..lanes {
+                    let mut xk = [0.0f64; N];
+                    for i in 0..N {
+                        xk[i] = x[i][k];
+                    }
+                    let seed = mix.seed(t, &xk);
+                    let v = match last {
+                        Some((s, v)) if s == seed => v,
+                        _ => log_density(&mix.components[seed], &none)
+                            .expect("not pruned below −∞"),
+                    };
+                    last = Some((seed, v));
+                    top[k] = v[k];
+                }
+                for k in 0..LANES {
+                    if k >= lanes {
+                        top[k] = top[0];
+                    }
+                    cut[k] = prune_cut(top[k], MEAN_CUT);
+                }
+            }
+            // The log-densities (`−∞` for the pruned: weight 0 in every lane, as their
+            // log-densities below the largest by more than 73 would give), and the running
+            // maximum.
+            let mut max = [f64::NEG_INFINITY; LANES];
+            for (c, lwc) in mix.components.iter().zip(lw.chunks_exact_mut(LANES)) {
+                let Some(v) = log_density(c, &cut) else {
+                    #[cfg(test)]
+                    tests::PRUNED_IN_MEANS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    lwc.fill(f64::NEG_INFINITY);
+                    continue;
+                };
+                for k in 0..LANES {
+                    lwc[k] = v[k];
+                    if prune && lwc[k] > top[k] {
+                        top[k] = lwc[k];
+                        cut[k] = prune_cut(top[k], MEAN_CUT);
+                    }
                     max[k] = max[k].max(lwc[k]);
                 }
             }
@@ -662,18 +1011,462 @@ impl Policy for MixturePolicy {
         log_sum_exp(&terms)
     }
 
+    /// Draws the component by [`MixturePolicy::pick_component`] (the rule below, over
+    /// the components that may carry weight), then its action.
     fn sample(&self, t: usize, x: &DVector<f64>, rng: &mut dyn Rng) -> DVector<f64> {
-        let lw = self.log_weights(t, x);
         let r: f64 = rand::RngExt::random(rng);
+        let pick = self.pick_component(t, x, r);
+        self.components[pick].policy.sample(t, x, rng)
+    }
+}
+
+#[cfg(test)]
+impl MixturePolicy {
+    /// [`MixturePolicy::pick_component`] without pruning, as before the pruning: over the
+    /// normalised log-weights of every component ([`MixturePolicy::log_weights`]).
+    fn pick_component_unpruned(&self, t: usize, x: &DVector<f64>, r: f64) -> usize {
+        let lw = self.log_weights(t, x);
         let mut acc = 0.0;
-        let mut pick = lw.len() - 1;
         for (i, w) in lw.iter().enumerate() {
             acc += w.exp();
             if r < acc {
-                pick = i;
-                break;
+                return i;
             }
         }
+        lw.len() - 1
+    }
+
+    /// [`Policy::sample`] without pruning (the reference of the tests).
+    fn sample_unpruned(&self, t: usize, x: &DVector<f64>, rng: &mut dyn Rng) -> DVector<f64> {
+        let r: f64 = rand::RngExt::random(rng);
+        let pick = self.pick_component_unpruned(t, x, r);
         self.components[pick].policy.sample(t, x, rng)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::{LinearGaussianStep, Quadratic};
+    use super::*;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+    use rand_distr::{Distribution, StandardNormal};
+    use std::sync::atomic::Ordering::Relaxed;
+
+    /// Components pruned by the blocked kernel, counted in the tests.
+    pub(super) static PRUNED_IN_MEANS: std::sync::atomic::AtomicUsize =
+        std::sync::atomic::AtomicUsize::new(0);
+
+    fn randn(rng: &mut ChaCha8Rng, r: usize, c: usize, scale: f64) -> DMatrix<f64> {
+        DMatrix::from_fn(r, c, |_, _| {
+            scale * <StandardNormal as Distribution<f64>>::sample(&StandardNormal, rng)
+        })
+    }
+
+    /// The marginal covariances of a random component.
+    #[derive(Clone, Copy, Debug, PartialEq)]
+    enum Kind {
+        /// `(B Bᵀ + 0.05 I) · s`, `s` log-normal over several decades.
+        Full,
+        /// As [`Kind::Full`], with action offsets of `10²⁵`: a weight as small as
+        /// `e^{−72}` moves the mean (so that a cut too close to the largest shows).
+        Loud,
+        /// `B Bᵀ · s` of rank `n − 1`: singular.
+        Singular,
+        /// `10⁻²⁰ I`: diagonal and tiny, whose evaluation overflows to NaN at states of
+        /// `10³⁰⁰` (`y = ∞`, then `∞ · 0`).
+        Tiny,
+        /// `10³⁰⁰ I`: a finite log-density at states of `10³⁰⁰`.
+        Huge,
+    }
+
+    /// A component with random gains, offsets and action covariances, and random
+    /// marginals of `kind` with means `center + spread · N(0, I)`.
+    fn random_component(
+        rng: &mut ChaCha8Rng,
+        (n, m, steps): (usize, usize, usize),
+        center: f64,
+        spread: f64,
+        kind: Kind,
+    ) -> VanillaComponent {
+        let policy = LinearGaussianPolicy::new(
+            (0..steps)
+                .map(|_| {
+                    let a = randn(rng, m, m, 0.5);
+                    let loud = if kind == Kind::Loud { 1e25 } else { 1.0 };
+                    LinearGaussianStep::new(
+                        randn(rng, m, n, 1.0),
+                        randn(rng, m, 1, loud).column(0).into_owned(),
+                        &a * a.transpose() + DMatrix::identity(m, m) * 0.1,
+                    )
+                    .unwrap()
+                })
+                .collect(),
+        );
+        let gaussians: Vec<Gaussian> = (0..steps)
+            .map(|_| {
+                let scale = 10f64.powf(randn(rng, 1, 1, 1.5)[0]);
+                let cov = match kind {
+                    Kind::Full | Kind::Loud => {
+                        let b = randn(rng, n, n, 1.0);
+                        (&b * b.transpose() + DMatrix::identity(n, n) * 0.05) * scale
+                    }
+                    Kind::Singular => {
+                        let b = randn(rng, n, n - 1, 1.0);
+                        &b * b.transpose() * scale
+                    }
+                    Kind::Tiny => DMatrix::identity(n, n) * 1e-20,
+                    Kind::Huge => DMatrix::identity(n, n) * 1e300,
+                };
+                Gaussian {
+                    mean: randn(rng, n, 1, spread).column(0).add_scalar(center),
+                    cov,
+                }
+            })
+            .collect();
+        let value = ValueFunctions::from_quadratics(&vec![
+            Quadratic {
+                hessian: DMatrix::zeros(n, n),
+                gradient: DVector::zeros(n),
+            };
+            steps
+        ]);
+        VanillaComponent {
+            policy,
+            value,
+            marginals: Marginals::from_gaussians(&gaussians),
+            log_likelihood: 0.0,
+        }
+    }
+
+    fn same(a: &[f64], b: &[f64]) -> bool {
+        a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
+    }
+
+    /// A mixture of the test: `(kind, count)` groups of random components about `center`,
+    /// and `ties` of them repeated (the same prepared component twice).
+    fn mixture(
+        rng: &mut ChaCha8Rng,
+        dims: (usize, usize, usize),
+        groups: &[(Kind, usize)],
+        spread: f64,
+        ties: usize,
+    ) -> MixturePolicy {
+        let mut components: Vec<Arc<PreparedComponent>> = Vec::new();
+        for &(kind, count) in groups {
+            for _ in 0..count {
+                let c = random_component(rng, dims, 0.0, spread, kind);
+                components.push(Arc::new(PreparedComponent::new(c)));
+            }
+        }
+        for i in 0..ties {
+            let c = components[(i * 7) % components.len()].clone();
+            components.push(c);
+        }
+        MixturePolicy::from_prepared(components)
+    }
+
+    /// States of the test: about the origin at scales from 0.1 to `10³⁰⁰`, the marginal
+    /// means of components and midpoints of pairs of them (ties between components),
+    /// one coordinate at `10³⁰⁰`, and states that are not finite.
+    fn states(rng: &mut ChaCha8Rng, mix: &MixturePolicy, t: usize) -> Vec<DVector<f64>> {
+        let n = mix.dims().0;
+        let mut cols: Vec<DVector<f64>> = Vec::new();
+        for scale in [0.1, 1.0, 3.0, 10.0, 100.0, 1e3, 1e4, 1e200, 1e300] {
+            for _ in 0..5 {
+                cols.push(randn(rng, n, 1, scale).column(0).into_owned());
+            }
+        }
+        let nc = mix.components().len();
+        for i in 0..12 {
+            let a = mix.components()[(i * 13) % nc]
+                .marginals
+                .mean(t)
+                .into_owned();
+            let b = mix.components()[(i * 29 + 5) % nc]
+                .marginals
+                .mean(t)
+                .into_owned();
+            cols.push((&a + &b) * 0.5);
+            cols.push(a);
+        }
+        let mut big = DVector::zeros(n);
+        big[0] = 1e300;
+        cols.push(big);
+        let mut partly_nan = DVector::zeros(n);
+        partly_nan[n - 1] = f64::NAN;
+        cols.push(partly_nan);
+        cols.push(DVector::from_element(n, f64::NAN));
+        cols.push(DVector::from_element(n, f64::INFINITY));
+        cols
+    }
+
+    /// The pruned evaluation of `mix` at the states of [`states`] against the unpruned:
+    /// the means of the whole block and of blocks of 1 to 3 states by the pruned kernel,
+    /// the unpruned kernel and the row-wise path; one state's `mean_action`; the
+    /// components that may carry weight, their log-densities and log-sum-exp; the choice
+    /// of component of `sample` at every draw where the cumulative weights step (and
+    /// just below), and sampled actions with the same seeds. Returns how many states the
+    /// sampling path pruned at.
+    fn check_bit_for_bit(rng: &mut ChaCha8Rng, mix: &MixturePolicy, label: &str) -> usize {
+        let (n, m) = mix.dims();
+        let nc = mix.components().len();
+        let steps = mix.horizon() + 1;
+        let mut pruned_states = 0;
+        for t in 0..steps {
+            let cols = states(rng, mix, t);
+            let xs = DMatrix::from_columns(&cols);
+            let means = |xs: &DMatrix<f64>, path| {
+                let mut out = DMatrix::zeros(m, 0);
+                mix.mean_actions_with(t, xs, &mut out, path);
+                out
+            };
+            let want = means(&xs, MeanPath::Rows);
+            for path in [MeanPath::Pruned, MeanPath::Blocked] {
+                let got = means(&xs, path);
+                assert!(
+                    same(got.as_slice(), want.as_slice()),
+                    "{label} t {t} {path:?}: means differ\n{got}\n{want}"
+                );
+            }
+            for width in 1..4 {
+                for (c, block) in cols.chunks(width).enumerate() {
+                    let xb = DMatrix::from_columns(block);
+                    let got = means(&xb, MeanPath::Pruned);
+                    let want = means(&xb, MeanPath::Rows);
+                    assert!(
+                        same(got.as_slice(), want.as_slice()),
+                        "{label} t {t} block {c} of {width}: {got} vs {want}"
+                    );
+                }
+            }
+            let mut scratch = vec![0.0; n];
+            for (c, x) in cols.iter().enumerate() {
+                let one = mix.mean_action(t, x);
+                assert!(
+                    same(one.as_slice(), want.column(c).as_slice()),
+                    "{label} t {t} state {c}: mean_action {one} vs {}",
+                    want.column(c)
+                );
+                let raw: Vec<f64> = mix
+                    .components()
+                    .iter()
+                    .map(|p| p.densities[t].eval_slice(n, x.as_slice(), &mut scratch))
+                    .collect();
+                let carriers = mix.weight_carriers(t, x.as_slice(), EXP_ZERO_CUT);
+                if carriers.len() < nc {
+                    pruned_states += 1;
+                }
+                for &(i, l) in &carriers {
+                    assert_eq!(l.to_bits(), raw[i].to_bits(), "{label} t {t} state {c}");
+                }
+                let lse = log_sum_exp_iter(carriers.iter().map(|&(_, l)| l));
+                assert_eq!(
+                    lse.to_bits(),
+                    log_sum_exp(&raw).to_bits(),
+                    "{label} t {t} state {c}: log-sum-exp"
+                );
+                // The draws where the unpruned choice changes, and the doubles below them
+                // (uniform draws are in [0, 1)).
+                let lw = mix.log_weights(t, x);
+                let mut draws = vec![0.0, 1e-300, 0.5, 1.0 - f64::EPSILON];
+                let mut acc = 0.0;
+                for w in &lw {
+                    acc += w.exp();
+                    draws.push(acc);
+                    draws.push(acc.next_down().max(0.0));
+                }
+                for r in draws {
+                    assert_eq!(
+                        mix.pick_component(t, x, r),
+                        mix.pick_component_unpruned(t, x, r),
+                        "{label} t {t} state {c} draw {r}"
+                    );
+                }
+                for seed in 0..3 {
+                    let mut r1 = ChaCha8Rng::seed_from_u64(seed);
+                    let mut r2 = ChaCha8Rng::seed_from_u64(seed);
+                    let got = mix.sample(t, x, &mut r1);
+                    let want = mix.sample_unpruned(t, x, &mut r2);
+                    assert!(
+                        same(got.as_slice(), want.as_slice()),
+                        "{label} t {t} state {c} seed {seed}: {got} vs {want}"
+                    );
+                }
+            }
+        }
+        pruned_states
+    }
+
+    /// A mixture of [`pruned_means_and_samples_equal_the_unpruned_bit_for_bit`]: label,
+    /// `(n, m, steps)`, groups, spread of the means, repeated components, and whether the
+    /// sampling path must prune somewhere.
+    type Case<'a> = (
+        &'a str,
+        (usize, usize, usize),
+        &'a [(Kind, usize)],
+        f64,
+        usize,
+        bool,
+    );
+
+    /// The pruning (docs/derivation.md §3.5 "Pruning") changes no bit: seeded random
+    /// mixtures below and above the threshold of 16 components, of the fixed sizes of the
+    /// blocked kernel ((4, 2), (2, 1)) and a dynamic size ((3, 2)), with components near
+    /// each other (one motion) and thousands of nats apart, singular marginals, repeated
+    /// components (ties), marginals whose evaluation overflows; states from the marginal
+    /// means to `10³⁰⁰` and not finite. Every mean, log-sum-exp and sampled component
+    /// equals the unpruned one bit for bit, and the pruning does skip components where
+    /// it can.
+    #[test]
+    fn pruned_means_and_samples_equal_the_unpruned_bit_for_bit() {
+        use Kind::*;
+        let mut rng = ChaCha8Rng::seed_from_u64(23);
+        let before = PRUNED_IN_MEANS.load(Relaxed);
+        let cases: &[Case] = &[
+            (
+                "spread",
+                (4, 2, 3),
+                &[(Full, 200), (Loud, 40)],
+                3.0,
+                10,
+                true,
+            ),
+            (
+                "far apart",
+                (4, 2, 2),
+                &[(Full, 150), (Loud, 20)],
+                1e3,
+                5,
+                true,
+            ),
+            ("one motion", (4, 2, 2), &[(Full, 150)], 0.01, 0, false),
+            (
+                "overflow",
+                (4, 2, 2),
+                &[(Huge, 3), (Full, 60), (Tiny, 10)],
+                3.0,
+                3,
+                true,
+            ),
+            ("at the threshold", (4, 2, 2), &[(Full, 16)], 10.0, 0, true),
+            (
+                "below the threshold",
+                (4, 2, 2),
+                &[(Full, 12), (Tiny, 3)],
+                10.0,
+                0,
+                false,
+            ),
+            (
+                "n = 2",
+                (2, 1, 2),
+                &[(Huge, 2), (Full, 100), (Loud, 20), (Tiny, 5)],
+                5.0,
+                4,
+                true,
+            ),
+            (
+                "singular",
+                (4, 2, 2),
+                &[(Full, 80), (Singular, 10)],
+                3.0,
+                2,
+                true,
+            ),
+            (
+                "dynamic size",
+                (3, 2, 2),
+                &[(Huge, 2), (Full, 80), (Singular, 5), (Tiny, 5)],
+                3.0,
+                2,
+                true,
+            ),
+        ];
+        for &(label, dims, groups, spread, ties, prunes) in cases {
+            let mix = mixture(&mut rng, dims, groups, spread, ties);
+            let pruned = check_bit_for_bit(&mut rng, &mix, label);
+            if mix.components().len() < PRUNE_MIN_COMPONENTS {
+                assert_eq!(pruned, 0, "{label}: pruned below the threshold");
+            } else if prunes {
+                assert!(pruned > 0, "{label}: the sampling path pruned nothing");
+            }
+        }
+        assert!(
+            PRUNED_IN_MEANS.load(Relaxed) > before,
+            "the blocked kernel pruned no component"
+        );
+    }
+
+    /// A finite state where a component's evaluation overflows (`10⁻²⁰ I` at
+    /// `x = (10³⁰⁰, 0, 0, 0)`: `y₀ = ∞`, then `∞ · 0 = NaN`) gives that component weight 0
+    /// (its squared distance is `10⁶²⁰`), not NaN weights and means: the mean is the
+    /// other component's `K x + k` and the log-weights `(0, −∞)`. Before, the log-density
+    /// was NaN and so were the weights, the mean and the sampled component (the last).
+    #[test]
+    fn an_overflowing_component_gets_weight_zero() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let dims = (4, 2, 1);
+        let huge = random_component(&mut rng, dims, 0.0, 1.0, Kind::Huge);
+        let tiny = random_component(&mut rng, dims, 0.0, 1.0, Kind::Tiny);
+        let want_policy = huge.policy.clone();
+        let mix = MixturePolicy::new(vec![huge, tiny]);
+        let x = DVector::from_column_slice(&[1e300, 0.0, 0.0, 0.0]);
+        let lw = mix.log_weights(0, &x);
+        assert_eq!(lw, vec![0.0, f64::NEG_INFINITY]);
+        let got = mix.mean_action(0, &x);
+        let want = want_policy.mean_action(0, &x);
+        for (g, w) in got.iter().zip(want.iter()) {
+            assert!((g - w).abs() <= 1e-12 * w.abs(), "mean {got} vs {want}");
+        }
+        assert_eq!(mix.pick_component(0, &x, 0.999), 0);
+        // Blocked and row-wise paths agree.
+        let mut rows = DMatrix::zeros(2, 0);
+        mix.mean_actions_with(0, &DMatrix::from_columns(&[x]), &mut rows, MeanPath::Rows);
+        assert!(same(rows.as_slice(), got.as_slice()));
+    }
+
+    /// The stopped evaluation (docs/derivation.md §3.5 "Pruning") gives the computed value
+    /// bit for bit unless that value is below the cut, and stops when the cut is far above.
+    #[test]
+    fn the_stopped_evaluation_is_exact_or_below_the_cut() {
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        for n in [1, 2, 4, 7] {
+            for i in 0..300 {
+                let kind = if i % 10 == 0 { Kind::Tiny } else { Kind::Full };
+                let c =
+                    PreparedComponent::new(random_component(&mut rng, (n, 1, 1), 0.0, 2.0, kind));
+                let scale = 10f64.powf(randn(&mut rng, 1, 1, 2.0)[0]);
+                let mut x = randn(&mut rng, n, 1, scale);
+                if i % 7 == 0 {
+                    x[0] = 1e300;
+                }
+                let l = c.densities[0].eval_slice(n, x.as_slice(), &mut vec![0.0; n]);
+                assert!(!l.is_nan(), "n {n}: NaN log-density at a finite state");
+                for cut in [f64::NEG_INFINITY, l - 1.0, l, l + 1e-9, l + 5.0] {
+                    match c.densities[0].eval_below(n, x.as_slice(), &mut vec![0.0; n], cut) {
+                        Some(v) => assert_eq!(v.to_bits(), l.to_bits(), "n {n} cut {cut}"),
+                        None => assert!(l < cut, "n {n}: stopped at cut {cut} above {l}"),
+                    }
+                }
+                if l.is_finite() && l + 5.0 > l {
+                    assert!(c.densities[0]
+                        .eval_below(n, x.as_slice(), &mut vec![0.0; n], l + 5.0)
+                        .is_none());
+                }
+            }
+        }
+    }
+
+    /// `exp` is exactly 0 at and below the cut of exact zeros (the platform's `f64::exp`,
+    /// on which the sampling path's pruning relies).
+    #[test]
+    fn exp_is_zero_below_the_cut() {
+        let mut d = EXP_ZERO_CUT;
+        while d > -2000.0 {
+            assert_eq!(d.exp(), 0.0, "exp({d})");
+            d -= 0.013;
+        }
+        assert_eq!(f64::NEG_INFINITY.exp(), 0.0);
     }
 }
