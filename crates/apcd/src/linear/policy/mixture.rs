@@ -318,27 +318,20 @@ pub(crate) fn density_guess_factors(d: &LogDensity) -> [f64; 2] {
 }
 
 /// How [`MixturePolicy::mean_actions_with`] computes the means (the same numbers by
-/// every path; for the tests of the pruning, docs/derivation.md §3.5 "Pruning").
+/// every path; for the tests).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) enum MeanPath {
     /// The register-blocked kernel where it applies (fixed sizes, positive definite
-    /// marginals), pruning components of weight 0.
-    Pruned,
-    /// The register-blocked kernel where it applies, every component evaluated whole.
+    /// marginals).
     Blocked,
     /// The row-wise path of every size ([`LogDensity::eval_rows`] over the block),
     /// every component evaluated whole.
     Rows,
 }
 
-/// Mixtures with fewer components are evaluated without pruning (the same numbers: the
+/// Mixtures with fewer components are sampled without pruning (the same numbers: the
 /// pruning only saves work, docs/derivation.md §3.5 "Pruning").
 const PRUNE_MIN_COMPONENTS: usize = 16;
-
-/// Components whose log-density is below the largest by more than 73 get weight exactly
-/// 0 in the mean ([`NEGLIGIBLE_LOG_WEIGHT`] − 1, one unit of margin for rounding the
-/// difference).
-const MEAN_CUT: f64 = NEGLIGIBLE_LOG_WEIGHT - 1.0;
 
 /// Components whose log-density is below the largest by more than 746 have `exp` of their
 /// relative log-weight exactly 0 (`e^{−746} < 2^{−1075}`, half the smallest subnormal):
@@ -603,9 +596,7 @@ impl MixturePolicy {
     ///
     /// The weights are formed as `exp(lw_n − max_k lw_k)` normalised by their sum (the
     /// exponential by a polynomial within 2 ulp of `f64::exp`, vectorisable in the batched
-    /// path); components whose weight is below `e^{−72}` of the largest are skipped. In a
-    /// mixture of 16 components or more the evaluation of those more than 73 nats below
-    /// the largest stops early (docs/derivation.md §3.5 "Pruning": the same numbers).
+    /// path); components whose weight is below `e^{−72}` of the largest are skipped.
     pub fn mean_action(&self, t: usize, x: &DVector<f64>) -> DVector<f64> {
         let (n, m) = self.dims();
         assert_eq!(x.len(), n, "state of length {}, expected {n}", x.len());
@@ -668,12 +659,7 @@ impl MixturePolicy {
     /// # Panics
     /// If `xs` does not have `n` rows.
     pub fn mean_actions(&self, t: usize, xs: &DMatrix<f64>, out: &mut DMatrix<f64>) {
-        let path = if self.components.len() >= PRUNE_MIN_COMPONENTS {
-            MeanPath::Pruned
-        } else {
-            MeanPath::Blocked
-        };
-        self.mean_actions_with(t, xs, out, path);
+        self.mean_actions_with(t, xs, out, MeanPath::Blocked);
     }
 
     /// [`MixturePolicy::mean_actions`] by `path`: the same numbers by every path.
@@ -689,13 +675,12 @@ impl MixturePolicy {
         if runs == 0 {
             return;
         }
-        let prune = path == MeanPath::Pruned;
         if path != MeanPath::Rows && self.components.iter().all(|c| c.packed.is_some()) {
             let mut lw = Vec::new();
             let (x, o) = (xs.as_slice(), out.as_mut_slice());
             macro_rules! fixed {
                 ($nn:literal, $mm:literal) => {
-                    return blocked_means::<$nn, $mm>(self, t, x, o, &mut lw, prune)
+                    return blocked_means::<$nn, $mm>(self, t, x, o, &mut lw)
                 };
             }
             macro_rules! dynamic {
@@ -799,9 +784,6 @@ avx2_or_portable! {
     /// `w_c = exp(lw_c − max) / Σ_k exp(lw_k − max)` and the mean
     /// `u = Σ_c w_c (K_c x + k_c)` stay in local arrays (registers): one pass over the
     /// components' factors per group instead of one pass per component over the block.
-    /// If `prune`, the evaluation of a component stops once a prefix of the forward
-    /// substitution proves it below the cut in every lane: it would get weight 0 in every
-    /// lane (docs/derivation.md §3.5 "Pruning").
     // Lane loops are indexed: the same `k` runs over several arrays of a group.
     fn blocked_means[const N: usize, const M: usize](
         mix: &MixturePolicy,
@@ -809,7 +791,6 @@ avx2_or_portable! {
         xs: &[f64],
         out: &mut [f64],
         lw: &mut Vec<f64>,
-        prune: bool,
     ) {
         let nc = mix.components.len();
         let stride = N * N + 2 * N + 1;
@@ -819,30 +800,20 @@ avx2_or_portable! {
         let uniform = 1.0 / nc as f64;
         for start in (0..runs).step_by(LANES) {
             let lanes = LANES.min(runs - start);
-            // The padding lanes of a last, partial group repeat its first state: they
-            // are computed and never written, and no lane's result depends on another's
-            // (a lane's weights, sums and means are its own; a component skipped in every
-            // lane adds what it would add otherwise, +0 to sums that are never −0), so
-            // the padding changes no result, and with copies it prunes nothing the real
-            // lanes keep.
             let mut x = [[0.0f64; LANES]; N];
-            for k in 0..LANES {
-                let src = start + if k < lanes { k } else { 0 };
+            for k in 0..lanes {
                 for (i, xi) in x.iter_mut().enumerate() {
-                    xi[k] = xs[src * N + i];
+                    xi[k] = xs[(start + k) * N + i];
                 }
             }
             let mut finite = [true; LANES];
             for k in 0..LANES {
                 finite[k] = x.iter().all(|xi| xi[k].is_finite());
             }
-            // Groups of finite states only are pruned.
-            let prune = prune && finite.iter().all(|&f| f);
-            // log N(x; μ_c, L_c L_cᵀ) by forward substitution for every lane, or `None`
-            // once every lane is proved below its `cut` (after a row, `c − ½ Σ y²` so far
-            // is at least the final value: docs/derivation.md §3.5 "Pruning"). Not
-            // stopped, the same operations in the same order as without pruning.
-            let log_density = |c: &PreparedComponent, cut: &[f64; LANES]| -> Option<[f64; LANES]> {
+            // log N(x; μ_c, L_c L_cᵀ) by forward substitution (a NaN of overflow of a
+            // finite state is −∞, [`nan_of_overflow`]), and the running maximum.
+            let mut max = [f64::NEG_INFINITY; LANES];
+            for (c, lwc) in mix.components.iter().zip(lw.chunks_exact_mut(LANES)) {
                 let d = &c.packed.as_deref().expect("positive definite marginals")
                     [t * stride..(t + 1) * stride];
                 let (mean, rest) = d.split_at(N);
@@ -860,9 +831,6 @@ avx2_or_portable! {
                         r[i][k] *= inv_diag[i];
                         ss[k] += r[i][k] * r[i][k];
                     }
-                    if prune && (0..LANES).all(|k| constant - 0.5 * ss[k] < cut[k]) {
-                        return None;
-                    }
                     for j in i + 1..N {
                         let lji = l[j + N * i];
                         for k in 0..LANES {
@@ -870,58 +838,8 @@ avx2_or_portable! {
                         }
                     }
                 }
-                let mut out = [0.0f64; LANES];
                 for k in 0..LANES {
-                    out[k] = nan_of_overflow(constant - 0.5 * ss[k], || finite[k]);
-                }
-                Some(out)
-            };
-            // The pruning: per lane the log-density of the seed
-            // ([`MixturePolicy::seed`]) starts the running maximum `top`, and the cut under
-            // it.
-            let mut cut = [f64::NEG_INFINITY; LANES];
-            let mut top = [f64::NEG_INFINITY; LANES];
-            if prune {
-                let none = [f64::NEG_INFINITY; LANES];
-                let mut last: Option<(usize, [f64; LANES])> = None;
-                for k in 0..lanes {
-                    let mut xk = [0.0f64; N];
-                    for i in 0..N {
-                        xk[i] = x[i][k];
-                    }
-                    let seed = mix.seed(t, &xk);
-                    let v = match last {
-                        Some((s, v)) if s == seed => v,
-                        _ => log_density(&mix.components[seed], &none)
-                            .expect("not pruned below −∞"),
-                    };
-                    last = Some((seed, v));
-                    top[k] = v[k];
-                }
-                for k in 0..LANES {
-                    if k >= lanes {
-                        top[k] = top[0];
-                    }
-                    cut[k] = prune_cut(top[k], MEAN_CUT);
-                }
-            }
-            // The log-densities (`−∞` for the pruned: weight 0 in every lane, as their
-            // log-densities below the largest by more than 73 would give), and the running
-            // maximum.
-            let mut max = [f64::NEG_INFINITY; LANES];
-            for (c, lwc) in mix.components.iter().zip(lw.chunks_exact_mut(LANES)) {
-                let Some(v) = log_density(c, &cut) else {
-                    #[cfg(test)]
-                    tests::PRUNED_IN_MEANS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                    lwc.fill(f64::NEG_INFINITY);
-                    continue;
-                };
-                for k in 0..LANES {
-                    lwc[k] = v[k];
-                    if prune && lwc[k] > top[k] {
-                        top[k] = lwc[k];
-                        cut[k] = prune_cut(top[k], MEAN_CUT);
-                    }
+                    lwc[k] = nan_of_overflow(constant - 0.5 * ss[k], || finite[k]);
                     max[k] = max[k].max(lwc[k]);
                 }
             }
@@ -1051,11 +969,6 @@ mod tests {
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
     use rand_distr::{Distribution, StandardNormal};
-    use std::sync::atomic::Ordering::Relaxed;
-
-    /// Components pruned by the blocked kernel, counted in the tests.
-    pub(super) static PRUNED_IN_MEANS: std::sync::atomic::AtomicUsize =
-        std::sync::atomic::AtomicUsize::new(0);
 
     fn randn(rng: &mut ChaCha8Rng, r: usize, c: usize, scale: f64) -> DMatrix<f64> {
         DMatrix::from_fn(r, c, |_, _| {
@@ -1202,12 +1115,13 @@ mod tests {
     }
 
     /// The pruned evaluation of `mix` at the states of [`states`] against the unpruned:
-    /// the means of the whole block and of blocks of 1 to 3 states by the pruned kernel,
-    /// the unpruned kernel and the row-wise path; one state's `mean_action`; the
-    /// components that may carry weight, their log-densities and log-sum-exp; the choice
-    /// of component of `sample` at every draw where the cumulative weights step (and
-    /// just below), and sampled actions with the same seeds. Returns how many states the
-    /// sampling path pruned at.
+    /// the components that may carry weight, their log-densities and log-sum-exp; the
+    /// choice of component of `sample` at every draw where the cumulative weights step
+    /// (and just below), and sampled actions with the same seeds. And the means (not
+    /// pruned) of the whole block and of blocks of 1 to 3 states by the blocked kernel
+    /// against the row-wise path, and one state's `mean_action`, bit for bit (the rule
+    /// for overflow the same on both paths). Returns how many states the sampling path
+    /// pruned at.
     fn check_bit_for_bit(rng: &mut ChaCha8Rng, mix: &MixturePolicy, label: &str) -> usize {
         let (n, m) = mix.dims();
         let nc = mix.components().len();
@@ -1222,17 +1136,15 @@ mod tests {
                 out
             };
             let want = means(&xs, MeanPath::Rows);
-            for path in [MeanPath::Pruned, MeanPath::Blocked] {
-                let got = means(&xs, path);
-                assert!(
-                    same(got.as_slice(), want.as_slice()),
-                    "{label} t {t} {path:?}: means differ\n{got}\n{want}"
-                );
-            }
+            let got = means(&xs, MeanPath::Blocked);
+            assert!(
+                same(got.as_slice(), want.as_slice()),
+                "{label} t {t}: means differ\n{got}\n{want}"
+            );
             for width in 1..4 {
                 for (c, block) in cols.chunks(width).enumerate() {
                     let xb = DMatrix::from_columns(block);
-                    let got = means(&xb, MeanPath::Pruned);
+                    let got = means(&xb, MeanPath::Blocked);
                     let want = means(&xb, MeanPath::Rows);
                     assert!(
                         same(got.as_slice(), want.as_slice()),
@@ -1298,7 +1210,7 @@ mod tests {
         pruned_states
     }
 
-    /// A mixture of [`pruned_means_and_samples_equal_the_unpruned_bit_for_bit`]: label,
+    /// A mixture of [`pruned_samples_equal_the_unpruned_bit_for_bit`]: label,
     /// `(n, m, steps)`, groups, spread of the means, repeated components, and whether the
     /// sampling path must prune somewhere.
     type Case<'a> = (
@@ -1310,19 +1222,18 @@ mod tests {
         bool,
     );
 
-    /// The pruning (docs/derivation.md §3.5 "Pruning") changes no bit: seeded random
+    /// The pruning of the sampling path (docs/derivation.md §3.5 "Pruning") changes no
+    /// bit, and the means agree across paths ([`check_bit_for_bit`]): seeded random
     /// mixtures below and above the threshold of 16 components, of the fixed sizes of the
     /// blocked kernel ((4, 2), (2, 1)) and a dynamic size ((3, 2)), with components near
     /// each other (one motion) and thousands of nats apart, singular marginals, repeated
     /// components (ties), marginals whose evaluation overflows; states from the marginal
-    /// means to `10³⁰⁰` and not finite. Every mean, log-sum-exp and sampled component
-    /// equals the unpruned one bit for bit, and the pruning does skip components where
-    /// it can.
+    /// means to `10³⁰⁰` and not finite. Every log-sum-exp and sampled component equals
+    /// the unpruned one bit for bit, and the pruning does skip components where it can.
     #[test]
-    fn pruned_means_and_samples_equal_the_unpruned_bit_for_bit() {
+    fn pruned_samples_equal_the_unpruned_bit_for_bit() {
         use Kind::*;
         let mut rng = ChaCha8Rng::seed_from_u64(23);
-        let before = PRUNED_IN_MEANS.load(Relaxed);
         let cases: &[Case] = &[
             (
                 "spread",
@@ -1392,10 +1303,6 @@ mod tests {
                 assert!(pruned > 0, "{label}: the sampling path pruned nothing");
             }
         }
-        assert!(
-            PRUNED_IN_MEANS.load(Relaxed) > before,
-            "the blocked kernel pruned no component"
-        );
     }
 
     /// A finite state where a component's evaluation overflows (`10⁻²⁰ I` at
