@@ -65,12 +65,15 @@ mod npy;
 mod npz;
 mod policy_kind;
 mod sequences;
+pub mod urdf;
 
 pub use atomic::{
     exit_removing_temp_files, remove_pending_temp_files, write_atomic, write_atomic_with,
 };
 pub use blocks::{write_rollout_blocks, RolloutBlock, RolloutSpec};
 pub use error::{FormatError, Location, Result};
-pub use model::{parse_model, read_model, Model, KIND_DISCRETE, KIND_LINEAR_GAUSSIAN};
+pub use model::{
+    encode_model, model_kinds, parse_model, read_model, Model, KIND_DISCRETE, KIND_LINEAR_GAUSSIAN,
+};
 pub use npy::NpyElement;
 pub use sequences::DemoFormat;
