@@ -177,3 +177,75 @@ def test_a_learned_policy_runs_the_same_on_pybullets_panda():
     assert np.abs(hands - np.array(model_hand)).max() < 5e-4
     # It did move: the stroke's end, within 2 cm.
     assert np.linalg.norm(hands[-1] - demos[0, -1]) < 0.02
+
+
+TOY_URDF = """<?xml version="1.0"?>
+<robot name="toy">
+  <link name="base"/><link name="a"/><link name="b"/><link name="c"/><link name="d"/>
+  <link name="tip"/><link name="side"/>
+  <joint name="slide" type="prismatic">
+    <parent link="base"/><child link="a"/>
+    <origin xyz="0.1 -0.2 0.3" rpy="0.3 -0.2 0.9"/><axis xyz="0.6 0.0 0.8"/>
+    <limit lower="-0.5" upper="0.5" effort="10" velocity="1"/>
+  </joint>
+  <joint name="turn" type="revolute">
+    <parent link="a"/><child link="b"/>
+    <origin xyz="0 0.25 0" rpy="-1.1 0.4 0"/><axis xyz="1 1 0"/>
+    <limit lower="-2" upper="2" effort="10" velocity="1"/>
+  </joint>
+  <joint name="bolt" type="fixed">
+    <parent link="b"/><child link="c"/><origin xyz="0.3 0 -0.1" rpy="0 1.2 0.5"/>
+  </joint>
+  <joint name="spin" type="continuous">
+    <parent link="c"/><child link="d"/><origin xyz="0 0 0.2" rpy="0.7 0 -0.3"/><axis xyz="0 0 1"/>
+  </joint>
+  <joint name="extend" type="prismatic">
+    <parent link="d"/><child link="tip"/>
+    <origin xyz="0.05 0.05 0" rpy="0 0 0"/><axis xyz="0 1 0"/>
+    <limit lower="0" upper="0.3" effort="10" velocity="1"/>
+  </joint>
+  <joint name="branch" type="revolute">
+    <parent link="b"/><child link="side"/><axis xyz="0 0 1"/>
+    <limit lower="-1" upper="1" effort="1" velocity="1"/>
+  </joint>
+</robot>
+"""
+
+
+def test_a_chain_with_prismatic_fixed_and_continuous_joints_matches_pinocchio(tmp_path):
+    """A second chain (prismatic, revolute about a skew axis, fixed, continuous,
+    prismatic, and a branch off the path) against Pinocchio's frame of the tip link."""
+    path = tmp_path / "toy.urdf"
+    path.write_text(TOY_URDF)
+    arm = apcd.SerialArm(
+        urdf=path, base_link="base", tip_link="tip", features=["position", "axis_z"],
+        horizon=2, dt=0.1, initial_mean=np.zeros(8), initial_cov=np.eye(8),
+        process_cov=np.eye(8), prior_S=np.eye(4), feature_cov=np.eye(6))
+    assert arm.joint_names == ["slide", "turn", "spin", "extend"]
+    assert np.isnan(arm.joint_limits[2]).all()  # continuous
+    model = pin.buildModelFromUrdf(str(path))
+    data = model.createData()
+    frame = model.getFrameId("tip")
+    names = [model.names[i] for i in range(1, model.njoints)]
+    rng = np.random.default_rng(2)
+    for _ in range(100):
+        q = rng.uniform(-1.5, 1.5, size=4)
+        qq = pin.neutral(model)
+        for name, v in zip(arm.joint_names, q):
+            j = model.getJointId(name)
+            if model.joints[j].nq == 2:  # a continuous joint: (cos, sin)
+                qq[model.idx_qs[j]:model.idx_qs[j] + 2] = [np.cos(v), np.sin(v)]
+            else:
+                qq[model.idx_qs[j]] = v
+        pin.framesForwardKinematics(model, data, qq)
+        pin.computeJointJacobians(model, data, qq)
+        pose = data.oMf[frame]
+        j6 = pin.getFrameJacobian(model, data, frame, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+        cols = [model.idx_vs[model.getJointId(n)] for n in arm.joint_names]
+        j6 = j6[:, cols]
+        h, jac = arm.forward_kinematics(q), arm.jacobian(q)
+        np.testing.assert_allclose(h[:3], pose.translation, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(h[3:], pose.rotation[:, 2], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(jac[:3], j6[:3], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(jac[3:], np.cross(j6[3:].T, pose.rotation[:, 2]).T, rtol=0, atol=1e-12)
+    assert set(names) >= {"slide", "turn", "spin", "extend", "branch"}
