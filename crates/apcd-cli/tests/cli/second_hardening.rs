@@ -647,7 +647,7 @@ fn learn_and_rollout_list_every_kind_they_read() {
     let mut m = read_json(&p.join("model.json"));
     m["kind"] = "pendulm".into();
     fs::write(p.join("bad.json"), m.to_string()).unwrap();
-    let kinds = "\"linear_gaussian\", \"discrete\", \"planar_arm\", \"pendulum\"";
+    let kinds = "\"linear_gaussian\", \"discrete\", \"planar_arm\", \"pendulum\", \"serial_arm\"";
     let out = apcd(
         &[
             "learn",

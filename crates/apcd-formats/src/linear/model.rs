@@ -341,7 +341,7 @@ mod tests {
         assert!(err(&with_kind("\"discrete\"")).starts_with("m.json: state_dim: unknown field"));
         assert_eq!(
             err(&with_kind("\"tabular\"")),
-            "m.json: kind: unknown model kind \"tabular\" (expected one of \"linear_gaussian\", \"discrete\", \"planar_arm\", \"pendulum\")"
+            "m.json: kind: unknown model kind \"tabular\" (expected one of \"linear_gaussian\", \"discrete\", \"planar_arm\", \"pendulum\", \"serial_arm\")"
         );
         assert_eq!(
             err(&with_kind("3")),
