@@ -20,7 +20,8 @@ RMSE against the held-out demonstration in the writing plane (cm), in apcd's mod
 executed on PyBullet's Panda — beside the same RMSE
 of the mean of the other 7 demonstrations, the path a policy that follows the average
 demonstration would draw —, and the joint-limit violations (joint positions outside the
-URDF's limits over all steps, counted, not clipped).
+URDF's limits over all steps, counted, not clipped) and the largest commanded torque
+against the URDF's effort limit.
 
 Writes `letters.json` (per letter and method: RMSE mean and spread over the 8 folds,
 iterations, violations) and `letters.png` beside this script (or in --out).
@@ -106,10 +107,11 @@ def run_letter(data, letter):
     demos = demonstrations(data, letter)
     probe = model(Q_READY)
     out = {"rmse_cm": {}, "rmse_cm_pybullet": {}, "model_vs_pybullet_mm": {}, "iterations": {},
-           "violations": {}, "paths": {}, "paths_pybullet": {}}
+           "violations": {}, "peak_torque_over_effort": {}, "paths": {}, "paths_pybullet": {}}
     sim = physics.PandaSim()
     for method in ("natural", "vanilla"):
         rmse, rmse_sim, gap, iters, viol, paths, paths_sim = [], [], 0.0, [], 0, [], []
+        torque = 0.0
         for k in range(len(demos)):
             train = np.delete(demos, k, axis=0)
             q0, _ = inverse_kinematics(probe, train[:, 0].mean(axis=0))
@@ -129,6 +131,7 @@ def run_letter(data, letter):
             gap = max(gap, 1000 * float(np.abs(sim_hand - hand[:, :3]).max()))
             viol += violations(arm, sim_states)
             paths_sim.append(sim_hand[:, :2])
+            torque = max(torque, float(np.max(sim.peak_torque / sim.effort)))
         out["rmse_cm"][method] = {"mean": float(np.mean(rmse)), "std": float(np.std(rmse, ddof=1)),
                                   "folds": [float(r) for r in rmse]}
         out["rmse_cm_pybullet"][method] = {"mean": float(np.mean(rmse_sim)),
@@ -136,6 +139,7 @@ def run_letter(data, letter):
                                            "folds": [float(r) for r in rmse_sim]}
         out["model_vs_pybullet_mm"][method] = gap
         out["paths_pybullet"][method] = paths_sim
+        out["peak_torque_over_effort"][method] = torque
         out["iterations"][method] = iters
         out["violations"][method] = viol
         out["paths"][method] = paths
@@ -202,10 +206,11 @@ def main():
               f"(PyBullet {r['rmse_cm_pybullet']['vanilla']['mean']:.2f}), "
               f"model vs PyBullet at most {max(r['model_vs_pybullet_mm'].values()):.3f} mm, "
               f"(mean of the other demonstrations {r['rmse_cm']['mean_of_others']['mean']:.2f} cm), "
-              f"joint-limit violations {r['violations']['natural']} / {r['violations']['vanilla']}")
+              f"joint-limit violations {r['violations']['natural']} / {r['violations']['vanilla']}, "
+              f"peak torque / effort limit {max(r['peak_torque_over_effort'].values()):.3f}")
     args.out.mkdir(parents=True, exist_ok=True)
     summary = {k: {f: v[f] for f in ("rmse_cm", "rmse_cm_pybullet", "model_vs_pybullet_mm", "iterations",
-                                     "violations")} for k, v in results.items()}
+                                     "violations", "peak_torque_over_effort")} for k, v in results.items()}
     tmp = args.out / "letters.json.tmp"
     tmp.write_text(json.dumps(summary, indent=1) + "\n")
     tmp.replace(args.out / "letters.json")

@@ -36,6 +36,11 @@ class PandaSim:
         self.fingers = [names.index("panda_finger_joint1"), names.index("panda_finger_joint2")]
         self.movable = self.arm + self.fingers  # the order of calculateInverseDynamics
         self.hand = names.index("panda_hand_joint")  # the link of panda_hand
+        #: The URDF's effort limits of the 7 arm joints (N m).
+        self.effort = np.array([p.getJointInfo(self.robot, j, physicsClientId=self.client)[10]
+                                for j in self.arm])
+        #: The largest |τ_j| commanded since the last reset, per arm joint.
+        self.peak_torque = np.zeros(7)
         p.setJointMotorControlArray(self.robot, self.movable, p.VELOCITY_CONTROL,
                                     forces=[0.0] * len(self.movable), physicsClientId=self.client)
 
@@ -43,6 +48,7 @@ class PandaSim:
         self.p.disconnect(self.client)
 
     def reset(self, q):
+        self.peak_torque = np.zeros(7)
         for j, v in zip(self.arm, q):
             self.p.resetJointState(self.robot, j, v, 0.0, physicsClientId=self.client)
         for j in self.fingers:
@@ -63,6 +69,7 @@ class PandaSim:
         tau = self.p.calculateInverseDynamics(
             self.robot, list(q) + fq, list(qd) + fqd, list(acceleration) + [0.0, 0.0],
             physicsClientId=self.client)
+        self.peak_torque = np.maximum(self.peak_torque, np.abs(tau[:7]))
         self.p.setJointMotorControlArray(self.robot, self.movable, self.p.TORQUE_CONTROL,
                                          forces=list(tau), physicsClientId=self.client)
         self.p.stepSimulation(physicsClientId=self.client)
