@@ -19,7 +19,9 @@ kinematics of the held-out demonstration's own first point; the score is the han
 RMSE against the held-out demonstration in the writing plane (cm), in apcd's model and
 executed on PyBullet's Panda — beside the same RMSE
 of the mean of the other 7 demonstrations, the path a policy that follows the average
-demonstration would draw —, and the joint-limit violations (joint positions outside the
+demonstration would draw —, beside the baseline of `baseline.py` (ProMP on the hand
+positions conditioned on the start, PyBullet's inverse kinematics, the same computed-torque
+loop), and the joint-limit violations (joint positions outside the
 URDF's limits over all steps, counted, not clipped) and the largest commanded torque
 against the URDF's effort limit.
 
@@ -36,6 +38,7 @@ import numpy as np
 
 import apcd
 
+import baseline
 import physics
 
 HERE = pathlib.Path(__file__).resolve().parent
@@ -143,6 +146,20 @@ def run_letter(data, letter):
         out["iterations"][method] = iters
         out["violations"][method] = viol
         out["paths"][method] = paths
+    # The baseline: ProMP (start-conditioned) + PyBullet's IK + the same computed torque.
+    rmse_promp, track = [], 0.0
+    for k in range(len(demos)):
+        train = np.delete(demos, k, axis=0)
+        plan = baseline.promp_plan(train[:, :, :2], demos[k, 0, :2])
+        start, _ = inverse_kinematics(probe, demos[k, 0])
+        q_ref = baseline.joint_plan(sim, plan, PLANE_Z, start)
+        _, hand = physics.execute(baseline.Tracker(q_ref, DT), q_ref[0], T, DT, sim)
+        rmse_promp.append(100 * np.sqrt(np.mean(np.sum((hand[:, :2] - demos[k, :, :2]) ** 2, axis=1))))
+        track = max(track, 1000 * float(np.abs(hand[:, :2] - plan).max()))
+    out["rmse_cm_pybullet"]["promp_ik"] = {"mean": float(np.mean(rmse_promp)),
+                                           "std": float(np.std(rmse_promp, ddof=1)),
+                                           "folds": [float(r) for r in rmse_promp]}
+    out["promp_ik_tracking_mm"] = track
     # The reference a joint-space policy should reach: the mean of the other 7
     # demonstrations' hand paths, itself (what the N-APCD's nominal tracks).
     ref = [100 * np.sqrt(np.mean(np.sum((np.delete(demos, k, axis=0)[:, :, :2].mean(axis=0)
@@ -205,12 +222,14 @@ def main():
               f"V-APCD {r['rmse_cm']['vanilla']['mean']:.2f} ± {r['rmse_cm']['vanilla']['std']:.2f} cm "
               f"(PyBullet {r['rmse_cm_pybullet']['vanilla']['mean']:.2f}), "
               f"model vs PyBullet at most {max(r['model_vs_pybullet_mm'].values()):.3f} mm, "
+              f"ProMP+IK on PyBullet {r['rmse_cm_pybullet']['promp_ik']['mean']:.2f} cm "
               f"(mean of the other demonstrations {r['rmse_cm']['mean_of_others']['mean']:.2f} cm), "
               f"joint-limit violations {r['violations']['natural']} / {r['violations']['vanilla']}, "
               f"peak torque / effort limit {max(r['peak_torque_over_effort'].values()):.3f}")
     args.out.mkdir(parents=True, exist_ok=True)
     summary = {k: {f: v[f] for f in ("rmse_cm", "rmse_cm_pybullet", "model_vs_pybullet_mm", "iterations",
-                                     "violations", "peak_torque_over_effort")} for k, v in results.items()}
+                                     "violations", "peak_torque_over_effort", "promp_ik_tracking_mm")}
+               for k, v in results.items()}
     tmp = args.out / "letters.json.tmp"
     tmp.write_text(json.dumps(summary, indent=1) + "\n")
     tmp.replace(args.out / "letters.json")
