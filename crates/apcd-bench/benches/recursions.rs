@@ -192,6 +192,11 @@ fn bench(c: &mut Criterion<Clock>) {
     g.bench_function("vanilla_per_sequence", |b| {
         b.iter(|| vanilla_component(&model, &d1, 0).unwrap())
     });
+    // The square-root form of docs/derivation.md §3.7, which `vanilla_component` uses
+    // only where the standard form loses precision (never at this size).
+    g.bench_function("vanilla_square_root_per_sequence", |b| {
+        b.iter(|| apcd::linear::vanilla_component_square_root(&model, &d1, 0).unwrap())
+    });
     g.finish();
 
     let mut g = c.benchmark_group("large_T1000_n20_m5_p10");

@@ -524,6 +524,11 @@ impl Axis {
     }
 
     fn log(lo: f64, hi: f64, pow10: bool) -> Self {
+        // Within the doubles: a padded range past 10³⁰⁸ is `inf`, whose decades never end.
+        let (lo, hi) = (
+            lo.clamp(f64::MIN_POSITIVE, f64::MAX),
+            hi.clamp(f64::MIN_POSITIVE, f64::MAX),
+        );
         let (lo, hi) = if hi > lo {
             (lo, hi)
         } else {
@@ -1950,6 +1955,16 @@ mod tests {
             Axis::log(1e-10, 1e10, true).labels(),
             ["10⁻⁹", "10⁻⁶", "10⁻³", "10⁰", "10³", "10⁶", "10⁹"]
         );
+    }
+
+    #[test]
+    /// A range that pads past the largest double (σ² up to 1e300 in a sweep) gives a
+    /// finite axis with its dozens of ticks, not an endless loop over decades.
+    fn log_axis_of_an_extreme_range_is_finite() {
+        let x = Axis::fit([1e4, 1e300], 0.06, Some(1.0), true);
+        assert!(x.log && x.hi.is_finite() && x.hi >= 1e300);
+        let y = Axis::log(1e4, f64::INFINITY, true);
+        assert!(y.hi.is_finite() && y.lo == 1e4);
     }
 
     #[test]

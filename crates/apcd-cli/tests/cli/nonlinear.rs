@@ -348,3 +348,91 @@ fn a_diverging_rollout_is_one_error_line() {
     );
     assert!(!d.join("r.npz").exists());
 }
+
+/// The shipped arm example with a broad initial covariance (issue 23 item 8,
+/// docs/derivation.md §3.7): `P_0 = 10⁸ I` and `10⁶ I` both converge with
+/// `--require-convergence` (before the square-root form of the V-APCD, 10⁸ stopped at the
+/// iteration limit: the standard filter loses ~`ε·P_0/R` of its precision), and their
+/// smoothed initial states agree to what the math says. Changing the prior precision by
+/// `δ = 10⁻⁶ − 10⁻⁸` moves the posterior mean by `C_0 δ (m_0 − μ_0)` to first order
+/// (≈ 2·10⁻⁸ here), and each run stops within its tolerance: a relative change of `10⁻¹²`
+/// in `J ≤ 250` (177–209 here, docs/nonlinear.md §9.3) allows `‖δμ‖ ≤ √(2·10⁻¹²·J·λ_max(C_0)) ≈ 5·10⁻⁶`. So `|Δμ_0|` must be
+/// below the sum of the two (checked per component, with `C_0`, `μ_0` of the 10⁸ run).
+#[test]
+fn the_arm_example_learns_with_a_broad_initial_covariance() {
+    let dir = arm_example();
+    let d = dir.path();
+    let model: Value =
+        serde_json::from_str(&fs::read_to_string(d.join("model.json")).unwrap()).unwrap();
+    let m0: Vec<f64> = model["initial"]["mean"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let n = m0.len();
+    let mut runs = vec![];
+    for k in [6, 8] {
+        let mut m = model.clone();
+        let p0: Vec<Vec<f64>> = (0..n)
+            .map(|i| {
+                (0..n)
+                    .map(|j| if i == j { 10f64.powi(k) } else { 0.0 })
+                    .collect()
+            })
+            .collect();
+        m["initial"]["cov"] = json!(p0);
+        let (file, out) = (format!("m{k}.json"), format!("p{k}.json"));
+        fs::write(d.join(&file), m.to_string()).unwrap();
+        let err = ok(
+            &[
+                "learn",
+                "--model",
+                &file,
+                "--demos",
+                "demos.json",
+                "--method",
+                "vanilla",
+                "--require-convergence",
+                "--out",
+                &out,
+            ],
+            d,
+        );
+        assert!(err.contains(", converged ->"), "P0 = 1e{k} I: {err}");
+        let p: Value = serde_json::from_str(&fs::read_to_string(d.join(&out)).unwrap()).unwrap();
+        runs.push(p);
+    }
+    let vec = |v: &Value| -> Vec<f64> {
+        v.as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect()
+    };
+    let delta = 1e-6 - 1e-8;
+    let comps = |r: &Value| r["components"].as_array().unwrap().clone();
+    let (c6, c8) = (comps(&runs[0]), comps(&runs[1]));
+    assert_eq!((c6.len(), c8.len()), (5, 5));
+    for (k, (a, b)) in c6.iter().zip(&c8).enumerate() {
+        let (s6, s8) = (&a["steps"][0], &b["steps"][0]);
+        let (mu6, mu8) = (vec(&s6["state_mean"]), vec(&s8["state_mean"]));
+        let c: Vec<Vec<f64>> = s8["state_cov"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(vec)
+            .collect();
+        let first_order = (0..n)
+            .map(|i| (delta * (0..n).map(|j| c[i][j] * (m0[j] - mu8[j])).sum::<f64>()).abs())
+            .fold(0.0, f64::max);
+        // λ_max(C_0) ≤ its trace.
+        let lam = (0..n).map(|i| c[i][i]).sum::<f64>();
+        let stop = (2e-12 * 250.0 * lam).sqrt();
+        let diff = (0..n).map(|i| (mu6[i] - mu8[i]).abs()).fold(0.0, f64::max);
+        assert!(
+            diff <= first_order + stop,
+            "component {k}: |Δμ_0| = {diff:e} > {first_order:e} + {stop:e}"
+        );
+    }
+}

@@ -119,16 +119,17 @@ fn a_narrower_sweep_removes_the_old_figure_3_and_says_why() {
     assert!(err.contains("(7 files)"), "{err}");
 }
 
+/// σ² = 1e300 used to be the sweep's failure part way (the V-APCD's standard form
+/// overflowed); since the square-root form (docs/derivation.md §3.7) it is learned like
+/// any other σ², and its figures are drawn on a finite axis (the σ² axis padded past
+/// 1e308 had endless decades: the run took all memory). The output of a run that stops
+/// part way is checked by `an_interrupt_part_way_leaves_the_output_as_it_was`.
 #[test]
-fn a_failure_part_way_changes_nothing() {
+fn an_extreme_sigma2_is_learned_and_drawn() {
     let dir = tempfile::tempdir().unwrap();
-    let mut args = vec!["--out", "res"];
-    args.extend(SMALL);
-    assert!(reproduce(&args, dir.path(), None).status.success());
-    let res = dir.path().join("res");
-    let before = snapshot(&res);
-    // σ² = 1e4 is learned and scored, then the V-APCD at σ² = 1e300 fails numerically.
-    let failing = [
+    let args = [
+        "--out",
+        "res",
         "--quick",
         "--no-auto",
         "--sigma2",
@@ -138,15 +139,18 @@ fn a_failure_part_way_changes_nothing() {
         "--max-subsets",
         "1",
     ];
-    for out in ["res", "fresh/deeper/res"] {
-        let mut a = vec!["--out", out];
-        a.extend(failing);
-        let err = one_line_error(&reproduce(&a, dir.path(), None));
-        assert!(err.contains("σ² = 1e300"), "{err}");
+    let out = reproduce(&args, dir.path(), None);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let csv = fs::read_to_string(dir.path().join("res/results.csv")).unwrap();
+    let rows: Vec<&str> = csv.lines().skip(1).collect();
+    assert_eq!(rows.len(), 4, "{csv}");
+    for row in rows {
+        let ratio: f64 = row.split(',').nth(4).unwrap().parse().unwrap();
+        assert!(ratio.is_finite() && ratio > 0.0, "{row}");
     }
-    assert_eq!(snapshot(&res), before, "the earlier results changed");
-    // No temporary directory, no half-made new one, no parents created for it.
-    assert_eq!(files_in(dir.path()), ["res"]);
+    for f in ["figure2.png", "figure4.png", "figure4.svg"] {
+        assert!(dir.path().join("res").join(f).exists(), "{f}");
+    }
 }
 
 #[test]

@@ -16,6 +16,7 @@ mod discrete_reachability;
 mod discrete_support;
 mod evaluation;
 mod evidence_cache;
+mod extreme_scales;
 mod identities;
 mod long_horizon;
 mod lqer;

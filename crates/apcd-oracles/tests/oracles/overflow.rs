@@ -57,6 +57,10 @@ fn both_methods_name_the_field_that_overflows() {
     }
 }
 
+/// `R = 10⁻³⁰⁰ I` is within double precision for the V-APCD's square-root form
+/// (docs/derivation.md §3.7: its factors are of `10¹⁵⁰`, its `V2` of `10³⁰⁰ < f64::MAX`),
+/// so it learns (before that form: an overflow of `I + Lᵀ V2 L`); `R = 10⁻³²⁰ I` needs a
+/// `V2` of `10³²⁰`, which is not a double: an overflow that names the feature noise.
 #[test]
 fn a_tiny_feature_noise_is_named_as_the_extreme_scale() {
     let mut g = rng(9200);
@@ -71,9 +75,20 @@ fn a_tiny_feature_noise_is_named_as_the_extreme_scale() {
     };
     let model = random_model(&mut g, o);
     let demos = random_demos(&mut g, 2, 11, 2, 0.0);
-    let mut p = model.params().clone();
-    p.emission.cov = Steps::Constant(nalgebra::DMatrix::identity(2, 2) * 1e-300);
-    let tiny = LinearGaussianModel::new(p).unwrap();
-    let e = vanilla(&tiny, &demos).unwrap_err();
-    assert_overflow(e, "emission.R has a diagonal entry of 1e-300");
+    let with_r = |r: f64| {
+        let mut p = model.params().clone();
+        p.emission.cov = Steps::Constant(nalgebra::DMatrix::identity(2, 2) * r);
+        LinearGaussianModel::new(p).unwrap()
+    };
+    let sol = vanilla(&with_r(1e-300), &demos).unwrap();
+    for c in sol.components() {
+        assert!(c.log_likelihood.is_finite());
+        for t in 0..=10 {
+            let s = c.policy.step(t);
+            assert!(s.gain().iter().chain(s.cov().iter()).all(|v| v.is_finite()));
+            assert!(c.marginals.at(t).mean.iter().all(|v| v.is_finite()));
+        }
+    }
+    let e = vanilla(&with_r(1e-320), &demos).unwrap_err();
+    assert_overflow(e, "emission.R has a diagonal entry of 1e-320");
 }

@@ -4,27 +4,55 @@
 
 use crate::common;
 
-use apcd::linear::{vanilla, vanilla_component};
+use apcd::linear::{
+    vanilla, vanilla_component, vanilla_component_square_root, vanilla_component_standard,
+    VanillaComponent,
+};
 use apcd::Policy;
 use common::*;
 use nalgebra::DVector;
 
 const TOL: f64 = 1e-8;
 
+/// Both forms of the V-APCD (docs/derivation.md §3.2–3.5 and §3.7) against the oracle;
+/// on these well-scaled models `vanilla_component` is the standard form, bit for bit.
 fn check_component(o: ModelOptions, seed: u64, missing: f64) {
     let mut r = rng(seed);
     let model = random_model(&mut r, o);
     let demos = random_demos(&mut r, 1, o.horizon + 1, o.p, missing);
     let c = vanilla_component(&model, &demos, 0).unwrap();
-    let (marginals, ll) = brute_force_marginals(&model, &demos, 0);
-    let ctx = format!("seed {seed}, {o:?}, missing {missing}");
+    let standard = vanilla_component_standard(&model, &demos, 0).unwrap();
+    assert_eq!(
+        c.log_likelihood.to_bits(),
+        standard.log_likelihood.to_bits()
+    );
+    assert_eq!(c.policy, standard.policy);
+    assert_eq!(c.marginals, standard.marginals);
+    let sqrt = vanilla_component_square_root(&model, &demos, 0).unwrap();
+    for (form, c) in [("standard", c), ("square root", sqrt)] {
+        check_against_oracle(
+            &model,
+            &demos,
+            &c,
+            &format!("{form}, seed {seed}, {o:?}, missing {missing}"),
+        );
+    }
+}
+
+fn check_against_oracle(
+    model: &apcd::linear::LinearGaussianModel,
+    demos: &apcd::Demonstrations,
+    c: &VanillaComponent,
+    ctx: &str,
+) {
+    let (marginals, ll) = brute_force_marginals(model, demos, 0);
     assert!(
         (c.log_likelihood - ll).abs() <= TOL * (1.0 + ll.abs()),
         "{ctx}: log p(Z) {} vs brute force {ll}",
         c.log_likelihood
     );
     for (t, (mu, cm)) in marginals.iter().enumerate() {
-        let (gain, offset, cov, v2, v1) = brute_force_conditional(&model, &demos, 0, t);
+        let (gain, offset, cov, v2, v1) = brute_force_conditional(model, demos, 0, t);
         let s = c.policy.step(t);
         assert_close(s.gain(), &gain, TOL, &format!("{ctx}: gain at {t}"));
         assert_close_v(s.offset(), &offset, TOL, &format!("{ctx}: offset at {t}"));

@@ -25,6 +25,35 @@ where
     /// `Q2`, `Q1` of the current step.
     q2: OMatrix<f64, D, D>,
     q1: OVector<f64, D>,
+    /// Whether every subtraction of the vanilla steps so far kept its precision
+    /// ([`kept_precision`], docs/derivation.md §3.7).
+    pub precise: bool,
+}
+
+/// The largest cancellation a subtraction of the standard form may have,
+/// `max_i before_ii / after_ii` (docs/derivation.md §3.7): `10⁶`, so that the results keep
+/// at least ten of double precision's sixteen digits (the diagonal entries of a
+/// difference carry errors of about `ε` times the larger term). Beyond it the V-APCD
+/// uses its square-root form. The paper-size cases cancel at most `≈ 2·10²`
+/// (BENCHMARKS.md, "Numerics of the V-APCD").
+pub const CANCELLATION_LIMIT: f64 = 1e6;
+
+/// Whether a subtraction `after = before − (positive semidefinite)` kept its precision
+/// along every coordinate: `before(i) ≤ CANCELLATION_LIMIT · max(after(i), 0)` for all `i`
+/// (docs/derivation.md §3.7; `false` for a NaN in `before`; a zero `before(i)` passes, as
+/// a zero row whose `after(i)` is zero up to rounding). Comparisons only, no division, so
+/// that the check costs the standard form next to nothing.
+#[inline(always)]
+pub(crate) fn kept_precision(
+    n: usize,
+    before: impl Fn(usize) -> f64,
+    after: impl Fn(usize) -> f64,
+) -> bool {
+    let mut ok = true;
+    for i in 0..n {
+        ok &= before(i) <= CANCELLATION_LIMIT * after(i).max(0.0);
+    }
+    ok
 }
 
 impl<N: Dim, M: Dim, D: Dim, P: Dim> Backward<N, M, D, P>
@@ -38,6 +67,7 @@ where
             v1: OVector::zeros_generic(dims.n, U1),
             q2: OMatrix::zeros_generic(dims.d, dims.d),
             q1: OVector::zeros_generic(dims.d, U1),
+            precise: true,
         }
     }
 
@@ -121,6 +151,7 @@ where
         // M V2 = V2 − WᵀW;  v = V2 f + V1, M v = v − Wᵀ L_S⁻¹ Lᵀ v.
         let mut mv2 = &self.v2 - w.tr_mul(&w);
         symmetrize(&mut mv2);
+        self.precise &= kept_precision(n.value(), |i| self.v2[(i, i)], |i| mv2[(i, i)]);
         let v = &self.v2 * f_off + &self.v1;
         let wv = ls.lower_solve(l.tr_mul(&v));
         let mv = v - w.tr_mul(&wv);
@@ -139,13 +170,16 @@ where
     /// `K*ᵀ Σ*⁻¹ K* = Yᵀ Y`, `K*ᵀ Σ*⁻¹ k* = Yᵀ y`, and `Σ* = Zᵀ Z`, `Z = L_π⁻¹`.
     /// `V2` is the Schur complement of the positive semidefinite Hessian of
     /// `Q(x,u) − log ρ(u|x)` in `(x, u)`, so it stays positive semidefinite; it is
-    /// re-symmetrised at every step. The new value replaces `V_{t+1}` in `self`.
+    /// re-symmetrised at every step. The new value replaces `V_{t+1}` in `self`. With
+    /// `check_precision` (the V-APCD), the cancellation in `V2` is checked into
+    /// [`Backward::precise`].
     pub fn policy_and_value(
         &mut self,
         prior: &TypedPrior<N, M>,
         step: usize,
         policy: &mut LinearGaussianPolicy,
         value: &mut ValueFunctions,
+        check_precision: bool,
     ) -> Result<()> {
         let Dims { n, m, .. } = self.dims;
         let nv = n.value();
@@ -171,6 +205,14 @@ where
         // V2 = Qxx + KᵀS⁻¹K − YᵀY, V1 = Qx + KᵀS⁻¹k − Yᵀy.
         self.v2 = self.q2.generic_view((0, 0), (n, n)) + &prior.gain_quad - yb.tr_mul(&yb);
         symmetrize(&mut self.v2);
+        if check_precision {
+            // Against the prior's own term `KᵀS⁻¹K` at least: where nothing is observed from
+            // here on, `V2 = KᵀS⁻¹K − KᵀS⁻¹K = 0` up to `ε·KᵀS⁻¹K`, an error of the size of
+            // the prior's own rounding, not a loss.
+            let before = |i: usize| self.q2[(i, i)] + prior.gain_quad[(i, i)];
+            let after = |i: usize| self.v2[(i, i)] + prior.gain_quad[(i, i)];
+            self.precise &= kept_precision(nv, before, after);
+        }
         self.v1 = self.q1.generic_view((0, 0), (n, U1)) + &prior.gain_lin - yb.tr_mul(&yv);
         policy.set(
             step,

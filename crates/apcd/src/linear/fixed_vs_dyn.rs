@@ -10,8 +10,9 @@ use super::dims::{dyn_dims, size_table};
 use super::natural::natural_impl;
 use super::vanilla::vanilla_component_impl;
 use super::{
-    natural, vanilla_component, ActionMode, Emission, InitialState, LinearGaussianModel,
-    LinearGaussianParams, MixturePolicy, Noise, Prior, Rollout, Simulator, Transition,
+    natural, vanilla_component, vanilla_component_standard, ActionMode, Emission, InitialState,
+    LinearGaussianModel, LinearGaussianParams, MixturePolicy, Noise, Prior, Rollout, Simulator,
+    Transition,
 };
 use crate::demos::Demonstrations;
 use crate::steps::Steps;
@@ -167,8 +168,10 @@ fn fixed_size_recursions_equal_the_dyn_path() {
             );
         }
         for seq in 0..demos.len() {
-            let a = vanilla_component(&model, &demos, seq).unwrap();
-            let b = vanilla_component_impl(dyn_dims(n, m, p), &model, &demos, seq).unwrap();
+            let a = vanilla_component_standard(&model, &demos, seq).unwrap();
+            let b = vanilla_component_impl(dyn_dims(n, m, p), &model, &demos, seq)
+                .unwrap()
+                .0;
             let what = format!("V-APCD ({n}, {m}, {p}) sequence {seq}");
             close(&what, &[a.log_likelihood], &[b.log_likelihood]);
             for t in 0..=model.horizon() {

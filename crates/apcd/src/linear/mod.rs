@@ -13,6 +13,7 @@ mod natural;
 mod policy;
 mod simulate;
 mod solve;
+mod square_root;
 mod typed;
 mod vanilla;
 
@@ -33,7 +34,10 @@ pub use simulate::{
     simulate, tracking_costs, ActionDraws, ActionMode, BatchPolicy, Noise, PerColumn, Rollout,
     RunShape, Simulator,
 };
-pub use vanilla::{vanilla, vanilla_component, VanillaSolution};
+pub use vanilla::{
+    vanilla, vanilla_component, vanilla_component_square_root, vanilla_component_standard,
+    VanillaSolution, CANCELLATION_LIMIT,
+};
 
 #[cfg(test)]
 mod fixed_vs_dyn;

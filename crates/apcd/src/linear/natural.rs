@@ -184,7 +184,7 @@ where
         } else {
             pass.natural_q(&r2, &r1, tm.f.at(t), tm.f_off.at(t));
         }
-        pass.policy_and_value(tm.prior.at(t), t, &mut policy, &mut value)?;
+        pass.policy_and_value(tm.prior.at(t), t, &mut policy, &mut value, false)?;
     }
     Ok(NaturalSolution { policy, value })
 }

@@ -4,7 +4,8 @@ use std::sync::Arc;
 
 use nalgebra::{DefaultAllocator, Dim, OMatrix, OVector, U1};
 
-use super::backward::Backward;
+pub use super::backward::CANCELLATION_LIMIT;
+use super::backward::{kept_precision, Backward};
 use super::dims::{dispatch, Alloc, Dims};
 use super::emission::{EmissionFactor, EmissionTable};
 use super::model::LinearGaussianModel;
@@ -81,16 +82,71 @@ pub fn vanilla(model: &LinearGaussianModel, demos: &Demonstrations) -> Result<Va
 /// forward filter of the prior closed loop for the smoothing marginals and `log p(Z)`
 /// (docs/derivation.md §3.5).
 ///
+/// The standard form of §3.2–3.5 ([`vanilla_component_standard`]) runs first. Where it
+/// loses precision — a subtraction of §3.2, §3.3 or §3.5 cancels more than a factor
+/// [`CANCELLATION_LIMIT`] (near-exact features, broad initial covariances), or one of
+/// its matrices stops being positive definite — the component is computed again in the
+/// square-root information form of docs/derivation.md §3.7
+/// ([`vanilla_component_square_root`]), which subtracts nothing of the size of the
+/// precisions.
+///
 /// A component depends only on its own sequence, so a sweep over subsets of
 /// demonstrations can compute each once and mix them with [`MixturePolicy::new`].
 ///
 /// # Errors
-/// As [`vanilla`].
+/// As [`vanilla`]; the square-root form's error where both forms fail.
 pub fn vanilla_component(
     model: &LinearGaussianModel,
     demos: &Demonstrations,
     seq: usize,
 ) -> Result<VanillaComponent> {
+    match standard_with_check(model, demos, seq) {
+        Ok((c, true)) => Ok(c),
+        Ok(_) | Err(Error::NotPositiveDefinite { .. } | Error::Overflow { .. }) => {
+            vanilla_component_square_root(model, demos, seq)
+        }
+        Err(e) => Err(e),
+    }
+}
+
+/// The V-APCD component in the standard form of docs/derivation.md §3.2–3.5 only (no
+/// fallback; see [`vanilla_component`]).
+///
+/// # Errors
+/// As [`vanilla`].
+pub fn vanilla_component_standard(
+    model: &LinearGaussianModel,
+    demos: &Demonstrations,
+    seq: usize,
+) -> Result<VanillaComponent> {
+    standard_with_check(model, demos, seq).map(|(c, _)| c)
+}
+
+/// The V-APCD component in the square-root information form of docs/derivation.md §3.7
+/// (what [`vanilla_component`] falls back to): the same quantities as
+/// [`vanilla_component_standard`] in exact arithmetic, accurate for near-exact features
+/// and broad initial covariances, at a few times its cost.
+///
+/// # Errors
+/// As [`vanilla`]; an overflow names the model field of the most extreme scale.
+pub fn vanilla_component_square_root(
+    model: &LinearGaussianModel,
+    demos: &Demonstrations,
+    seq: usize,
+) -> Result<VanillaComponent> {
+    demos.check_fits(model.feature_dim(), model.horizon())?;
+    assert!(seq < demos.len(), "sequence {seq} out of range");
+    super::square_root::vanilla_component_square_root_impl(model, demos, seq)
+        .map_err(with_seq(seq))
+        .map_err(|e| e.with_overflow_cause(|| model.params().most_extreme_field()))
+}
+
+/// The standard form and whether it kept its precision ([`CANCELLATION_LIMIT`]).
+fn standard_with_check(
+    model: &LinearGaussianModel,
+    demos: &Demonstrations,
+    seq: usize,
+) -> Result<(VanillaComponent, bool)> {
     demos.check_fits(model.feature_dim(), model.horizon())?;
     assert!(seq < demos.len(), "sequence {seq} out of range");
     dispatch!(
@@ -102,19 +158,9 @@ pub fn vanilla_component(
     .map_err(|e| e.with_overflow_cause(|| model.params().most_extreme_field()))
 }
 
-pub(super) fn vanilla_component_impl<N: Dim, M: Dim, D: Dim, P: Dim>(
-    dims: Dims<N, M, D, P>,
-    model: &LinearGaussianModel,
-    demos: &Demonstrations,
-    seq: usize,
-) -> Result<VanillaComponent>
-where
-    DefaultAllocator: Alloc<N, M, D, P>,
-{
-    let horizon = model.horizon();
-    let tm = TypedModel::new(dims, model);
-    let mut table = EmissionTable::new(dims, model, demos);
-    let with_seq = |e: Error| match e {
+/// Adds "(sequence `seq`)" to what a recursion error names.
+fn with_seq(seq: usize) -> impl Fn(Error) -> Error + Copy {
+    move |e: Error| match e {
         Error::NotPositiveDefinite { what, step } => Error::NotPositiveDefinite {
             what: format!("{what} (sequence {seq})"),
             step,
@@ -125,7 +171,22 @@ where
             cause,
         },
         e => e,
-    };
+    }
+}
+
+pub(super) fn vanilla_component_impl<N: Dim, M: Dim, D: Dim, P: Dim>(
+    dims: Dims<N, M, D, P>,
+    model: &LinearGaussianModel,
+    demos: &Demonstrations,
+    seq: usize,
+) -> Result<(VanillaComponent, bool)>
+where
+    DefaultAllocator: Alloc<N, M, D, P>,
+{
+    let horizon = model.horizon();
+    let tm = TypedModel::new(dims, model);
+    let mut table = EmissionTable::new(dims, model, demos);
+    let with_seq = with_seq(seq);
 
     // Backward pass: Q*_t, V*_t, π*_t.
     let mut pass = Backward::new(dims);
@@ -160,7 +221,7 @@ where
             )
             .map_err(with_seq)?;
         }
-        pass.policy_and_value(tm.prior.at(t), t, &mut policy, &mut value)
+        pass.policy_and_value(tm.prior.at(t), t, &mut policy, &mut value, true)
             .map_err(with_seq)?;
     }
 
@@ -181,12 +242,16 @@ where
             filter.predict(&tm, t);
         }
     }
-    Ok(VanillaComponent {
-        policy,
-        value,
-        marginals,
-        log_likelihood,
-    })
+    let precise = pass.precise && filter.precise;
+    Ok((
+        VanillaComponent {
+            policy,
+            value,
+            marginals,
+            log_likelihood,
+        },
+        precise,
+    ))
 }
 
 /// `r1 = −G_oᵀ R_oo⁻¹ (z_o − g_o)` (docs/derivation.md §3.1) into `r1`, with `resid` as
@@ -222,6 +287,9 @@ where
     cov: OMatrix<f64, N, N>,
     /// The innovation of step `t`'s features, if any, for the prediction to `t + 1`.
     innovation: Option<Innovation<N, M, P>>,
+    /// Whether the prediction's and the smoothing's subtractions so far kept their
+    /// precision (docs/derivation.md §3.7).
+    precise: bool,
 }
 
 /// What the prediction needs of step `t`'s conditioning on its features.
@@ -252,6 +320,7 @@ where
             mean: tm.m0.clone(),
             cov: tm.p0.clone(),
             innovation: None,
+            precise: true,
         }
     }
 
@@ -314,9 +383,13 @@ where
             let c = &cl.a * &inn.pht + &cl.fu_s * &inn.gut;
             let u = inn.ly.lower_solve(c.transpose());
             mean.gemv_tr(1.0, &u, &inn.w, 1.0);
+            let before = cov.diagonal();
             cov.gemm_tr(-1.0, &u, &u, 1.0);
+            symmetrize(&mut cov);
+            self.precise &= kept_precision(cov.nrows(), |i| before[i], |i| cov[(i, i)]);
+        } else {
+            symmetrize(&mut cov);
         }
-        symmetrize(&mut cov);
         self.mean = mean;
         self.cov = cov;
     }
@@ -335,7 +408,7 @@ where
     /// When `P⁻` is singular to rounding (its Cholesky factorisation meets a non-positive
     /// pivot), `(I + P⁻V2) [C | μ] = [P⁻ | y]` is solved by [`solve_two`] instead.
     fn smoothing_marginal(
-        &self,
+        &mut self,
         value: &ValueFunctions,
         step: usize,
         out: &mut Marginals,
@@ -343,18 +416,21 @@ where
         let n = self.dims.n;
         let v2 = OMatrix::<f64, N, N>::from_column_slice_generic(n, n, value.hessian_slice(step));
         let v1 = OVector::<f64, N>::from_column_slice_generic(n, U1, value.gradient_slice(step));
-        let (mu, c) = smoothing_moments(&self.mean, &self.cov, &v2, &v1, step)?;
+        let (mu, c, precise) = smoothing_moments(&self.mean, &self.cov, &v2, &v1, step)?;
+        self.precise &= precise;
         out.set(step, mu.as_slice(), c.as_slice());
         Ok(())
     }
 }
 
-/// A Gaussian's mean and covariance `(μ, C)`.
-type Moments<N> = (OVector<f64, N>, OMatrix<f64, N, N>);
+/// A Gaussian's mean and covariance `(μ, C)`, and whether they kept their precision.
+type Moments<N> = (OVector<f64, N>, OMatrix<f64, N, N>, bool);
 
 /// The moments `(μ, C)` of `N(x; m⁻, P⁻) exp(−½xᵀV2x − V1ᵀx)`, by the Cholesky factor of
 /// `P⁻` or, for `P⁻` singular to rounding, by [`solve_two`] (see
-/// [`Filter::smoothing_marginal`]); `C` symmetric.
+/// [`Filter::smoothing_marginal`]); `C` symmetric. Also whether the subtractions kept
+/// their precision (docs/derivation.md §3.7): in the covariance `P⁻_ii ≤ 10⁶ C_ii`, in the
+/// mean `(P⁻V1)_i² ≤ 10¹² (μ_i² + C_ii)`, for every `i`.
 fn smoothing_moments<N: Dim>(
     mean: &OVector<f64, N>,
     cov: &OMatrix<f64, N, N>,
@@ -384,7 +460,7 @@ where
         None => {
             let mut a = cov * v2 + OMatrix::<f64, N, N>::identity_generic(n, n);
             let mut c = cov.clone();
-            let mut mu = y;
+            let mut mu = y.clone();
             if !solve_two(&mut a, &mut c, &mut mu) {
                 return Err(Error::not_pd("I + P⁻ V2 (smoothing)", Some(step)));
             }
@@ -392,7 +468,15 @@ where
         }
     };
     symmetrize(&mut c);
-    Ok((mu, c))
+    let n = n.value();
+    const LIMIT2: f64 = CANCELLATION_LIMIT * CANCELLATION_LIMIT;
+    let precise = kept_precision(n, |i| cov[(i, i)], |i| c[(i, i)])
+        && (0..n).fold(true, |ok, i| {
+            // P⁻V1 = m⁻ − y.
+            let pv = mean[i] - y[i];
+            ok & (pv * pv <= LIMIT2 * (mu[i] * mu[i] + c[(i, i)]))
+        });
+    Ok((mu, c, precise))
 }
 
 #[cfg(test)]
@@ -445,7 +529,7 @@ mod tests {
             assert!(Chol::new(regular.clone()).is_some());
             assert!(Chol::new(singular.clone()).is_none());
             for p in [regular, singular] {
-                let (mu, c) = smoothing_moments(&m, &p, &v2, &v1, 0).unwrap();
+                let (mu, c, _) = smoothing_moments(&m, &p, &v2, &v1, 0).unwrap();
                 let (mu_ref, c_ref) = pseudo_observation(&m, &p, &v2, &v1);
                 let scale = 1.0 + c_ref.amax() + mu_ref.amax();
                 assert!(
