@@ -113,6 +113,74 @@ fn bench(c: &mut Criterion) {
         b.iter(|| apcd::linear::natural(&lm, &fifty).unwrap())
     });
     g.finish();
+    bench_panda(c);
+}
+
+/// The Franka Panda of `examples/panda` (`panda_link0 → panda_hand`, 7 joints: state 14,
+/// action 7, features the hand position, 3), `T = 1000`: one linearisation of the serial
+/// arm about a trajectory against the exact linear V-APCD pass of the same sizes on it —
+/// together one Gauss–Newton iteration (docs/nonlinear.md §9.3, §9.9).
+fn bench_panda(c: &mut Criterion) {
+    let urdf =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../examples/panda/panda.urdf");
+    let chain = apcd_formats::urdf::read_urdf(&urdf)
+        .unwrap()
+        .chain("panda_link0", "panda_hand", &urdf)
+        .unwrap();
+    let arm =
+        apcd::nonlinear::SerialArm::new(chain, vec![apcd::nonlinear::ArmFeature::Position], 0.005)
+            .unwrap();
+    let q0 = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
+    let mut m0 = DVector::zeros(14);
+    m0.rows_mut(0, 7).copy_from(&DVector::from_row_slice(&q0));
+    let model = NonlinearModel::new(NonlinearParams {
+        horizon: T,
+        functions: Arc::new(arm.clone()),
+        initial: InitialState {
+            mean: m0,
+            cov: DMatrix::identity(14, 14) * 1e-6,
+        },
+        process_cov: Steps::Constant(DMatrix::identity(14, 14) * 1e-6),
+        prior: Prior {
+            gain: Steps::Constant(DMatrix::zeros(7, 14)),
+            offset: Steps::Constant(DVector::zeros(7)),
+            cov: Steps::Constant(DMatrix::identity(7, 7)),
+        },
+        feature_cov: Steps::Constant(DMatrix::identity(3, 3) * 1e-5),
+    })
+    .unwrap();
+    // A swinging trajectory and its hand positions as the demonstration.
+    let xi: Vec<DVector<f64>> = (0..=T)
+        .map(|t| {
+            let s = t as f64 * 0.005;
+            let mut v = DVector::zeros(21);
+            for j in 0..7 {
+                v[j] = q0[j] + 0.3 * (s + j as f64).sin();
+                v[7 + j] = 0.3 * (s + j as f64).cos();
+            }
+            v
+        })
+        .collect();
+    let f = model.functions();
+    let seq = xi
+        .iter()
+        .map(|v| {
+            let mut z = [0.0; 3];
+            f.feature(0, &v.as_slice()[..14], &v.as_slice()[14..], &mut z);
+            z.iter().map(|&x| Some(x)).collect()
+        })
+        .collect();
+    let demos = Demonstrations::new(3, vec![seq]).unwrap();
+    let mut g = c.benchmark_group("panda");
+    g.sample_size(10);
+    g.bench_function("linearise Panda T=1000", |b| {
+        b.iter(|| model.linear_model(model.linearise(&xi).unwrap()).unwrap())
+    });
+    let lm = model.linear_model(model.linearise(&xi).unwrap()).unwrap();
+    g.bench_function("linear V-APCD of the linearised Panda T=1000", |b| {
+        b.iter(|| apcd::linear::vanilla_component(&lm, &demos, 0).unwrap())
+    });
+    g.finish();
 }
 
 criterion_group!(benches, bench);
