@@ -468,10 +468,37 @@ impl Parser<'_> {
 /// An array read from an `.npy` file: its shape and its entries in C order.
 pub type Array<T> = (Vec<usize>, Vec<T>);
 
+/// Where the header of an `.npy` file ends (where its data start), from the file's first
+/// bytes (at least 12, or the whole file): the length of `prefix` if they are not the
+/// start of a header of a known version ([`parse_header`] then says what is wrong).
+pub(crate) fn header_end(prefix: &[u8]) -> u64 {
+    let fallback = prefix.len() as u64;
+    let Some(rest) = prefix.strip_prefix(MAGIC) else {
+        return fallback;
+    };
+    let width = match rest {
+        [1, 0, ..] => 2,
+        [2 | 3, 0, ..] => 4,
+        _ => return fallback,
+    };
+    match rest.get(2..2 + width) {
+        Some(len) => {
+            let len = len.iter().rev().fold(0u64, |acc, &b| acc << 8 | b as u64);
+            (MAGIC.len() + 2 + width) as u64 + len
+        }
+        None => fallback,
+    }
+}
+
 /// The shape, after checking that the data after the header have the size it needs and
 /// that every dimension fits a `usize`.
 fn checked_shape(h: &Header, bytes: &[u8]) -> Result<Vec<usize>, NpyError> {
-    let held = (bytes.len() - h.data_start) as u64;
+    checked_shape_held(h, (bytes.len() - h.data_start) as u64)
+}
+
+/// [`checked_shape`] for `held` bytes of data after the header (the file need not be in
+/// memory).
+pub(crate) fn checked_shape_held(h: &Header, held: u64) -> Result<Vec<usize>, NpyError> {
     let count = h.shape.iter().try_fold(1u64, |a, &k| a.checked_mul(k));
     let needed = count.and_then(|c| c.checked_mul(h.item));
     let shape: Option<Vec<usize>> = h.shape.iter().map(|&k| usize::try_from(k).ok()).collect();
@@ -499,7 +526,7 @@ fn size_error(h: &Header, needed: Option<u64>, held: u64) -> NpyError {
 
 /// The entries `raw` (in the file's order) in C order: a Fortran-order array's entries
 /// reordered, a C-order array's returned as they are.
-fn c_order<T: Copy>(shape: &[usize], raw: Vec<T>, fortran: bool) -> Vec<T> {
+pub(crate) fn c_order<T: Copy>(shape: &[usize], raw: Vec<T>, fortran: bool) -> Vec<T> {
     if !fortran || shape.len() < 2 || raw.is_empty() {
         return raw;
     }

@@ -250,7 +250,7 @@ const SHOWN_NAME: usize = 40;
 
 /// An entry name for a message: at most [`SHOWN_NAME`] characters, then `…` (a corrupt
 /// central directory can give a name of 64 KiB of binary).
-fn shown(name: &str) -> String {
+pub(crate) fn shown(name: &str) -> String {
     let mut s: String = name.chars().take(SHOWN_NAME).collect();
     if s.len() < name.len() {
         s.push('…');
@@ -345,7 +345,7 @@ pub(crate) fn npy_strings(items: &[&str]) -> Vec<u8> {
 
 /// The strings of a `.npy` array of byte strings (`|S<k>`, one dimension), `None` if the
 /// bytes are not such an array.
-fn parse_npy_strings(b: &[u8]) -> Option<Vec<String>> {
+pub(crate) fn parse_npy_strings(b: &[u8]) -> Option<Vec<String>> {
     let h = npy::parse_header(b).ok()?;
     let width = h
         .descr

@@ -192,6 +192,22 @@ pub(crate) fn diagnose(
 ) -> Option<FormatError> {
     let bytes = crate::io::without_bom(bytes);
     let top: Top = serde_json::from_slice(bytes).ok()?;
+    diagnose_top(top, path, reader, context)
+}
+
+/// [`diagnose`] of a file read from `r` (its byte-order mark skipped), streamed.
+pub(crate) fn diagnose_reader(
+    r: impl std::io::Read,
+    path: &Path,
+    reader: Reader,
+    context: Context,
+) -> Option<FormatError> {
+    let top: Top = serde_json::from_reader(r).ok()?;
+    diagnose_top(top, path, reader, context)
+}
+
+/// [`diagnose`] of the fields read.
+fn diagnose_top(top: Top, path: &Path, reader: Reader, context: Context) -> Option<FormatError> {
     fn text(v: &Option<serde_json::Value>) -> Option<&str> {
         v.as_ref().and_then(serde_json::Value::as_str)
     }

@@ -1020,53 +1020,73 @@ pub(crate) fn read_solution(
     model: Option<&linear::LinearGaussianModel>,
     nonlinear_file: bool,
 ) -> PyResult<Solution> {
-    let loaded = py.detach(|| -> apcd_formats::Result<(PolicyFile, LoadedPolicy)> {
-        let file = if nonlinear_file {
-            apcd_formats::nonlinear::read_nonlinear_policy_file(path)?
-        } else {
-            apcd_formats::linear::read_policy(path)?
-        };
-        let own;
-        let model = match model {
-            Some(m) => m,
-            None => {
-                let (h, n, m) = match &file {
-                    PolicyFile::Natural(p) => (p.horizon, p.state_dim, p.action_dim),
-                    PolicyFile::Vanilla(p) => (p.horizon, p.state_dim, p.action_dim),
-                };
-                // Dimensions of zero fail here, as the file's own fields.
-                own = shape_model(h, n, m).map_err(|source| apcd_formats::FormatError::Model {
+    let loaded = py.detach(
+        || -> apcd_formats::Result<(LoadedPolicy, Option<ValueFunctions>)> {
+            // A model of the file's own sizes, when none is given. Dimensions of zero fail
+            // here, as the file's own fields.
+            let own = |h: usize, n: usize, m: usize| {
+                shape_model(h, n, m).map_err(|source| apcd_formats::FormatError::Model {
                     path: path.to_path_buf(),
                     source,
-                })?;
-                &own
-            }
-        };
-        let loaded = file.to_policy(model, path)?;
-        Ok((file, loaded))
-    });
-    let (file, loaded) = loaded.py()?;
-    Ok(match (file, loaded) {
-        (PolicyFile::Natural(f), LoadedPolicy::Natural(policy)) => {
-            let quads: Vec<Quadratic> = f
-                .steps
-                .iter()
-                .map(|s| Quadratic {
-                    hessian: DMatrix::from_fn(
-                        s.value_hessian.len(),
-                        s.value_hessian.len(),
-                        |i, j| s.value_hessian[i][j],
-                    ),
-                    gradient: DVector::from_vec(s.value_gradient.clone()),
                 })
-                .collect();
-            Solution::Natural(NaturalSolution {
-                policy,
-                value: ValueFunctions::from_quadratics(&quads),
-            })
-        }
-        (_, LoadedPolicy::Vanilla(policy)) => Solution::Vanilla(VanillaSolution { policy }),
-        _ => unreachable!("to_policy keeps the file's method"),
+            };
+            if !nonlinear_file {
+                // Read in one pass into the policy's arrays (issue 23 item 7).
+                let parts = match model {
+                    Some(m) => apcd_formats::linear::read_policy_parts_for(path, m)?,
+                    None => {
+                        let sizes = |h, n, m| own(h, n, m).map(|_| ());
+                        apcd_formats::linear::read_policy_parts(path, &sizes, &own)?
+                    }
+                };
+                return Ok((parts.policy, parts.value));
+            }
+            let file = if nonlinear_file {
+                apcd_formats::nonlinear::read_nonlinear_policy_file(path)?
+            } else {
+                apcd_formats::linear::read_policy(path)?
+            };
+            let own_model;
+            let model = match model {
+                Some(m) => m,
+                None => {
+                    let (h, n, m) = match &file {
+                        PolicyFile::Natural(p) => (p.horizon, p.state_dim, p.action_dim),
+                        PolicyFile::Vanilla(p) => (p.horizon, p.state_dim, p.action_dim),
+                    };
+                    own_model = own(h, n, m)?;
+                    &own_model
+                }
+            };
+            let loaded = file.to_policy(model, path)?;
+            let value = match &file {
+                PolicyFile::Natural(f) => {
+                    let quads: Vec<Quadratic> = f
+                        .steps
+                        .iter()
+                        .map(|s| Quadratic {
+                            hessian: DMatrix::from_fn(
+                                s.value_hessian.len(),
+                                s.value_hessian.len(),
+                                |i, j| s.value_hessian[i][j],
+                            ),
+                            gradient: DVector::from_vec(s.value_gradient.clone()),
+                        })
+                        .collect();
+                    Some(ValueFunctions::from_quadratics(&quads))
+                }
+                PolicyFile::Vanilla(_) => None,
+            };
+            Ok((loaded, value))
+        },
+    );
+    let (loaded, value) = loaded.py()?;
+    Ok(match loaded {
+        LoadedPolicy::Natural(policy) => Solution::Natural(NaturalSolution {
+            policy,
+            value: value.expect("a natural policy's value functions"),
+        }),
+        LoadedPolicy::Vanilla(policy) => Solution::Vanilla(VanillaSolution { policy }),
     })
 }
 
@@ -1458,13 +1478,38 @@ pub fn load_policy(
     path: PathBuf,
     model: Option<&Bound<'_, PyAny>>,
 ) -> PyResult<Py<PyAny>> {
-    let bytes = std::fs::read(&path).map_err(|source| {
-        crate::errors::format_error(apcd_formats::FormatError::Read {
-            path: path.clone(),
-            source,
-        })
-    })?;
-    let json = serde_json::from_slice::<serde_json::Value>(without_bom(&bytes)).ok();
+    // A `.npz` policy is linear-Gaussian and has no extras; a JSON one is looked at
+    // streamed (its "kind", its "iterations") and held whole only if it is a discrete or a
+    // nonlinear model's: a linear-Gaussian policy is read only by the one-pass reader.
+    let npz = apcd_formats::linear::is_npz(&path);
+    let peek = (!npz)
+        .then(|| apcd_formats::linear::peek_policy_file(&path))
+        .flatten();
+    let whole = peek
+        .as_ref()
+        .is_some_and(|p| p.nonlinear || p.kind.as_deref() == Some("discrete"));
+    let bytes = if !whole && !npz {
+        // Read only to name a read error as before (the file may have gone).
+        std::fs::metadata(&path).map_err(|source| {
+            crate::errors::format_error(apcd_formats::FormatError::Read {
+                path: path.clone(),
+                source,
+            })
+        })?;
+        Vec::new()
+    } else if npz {
+        Vec::new()
+    } else {
+        std::fs::read(&path).map_err(|source| {
+            crate::errors::format_error(apcd_formats::FormatError::Read {
+                path: path.clone(),
+                source,
+            })
+        })?
+    };
+    let json = whole
+        .then(|| serde_json::from_slice::<serde_json::Value>(without_bom(&bytes)).ok())
+        .flatten();
     let is_discrete = json
         .as_ref()
         .and_then(|v| v.get("kind").and_then(|k| k.as_str()))

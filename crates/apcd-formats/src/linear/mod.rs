@@ -18,6 +18,8 @@ mod demos;
 pub(crate) mod model;
 pub(crate) mod policy;
 mod policy_arrays;
+pub(crate) mod policy_read;
+pub use policy_read::{peek_policy_file, PolicyPeek};
 mod rollout;
 
 pub use crate::sequences::DemoFormat;
@@ -28,9 +30,10 @@ pub use demos::{
 pub(crate) use model::linear_gaussian_params;
 pub use model::{encode_model, read_model, write_model};
 pub use policy::{
-    is_npz, parse_policy, read_policy, read_policy_for, write_policy, LoadedPolicy,
-    NaturalPolicyFile, NaturalStep, PolicyFile, VanillaComponentFile, VanillaPolicyFile,
-    VanillaStep,
+    is_npz, parse_policy, read_policy, read_policy_bytes_for, read_policy_bytes_parts,
+    read_policy_for, read_policy_parts, read_policy_parts_for, write_policy, LoadedPolicy,
+    NaturalPolicyFile, NaturalStep, PolicyFile, PolicyParts, VanillaComponentFile,
+    VanillaPolicyFile, VanillaStep,
 };
 pub use policy_arrays::{ComponentSlots, PolicyArrays, PolicyMethod};
 pub use rollout::{

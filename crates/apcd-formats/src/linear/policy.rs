@@ -11,6 +11,7 @@ use apcd::linear::{
 };
 
 use super::policy_arrays::PolicyArrays;
+use super::policy_read::{read_bytes, read_path, Target};
 use crate::atomic::write_atomic_with;
 use crate::error::{FormatError, Location, Result};
 use crate::policy_kind::{self, Context, Reader};
@@ -225,23 +226,23 @@ impl LoadedPolicy {
 }
 
 /// Relative tolerance for the symmetry of covariances read back (as for model files).
-const SYMMETRY_RTOL: f64 = 1e-9;
+pub(super) const SYMMETRY_RTOL: f64 = 1e-9;
 
 /// Reads the fields of one component (or of a natural policy) back, with errors naming
 /// the field, the step and the component. This is the one validation of a policy file,
 /// JSON or `.npz` ([`PolicyFile::to_policy`]): shapes against the model, finite numbers
 /// (a `.npz` array can hold NaN or infinity, JSON cannot), symmetric positive definite
 /// `cov`, symmetric positive semidefinite `state_cov`.
-struct Back<'a> {
-    path: &'a Path,
+pub(super) struct Back<'a> {
+    pub(super) path: &'a Path,
     /// The vanilla component, `None` for a natural policy.
-    component: Option<usize>,
+    pub(super) component: Option<usize>,
     /// Whether the file is a `.npz` archive: fields are then named by their array
     /// (`gain at step 2, component 1`), in JSON by their path (`components[1].gain at
     /// step 2`).
-    npz: bool,
-    n: usize,
-    m: usize,
+    pub(super) npz: bool,
+    pub(super) n: usize,
+    pub(super) m: usize,
 }
 
 /// The first entry of `values` that is not a finite number, with its index.
@@ -250,7 +251,12 @@ fn first_non_finite(values: impl IntoIterator<Item = f64>) -> Option<(usize, f64
 }
 
 impl Back<'_> {
-    fn err(&self, field: &str, step: Option<usize>, message: impl Into<String>) -> FormatError {
+    pub(super) fn err(
+        &self,
+        field: &str,
+        step: Option<usize>,
+        message: impl Into<String>,
+    ) -> FormatError {
         let location = match (self.component, self.npz) {
             (Some(c), true) => Location::Field {
                 field: field.to_string(),
@@ -420,7 +426,7 @@ impl Back<'_> {
         Ok(Gaussian { mean, cov })
     }
 
-    fn step_count(&self, found: usize, horizon: usize) -> Result<()> {
+    pub(super) fn step_count(&self, found: usize, horizon: usize) -> Result<()> {
         if found != horizon + 1 {
             return Err(self.err(
                 "steps",
@@ -551,13 +557,146 @@ impl PolicyFile {
     }
 }
 
-/// Reads a policy file and converts it for `model` ([`read_policy`], then
-/// [`PolicyFile::to_policy`]).
+/// Reads a policy file and converts it for `model`: the result, the checks and the
+/// messages of [`read_policy`] followed by [`PolicyFile::to_policy`], read in one pass
+/// straight into the policy's arrays (a `.npz` archive member by member, JSON streamed step
+/// by step; docs/derivation.md §6.1): at its peak the reader holds the policy and a few
+/// fixed buffers, not the file nor a tree of its numbers.
 ///
 /// # Errors
-/// As both.
+/// As [`read_policy`] and [`PolicyFile::to_policy`].
 pub fn read_policy_for(path: &Path, model: &LinearGaussianModel) -> Result<LoadedPolicy> {
-    read_policy_in(path, Context::Model)?.to_policy(model, path)
+    match read_path(path, &Target::Model(model), false, Context::Model)? {
+        Some(r) => Ok(r.policy),
+        // Not reached: read for a model, the sizes are the model's.
+        None => read_policy_in(path, Context::Model)?.to_policy(model, path),
+    }
+}
+
+/// [`read_policy_for`] of the bytes of a policy file (`path` names it in messages and, by
+/// its extension, tells a `.npz` archive).
+///
+/// # Errors
+/// As [`read_policy_for`].
+pub fn read_policy_bytes_for(
+    bytes: &[u8],
+    path: &Path,
+    model: &LinearGaussianModel,
+) -> Result<LoadedPolicy> {
+    match read_bytes(bytes, path, &Target::Model(model), false, Context::Model)? {
+        Some(r) => Ok(r.policy),
+        None => read_bytes_as_tree(bytes, path, Context::Model)?.to_policy(model, path),
+    }
+}
+
+/// [`read_policy_for`], keeping the value functions of a natural policy.
+///
+/// # Errors
+/// As [`read_policy_for`].
+pub fn read_policy_parts_for(path: &Path, model: &LinearGaussianModel) -> Result<PolicyParts> {
+    match read_path(path, &Target::Model(model), true, Context::Model)? {
+        Some(r) => Ok(PolicyParts {
+            policy: r.policy,
+            value: r.value,
+        }),
+        None => tree_parts(read_policy_in(path, Context::Model)?, path, &|_, _, _| {
+            Ok(model.clone())
+        }),
+    }
+}
+
+/// A policy file read by itself in one pass ([`read_policy_parts`]): the library's policy
+/// and, for a natural policy, its value functions `V•_t`.
+#[derive(Debug, Clone)]
+pub struct PolicyParts {
+    /// The policy.
+    pub policy: LoadedPolicy,
+    /// `V•_t` of a natural policy (`None` for a vanilla one: each component has its own).
+    pub value: Option<ValueFunctions>,
+}
+
+/// Reads a policy file by itself (no model): its own horizon and dimensions are checked by
+/// `sizes` (e.g. that a model of them can exist; an error of `sizes` is reported after
+/// the file's structure, before its numbers), then every check of [`read_policy_for`]
+/// against those sizes. Read in one pass as [`read_policy_for`]; a JSON file whose
+/// `horizon`, `state_dim` and `action_dim` come after its steps (not as `apcd learn`
+/// writes them) is read as a tree ([`read_policy`], then [`PolicyFile::to_policy`]).
+///
+/// # Errors
+/// As [`read_policy_for`], and those of `sizes`.
+pub fn read_policy_parts(
+    path: &Path,
+    sizes: &dyn Fn(usize, usize, usize) -> Result<()>,
+    model_of: &dyn Fn(usize, usize, usize) -> Result<LinearGaussianModel>,
+) -> Result<PolicyParts> {
+    if let Some(r) = read_path(path, &Target::File(sizes), true, Context::File)? {
+        return Ok(PolicyParts {
+            policy: r.policy,
+            value: r.value,
+        });
+    }
+    tree_parts(read_policy_in(path, Context::File)?, path, model_of)
+}
+
+/// [`read_policy_parts`] of the bytes of a policy file.
+///
+/// # Errors
+/// As [`read_policy_parts`].
+pub fn read_policy_bytes_parts(
+    bytes: &[u8],
+    path: &Path,
+    sizes: &dyn Fn(usize, usize, usize) -> Result<()>,
+    model_of: &dyn Fn(usize, usize, usize) -> Result<LinearGaussianModel>,
+) -> Result<PolicyParts> {
+    if let Some(r) = read_bytes(bytes, path, &Target::File(sizes), true, Context::File)? {
+        return Ok(PolicyParts {
+            policy: r.policy,
+            value: r.value,
+        });
+    }
+    tree_parts(
+        read_bytes_as_tree(bytes, path, Context::File)?,
+        path,
+        model_of,
+    )
+}
+
+/// The bytes of a policy file as a [`PolicyFile`].
+fn read_bytes_as_tree(bytes: &[u8], path: &Path, context: Context) -> Result<PolicyFile> {
+    if is_npz(path) {
+        Ok(PolicyArrays::from_npz(bytes, path)?.to_file())
+    } else {
+        parse_policy_in(bytes, path, context)
+    }
+}
+
+/// [`PolicyParts`] of a file read as a tree, for the model `model_of` gives of its sizes.
+fn tree_parts(
+    file: PolicyFile,
+    path: &Path,
+    model_of: &dyn Fn(usize, usize, usize) -> Result<LinearGaussianModel>,
+) -> Result<PolicyParts> {
+    let (h, n, m) = match &file {
+        PolicyFile::Natural(p) => (p.horizon, p.state_dim, p.action_dim),
+        PolicyFile::Vanilla(p) => (p.horizon, p.state_dim, p.action_dim),
+    };
+    let model = model_of(h, n, m)?;
+    let policy = file.to_policy(&model, path)?;
+    let value = match &file {
+        PolicyFile::Natural(f) => {
+            let quads: Vec<Quadratic> = f
+                .steps
+                .iter()
+                .map(|s| Quadratic {
+                    hessian: DMatrix::from_fn(n, n, |i, j| s.value_hessian[i][j]),
+                    gradient: DVector::from_vec(s.value_gradient.clone()),
+                })
+                .collect();
+            Some(ValueFunctions::from_quadratics(&quads))
+        }
+        PolicyFile::Vanilla(_) => None,
+    };
+    Ok(PolicyParts { policy, value })
 }
 
 /// Writes a policy file atomically: a `.npz` archive if `path` ends in `.npz`

@@ -19,11 +19,15 @@ use apcd::linear::{
     natural, vanilla, Emission, InitialState, LinearGaussianModel, LinearGaussianParams, Prior,
     Transition,
 };
+use apcd::linear::{Quadratic, ValueFunctions};
 use apcd::{Demonstrations, Steps};
 use apcd_formats::discrete::{
     parse_demonstrations as parse_symbol_demonstrations, parse_policy as parse_discrete_policy,
 };
-use apcd_formats::linear::{parse_feature_table, parse_policy, PolicyArrays};
+use apcd_formats::linear::{
+    is_npz, parse_feature_table, parse_policy, read_policy_bytes_for, read_policy_bytes_parts,
+    LoadedPolicy, PolicyArrays, PolicyFile,
+};
 use apcd_formats::{parse_model, DemoFormat, FormatError, Model};
 use nalgebra::{DMatrix, DVector};
 use rand::{RngExt, SeedableRng};
@@ -715,5 +719,180 @@ fn npz_policy_files() {
             file.to_policy(&model, path)?;
         }
         Ok(())
+    });
+}
+
+// ---------------------------------------------------------------------------------------
+// The one-pass reader (`read_policy_for`, `read_policy_parts`) against the tree reader
+// (`parse_policy` / `PolicyArrays::from_npz`, then `PolicyFile::to_policy`): the same
+// policy, or the same error.
+// ---------------------------------------------------------------------------------------
+
+/// A message without serde's position (` at line L column C`): the tree reader's errors
+/// of the fields had none, the one-pass reader's may.
+fn without_position(s: &str) -> String {
+    match s.rfind(" at line ") {
+        Some(i)
+            if s[i + 9..]
+                .split(" column ")
+                .all(|p| !p.is_empty() && p.bytes().all(|b| b.is_ascii_digit())) =>
+        {
+            s[..i].to_string()
+        }
+        _ => s.to_string(),
+    }
+}
+
+/// Whether two policies read back are the same, number for number.
+fn same_policy(a: &LoadedPolicy, b: &LoadedPolicy) -> bool {
+    match (a, b) {
+        (LoadedPolicy::Natural(a), LoadedPolicy::Natural(b)) => a == b,
+        (LoadedPolicy::Vanilla(a), LoadedPolicy::Vanilla(b)) => {
+            a.components().len() == b.components().len()
+                && a.components().iter().zip(b.components()).all(|(x, y)| {
+                    x.policy == y.policy
+                        && x.value == y.value
+                        && x.marginals == y.marginals
+                        && x.log_likelihood.to_bits() == y.log_likelihood.to_bits()
+                })
+        }
+        _ => false,
+    }
+}
+
+/// The value functions of a natural policy file read as a tree.
+fn tree_value(file: &PolicyFile) -> Option<ValueFunctions> {
+    let PolicyFile::Natural(f) = file else {
+        return None;
+    };
+    let quads: Vec<Quadratic> = f
+        .steps
+        .iter()
+        .map(|s| Quadratic {
+            hessian: DMatrix::from_fn(s.value_hessian.len(), s.value_hessian.len(), |i, j| {
+                s.value_hessian[i][j]
+            }),
+            gradient: DVector::from_vec(s.value_gradient.clone()),
+        })
+        .collect();
+    Some(ValueFunctions::from_quadratics(&quads))
+}
+
+/// The one-pass reader of `input` against the tree reader, for a model of the file's own
+/// sizes (as Python's `load_policy` without a model) and for `model`: the same policy and
+/// value functions, or errors that say the same (up to serde's position). The result is
+/// the one-pass reader's by itself.
+fn agree(input: &[u8], path: &Path, model: &LinearGaussianModel) -> Result<(), FormatError> {
+    type Read = Result<LoadedPolicy, String>;
+    let tree = |b: &[u8]| -> Result<PolicyFile, FormatError> {
+        if is_npz(path) {
+            Ok(PolicyArrays::from_npz(b, path)?.to_file())
+        } else {
+            parse_policy(b, path)
+        }
+    };
+    let no_model = || FormatError::Read {
+        path: path.to_path_buf(),
+        source: std::io::Error::other("no model of these sizes"),
+    };
+    // A model of the file's sizes, if they are small enough to build one (a mutated file
+    // can declare any size).
+    let shape_model = |h: usize, n: usize, m: usize| {
+        (h <= 1000 && n <= 100 && m <= 100)
+            .then(|| shape_model(h, n, m))
+            .flatten()
+    };
+    let sizes = |h, n, m| shape_model(h, n, m).map(|_| ()).ok_or_else(no_model);
+    let model_of = |h, n, m| shape_model(h, n, m).ok_or_else(no_model);
+    let text = |e: FormatError| without_position(&e.to_string());
+    let check = |what: &str, old: Read, new: Read| {
+        let same = match (&old, &new) {
+            (Ok(a), Ok(b)) => same_policy(a, b),
+            (Err(a), Err(b)) => a == b,
+            _ => false,
+        };
+        // serde's derived structs also took an array of the fields' values in order
+        // (`[gain, offset, …]` for a step); the one-pass reader takes the objects of the
+        // layout only.
+        let array_for_struct =
+            matches!(&new, Err(e) if e.contains("invalid type: sequence, expected struct"));
+        if !same && array_for_struct {
+            return;
+        }
+        let show = |r: &Read| match r {
+            Ok(_) => "Ok".to_string(),
+            Err(e) => e.clone(),
+        };
+        assert!(
+            same,
+            "{what}: the tree reader gives {:?}, the one-pass reader {:?}",
+            show(&old),
+            show(&new)
+        );
+    };
+    // Read by itself.
+    let file = tree(input);
+    let new = read_policy_bytes_parts(input, path, &sizes, &model_of);
+    let old = match &file {
+        Err(e) => Some(Err(e.to_string())),
+        Ok(f) => {
+            let (h, n, m) = match f {
+                PolicyFile::Natural(p) => (p.horizon, p.state_dim, p.action_dim),
+                PolicyFile::Vanilla(p) => (p.horizon, p.state_dim, p.action_dim),
+            };
+            shape_model(h, n, m).map(|model| f.to_policy(&model, path).map_err(text))
+        }
+    };
+    if let Some(old) = old {
+        let old = old.map_err(|e| without_position(&e));
+        if let (Ok(_), Ok(parts)) = (&old, &new) {
+            let old_value = file.as_ref().ok().and_then(tree_value);
+            assert!(
+                parts.value == old_value,
+                "by itself: the value functions differ"
+            );
+        }
+        let new = match &new {
+            Ok(p) => Ok(p.policy.clone()),
+            Err(e) => Err(without_position(&e.to_string())),
+        };
+        check("by itself", old, new);
+    }
+    // For a model.
+    let old = tree(input)
+        .and_then(|f| f.to_policy(model, path))
+        .map_err(text);
+    let for_model = read_policy_bytes_for(input, path, model).map_err(text);
+    check("for the model", old, for_model);
+    new.map(|_| ())
+}
+
+/// The one-pass JSON reader agrees with the tree reader on mutated policy files.
+#[test]
+fn one_pass_json_policies_agree_with_the_tree_reader() {
+    let corpus = vec![
+        NATURAL_POLICY.as_bytes().to_vec(),
+        VANILLA_POLICY.as_bytes().to_vec(),
+    ];
+    let path = Path::new("p.json");
+    fuzz("policy-one-pass", &corpus, |b| {
+        // The natural seed's sizes for one input in two, the vanilla seed's otherwise.
+        let model = if b.len() % 2 == 0 {
+            shape_model(1, 2, 1)
+        } else {
+            shape_model(1, 1, 1)
+        };
+        agree(b, path, &model.unwrap())
+    });
+}
+
+/// The one-pass `.npz` reader agrees with the tree reader on mutated archives.
+#[test]
+fn one_pass_npz_policies_agree_with_the_tree_reader() {
+    let corpus = npz_corpus();
+    let path = Path::new("p.npz");
+    let model = shape_model(3, 2, 1).unwrap();
+    fuzz_with("policy-npz-one-pass", &corpus, mutate_npz, |b| {
+        agree(b, path, &model)
     });
 }

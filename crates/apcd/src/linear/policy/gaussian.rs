@@ -131,6 +131,45 @@ impl LinearGaussianPolicy {
         p
     }
 
+    /// A policy of contiguous column-major arrays, which become its storage (no copy):
+    /// `gains` holds `K*_t` (`m × n`) at `t·m·n`, `offsets` `k*_t` at `t·m`, `covs` `Σ*_t`
+    /// at `t·m²` and `chols` its lower Cholesky factor at `t·m²`, as
+    /// [`LinearGaussianStep::cov_cholesky`] gives it (the factor is not checked: a policy
+    /// file reader computes it with [`LinearGaussianStep::new`] while it checks the file).
+    ///
+    /// # Panics
+    /// If `n` or `m` is 0, the arrays are empty or their lengths are not those of one
+    /// number of steps.
+    pub fn from_column_major(
+        n: usize,
+        m: usize,
+        gains: Vec<f64>,
+        offsets: Vec<f64>,
+        covs: Vec<f64>,
+        chols: Vec<f64>,
+    ) -> Self {
+        assert!(
+            n > 0 && m > 0 && !offsets.is_empty() && offsets.len() % m == 0,
+            "a policy has at least one step"
+        );
+        let steps = offsets.len() / m;
+        assert!(
+            gains.len() == steps * m * n
+                && covs.len() == steps * m * m
+                && chols.len() == steps * m * m,
+            "arrays of one number of steps"
+        );
+        Self {
+            n,
+            m,
+            steps,
+            gains,
+            offsets,
+            covs,
+            chols,
+        }
+    }
+
     /// A policy of `steps` steps, all zero (to be filled with [`Self::set`]).
     pub(crate) fn zeros(n: usize, m: usize, steps: usize) -> Self {
         Self {

@@ -33,13 +33,16 @@ fn nan_of_overflow(v: f64, finite: impl FnOnce() -> bool) -> f64 {
 /// `μ + range(C)` the density of the non-degenerate part, `−∞` off it.
 #[derive(Debug, Clone)]
 pub(crate) enum LogDensity {
-    /// `C` positive definite: lower Cholesky factor `L`, the reciprocals of its diagonal
-    /// and `−½ (log det C + n log 2π)`.
+    /// `C` positive definite: the entries below the diagonal of its lower Cholesky factor
+    /// `L` (column by column, [`strict_lower`]), the reciprocals of its diagonal and
+    /// `−½ (log det C + n log 2π)`.
     Full {
         mean: DVector<f64>,
-        chol: DMatrix<f64>,
+        lower: Vec<f64>,
         inv_diag: DVector<f64>,
         constant: f64,
+        /// `‖L‖_F²` (for the pruning's guess, [`density_guess_factors`]).
+        frobenius2: f64,
     },
     /// `C` singular: eigenvectors and eigenvalues of its range, eigenvectors of its null space.
     Degenerate {
@@ -59,8 +62,9 @@ impl LogDensity {
             return LogDensity::Full {
                 mean: g.mean.clone(),
                 inv_diag: chol.diagonal().map(|d| 1.0 / d),
-                chol,
+                lower: strict_lower(&chol),
                 constant: -0.5 * (log_det + n as f64 * LN_2PI),
+                frobenius2: chol.norm_squared(),
             };
         }
         let n = g.cov.nrows();
@@ -122,32 +126,24 @@ impl LogDensity {
     pub(crate) fn eval_below(&self, n: usize, x: &[f64], r: &mut [f64], cut: f64) -> Option<f64> {
         let LogDensity::Full {
             mean,
-            chol,
+            lower,
             inv_diag,
             constant,
+            ..
         } = self
         else {
             return Some(self.eval_slice(n, x, r));
         };
-        let (l, r) = (chol.as_slice(), &mut r[..n]);
-        for ((v, &xv), &mi) in r.iter_mut().zip(&x[..n]).zip(mean.iter()) {
-            *v = xv - mi;
-        }
-        let mut ss = 0.0;
-        for i in 0..n {
-            r[i] *= inv_diag[i];
-            ss += r[i] * r[i];
-            if constant - 0.5 * ss < cut {
-                return None;
-            }
-            let ri = r[i];
-            for j in i + 1..n {
-                r[j] -= ri * l[j + n * i];
-            }
-        }
-        Some(nan_of_overflow(constant - 0.5 * ss, || {
-            x[..n].iter().all(|v| v.is_finite())
-        }))
+        full_below(
+            n,
+            mean.as_slice(),
+            lower,
+            inv_diag.as_slice(),
+            *constant,
+            x,
+            r,
+            cut,
+        )
     }
 
     /// [`LogDensity::eval_slice`] of a singular `C`, with `r` of length `n` as scratch.
@@ -201,45 +197,20 @@ impl LogDensity {
         match self {
             LogDensity::Full {
                 mean,
-                chol,
+                lower,
                 inv_diag,
                 constant,
-            } => {
-                let l = chol.as_slice();
-                let res = &mut res[..n * runs];
-                for ((row, x), &mi) in res
-                    .chunks_exact_mut(runs)
-                    .zip(xt.chunks_exact(runs))
-                    .zip(mean.iter())
-                {
-                    for (v, &xv) in row.iter_mut().zip(x) {
-                        *v = xv - mi;
-                    }
-                }
-                // Row i is final once scaled: its square joins the sum in the order
-                // i = 0, 1, ….
-                out.fill(0.0);
-                for i in 0..n {
-                    let (head, tail) = res.split_at_mut((i + 1) * runs);
-                    let ri = &mut head[i * runs..];
-                    let inv = inv_diag[i];
-                    for (v, o) in ri.iter_mut().zip(out.iter_mut()) {
-                        *v *= inv;
-                        *o += *v * *v;
-                    }
-                    for (j, rj) in (i + 1..n).zip(tail.chunks_exact_mut(runs)) {
-                        let lji = l[j + n * i];
-                        for (a, &c) in rj.iter_mut().zip(ri.iter()) {
-                            *a -= c * lji;
-                        }
-                    }
-                }
-                for (r, o) in out.iter_mut().enumerate() {
-                    *o = nan_of_overflow(constant - 0.5 * *o, || {
-                        xt.chunks_exact(runs).all(|row| row[r].is_finite())
-                    });
-                }
-            }
+                ..
+            } => full_rows(
+                n,
+                mean.as_slice(),
+                lower,
+                inv_diag.as_slice(),
+                *constant,
+                xt,
+                res,
+                out,
+            ),
             LogDensity::Degenerate {
                 mean,
                 range,
@@ -256,6 +227,115 @@ impl LogDensity {
             }
         }
     }
+}
+
+/// Where the entries below the diagonal of column `i` of an `n × n` lower triangular
+/// matrix start in [`strict_lower`]'s packing: `Σ_{k<i} (n − 1 − k)`.
+#[inline(always)]
+fn tri(n: usize, i: usize) -> usize {
+    i * (2 * n - i - 1) / 2
+}
+
+/// The entries below the diagonal of a lower triangular `L`, column by column: `L_ji`
+/// (`j > i`) at [`tri`]`(n, i) + j − i − 1`. The forward substitutions read nothing else
+/// of `L` (its diagonal enters as the reciprocals), so nothing else is stored.
+fn strict_lower(l: &DMatrix<f64>) -> Vec<f64> {
+    let n = l.nrows();
+    let mut out = Vec::with_capacity(n * n.saturating_sub(1) / 2);
+    for i in 0..n {
+        out.extend((i + 1..n).map(|j| l[(j, i)]));
+    }
+    out
+}
+
+/// `log N(x_r; μ, L Lᵀ)` for the `R = out.len()` states given as the rows of `xt` (`n × R`
+/// row-major) into `out`, with `res` of length `n·R` as scratch: `lower` the entries below
+/// the diagonal of the lower triangular `L` ([`strict_lower`]), `inv_diag` the reciprocals
+/// of its diagonal, `constant` `−½ (log det C + n log 2π)`.
+///
+/// The forward substitution runs on whole rows (vectorised across the states): row `i` is
+/// scaled by `1 / L_ii`, its square added to the state's sum (in the order `i = 0, 1, …`),
+/// and `L_ji ×` row `i` subtracted from every later row `j`.
+#[allow(clippy::too_many_arguments)]
+fn full_rows(
+    n: usize,
+    mean: &[f64],
+    lower: &[f64],
+    inv_diag: &[f64],
+    constant: f64,
+    xt: &[f64],
+    res: &mut [f64],
+    out: &mut [f64],
+) {
+    let runs = out.len();
+    let res = &mut res[..n * runs];
+    for ((row, x), &mi) in res
+        .chunks_exact_mut(runs)
+        .zip(xt.chunks_exact(runs))
+        .zip(mean.iter())
+    {
+        for (v, &xv) in row.iter_mut().zip(x) {
+            *v = xv - mi;
+        }
+    }
+    // Row i is final once scaled: its square joins the sum in the order i = 0, 1, ….
+    out.fill(0.0);
+    for i in 0..n {
+        let (head, tail) = res.split_at_mut((i + 1) * runs);
+        let ri = &mut head[i * runs..];
+        let inv = inv_diag[i];
+        for (v, o) in ri.iter_mut().zip(out.iter_mut()) {
+            *v *= inv;
+            *o += *v * *v;
+        }
+        let column = &lower[tri(n, i)..tri(n, i) + (n - 1 - i)];
+        for (&lji, rj) in column.iter().zip(tail.chunks_exact_mut(runs)) {
+            for (a, &c) in rj.iter_mut().zip(ri.iter()) {
+                *a -= c * lji;
+            }
+        }
+    }
+    for (r, o) in out.iter_mut().enumerate() {
+        *o = nan_of_overflow(constant - 0.5 * *o, || {
+            xt.chunks_exact(runs).all(|row| row[r].is_finite())
+        });
+    }
+}
+
+/// [`LogDensity::eval_below`] of positive definite factors (those of [`full_rows`]) for
+/// one state `x`, with `r` of length `n` as scratch: the forward substitution stopped after
+/// row `i` if `c − ½ Σ_{k≤i} y_k² < cut`, else the value of [`full_rows`] bit for bit.
+#[allow(clippy::too_many_arguments)]
+fn full_below(
+    n: usize,
+    mean: &[f64],
+    lower: &[f64],
+    inv_diag: &[f64],
+    constant: f64,
+    x: &[f64],
+    r: &mut [f64],
+    cut: f64,
+) -> Option<f64> {
+    let r = &mut r[..n];
+    for ((v, &xv), &mi) in r.iter_mut().zip(&x[..n]).zip(mean.iter()) {
+        *v = xv - mi;
+    }
+    let mut ss = 0.0;
+    for i in 0..n {
+        r[i] *= inv_diag[i];
+        ss += r[i] * r[i];
+        if constant - 0.5 * ss < cut {
+            return None;
+        }
+        let ri = r[i];
+        let column = &lower[tri(n, i)..tri(n, i) + (n - 1 - i)];
+        for (rj, &lji) in r[i + 1..].iter_mut().zip(column) {
+            *rj -= ri * lji;
+        }
+    }
+    Some(nan_of_overflow(constant - 0.5 * ss, || {
+        x[..n].iter().all(|v| v.is_finite())
+    }))
 }
 
 /// One V-APCD component: the policy conditioned on one demonstration `Z^n`, with its
@@ -281,19 +361,30 @@ const LANES: usize = 4;
 /// `C`), computed once. Shared through [`Arc`] by every mixture it belongs to, e.g. the
 /// subsets of a sweep ([`MixturePolicy::from_prepared`]); it dereferences to its
 /// [`VanillaComponent`].
+///
+/// The factors are stored once: when every marginal is positive definite, per step the
+/// entries of `L_t` below its diagonal (`n(n−1)/2`, column by column), `1 / diag L_t`
+/// (`n`) and the constant contiguously (stride `n(n−1)/2 + n + 1`), the means `μ_t` being
+/// the marginals' own; otherwise one evaluator per step (docs/derivation.md §6.1).
 #[derive(Debug, Clone)]
 pub struct PreparedComponent {
     component: VanillaComponent,
-    /// `densities[t]` evaluates `log p(x_t = x | Z^n)`.
-    densities: Vec<LogDensity>,
-    /// If every marginal is positive definite: per step, `μ_t` (`n`), `L_t` (`n × n`,
-    /// column-major), `1 / diag L_t` (`n`), the constant, contiguously (stride
-    /// `n² + 2n + 1`), for the blocked kernel.
-    packed: Option<Vec<f64>>,
+    densities: Densities,
     /// Per step, `(h_t, c_t)` of the guess `c_t − h_t ‖x − μ_t‖²` at the log-density that
     /// picks the pruning's seed ([`density_guess_factors`], docs/derivation.md §3.5
     /// "Pruning").
     guesses: Vec<[f64; 2]>,
+}
+
+/// The log-density factors of a component's marginals ([`PreparedComponent`]).
+#[derive(Debug, Clone)]
+enum Densities {
+    /// Every marginal positive definite: per step the entries of `L_t` below its diagonal,
+    /// `1 / diag L_t`, the constant (stride `n(n−1)/2 + n + 1`); the means are the
+    /// marginals'.
+    Packed(Vec<f64>),
+    /// Some marginal singular: `evaluators[t]` evaluates `log p(x_t = x | Z^n)`.
+    PerStep(Vec<LogDensity>),
 }
 
 /// The factors `(h, c)` of the guess `G(x) = c − h ‖x − μ‖²` at `log N(x; μ, C)` that
@@ -304,12 +395,21 @@ pub struct PreparedComponent {
 /// singular `C`, `h = 1 / (2 λ_max)` and `c = −½ Σ_i (log λ_i + log 2π)` over its range.
 pub(crate) fn density_guess_factors(d: &LogDensity) -> [f64; 2] {
     let [h, c] = match d {
-        LogDensity::Full { chol, constant, .. } => [0.5 / chol.norm_squared(), *constant],
+        LogDensity::Full {
+            frobenius2,
+            constant,
+            ..
+        } => [0.5 / frobenius2, *constant],
         LogDensity::Degenerate { eigenvalues, .. } => [
             0.5 / eigenvalues.max(),
             -0.5 * eigenvalues.iter().map(|l| l.ln() + LN_2PI).sum::<f64>(),
         ],
     };
+    finite_guess(h, c)
+}
+
+/// `[h, c]` if both are finite, else the guess that is never the seed.
+fn finite_guess(h: f64, c: f64) -> [f64; 2] {
     if h.is_finite() && c.is_finite() {
         [h, c]
     } else {
@@ -364,44 +464,111 @@ fn prune_cut(m0: f64, t: f64) -> f64 {
 }
 
 impl PreparedComponent {
-    /// Prepares the log-density factors of every step of `component`.
+    /// Prepares the log-density factors of every step of `component`: the lower Cholesky
+    /// factor of each `C_t` (by `nalgebra`'s Cholesky, as [`LogDensity`] always did), the
+    /// reciprocals of its diagonal and `−½ (log det C_t + n log 2π)`; if some `C_t` is not
+    /// positive definite, an evaluator per step instead (the eigen-decomposition of the
+    /// singular ones).
     pub fn new(component: VanillaComponent) -> Self {
-        let steps = component.marginals.len();
-        let densities: Vec<LogDensity> = (0..steps)
-            .map(|t| LogDensity::new(&component.marginals.at(t)))
-            .collect();
-        let packed = densities
-            .iter()
-            .map(|d| match d {
-                LogDensity::Full {
-                    mean,
-                    chol,
-                    inv_diag,
-                    constant,
-                } => Some(
-                    mean.iter()
-                        .chain(chol.iter())
-                        .chain(inv_diag.iter())
-                        .chain(std::iter::once(constant))
-                        .copied()
-                        .collect::<Vec<f64>>(),
-                ),
-                LogDensity::Degenerate { .. } => None,
-            })
-            .collect::<Option<Vec<Vec<f64>>>>()
-            .map(|v| v.concat());
-        let guesses = densities.iter().map(density_guess_factors).collect();
+        let (densities, guesses) = Self::packed(&component.marginals).unwrap_or_else(|| {
+            let d: Vec<LogDensity> = (0..component.marginals.len())
+                .map(|t| LogDensity::new(&component.marginals.at(t)))
+                .collect();
+            let guesses = d.iter().map(density_guess_factors).collect();
+            (Densities::PerStep(d), guesses)
+        });
         Self {
             component,
             densities,
-            packed,
             guesses,
+        }
+    }
+
+    /// The packed factors and the pruning's guesses ([`density_guess_factors`]), `None`
+    /// if some marginal is not positive definite.
+    fn packed(marginals: &Marginals) -> Option<(Densities, Vec<[f64; 2]>)> {
+        let steps = marginals.len();
+        let n = marginals.mean(0).len();
+        let stride = n * n.saturating_sub(1) / 2 + n + 1;
+        let mut packed = Vec::with_capacity(steps * stride);
+        let mut guesses = Vec::with_capacity(steps);
+        for t in 0..steps {
+            let chol = Cholesky::new(marginals.cov(t).into_owned())?.unpack();
+            let log_det = 2.0 * chol.diagonal().iter().map(|d| d.ln()).sum::<f64>();
+            let constant = -0.5 * (log_det + n as f64 * LN_2PI);
+            packed.extend_from_slice(&strict_lower(&chol));
+            packed.extend(chol.diagonal().iter().map(|d| 1.0 / d));
+            packed.push(constant);
+            guesses.push(finite_guess(0.5 / chol.norm_squared(), constant));
+        }
+        Some((Densities::Packed(packed), guesses))
+    }
+
+    /// `μ_t`.
+    fn mean(&self, t: usize) -> &[f64] {
+        match &self.densities {
+            Densities::Packed(_) => self.component.marginals.mean_slice(t),
+            Densities::PerStep(d) => d[t].mean(),
+        }
+    }
+
+    /// [`LogDensity::eval_below`] of step `t`.
+    fn eval_below(&self, t: usize, n: usize, x: &[f64], r: &mut [f64], cut: f64) -> Option<f64> {
+        match &self.densities {
+            Densities::Packed(_) => {
+                let (l, inv_diag, constant) = self.factors(t, n);
+                let mean = self.component.marginals.mean_slice(t);
+                full_below(n, mean, l, inv_diag, constant, x, r, cut)
+            }
+            Densities::PerStep(d) => d[t].eval_below(n, x, r, cut),
         }
     }
 
     /// The component.
     pub fn component(&self) -> &VanillaComponent {
         &self.component
+    }
+
+    /// Whether every marginal is positive definite (the factors are packed).
+    fn is_packed(&self) -> bool {
+        matches!(self.densities, Densities::Packed(_))
+    }
+
+    /// The entries of `L_t` below its diagonal, `1 / diag L_t` and the constant of step
+    /// `t` (packed factors only).
+    fn factors(&self, t: usize, n: usize) -> (&[f64], &[f64], f64) {
+        let Densities::Packed(p) = &self.densities else {
+            unreachable!("packed factors")
+        };
+        let lower = n * n.saturating_sub(1) / 2;
+        let stride = lower + n + 1;
+        let d = &p[t * stride..(t + 1) * stride];
+        let (l, rest) = d.split_at(lower);
+        (l, &rest[..n], rest[n])
+    }
+
+    /// [`LogDensity::eval_slice`] of step `t`.
+    fn eval_slice(&self, t: usize, n: usize, x: &[f64], scratch: &mut [f64]) -> f64 {
+        match &self.densities {
+            Densities::Packed(_) => {
+                let mut out = [0.0];
+                self.eval_rows(t, n, &x[..n], scratch, &mut out);
+                out[0]
+            }
+            Densities::PerStep(d) => d[t].eval_slice(n, x, scratch),
+        }
+    }
+
+    /// [`LogDensity::eval_rows`] of step `t`.
+    fn eval_rows(&self, t: usize, n: usize, xt: &[f64], res: &mut [f64], out: &mut [f64]) {
+        match &self.densities {
+            Densities::Packed(_) => {
+                let (l, inv_diag, constant) = self.factors(t, n);
+                let mean = self.component.marginals.mean_slice(t);
+                full_rows(n, mean, l, inv_diag, constant, xt, res, out);
+            }
+            Densities::PerStep(d) => d[t].eval_rows(n, xt, res, out),
+        }
     }
 }
 
@@ -476,7 +643,7 @@ impl MixturePolicy {
         let mut lw: Vec<f64> = self
             .components
             .iter()
-            .map(|c| c.densities[t].eval_slice(n, x.as_slice(), &mut scratch))
+            .map(|c| c.eval_slice(t, n, x.as_slice(), &mut scratch))
             .collect();
         if !normalize_log_weights(&mut lw) {
             // Off the support of every marginal: uniform weights.
@@ -503,12 +670,12 @@ impl MixturePolicy {
             return (0..nc)
                 .map(|i| {
                     let c = &self.components[i];
-                    (i, c.densities[t].eval_slice(n, x, &mut scratch))
+                    (i, c.eval_slice(t, n, x, &mut scratch))
                 })
                 .collect();
         }
         let seed = self.seed(t, x);
-        let m0 = self.components[seed].densities[t].eval_slice(n, x, &mut scratch);
+        let m0 = self.components[seed].eval_slice(t, n, x, &mut scratch);
         // The running maximum of the computed log-densities (at most the largest).
         let mut max = m0;
         let mut bar = prune_cut(max, cut);
@@ -517,7 +684,7 @@ impl MixturePolicy {
             let l = if i == seed {
                 m0
             } else {
-                match c.densities[t].eval_below(n, x, &mut scratch, bar) {
+                match c.eval_below(t, n, x, &mut scratch, bar) {
                     Some(l) => l,
                     None => continue,
                 }
@@ -553,7 +720,7 @@ impl MixturePolicy {
         self.guess_tables[t].get_or_init(|| {
             let mut table = Vec::new();
             for c in &self.components {
-                table.extend_from_slice(c.densities[t].mean());
+                table.extend_from_slice(c.mean(t));
                 table.extend_from_slice(&c.guesses[t]);
             }
             table
@@ -637,7 +804,7 @@ impl MixturePolicy {
         w.resize(nc * runs, 0.0);
         let mut res = vec![0.0; n * runs];
         for (c, row) in self.components.iter().zip(w.chunks_exact_mut(runs)) {
-            c.densities[t].eval_rows(n, xt, &mut res, row);
+            c.eval_rows(t, n, xt, &mut res, row);
         }
         weights_from_log_rows(w, nc, runs);
     }
@@ -675,7 +842,7 @@ impl MixturePolicy {
         if runs == 0 {
             return;
         }
-        if path != MeanPath::Rows && self.components.iter().all(|c| c.packed.is_some()) {
+        if path != MeanPath::Rows && self.components.iter().all(|c| c.is_packed()) {
             let mut lw = Vec::new();
             let (x, o) = (xs.as_slice(), out.as_mut_slice());
             macro_rules! fixed {
@@ -793,7 +960,6 @@ avx2_or_portable! {
         lw: &mut Vec<f64>,
     ) {
         let nc = mix.components.len();
-        let stride = N * N + 2 * N + 1;
         let runs = xs.len() / N;
         lw.clear();
         lw.resize(nc * LANES, 0.0);
@@ -814,11 +980,8 @@ avx2_or_portable! {
             // finite state is −∞, [`nan_of_overflow`]), and the running maximum.
             let mut max = [f64::NEG_INFINITY; LANES];
             for (c, lwc) in mix.components.iter().zip(lw.chunks_exact_mut(LANES)) {
-                let d = &c.packed.as_deref().expect("positive definite marginals")
-                    [t * stride..(t + 1) * stride];
-                let (mean, rest) = d.split_at(N);
-                let (l, rest) = rest.split_at(N * N);
-                let (inv_diag, constant) = (&rest[..N], rest[N]);
+                let (l, inv_diag, constant) = c.factors(t, N);
+                let mean = c.component.marginals.mean_slice(t);
                 let mut r = [[0.0f64; LANES]; N];
                 for i in 0..N {
                     for k in 0..LANES {
@@ -832,7 +995,7 @@ avx2_or_portable! {
                         ss[k] += r[i][k] * r[i][k];
                     }
                     for j in i + 1..N {
-                        let lji = l[j + N * i];
+                        let lji = l[tri(N, i) + j - i - 1];
                         for k in 0..LANES {
                             r[j][k] -= r[i][k] * lji;
                         }
@@ -1163,7 +1326,7 @@ mod tests {
                 let raw: Vec<f64> = mix
                     .components()
                     .iter()
-                    .map(|p| p.densities[t].eval_slice(n, x.as_slice(), &mut scratch))
+                    .map(|p| p.eval_slice(t, n, x.as_slice(), &mut scratch))
                     .collect();
                 let carriers = mix.weight_carriers(t, x.as_slice(), EXP_ZERO_CUT);
                 if carriers.len() < nc {
@@ -1348,17 +1511,17 @@ mod tests {
                 if i % 7 == 0 {
                     x[0] = 1e300;
                 }
-                let l = c.densities[0].eval_slice(n, x.as_slice(), &mut vec![0.0; n]);
+                let l = c.eval_slice(0, n, x.as_slice(), &mut vec![0.0; n]);
                 assert!(!l.is_nan(), "n {n}: NaN log-density at a finite state");
                 for cut in [f64::NEG_INFINITY, l - 1.0, l, l + 1e-9, l + 5.0] {
-                    match c.densities[0].eval_below(n, x.as_slice(), &mut vec![0.0; n], cut) {
+                    match c.eval_below(0, n, x.as_slice(), &mut vec![0.0; n], cut) {
                         Some(v) => assert_eq!(v.to_bits(), l.to_bits(), "n {n} cut {cut}"),
                         None => assert!(l < cut, "n {n}: stopped at cut {cut} above {l}"),
                     }
                 }
                 if l.is_finite() && l + 5.0 > l {
-                    assert!(c.densities[0]
-                        .eval_below(n, x.as_slice(), &mut vec![0.0; n], l + 5.0)
+                    assert!(c
+                        .eval_below(0, n, x.as_slice(), &mut vec![0.0; n], l + 5.0)
                         .is_none());
                 }
             }

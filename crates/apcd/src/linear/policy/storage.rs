@@ -47,6 +47,29 @@ impl ValueFunctions {
         v
     }
 
+    /// The value functions of contiguous column-major arrays: `hessians` holds `H_t` at
+    /// `t·n²` (column-major), `gradients` `g_t` at `t·n`; the arrays become the storage
+    /// (no copy).
+    ///
+    /// # Panics
+    /// If `n` is 0, the arrays are empty or their lengths are not `steps·n²` and `steps·n`
+    /// for one `steps`.
+    pub fn from_column_major(n: usize, hessians: Vec<f64>, gradients: Vec<f64>) -> Self {
+        assert!(
+            n > 0 && !gradients.is_empty(),
+            "value functions have at least one step"
+        );
+        assert!(
+            gradients.len() % n == 0 && hessians.len() == gradients.len() * n,
+            "arrays of steps·n² and steps·n entries"
+        );
+        Self {
+            n,
+            hessians,
+            gradients,
+        }
+    }
+
     pub(crate) fn zeros(n: usize, steps: usize) -> Self {
         Self {
             n,
@@ -129,12 +152,35 @@ impl Marginals {
         g
     }
 
+    /// The Gaussians of contiguous column-major arrays: `means` holds `μ_t` at `t·n`,
+    /// `covs` `C_t` at `t·n²` (column-major); the arrays become the storage (no copy).
+    ///
+    /// # Panics
+    /// If `n` is 0, the arrays are empty or their lengths are not `steps·n` and `steps·n²`
+    /// for one `steps`.
+    pub fn from_column_major(n: usize, means: Vec<f64>, covs: Vec<f64>) -> Self {
+        assert!(
+            n > 0 && !means.is_empty(),
+            "marginals have at least one step"
+        );
+        assert!(
+            means.len() % n == 0 && covs.len() == means.len() * n,
+            "arrays of steps·n and steps·n² entries"
+        );
+        Self { n, means, covs }
+    }
+
     pub(crate) fn zeros(n: usize, steps: usize) -> Self {
         Self {
             n,
             means: vec![0.0; steps * n],
             covs: vec![0.0; steps * n * n],
         }
+    }
+
+    /// `μ_t` as a slice.
+    pub(crate) fn mean_slice(&self, t: usize) -> &[f64] {
+        &self.means[t * self.n..(t + 1) * self.n]
     }
 
     pub(crate) fn set(&mut self, t: usize, mean: &[f64], cov: &[f64]) {
