@@ -974,9 +974,32 @@ impl VanillaComponent {
     }
 }
 
+/// The most a model of a policy file's own sizes may take ([`shape_model`]): a quarter of
+/// the limit of what is held in memory (`apcd_formats::limits::MAX_IN_MEMORY_BYTES`).
+const SHAPE_MODEL_BYTES: u128 = (apcd_formats::limits::MAX_IN_MEMORY_BYTES / 4) as u128;
+
 /// A model with the given horizon and dimensions, only for checking a policy file against
 /// them (`PolicyFile::to_policy` compares the policy with a model).
+///
+/// # Errors
+/// Dimensions whose model would take more than [`SHAPE_MODEL_BYTES`] (its matrices are
+/// about `8 (4n² + 3nm + m²)` bytes), refused before anything is allocated, naming
+/// `state_dim` and `action_dim` (a file that declares a huge size must not abort the
+/// interpreter); what the library rejects.
 fn shape_model(horizon: usize, n: usize, m: usize) -> apcd::Result<linear::LinearGaussianModel> {
+    let (nn, mm) = (n as u128, m as u128);
+    let bytes = 8 * (4 * nn * nn + 3 * nn * mm + mm * mm + 4 * (nn + mm) + 8);
+    if bytes > SHAPE_MODEL_BYTES {
+        return Err(apcd::Error::Invalid {
+            what: "state_dim".into(),
+            step: None,
+            message: format!(
+                "state_dim = {n} with action_dim = {m}: matrices of these sizes would take {:.1} GiB; at most {} GiB are read into memory",
+                bytes as f64 / (1u64 << 30) as f64,
+                SHAPE_MODEL_BYTES >> 30
+            ),
+        });
+    }
     linear::LinearGaussianModel::new(LinearGaussianParams {
         horizon,
         state_dim: n,

@@ -297,3 +297,31 @@ def test_huge_run_counts_are_errors_before_any_allocation(point_mass, grid_world
     with pytest.raises(OverflowError):
         apcd.simulate(point_mass["model"], pol, runs=2**64)
     assert apcd.simulate(point_mass["model"], pol, runs=3)["states"].shape[0] == 3
+
+
+@pytest.mark.parametrize("n, m", [(10**6, 2), (4, 10**6), (2**40, 2**40)])
+def test_a_policy_file_declaring_huge_sizes_is_an_error_not_an_abort(point_mass, tmp_path, n, m):
+    """load_policy without a model builds a model of the file's own sizes: huge declared
+    sizes are refused before anything is allocated (it aborted the interpreter with a
+    failed allocation of 8 TB). Run in a child interpreter, so that an abort fails this test
+    instead of ending pytest."""
+    import subprocess
+    import sys
+
+    text = json.loads(apcd.natural(point_mass["model"], point_mass["demos"]).to_json())
+    text["state_dim"], text["action_dim"] = n, m
+    path = tmp_path / "huge.json"
+    path.write_text(json.dumps(text))
+    code = (
+        "import apcd, sys\n"
+        "try:\n"
+        f"    apcd.load_policy({str(path)!r})\n"
+        "except apcd.ModelError as e:\n"
+        "    print(e)\n"
+        "    sys.exit(0)\n"
+        "sys.exit(3)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, (out.returncode, out.stderr[-2000:])
+    assert f"state_dim = {n} with action_dim = {m}" in out.stdout, out.stdout
+    assert "GiB are read into memory" in out.stdout
