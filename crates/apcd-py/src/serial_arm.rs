@@ -142,10 +142,10 @@ impl PySerialArm {
         let (lead, data) = joint_batch(q, n)?;
         let mut out = Vec::with_capacity(data.len() / n.max(1) * p * n);
         let mut jac = DMatrix::zeros(p, 3 * n);
-        let mut x = vec![0.0; 2 * n];
+        let (mut x, u) = (vec![0.0; 2 * n], vec![0.0; n]);
         for row in data.chunks_exact(n) {
             x[..n].copy_from_slice(row);
-            a.feature_jacobian(0, &x, &vec![0.0; n], &mut jac);
+            a.feature_jacobian(0, &x, &u, &mut jac);
             for i in 0..p {
                 out.extend((0..n).map(|j| jac[(i, j)]));
             }
