@@ -617,13 +617,7 @@ fn linearised_models(
     models: &[NonlinearModel],
     teacher: &IlqrSolution,
 ) -> apcd::Result<Vec<LinearGaussianModel>> {
-    let it = &teacher.iteration;
-    let nominal: Vec<DVector<f64>> = it
-        .nominal_state
-        .iter()
-        .zip(&it.nominal_action)
-        .map(|(x, u)| DVector::from_iterator(x.len() + u.len(), x.iter().chain(u.iter()).copied()))
-        .collect();
+    let nominal = teacher.iteration.nominal();
     models
         .iter()
         .map(|m| m.linear_model(m.linearise(&nominal)?))

@@ -116,12 +116,7 @@ pub(crate) fn natural_nominal(
     seq: usize,
     options: &IterationOptions,
 ) -> Result<Vec<DVector<f64>>> {
-    let sol = natural(model, &demos.select(&[seq])?, options)?;
-    let it = &sol.iteration;
-    Ok(it
-        .nominal_state
-        .iter()
-        .zip(&it.nominal_action)
-        .map(|(x, u)| DVector::from_iterator(x.len() + u.len(), x.iter().chain(u.iter()).copied()))
-        .collect())
+    Ok(natural(model, &demos.select(&[seq])?, options)?
+        .iteration
+        .nominal())
 }

@@ -207,6 +207,18 @@ impl Iteration {
 }
 
 impl Iteration {
+    /// The nominal trajectory `ξ̄_t = (x̄_t, ū_t)`, `t = 0..=T`, stacked as the
+    /// linearisation takes it ([`NonlinearModel::linearise`]).
+    pub fn nominal(&self) -> Vec<DVector<f64>> {
+        self.nominal_state
+            .iter()
+            .zip(&self.nominal_action)
+            .map(|(x, u)| {
+                DVector::from_iterator(x.len() + u.len(), x.iter().chain(u.iter()).copied())
+            })
+            .collect()
+    }
+
     /// The iteration that ended at `nominal` (`ξ̄_t = (x̄_t, ū_t)`, `x̄_t` its first `n`
     /// entries).
     pub(crate) fn new(
