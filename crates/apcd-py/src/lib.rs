@@ -21,6 +21,7 @@ mod experiment;
 mod interrupt;
 mod linear;
 mod nonlinear;
+mod path_metrics;
 mod serial_arm;
 
 use pyo3::prelude::*;
@@ -40,5 +41,6 @@ fn _apcd(m: &Bound<'_, PyModule>) -> PyResult<()> {
     discrete::register(m)?;
     nonlinear::register(m)?;
     experiment::register(m)?;
+    path_metrics::register(m)?;
     Ok(())
 }

@@ -27,6 +27,7 @@ mod nonlinear_linear;
 mod nonlinear_map;
 mod nonlinear_particle;
 mod overflow;
+mod path_metrics;
 mod policy_objects;
 mod properties;
 mod simulate;

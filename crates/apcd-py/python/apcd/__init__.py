@@ -38,6 +38,9 @@ so they can be sent to process pools and Dask workers.
 
 Bad input raises ``ModelError`` (a ``ValueError`` with ``field`` and ``step``) with the
 command line's one-line message, or ``TypeError`` for arrays that are not real numbers.
+``dtw``, ``frechet`` and ``swept_area`` are the path metrics of ``apcd evaluate``
+(docs/path_metrics.md) on arrays of shape (T, p).
+
 The Rust code runs without the GIL, so Python threads learn in parallel.
 """
 
@@ -60,6 +63,8 @@ from ._apcd import (
     TrackingController,
     VanillaComponent,
     VanillaPolicy,
+    dtw,
+    frechet,
     load_model,
     load_policy,
     log_evidence,
@@ -68,6 +73,7 @@ from ._apcd import (
     natural,
     per_step,
     simulate,
+    swept_area,
     vanilla,
 )
 from . import _pickle, experiment
@@ -93,7 +99,9 @@ __all__ = [
     "TrackingController",
     "VanillaComponent",
     "VanillaPolicy",
+    "dtw",
     "experiment",
+    "frechet",
     "load_model",
     "load_policy",
     "log_evidence",
@@ -102,5 +110,6 @@ __all__ = [
     "natural",
     "per_step",
     "simulate",
+    "swept_area",
     "vanilla",
 ]

@@ -6,6 +6,8 @@
 //!   posterior mean of `x_0` given the first features, and noise-free closed loops;
 //! - [`particle`]: a seeded bootstrap particle-filter estimate of `log p(Z; π)` with its
 //!   standard error, for any policy (V-APCD mixtures);
+//! - [`path_metrics`]: DTW, discrete Fréchet and swept-area distances between an executed
+//!   path and a demonstration (docs/path_metrics.md);
 //! - [`tune`](mod@tune): maximising `Σ_n log p(Z^n)` over log-scale scalars (`σ²`, factors on `R_t`
 //!   and `Q_t`);
 //! - [`cv`]: held-out scores of a learned policy and leave-one-out / K-fold
@@ -14,6 +16,7 @@
 pub mod closed_loop;
 pub mod cv;
 pub mod particle;
+pub mod path_metrics;
 pub mod tune;
 
 pub use closed_loop::{
@@ -29,6 +32,7 @@ pub use particle::{
     particle_log_likelihood, particle_log_likelihood_with_progress, ParticleEstimate,
     ParticleSettings,
 };
+pub use path_metrics::{dtw, frechet, swept_area};
 pub use tune::{
     apply_params, tune, EvidenceCache, TuneParam, TuneResult, TuneSettings, IDENTIFIED,
 };
