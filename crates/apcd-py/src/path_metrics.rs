@@ -8,6 +8,9 @@ use pyo3::prelude::*;
 use crate::arrays::{floats, shape_error, Floats};
 use crate::errors::LibResult;
 
+/// A library path metric of two paths given as their points.
+type Metric = fn(&[&[f64]], &[&[f64]]) -> apcd::Result<f64>;
+
 /// A path `(T, p)` (or `(T,)`, points of dimension 1) as its points in C order.
 fn path(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<Floats> {
     let mut f = floats(obj, what)?;
@@ -39,7 +42,7 @@ fn metric(
     py: Python<'_>,
     a: &Bound<'_, PyAny>,
     b: &Bound<'_, PyAny>,
-    metric: fn(&[&[f64]], &[&[f64]]) -> apcd::Result<f64>,
+    metric: Metric,
 ) -> PyResult<f64> {
     let (fa, fb) = (path(a, "a")?, path(b, "b")?);
     py.detach(|| metric(&points(&fa), &points(&fb))).py()

@@ -26,39 +26,38 @@ fn dist(x: &[f64], y: &[f64]) -> f64 {
         .sqrt()
 }
 
-/// Every monotone alignment from `(i, j)` to the end with steps (1,0), (0,1), (1,1):
-/// calls `visit` with the pairs of each one.
-fn alignments(
-    n: usize,
-    m: usize,
-    i: usize,
-    j: usize,
-    so_far: &mut Vec<(usize, usize)>,
-    visit: &mut dyn FnMut(&[(usize, usize)]),
-) {
-    so_far.push((i, j));
+/// An alignment: the index pairs it visits.
+type Alignment = Vec<(usize, usize)>;
+
+/// Every monotone alignment of `n` and `m` points, from `(0, 0)` to `(n−1, m−1)` with steps
+/// (1,0), (0,1), (1,1), extending `so_far` (which ends at the current cell).
+fn alignments(n: usize, m: usize, so_far: &mut Alignment, out: &mut Vec<Alignment>) {
+    let (i, j) = *so_far.last().expect("starts at (0, 0)");
     if i == n - 1 && j == m - 1 {
-        visit(so_far);
-    } else {
-        for (di, dj) in [(1, 0), (0, 1), (1, 1)] {
-            if i + di < n && j + dj < m {
-                alignments(n, m, i + di, j + dj, so_far, visit);
-            }
+        out.push(so_far.clone());
+        return;
+    }
+    for (di, dj) in [(1, 0), (0, 1), (1, 1)] {
+        if i + di < n && j + dj < m {
+            so_far.push((i + di, j + dj));
+            alignments(n, m, so_far, out);
+            so_far.pop();
         }
     }
-    so_far.pop();
 }
 
-/// (min over alignments of the sum, min over alignments of the max) by enumeration.
+/// (min over alignments of the sum, min over alignments of the max, the number of
+/// alignments) by enumeration.
 fn brute_force(a: &[Vec<f64>], b: &[Vec<f64>]) -> (f64, f64, usize) {
-    let (mut best_sum, mut best_max, mut count) = (f64::INFINITY, f64::INFINITY, 0);
-    alignments(a.len(), b.len(), 0, 0, &mut Vec::new(), &mut |w| {
+    let mut all = Vec::new();
+    alignments(a.len(), b.len(), &mut vec![(0, 0)], &mut all);
+    let (mut best_sum, mut best_max) = (f64::INFINITY, f64::INFINITY);
+    for w in &all {
         let d: Vec<f64> = w.iter().map(|&(i, j)| dist(&a[i], &b[j])).collect();
         best_sum = best_sum.min(d.iter().sum());
         best_max = best_max.min(d.iter().copied().fold(0.0, f64::max));
-        count += 1;
-    });
-    (best_sum, best_max, count)
+    }
+    (best_sum, best_max, all.len())
 }
 
 #[test]
