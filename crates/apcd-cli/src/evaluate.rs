@@ -28,15 +28,25 @@ learned from). For each demonstration:
   rmse_from_start    the same from E[x_0 | z_0], the posterior mean of the initial state
                      given the demonstration's first features
   steps              the number of steps with an observed feature
+  dtw, frechet       DTW distance (sum of Euclidean distances along the best monotone
+                     alignment) and discrete Frechet distance between the noise-free
+                     closed loop from E[x_0 | z_0] and the demonstration, over the steps
+                     where every feature is observed (null with fewer than 2 such steps)
+  swept_area         the swept error area over the same steps (2-D features; else null)
+                     (definitions: docs/path_metrics.md)
 
 Report (JSON, atomically to --out, else standard output):
 {\"demos\": [{log_likelihood, log_likelihood_se, rmse_mean_path, rmse_from_start, steps}, ...],
  \"mean_log_likelihood_per_step\": sum log p / sum steps,
  \"mean_rmse\": mean rmse_from_start, \"mean_rmse_mean_path\": mean rmse_mean_path,
+ \"mean_dtw\", \"mean_frechet\", \"mean_swept_area\" (over the sequences that have them),
  \"method\", \"exact\"}
 A sequence with no observed entry has null RMSEs and is left out of the means (one note
 on standard error names it); if no sequence has an observed entry the report is refused
-(exit 1, nothing written).";
+(exit 1, nothing written).
+--paths PATHS.npz writes the executed noise-free closed-loop paths from each
+demonstration's start, in the demonstrations' order, as one float64 array `paths` of
+shape (N, T+1, p) (numpy.load(PATHS)[\"paths\"]), atomically.";
 
 /// `apcd evaluate` options.
 #[derive(Debug, clap::Args)]
@@ -53,6 +63,10 @@ pub struct Args {
     /// Write the report to FILE (atomically) instead of standard output.
     #[arg(long, value_name = "FILE")]
     pub out: Option<PathBuf>,
+    /// Write the executed noise-free closed-loop paths from each demonstration's start to
+    /// PATHS.npz (one array `paths`, shape (N, T+1, p)), atomically.
+    #[arg(long, value_name = "PATHS.npz")]
+    pub paths: Option<PathBuf>,
     #[command(flatten)]
     pub particles: ParticleArgs,
 }
@@ -209,6 +223,9 @@ pub fn read_linear_gaussian(path: &Path, command: &str) -> anyhow::Result<Linear
 
 pub fn run(args: &Args) -> anyhow::Result<()> {
     let particles = args.particles.settings()?;
+    if let Some(out) = &args.paths {
+        crate::evaluate_paths::check_paths_name(out)?;
+    }
     let model = read_linear_gaussian(&args.model, "evaluate")?;
     let policy = read_policy_for(&args.policy, &model)?;
     let demos = read_demonstrations_for(&args.demos, model.feature_dim(), model.horizon())?;
@@ -229,6 +246,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     });
     progress.finish();
     let scores = scores.with_context(what)?;
+    let paths = crate::evaluate_paths::score(&model, &policy, &demos).with_context(what)?;
     let refs: Vec<&DemoScore> = scores.iter().collect();
     let ScoreSummary {
         mean_log_likelihood_per_step: ll,
@@ -236,14 +254,20 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         mean_rmse_mean_path: rmse_mean,
         ..
     } = summary(&refs, &args.demos)?;
-    let report = serde_json::json!({
+    let mut report = serde_json::json!({
         "method": policy.method(),
         "exact": exact,
-        "demos": scores.iter().map(|s| score_json(s, Default::default())).collect::<Vec<_>>(),
+        "demos": scores.iter().enumerate().map(|(n, s)| score_json(s, paths.demo_fields(n))).collect::<Vec<_>>(),
         "mean_log_likelihood_per_step": ll,
         "mean_rmse": rmse,
         "mean_rmse_mean_path": rmse_mean,
     });
+    if let Some(o) = report.as_object_mut() {
+        o.extend(paths.summary_fields(&args.demos));
+    }
+    if let Some(out) = &args.paths {
+        paths.write(out)?;
+    }
     let target = emit(args.out.as_ref(), &report)?;
     eprintln!(
         "apcd: evaluated {} policy on {} demonstrations: log-likelihood {ll:.4} per step{}, RMSE from start {rmse:.4}, mean path {rmse_mean:.4} -> {target}",

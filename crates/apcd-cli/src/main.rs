@@ -8,6 +8,7 @@
 mod arm;
 mod cv;
 mod evaluate;
+mod evaluate_paths;
 mod learn;
 mod output_dir;
 mod outputs;

@@ -63,6 +63,7 @@ mod model;
 pub mod nonlinear;
 mod npy;
 mod npz;
+mod paths;
 mod policy_kind;
 mod sequences;
 pub mod urdf;
@@ -76,4 +77,5 @@ pub use model::{
     encode_model, model_kinds, parse_model, read_model, Model, KIND_DISCRETE, KIND_LINEAR_GAUSSIAN,
 };
 pub use npy::NpyElement;
+pub use paths::write_paths_npz;
 pub use sequences::DemoFormat;

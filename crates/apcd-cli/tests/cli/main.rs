@@ -5,6 +5,7 @@ mod arm_experiment;
 mod common;
 mod demo_messages;
 mod discrete;
+mod evaluate_paths;
 mod evaluation;
 #[cfg(unix)]
 mod formats_hardening;

@@ -7,7 +7,8 @@
 //! - [`particle`]: a seeded bootstrap particle-filter estimate of `log p(Z; π)` with its
 //!   standard error, for any policy (V-APCD mixtures);
 //! - [`path_metrics`]: DTW, discrete Fréchet and swept-area distances between an executed
-//!   path and a demonstration (docs/path_metrics.md);
+//!   path and a demonstration (docs/path_metrics.md); [`path_scores`](mod@path_scores):
+//!   them per demonstration with missing entries, and the executed paths of `apcd evaluate`;
 //! - [`tune`](mod@tune): maximising `Σ_n log p(Z^n)` over log-scale scalars (`σ²`, factors on `R_t`
 //!   and `Q_t`);
 //! - [`cv`]: held-out scores of a learned policy and leave-one-out / K-fold
@@ -17,6 +18,7 @@ pub mod closed_loop;
 pub mod cv;
 pub mod particle;
 pub mod path_metrics;
+pub mod path_scores;
 pub mod tune;
 
 pub use closed_loop::{
@@ -33,6 +35,7 @@ pub use particle::{
     ParticleSettings,
 };
 pub use path_metrics::{dtw, frechet, swept_area};
+pub use path_scores::{executed_path, path_scores, summarize_path_scores, PathScores, PathSummary};
 pub use tune::{
     apply_params, tune, EvidenceCache, TuneParam, TuneResult, TuneSettings, IDENTIFIED,
 };
