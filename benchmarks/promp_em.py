@@ -57,12 +57,16 @@ def marginal_log_likelihood(phi_t, ys, mu, cov, noise):
     return float(total)
 
 
-def fit(phi_t, ys, iterations=200, tol=1e-6, ridge=1e-6, history=None):
+def fit(phi_t, ys, iterations=200, tol=1e-6, ridge=1e-6, history=None, start=None,
+        noise_floor=0.0):
     """EM for (μ, Σ, σ²) of a ProMP from demonstrations `ys` (N, steps, dims) with NaN
     for missing entries; Φᵀ = `phi_t` (basis). Stops when no entry of the mean trajectory
     Φᵀμ moves by more than `tol` times its largest absolute value and σ² changes by less
     than `tol` (relative), or after `iterations`. `history`, if a list, receives the
-    marginal log-likelihood before each iteration and at the end."""
+    marginal log-likelihood before each iteration and at the end. `start`: complete
+    demonstrations (e.g. `ys` linearly interpolated) whose ridge fits start the iteration
+    (default: the fits of the observed entries alone, which put weights that no entry
+    constrains at zero); `noise_floor`: a lower bound on σ²."""
     nw = phi_t.shape[1]
     data = []
     for y in ys:
@@ -70,7 +74,8 @@ def fit(phi_t, ys, iterations=200, tol=1e-6, ridge=1e-6, history=None):
         data.append((phi_t[o], flat[o]))
     # Start: per-demonstration ridge fits of the observed entries.
     fits = []
-    for a, yo in data:
+    first = data if start is None else [(phi_t, np.asarray(y, float).T.ravel()) for y in start]
+    for a, yo in first:
         g = a.T @ a + 1e-6 * (np.trace(a.T @ a) / nw + 1e-12) * np.eye(nw)
         fits.append(np.linalg.solve(g, a.T @ yo))
     fits = np.array(fits)
@@ -79,7 +84,7 @@ def fit(phi_t, ys, iterations=200, tol=1e-6, ridge=1e-6, history=None):
     scale = max(np.trace(cov) / nw, float(np.mean(fits ** 2)) * 1e-3, 1e-12)
     cov = cov + scale * 1e-2 * np.eye(nw)
     res = np.concatenate([yo - a @ w for (a, yo), w in zip(data, fits)])
-    noise = max(float(np.mean(res ** 2)), 1e-12 * scale)
+    noise = max(float(np.mean(res ** 2)), 1e-12 * scale, noise_floor)
     for _ in range(iterations):
         if history is not None:
             history.append(marginal_log_likelihood(phi_t, ys, mu, cov, noise))
@@ -92,7 +97,7 @@ def fit(phi_t, ys, iterations=200, tol=1e-6, ridge=1e-6, history=None):
         cov = cov + ridge * np.trace(cov) / nw * np.eye(nw)
         sq = sum(float(np.sum((yo - a @ m) ** 2) + np.trace(a @ p @ a.T))
                  for (a, yo), (m, p) in zip(data, post))
-        new_noise = max(sq / sum(len(yo) for _, yo in data), 1e-12 * scale)
+        new_noise = max(sq / sum(len(yo) for _, yo in data), 1e-12 * scale, noise_floor)
         moved = np.max(np.abs(phi_t @ (new_mu - mu))) / max(np.max(np.abs(phi_t @ new_mu)), 1e-300)
         changed = abs(new_noise - noise) / noise
         mu, noise = new_mu, new_noise

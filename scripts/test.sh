@@ -21,10 +21,10 @@ fi
 # The test dependencies (quick when they are already there, so an older venv gets new ones):
 # pin is Pinocchio, the reference kinematics of the serial-arm tests; pybullet the physics
 # engine the Panda example executes its policies in; similaritymeasures and dtaidistance the
-# reference path metrics; gmr the GMR baseline of benchmarks/real_data.py.
+# reference path metrics; gmr the GMR baseline of benchmarks/real_data.py, pytransform3d what movement-primitives' DMPs import.
 "$VENV/bin/python" -m pip install --quiet "maturin==1.16.*" pytest numpy scipy matplotlib \
     "dask[distributed]" movement-primitives pykalman pin "pybullet==3.2.7" \
-    similaritymeasures dtaidistance gmr
+    similaritymeasures dtaidistance gmr pytransform3d
 export PATH="$PWD/$VENV/bin:$PATH"
 # The package, rebuilt from this checkout (fast when cargo's artifacts are current).
 "$VENV/bin/python" -m pip install --quiet --no-build-isolation --no-deps --force-reinstall ./crates/apcd-py
