@@ -21,7 +21,8 @@ fi
 # The test dependencies (quick when they are already there, so an older venv gets new ones):
 # pin is Pinocchio, the reference kinematics of the serial-arm tests; pybullet the physics
 # engine the Panda example executes its policies in; similaritymeasures and dtaidistance the
-# reference path metrics; gmr the GMR baseline of benchmarks/real_data.py, pytransform3d what movement-primitives' DMPs import.
+# reference path metrics; gmr the GMR baseline of benchmarks/real_data.py; pytransform3d
+# what movement-primitives' DMPs import.
 "$VENV/bin/python" -m pip install --quiet "maturin==1.16.*" pytest numpy scipy matplotlib \
     "dask[distributed]" movement-primitives pykalman pin "pybullet==3.2.7" \
     similaritymeasures dtaidistance gmr pytransform3d
@@ -33,4 +34,5 @@ export PATH="$PWD/$VENV/bin:$PATH"
 cargo test --workspace --release
 
 # --- Python tests ---
-"$VENV/bin/python" -m pytest -q crates/apcd-py/tests benchmarks/test_real_data.py
+"$VENV/bin/python" -m pytest -q crates/apcd-py/tests benchmarks/test_real_data.py \
+    benchmarks/test_promp_em.py benchmarks/test_baselines.py
