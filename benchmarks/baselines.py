@@ -212,11 +212,12 @@ class ProMP:
 
 GMR_COMPONENTS = (3, 6, 10)
 GMM_STRIDE = 2
+GMM_ITERATIONS = 40
 
 
 def gmm_fit(train, k, seed, floor):
-    """gmr's GMM (k components, k-means++ start, its EM) on the samples (t, x, y) of the
-    training demonstrations, t in [0, 1]; `floor` (the features' noise variance) is added
+    """gmr's GMM (k components, k-means++ start, at most GMM_ITERATIONS steps of its EM) on
+    the samples (t, x, y) of the training demonstrations, t in [0, 1]; `floor` (the features' noise variance) is added
     to each component's position variances and 1e-6 to its time variance, so that a
     component collapsed onto a few coinciding points (the demonstrations' common end)
     keeps an invertible covariance."""
@@ -226,7 +227,7 @@ def gmm_fit(train, k, seed, floor):
     # Every other step: half the EM's cost, the same paths at this sampling.
     x = np.concatenate([np.column_stack([t, d])[::GMM_STRIDE] for d in train])
     gmm = GMM(n_components=k, random_state=seed)
-    gmm = gmm.from_samples(x, init_params="kmeans++")
+    gmm = gmm.from_samples(x, init_params="kmeans++", n_iter=GMM_ITERATIONS)
     gmm.covariances = gmm.covariances + np.diag([1e-6, floor, floor])[None]
     return gmm
 
@@ -341,16 +342,20 @@ def dmp_plan(train, k, start, goal):
 
 class DMPBaseline:
     """A DMP to the mean training goal from the held-out start; weights per dimension by
-    inner leave-one-out RMSE on the training demonstrations."""
+    inner 2-fold cross-validation (demonstration i in fold i mod 2) of the path RMSE on
+    the training demonstrations."""
 
-    def __init__(self, train, grid=DMP_WEIGHTS):
+    def __init__(self, train, grid=DMP_WEIGHTS, folds=2):
         errors = []
         for k in grid:
             e = 0.0
-            for i in range(len(train)):
-                rest = np.delete(train, i, axis=0)
-                plan = dmp_plan(rest, k, train[i, 0], rest[:, -1].mean(axis=0))
-                e += np.sqrt(np.mean((plan - train[i]) ** 2))
+            for f in range(folds):
+                held = [i for i in range(len(train)) if i % folds == f]
+                rest = train[[i for i in range(len(train)) if i % folds != f]]
+                goal = rest[:, -1].mean(axis=0)
+                for i in held:
+                    plan = dmp_plan(rest, k, train[i, 0], goal)
+                    e += np.sqrt(np.mean((plan - train[i]) ** 2))
             errors.append(e)
         self.weights = grid[int(np.argmin(errors))]
         self.train = train

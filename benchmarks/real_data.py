@@ -391,7 +391,7 @@ def task(dataset, method, fold, apcd_bin, conditions=tuple(CONDITIONS)):
     x0 = np.concatenate([test[0], [0.0, 0.0]])
     push = (horizon // 3, 0.1 * ext * np.array([1.0, 1.0]) / np.sqrt(2.0))
     out = {"dataset": dataset, "method": method, "fold": fold, "conditions": {}}
-    began = time.process_time()
+    began = os.times()
     with tempfile.TemporaryDirectory() as work:
         apcd = Apcd(apcd_bin, work)
         for condition in conditions:
@@ -415,7 +415,10 @@ def task(dataset, method, fold, apcd_bin, conditions=tuple(CONDITIONS)):
                 out["path"] = path.tolist()
             scores["hyper"] = model.hyper
             out["conditions"][condition] = scores
-    out["cpu_s"] = time.process_time() - began
+    now = os.times()
+    # CPU of this process and of the apcd commands it ran.
+    out["cpu_s"] = sum(getattr(now, k) - getattr(began, k)
+                       for k in ("user", "system", "children_user", "children_system"))
     return out
 
 
@@ -478,9 +481,26 @@ class Progress:
                   f"{el:.0f} s elapsed, about {left:.0f} s left", file=sys.stderr, flush=True)
 
 
+def code_version():
+    """A digest of the benchmark's code (this file and its modules): cached task results
+    are reused only by the same code."""
+    h = hashlib.sha256()
+    for name in ("real_data.py", "baselines.py", "promp_em.py"):
+        h.update((HERE / name).read_bytes())
+    return h.hexdigest()[:16]
+
+
+def cache_file(cache, key, conditions):
+    d, m, f = key
+    name = f"{d}--{m.replace(' ', '_').replace('(', '').replace(')', '')}--{f}--{'-'.join(conditions)}.json"
+    return Path(cache) / code_version() / name
+
+
 def run(datasets, methods, apcd_bin, executor="none", workers=2, folds=None,
-        conditions=tuple(CONDITIONS)):
-    """Every task on the executor; returns {"results": …, "paths": …, "wall_s": …}."""
+        conditions=tuple(CONDITIONS), cache=None):
+    """Every task on the executor; returns {"results": …, "paths": …, "wall_s": …}.
+    With `cache` (a directory), each finished task is stored there (under a digest of
+    the code) and a later run with the same code takes it from there instead."""
     jobs = []
     for d in datasets:
         n = len(load(d))
@@ -491,6 +511,24 @@ def run(datasets, methods, apcd_bin, executor="none", workers=2, folds=None,
     start = time.monotonic()
     progress = Progress(len(jobs))
     outputs = {}
+    if cache is not None:
+        for key in list(jobs):
+            f = cache_file(cache, key, conditions)
+            if f.exists():
+                outputs[key] = json.loads(f.read_text())
+                jobs.remove(key)
+        progress = Progress(len(jobs)) if jobs else progress
+
+    def keep(key, value):
+        outputs[key] = value
+        if cache is not None:
+            f = cache_file(cache, key, conditions)
+            f.parent.mkdir(parents=True, exist_ok=True)
+            tmp = f.with_suffix(".tmp")
+            tmp.write_text(json.dumps(value))
+            os.replace(tmp, f)
+        progress.tick()
+
     try:
         # The task by its importable name (not __main__'s), so that spawned workers find it.
         import real_data as importable
@@ -500,17 +538,16 @@ def run(datasets, methods, apcd_bin, executor="none", workers=2, folds=None,
         pending = list(futures)
         if isinstance(ex, InlineExecutor):
             for fut in pending:
-                outputs[futures[fut]] = fut.result()
-                progress.tick()
+                keep(futures[fut], fut.result())
         else:
             for fut in cf.as_completed(pending):
-                outputs[futures[fut]] = fut.result()
-                progress.tick()
+                keep(futures[fut], fut.result())
     finally:
         close()
     wall = time.monotonic() - start
     return {"results": aggregate(outputs, datasets, methods, conditions),
-            "paths": {k: v["path"] for k, v in outputs.items()}, "wall_s": wall}
+            "paths": {k: v["path"] for k, v in outputs.items()}, "wall_s": wall,
+            "task_cpu_s": sum(v["cpu_s"] for v in outputs.values())}
 
 
 def summary(values):
@@ -605,6 +642,8 @@ def main():
     ap.add_argument("--out", default=str(ROOT / "docs" / "real_data_results.json"))
     ap.add_argument("--tables", default=None, help="write the markdown tables to this file")
     ap.add_argument("--grids", default=None, help="draw the figure grids into this directory")
+    ap.add_argument("--cache", default=None,
+                    help="keep each finished task here and reuse it in a rerun of the same code")
     ap.add_argument("--figures", action="store_true", help="redraw examples/helloworld and examples/lasa")
     args = ap.parse_args()
     if not Path(args.apcd).exists():
@@ -621,8 +660,10 @@ def main():
     conditions = args.conditions.split(",")
     if conditions[0] != "clean" or any(c not in CONDITIONS for c in conditions):
         raise SystemExit(f"--conditions: clean first, then any of {', '.join(CONDITIONS[1:])}")
-    out = run(datasets, methods, args.apcd, args.executor, args.workers, args.folds, conditions)
-    doc = {"wall_s": out["wall_s"], "executor": args.executor, "workers": args.workers,
+    out = run(datasets, methods, args.apcd, args.executor, args.workers, args.folds, conditions,
+              args.cache)
+    doc = {"wall_s": out["wall_s"], "task_cpu_s": out["task_cpu_s"],
+           "executor": args.executor, "workers": args.workers,
            "folds": args.folds, "conditions": conditions, "methods": methods,
            "results": out["results"]}
     tmp = Path(args.out).with_suffix(".json.tmp")
