@@ -3,7 +3,6 @@ their demonstrations and the executed apcd paths (docs/real_data.md), and the pe
 examples of examples/helloworld and examples/lasa."""
 
 import tempfile
-from pathlib import Path
 
 import numpy as np
 
