@@ -6,7 +6,7 @@ use std::path::Path;
 
 use anyhow::Context;
 use apcd::evaluation::{
-    executed_path, path_scores, summarize_path_scores, PathScores, PathSummary,
+    executed_path, observed_steps, path_scores, summarize_path_scores, PathScores, PathSummary,
 };
 use apcd::linear::LinearGaussianModel;
 use apcd::Demonstrations;
@@ -21,6 +21,9 @@ pub struct PathReport {
     pub shape: [usize; 3],
     /// Their metrics against the demonstrations.
     pub scores: Vec<PathScores>,
+    /// Whether each demonstration has an observed entry (one with none is named once, by
+    /// the note of [`crate::evaluate::summary`]).
+    pub observed: Vec<bool>,
 }
 
 /// The executed path of every demonstration ([`executed_path`]) and its metrics
@@ -38,6 +41,7 @@ pub fn score(
         paths: Vec::with_capacity(shape.iter().product()),
         shape,
         scores: Vec::with_capacity(demos.len()),
+        observed: Vec::with_capacity(demos.len()),
     };
     for n in 0..demos.len() {
         let path = match policy {
@@ -51,6 +55,7 @@ pub fn score(
             .paths
             .extend(path.iter().flat_map(|z| z.iter().copied()));
         report.scores.push(scores);
+        report.observed.push(observed_steps(demos, n) > 0);
     }
     Ok(report)
 }
@@ -69,7 +74,8 @@ impl PathReport {
 
     /// The summary fields `mean_dtw`, `mean_frechet`, `mean_swept_area` (`null` where no
     /// demonstration has the metric); a note on standard error names the sequences without
-    /// path metrics (fewer than two fully observed steps).
+    /// path metrics (fewer than two fully observed steps) that have an observed entry (those
+    /// with none have their own note).
     pub fn summary_fields(&self, demos_file: &Path) -> Map<String, Value> {
         let PathSummary {
             mean_dtw,
@@ -77,6 +83,7 @@ impl PathReport {
             mean_swept_area,
             skipped,
         } = summarize_path_scores(&self.scores);
+        let skipped: Vec<usize> = skipped.into_iter().filter(|&n| self.observed[n]).collect();
         if !skipped.is_empty() {
             eprintln!(
                 "apcd: note: {} {} of {} {} fewer than 2 fully observed steps: no dtw, frechet, swept_area (left out of their means)",
