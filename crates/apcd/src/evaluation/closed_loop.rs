@@ -32,7 +32,11 @@ fn augment(x: &Belief, gain: &DMatrix<f64>, offset: &DVector<f64>, cov: &DMatrix
 }
 
 /// The mean half of [`augment`]: `m_ξ = (m, K m + k)`.
-fn augment_mean(x: &DVector<f64>, gain: &DMatrix<f64>, offset: &DVector<f64>) -> DVector<f64> {
+pub(crate) fn augment_mean(
+    x: &DVector<f64>,
+    gain: &DMatrix<f64>,
+    offset: &DVector<f64>,
+) -> DVector<f64> {
     let n = x.len();
     let m = offset.len();
     let mut mean = DVector::zeros(n + m);
@@ -42,7 +46,11 @@ fn augment_mean(x: &DVector<f64>, gain: &DMatrix<f64>, offset: &DVector<f64>) ->
 }
 
 /// The covariance half of [`augment`]: `P_ξ = [[P, P Kᵀ], [K P, K P Kᵀ + Σ]]`.
-fn augment_cov(x: &DMatrix<f64>, gain: &DMatrix<f64>, cov: &DMatrix<f64>) -> DMatrix<f64> {
+pub(crate) fn augment_cov(
+    x: &DMatrix<f64>,
+    gain: &DMatrix<f64>,
+    cov: &DMatrix<f64>,
+) -> DMatrix<f64> {
     let n = x.nrows();
     let m = cov.nrows();
     let pk = x * gain.transpose();
@@ -146,14 +154,22 @@ fn condition(
 
 /// Propagates the mean of the belief about `ξ_t` through the transition
 /// (docs/derivation.md §8.1): `m' = F m_ξ + f`.
-fn predict_mean(xi: &DVector<f64>, model: &LinearGaussianModel, t: usize) -> DVector<f64> {
+pub(crate) fn predict_mean(
+    xi: &DVector<f64>,
+    model: &LinearGaussianModel,
+    t: usize,
+) -> DVector<f64> {
     let tr = &model.params().transition;
     tr.matrix.at(t) * xi + tr.offset.at(t)
 }
 
 /// Propagates the covariance of the belief about `ξ_t` through the transition
 /// (docs/derivation.md §8.1): `P' = F P_ξ Fᵀ + Q`.
-fn predict_cov(xi: &DMatrix<f64>, model: &LinearGaussianModel, t: usize) -> DMatrix<f64> {
+pub(crate) fn predict_cov(
+    xi: &DMatrix<f64>,
+    model: &LinearGaussianModel,
+    t: usize,
+) -> DMatrix<f64> {
     let tr = &model.params().transition;
     let f = tr.matrix.at(t);
     let mut cov = f * xi * f.transpose() + tr.cov.at(t);

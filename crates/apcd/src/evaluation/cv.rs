@@ -7,12 +7,15 @@ use crate::error::{Error, Result};
 use crate::linear::{natural, vanilla, LinearGaussianModel, LinearGaussianPolicy, MixturePolicy};
 use crate::policy::Policy;
 
+use super::calibration::{calibrate, CalibrationSettings};
 use super::closed_loop::{
     closed_loop_log_likelihood, feature_path, feature_rmse, noise_free_closed_loop, observed_steps,
     posterior_initial_mean,
 };
+use super::coverage::{coverage, policy_predictive, Coverage};
 use super::particle::{particle_log_likelihood_with_progress, ParticleSettings};
 use super::tune::{tune, TuneParam, TuneSettings};
+use crate::linear::{scale_mixture_cov, scale_policy_cov};
 
 /// A learned policy to evaluate.
 #[derive(Debug, Clone, Copy)]
@@ -235,6 +238,9 @@ pub struct CvSettings {
     pub folds: Option<usize>,
     /// The particle filter of V-APCD scores.
     pub particles: ParticleSettings,
+    /// The calibration run on each fold's training demonstrations instead of `tune`
+    /// (docs/derivation.md §8.6; `None`: no calibration). Its method should be `method`.
+    pub calibrate: Option<CalibrationSettings>,
 }
 
 /// One held-out demonstration's scores in cross-validation.
@@ -248,11 +254,15 @@ pub struct HeldOut {
     pub tuned: Vec<(TuneParam, f64)>,
     /// The scores under the policy learned without it.
     pub score: DemoScore,
+    /// Its coverage by the closed loop's predictive ellipses (docs/derivation.md §8.7).
+    pub coverage: Coverage,
 }
 
 /// Cross-validation (docs/derivation.md §8.5): for each fold, tune the named scalars on
-/// the other folds' demonstrations, learn the APCD from them, and score the fold's
-/// demonstrations with [`evaluate`]. Returns one entry per demonstration, in order.
+/// the other folds' demonstrations (or calibrate on them, §8.6), learn the APCD from them
+/// (its covariance scaled by the calibrated `cov_scale`), and score the fold's
+/// demonstrations with [`evaluate`] and [`coverage`] (§8.7). Returns one entry per
+/// demonstration, in order.
 ///
 /// # Errors
 /// Fewer than 2 demonstrations, `K < 2` or `K > N`; any tuning, learning or scoring error
@@ -316,40 +326,46 @@ pub fn cross_validate_with_progress(
             },
             e => e,
         };
-        let (fold_model, tuned) = if settings.tune.is_empty() {
-            (model.clone(), Vec::new())
+        // Only the fold's training demonstrations reach the tuning or the calibration.
+        let (fold_model, tuned, cov_scale) = if let Some(cal) = &settings.calibrate {
+            let c = calibrate(model, &train_demos, cal).map_err(fold_err)?;
+            let values = c.values();
+            (c.model, values, c.cov_scale)
+        } else if settings.tune.is_empty() {
+            (model.clone(), Vec::new(), 1.0)
         } else {
             let r = tune(model, &train_demos, &settings.tune, &settings.tune_settings)
                 .map_err(fold_err)?;
-            (r.model, r.values)
+            (r.model, r.values, 1.0)
         };
-        let scores = match settings.method {
+        let score_with = |policy: EvalPolicy<'_>| -> Result<(Vec<DemoScore>, Vec<Coverage>)> {
+            let scores = evaluate(&fold_model, policy, &test_demos, settings.particles)?;
+            let predictive = policy_predictive(&fold_model, policy, settings.particles)?;
+            let covered = (0..test_demos.len())
+                .map(|n| coverage(&predictive, &test_demos, n))
+                .collect::<Result<Vec<_>>>()?;
+            Ok((scores, covered))
+        };
+        let (scores, covered) = match settings.method {
             Method::Natural => {
                 let sol = natural(&fold_model, &train_demos).map_err(fold_err)?;
-                evaluate(
-                    &fold_model,
-                    EvalPolicy::Linear(&sol.policy),
-                    &test_demos,
-                    settings.particles,
-                )
+                let p = scale_policy_cov(&sol.policy, cov_scale).map_err(fold_err)?;
+                score_with(EvalPolicy::Linear(&p))
             }
             Method::Vanilla => {
                 let sol = vanilla(&fold_model, &train_demos).map_err(fold_err)?;
-                evaluate(
-                    &fold_model,
-                    EvalPolicy::Mixture(&sol.policy),
-                    &test_demos,
-                    settings.particles,
-                )
+                let p = scale_mixture_cov(&sol.policy, cov_scale).map_err(fold_err)?;
+                score_with(EvalPolicy::Mixture(&p))
             }
         }
         .map_err(fold_err)?;
-        for (&demo, score) in test.iter().zip(scores) {
+        for ((&demo, score), coverage) in test.iter().zip(scores).zip(covered) {
             out[demo] = Some(HeldOut {
                 demo,
                 fold,
                 tuned: tuned.clone(),
                 score,
+                coverage,
             });
         }
         progress(fold as u64 + 1, k as u64);

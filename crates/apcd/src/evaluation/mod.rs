@@ -8,22 +8,41 @@
 //!   standard error, for any policy (V-APCD mixtures);
 //! - [`tune`](mod@tune): maximising `Σ_n log p(Z^n)` over log-scale scalars (`σ²`, factors on `R_t`
 //!   and `Q_t`);
+//! - [`heldout`]: maximising the held-out likelihood of the training demonstrations (inner
+//!   leave-one-out or `K` folds) over the same scalars and the policy's `cov_scale`;
+//! - [`calibration`]: the calibration recommended for recorded demonstrations;
+//! - [`coverage`]: the share of held-out feature points inside the closed loop's `1σ` and
+//!   `2σ` predictive ellipses;
 //! - [`cv`]: held-out scores of a learned policy and leave-one-out / K-fold
 //!   cross-validation with tuning inside each fold.
 
+pub mod calibration;
 pub mod closed_loop;
+pub mod coverage;
 pub mod cv;
+pub mod heldout;
 pub mod particle;
 pub mod tune;
 
+pub use calibration::{
+    calibrate, Calibration, CalibrationSettings, CALIBRATION_COV_SCALE_RANGE, CALIBRATION_TOLERANCE,
+};
 pub use closed_loop::{
     closed_loop_log_likelihood, feature_path, feature_rmse, log_evidence, noise_free_closed_loop,
     observed_steps, posterior_initial_mean, prior_policy,
+};
+pub use coverage::{
+    chi_square_cdf, coverage, feature_predictive, policy_predictive, sampled_feature_predictive,
+    summarize_coverage, Coverage, FeaturePredictive,
 };
 pub use cv::{
     cross_validate, cross_validate_with_progress, evaluate, evaluate_with_progress,
     evaluation_units, summarize_scores, CvSettings, DemoScore, EvalPolicy, HeldOut, Method,
     ScoreSummary,
+};
+pub use heldout::{
+    folds_of, heldout_log_likelihood, learn_fold, score_fold, tune_heldout, FoldPolicy,
+    HeldOutSettings, HeldOutTuneResult,
 };
 pub use particle::{
     particle_log_likelihood, particle_log_likelihood_with_progress, ParticleEstimate,

@@ -23,6 +23,10 @@ pub enum TuneParam {
     FeatureScale,
     /// A factor `c` on the process noise: `Q_t ← c Q_t`.
     ProcessScale,
+    /// A factor `c` on the learned policy's covariance, `Σ*_t ← c Σ*_t` (every
+    /// component's for V-APCD; docs/derivation.md §8.6): a scalar of the policy, not of the
+    /// model, so only the held-out objective ([`super::heldout`]) can tune it.
+    CovScale,
 }
 
 impl TuneParam {
@@ -32,25 +36,34 @@ impl TuneParam {
             TuneParam::Sigma2 => "sigma2",
             TuneParam::FeatureScale => "feature_scale",
             TuneParam::ProcessScale => "process_scale",
+            TuneParam::CovScale => crate::linear::COV_SCALE,
         }
     }
 
-    /// Parses `sigma2`, `feature_scale` or `process_scale`.
+    /// Parses `sigma2`, `feature_scale`, `process_scale` or `cov_scale`.
     pub fn parse(s: &str) -> Option<Self> {
         match s.trim() {
             "sigma2" => Some(TuneParam::Sigma2),
             "feature_scale" => Some(TuneParam::FeatureScale),
             "process_scale" => Some(TuneParam::ProcessScale),
+            "cov_scale" => Some(TuneParam::CovScale),
             _ => None,
         }
     }
 
+    /// Whether the scalar belongs to the learned policy ([`TuneParam::CovScale`]) rather
+    /// than to the model.
+    pub fn is_policy_scalar(self) -> bool {
+        self == TuneParam::CovScale
+    }
+
     /// The default search range of `log10` of the value: `σ²` in `[10⁻⁶, 10¹⁰]`, the
-    /// factors in `[10⁻⁸, 10⁸]`.
+    /// model's factors in `[10⁻⁸, 10⁸]`, `cov_scale` in `[10⁻⁴, 10⁸]`.
     fn range(self) -> (f64, f64) {
         match self {
             TuneParam::Sigma2 => (-6.0, 10.0),
             TuneParam::FeatureScale | TuneParam::ProcessScale => (-8.0, 8.0),
+            TuneParam::CovScale => (-4.0, 8.0),
         }
     }
 }
@@ -106,7 +119,8 @@ pub struct TuneResult {
 }
 
 /// The model with the given values set: `S_t = σ² I`, `R_t ← c R_t`, `Q_t ← c Q_t`
-/// (docs/derivation.md §8.3).
+/// (docs/derivation.md §8.3); `cov_scale`, a scalar of the policy, leaves the model as it
+/// is (it is checked, and applied to the learned policy by the caller).
 ///
 /// # Errors
 /// A value that is not finite and positive; the rebuilt model's validation.
@@ -132,6 +146,7 @@ pub fn apply_params(
             }
             TuneParam::FeatureScale => p.emission.cov = p.emission.cov.map(|r| r * v),
             TuneParam::ProcessScale => p.transition.cov = p.transition.cov.map(|q| q * v),
+            TuneParam::CovScale => {}
         }
     }
     LinearGaussianModel::new(p)
@@ -169,7 +184,7 @@ pub const IDENTIFIED: f64 = 0.5;
 const FLAT: f64 = 1e-12;
 
 /// The model at `log10` values `x` of `params` ([`apply_params`] of `10^x`).
-fn model_at(
+pub(crate) fn model_at(
     base: &LinearGaussianParams,
     params: &[TuneParam],
     x: &[f64],
@@ -239,19 +254,36 @@ pub fn tune(
 ) -> Result<TuneResult> {
     demos.check_fits(model.feature_dim(), model.horizon())?;
     check_params(params)?;
+    check_model_scalars(params)?;
     let base = model.params();
     search(base, params, settings, &mut |x| {
         objective(base, demos, params, x)
     })
 }
 
+/// A scalar of the policy (`cov_scale`) is an error for the evidence, which does not
+/// depend on it (it is the prior closed loop's).
+fn check_model_scalars(params: &[TuneParam]) -> Result<()> {
+    match params.iter().find(|p| p.is_policy_scalar()) {
+        Some(p) => Err(Error::Invalid {
+            what: "tune parameters".into(),
+            step: None,
+            message: format!(
+                "{} scales the learned policy, which the evidence does not see; tune it with the held-out objective",
+                p.name()
+            ),
+        }),
+        None => Ok(()),
+    }
+}
+
 /// No parameter or one named twice is an error.
-fn check_params(params: &[TuneParam]) -> Result<()> {
+pub(crate) fn check_params(params: &[TuneParam]) -> Result<()> {
     if params.is_empty() {
         return Err(Error::Invalid {
             what: "tune parameters".into(),
             step: None,
-            message: "name at least one of sigma2, feature_scale, process_scale".into(),
+            message: "name at least one of sigma2, feature_scale, process_scale, cov_scale".into(),
         });
     }
     for (i, p) in params.iter().enumerate() {
@@ -272,7 +304,7 @@ fn check_params(params: &[TuneParam]) -> Result<()> {
 /// so that the result does not depend on the order of the parameters on a ridge), then the
 /// curvature at the optimum for the ridges ([`ridges_at`]). Flat parameters are skipped
 /// and left as the model has them.
-fn search(
+pub(crate) fn search(
     base: &LinearGaussianParams,
     params: &[TuneParam],
     settings: &TuneSettings,
@@ -597,6 +629,7 @@ impl<'a> EvidenceCache<'a> {
     ) -> Result<Self> {
         demos.check_fits(model.feature_dim(), model.horizon())?;
         check_params(params)?;
+        check_model_scalars(params)?;
         Ok(Self {
             model,
             demos,

@@ -26,8 +26,9 @@ pub use model::{
 };
 pub use natural::{natural, NaturalSolution};
 pub use policy::{
-    Gaussian, LinearGaussianPolicy, LinearGaussianStep, Marginals, MixturePolicy,
-    PreparedComponent, Quadratic, ValueFunctions, VanillaComponent,
+    check_cov_scale, scale_mixture_cov, scale_policy_cov, Gaussian, LinearGaussianPolicy,
+    LinearGaussianStep, Marginals, MixturePolicy, PreparedComponent, Quadratic, ValueFunctions,
+    VanillaComponent, COV_SCALE,
 };
 pub(crate) use simulate::check_inputs as check_simulation_inputs;
 pub use simulate::{
