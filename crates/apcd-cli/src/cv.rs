@@ -25,7 +25,15 @@ Report (JSON, atomically to --out):
              \"demo\", \"fold\", \"tuned\": {name: value}}, ... one per demonstration],
  \"mean_log_likelihood_per_step\", \"mean_rmse\" (mean rmse_from_start),
  \"mean_rmse_mean_path\"}
-The means are over the sequences with an observed entry, as in `apcd evaluate`.";
+The means are over the sequences with an observed entry, as in `apcd evaluate`.
+Each demonstration also has \"coverage_1sigma\", \"coverage_2sigma\" (the share of its
+feature points inside the closed loop's 1-sigma and 2-sigma predictive ellipses) and the
+summary the pooled shares and \"coverage_ideal_1sigma\", \"coverage_ideal_2sigma\" (what a
+calibrated closed loop gives: 39.3 % and 86.5 % for 2 features).
+
+--calibrate (instead of --tune) runs `apcd tune --calibrate` inside each fold, on that
+fold's training demonstrations only: sigma2 by the evidence, then cov_scale by their
+inner held-out likelihood; \"tuned\" then holds sigma2 and cov_scale.";
 
 /// `apcd cv` options.
 #[derive(Debug, clap::Args)]
@@ -42,6 +50,10 @@ pub struct Args {
     /// Comma-separated scalars tuned in each fold: sigma2, feature_scale, process_scale.
     #[arg(long, value_name = "LIST")]
     pub tune: Option<String>,
+    /// Calibrate inside each fold (sigma2 by the evidence, cov_scale by inner held-out
+    /// likelihood), on the fold's training demonstrations only.
+    #[arg(long, conflicts_with = "tune")]
+    pub calibrate: bool,
     /// K folds (default: leave-one-out).
     #[arg(long, value_name = "K", allow_negative_numbers = true)]
     pub folds: Option<usize>,
@@ -84,6 +96,9 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         tune_settings: TuneSettings::default(),
         folds: args.folds,
         particles,
+        calibrate: args.calibrate.then(|| {
+            apcd::evaluation::CalibrationSettings::recommended(method, None, particles)
+        }),
     };
     let progress = Progress::new("cv", "folds")?;
     let held = cross_validate_with_progress(&model, &demos, &settings, &|d, t| progress.set(d, t));
@@ -107,7 +122,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         Method::Natural => "natural",
         Method::Vanilla => "vanilla",
     };
-    let report = serde_json::json!({
+    let mut report = serde_json::json!({
         "method": method_name,
         "folds": folds,
         "tune": tune.iter().map(|p| p.name()).collect::<Vec<_>>(),
@@ -120,16 +135,23 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
                 tuned.insert(p.name().into(), serde_json::json!(v));
             }
             extra.insert("tuned".into(), serde_json::Value::Object(tuned));
+            crate::coverage::insert_demo(&mut extra, &h.coverage);
             score_json(&h.score, extra)
         }).collect::<Vec<_>>(),
         "mean_log_likelihood_per_step": ll,
         "mean_rmse": rmse,
         "mean_rmse_mean_path": rmse_mean,
     });
+    let covered: Vec<_> = held.iter().map(|h| h.coverage).collect();
+    crate::coverage::insert_summary(&mut report, &covered);
+    if args.calibrate {
+        report["calibrate"] = serde_json::json!(true);
+    }
     let target = emit(Some(&args.out), &report)?;
     eprintln!(
-        "apcd: {folds}-fold cross-validation of the {method_name} APCD on {} demonstrations: held-out log-likelihood {ll:.4} per step, RMSE from start {rmse:.4}, mean path {rmse_mean:.4} -> {target}",
-        demos.len()
+        "apcd: {folds}-fold cross-validation of the {method_name} APCD on {} demonstrations: held-out log-likelihood {ll:.4} per step, RMSE from start {rmse:.4}, mean path {rmse_mean:.4}{} -> {target}",
+        demos.len(),
+        crate::coverage::text(&covered)
     );
     Ok(())
 }

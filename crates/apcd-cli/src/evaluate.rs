@@ -34,6 +34,12 @@ Report (JSON, atomically to --out, else standard output):
  \"mean_log_likelihood_per_step\": sum log p / sum steps,
  \"mean_rmse\": mean rmse_from_start, \"mean_rmse_mean_path\": mean rmse_mean_path,
  \"method\", \"exact\"}
+Coverage: per demonstration \"coverage_1sigma\", \"coverage_2sigma\", the share of its feature
+points (steps with an observed entry) inside the 1-sigma and 2-sigma ellipses of the closed
+loop's marginal predictive of the features at that step (exact for natural, moment matched
+from --particles x --replicas simulations for vanilla); the summary pools them and adds
+\"coverage_ideal_1sigma\", \"coverage_ideal_2sigma\", what a calibrated closed loop gives
+(P(chi2_k <= 1), P(chi2_k <= 4): 39.3 % and 86.5 % for k = 2 features).
 A sequence with no observed entry has null RMSEs and is left out of the means (one note
 on standard error names it); if no sequence has an observed entry the report is refused
 (exit 1, nothing written).";
@@ -229,6 +235,12 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     });
     progress.finish();
     let scores = scores.with_context(what)?;
+    let predictive = apcd::evaluation::policy_predictive(&model, eval_policy, particles)
+        .with_context(what)?;
+    let covered = (0..demos.len())
+        .map(|n| apcd::evaluation::coverage(&predictive, &demos, n))
+        .collect::<Result<Vec<_>, _>>()
+        .with_context(what)?;
     let refs: Vec<&DemoScore> = scores.iter().collect();
     let ScoreSummary {
         mean_log_likelihood_per_step: ll,
@@ -236,20 +248,26 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         mean_rmse_mean_path: rmse_mean,
         ..
     } = summary(&refs, &args.demos)?;
-    let report = serde_json::json!({
+    let mut report = serde_json::json!({
         "method": policy.method(),
         "exact": exact,
-        "demos": scores.iter().map(|s| score_json(s, Default::default())).collect::<Vec<_>>(),
+        "demos": scores.iter().zip(&covered).map(|(s, c)| {
+            let mut extra = serde_json::Map::new();
+            crate::coverage::insert_demo(&mut extra, c);
+            score_json(s, extra)
+        }).collect::<Vec<_>>(),
         "mean_log_likelihood_per_step": ll,
         "mean_rmse": rmse,
         "mean_rmse_mean_path": rmse_mean,
     });
+    crate::coverage::insert_summary(&mut report, &covered);
     let target = emit(args.out.as_ref(), &report)?;
     eprintln!(
-        "apcd: evaluated {} policy on {} demonstrations: log-likelihood {ll:.4} per step{}, RMSE from start {rmse:.4}, mean path {rmse_mean:.4} -> {target}",
+        "apcd: evaluated {} policy on {} demonstrations: log-likelihood {ll:.4} per step{}, RMSE from start {rmse:.4}, mean path {rmse_mean:.4}{} -> {target}",
         policy.method(),
         scores.len(),
         if exact { " (exact)" } else { " (particle estimate)" },
+        crate::coverage::text(&covered),
     );
     Ok(())
 }

@@ -112,6 +112,11 @@ pub struct Args {
     /// iteration limit (one that stalled at the floor of rounding is accepted).
     #[arg(long)]
     pub require_convergence: bool,
+    /// Linear-Gaussian models: record a calibration factor C on the policy's covariance
+    /// ("cov_scale" in the file; readers act with C times the learned covariance,
+    /// docs/derivation.md 8.6), e.g. the value `apcd tune --calibrate` reports.
+    #[arg(long, value_name = "C", allow_negative_numbers = true)]
+    pub cov_scale: Option<f64>,
 }
 
 fn plural(n: usize, word: &str) -> String {
@@ -169,7 +174,20 @@ struct Learned {
 }
 
 pub fn run(args: &Args) -> anyhow::Result<()> {
-    let learned = match read_model(&args.model)? {
+    if let Some(c) = args.cov_scale {
+        if !(c.is_finite() && c > 0.0) {
+            bail!("--cov-scale {c}: must be a finite positive number");
+        }
+    }
+    let model = read_model(&args.model)?;
+    if args.cov_scale.is_some() && !matches!(model, Model::LinearGaussian(_)) {
+        bail!(
+            "--cov-scale: only for linear-Gaussian models, {} is \"{}\"",
+            args.model.display(),
+            model.kind()
+        );
+    }
+    let learned = match model {
         Model::LinearGaussian(m) => learn_linear_gaussian(args, &m)?,
         Model::Discrete(m) => learn_discrete(args, &m)?,
         Model::Nonlinear(m) => learn_nonlinear(args, &m.model)?,
@@ -237,7 +255,7 @@ fn learn_linear_gaussian(args: &Args, model: &LinearGaussianModel) -> anyhow::Re
     let demos = lfiles::read_demonstrations_for(&args.demos, model.feature_dim(), model.horizon())?;
     warn_if_unobserved(args, demos.observed_entries());
     let what = what(args);
-    let policy = match args.method {
+    let mut policy = match args.method {
         Method::Natural => {
             lfiles::PolicyArrays::natural(&natural(model, &demos).with_context(&what)?)
                 .with_context(&what)?
@@ -247,6 +265,7 @@ fn learn_linear_gaussian(args: &Args, model: &LinearGaussianModel) -> anyhow::Re
             vanilla_in_parallel(model, &demos, &progress).with_context(&what)?
         }
     };
+    policy.cov_scale = args.cov_scale;
     Ok(Learned {
         file: PolicyOut::Linear(policy),
         kind: "",

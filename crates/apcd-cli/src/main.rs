@@ -6,6 +6,7 @@
 //! 1. Usage errors keep clap's exit code 2 but are also printed as one line.
 
 mod arm;
+mod coverage;
 mod cv;
 mod evaluate;
 mod learn;
@@ -15,6 +16,7 @@ mod progress;
 mod reproduce;
 mod rollout;
 mod tune;
+mod tune_heldout;
 
 use std::process::ExitCode;
 

@@ -28,7 +28,33 @@ its range is reported (the evidence keeps growing beyond it). A parameter the ev
 not depend on (no observed feature sees it, or nothing is observed) is flat: not tuned and
 left as the model has it. A ridge is a direction in log10 along which the evidence changes
 by less than 0.5 over a decade: the parameters it mixes are not separately identified by
-these demonstrations (docs/derivation.md 8.3).";
+these demonstrations (docs/derivation.md 8.3).
+
+--objective heldout --method natural|vanilla maximises instead the held-out likelihood
+sum_n log p(Z^n; pi_{-n}) of each demonstration under the policy learned from the others
+(inner leave-one-out, or --folds K: demonstration n in fold n mod K; exact for natural,
+the particle filter --particles/--replicas/--seed for vanilla), over the same scalars and
+
+  cov_scale       a factor c on the learned policy's covariance, Sigma*_t <- c Sigma*_t
+                  (every component's for vanilla; [1e-4, 1e8]): the path is unchanged,
+                  the closed loop's spread scales
+
+--calibrate (with --method; no --params) runs the calibration recommended for recorded
+demonstrations: sigma2 by the evidence, then cov_scale in [1e-2, 1e6] by the held-out
+likelihood (docs/derivation.md 8.6). When cov_scale is tuned, --policy-out FILE is
+required: the policy learned from all demonstrations on the tuned model, with
+\"cov_scale\" in the file (evaluate, rollout --sample and Python apply it). The report
+then has {\"objective\": \"heldout\" or \"calibrate\", \"method\", \"folds\", \"params\",
+ \"heldout_log_likelihood\", \"heldout_log_likelihood_per_step\", \"cov_scale\", ...}.";
+
+/// What `apcd tune` maximises.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Objective {
+    /// The evidence `sum_n log p(Z^n)` under the prior closed loop (the default).
+    Evidence,
+    /// The held-out likelihood of each demonstration under the policy learned from the others.
+    Heldout,
+}
 
 /// `apcd tune` options.
 #[derive(Debug, clap::Args)]
@@ -39,15 +65,33 @@ pub struct Args {
     /// The demonstrations (.json, .npy or .csv).
     #[arg(long, value_name = "FILE")]
     pub demos: PathBuf,
-    /// Comma-separated scalars to tune: sigma2, feature_scale, process_scale.
-    #[arg(long, value_name = "LIST")]
-    pub params: String,
+    /// Comma-separated scalars to tune: sigma2, feature_scale, process_scale (and, with
+    /// --objective heldout, cov_scale).
+    #[arg(long, value_name = "LIST", required_unless_present = "calibrate", conflicts_with = "calibrate")]
+    pub params: Option<String>,
     /// Where to write the tuned model (atomically).
     #[arg(long, value_name = "FILE")]
     pub out: PathBuf,
     /// Also write the values and the evidence as JSON to FILE.
     #[arg(long, value_name = "FILE")]
     pub report: Option<PathBuf>,
+    /// The objective: the evidence (default) or the held-out likelihood.
+    #[arg(long, value_enum, default_value = "evidence")]
+    pub objective: Objective,
+    /// The recommended calibration (sigma2 by the evidence, cov_scale by held-out likelihood).
+    #[arg(long)]
+    pub calibrate: bool,
+    /// The APCD of the held-out objective and the calibration.
+    #[arg(long, value_enum)]
+    pub method: Option<crate::learn::Method>,
+    /// K folds of the held-out objective (default: leave-one-out).
+    #[arg(long, value_name = "K", allow_negative_numbers = true)]
+    pub folds: Option<i64>,
+    /// Where to write the policy learned with a tuned cov_scale (required then).
+    #[arg(long, value_name = "FILE")]
+    pub policy_out: Option<PathBuf>,
+    #[command(flatten)]
+    pub particles: crate::evaluate::ParticleArgs,
 }
 
 /// Parses `sigma2,feature_scale,...`.
@@ -56,7 +100,7 @@ pub fn parse_params(list: &str, option: &str) -> anyhow::Result<Vec<TuneParam>> 
     for name in list.split(',') {
         let Some(p) = TuneParam::parse(name) else {
             bail!(
-                "{option}: unknown parameter {:?} (expected sigma2, feature_scale or process_scale)",
+                "{option}: unknown parameter {:?} (expected sigma2, feature_scale, process_scale or cov_scale)",
                 name.trim()
             );
         };
@@ -69,17 +113,36 @@ pub fn parse_params(list: &str, option: &str) -> anyhow::Result<Vec<TuneParam>> 
 }
 
 pub fn run(args: &Args) -> anyhow::Result<()> {
+    if args.calibrate || args.objective == Objective::Heldout {
+        return crate::tune_heldout::run(args);
+    }
+    for (flag, given) in [
+        ("--method", args.method.is_some()),
+        ("--folds", args.folds.is_some()),
+        ("--policy-out", args.policy_out.is_some()),
+    ] {
+        if given {
+            bail!("{flag} is for --objective heldout or --calibrate");
+        }
+    }
     crate::outputs::refuse_same_file(&[
         ("--out", Some(args.out.as_path())),
         ("--report", args.report.as_deref()),
     ])?;
-    let params = parse_params(&args.params, "--params")?;
+    let list = args.params.as_deref().unwrap_or_default();
+    let params = parse_params(list, "--params")?;
+    if let Some(p) = params.iter().find(|p| p.is_policy_scalar()) {
+        bail!(
+            "--params: {} scales the learned policy, which the evidence does not see; use --objective heldout --method natural|vanilla",
+            p.name()
+        );
+    }
     let model = crate::evaluate::read_linear_gaussian(&args.model, "tune")?;
     let demos = read_demonstrations_for(&args.demos, model.feature_dim(), model.horizon())?;
     let res = tune(&model, &demos, &params, &TuneSettings::default()).with_context(|| {
         format!(
             "tuning {} of {} on {}",
-            args.params,
+            list,
             args.model.display(),
             args.demos.display()
         )

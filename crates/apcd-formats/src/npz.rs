@@ -414,6 +414,12 @@ impl<'a> NpzReader<'a> {
         FormatError::invalid(self.path, Location::field(name), message)
     }
 
+    /// Whether the archive has the member `name.npy`.
+    pub fn has(&self, name: &str) -> bool {
+        let file = format!("{name}.npy");
+        self.entries.iter().any(|(n, _)| *n == file)
+    }
+
     fn entry(&self, name: &str) -> Result<&'a [u8]> {
         let file = format!("{name}.npy");
         self.entries

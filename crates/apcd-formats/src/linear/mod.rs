@@ -14,6 +14,7 @@
 //! - **rollouts** (`.npz` or a directory of `.npy` files): [`write_rollout`],
 //!   [`read_rollout`].
 
+mod cov_scale;
 mod demos;
 pub(crate) mod model;
 pub(crate) mod policy;
@@ -22,6 +23,7 @@ pub(crate) mod policy_read;
 pub use policy_read::{peek_policy_file, PolicyPeek};
 mod rollout;
 
+pub use cov_scale::COV_SCALE_FIELD;
 pub use crate::sequences::DemoFormat;
 pub use demos::{
     encode_demonstrations, encode_feature_table, parse_feature_table, read_demonstrations,

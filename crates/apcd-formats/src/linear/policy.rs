@@ -47,6 +47,10 @@ pub struct NaturalPolicyFile {
     pub state_dim: usize,
     /// `m`.
     pub action_dim: usize,
+    /// `c`, the factor on every `Σ*_t` a reader applies (docs/derivation.md §8.6; absent:
+    /// 1, as files written before it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cov_scale: Option<f64>,
     /// Steps `t = 0..=T`.
     pub steps: Vec<NaturalStep>,
 }
@@ -77,6 +81,10 @@ pub struct VanillaPolicyFile {
     pub state_dim: usize,
     /// `m`.
     pub action_dim: usize,
+    /// `c`, the factor on every `Σ*_t` a reader applies (docs/derivation.md §8.6; absent:
+    /// 1, as files written before it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cov_scale: Option<f64>,
     /// Components `n = 0..N-1`, in the order of the demonstrations.
     pub components: Vec<VanillaComponentFile>,
 }
@@ -517,7 +525,8 @@ impl PolicyFile {
                         b.policy_step(t, &s.gain, &s.offset, &s.cov)
                     })
                     .collect::<Result<Vec<_>>>()?;
-                Ok(LoadedPolicy::Natural(LinearGaussianPolicy::new(steps)))
+                let policy = LoadedPolicy::Natural(LinearGaussianPolicy::new(steps));
+                super::cov_scale::apply(path, policy, p.cov_scale)
             }
             PolicyFile::Vanilla(p) => {
                 if p.components.is_empty() {
@@ -551,7 +560,8 @@ impl PolicyFile {
                         })
                     })
                     .collect::<Result<Vec<_>>>()?;
-                Ok(LoadedPolicy::Vanilla(MixturePolicy::new(components)))
+                let policy = LoadedPolicy::Vanilla(MixturePolicy::new(components));
+                super::cov_scale::apply(path, policy, p.cov_scale)
             }
         }
     }

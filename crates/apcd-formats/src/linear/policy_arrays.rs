@@ -30,6 +30,7 @@ use super::policy::{
     NaturalPolicyFile, NaturalStep, PolicyFile, VanillaComponentFile, VanillaPolicyFile,
     VanillaStep,
 };
+use super::cov_scale::COV_SCALE_FIELD;
 use crate::error::{FormatError, Location, Result};
 use crate::model::KIND_LINEAR_GAUSSIAN;
 use crate::npy;
@@ -100,6 +101,9 @@ pub struct PolicyArrays {
     pub value_gradient: Vec<f64>,
     /// `log p(Z^n)`, `N` (vanilla).
     pub log_likelihood: Vec<f64>,
+    /// The factor a reader applies to every `Σ*_t` (docs/derivation.md §8.6); `None`
+    /// (not written) for an uncalibrated policy. In `.npz` the array `cov_scale`, `(1,)`.
+    pub cov_scale: Option<f64>,
 }
 
 /// Writes a matrix row by row into `out` (of `rows · cols` entries), refusing non-finite
@@ -408,6 +412,7 @@ impl PolicyArrays {
             value_hessian: vec![0.0; s * n * n],
             value_gradient: vec![0.0; s * n],
             log_likelihood: vec![0.0; if vanilla { components } else { 0 }],
+            cov_scale: None,
         }
     }
 
@@ -534,6 +539,12 @@ impl PolicyArrays {
         for (name, shape, data) in self.named() {
             entries.push((format!("{name}.npy"), npy::encode(&shape, data)));
         }
+        if let Some(c) = self.cov_scale {
+            entries.push((
+                format!("{COV_SCALE_FIELD}.npy"),
+                npy::encode(&[1], &[c][..]),
+            ));
+        }
         zip_stored(&entries).ok_or_else(|| FormatError::invalid(path, Location::File, TOO_LARGE))
     }
 
@@ -550,6 +561,13 @@ impl PolicyArrays {
         )];
         for (name, shape, data) in self.named() {
             members.push((format!("{name}.npy"), NpzMember::F64(shape, data)));
+        }
+        let scale = self.cov_scale.map(|c| [c]);
+        if let Some(c) = &scale {
+            members.push((
+                format!("{COV_SCALE_FIELD}.npy"),
+                NpzMember::F64(vec![1], &c[..]),
+            ));
         }
         write_npz_atomic(path, &members, TOO_LARGE)
     }
@@ -608,7 +626,13 @@ impl PolicyArrays {
         if vanilla {
             members.extend(["state_mean", "state_cov", "log_likelihood"]);
         }
+        members.push(COV_SCALE_FIELD);
         r.only(&members)?;
+        let cov_scale = match r.f64(COV_SCALE_FIELD, &[Some(1)]) {
+            Ok((_, v)) => Some(super::cov_scale::checked(path, v[0])?),
+            Err(_) if !r.has(COV_SCALE_FIELD) => None,
+            Err(e) => return Err(e),
+        };
         let sizes = read_sizes(&r, vanilla)?;
         let Sizes { comps, steps, m, n } = sizes.agreed(&r)?;
         if m == 0 || n == 0 {
@@ -644,6 +668,7 @@ impl PolicyArrays {
             value_hessian: next(),
             value_gradient: next(),
             log_likelihood: Vec::new(),
+            cov_scale,
         };
         if vanilla {
             a.state_mean = next();
@@ -670,6 +695,7 @@ impl PolicyArrays {
                 horizon: self.horizon,
                 state_dim: n,
                 action_dim: m,
+                cov_scale: self.cov_scale,
                 steps: (0..steps)
                     .map(|t| NaturalStep {
                         gain: rows(&self.gain, t, m, n),
@@ -684,6 +710,7 @@ impl PolicyArrays {
                 horizon: self.horizon,
                 state_dim: n,
                 action_dim: m,
+                cov_scale: self.cov_scale,
                 components: (0..self.components)
                     .map(|c| VanillaComponentFile {
                         log_likelihood: self.log_likelihood[c],
@@ -721,6 +748,11 @@ impl PolicyArrays {
             self.method.name(),
             self.horizon
         ))?;
+        if let Some(c) = self.cov_scale {
+            j.raw(&format!("\"{COV_SCALE_FIELD}\":"))?;
+            j.number(c)?;
+            j.raw(",")?;
+        }
         let steps = self.horizon + 1;
         match self.method {
             PolicyMethod::Natural => {

@@ -624,8 +624,14 @@ enum Method {
     Vanilla,
 }
 
-const TOP_NATURAL: &[&str] = &["horizon", "state_dim", "action_dim", "steps"];
-const TOP_VANILLA: &[&str] = &["horizon", "state_dim", "action_dim", "components"];
+const TOP_NATURAL: &[&str] = &["horizon", "state_dim", "action_dim", "cov_scale", "steps"];
+const TOP_VANILLA: &[&str] = &[
+    "horizon",
+    "state_dim",
+    "action_dim",
+    "cov_scale",
+    "components",
+];
 const COMPONENT: &[&str] = &["log_likelihood", "steps"];
 
 /// The state of a streamed read.
@@ -640,6 +646,8 @@ struct Json<'a, 't> {
     tag_error: bool,
     /// Read by itself, the sizes came after the steps (the read stopped).
     sizes_late: bool,
+    /// The file's `"cov_scale"`: not seen, or its value (`null`: none).
+    cov_scale: Option<Option<f64>>,
 }
 
 /// A key among `names`, as its index; another is serde's "unknown field" error.
@@ -683,6 +691,7 @@ enum TopKey {
     ActionDim,
     Steps,
     Components,
+    CovScale,
     Other(String),
 }
 
@@ -699,6 +708,7 @@ impl<'de> Visitor<'de> for AnyKey {
             "action_dim" => TopKey::ActionDim,
             "steps" => TopKey::Steps,
             "components" => TopKey::Components,
+            "cov_scale" => TopKey::CovScale,
             other => TopKey::Other(other.to_string()),
         })
     }
@@ -835,6 +845,12 @@ impl<'de> Visitor<'de> for TopSeed<'_, '_, '_> {
                     } else {
                         map.next_value_seed(ComponentsSeed { json })?;
                     }
+                }
+                TopKey::CovScale => {
+                    if json.cov_scale.is_some() {
+                        return Err(de::Error::duplicate_field("cov_scale"));
+                    }
+                    json.cov_scale = Some(map.next_value::<Option<f64>>()?);
                 }
                 TopKey::Other(k) => return Err(de::Error::unknown_field(&k, fields(method))),
             }
@@ -1223,6 +1239,7 @@ fn read_json<R: Read>(
         dims_error: None,
         tag_error: false,
         sizes_late: false,
+        cov_scale: None,
     };
     let result = {
         let mut r = io::BufReader::with_capacity(1 << 16, open()?);
@@ -1274,6 +1291,7 @@ fn read_json<R: Read>(
         return Err(e);
     }
     let (policy, value) = json.asm.finish(value);
+    let policy = super::cov_scale::apply(path, policy, json.cov_scale.flatten())?;
     Ok(Some(ReadPolicy { policy, value }))
 }
 
@@ -1731,6 +1749,7 @@ fn read_npz<R: Read + Seek>(
     let layout = npz_arrays(vanilla);
     let mut allowed = vec!["meta"];
     allowed.extend(layout.iter().map(|(n, _, _)| *n));
+    allowed.push(super::COV_SCALE_FIELD);
     // The member names, as `NpzReader::only` checks them.
     for m in &a.members {
         let known = m
@@ -1783,8 +1802,27 @@ fn read_npz<R: Read + Seek>(
         decode_into(&mut a, x, *field, &mut asm, &mut buf)?;
     }
     asm.check_all()?;
+    let cov_scale = npz_cov_scale(&mut a)?;
     let (policy, value) = asm.finish(value);
+    let policy = super::cov_scale::apply(path, policy, cov_scale)?;
     Ok(ReadPolicy { policy, value })
+}
+
+/// The archive's optional `cov_scale` (a float64 array of shape `(1,)`), with the
+/// messages of [`super::PolicyArrays::from_npz`].
+fn npz_cov_scale<R: Read + Seek>(a: &mut Archive<'_, '_, R>) -> Result<Option<f64>> {
+    let name = super::COV_SCALE_FIELD;
+    let file = format!("{name}.npy");
+    if !a.members.iter().any(|m| m.name == file) {
+        return Ok(None);
+    }
+    let bytes = a.bytes(name)?;
+    let (shape, data) = npy::read_f64(&bytes, false)
+        .map_err(|e| a.err(name, format!("not a float64 array: {e}")))?;
+    if shape != [1] {
+        return Err(a.err(name, format!("expected shape (1), found {shape:?}")));
+    }
+    Ok(Some(data[0]))
 }
 
 /// Decodes array `x` of the archive into the arrays of `asm` (`field`: the per-step field,

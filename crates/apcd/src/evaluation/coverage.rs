@@ -298,7 +298,7 @@ mod tests {
 
     #[test]
     fn the_chi_square_cdf_matches_its_closed_forms() {
-        for &x in &[0.1, 1.0, 2.5, 4.0, 9.0, 30.0] {
+        for &x in &[0.1f64, 1.0, 2.5, 4.0, 9.0, 30.0] {
             // k = 2: 1 − e^{−x/2}; k = 4: 1 − e^{−x/2}(1 + x/2); k = 6: … (1 + x/2 + x²/8).
             let h = x / 2.0;
             let e = (-h).exp();
