@@ -96,9 +96,9 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         tune_settings: TuneSettings::default(),
         folds: args.folds,
         particles,
-        calibrate: args.calibrate.then(|| {
-            apcd::evaluation::CalibrationSettings::recommended(method, None, particles)
-        }),
+        calibrate: args
+            .calibrate
+            .then(|| apcd::evaluation::CalibrationSettings::recommended(method, None, particles)),
     };
     let progress = Progress::new("cv", "folds")?;
     let held = cross_validate_with_progress(&model, &demos, &settings, &|d, t| progress.set(d, t));

@@ -235,8 +235,8 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     });
     progress.finish();
     let scores = scores.with_context(what)?;
-    let predictive = apcd::evaluation::policy_predictive(&model, eval_policy, particles)
-        .with_context(what)?;
+    let predictive =
+        apcd::evaluation::policy_predictive(&model, eval_policy, particles).with_context(what)?;
     let covered = (0..demos.len())
         .map(|n| apcd::evaluation::coverage(&predictive, &demos, n))
         .collect::<Result<Vec<_>, _>>()

@@ -67,7 +67,12 @@ pub struct Args {
     pub demos: PathBuf,
     /// Comma-separated scalars to tune: sigma2, feature_scale, process_scale (and, with
     /// --objective heldout, cov_scale).
-    #[arg(long, value_name = "LIST", required_unless_present = "calibrate", conflicts_with = "calibrate")]
+    #[arg(
+        long,
+        value_name = "LIST",
+        required_unless_present = "calibrate",
+        conflicts_with = "calibrate"
+    )]
     pub params: Option<String>,
     /// Where to write the tuned model (atomically).
     #[arg(long, value_name = "FILE")]

@@ -86,30 +86,35 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     let what = || {
         format!(
             "tuning {} of {} on {} by held-out likelihood",
-            params.iter().map(|p| p.name()).collect::<Vec<_>>().join(","),
+            params
+                .iter()
+                .map(|p| p.name())
+                .collect::<Vec<_>>()
+                .join(","),
             args.model.display(),
             args.demos.display()
         )
     };
-    let (res, values, evidence): (HeldOutTuneResult, Vec<(TuneParam, f64)>, Option<f64>) =
-        if args.calibrate {
-            let mut settings = CalibrationSettings::recommended(method, folds, particles);
-            settings.heldout = heldout;
-            let c = calibrate(&model, &demos, &settings).with_context(what)?;
-            let values = c.values();
-            let evidence = c.sigma2.as_ref().map(|r| r.log_evidence);
-            let mut res = c.heldout;
-            res.model = c.model;
-            (res, values, evidence)
-        } else {
-            let settings = TuneSettings {
-                tolerance: CALIBRATION_TOLERANCE,
-                ..TuneSettings::default()
-            };
-            let r = tune_heldout(&model, &demos, &params, &settings, &heldout).with_context(what)?;
-            let values = r.values.clone();
-            (r, values, None)
+    let (res, values, evidence): (HeldOutTuneResult, Vec<(TuneParam, f64)>, Option<f64>) = if args
+        .calibrate
+    {
+        let mut settings = CalibrationSettings::recommended(method, folds, particles);
+        settings.heldout = heldout;
+        let c = calibrate(&model, &demos, &settings).with_context(what)?;
+        let values = c.values();
+        let evidence = c.sigma2.as_ref().map(|r| r.log_evidence);
+        let mut res = c.heldout;
+        res.model = c.model;
+        (res, values, evidence)
+    } else {
+        let settings = TuneSettings {
+            tolerance: CALIBRATION_TOLERANCE,
+            ..TuneSettings::default()
         };
+        let r = tune_heldout(&model, &demos, &params, &settings, &heldout).with_context(what)?;
+        let values = r.values.clone();
+        (r, values, None)
+    };
     let per_step = res.log_likelihood / res.steps.max(1) as f64;
     let text = if values.is_empty() {
         "nothing".to_string()
@@ -144,10 +149,15 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         });
         apcd_formats::write_atomic(path, format!("{report:#}\n").as_bytes())?;
     }
-    let description = format!("tuned by apcd tune {flag} on {}: {text}", args.demos.display());
+    let description = format!(
+        "tuned by apcd tune {flag} on {}: {text}",
+        args.demos.display()
+    );
     write_model(&args.out, res.model.params(), Some(&description))?;
     if let Some(path) = &args.policy_out {
-        let scaled = params.contains(&TuneParam::CovScale).then_some(res.cov_scale);
+        let scaled = params
+            .contains(&TuneParam::CovScale)
+            .then_some(res.cov_scale);
         let arrays = learned_policy(&res.model, &demos, method, scaled)
             .with_context(|| format!("learning the {method_name} APCD on the tuned model"))?;
         write_policy(path, &arrays)?;

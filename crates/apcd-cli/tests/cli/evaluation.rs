@@ -236,6 +236,7 @@ fn cv_leaves_each_demonstration_out_and_tunes_inside_the_fold() {
             tune_settings: TuneSettings::default(),
             folds: None,
             particles: ParticleSettings::default(),
+            calibrate: None,
         },
     )
     .unwrap();

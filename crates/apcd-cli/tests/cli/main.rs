@@ -2,6 +2,7 @@
 //! module runs the real binary on the shipped examples and on broken inputs.
 
 mod arm_experiment;
+mod calibration;
 mod common;
 mod demo_messages;
 mod discrete;

@@ -23,8 +23,8 @@ pub(crate) mod policy_read;
 pub use policy_read::{peek_policy_file, PolicyPeek};
 mod rollout;
 
-pub use cov_scale::COV_SCALE_FIELD;
 pub use crate::sequences::DemoFormat;
+pub use cov_scale::COV_SCALE_FIELD;
 pub use demos::{
     encode_demonstrations, encode_feature_table, parse_feature_table, read_demonstrations,
     read_demonstrations_for, read_feature_table, write_demonstrations, DemoShape, FeatureTable,

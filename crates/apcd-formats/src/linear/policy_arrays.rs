@@ -26,11 +26,11 @@ use apcd::linear::{
     VanillaSolution,
 };
 
+use super::cov_scale::COV_SCALE_FIELD;
 use super::policy::{
     NaturalPolicyFile, NaturalStep, PolicyFile, VanillaComponentFile, VanillaPolicyFile,
     VanillaStep,
 };
-use super::cov_scale::COV_SCALE_FIELD;
 use crate::error::{FormatError, Location, Result};
 use crate::model::KIND_LINEAR_GAUSSIAN;
 use crate::npy;

@@ -3,5 +3,6 @@
 //! One test binary (one link, one monomorphisation of the library's generic code)
 //! with one module per group of checks.
 
+mod cov_scale;
 mod fuzz;
 mod point_mass_example;

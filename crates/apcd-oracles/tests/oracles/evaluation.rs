@@ -22,9 +22,9 @@ use rand_chacha::ChaCha8Rng;
 
 /// An affine function `a ε + b` of the stacked independent standard noises `ε`.
 #[derive(Clone)]
-struct Aff {
-    a: DMatrix<f64>,
-    b: DVector<f64>,
+pub(super) struct Aff {
+    pub(super) a: DMatrix<f64>,
+    pub(super) b: DVector<f64>,
 }
 
 /// Lower factor `L` with `C = L Lᵀ` for a PSD matrix (eigendecomposition).
@@ -42,7 +42,10 @@ fn psd_factor(c: &DMatrix<f64>) -> DMatrix<f64> {
 
 /// The features `z_0..z_T` of the closed loop of `policy` in `model` as affine functions
 /// of all noises, built by unrolling the equations directly (no filtering).
-fn unroll_features(model: &LinearGaussianModel, policy: &LinearGaussianPolicy) -> Vec<Aff> {
+pub(super) fn unroll_features(
+    model: &LinearGaussianModel,
+    policy: &LinearGaussianPolicy,
+) -> Vec<Aff> {
     let p = model.params();
     let (n, m, q, t_h) = (p.state_dim, p.action_dim, p.feature_dim, p.horizon);
     // Noise blocks: x_0 (n), then per step e_t (m), v_t (q), w_t (n).
@@ -93,7 +96,7 @@ fn unroll_features(model: &LinearGaussianModel, policy: &LinearGaussianPolicy) -
 }
 
 /// `log N(Z_obs; mean, cov)` of the stacked observed entries of sequence `seq`.
-fn joint_log_density(zs: &[Aff], demos: &Demonstrations, seq: usize) -> f64 {
+pub(super) fn joint_log_density(zs: &[Aff], demos: &Demonstrations, seq: usize) -> f64 {
     let mut rows = Vec::new();
     let mut means = Vec::new();
     let mut values = Vec::new();
@@ -132,7 +135,7 @@ fn random_policy(r: &mut ChaCha8Rng, n: usize, m: usize, horizon: usize) -> Line
     )
 }
 
-const OPTIONS: [ModelOptions; 4] = [
+pub(super) const OPTIONS: [ModelOptions; 4] = [
     ModelOptions {
         n: 2,
         m: 1,
@@ -507,6 +510,7 @@ fn cross_validation_prefers_the_true_sigma2() {
         tune_settings: TuneSettings::default(),
         folds: Some(4),
         particles: ParticleSettings::default(),
+        calibrate: None,
     };
     let cv = cross_validate(&start, &demos, &settings).unwrap();
     assert_eq!(cv.len(), 12);

@@ -6,6 +6,7 @@
 //! One test binary (one link, one monomorphisation of the library's generic code)
 //! with one module per group of checks.
 
+mod calibration;
 mod common;
 mod dare;
 mod discrete_brute_force;
