@@ -186,6 +186,33 @@ def markdown(results):
     return "\n".join(lines) + "\n"
 
 
+def summary_table(results, method):
+    """One row per set: held-out log-likelihood per step, coverage and path RMSE of the
+    uncalibrated and calibrated `method` against ProMP (bold: the higher likelihood of
+    calibrated and ProMP)."""
+    both = any(f"{method}/heldout-both" in t for t in results.values())
+    head = ["set", "LL uncal.", "LL cal.", "LL ProMP"]
+    head += ["LL σ²+c held-out"] if both else []
+    head += ["1σ / 2σ uncal.", "1σ / 2σ cal.", "1σ / 2σ ProMP", "RMSE uncal.", "RMSE cal.", "RMSE ProMP"]
+    head += ["RMSE σ²+c held-out"] if both else []
+    head += ["c (geo. mean)"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    pct = lambda r: f"{100 * r['cov1']:.0f} / {100 * r['cov2']:.0f} %"
+    for name, t in results.items():
+        if f"{method}/calibrated" not in t:
+            continue
+        u, c, pm = t[f"{method}/uncalibrated"], t[f"{method}/calibrated"], t["ProMP"]
+        bold = lambda v, w: f"**{v:.3g}**" if v >= w else f"{v:.3g}"
+        row = [name, f"{u['ll']:.3g}", bold(c["ll"], pm["ll"]), bold(pm["ll"], c["ll"])]
+        h = t.get(f"{method}/heldout-both")
+        row += [f"{h['ll']:.3g}"] if both else []
+        row += [pct(u), pct(c), pct(pm), f"{u['rmse']:.3g}", f"{c['rmse']:.3g}", f"{pm['rmse']:.3g}"]
+        row += [f"{h['rmse']:.3g}"] if both else []
+        row += [f"{c['cov_scale_geomean']:.3g}"]
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--apcd", default=str(ROOT / "target" / "release" / "apcd"))
@@ -193,7 +220,17 @@ def main():
     ap.add_argument("--sets", default="dev", help="dev, check, all, or a comma-separated list")
     ap.add_argument("--choose", action="store_true")
     ap.add_argument("--out", default=None)
+    ap.add_argument("--tables", nargs="*", default=None,
+                    help="print the summary tables of saved result files and exit")
     args = ap.parse_args()
+    if args.tables is not None:
+        merged = {}
+        for f in args.tables:
+            for name, t in json.loads(Path(f).read_text()).items():
+                merged.setdefault(name, {}).update(t)
+        for method in ("natural", "vanilla"):
+            print(f"\n{method}\n\n" + summary_table(merged, method))
+        return
     with tempfile.TemporaryDirectory() as work:
         apcd = Runner(args.apcd, work)
         if args.choose:
