@@ -12,8 +12,11 @@
 //! Arguments: `one` (10 000 demonstrations of one motion: 1 cm noise about one path) or
 //! `spread` (the same with each demonstration shifted by `N(0, 1 m²)`: components
 //! thousands of nats apart), then `mean` (`mean_action` at 10 states per step) or
-//! `sample` (`Policy::sample` at the same states, seeded). Prints a checksum of the
-//! results (the same before and after a change that keeps the numbers).
+//! `sample` (`Policy::sample` at the same states, seeded), and optionally `warm`: twenty
+//! calls per step before the measured ones, so that what is built on first use (the
+//! seed's tables, the index of the components) is not counted — the cost per call of a
+//! long `evaluate` or rollout. Prints a checksum of the results (the same before and
+//! after a change that keeps the numbers).
 
 use apcd::linear::{
     vanilla, Emission, InitialState, LinearGaussianModel, LinearGaussianParams, MixturePolicy,
@@ -143,11 +146,24 @@ fn measure_sample(mix: &MixturePolicy, xs: &[Vec<DVector<f64>>]) -> f64 {
     sum
 }
 
+/// Twenty calls of each kind per step at its first state, outside the measured functions:
+/// what is built on first use (after 16 calls per step, for the index) is built here.
+#[inline(never)]
+fn warm_up(mix: &MixturePolicy, xs: &[Vec<DVector<f64>>]) {
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    for (t, step) in xs.iter().enumerate() {
+        for _ in 0..20 {
+            std::hint::black_box(mix.mean_action(t, &step[0]));
+            std::hint::black_box(mix.sample(t, &step[0], &mut rng));
+        }
+    }
+}
+
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let (case, what) = match args.as_slice() {
-        [c, w, ..] if (c == "one" || c == "spread") && (w == "mean" || w == "sample") => {
-            (c.clone(), w.clone())
+    let (case, what, warm) = match args.as_slice() {
+        [c, w, rest @ ..] if (c == "one" || c == "spread") && (w == "mean" || w == "sample") => {
+            (c.clone(), w.clone(), rest.iter().any(|a| a == "warm"))
         }
         // `cargo bench` runs every bench target with `--bench`: nothing to do.
         _ => return,
@@ -155,6 +171,9 @@ fn main() {
     let model = point_mass();
     let mix = vanilla(&model, &demos(case == "spread")).unwrap().policy;
     let xs = states(&mix);
+    if warm {
+        warm_up(&mix, &xs);
+    }
     let checksum = if what == "mean" {
         measure_mean(&mix, &xs)
     } else {

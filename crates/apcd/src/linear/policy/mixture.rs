@@ -1,6 +1,7 @@
 //! The V-APCD mixture policy `π*_t(u|x) = Σ_n w_{n,t}(x) π*^n_t(u|x)` (see
 //! docs/derivation.md §3.5).
 
+use std::sync::atomic::{AtomicU32, AtomicU8, Ordering};
 use std::sync::{Arc, OnceLock};
 
 use nalgebra::{Cholesky, DMatrix, DVector, SymmetricEigen};
@@ -11,6 +12,7 @@ use super::super::kernels::{
     affine, avx2_or_portable, exp_weight, matvec_acc, resize, transpose_into,
     weights_from_log_rows, NEGLIGIBLE_LOG_WEIGHT,
 };
+use super::index::{Marginal, StepIndex, MAX_INDEX_DIM};
 use super::{Gaussian, LinearGaussianPolicy, Marginals, ValueFunctions};
 use crate::linalg::{psd_tolerance, LN_2PI};
 use crate::policy::{log_sum_exp, log_sum_exp_iter, normalize_log_weights, Policy};
@@ -427,6 +429,10 @@ pub(crate) enum MeanPath {
     /// The row-wise path of every size ([`LogDensity::eval_rows`] over the block),
     /// every component evaluated whole.
     Rows,
+    /// The index of the components ([`MixturePolicy::indexed_means`]) wherever it is
+    /// built, whatever the share of components it skips; elsewhere [`MeanPath::Blocked`].
+    #[cfg(test)]
+    Indexed,
 }
 
 /// Mixtures with fewer components are sampled without pruning (the same numbers: the
@@ -437,6 +443,20 @@ const PRUNE_MIN_COMPONENTS: usize = 16;
 /// relative log-weight exactly 0 (`e^{−746} < 2^{−1075}`, half the smallest subnormal):
 /// the cut of the sampling and log-sum-exp paths.
 const EXP_ZERO_CUT: f64 = -746.0;
+
+/// Components whose log-density is below the largest by more than 73 get weight exactly
+/// 0 in the means and in `sample_actions` (the computed relative log-weight is then at
+/// most −73, below [`NEGLIGIBLE_LOG_WEIGHT`]): the cut of the indexed mean path.
+const MEAN_CUT: f64 = NEGLIGIBLE_LOG_WEIGHT - 1.0;
+
+/// Mixtures with fewer components are evaluated without the index of their means
+/// ([`StepIndex`]): a pass over every component is as quick.
+const INDEX_MIN_COMPONENTS: usize = 32;
+
+/// The indexed path of a block is abandoned for the pass over every component when at its
+/// first state more than one component in this many may carry weight (the index then
+/// saves less than its traversal costs; the numbers are the same either way).
+const INDEX_USEFUL_SHARE: usize = 4;
 
 /// The seed's guess `G(x) = c − h ‖x − μ‖²` ([`density_guess_factors`]).
 #[inline(always)]
@@ -512,7 +532,22 @@ impl PreparedComponent {
         }
     }
 
+    /// [`PreparedComponent::eval_below`] kept out of line (the index's queries call it;
+    /// the pass over every component inlines its own copy).
+    #[inline(never)]
+    fn eval_below_outlined(
+        &self,
+        t: usize,
+        n: usize,
+        x: &[f64],
+        r: &mut [f64],
+        cut: f64,
+    ) -> Option<f64> {
+        self.eval_below(t, n, x, r, cut)
+    }
+
     /// [`LogDensity::eval_below`] of step `t`.
+    #[inline(always)]
     fn eval_below(&self, t: usize, n: usize, x: &[f64], r: &mut [f64], cut: f64) -> Option<f64> {
         match &self.densities {
             Densities::Packed(_) => {
@@ -591,6 +626,60 @@ pub struct MixturePolicy {
     /// Per step, built on first use ([`MixturePolicy::guess_table`]): every component's
     /// `μ_t`, `h_t`, `c_t` (stride `n + 2`) for the pruning's seed, contiguously.
     guess_tables: Vec<OnceLock<Vec<f64>>>,
+    /// Per step, built on first use ([`MixturePolicy::step_index`]): the index of the
+    /// components by their means, `None` where it does not apply.
+    indexes: Vec<OnceLock<Option<StepIndex>>>,
+    /// Per step, when its index is used ([`IndexUse`]).
+    index_use: Vec<IndexUse>,
+}
+
+/// When a step's index is used ([`MixturePolicy::useful_index`]; the numbers are the same
+/// either way): it is built only after [`INDEX_AFTER_PASSES`] passes over every component
+/// at the step (its construction costs about ten of them, so a few calls per step never
+/// pay for it), and then, per cut, used unless at the first state it was queried at more
+/// than one component in [`INDEX_USEFUL_SHARE`] carried weight (it then costs more than
+/// the pass it replaces). Shared by the threads that evaluate the mixture; a clone copies
+/// the state.
+#[derive(Debug)]
+struct IndexUse {
+    /// The passes over every component at the step so far (up to the threshold).
+    passes: AtomicU32,
+    /// Per cut ([`Cut`]): 0 untried, 1 useful, 2 useless.
+    verdict: [AtomicU8; 2],
+}
+
+/// The cut an index query is made for: the means' and `sample_actions`' ([`MEAN_CUT`]),
+/// or the exact zeros of `sample` ([`EXP_ZERO_CUT`]).
+#[derive(Debug, Clone, Copy)]
+enum Cut {
+    Mean = 0,
+    Sample = 1,
+}
+
+/// Passes over every component at a step before its index is built ([`IndexUse`]).
+const INDEX_AFTER_PASSES: u32 = 16;
+
+const UNTRIED: u8 = 0;
+const USEFUL: u8 = 1;
+const USELESS: u8 = 2;
+
+impl IndexUse {
+    fn new() -> Self {
+        Self {
+            passes: AtomicU32::new(0),
+            verdict: [AtomicU8::new(UNTRIED), AtomicU8::new(UNTRIED)],
+        }
+    }
+}
+
+impl Clone for IndexUse {
+    fn clone(&self) -> Self {
+        let load = |v: &AtomicU8| AtomicU8::new(v.load(Ordering::Relaxed));
+        Self {
+            passes: AtomicU32::new(self.passes.load(Ordering::Relaxed)),
+            verdict: [load(&self.verdict[0]), load(&self.verdict[1])],
+        }
+    }
 }
 
 impl MixturePolicy {
@@ -622,9 +711,13 @@ impl MixturePolicy {
             "mixture components must share the horizon"
         );
         let guess_tables = (0..steps).map(|_| OnceLock::new()).collect();
+        let indexes = (0..steps).map(|_| OnceLock::new()).collect();
+        let index_use = (0..steps).map(|_| IndexUse::new()).collect();
         Self {
             components,
             guess_tables,
+            indexes,
+            index_use,
         }
     }
 
@@ -674,6 +767,9 @@ impl MixturePolicy {
                 })
                 .collect();
         }
+        if let Some(index) = self.useful_index(t, Cut::Sample, false, 1) {
+            return self.indexed_carriers(index, t, x, cut);
+        }
         let seed = self.seed(t, x);
         let m0 = self.components[seed].eval_slice(t, n, x, &mut scratch);
         // The running maximum of the computed log-densities (at most the largest).
@@ -696,6 +792,207 @@ impl MixturePolicy {
             carriers.push((i, l));
         }
         carriers
+    }
+
+    /// Step `t`'s index of the components by their means (docs/derivation.md §3.5
+    /// "Index"), built on first use: for mixtures of at least [`INDEX_MIN_COMPONENTS`]
+    /// components whose marginals are all positive definite (packed), in dimensions up to
+    /// [`MAX_INDEX_DIM`]; `None` otherwise.
+    fn step_index(&self, t: usize) -> Option<&StepIndex> {
+        self.indexes[t]
+            .get_or_init(|| {
+                let n = self.dims().0;
+                let nc = self.components.len();
+                if nc < INDEX_MIN_COMPONENTS
+                    || n > MAX_INDEX_DIM
+                    || !self.components.iter().all(|c| c.is_packed())
+                {
+                    return None;
+                }
+                let marginals: Vec<Marginal<'_>> = self
+                    .components
+                    .iter()
+                    .map(|c| {
+                        let (lower, inv_diag, constant) = c.factors(t, n);
+                        Marginal {
+                            mean: c.mean(t),
+                            lower,
+                            inv_diag,
+                            constant,
+                        }
+                    })
+                    .collect();
+                if !marginals
+                    .iter()
+                    .all(|m| m.mean.iter().all(|v| v.is_finite()))
+                {
+                    return None;
+                }
+                Some(StepIndex::build(n, &marginals))
+            })
+            .as_ref()
+    }
+
+    /// [`MixturePolicy::weight_carriers`] by the index (docs/derivation.md §3.5 "Index"):
+    /// the same components with the same log-densities, less those the index proves below
+    /// the cut (which carry weight exactly 0). Kept out of line, so that the pass over
+    /// every component is compiled as before.
+    #[inline(never)]
+    fn indexed_carriers(
+        &self,
+        index: &StepIndex,
+        t: usize,
+        x: &[f64],
+        cut: f64,
+    ) -> Vec<(usize, f64)> {
+        let n = x.len();
+        let mut scratch = vec![0.0; n];
+        let carriers = index.carriers(
+            x,
+            |max| prune_cut(max, cut),
+            |i, bar| self.components[i].eval_below_outlined(t, n, x, &mut scratch, bar),
+        );
+        self.record_index_use(t, Cut::Sample, carriers.len());
+        carriers
+    }
+
+    /// Step `t`'s index ([`MixturePolicy::step_index`]) for a query with `cut` at `states`
+    /// states when it is to be used ([`IndexUse`]; counting the call as `states` passes
+    /// over every component when it is not yet built), or whenever it applies if `force`
+    /// (the tests).
+    fn useful_index(&self, t: usize, cut: Cut, force: bool, states: usize) -> Option<&StepIndex> {
+        if force {
+            return self.step_index(t);
+        }
+        let state = &self.index_use[t];
+        if state.verdict[cut as usize].load(Ordering::Relaxed) == USELESS {
+            return None;
+        }
+        if self.indexes[t].get().is_none()
+            && state.passes.fetch_add(
+                states.min(INDEX_AFTER_PASSES as usize) as u32,
+                Ordering::Relaxed,
+            ) < INDEX_AFTER_PASSES
+        {
+            return None;
+        }
+        self.step_index(t)
+    }
+
+    /// Records at the first query of step `t`'s index with `cut` whether it paid off:
+    /// `carriers` of the mixture's components may carry weight at the state
+    /// ([`IndexUse`]).
+    fn record_index_use(&self, t: usize, cut: Cut, carriers: usize) {
+        let flag = &self.index_use[t].verdict[cut as usize];
+        if flag.load(Ordering::Relaxed) == UNTRIED {
+            let decided = if carriers * INDEX_USEFUL_SHARE > self.components.len() {
+                USELESS
+            } else {
+                USEFUL
+            };
+            flag.store(decided, Ordering::Relaxed);
+        }
+    }
+
+    /// The components that may carry weight in the means at the finite state `x` (those
+    /// within 73 nats of the largest log-density, [`MEAN_CUT`]) by the index, with their
+    /// relative weights `e_i = exp(lw_i − max)` (0 below [`NEGLIGIBLE_LOG_WEIGHT`], the
+    /// rounding of [`weights_from_log_rows`]) in the order of the components, and
+    /// `1 / Σ e_i`; `None` if every log-density is `−∞` (the uniform weights of the full
+    /// pass). The skipped components have weight exactly 0 on the full pass, and the
+    /// others' are computed by the same operations in the same order, so the weights are
+    /// those of the full pass bit for bit (docs/derivation.md §3.5 "Index").
+    fn indexed_weights(
+        &self,
+        index: &StepIndex,
+        t: usize,
+        x: &[f64],
+        scratch: &mut [f64],
+    ) -> Option<(Vec<(usize, f64)>, f64)> {
+        let n = x.len();
+        let mut carriers = index.carriers(
+            x,
+            |max| prune_cut(max, MEAN_CUT),
+            |i, bar| self.components[i].eval_below_outlined(t, n, x, scratch, bar),
+        );
+        self.record_index_use(t, Cut::Mean, carriers.len());
+        let max = carriers
+            .iter()
+            .fold(f64::NEG_INFINITY, |m, &(_, l)| m.max(l));
+        if max == f64::NEG_INFINITY {
+            return None;
+        }
+        let mut sum = 0.0;
+        for (_, l) in carriers.iter_mut() {
+            let d = *l - max;
+            *l = if d < NEGLIGIBLE_LOG_WEIGHT {
+                0.0
+            } else {
+                exp_weight(d)
+            };
+            sum += *l;
+        }
+        Some((carriers, 1.0 / sum))
+    }
+
+    /// [`MixturePolicy::mean_actions`] by the index (docs/derivation.md §3.5 "Index"):
+    /// per state the weights of the components that may carry weight
+    /// ([`MixturePolicy::indexed_weights`]) and `u = Σ_i w_i (K_i x + k_i)` over them, in
+    /// the order and with the operations of the full pass (the same numbers bit for bit).
+    /// States that are not finite, or where every log-density is `−∞`, are computed by the
+    /// full pass. Returns `false`, writing nothing, where no index applies or (unless
+    /// `force`) it was found useless at the step ([`IndexUse`]).
+    fn indexed_means(
+        &self,
+        t: usize,
+        xs: &DMatrix<f64>,
+        out: &mut DMatrix<f64>,
+        force: bool,
+    ) -> bool {
+        let Some(index) = self.useful_index(t, Cut::Mean, force, xs.ncols()) else {
+            return false;
+        };
+        let (n, m, runs) = self.block_dims(xs);
+        let mut scratch = vec![0.0; n];
+        let mut columns = Vec::with_capacity(runs);
+        for x in xs.as_slice().chunks_exact(n) {
+            let weights = if x.iter().all(|v| v.is_finite()) {
+                self.indexed_weights(index, t, x, &mut scratch)
+            } else {
+                None
+            };
+            columns.push(weights);
+        }
+        resize(out, m, runs);
+        let mut u = vec![0.0; m];
+        for (r, weights) in columns.into_iter().enumerate() {
+            let x = &xs.as_slice()[r * n..(r + 1) * n];
+            let Some((carriers, inv)) = weights else {
+                let mut one = DMatrix::zeros(m, 1);
+                let col = DMatrix::from_column_slice(n, 1, x);
+                self.mean_actions_with(t, &col, &mut one, MeanPath::Rows);
+                out.column_mut(r).copy_from(&one.column(0));
+                continue;
+            };
+            u.fill(0.0);
+            for (i, e) in carriers {
+                if e == 0.0 {
+                    continue;
+                }
+                let w = e * inv;
+                let p = &self.components[i].policy;
+                let (gain, offset) = (p.gain_slice(t), p.offset_slice(t));
+                for (row, ui) in u.iter_mut().enumerate() {
+                    let mut v = offset[row];
+                    for (k, &xk) in x.iter().enumerate() {
+                        v += gain[row + m * k] * xk;
+                    }
+                    *ui += v * w;
+                }
+            }
+            out.column_mut(r).copy_from_slice(&u);
+        }
+        true
     }
 
     /// The pruning's seed at `x`: the first component of the largest guess
@@ -842,6 +1139,13 @@ impl MixturePolicy {
         if runs == 0 {
             return;
         }
+        #[cfg(test)]
+        let force = path == MeanPath::Indexed;
+        #[cfg(not(test))]
+        let force = false;
+        if path != MeanPath::Rows && self.indexed_means(t, xs, out, force) {
+            return;
+        }
         if path != MeanPath::Rows && self.components.iter().all(|c| c.is_packed()) {
             let mut lw = Vec::new();
             let (x, o) = (xs.as_slice(), out.as_mut_slice());
@@ -917,31 +1221,86 @@ impl MixturePolicy {
         if runs == 0 {
             return;
         }
-        let mut xt = Vec::new();
-        transpose_into(xs.as_slice(), n, runs, &mut xt);
-        let mut w = Vec::new();
-        self.block_weights(t, n, runs, &xt, &mut w);
         let nc = self.components.len();
-        for (r, (u, x)) in out
+        let picks = self
+            .indexed_picks(t, xs, uniforms, false)
+            .unwrap_or_else(|| {
+                let mut xt = Vec::new();
+                transpose_into(xs.as_slice(), n, runs, &mut xt);
+                let mut w = Vec::new();
+                self.block_weights(t, n, runs, &xt, &mut w);
+                (0..runs)
+                    .map(|r| {
+                        first_above((0..nc).map(|i| w[i * runs + r]), uniforms[r]).unwrap_or(nc - 1)
+                    })
+                    .collect()
+            });
+        for (r, ((u, x), pick)) in out
             .as_mut_slice()
             .chunks_exact_mut(m)
             .zip(xs.as_slice().chunks_exact(n))
+            .zip(picks)
             .enumerate()
         {
-            let mut acc = 0.0;
-            let mut pick = nc - 1;
-            for i in 0..nc {
-                acc += w[i * runs + r];
-                if uniforms[r] < acc {
-                    pick = i;
-                    break;
-                }
-            }
             let p = &self.components[pick].policy;
             affine(p.gain_slice(t), m, n, x, p.offset_slice(t), u);
             matvec_acc(p.chol_slice(t), m, m, &normals[r * m..(r + 1) * m], u);
         }
     }
+
+    /// [`MixturePolicy::sample_actions`]' choices of component by the index
+    /// (docs/derivation.md §3.5 "Index"): per state the first component whose cumulative
+    /// weight exceeds the draw, over the components that may carry weight
+    /// ([`MixturePolicy::indexed_weights`]; the others add exactly 0), the last component
+    /// if none; a state that is not finite, or where every log-density is `−∞`, by the
+    /// full pass of one state. `None` where no index applies or (unless `force`) it was
+    /// found useless at the step ([`IndexUse`]).
+    fn indexed_picks(
+        &self,
+        t: usize,
+        xs: &DMatrix<f64>,
+        uniforms: &[f64],
+        force: bool,
+    ) -> Option<Vec<usize>> {
+        let index = self.useful_index(t, Cut::Mean, force, xs.ncols())?;
+        let n = xs.nrows();
+        let nc = self.components.len();
+        let mut scratch = vec![0.0; n];
+        let mut picks = Vec::with_capacity(xs.ncols());
+        for (r, x) in xs.as_slice().chunks_exact(n).enumerate() {
+            let weights = if x.iter().all(|v| v.is_finite()) {
+                self.indexed_weights(index, t, x, &mut scratch)
+            } else {
+                None
+            };
+            let pick = match weights {
+                Some((carriers, inv)) => {
+                    let w = carriers.iter().map(|&(_, e)| e * inv);
+                    first_above(w, uniforms[r]).map_or(nc - 1, |k| carriers[k].0)
+                }
+                None => {
+                    let mut w = Vec::new();
+                    self.block_weights(t, n, 1, x, &mut w);
+                    first_above(w.iter().copied(), uniforms[r]).unwrap_or(nc - 1)
+                }
+            };
+            picks.push(pick);
+        }
+        Some(picks)
+    }
+}
+
+/// The first position where the running sum of `weights` exceeds `draw`, if any (the
+/// choice of component of a uniform draw).
+fn first_above(weights: impl Iterator<Item = f64>, draw: f64) -> Option<usize> {
+    let mut acc = 0.0;
+    for (i, w) in weights.enumerate() {
+        acc += w;
+        if draw < acc {
+            return Some(i);
+        }
+    }
+    None
 }
 
 avx2_or_portable! {
@@ -1299,20 +1658,24 @@ mod tests {
                 out
             };
             let want = means(&xs, MeanPath::Rows);
-            let got = means(&xs, MeanPath::Blocked);
-            assert!(
-                same(got.as_slice(), want.as_slice()),
-                "{label} t {t}: means differ\n{got}\n{want}"
-            );
+            for path in [MeanPath::Blocked, MeanPath::Indexed] {
+                let got = means(&xs, path);
+                assert!(
+                    same(got.as_slice(), want.as_slice()),
+                    "{label} t {t} {path:?}: means differ\n{got}\n{want}"
+                );
+            }
             for width in 1..4 {
                 for (c, block) in cols.chunks(width).enumerate() {
                     let xb = DMatrix::from_columns(block);
-                    let got = means(&xb, MeanPath::Blocked);
                     let want = means(&xb, MeanPath::Rows);
-                    assert!(
-                        same(got.as_slice(), want.as_slice()),
-                        "{label} t {t} block {c} of {width}: {got} vs {want}"
-                    );
+                    for path in [MeanPath::Blocked, MeanPath::Indexed] {
+                        let got = means(&xb, path);
+                        assert!(
+                            same(got.as_slice(), want.as_slice()),
+                            "{label} t {t} block {c} of {width} {path:?}: {got} vs {want}"
+                        );
+                    }
                 }
             }
             let mut scratch = vec![0.0; n];
@@ -1357,6 +1720,24 @@ mod tests {
                         mix.pick_component_unpruned(t, x, r),
                         "{label} t {t} state {c} draw {r}"
                     );
+                }
+                // `sample_actions`' choices by the index against the full pass, at the
+                // draws where the full pass's cumulative weights step.
+                let mut w = Vec::new();
+                mix.block_weights(t, n, 1, x.as_slice(), &mut w);
+                let mut draws = vec![0.0, 1e-300, 0.5, 1.0 - f64::EPSILON];
+                let mut acc = 0.0;
+                for &v in &w {
+                    acc += v;
+                    draws.push(acc);
+                    draws.push(acc.next_down().max(0.0));
+                }
+                let col = DMatrix::from_column_slice(n, 1, x.as_slice());
+                for r in draws {
+                    let full = first_above(w.iter().copied(), r).unwrap_or(nc - 1);
+                    if let Some(picks) = mix.indexed_picks(t, &col, &[r], true) {
+                        assert_eq!(picks, vec![full], "{label} t {t} state {c} draw {r}");
+                    }
                 }
                 for seed in 0..3 {
                     let mut r1 = ChaCha8Rng::seed_from_u64(seed);
@@ -1524,6 +1905,132 @@ mod tests {
                         .eval_below(0, n, x.as_slice(), &mut vec![0.0; n], l + 5.0)
                         .is_none());
                 }
+            }
+        }
+    }
+
+    /// The index's bound (docs/derivation.md §3.5 "Index") is never below a computed
+    /// log-density: indexes of seeded random positive definite marginals of every scale
+    /// (`10⁻²⁰ I` to `10³⁰⁰ I` in one index, so that the coordinate scale fits none of them,
+    /// and condition numbers to `10⁴`) in dimensions 1 to 12, at states from the mean itself
+    /// to `10³⁰⁰` away.
+    #[test]
+    fn the_index_bound_is_above_every_computed_log_density() {
+        use Kind::*;
+        let mut rng = ChaCha8Rng::seed_from_u64(41);
+        let mut checked = 0;
+        let mut useful = 0;
+        for n in [1, 2, 3, 4, 7, 12] {
+            for groups in [
+                &[(Full, 40)][..],
+                &[(Full, 30), (Tiny, 5), (Huge, 5)][..],
+                &[(Tiny, 40)][..],
+            ] {
+                let mix = mixture(&mut rng, (n, 1, 1), groups, 3.0, 0);
+                let index = mix.step_index(0).expect("an index");
+                for (i, c) in mix.components().iter().enumerate() {
+                    let mean = c.mean(0).to_vec();
+                    for scale in [0.0, 1e-160, 1e-12, 1e-3, 0.3, 3.0, 1e2, 1e8, 1e150, 1e300] {
+                        let x: Vec<f64> = mean
+                            .iter()
+                            .map(|m| m + scale * randn(&mut rng, 1, 1, 1.0)[0])
+                            .collect();
+                        if !x.iter().all(|v| v.is_finite()) {
+                            continue;
+                        }
+                        let l = c.eval_slice(0, n, &x, &mut vec![0.0; n]);
+                        let u = index.bound_at(i, &x);
+                        assert!(
+                            u >= l,
+                            "n {n} scale {scale}: bound {u} below log-density {l}"
+                        );
+                        if u < l + 1e3 && u > l - 1.0 && l < c.factors(0, n).2 - 10.0 {
+                            useful += 1;
+                        }
+                        checked += 1;
+                    }
+                }
+            }
+        }
+        assert!(checked > 5_000, "{checked}");
+        // The bound is not vacuous: within 1000 nats of the value where it matters.
+        assert!(useful > 200, "{useful}");
+    }
+
+    /// The index's carriers are every component within the cut of the largest computed
+    /// log-density, with their computed log-densities, in the order of the components (a
+    /// brute-force pass over all components is the reference); and on components far
+    /// apart it skips most of them.
+    #[test]
+    fn the_index_finds_every_component_that_carries_weight() {
+        use Kind::*;
+        let mut rng = ChaCha8Rng::seed_from_u64(43);
+        for (label, dims, groups, spread, far) in [
+            (
+                "spread",
+                (4, 2, 2),
+                &[(Full, 300), (Loud, 20)][..],
+                3.0,
+                false,
+            ),
+            ("far apart", (4, 2, 2), &[(Full, 500)][..], 1e3, true),
+            ("one motion", (4, 2, 2), &[(Full, 200)][..], 0.01, false),
+            (
+                "extremes",
+                (3, 2, 2),
+                &[(Huge, 5), (Full, 100), (Tiny, 40)][..],
+                5.0,
+                false,
+            ),
+            (
+                "n = 1",
+                (1, 1, 2),
+                &[(Full, 200), (Tiny, 10)][..],
+                30.0,
+                true,
+            ),
+        ] {
+            let mix = mixture(&mut rng, dims, groups, spread, 3);
+            let n = dims.0;
+            let nc = mix.components().len();
+            let mut skipped = 0;
+            for t in 0..dims.2 {
+                let index = mix.step_index(t).expect("an index");
+                for (c, x) in states(&mut rng, &mix, t).iter().enumerate() {
+                    if !x.iter().all(|v| v.is_finite()) {
+                        continue;
+                    }
+                    let raw: Vec<f64> = mix
+                        .components()
+                        .iter()
+                        .map(|p| p.eval_slice(t, n, x.as_slice(), &mut vec![0.0; n]))
+                        .collect();
+                    let max = raw.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+                    for cut in [EXP_ZERO_CUT, MEAN_CUT] {
+                        let got = index.carriers(
+                            x.as_slice(),
+                            |m| prune_cut(m, cut),
+                            |i, _| Some(raw[i]),
+                        );
+                        assert!(got.windows(2).all(|w| w[0].0 < w[1].0), "{label}: order");
+                        for &(i, l) in &got {
+                            assert_eq!(l.to_bits(), raw[i].to_bits());
+                        }
+                        let theta = prune_cut(max, cut);
+                        for (i, &l) in raw.iter().enumerate() {
+                            if l >= theta && l > f64::NEG_INFINITY {
+                                assert!(
+                                    got.iter().any(|&(k, _)| k == i),
+                                    "{label} t {t} state {c} cut {cut}: component {i} ({l}, max {max}) missed"
+                                );
+                            }
+                        }
+                        skipped += nc - got.len();
+                    }
+                }
+            }
+            if far {
+                assert!(skipped > 0, "{label}: the index skipped nothing");
             }
         }
     }

@@ -3,6 +3,7 @@
 //! marginals.
 
 mod gaussian;
+mod index;
 mod mixture;
 mod storage;
 
