@@ -3,7 +3,7 @@
 //!
 //! Only what forward kinematics needs is read: every `<link name>` and, of every
 //! `<joint name type>`, its `<parent link>`, `<child link>`, `<origin xyz rpy>`,
-//! `<axis xyz>`, `<limit lower upper>` and `<mimic>`. Visual, collision, inertial,
+//! `<axis xyz>`, `<limit lower upper velocity>` and `<mimic>`. Visual, collision, inertial,
 //! transmission and simulator elements are skipped. The XML is read by `quick-xml` as a
 //! stream of events (no tree, no entity expansion beyond XML's five); see docs/dependencies.md.
 
@@ -28,6 +28,7 @@ struct UrdfJoint {
     rpy: [f64; 3],
     axis: [f64; 3],
     limits: Option<[f64; 2]>,
+    velocity: Option<f64>,
     mimic: bool,
 }
 
@@ -181,6 +182,7 @@ pub fn parse_urdf(bytes: &[u8], path: &Path) -> Result<UrdfRobot> {
                     rpy: [0.0; 3],
                     axis: [1.0, 0.0, 0.0],
                     limits: None,
+                    velocity: None,
                     mimic: false,
                 });
             }
@@ -221,6 +223,9 @@ pub fn parse_urdf(bytes: &[u8], path: &Path) -> Result<UrdfRobot> {
                                 "limit upper",
                             )?;
                             j.limits = Some([lo, hi]);
+                        }
+                        if let Some(v) = attr("velocity")? {
+                            j.velocity = Some(number(&v, path, &element, "limit velocity")?);
                         }
                     }
                     b"mimic" => j.mimic = true,
@@ -354,6 +359,7 @@ impl UrdfRobot {
                     origin_translation: Vector3::from(j.xyz),
                     axis: Vector3::from(j.axis),
                     limits: if j.kind == "continuous" { None } else { j.limits },
+                    velocity_limit: j.velocity,
                 })
             })
             .collect()
@@ -408,6 +414,8 @@ mod tests {
         assert_eq!(names, ["j1", "j2", "j3"]);
         assert_eq!(chain[0].motion, JointMotion::Revolute);
         assert_eq!(chain[0].limits, Some([-2.9, 2.9]));
+        assert_eq!(chain[0].velocity_limit, Some(2.1));
+        assert_eq!(chain[1].velocity_limit, None);
         assert_eq!(chain[1].motion, JointMotion::Prismatic);
         assert_eq!(chain[2].motion, JointMotion::Fixed);
         assert_eq!(chain[0].origin_translation, Vector3::new(0.0, 0.0, 0.3));

@@ -8,11 +8,14 @@
 //!   standard error, for any policy (V-APCD mixtures);
 //! - [`tune`](mod@tune): maximising `Σ_n log p(Z^n)` over log-scale scalars (`σ²`, factors on `R_t`
 //!   and `Q_t`);
+//! - [`nonlinear`](mod@nonlinear): the same scores for a policy acting in a nonlinear
+//!   model (docs/nonlinear.md §9.10) and its cross-validation;
 //! - [`cv`]: held-out scores of a learned policy and leave-one-out / K-fold
 //!   cross-validation with tuning inside each fold.
 
 pub mod closed_loop;
 pub mod cv;
+pub mod nonlinear;
 pub mod particle;
 pub mod tune;
 
@@ -24,6 +27,11 @@ pub use cv::{
     cross_validate, cross_validate_with_progress, evaluate, evaluate_with_progress,
     evaluation_units, summarize_scores, CvSettings, DemoScore, EvalPolicy, HeldOut, Method,
     ScoreSummary,
+};
+pub use nonlinear::{
+    cross_validate_nonlinear, evaluate_nonlinear, evaluate_nonlinear_with_progress,
+    initial_state_map, nonlinear_closed_loop, nonlinear_feature_path,
+    nonlinear_particle_log_likelihood, NonlinearHeldOut,
 };
 pub use particle::{
     particle_log_likelihood, particle_log_likelihood_with_progress, ParticleEstimate,

@@ -86,7 +86,7 @@ impl EmissionDensity {
     }
 }
 
-fn standard_normals(k: usize, rng: &mut ChaCha8Rng) -> DVector<f64> {
+pub(crate) fn standard_normals(k: usize, rng: &mut ChaCha8Rng) -> DVector<f64> {
     DVector::from_fn(k, |_, _| {
         <StandardNormal as Distribution<f64>>::sample(&StandardNormal, rng)
     })
@@ -94,7 +94,7 @@ fn standard_normals(k: usize, rng: &mut ChaCha8Rng) -> DVector<f64> {
 
 /// Systematic resampling: the indices of `P` draws from the normalised weights
 /// `exp(lw − lse)` with one uniform offset.
-fn systematic_resample(lw: &[f64], lse: f64, rng: &mut ChaCha8Rng) -> Vec<usize> {
+pub(crate) fn systematic_resample(lw: &[f64], lse: f64, rng: &mut ChaCha8Rng) -> Vec<usize> {
     let p = lw.len();
     let u0: f64 = rng.random::<f64>() / p as f64;
     let mut out = Vec::with_capacity(p);
@@ -215,13 +215,7 @@ where
             message: format!("is {}, the model has {}", policy.horizon(), model.horizon()),
         });
     }
-    if settings.particles == 0 || settings.replicas < 2 {
-        return Err(Error::Invalid {
-            what: "particle settings".into(),
-            step: None,
-            message: "need at least 1 particle and 2 replicas".into(),
-        });
-    }
+    check_settings(settings)?;
     assert!(seq < demos.len(), "sequence {seq} out of range");
     let logs: Vec<f64> = (0..settings.replicas)
         .map(|r| {
@@ -232,6 +226,30 @@ where
             l
         })
         .collect();
+    combine(logs, seq)
+}
+
+/// Checks the particle settings: at least 1 particle and 2 replicas.
+///
+/// # Errors
+/// [`Error::Invalid`] naming `"particle settings"`.
+pub(crate) fn check_settings(settings: ParticleSettings) -> Result<()> {
+    if settings.particles == 0 || settings.replicas < 2 {
+        return Err(Error::Invalid {
+            what: "particle settings".into(),
+            step: None,
+            message: "need at least 1 particle and 2 replicas".into(),
+        });
+    }
+    Ok(())
+}
+
+/// The estimate from the replicas' `log p̂_r` (docs/derivation.md §8.4):
+/// `log((1/R) Σ_r p̂_r)` and the delta-method standard error `sd(p̂_r)/(√R mean p̂_r)`.
+///
+/// # Errors
+/// A replica whose particles all had zero weight ([`Error::Invalid`] naming the sequence).
+pub(crate) fn combine(logs: Vec<f64>, seq: usize) -> Result<ParticleEstimate> {
     if logs.iter().any(|l| !l.is_finite()) {
         return Err(Error::Invalid {
             what: format!("particle filter (sequence {seq})"),
@@ -239,7 +257,7 @@ where
             message: "every particle has zero weight; use more particles".into(),
         });
     }
-    let rn = settings.replicas as f64;
+    let rn = logs.len() as f64;
     let max = logs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     let w: Vec<f64> = logs.iter().map(|l| (l - max).exp()).collect();
     let mean = w.iter().sum::<f64>() / rn;

@@ -15,6 +15,7 @@
 mod arm;
 mod ilqr;
 mod init;
+mod joint_limits;
 mod model;
 mod natural;
 mod objective;
@@ -29,6 +30,7 @@ use crate::error::Result;
 
 pub use arm::PlanarArm;
 pub use ilqr::{ilqr, open_loop_rollout, IlqrSolution, TrackingCost};
+pub use joint_limits::{LimitViolations, WorstViolation};
 pub use model::{
     finite_difference_jacobians, jacobian_error, Linearisation, ModelFunctions, NonlinearModel,
     NonlinearParams,

@@ -34,6 +34,9 @@ pub struct ChainJoint {
     pub axis: Vector3<f64>,
     /// `[lower, upper]` of `q`, if the joint has limits (reported, never enforced).
     pub limits: Option<[f64; 2]>,
+    /// The largest `|q̇|`, if the joint has a velocity limit (URDF `<limit velocity>`;
+    /// reported, never enforced).
+    pub velocity_limit: Option<f64>,
 }
 
 /// A feature block of a serial arm's `h(x)`, in the base frame.
@@ -123,7 +126,8 @@ impl SerialArm {
     /// [`Error::Invalid`] naming the joint (`"joint <name>"`), `"features"` or `"dt"`: no
     /// movable joint, a non-finite origin, an origin rotation that is not a rotation
     /// (`RᵀR ≠ I` or `det R ≠ 1` beyond 10⁻⁶), a zero or non-finite axis of a movable
-    /// joint, limits that are not finite with `lower ≤ upper`; no features or one listed
+    /// joint, limits that are not finite with `lower ≤ upper`, a velocity limit that is
+    /// not finite and non-negative; no features or one listed
     /// twice; `dt` not positive and finite.
     pub fn new(joints: Vec<ChainJoint>, features: Vec<ArmFeature>, dt: f64) -> Result<Self> {
         let bad = |what: String, message: String| Error::Invalid {
@@ -171,6 +175,14 @@ impl SerialArm {
                     return Err(bad(what(), "its axis is zero or not finite".into()));
                 }
                 j.axis /= norm;
+            }
+            if let Some(v) = j.velocity_limit {
+                if !(v.is_finite() && v >= 0.0) {
+                    return Err(bad(
+                        what(),
+                        format!("its velocity limit {v} is not finite and non-negative"),
+                    ));
+                }
             }
             if let Some([lo, hi]) = j.limits {
                 if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
@@ -378,6 +390,7 @@ mod tests {
             origin_translation: Vector3::from(p),
             axis: Vector3::from(axis),
             limits: None,
+            velocity_limit: None,
         }
     }
 
