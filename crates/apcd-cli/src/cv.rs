@@ -9,7 +9,7 @@ use apcd::evaluation::{
 };
 use apcd_formats::linear::read_demonstrations_for;
 
-use crate::evaluate::{emit, score_json, summary, ParticleArgs};
+use crate::evaluate::{emit, score_json, summary, Evaluable, ParticleArgs};
 use crate::learn::Method as LearnMethod;
 use crate::progress::Progress;
 
@@ -52,28 +52,31 @@ pub struct Args {
     pub particles: ParticleArgs,
 }
 
+/// Checks `--folds` against the number of demonstrations: `2 ≤ K ≤ N`, and `N ≥ 2`.
+///
+/// # Errors
+/// A `--folds` out of that range, or a single demonstration, naming the flag or the file.
+pub fn check_folds(args: &Args, demos: usize) -> anyhow::Result<()> {
+    if let Some(k) = args.folds {
+        if k < 2 || k > demos {
+            bail!("--folds {k}: must be between 2 and the number of demonstrations ({demos})");
+        }
+    }
+    if demos < 2 {
+        bail!(
+            "{}: cross-validation needs at least 2 demonstrations, found 1",
+            args.demos.display()
+        );
+    }
+    Ok(())
+}
+
 pub fn run(args: &Args) -> anyhow::Result<()> {
     let particles = args.particles.settings()?;
     let tune = match &args.tune {
         Some(list) => crate::tune::parse_params(list, "--tune")?,
         None => Vec::new(),
     };
-    let model = crate::evaluate::read_linear_gaussian(&args.model, "cv")?;
-    let demos = read_demonstrations_for(&args.demos, model.feature_dim(), model.horizon())?;
-    if let Some(k) = args.folds {
-        if k < 2 || k > demos.len() {
-            bail!(
-                "--folds {k}: must be between 2 and the number of demonstrations ({})",
-                demos.len()
-            );
-        }
-    }
-    if demos.len() < 2 {
-        bail!(
-            "{}: cross-validation needs at least 2 demonstrations, found 1",
-            args.demos.display()
-        );
-    }
     let method = match args.method {
         LearnMethod::Natural => Method::Natural,
         LearnMethod::Vanilla => Method::Vanilla,
@@ -85,6 +88,12 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         folds: args.folds,
         particles,
     };
+    let model = match crate::evaluate::read_evaluable(&args.model, "cv")? {
+        Evaluable::Linear(m) => m,
+        Evaluable::Nonlinear(m) => return crate::cv_nonlinear::run(args, &m, settings),
+    };
+    let demos = read_demonstrations_for(&args.demos, model.feature_dim(), model.horizon())?;
+    check_folds(args, demos.len())?;
     let progress = Progress::new("cv", "folds")?;
     let held = cross_validate_with_progress(&model, &demos, &settings, &|d, t| progress.set(d, t));
     progress.finish();

@@ -9,7 +9,8 @@ use apcd::evaluation::{
 };
 use apcd::linear::LinearGaussianModel;
 use apcd_formats::linear::{read_demonstrations_for, read_policy_for, LoadedPolicy};
-use apcd_formats::{limits, read_model, Model, KIND_LINEAR_GAUSSIAN};
+use apcd_formats::nonlinear::Nonlinear;
+use apcd_formats::{limits, model_kinds, read_model, Model, KIND_DISCRETE, KIND_LINEAR_GAUSSIAN};
 
 use crate::progress::Progress;
 
@@ -178,18 +179,26 @@ pub fn emit(out: Option<&PathBuf>, json: &serde_json::Value) -> anyhow::Result<S
     }
 }
 
-/// Reads `path` as the linear-Gaussian model that `apcd {command}` needs. Any other
-/// kind, known (`discrete`, `planar_arm`, `pendulum`) or not, is one line naming the only
-/// kind accepted and the one found, instead of the model reader's list of every kind it
+/// Reads `path` as the linear-Gaussian model that `apcd {command}` needs (`apcd tune`).
+/// Any other kind, known (`discrete`, `planar_arm`, `pendulum`, `serial_arm`) or not, is
+/// one line naming the only kind accepted and the one found (for a nonlinear kind also
+/// why, and what to use instead), instead of the model reader's list of every kind it
 /// reads.
 ///
 /// # Errors
 /// Another kind of model; an unreadable or invalid model file.
 pub fn read_linear_gaussian(path: &Path, command: &str) -> anyhow::Result<LinearGaussianModel> {
     let refuse = |kind: &str| {
+        // A nonlinear kind: why not, and what to do instead (docs/nonlinear.md §9.10).
+        let nonlinear = kind != KIND_DISCRETE && model_kinds().contains(&kind);
         anyhow::anyhow!(
-            "{}: `apcd {command}` needs a linear-Gaussian model (\"kind\": \"{KIND_LINEAR_GAUSSIAN}\", or no \"kind\"), found \"{kind}\"",
-            path.display()
+            "{}: `apcd {command}` needs a linear-Gaussian model (\"kind\": \"{KIND_LINEAR_GAUSSIAN}\", or no \"kind\"), found \"{kind}\"{}",
+            path.display(),
+            if nonlinear {
+                ": the evidence it maximises has no closed form for a nonlinear model (compare settings by their held-out scores with `apcd cv`, which reads it)"
+            } else {
+                ""
+            }
         )
     };
     // The kind first, from the file's top-level object (a file that is not one is left
@@ -207,9 +216,43 @@ pub fn read_linear_gaussian(path: &Path, command: &str) -> anyhow::Result<Linear
     }
 }
 
+/// A model that `apcd evaluate` and `apcd cv` score in: linear-Gaussian or nonlinear.
+pub enum Evaluable {
+    /// A linear-Gaussian model (exact filters where they exist).
+    Linear(LinearGaussianModel),
+    /// A nonlinear kind (docs/nonlinear.md §9.10).
+    Nonlinear(Nonlinear),
+}
+
+/// Reads `path` as a model that `apcd {command}` scores in; a discrete model (or any
+/// other kind) is one line naming the kinds accepted and the one found.
+///
+/// # Errors
+/// Another kind of model; an unreadable or invalid model file.
+pub fn read_evaluable(path: &Path, command: &str) -> anyhow::Result<Evaluable> {
+    match read_model(path)? {
+        Model::LinearGaussian(m) => Ok(Evaluable::Linear(m)),
+        Model::Nonlinear(m) => Ok(Evaluable::Nonlinear(m)),
+        other => Err(anyhow::anyhow!(
+            "{}: `apcd {command}` needs a linear-Gaussian or a nonlinear model (\"kind\": {}), found \"{}\"",
+            path.display(),
+            model_kinds()
+                .into_iter()
+                .filter(|k| *k != KIND_DISCRETE)
+                .map(|k| format!("\"{k}\""))
+                .collect::<Vec<_>>()
+                .join(", "),
+            other.kind()
+        )),
+    }
+}
+
 pub fn run(args: &Args) -> anyhow::Result<()> {
     let particles = args.particles.settings()?;
-    let model = read_linear_gaussian(&args.model, "evaluate")?;
+    let model = match read_evaluable(&args.model, "evaluate")? {
+        Evaluable::Linear(m) => m,
+        Evaluable::Nonlinear(m) => return crate::evaluate_nonlinear::run(args, &m, particles),
+    };
     let policy = read_policy_for(&args.policy, &model)?;
     let demos = read_demonstrations_for(&args.demos, model.feature_dim(), model.horizon())?;
     let what = || {

@@ -7,7 +7,10 @@
 
 mod arm;
 mod cv;
+mod cv_nonlinear;
 mod evaluate;
+mod evaluate_nonlinear;
+mod joint_limits;
 mod learn;
 mod output_dir;
 mod outputs;

@@ -1,0 +1,151 @@
+//! Joint-limit violations of a `serial_arm`'s paths in `apcd rollout` and `apcd evaluate`
+//! (docs/nonlinear.md §9.11): as JSON in the output and one note on standard error.
+//! Counted, never clipped.
+
+use apcd::nonlinear::{LimitViolations, SerialArm, WorstViolation};
+use apcd_formats::nonlinear::{Nonlinear, NonlinearKind};
+
+/// The arm of a `serial_arm` model whose movable joints have a position or velocity
+/// limit; `None` for any other model (nothing to count).
+pub fn limited_arm(model: &Nonlinear) -> Option<&SerialArm> {
+    match &model.kind {
+        NonlinearKind::SerialArm(a) if a.arm.has_limits() => Some(&a.arm),
+        _ => None,
+    }
+}
+
+fn worst_json(w: &Option<WorstViolation>) -> serde_json::Value {
+    match w {
+        None => serde_json::Value::Null,
+        Some(w) => serde_json::json!({
+            "joint": w.name, "joint_index": w.joint, "step": w.step, "excess": w.excess,
+        }),
+    }
+}
+
+/// `{"violating_steps", "position_violations", "velocity_violations", "worst_position",
+/// "worst_velocity"}`, each worst `{"joint", "joint_index", "step", "excess"}` or `null`.
+pub fn violations_json(v: &LimitViolations) -> serde_json::Value {
+    serde_json::json!({
+        "violating_steps": v.steps,
+        "position_violations": v.position,
+        "velocity_violations": v.velocity,
+        "worst_position": worst_json(&v.worst_position),
+        "worst_velocity": worst_json(&v.worst_velocity),
+    })
+}
+
+/// `panda_joint4 0.0310 beyond its position limit at step 57 of run 3`.
+fn worst_text(w: &WorstViolation, kind: &str, path: Option<String>) -> String {
+    format!(
+        "{} {:.4} beyond its {kind} limit at step {}{}",
+        w.name,
+        w.excess,
+        w.step,
+        path.map(|p| format!(" of {p}")).unwrap_or_default()
+    )
+}
+
+/// The violations of many paths (runs, demonstrations): the total, which path holds each
+/// worst violation, and every path with a violation.
+#[derive(Debug, Default)]
+pub struct Tally {
+    /// The counts summed over the paths, the worst of all.
+    pub total: LimitViolations,
+    /// The path of the worst position and of the worst velocity violation.
+    worst_paths: [Option<usize>; 2],
+    /// `(path, its violations)` for every path with one, in order.
+    pub violating: Vec<(usize, LimitViolations)>,
+    /// How many paths were added.
+    pub paths: usize,
+}
+
+impl Tally {
+    /// Adds path `path`'s violations.
+    pub fn add(&mut self, path: usize, v: LimitViolations) {
+        let beats = |new: &Option<WorstViolation>, old: &Option<WorstViolation>| match (new, old) {
+            (Some(n), Some(o)) => n.excess > o.excess,
+            (Some(_), None) => true,
+            _ => false,
+        };
+        if beats(&v.worst_position, &self.total.worst_position) {
+            self.worst_paths[0] = Some(path);
+        }
+        if beats(&v.worst_velocity, &self.total.worst_velocity) {
+            self.worst_paths[1] = Some(path);
+        }
+        self.total.add(&v);
+        self.paths += 1;
+        if !v.is_empty() {
+            self.violating.push((path, v));
+        }
+    }
+
+    /// `{"paths", total fields…, "worst_position": {…, "<name>": path}, …,
+    /// "violating": [{"<name>": path, fields…}, …]}`, `name` being what a path is
+    /// (`run`, `demo`).
+    pub fn json(&self, name: &str) -> serde_json::Value {
+        let mut total = violations_json(&self.total);
+        for (key, path) in ["worst_position", "worst_velocity"]
+            .iter()
+            .zip(self.worst_paths)
+        {
+            if let (Some(obj), Some(p)) = (total[*key].as_object_mut(), path) {
+                obj.insert(name.into(), serde_json::json!(p));
+            }
+        }
+        let mut out = serde_json::Map::new();
+        out.insert(format!("{name}s"), serde_json::json!(self.paths));
+        if let serde_json::Value::Object(t) = total {
+            out.extend(t);
+        }
+        out.insert(
+            "violating".into(),
+            self.violating
+                .iter()
+                .map(|(p, v)| {
+                    let mut o = serde_json::Map::new();
+                    o.insert(name.into(), serde_json::json!(p));
+                    if let serde_json::Value::Object(t) = violations_json(v) {
+                        o.extend(t);
+                    }
+                    serde_json::Value::Object(o)
+                })
+                .collect(),
+        );
+        serde_json::Value::Object(out)
+    }
+
+    /// The one line on standard error, `apcd: note: joint limits (what): …`, for paths of
+    /// `steps` steps each, a path being a `name` (`run`, `demonstration`).
+    pub fn note(&self, what: &str, steps: usize, name: &str) -> String {
+        let v = &self.total;
+        let checked = format!(
+            "{} {name}{} × {steps} steps",
+            self.paths,
+            if self.paths == 1 { "" } else { "s" }
+        );
+        if v.is_empty() {
+            return format!(
+                "apcd: note: joint limits ({what}): none exceeded in {checked} (counted, not clipped)"
+            );
+        }
+        let at = |i: usize| self.worst_paths[i].map(|p| format!("{name} {p}"));
+        let mut worst = Vec::new();
+        if let Some(w) = &v.worst_position {
+            worst.push(worst_text(w, "position", at(0)));
+        }
+        if let Some(w) = &v.worst_velocity {
+            worst.push(worst_text(w, "velocity", at(1)));
+        }
+        format!(
+            "apcd: note: joint limits ({what}): {} of {checked} outside a limit in {} {name}{} ({} position and {} velocity violations of a joint at a step; worst: {}; counted, not clipped)",
+            v.steps,
+            self.violating.len(),
+            if self.violating.len() == 1 { "" } else { "s" },
+            v.position,
+            v.velocity,
+            worst.join("; ")
+        )
+    }
+}
