@@ -22,6 +22,7 @@ mod long_horizon;
 mod lqer;
 mod natural_optimality;
 mod nonlinear_errors;
+mod nonlinear_evaluation;
 mod nonlinear_ilqr;
 mod nonlinear_linear;
 mod nonlinear_map;

@@ -61,7 +61,7 @@ impl ModelFunctions for AffineFunctions {
     }
 }
 
-fn as_nonlinear(model: &LinearGaussianModel, analytic: bool) -> NonlinearModel {
+pub(crate) fn as_nonlinear(model: &LinearGaussianModel, analytic: bool) -> NonlinearModel {
     let p = model.params();
     NonlinearModel::new(NonlinearParams {
         horizon: p.horizon,
