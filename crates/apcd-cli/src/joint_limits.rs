@@ -2,7 +2,10 @@
 //! (docs/nonlinear.md §9.11): as JSON in the output and one note on standard error.
 //! Counted, never clipped.
 
+use std::path::{Path, PathBuf};
+
 use apcd::nonlinear::{LimitViolations, SerialArm, WorstViolation};
+use apcd_formats::linear::RolloutLayout;
 use apcd_formats::nonlinear::{Nonlinear, NonlinearKind};
 
 /// The arm of a `serial_arm` model whose movable joints have a position or velocity
@@ -148,4 +151,26 @@ impl Tally {
             worst.join("; ")
         )
     }
+}
+
+/// Writes the joint-limit report of a rollout (atomically) beside its arrays:
+/// `joint_limits.json` inside a directory `out`, `FILE.joint_limits.json` beside
+/// `FILE.npz`; returns its path. `steps` is `T + 1`.
+///
+/// # Errors
+/// The file cannot be written.
+pub fn write_rollout_limits(
+    out: &Path,
+    layout: RolloutLayout,
+    tally: &Tally,
+    steps: usize,
+) -> anyhow::Result<PathBuf> {
+    let path = match layout {
+        RolloutLayout::Directory => out.join("joint_limits.json"),
+        RolloutLayout::Npz => out.with_extension("joint_limits.json"),
+    };
+    let mut json = tally.json("run");
+    json["steps"] = serde_json::json!(steps);
+    apcd_formats::write_atomic(&path, format!("{json:#}\n").as_bytes())?;
+    Ok(path)
 }

@@ -4,12 +4,13 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Context};
 
+use crate::joint_limits::{limited_arm, write_rollout_limits, Tally};
 use apcd::discrete::{self, DiscreteModel, Trajectory};
 use apcd::linear::{ActionMode, Noise, Rollout, RunShape, Simulator};
-use apcd::nonlinear::{self, NonlinearModel};
+use apcd::nonlinear;
 use apcd_formats::discrete as dfiles;
 use apcd_formats::linear::{read_policy_for, LoadedPolicy, RolloutLayout};
-use apcd_formats::nonlinear::read_nonlinear_policy;
+use apcd_formats::nonlinear::{read_nonlinear_policy, Nonlinear};
 use apcd_formats::{limits, read_model, write_rollout_blocks, Model, RolloutBlock, RolloutSpec};
 
 pub const LONG_ABOUT: &str = "\
@@ -27,11 +28,17 @@ All standard normal draws come from --seed (ChaCha8, one stream per run and kind
 draw), so the same seed gives the same noise for every policy of the same model: common
 random numbers for comparing policies.
 
-Nonlinear models ({\"kind\": \"planar_arm\"} or {\"kind\": \"pendulum\"}): the policy
+Nonlinear models ({\"kind\": \"planar_arm\"}, \"pendulum\" or \"serial_arm\"): the policy
 file's affine policy (about the final linearisation; vanilla: the mixture with the weights
 from each component's state_mean and state_cov) acts on the nonlinear model, with the
 same draws:
   z_t = h_t(x_t, u_t) + chol(R_t) v_t,   x_{t+1} = f_t(x_t, u_t) + L_t w_t
+A serial_arm whose URDF gives joint limits (<limit lower upper velocity>) is not clipped:
+the violations (q outside [lower, upper], |dq| above the velocity limit) of every run are
+counted and written as JSON beside the arrays (joint_limits.json in the --out directory,
+or FILE.joint_limits.json beside FILE.npz; {\"runs\", \"violating_steps\",
+\"position_violations\", \"velocity_violations\", \"worst_position\", \"worst_velocity\",
+\"violating\": [per run with a violation]}), with one note on standard error.
 
 Discrete models ({\"kind\": \"discrete\"}, a discrete policy file): x_0 ~ p(x_0),
 u_t ~ pi_t(.|x_t) (vanilla: the mixture of the file's \"steps\"), z_t ~ eps_t(.|x_t,u_t),
@@ -98,7 +105,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     let model = match read_model(&args.model)? {
         Model::LinearGaussian(m) => m,
         Model::Discrete(m) => return run_discrete(args, runs, &m),
-        Model::Nonlinear(m) => return run_nonlinear(args, runs, &m.model),
+        Model::Nonlinear(m) => return run_nonlinear(args, runs, &m),
         other => bail!(
             "{}: `apcd rollout` cannot simulate a \"{}\" model",
             args.model.display(),
@@ -135,9 +142,14 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// `apcd rollout` for a `planar_arm` or `pendulum` model: the policy file's affine policy
-/// through the nonlinear dynamics ([`nonlinear::simulate`]).
-fn run_nonlinear(args: &Args, runs: usize, model: &NonlinearModel) -> anyhow::Result<()> {
+/// `apcd rollout` for a `planar_arm`, `pendulum` or `serial_arm` model: the policy file's
+/// affine policy through the nonlinear dynamics ([`nonlinear::simulate`]); for a
+/// `serial_arm` with limits, the joint-limit violations of every run beside the arrays
+/// (docs/nonlinear.md §9.11).
+fn run_nonlinear(args: &Args, runs: usize, file: &Nonlinear) -> anyhow::Result<()> {
+    let model = &file.model;
+    let arm = limited_arm(file);
+    let mut tally = Tally::default();
     let policy = read_nonlinear_policy(&args.policy, model)?;
     let mode = mode(args);
     let spec = float_spec(
@@ -171,7 +183,15 @@ fn run_nonlinear(args: &Args, runs: usize, model: &NonlinearModel) -> anyhow::Re
             other => other,
         })
         .with_context(|| what(args))?;
-        Ok::<_, anyhow::Error>(by_run(&rollout))
+        let arrays = by_run(&rollout);
+        if let Some(arm) = arm {
+            let per_step = model.state_dim();
+            let per_run = (model.horizon() + 1) * per_step;
+            for (r, run) in arrays[0].chunks_exact(per_run).enumerate() {
+                tally.add(first + r, arm.limit_violations(run.chunks_exact(per_step)));
+            }
+        }
+        Ok::<_, anyhow::Error>(arrays)
     })?;
     summary(
         args,
@@ -181,6 +201,14 @@ fn run_nonlinear(args: &Args, runs: usize, model: &NonlinearModel) -> anyhow::Re
         !args.sample,
         layout,
     );
+    if arm.is_some() {
+        let report = write_rollout_limits(&args.out, layout, &tally, model.horizon() + 1)?;
+        eprintln!(
+            "{} -> {}",
+            tally.note("rollout", model.horizon() + 1, "run"),
+            report.display()
+        );
+    }
     Ok(())
 }
 

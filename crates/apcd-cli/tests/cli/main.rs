@@ -14,6 +14,7 @@ mod helloworld;
 mod learn;
 mod learn_io;
 mod nonlinear;
+mod nonlinear_evaluation;
 mod npy;
 mod reproduce;
 #[cfg(unix)]

@@ -497,25 +497,57 @@ fn reproduce_warns_when_the_threads_outnumber_the_cores() {
 }
 
 #[test]
-fn linear_gaussian_commands_name_the_one_kind_they_accept() {
+fn commands_name_the_kinds_they_accept() {
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path();
     fs::copy(example("arm").join("model.json"), p.join("arm.json")).unwrap();
     fs::copy(example("arm").join("demos.json"), p.join("demos.json")).unwrap();
-    let cases: [&[&str]; 3] = [
+    fs::copy(
+        example("grid_world").join("model.json"),
+        p.join("grid.json"),
+    )
+    .unwrap();
+    // tune: linear-Gaussian only (docs/nonlinear.md §9.10).
+    let err = fails(
+        &apcd(
+            &[
+                "tune",
+                "--params",
+                "sigma2",
+                "--out",
+                "r.json",
+                "--model",
+                "arm.json",
+                "--demos",
+                "demos.json",
+            ],
+            p,
+        ),
+        1,
+        &[
+            "needs a linear-Gaussian model",
+            "found \"planar_arm\"",
+            "no closed form",
+        ],
+    );
+    assert!(!err.contains("discrete"), "{err}");
+    // evaluate and cv: linear-Gaussian or nonlinear, not discrete.
+    let cases: [&[&str]; 2] = [
         &["evaluate", "--policy", "policy.json", "--out", "r.json"],
-        &["tune", "--params", "sigma2", "--out", "r.json"],
         &["cv", "--method", "natural", "--out", "r.json"],
     ];
     for case in cases {
         let mut a = case.to_vec();
-        a.extend(["--model", "arm.json", "--demos", "demos.json"]);
-        let err = fails(
+        a.extend(["--model", "grid.json", "--demos", "demos.json"]);
+        fails(
             &apcd(&a, p),
             1,
-            &["needs a linear-Gaussian model", "found \"planar_arm\""],
+            &[
+                "needs a linear-Gaussian or a nonlinear model",
+                "\"serial_arm\"",
+                "found \"discrete\"",
+            ],
         );
-        assert!(!err.contains("discrete"), "{err}");
     }
     assert!(!p.join("r.json").exists());
 }
