@@ -27,6 +27,7 @@ mod nonlinear_ilqr;
 mod nonlinear_linear;
 mod nonlinear_map;
 mod nonlinear_particle;
+mod nonlinear_serial_arm;
 mod overflow;
 mod policy_objects;
 mod properties;

@@ -19,14 +19,15 @@ use common::*;
 use nalgebra::{DMatrix, DVector};
 
 /// A function of `(x, u)`.
-type Fun = Box<dyn Fn(&[f64], &[f64]) -> Vec<f64>>;
+pub(crate) type Fun = Box<dyn Fn(&[f64], &[f64]) -> Vec<f64>>;
 
-/// The test's own model equations: `f(x, u)` and `h(x, u)`.
-struct Equations {
-    n: usize,
-    m: usize,
-    f: Fun,
-    h: Fun,
+/// The test's own model equations: `f(x, u)` and `h(x, u)` (`p` features).
+pub(crate) struct Equations {
+    pub(crate) n: usize,
+    pub(crate) m: usize,
+    pub(crate) p: usize,
+    pub(crate) f: Fun,
+    pub(crate) h: Fun,
 }
 
 fn arm_equations(links: Vec<f64>, base: [f64; 2], dt: f64) -> Equations {
@@ -34,6 +35,7 @@ fn arm_equations(links: Vec<f64>, base: [f64; 2], dt: f64) -> Equations {
     Equations {
         n: 2 * l,
         m: l,
+        p: 2,
         f: Box::new(move |x, u| {
             let mut out = vec![0.0; 2 * l];
             for j in 0..l {
@@ -58,6 +60,7 @@ fn pendulum_equations(dt: f64, l: f64, mass: f64, g: f64, b: f64) -> Equations {
     Equations {
         n: 2,
         m: 1,
+        p: 2,
         f: Box::new(move |x, u| {
             let acc = -(g / l) * x[0].sin() - b * x[1] / (mass * l * l) + u[0] / (mass * l * l);
             let w = x[1] + dt * acc;
@@ -68,11 +71,11 @@ fn pendulum_equations(dt: f64, l: f64, mass: f64, g: f64, b: f64) -> Equations {
 }
 
 /// A problem: the library model, the test's equations, demonstrations.
-struct Case {
-    name: &'static str,
-    model: NonlinearModel,
-    eq: Equations,
-    demos: Demonstrations,
+pub(crate) struct Case {
+    pub(crate) name: &'static str,
+    pub(crate) model: NonlinearModel,
+    pub(crate) eq: Equations,
+    pub(crate) demos: Demonstrations,
 }
 
 fn chol_lower(a: &DMatrix<f64>) -> DMatrix<f64> {
@@ -89,7 +92,7 @@ fn whiten(l: &DMatrix<f64>, e: &[f64]) -> Vec<f64> {
 
 /// Simulates `sequences` demonstrations: the true system driven by `drive(t)` plus prior
 /// noise, features with noise; step 2 of the last sequence is missing.
-fn simulate(
+pub(crate) fn simulate(
     model: &NonlinearModel,
     eq: &Equations,
     sequences: usize,
@@ -109,11 +112,11 @@ fn simulate(
             (0..=p.horizon)
                 .map(|t| {
                     let u = drive(t);
-                    let h = DVector::from_vec((eq.h)(&x, &u)) + &lr * randv(&mut r, 2, 1.0);
+                    let h = DVector::from_vec((eq.h)(&x, &u)) + &lr * randv(&mut r, eq.p, 1.0);
                     let fx = DVector::from_vec((eq.f)(&x, &u)) + &lq * randv(&mut r, eq.n, 1.0);
                     x = fx.as_slice().to_vec();
                     if s + 1 == sequences && s > 0 && t == 2 {
-                        vec![None, None]
+                        vec![None; eq.p]
                     } else {
                         h.iter().map(|&v| Some(v)).collect()
                     }
@@ -121,12 +124,16 @@ fn simulate(
                 .collect()
         })
         .collect();
-    Demonstrations::new(2, seqs).unwrap()
+    Demonstrations::new(eq.p, seqs).unwrap()
 }
 
-fn gaussian_parts(
+/// `P_0 = 0.01 I`, `Q = diag(q)`, the prior `u = K x + 0.1 + N(0, s I)` (`K` couples the
+/// first action to `x_1` and `x_{n/2+1}`), `R = r I` with `0.3 r` between the first two
+/// features.
+pub(crate) fn gaussian_parts(
     n: usize,
     m: usize,
+    p: usize,
     mean: Vec<f64>,
     q: Vec<f64>,
     s: f64,
@@ -151,7 +158,12 @@ fn gaussian_parts(
             offset: Steps::Constant(DVector::from_element(m, 0.1)),
             cov: Steps::Constant(DMatrix::identity(m, m) * s),
         },
-        Steps::Constant(DMatrix::from_row_slice(2, 2, &[r, 0.3 * r, 0.3 * r, r])),
+        Steps::Constant({
+            let mut c = DMatrix::identity(p, p) * r;
+            c[(0, 1)] = 0.3 * r;
+            c[(1, 0)] = 0.3 * r;
+            c
+        }),
     )
 }
 
@@ -163,7 +175,8 @@ fn arm_case(sequences: usize, links: Vec<f64>) -> Case {
     mean.extend(vec![0.0; l]);
     let mut q = vec![1e-4; l];
     q.extend(vec![1e-3; l]);
-    let (initial, process_cov, prior, feature_cov) = gaussian_parts(2 * l, l, mean, q, 4.0, 0.01);
+    let (initial, process_cov, prior, feature_cov) =
+        gaussian_parts(2 * l, l, 2, mean, q, 4.0, 0.01);
     let model = NonlinearModel::new(NonlinearParams {
         horizon,
         functions: Arc::new(arm),
@@ -190,7 +203,7 @@ fn pendulum_case(sequences: usize) -> Case {
     let (dt, l, mass, g, b, horizon) = (0.05, 0.8, 1.2, 9.81, 0.3, 12);
     let pend = Pendulum::new(dt, l, mass, g, b).unwrap();
     let (initial, process_cov, prior, feature_cov) =
-        gaussian_parts(2, 1, vec![0.8, 0.0], vec![1e-5, 1e-3], 2.0, 0.005);
+        gaussian_parts(2, 1, 2, vec![0.8, 0.0], vec![1e-5, 1e-3], 2.0, 0.005);
     let model = NonlinearModel::new(NonlinearParams {
         horizon,
         functions: Arc::new(pend),
@@ -283,7 +296,7 @@ fn posterior_residual(case: &Case, seq: usize, v: &DVector<f64>) -> Vec<f64> {
         if !case.demos.observed(seq, t).is_empty() {
             let h = (case.eq.h)(x, u);
             let z = case.demos.row(seq, t);
-            let e: Vec<f64> = (0..2).map(|i| z[i] - h[i]).collect();
+            let e: Vec<f64> = (0..case.eq.p).map(|i| z[i] - h[i]).collect();
             r.extend(whiten(&chol_lower(p.feature_cov.at(t)), &e));
         }
     }
@@ -319,7 +332,7 @@ fn control_residual(case: &Case, us: &DVector<f64>) -> Vec<f64> {
         for n in 0..case.demos.len() {
             if !case.demos.observed(n, t).is_empty() {
                 let z = case.demos.row(n, t);
-                let e: Vec<f64> = (0..2).map(|i| w * (z[i] - h[i])).collect();
+                let e: Vec<f64> = (0..case.eq.p).map(|i| w * (z[i] - h[i])).collect();
                 r.extend(whiten(&chol_lower(p.feature_cov.at(t)), &e));
             }
         }
@@ -360,7 +373,7 @@ fn laplace_log_evidence(case: &Case, seq: usize, v: &DVector<f64>) -> f64 {
     lz + 0.5 * v.len() as f64 * ln2pi - 0.5 * log_det(&h)
 }
 
-fn check_vanilla(case: Case) {
+pub(crate) fn check_vanilla(case: Case) {
     let sol = nonlinear::vanilla(&case.model, &case.demos, &IterationOptions::default()).unwrap();
     let (n, m) = (case.eq.n, case.eq.m);
     for (k, c) in sol.components().iter().enumerate() {
@@ -421,10 +434,37 @@ fn check_vanilla(case: Case) {
             err < 1e-6,
             "{ctx}: smoothed mean differs from the dense MAP by {err:.2e}"
         );
+        // At the library's own smoothed trajectory: no random perturbation (of 10⁻³ per
+        // entry, far above the MAP error) lowers the exact negative log-posterior.
+        let star: DVector<f64> = DVector::from_iterator(
+            (n + m) * (case.model.horizon() + 1),
+            (0..=case.model.horizon()).flat_map(|t| {
+                c.iteration.nominal_state[t]
+                    .iter()
+                    .chain(c.iteration.nominal_action[t].iter())
+                    .copied()
+                    .collect::<Vec<_>>()
+            }),
+        );
+        let j = |v: &DVector<f64>| {
+            0.5 * posterior_residual(&case, k, v)
+                .iter()
+                .map(|r| r * r)
+                .sum::<f64>()
+        };
+        let j0 = j(&star);
+        let mut r = rng(1000 + k as u64);
+        for _ in 0..40 {
+            let d = randv(&mut r, star.len(), 1e-3);
+            assert!(
+                j(&(&star + &d)) > j0 && j(&(&star - &d)) > j0,
+                "{ctx}: a perturbation lowers J"
+            );
+        }
     }
 }
 
-fn check_natural(case: Case) {
+pub(crate) fn check_natural(case: Case) {
     let sol = nonlinear::natural(&case.model, &case.demos, &IterationOptions::default()).unwrap();
     let ctx = case.name;
     assert!(
