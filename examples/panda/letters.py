@@ -78,11 +78,12 @@ def inverse_kinematics(arm, target, q=Q_READY, iterations=200, damping=1e-4):
     return q, float(np.linalg.norm(target - arm.forward_kinematics(q)))
 
 
-def demonstrations(data, letter):
-    """The letter's demonstrations as feature sequences (N, T + 1, 6)."""
+def demonstrations(data, letter, dx=0.0):
+    """The letter's demonstrations as feature sequences (N, T + 1, 6), moved by `dx` metres
+    along x (0: where it was written)."""
     raw = np.load(data / f"{letter}.npy")  # (8, 1000, 2), cm
     idx = np.linspace(0, raw.shape[1] - 1, T + 1).round().astype(int)
-    xy = raw[:, idx, :] / 100.0
+    xy = raw[:, idx, :] / 100.0 + np.array([dx, 0.0])
     shape = xy.shape[:2]
     return np.concatenate(
         [xy, np.full(shape + (1,), PLANE_Z), np.zeros(shape + (2,)), -np.ones(shape + (1,))], axis=2)
@@ -106,8 +107,8 @@ def violations(arm, states):
     return int(np.sum((q < lo) | (q > hi)))
 
 
-def run_letter(data, letter):
-    demos = demonstrations(data, letter)
+def run_letter(data, letter, dx=0.0):
+    demos = demonstrations(data, letter, dx)
     probe = model(Q_READY)
     out = {"rmse_cm": {}, "rmse_cm_pybullet": {}, "model_vs_pybullet_mm": {}, "iterations": {},
            "violations": {}, "peak_torque_over_effort": {}, "paths": {}, "paths_pybullet": {}}
@@ -172,6 +173,63 @@ def run_letter(data, letter):
     return out
 
 
+#: The word's line of writing: centred at x = 0.42 m (the letters' own centres are at
+#: 0.36-0.42 m), 1 cm between letters.
+WORD_CENTRE_X = 0.42
+WORD_GAP = 0.01
+
+
+def word_layout(data, word):
+    """The shift dx of each letter of `word` along x so that the letters stand one after
+    another on the line of writing, read with x decreasing (the writer faced the robot):
+    each letter's extent over its demonstrations, WORD_GAP between neighbours, the word
+    centred at WORD_CENTRE_X. Returns [(letter, dx)]."""
+    extents = [(c, demonstrations(data, c)[:, :, 0]) for c in word]
+    widths = [x.max() - x.min() for _, x in extents]
+    cursor = WORD_CENTRE_X + (sum(widths) + WORD_GAP * (len(word) - 1)) / 2
+    layout = []
+    for (c, x), w in zip(extents, widths):
+        layout.append((c, float(cursor - x.max())))
+        cursor -= w + WORD_GAP
+    return layout
+
+
+def word_figure(word, runs, path):
+    """The word as the Panda wrote it on PyBullet: per letter its demonstrations (grey, the
+    held-out one of each fold) and the executed hand paths of both APCDs, one path per fold."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(13, 4.8))
+    styles = (("natural", "tab:blue", "N-APCD"), ("vanilla", "tab:orange", "V-APCD"))
+    for i, r in enumerate(runs):
+        first = i == 0
+        for k, d in enumerate(r["demos"]):
+            ax.plot(100 * d[:, 0], 100 * d[:, 1], color="0.65", lw=1.0,
+                    label="held-out demonstrations" if first and k == 0 else None)
+        for method, colour, name in styles:
+            for k, pth in enumerate(r["paths_pybullet"][method]):
+                ax.plot(100 * pth[:, 0], 100 * pth[:, 1], color=colour, lw=1.0, alpha=0.75,
+                        label=f"{name} executed on PyBullet (one path per held-out demonstration)"
+                        if first and k == 0 else None)
+    rmse = {m: np.mean([r["rmse_cm_pybullet"][m]["mean"] for r in runs]) for m, _, _ in styles}
+    ax.set_title(f"'{word}' written by the Franka Panda in PyBullet (computed torque, 1 kHz), "
+                 f"leave-one-out per letter: mean hand-path RMSE N-APCD {rmse['natural']:.2f} cm, "
+                 f"V-APCD {rmse['vanilla']:.2f} cm", fontsize=10)
+    ax.set_xlabel("x in panda_link0 (cm), growing to the left (the writer faced the robot)")
+    ax.set_ylabel("y in panda_link0 (cm)")
+    ax.set_aspect("equal")
+    ax.invert_xaxis()
+    ax.legend(fontsize=9, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=3, frameon=False)
+    fig.tight_layout()
+    tmp = path.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=110)
+    tmp.replace(path)
+    plt.close(fig)
+
+
 def figure(results, path):
     import matplotlib
 
@@ -209,6 +267,9 @@ def main():
     ap.add_argument("--data", type=pathlib.Path, default=ROOT.parent / "shared" / "data" / "helloworld")
     ap.add_argument("--letters", default="h,e,l,o")
     ap.add_argument("--out", type=pathlib.Path, default=HERE)
+    ap.add_argument("--word", default="hello",
+                    help="also write this word, the letters one after another on the line of "
+                         "writing (word.png); '' for none")
     args = ap.parse_args()
     if not args.data.is_dir():
         ap.error(f"--data {args.data}: not a directory (the HelloWorld letters, see its README)")
@@ -235,6 +296,26 @@ def main():
     tmp.replace(args.out / "letters.json")
     figure(results, args.out / "letters.png")
     print(f"{len(results)} letters in {time.perf_counter() - start:.1f} s -> {args.out}/letters.json, letters.png")
+    if args.word:
+        start = time.perf_counter()
+        layout = word_layout(args.data, args.word)
+        runs = [run_letter(args.data, c, dx) for c, dx in layout]
+        word = {"word": args.word, "centre_x_m": WORD_CENTRE_X, "gap_m": WORD_GAP,
+                "letters": [{"letter": c, "dx_m": dx,
+                             **{f: r[f] for f in ("rmse_cm", "rmse_cm_pybullet", "model_vs_pybullet_mm",
+                                                  "iterations", "violations", "peak_torque_over_effort")}}
+                            for (c, dx), r in zip(layout, runs)]}
+        for (c, dx), r in zip(layout, runs):
+            print(f"{args.word}: {c} at dx = {100 * dx:+.1f} cm: N-APCD {r['rmse_cm_pybullet']['natural']['mean']:.2f} cm, "
+                  f"V-APCD {r['rmse_cm_pybullet']['vanilla']['mean']:.2f} cm on PyBullet, iterations "
+                  f"{r['iterations']['natural']} / {r['iterations']['vanilla']}, joint-limit violations "
+                  f"{r['violations']['natural']} / {r['violations']['vanilla']}, peak torque / effort "
+                  f"{max(r['peak_torque_over_effort'].values()):.3f}")
+        tmp = args.out / "word.json.tmp"
+        tmp.write_text(json.dumps(word, indent=1) + "\n")
+        tmp.replace(args.out / "word.json")
+        word_figure(args.word, runs, args.out / "word.png")
+        print(f"'{args.word}' in {time.perf_counter() - start:.1f} s -> {args.out}/word.json, word.png")
 
 
 if __name__ == "__main__":

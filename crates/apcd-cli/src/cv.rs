@@ -25,12 +25,17 @@ Report (JSON, atomically to --out):
              \"demo\", \"fold\", \"tuned\": {name: value}}, ... one per demonstration],
  \"mean_log_likelihood_per_step\", \"mean_rmse\" (mean rmse_from_start),
  \"mean_rmse_mean_path\"}
-The means are over the sequences with an observed entry, as in `apcd evaluate`.";
+The means are over the sequences with an observed entry, as in `apcd evaluate`.
+
+Nonlinear models (planar_arm, pendulum, serial_arm; docs/nonlinear.md 9.10): each fold
+learns by iterated linearisation with the defaults of `apcd learn` and is scored as
+`apcd evaluate` scores these models; --tune is refused (their evidence has no closed
+form); each demonstration's entry adds the fold's \"iterations\" and \"converged\".";
 
 /// `apcd cv` options.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// The model file (JSON, linear-Gaussian).
+    /// The model file (JSON; linear-Gaussian, or a nonlinear kind without --tune).
     #[arg(long, value_name = "FILE")]
     pub model: PathBuf,
     /// The demonstrations (.json, .npy or .csv), at least 2.

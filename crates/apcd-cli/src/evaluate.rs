@@ -37,12 +37,21 @@ Report (JSON, atomically to --out, else standard output):
  \"method\", \"exact\"}
 A sequence with no observed entry has null RMSEs and is left out of the means (one note
 on standard error names it); if no sequence has an observed entry the report is refused
-(exit 1, nothing written).";
+(exit 1, nothing written).
+
+Nonlinear models (\"kind\": \"planar_arm\", \"pendulum\", \"serial_arm\";
+docs/nonlinear.md 9.10): the same fields for the policy acting in the nonlinear model:
+log_likelihood the particle-filter estimate for both methods (\"exact\": false), the
+paths noise-free through f_t and h_t, rmse_from_start from the Gauss-Newton MAP of x_0
+given z_0. A serial_arm whose URDF gives joint limits adds, per demonstration,
+\"joint_limits\": {\"mean_path\", \"from_start\"} (steps and joints outside a position or
+velocity limit, the worst excess and its joint; counted, not clipped; docs/nonlinear.md
+9.11), their totals as a top-level \"joint_limits\", and one note on standard error.";
 
 /// `apcd evaluate` options.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// The model file (JSON, linear-Gaussian).
+    /// The model file (JSON; linear-Gaussian or a nonlinear kind).
     #[arg(long, value_name = "FILE")]
     pub model: PathBuf,
     /// The policy file written by `apcd learn`.

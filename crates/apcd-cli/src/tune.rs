@@ -33,7 +33,7 @@ these demonstrations (docs/derivation.md 8.3).";
 /// `apcd tune` options.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// The model file (JSON, linear-Gaussian).
+    /// The model file (JSON, linear-Gaussian; nonlinear kinds are refused).
     #[arg(long, value_name = "FILE")]
     pub model: PathBuf,
     /// The demonstrations (.json, .npy or .csv).
