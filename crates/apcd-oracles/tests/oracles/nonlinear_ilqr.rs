@@ -25,18 +25,22 @@ use common::*;
 use nalgebra::{DMatrix, DVector};
 
 /// A function of `(x, u)`.
-type Fun = Box<dyn Fn(&[f64], &[f64]) -> Vec<f64>>;
+pub(crate) type Fun = Box<dyn Fn(&[f64], &[f64]) -> Vec<f64>>;
 
 /// The test's own model equations.
-struct Equations {
-    n: usize,
-    m: usize,
-    x0: Vec<f64>,
-    f: Fun,
-    h: Fun,
+pub(crate) struct Equations {
+    pub(crate) n: usize,
+    pub(crate) m: usize,
+    pub(crate) x0: Vec<f64>,
+    pub(crate) f: Fun,
+    pub(crate) h: Fun,
 }
 
-fn model_of(functions: Arc<dyn ModelFunctions>, horizon: usize, x0: &[f64]) -> NonlinearModel {
+pub(crate) fn model_of(
+    functions: Arc<dyn ModelFunctions>,
+    horizon: usize,
+    x0: &[f64],
+) -> NonlinearModel {
     let (n, m, p) = (
         functions.state_dim(),
         functions.action_dim(),
@@ -218,7 +222,10 @@ fn stacked(actions: &[DVector<f64>]) -> DVector<f64> {
     )
 }
 
-fn check_stationary(name: &str, (model, eq, cost): (NonlinearModel, Equations, TrackingCost)) {
+pub(crate) fn check_stationary(
+    name: &str,
+    (model, eq, cost): (NonlinearModel, Equations, TrackingCost),
+) {
     let horizon = model.horizon();
     let zeros = vec![DVector::zeros(eq.m); horizon + 1];
     let sol = ilqr(&model, &cost, &zeros, &IterationOptions::default()).unwrap();

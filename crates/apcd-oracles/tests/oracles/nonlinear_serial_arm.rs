@@ -5,10 +5,13 @@
 //! positive definite Gauss–Newton Hessian), and the N-APCD's nominal is the optimum of the
 //! deterministic problem, for a small URDF chain (revolute, prismatic, fixed and
 //! continuous joints, features position and z axis) and for the shipped Franka Panda at a
-//! short horizon. The test's own forward kinematics is a product of nalgebra isometries
+//! short horizon; and the iLQR teacher (docs/nonlinear.md §9.7) of the Panda's hand along
+//! a path is a stationary point of its objective and the dense minimiser
+//! (`nonlinear_ilqr`). The test's own forward kinematics is a product of nalgebra isometries
 //! (quaternions from the URDF's `rpy` and from axis–angle), not the library's.
 
 use crate::common;
+use crate::nonlinear_ilqr;
 use crate::nonlinear_map::{
     check_natural, check_vanilla, gaussian_parts, simulate, Case, Equations,
 };
@@ -303,4 +306,61 @@ fn vanilla_panda_is_the_map() {
 #[test]
 fn natural_panda_solves_the_deterministic_problem() {
     check_natural(panda_case());
+}
+
+#[test]
+fn ilqr_panda_hand_tracking_is_a_stationary_point_and_the_dense_minimiser() {
+    let urdf = panda_urdf();
+    let chain = apcd_formats::urdf::read_urdf(&urdf)
+        .unwrap()
+        .chain("panda_link0", "panda_hand", &urdf)
+        .unwrap();
+    let dt = 0.05;
+    let horizon = 8;
+    let arm = apcd::nonlinear::SerialArm::new(
+        chain.clone(),
+        vec![apcd::nonlinear::ArmFeature::Position],
+        dt,
+    )
+    .unwrap();
+    let pi = std::f64::consts::PI;
+    let mut x0 = vec![
+        0.0,
+        -pi / 4.0,
+        0.0,
+        -3.0 * pi / 4.0,
+        0.0,
+        pi / 2.0,
+        pi / 4.0,
+    ];
+    x0.extend([0.0; 7]);
+    let model = nonlinear_ilqr::model_of(Arc::new(arm), horizon, &x0);
+    let own = kinematics(joints_of(&chain), dt);
+    let start = (own.h)(&x0, &[]);
+    // The hand along a seeded wiggly arc of a few centimetres from where it starts.
+    let mut r = rng(31);
+    let (a, w) = (randv(&mut r, 3, 0.3), randv(&mut r, 3, 0.05));
+    let reference = (0..=horizon)
+        .map(|t| {
+            let s = t as f64 * dt;
+            nalgebra::DVector::from_fn(3, |i, _| {
+                start[i] + a[i] * s + w[i] * (6.0 * s + i as f64).sin() - w[i] * (i as f64).sin()
+            })
+        })
+        .collect();
+    let cost = apcd::nonlinear::TrackingCost::new(
+        reference,
+        nalgebra::DMatrix::identity(3, 3) * 400.0,
+        nalgebra::DMatrix::identity(7, 7) * 0.05,
+    )
+    .unwrap();
+    let (f, h) = (own.f, own.h);
+    let eq = nonlinear_ilqr::Equations {
+        n: 14,
+        m: 7,
+        x0,
+        f,
+        h: Box::new(move |x, u| h(x, u)[..3].to_vec()),
+    };
+    nonlinear_ilqr::check_stationary("Panda", (model, eq, cost));
 }
