@@ -222,6 +222,17 @@ impl PySerialArm {
             .collect();
         to_numpy(slf.py(), &[limits.len() / 2, 2], limits)
     }
+    /// The velocity limits `max |q̇_j|` of the movable joints, shape (n,) (URDF `<limit
+    /// velocity>`; NaN for a joint without one). Reported, never enforced.
+    #[getter]
+    fn velocity_limits<'py>(slf: &Bound<'py, Self>) -> Bound<'py, PyAny> {
+        let limits: Vec<f64> = arm(slf)
+            .arm
+            .movable_joints()
+            .map(|j| j.velocity_limit.unwrap_or(f64::NAN))
+            .collect();
+        to_numpy(slf.py(), &[limits.len()], limits)
+    }
     /// Δt.
     #[getter]
     fn dt(slf: &Bound<'_, Self>) -> f64 {

@@ -53,6 +53,8 @@ def test_the_panda_chain_is_read_from_its_urdf():
     assert arm.joint_names == [f"panda_joint{i}" for i in range(1, 8)]
     assert arm.state_dim == 14 and arm.action_dim == 7 and arm.feature_dim == 13
     assert arm.joint_limits[3].tolist() == [-3.1416, 0.0]
+    # <limit velocity> of examples/panda/panda.urdf (2.175 rad/s for joints 1-4, 2.61 for 5-7).
+    assert arm.velocity_limits.tolist() == [2.175] * 4 + [2.61] * 3
     assert arm.features == ["position", "axis_z", "joints"]
 
 
@@ -223,6 +225,9 @@ def test_a_chain_with_prismatic_fixed_and_continuous_joints_matches_pinocchio(tm
         process_cov=np.eye(8), prior_S=np.eye(4), feature_cov=np.eye(6))
     assert arm.joint_names == ["slide", "turn", "spin", "extend"]
     assert np.isnan(arm.joint_limits[2]).all()  # continuous
+    # <limit velocity="1"> on slide, turn and extend; the continuous spin has none.
+    v = arm.velocity_limits
+    assert v[[0, 1, 3]].tolist() == [1.0, 1.0, 1.0] and np.isnan(v[2])
     model = pin.buildModelFromUrdf(str(path))
     data = model.createData()
     frame = model.getFrameId("tip")
