@@ -226,6 +226,8 @@ pub fn read_linear_gaussian(path: &Path, command: &str) -> anyhow::Result<Linear
 }
 
 /// A model that `apcd evaluate` and `apcd cv` score in: linear-Gaussian or nonlinear.
+// Read once per command (as `apcd_formats::Model`, which allows the same).
+#[allow(clippy::large_enum_variant)]
 pub enum Evaluable {
     /// A linear-Gaussian model (exact filters where they exist).
     Linear(LinearGaussianModel),

@@ -21,6 +21,6 @@ pub use cv::{cross_validate_nonlinear, NonlinearHeldOut};
 pub use particle::nonlinear_particle_log_likelihood;
 pub use scores::{
     evaluate_nonlinear, evaluate_nonlinear_with_progress, nonlinear_closed_loop,
-    nonlinear_feature_path,
+    nonlinear_feature_path, StatesActions,
 };
 pub use start::initial_state_map;

@@ -15,6 +15,9 @@ use crate::policy::Policy;
 use super::particle::nonlinear_particle_log_likelihood;
 use super::start::initial_state_map;
 
+/// A path of a closed loop: the states `x_0..x_T` and the actions `u_0..u_T`.
+pub type StatesActions = (Vec<DVector<f64>>, Vec<DVector<f64>>);
+
 /// The noise-free closed loop of a policy in the nonlinear model from `x_0`:
 /// `u_t = π.action(t, x_t)` (the mean action), `x_{t+1} = f_t(x_t, u_t)`
 /// (docs/nonlinear.md §9.10); returns the states `x_0..x_T` and actions `u_0..u_T`.
@@ -26,7 +29,7 @@ pub fn nonlinear_closed_loop<P>(
     model: &NonlinearModel,
     policy: &P,
     x0: &DVector<f64>,
-) -> Result<(Vec<DVector<f64>>, Vec<DVector<f64>>)>
+) -> Result<StatesActions>
 where
     P: Policy<State = DVector<f64>, Action = DVector<f64>> + ?Sized,
 {
