@@ -78,12 +78,15 @@ def inverse_kinematics(arm, target, q=Q_READY, iterations=200, damping=1e-4):
     return q, float(np.linalg.norm(target - arm.forward_kinematics(q)))
 
 
-def demonstrations(data, letter, dx=0.0):
-    """The letter's demonstrations as feature sequences (N, T + 1, 6), moved by `dx` metres
-    along x (0: where it was written)."""
+def demonstrations(data, letter, place=None):
+    """The letter's demonstrations as feature sequences (N, T + 1, 6): where it was written,
+    or with `place` = s (word_layout) turned a quarter turn about z onto the word's line of
+    writing along y, (x, y) -> (WORD_LINE_X + y, s - x)."""
     raw = np.load(data / f"{letter}.npy")  # (8, 1000, 2), cm
     idx = np.linspace(0, raw.shape[1] - 1, T + 1).round().astype(int)
-    xy = raw[:, idx, :] / 100.0 + np.array([dx, 0.0])
+    xy = raw[:, idx, :] / 100.0
+    if place is not None:
+        xy = np.stack([WORD_LINE_X + xy[..., 1], place - xy[..., 0]], axis=-1)
     shape = xy.shape[:2]
     return np.concatenate(
         [xy, np.full(shape + (1,), PLANE_Z), np.zeros(shape + (2,)), -np.ones(shape + (1,))], axis=2)
@@ -107,8 +110,8 @@ def violations(arm, states):
     return int(np.sum((q < lo) | (q > hi)))
 
 
-def run_letter(data, letter, dx=0.0):
-    demos = demonstrations(data, letter, dx)
+def run_letter(data, letter, place=None):
+    demos = demonstrations(data, letter, place)
     probe = model(Q_READY)
     out = {"rmse_cm": {}, "rmse_cm_pybullet": {}, "model_vs_pybullet_mm": {}, "iterations": {},
            "violations": {}, "peak_torque_over_effort": {}, "paths": {}, "paths_pybullet": {}}
@@ -173,24 +176,27 @@ def run_letter(data, letter, dx=0.0):
     return out
 
 
-#: The word's line of writing: centred at x = 0.42 m (the letters' own centres are at
-#: 0.36-0.42 m), 1 cm between letters.
-WORD_CENTRE_X = 0.42
+#: The word's line of writing: along y, the letters turned a quarter turn about z (as
+#: written they read with x to the left and y downwards; turned, with y to the right and x
+#: downwards: (x, y) -> (WORD_LINE_X + y, s - x)), centred at y = 0, 1 cm between letters.
+#: Side by side along x, where they were written, the word would span 48 cm of x and its
+#: last letter stand at x ≈ 0.2 m, too close to the base: there the Panda's 'o' left its
+#: joint limits at 1510 (step, joint) pairs and needed 5.4 times its effort limits.
+WORD_LINE_X = 0.40
 WORD_GAP = 0.01
 
 
 def word_layout(data, word):
-    """The shift dx of each letter of `word` along x so that the letters stand one after
-    another on the line of writing, read with x decreasing (the writer faced the robot):
-    each letter's extent over its demonstrations, WORD_GAP between neighbours, the word
-    centred at WORD_CENTRE_X. Returns [(letter, dx)]."""
+    """The placement s of each letter of `word` (demonstrations(..., place=s)): the letters
+    one after another along y, each as wide as its demonstrations' extent in x, WORD_GAP
+    between neighbours, the word centred at y = 0. Returns [(letter, s)]."""
     extents = [(c, demonstrations(data, c)[:, :, 0]) for c in word]
     widths = [x.max() - x.min() for _, x in extents]
-    cursor = WORD_CENTRE_X + (sum(widths) + WORD_GAP * (len(word) - 1)) / 2
+    cursor = -(sum(widths) + WORD_GAP * (len(word) - 1)) / 2
     layout = []
     for (c, x), w in zip(extents, widths):
-        layout.append((c, float(cursor - x.max())))
-        cursor -= w + WORD_GAP
+        layout.append((c, float(cursor + x.max())))
+        cursor += w + WORD_GAP
     return layout
 
 
@@ -203,26 +209,29 @@ def word_figure(word, runs, path):
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(13, 4.8))
-    styles = (("natural", "tab:blue", "N-APCD"), ("vanilla", "tab:orange", "V-APCD"))
+    # The V-APCD first, so that the N-APCD's tighter band stays visible on top of it.
+    styles = (("vanilla", "tab:orange", "V-APCD"), ("natural", "tab:blue", "N-APCD"))
     for i, r in enumerate(runs):
         first = i == 0
         for k, d in enumerate(r["demos"]):
-            ax.plot(100 * d[:, 0], 100 * d[:, 1], color="0.65", lw=1.0,
+            ax.plot(100 * d[:, 1], 100 * d[:, 0], color="0.65", lw=1.0,
                     label="held-out demonstrations" if first and k == 0 else None)
         for method, colour, name in styles:
             for k, pth in enumerate(r["paths_pybullet"][method]):
-                ax.plot(100 * pth[:, 0], 100 * pth[:, 1], color=colour, lw=1.0, alpha=0.75,
+                ax.plot(100 * pth[:, 1], 100 * pth[:, 0], color=colour, lw=1.0, alpha=0.75,
                         label=f"{name} executed on PyBullet (one path per held-out demonstration)"
                         if first and k == 0 else None)
     rmse = {m: np.mean([r["rmse_cm_pybullet"][m]["mean"] for r in runs]) for m, _, _ in styles}
     ax.set_title(f"'{word}' written by the Franka Panda in PyBullet (computed torque, 1 kHz), "
                  f"leave-one-out per letter: mean hand-path RMSE N-APCD {rmse['natural']:.2f} cm, "
                  f"V-APCD {rmse['vanilla']:.2f} cm", fontsize=10)
-    ax.set_xlabel("x in panda_link0 (cm), growing to the left (the writer faced the robot)")
-    ax.set_ylabel("y in panda_link0 (cm)")
+    # Upright for a reader in front of the robot (large x) facing it: y to the right, x
+    # growing downwards.
+    ax.set_xlabel("y in panda_link0 (cm): the line of writing")
+    ax.set_ylabel("x in panda_link0 (cm), growing downwards")
     ax.set_aspect("equal")
-    ax.invert_xaxis()
-    ax.legend(fontsize=9, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=3, frameon=False)
+    ax.invert_yaxis()
+    ax.legend(fontsize=9, loc="upper center", bbox_to_anchor=(0.5, -0.18), ncol=3, frameon=False)
     fig.tight_layout()
     tmp = path.with_suffix(".tmp.png")
     fig.savefig(tmp, dpi=110)
@@ -249,11 +258,13 @@ def figure(results, path):
                         label=f"{name} on PyBullet: {r['rmse_cm_pybullet'][method]['mean']:.2f} cm"
                         if i == 0 else None)
         ax.set_title(f"'{letter}': hand paths, leave-one-out")
-        # The writer faced the robot: the letters read with x growing to the left.
+        # The letters read upright with x growing to the left and y downwards: the writer
+        # stood at the robot's side (+y), facing −y.
         ax.set_xlabel("x in panda_link0 (cm), growing to the left")
-        ax.set_ylabel("y in panda_link0 (cm)")
+        ax.set_ylabel("y in panda_link0 (cm), growing downwards")
         ax.set_aspect("equal")
         ax.invert_xaxis()
+        ax.invert_yaxis()
         ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=1)
     fig.suptitle("Franka Panda in PyBullet (computed torque, 1 kHz): joint-space APCDs learned from hand positions only")
     fig.tight_layout()
@@ -262,10 +273,22 @@ def figure(results, path):
     tmp.replace(path)
 
 
+def write_letters(results, out, start):
+    """letters.json and letters.png of the table's letters."""
+    summary = {k: {f: v[f] for f in ("rmse_cm", "rmse_cm_pybullet", "model_vs_pybullet_mm", "iterations",
+                                     "violations", "peak_torque_over_effort", "promp_ik_tracking_mm")}
+               for k, v in results.items()}
+    tmp = out / "letters.json.tmp"
+    tmp.write_text(json.dumps(summary, indent=1) + "\n")
+    tmp.replace(out / "letters.json")
+    figure(results, out / "letters.png")
+    print(f"{len(results)} letters in {time.perf_counter() - start:.1f} s -> {out}/letters.json, letters.png")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", type=pathlib.Path, default=ROOT.parent / "shared" / "data" / "helloworld")
-    ap.add_argument("--letters", default="h,e,l,o")
+    ap.add_argument("--letters", default="h,e,l,o", help="the letters of the table ('' for none)")
     ap.add_argument("--out", type=pathlib.Path, default=HERE)
     ap.add_argument("--word", default="hello",
                     help="also write this word, the letters one after another on the line of "
@@ -275,7 +298,7 @@ def main():
         ap.error(f"--data {args.data}: not a directory (the HelloWorld letters, see its README)")
     results = {}
     start = time.perf_counter()
-    for letter in args.letters.split(","):
+    for letter in filter(None, args.letters.split(",")):
         results[letter] = run_letter(args.data, letter)
         r = results[letter]
         print(f"{letter}: N-APCD {r['rmse_cm']['natural']['mean']:.2f} ± {r['rmse_cm']['natural']['std']:.2f} cm "
@@ -288,25 +311,22 @@ def main():
               f"joint-limit violations {r['violations']['natural']} / {r['violations']['vanilla']}, "
               f"peak torque / effort limit {max(r['peak_torque_over_effort'].values()):.3f}")
     args.out.mkdir(parents=True, exist_ok=True)
-    summary = {k: {f: v[f] for f in ("rmse_cm", "rmse_cm_pybullet", "model_vs_pybullet_mm", "iterations",
-                                     "violations", "peak_torque_over_effort", "promp_ik_tracking_mm")}
-               for k, v in results.items()}
-    tmp = args.out / "letters.json.tmp"
-    tmp.write_text(json.dumps(summary, indent=1) + "\n")
-    tmp.replace(args.out / "letters.json")
-    figure(results, args.out / "letters.png")
-    print(f"{len(results)} letters in {time.perf_counter() - start:.1f} s -> {args.out}/letters.json, letters.png")
+    if results:
+        write_letters(results, args.out, start)
     if args.word:
         start = time.perf_counter()
         layout = word_layout(args.data, args.word)
-        runs = [run_letter(args.data, c, dx) for c, dx in layout]
-        word = {"word": args.word, "centre_x_m": WORD_CENTRE_X, "gap_m": WORD_GAP,
-                "letters": [{"letter": c, "dx_m": dx,
+        runs = [run_letter(args.data, c, place) for c, place in layout]
+        word = {"word": args.word, "line_x_m": WORD_LINE_X, "gap_m": WORD_GAP,
+                "letters": [{"letter": c, "place_m": place,
+                             "y_range_m": [float(demonstrations(args.data, c, place)[..., 1].min()),
+                                           float(demonstrations(args.data, c, place)[..., 1].max())],
                              **{f: r[f] for f in ("rmse_cm", "rmse_cm_pybullet", "model_vs_pybullet_mm",
                                                   "iterations", "violations", "peak_torque_over_effort")}}
-                            for (c, dx), r in zip(layout, runs)]}
-        for (c, dx), r in zip(layout, runs):
-            print(f"{args.word}: {c} at dx = {100 * dx:+.1f} cm: N-APCD {r['rmse_cm_pybullet']['natural']['mean']:.2f} cm, "
+                            for (c, place), r in zip(layout, runs)]}
+        for (c, place), r in zip(layout, runs):
+            y = demonstrations(args.data, c, place)[..., 1]
+            print(f"{args.word}: {c} at y = {100 * y.min():+.1f}..{100 * y.max():+.1f} cm: N-APCD {r['rmse_cm_pybullet']['natural']['mean']:.2f} cm, "
                   f"V-APCD {r['rmse_cm_pybullet']['vanilla']['mean']:.2f} cm on PyBullet, iterations "
                   f"{r['iterations']['natural']} / {r['iterations']['vanilla']}, joint-limit violations "
                   f"{r['violations']['natural']} / {r['violations']['vanilla']}, peak torque / effort "
