@@ -3,7 +3,7 @@ only (docs/nonlinear.md §9.9): both APCDs in joint space, evaluated leave-one-o
 apcd's own model of the arm and executed in a physics engine (PyBullet, computed torque at
 1 kHz, `physics.py`).
 
-    python examples/panda/letters.py [--data ../shared/data/helloworld] [--letters h,e,l,o]
+    python examples/panda/letters.py [--data data/helloworld] [--letters h,e,l,o] [--word hello]
 
 Set-up (fixed beforehand, not tuned): each demonstration (1000 points, cm) resampled to
 T + 1 = 100 points, Δt = 0.05 s (5 s per letter), in metres; the letters stay where they
@@ -287,7 +287,7 @@ def write_letters(results, out, start):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--data", type=pathlib.Path, default=ROOT.parent / "shared" / "data" / "helloworld")
+    ap.add_argument("--data", type=pathlib.Path, default=ROOT / "data" / "helloworld")
     ap.add_argument("--letters", default="h,e,l,o", help="the letters of the table ('' for none)")
     ap.add_argument("--out", type=pathlib.Path, default=HERE)
     ap.add_argument("--word", default="hello",
