@@ -49,16 +49,23 @@ fn worst_text(w: &WorstViolation, kind: &str, path: Option<String>) -> String {
     )
 }
 
+/// The paths with a violation that a [`Tally`] lists one by one, at most (the first ones):
+/// a rollout of millions of runs keeps its memory and its report small; the counts are
+/// over every path.
+pub const MAX_LISTED: usize = 1000;
+
 /// The violations of many paths (runs, demonstrations): the total, which path holds each
-/// worst violation, and every path with a violation.
+/// worst violation, and the paths with a violation.
 #[derive(Debug, Default)]
 pub struct Tally {
     /// The counts summed over the paths, the worst of all.
     pub total: LimitViolations,
     /// The path of the worst position and of the worst velocity violation.
     worst_paths: [Option<usize>; 2],
-    /// `(path, its violations)` for every path with one, in order.
+    /// `(path, its violations)` for the first [`MAX_LISTED`] paths with one, in order.
     pub violating: Vec<(usize, LimitViolations)>,
+    /// How many paths had a violation.
+    pub violating_paths: usize,
     /// How many paths were added.
     pub paths: usize,
 }
@@ -80,13 +87,16 @@ impl Tally {
         self.total.add(&v);
         self.paths += 1;
         if !v.is_empty() {
-            self.violating.push((path, v));
+            self.violating_paths += 1;
+            if self.violating.len() < MAX_LISTED {
+                self.violating.push((path, v));
+            }
         }
     }
 
-    /// `{"paths", total fields…, "worst_position": {…, "<name>": path}, …,
-    /// "violating": [{"<name>": path, fields…}, …]}`, `name` being what a path is
-    /// (`run`, `demo`).
+    /// `{"<name>s", total fields…, "worst_position": {…, "<name>": path}, …,
+    /// "<name>s_violating": count, "violating": [{"<name>": path, fields…}, … the first
+    /// MAX_LISTED]}`, `name` being what a path is (`run`, `demo`).
     pub fn json(&self, name: &str) -> serde_json::Value {
         let mut total = violations_json(&self.total);
         for (key, path) in ["worst_position", "worst_velocity"]
@@ -102,6 +112,10 @@ impl Tally {
         if let serde_json::Value::Object(t) = total {
             out.extend(t);
         }
+        out.insert(
+            format!("{name}s_violating"),
+            serde_json::json!(self.violating_paths),
+        );
         out.insert(
             "violating".into(),
             self.violating
@@ -144,8 +158,8 @@ impl Tally {
         format!(
             "apcd: note: joint limits ({what}): {} of {checked} outside a limit in {} {name}{} ({} position and {} velocity violations of a joint at a step; worst: {}; counted, not clipped)",
             v.steps,
-            self.violating.len(),
-            if self.violating.len() == 1 { "" } else { "s" },
+            self.violating_paths,
+            if self.violating_paths == 1 { "" } else { "s" },
             v.position,
             v.velocity,
             worst.join("; ")

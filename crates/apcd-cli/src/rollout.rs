@@ -28,7 +28,7 @@ All standard normal draws come from --seed (ChaCha8, one stream per run and kind
 draw), so the same seed gives the same noise for every policy of the same model: common
 random numbers for comparing policies.
 
-Nonlinear models ({\"kind\": \"planar_arm\"}, \"pendulum\" or \"serial_arm\"): the policy
+Nonlinear models (\"kind\": \"planar_arm\", \"pendulum\" or \"serial_arm\"): the policy
 file's affine policy (about the final linearisation; vanilla: the mixture with the weights
 from each component's state_mean and state_cov) acts on the nonlinear model, with the
 same draws:
@@ -36,9 +36,10 @@ same draws:
 A serial_arm whose URDF gives joint limits (<limit lower upper velocity>) is not clipped:
 the violations (q outside [lower, upper], |dq| above the velocity limit) of every run are
 counted and written as JSON beside the arrays (joint_limits.json in the --out directory,
-or FILE.joint_limits.json beside FILE.npz; {\"runs\", \"violating_steps\",
+or FILE.joint_limits.json beside FILE.npz; {\"runs\", \"steps\", \"violating_steps\",
 \"position_violations\", \"velocity_violations\", \"worst_position\", \"worst_velocity\",
-\"violating\": [per run with a violation]}), with one note on standard error.
+\"runs_violating\", \"violating\": [the first 1000 runs with a violation]}), with one note
+on standard error.
 
 Discrete models ({\"kind\": \"discrete\"}, a discrete policy file): x_0 ~ p(x_0),
 u_t ~ pi_t(.|x_t) (vanilla: the mixture of the file's \"steps\"), z_t ~ eps_t(.|x_t,u_t),

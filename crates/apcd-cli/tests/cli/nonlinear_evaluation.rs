@@ -352,6 +352,7 @@ fn rollout_counts_a_serial_arm_driven_past_its_limits_without_clipping() {
         assert_eq!(r["violating_steps"], 30);
         assert_eq!(r["position_violations"], 30);
         assert!(r["worst_position"]["run"].as_u64().unwrap() < 3);
+        assert_eq!(r["runs_violating"], 3);
         let runs = r["violating"].as_array().unwrap();
         assert_eq!(runs.len(), 3);
         for (i, v) in runs.iter().enumerate() {
