@@ -188,3 +188,53 @@ pub fn write_rollout_limits(
     apcd_formats::write_atomic(&path, format!("{json:#}\n").as_bytes())?;
     Ok(path)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn one(step: usize, excess: f64) -> LimitViolations {
+        LimitViolations {
+            steps: 1,
+            position: 1,
+            velocity: 0,
+            worst_position: Some(WorstViolation {
+                joint: 0,
+                name: "a".into(),
+                step,
+                excess,
+            }),
+            worst_velocity: None,
+        }
+    }
+
+    #[test]
+    fn a_tally_counts_every_path_lists_the_first_and_names_the_worst_path() {
+        let mut t = Tally::default();
+        for p in 0..MAX_LISTED + 500 {
+            // Path 1234 has the worst excess; every third path has none.
+            let v = if p % 3 == 0 {
+                LimitViolations::default()
+            } else {
+                one(p % 7, if p == 1234 { 9.0 } else { 1.0 })
+            };
+            t.add(p, v);
+        }
+        let violating = (0..MAX_LISTED + 500).filter(|p| p % 3 != 0).count();
+        let json = t.json("run");
+        assert_eq!(json["runs"], MAX_LISTED + 500);
+        assert_eq!(json["runs_violating"], violating);
+        assert_eq!(json["violating_steps"], violating);
+        assert_eq!(json["violating"].as_array().unwrap().len(), MAX_LISTED);
+        assert_eq!(json["violating"][0]["run"], 1);
+        assert_eq!(json["worst_position"]["run"], 1234);
+        assert_eq!(json["worst_position"]["excess"], 9.0);
+        assert!(json["worst_velocity"].is_null());
+        let note = t.note("rollout", 7, "run");
+        assert!(
+            note.contains(&format!("outside a limit in {violating} runs"))
+                && note.contains("at step 2 of run 1234"),
+            "{note}"
+        );
+    }
+}
