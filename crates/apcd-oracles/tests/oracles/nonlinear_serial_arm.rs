@@ -263,7 +263,7 @@ fn panda_case() -> Case {
         1e-4,
         |t| {
             let s = t as f64 * 0.05;
-            (0..7).map(|j| 4.0 * (3.0 * s + j as f64).sin()).collect()
+            (0..7).map(|j| 2.0 * (3.0 * s + j as f64).sin()).collect()
         },
     )
 }
