@@ -49,7 +49,7 @@ pub fn run(args: &Args, model: &Nonlinear, settings: CvSettings) -> anyhow::Resu
         )
     })?;
     let folds = args.folds.unwrap_or(demos.len());
-    let refs: Vec<&DemoScore> = held.iter().map(|h| &h.held_out.score).collect();
+    let refs: Vec<&DemoScore> = held.iter().map(|h| &h.score).collect();
     let ScoreSummary {
         mean_log_likelihood_per_step: ll,
         mean_rmse: rmse,
@@ -67,12 +67,12 @@ pub fn run(args: &Args, model: &Nonlinear, settings: CvSettings) -> anyhow::Resu
         "tune": Vec::<&str>::new(),
         "demos": held.iter().map(|h| {
             let mut extra = serde_json::Map::new();
-            extra.insert("demo".into(), serde_json::json!(h.held_out.demo));
-            extra.insert("fold".into(), serde_json::json!(h.held_out.fold));
+            extra.insert("demo".into(), serde_json::json!(h.demo));
+            extra.insert("fold".into(), serde_json::json!(h.fold));
             extra.insert("tuned".into(), serde_json::json!({}));
             extra.insert("iterations".into(), serde_json::json!(h.iterations));
             extra.insert("converged".into(), serde_json::json!(h.converged));
-            score_json(&h.held_out.score, extra)
+            score_json(&h.score, extra)
         }).collect::<Vec<_>>(),
         "mean_log_likelihood_per_step": ll,
         "mean_rmse": rmse,

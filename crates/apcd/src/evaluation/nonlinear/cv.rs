@@ -3,17 +3,21 @@
 
 use crate::demos::Demonstrations;
 use crate::error::{Error, Result};
-use crate::evaluation::cv::{CvSettings, EvalPolicy, HeldOut, Method};
+use crate::evaluation::cv::{CvSettings, DemoScore, EvalPolicy, Method};
 use crate::nonlinear::{natural, vanilla, IterationOptions, NonlinearModel};
 
 use super::scores::evaluate_nonlinear;
 
 /// One held-out demonstration of [`cross_validate_nonlinear`]: its scores and how the
-/// learning of its fold went.
+/// learning of its fold went (nothing is tuned).
 #[derive(Debug, Clone, PartialEq)]
 pub struct NonlinearHeldOut {
-    /// The demonstration, its fold and its scores (nothing is tuned: `tuned` is empty).
-    pub held_out: HeldOut,
+    /// The demonstration (0-based).
+    pub demo: usize,
+    /// Its fold.
+    pub fold: usize,
+    /// The scores under the policy learned without it.
+    pub score: DemoScore,
     /// The linearised solves of the fold's learning (V-APCD: the most of any component).
     pub iterations: usize,
     /// Whether the fold's learning converged (V-APCD: every component).
@@ -118,12 +122,9 @@ pub fn cross_validate_nonlinear(
         let scores = scores.map_err(|e| in_fold(fold, e))?;
         for (&demo, score) in test.iter().zip(scores) {
             out[demo] = Some(NonlinearHeldOut {
-                held_out: HeldOut {
-                    demo,
-                    fold,
-                    tuned: Vec::new(),
-                    score,
-                },
+                demo,
+                fold,
+                score,
                 iterations,
                 converged,
             });
