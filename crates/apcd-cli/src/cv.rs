@@ -9,7 +9,7 @@ use apcd::evaluation::{
 };
 use apcd_formats::linear::read_demonstrations_for;
 
-use crate::evaluate::{emit, score_json, summary, ParticleArgs};
+use crate::evaluate::{emit, score_json, summary, Evaluable, ParticleArgs};
 use crate::learn::Method as LearnMethod;
 use crate::progress::Progress;
 
@@ -33,12 +33,17 @@ calibrated closed loop gives: 39.3 % and 86.5 % for 2 features).
 
 --calibrate (instead of --tune) runs `apcd tune --calibrate` inside each fold, on that
 fold's training demonstrations only: sigma2 by the evidence, then cov_scale by their
-inner held-out likelihood; \"tuned\" then holds sigma2 and cov_scale.";
+inner held-out likelihood; \"tuned\" then holds sigma2 and cov_scale.
+
+Nonlinear models (planar_arm, pendulum, serial_arm; docs/nonlinear.md 9.10): each fold
+learns by iterated linearisation with the defaults of `apcd learn` and is scored as
+`apcd evaluate` scores these models; --tune is refused (their evidence has no closed
+form), as is --calibrate; each demonstration's entry adds the fold's \"iterations\" and \"converged\".";
 
 /// `apcd cv` options.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// The model file (JSON, linear-Gaussian).
+    /// The model file (JSON; linear-Gaussian, or a nonlinear kind without --tune).
     #[arg(long, value_name = "FILE")]
     pub model: PathBuf,
     /// The demonstrations (.json, .npy or .csv), at least 2.
@@ -64,28 +69,31 @@ pub struct Args {
     pub particles: ParticleArgs,
 }
 
+/// Checks `--folds` against the number of demonstrations: `2 ≤ K ≤ N`, and `N ≥ 2`.
+///
+/// # Errors
+/// A `--folds` out of that range, or a single demonstration, naming the flag or the file.
+pub fn check_folds(args: &Args, demos: usize) -> anyhow::Result<()> {
+    if let Some(k) = args.folds {
+        if k < 2 || k > demos {
+            bail!("--folds {k}: must be between 2 and the number of demonstrations ({demos})");
+        }
+    }
+    if demos < 2 {
+        bail!(
+            "{}: cross-validation needs at least 2 demonstrations, found 1",
+            args.demos.display()
+        );
+    }
+    Ok(())
+}
+
 pub fn run(args: &Args) -> anyhow::Result<()> {
     let particles = args.particles.settings()?;
     let tune = match &args.tune {
         Some(list) => crate::tune::parse_params(list, "--tune")?,
         None => Vec::new(),
     };
-    let model = crate::evaluate::read_linear_gaussian(&args.model, "cv")?;
-    let demos = read_demonstrations_for(&args.demos, model.feature_dim(), model.horizon())?;
-    if let Some(k) = args.folds {
-        if k < 2 || k > demos.len() {
-            bail!(
-                "--folds {k}: must be between 2 and the number of demonstrations ({})",
-                demos.len()
-            );
-        }
-    }
-    if demos.len() < 2 {
-        bail!(
-            "{}: cross-validation needs at least 2 demonstrations, found 1",
-            args.demos.display()
-        );
-    }
     let method = match args.method {
         LearnMethod::Natural => Method::Natural,
         LearnMethod::Vanilla => Method::Vanilla,
@@ -100,6 +108,12 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
             .calibrate
             .then(|| apcd::evaluation::CalibrationSettings::recommended(method, None, particles)),
     };
+    let model = match crate::evaluate::read_evaluable(&args.model, "cv")? {
+        Evaluable::Linear(m) => m,
+        Evaluable::Nonlinear(m) => return crate::cv_nonlinear::run(args, &m, settings),
+    };
+    let demos = read_demonstrations_for(&args.demos, model.feature_dim(), model.horizon())?;
+    check_folds(args, demos.len())?;
     let progress = Progress::new("cv", "folds")?;
     let held = cross_validate_with_progress(&model, &demos, &settings, &|d, t| progress.set(d, t));
     progress.finish();

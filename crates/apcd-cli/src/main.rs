@@ -8,7 +8,10 @@
 mod arm;
 mod coverage;
 mod cv;
+mod cv_nonlinear;
 mod evaluate;
+mod evaluate_nonlinear;
+mod joint_limits;
 mod learn;
 mod output_dir;
 mod outputs;

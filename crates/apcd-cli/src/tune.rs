@@ -59,7 +59,7 @@ pub enum Objective {
 /// `apcd tune` options.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// The model file (JSON, linear-Gaussian).
+    /// The model file (JSON, linear-Gaussian; nonlinear kinds are refused).
     #[arg(long, value_name = "FILE")]
     pub model: PathBuf,
     /// The demonstrations (.json, .npy or .csv).

@@ -13,6 +13,8 @@
 //! - [`calibration`]: the calibration recommended for recorded demonstrations;
 //! - [`coverage`]: the share of held-out feature points inside the closed loop's `1σ` and
 //!   `2σ` predictive ellipses;
+//! - [`nonlinear`](mod@nonlinear): the same scores for a policy acting in a nonlinear
+//!   model (docs/nonlinear.md §9.10) and its cross-validation;
 //! - [`cv`]: held-out scores of a learned policy and leave-one-out / K-fold
 //!   cross-validation with tuning inside each fold.
 
@@ -21,6 +23,7 @@ pub mod closed_loop;
 pub mod coverage;
 pub mod cv;
 pub mod heldout;
+pub mod nonlinear;
 pub mod particle;
 pub mod tune;
 
@@ -43,6 +46,10 @@ pub use cv::{
 pub use heldout::{
     folds_of, heldout_log_likelihood, learn_fold, score_fold, tune_heldout, FoldPolicy,
     HeldOutSettings, HeldOutTuneResult,
+pub use nonlinear::{
+    cross_validate_nonlinear, evaluate_nonlinear, evaluate_nonlinear_with_progress,
+    initial_state_map, nonlinear_closed_loop, nonlinear_feature_path,
+    nonlinear_particle_log_likelihood, NonlinearHeldOut,
 };
 pub use particle::{
     particle_log_likelihood, particle_log_likelihood_with_progress, ParticleEstimate,
