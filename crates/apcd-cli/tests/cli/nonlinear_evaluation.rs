@@ -254,7 +254,13 @@ fn tune_refuses_a_nonlinear_model_saying_why() {
         "{err}"
     );
     for objective in [
-        &["--calibrate", "--method", "natural"][..],
+        &[
+            "--calibrate",
+            "--method",
+            "natural",
+            "--policy-out",
+            "p.json",
+        ][..],
         &[
             "--objective",
             "heldout",
@@ -282,7 +288,7 @@ fn tune_refuses_a_nonlinear_model_saying_why() {
             "{objective:?}: {err}"
         );
     }
-    assert!(!p.join("t.json").exists() && !p.join("c.json").exists());
+    assert!(!p.join("t.json").exists() && !p.join("c.json").exists() && !p.join("p.json").exists());
 }
 
 /// A revolute joint limited to ±1.05 rad and 2.05 rad/s, a prismatic one to [0, 0.2] m,

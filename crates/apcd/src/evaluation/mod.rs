@@ -46,6 +46,7 @@ pub use cv::{
 pub use heldout::{
     folds_of, heldout_log_likelihood, learn_fold, score_fold, tune_heldout, FoldPolicy,
     HeldOutSettings, HeldOutTuneResult,
+};
 pub use nonlinear::{
     cross_validate_nonlinear, evaluate_nonlinear, evaluate_nonlinear_with_progress,
     initial_state_map, nonlinear_closed_loop, nonlinear_feature_path,
