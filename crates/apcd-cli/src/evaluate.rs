@@ -9,7 +9,8 @@ use apcd::evaluation::{
 };
 use apcd::linear::LinearGaussianModel;
 use apcd_formats::linear::{read_demonstrations_for, read_policy_for, LoadedPolicy};
-use apcd_formats::{limits, read_model, Model, KIND_LINEAR_GAUSSIAN};
+use apcd_formats::nonlinear::Nonlinear;
+use apcd_formats::{limits, model_kinds, read_model, Model, KIND_DISCRETE, KIND_LINEAR_GAUSSIAN};
 
 use crate::progress::Progress;
 
@@ -41,17 +42,32 @@ Report (JSON, atomically to --out, else standard output):
  \"mean_rmse\": mean rmse_from_start, \"mean_rmse_mean_path\": mean rmse_mean_path,
  \"mean_dtw\", \"mean_frechet\", \"mean_swept_area\" (over the sequences that have them),
  \"method\", \"exact\"}
+Coverage: per demonstration \"coverage_1sigma\", \"coverage_2sigma\", the share of its feature
+points (steps with an observed entry) inside the 1-sigma and 2-sigma ellipses of the closed
+loop's marginal predictive of the features at that step (exact for natural, moment matched
+from --particles x --replicas simulations for vanilla); the summary pools them and adds
+\"coverage_ideal_1sigma\", \"coverage_ideal_2sigma\", what a calibrated closed loop gives
+(P(chi2_k <= 1), P(chi2_k <= 4): 39.3 % and 86.5 % for k = 2 features).
 A sequence with no observed entry has null RMSEs and is left out of the means (one note
 on standard error names it); if no sequence has an observed entry the report is refused
 (exit 1, nothing written).
 --paths PATHS.npz writes the executed noise-free closed-loop paths from each
 demonstration's start, in the demonstrations' order, as one float64 array `paths` of
-shape (N, T+1, p) (numpy.load(PATHS)[\"paths\"]), atomically.";
+shape (N, T+1, p) (numpy.load(PATHS)[\"paths\"]), atomically (linear-Gaussian models; refused for nonlinear ones).
+
+Nonlinear models (\"kind\": \"planar_arm\", \"pendulum\", \"serial_arm\";
+docs/nonlinear.md 9.10): the same fields for the policy acting in the nonlinear model:
+log_likelihood the particle-filter estimate for both methods (\"exact\": false), the
+paths noise-free through f_t and h_t, rmse_from_start from the Gauss-Newton MAP of x_0
+given z_0. A serial_arm whose URDF gives joint limits adds, per demonstration,
+\"joint_limits\": {\"mean_path\", \"from_start\"} (steps and joints outside a position or
+velocity limit, the worst excess and its joint; counted, not clipped; docs/nonlinear.md
+9.11), their totals as a top-level \"joint_limits\", and one note on standard error.";
 
 /// `apcd evaluate` options.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// The model file (JSON, linear-Gaussian).
+    /// The model file (JSON; linear-Gaussian or a nonlinear kind).
     #[arg(long, value_name = "FILE")]
     pub model: PathBuf,
     /// The policy file written by `apcd learn`.
@@ -192,18 +208,26 @@ pub fn emit(out: Option<&PathBuf>, json: &serde_json::Value) -> anyhow::Result<S
     }
 }
 
-/// Reads `path` as the linear-Gaussian model that `apcd {command}` needs. Any other
-/// kind, known (`discrete`, `planar_arm`, `pendulum`) or not, is one line naming the only
-/// kind accepted and the one found, instead of the model reader's list of every kind it
+/// Reads `path` as the linear-Gaussian model that `apcd {command}` needs (`apcd tune`).
+/// Any other kind, known (`discrete`, `planar_arm`, `pendulum`, `serial_arm`) or not, is
+/// one line naming the only kind accepted and the one found (for a nonlinear kind also
+/// why, and what to use instead), instead of the model reader's list of every kind it
 /// reads.
 ///
 /// # Errors
 /// Another kind of model; an unreadable or invalid model file.
 pub fn read_linear_gaussian(path: &Path, command: &str) -> anyhow::Result<LinearGaussianModel> {
     let refuse = |kind: &str| {
+        // A nonlinear kind: why not, and what to do instead (docs/nonlinear.md §9.10).
+        let nonlinear = kind != KIND_DISCRETE && model_kinds().contains(&kind);
         anyhow::anyhow!(
-            "{}: `apcd {command}` needs a linear-Gaussian model (\"kind\": \"{KIND_LINEAR_GAUSSIAN}\", or no \"kind\"), found \"{kind}\"",
-            path.display()
+            "{}: `apcd {command}` needs a linear-Gaussian model (\"kind\": \"{KIND_LINEAR_GAUSSIAN}\", or no \"kind\"), found \"{kind}\"{}",
+            path.display(),
+            if nonlinear {
+                ": the evidence it maximises has no closed form for a nonlinear model (compare settings by their held-out scores with `apcd cv`, which reads it)"
+            } else {
+                ""
+            }
         )
     };
     // The kind first, from the file's top-level object (a file that is not one is left
@@ -221,12 +245,57 @@ pub fn read_linear_gaussian(path: &Path, command: &str) -> anyhow::Result<Linear
     }
 }
 
+/// A model that `apcd evaluate` and `apcd cv` score in: linear-Gaussian or nonlinear.
+// Read once per command (as `apcd_formats::Model`, which allows the same).
+#[allow(clippy::large_enum_variant)]
+pub enum Evaluable {
+    /// A linear-Gaussian model (exact filters where they exist).
+    Linear(LinearGaussianModel),
+    /// A nonlinear kind (docs/nonlinear.md §9.10).
+    Nonlinear(Nonlinear),
+}
+
+/// Reads `path` as a model that `apcd {command}` scores in; a discrete model (or any
+/// other kind) is one line naming the kinds accepted and the one found.
+///
+/// # Errors
+/// Another kind of model; an unreadable or invalid model file.
+pub fn read_evaluable(path: &Path, command: &str) -> anyhow::Result<Evaluable> {
+    match read_model(path)? {
+        Model::LinearGaussian(m) => Ok(Evaluable::Linear(m)),
+        Model::Nonlinear(m) => Ok(Evaluable::Nonlinear(m)),
+        other => Err(anyhow::anyhow!(
+            "{}: `apcd {command}` needs a linear-Gaussian or a nonlinear model (\"kind\": {}), found \"{}\"",
+            path.display(),
+            model_kinds()
+                .into_iter()
+                .filter(|k| *k != KIND_DISCRETE)
+                .map(|k| format!("\"{k}\""))
+                .collect::<Vec<_>>()
+                .join(", "),
+            other.kind()
+        )),
+    }
+}
+
 pub fn run(args: &Args) -> anyhow::Result<()> {
     let particles = args.particles.settings()?;
     if let Some(out) = &args.paths {
         crate::evaluate_paths::check_paths_name(out)?;
     }
-    let model = read_linear_gaussian(&args.model, "evaluate")?;
+    let model = match read_evaluable(&args.model, "evaluate")? {
+        Evaluable::Linear(m) => m,
+        Evaluable::Nonlinear(m) => {
+            if args.paths.is_some() {
+                anyhow::bail!(
+                    "{}: --paths is built for linear-Gaussian models only (a \"{}\" model's report has no path metrics yet)",
+                    args.model.display(),
+                    m.kind.name()
+                );
+            }
+            return crate::evaluate_nonlinear::run(args, &m, particles);
+        }
+    };
     let policy = read_policy_for(&args.policy, &model)?;
     let demos = read_demonstrations_for(&args.demos, model.feature_dim(), model.horizon())?;
     let what = || {
@@ -247,6 +316,12 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     progress.finish();
     let scores = scores.with_context(what)?;
     let paths = crate::evaluate_paths::score(&model, &policy, &demos).with_context(what)?;
+    let predictive =
+        apcd::evaluation::policy_predictive(&model, eval_policy, particles).with_context(what)?;
+    let covered = (0..demos.len())
+        .map(|n| apcd::evaluation::coverage(&predictive, &demos, n))
+        .collect::<Result<Vec<_>, _>>()
+        .with_context(what)?;
     let refs: Vec<&DemoScore> = scores.iter().collect();
     let ScoreSummary {
         mean_log_likelihood_per_step: ll,
@@ -257,11 +332,16 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     let mut report = serde_json::json!({
         "method": policy.method(),
         "exact": exact,
-        "demos": scores.iter().enumerate().map(|(n, s)| score_json(s, paths.demo_fields(n))).collect::<Vec<_>>(),
+        "demos": scores.iter().zip(&covered).enumerate().map(|(n, (s, c))| {
+            let mut extra = paths.demo_fields(n);
+            crate::coverage::insert_demo(&mut extra, c);
+            score_json(s, extra)
+        }).collect::<Vec<_>>(),
         "mean_log_likelihood_per_step": ll,
         "mean_rmse": rmse,
         "mean_rmse_mean_path": rmse_mean,
     });
+    crate::coverage::insert_summary(&mut report, &covered);
     if let Some(o) = report.as_object_mut() {
         o.extend(paths.summary_fields(&args.demos));
     }
@@ -270,10 +350,11 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     }
     let target = emit(args.out.as_ref(), &report)?;
     eprintln!(
-        "apcd: evaluated {} policy on {} demonstrations: log-likelihood {ll:.4} per step{}, RMSE from start {rmse:.4}, mean path {rmse_mean:.4} -> {target}",
+        "apcd: evaluated {} policy on {} demonstrations: log-likelihood {ll:.4} per step{}, RMSE from start {rmse:.4}, mean path {rmse_mean:.4}{} -> {target}",
         policy.method(),
         scores.len(),
         if exact { " (exact)" } else { " (particle estimate)" },
+        crate::coverage::text(&covered),
     );
     Ok(())
 }

@@ -6,9 +6,13 @@
 //! 1. Usage errors keep clap's exit code 2 but are also printed as one line.
 
 mod arm;
+mod coverage;
 mod cv;
+mod cv_nonlinear;
 mod evaluate;
+mod evaluate_nonlinear;
 mod evaluate_paths;
+mod joint_limits;
 mod learn;
 mod output_dir;
 mod outputs;
@@ -16,6 +20,7 @@ mod progress;
 mod reproduce;
 mod rollout;
 mod tune;
+mod tune_heldout;
 
 use std::process::ExitCode;
 

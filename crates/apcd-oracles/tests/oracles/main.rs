@@ -6,6 +6,7 @@
 //! One test binary (one link, one monomorphisation of the library's generic code)
 //! with one module per group of checks.
 
+mod calibration;
 mod common;
 mod dare;
 mod discrete_brute_force;
@@ -22,10 +23,12 @@ mod long_horizon;
 mod lqer;
 mod natural_optimality;
 mod nonlinear_errors;
+mod nonlinear_evaluation;
 mod nonlinear_ilqr;
 mod nonlinear_linear;
 mod nonlinear_map;
 mod nonlinear_particle;
+mod nonlinear_serial_arm;
 mod overflow;
 mod path_metrics;
 mod policy_objects;
