@@ -503,3 +503,52 @@ fn evaluate_counts_the_joint_limits_of_the_closed_loops() {
         "{err}"
     );
 }
+
+/// `evaluate --paths` on a nonlinear model is refused in one line before any work (the
+/// path metrics and the paths file are built for linear-Gaussian models only), rather
+/// than ignored: no report, no paths file.
+#[test]
+fn evaluate_refuses_paths_for_a_nonlinear_model() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path();
+    fs::write(p.join("arm.json"), arm_model(5).to_string()).unwrap();
+    fs::write(p.join("demos.json"), arm_demos(5).to_string()).unwrap();
+    run_ok(
+        &[
+            "learn",
+            "--model",
+            "arm.json",
+            "--demos",
+            "demos.json",
+            "--method",
+            "natural",
+            "--out",
+            "p.json",
+        ],
+        p,
+    );
+    let out = apcd(
+        &[
+            "evaluate",
+            "--model",
+            "arm.json",
+            "--policy",
+            "p.json",
+            "--demos",
+            "demos.json",
+            "--out",
+            "r.json",
+            "--paths",
+            "paths.npz",
+        ],
+        p,
+    );
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(
+        err.contains("--paths") && err.contains("planar_arm"),
+        "{err}"
+    );
+    assert!(!p.join("r.json").exists() && !p.join("paths.npz").exists());
+}
