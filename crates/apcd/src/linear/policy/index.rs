@@ -13,6 +13,8 @@
 //! leaves set a high running maximum, and skips every node whose bound ([`upper_bound`],
 //! with margins for every rounding of the computed log-density) is below the cut.
 
+use super::mixture::tri;
+
 /// Components per leaf.
 const LEAF: usize = 8;
 
@@ -379,12 +381,6 @@ fn curvature(n: usize, scale: &[f64], m: &Marginal<'_>, b: &mut [f64]) -> (f64, 
         0.0
     };
     (h, frobenius_l.sqrt())
-}
-
-/// The position of `L_ji` (`j > i`) in the entries below the diagonal, column by column
-/// (the packing of the mixture's factors).
-fn tri(n: usize, i: usize) -> usize {
-    i * (2 * n - i - 1) / 2
 }
 
 /// `ε = 8 (n + 1) √n 2⁻¹⁰⁷⁴ max(1, max_i ‖L_i‖_F)` over the components with `h_i > 0`

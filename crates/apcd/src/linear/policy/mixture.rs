@@ -234,7 +234,7 @@ impl LogDensity {
 /// Where the entries below the diagonal of column `i` of an `n × n` lower triangular
 /// matrix start in [`strict_lower`]'s packing: `Σ_{k<i} (n − 1 − k)`.
 #[inline(always)]
-fn tri(n: usize, i: usize) -> usize {
+pub(super) fn tri(n: usize, i: usize) -> usize {
     i * (2 * n - i - 1) / 2
 }
 
