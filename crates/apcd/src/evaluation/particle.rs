@@ -207,25 +207,55 @@ pub fn particle_log_likelihood_with_progress<P>(
 where
     P: Policy<State = DVector<f64>, Action = DVector<f64>> + ?Sized,
 {
-    demos.check_fits(model.feature_dim(), model.horizon())?;
-    if policy.horizon() != model.horizon() {
+    run_replicas(
+        (model.feature_dim(), model.horizon()),
+        policy.horizon(),
+        demos,
+        seq,
+        settings,
+        replica_done,
+        |rng| Ok(replica(model, policy, demos, seq, settings.particles, rng)),
+    )
+}
+
+/// The driver of the particle estimates (linear and nonlinear models,
+/// docs/derivation.md §8.4): checks that the demonstrations fit the model's
+/// `(feature_dim, horizon)`, that the policy has the model's horizon and the settings,
+/// then runs `replica` on `settings.replicas` independent ChaCha8 streams of
+/// `settings.seed` (stream `(seq << 32) + r` for replica `r`, reporting each done) and
+/// combines their log-likelihoods into the estimate and its standard error.
+///
+/// # Errors
+/// Demonstrations that do not fit, a policy of another horizon, invalid settings, or the
+/// first error of a replica.
+pub(crate) fn run_replicas(
+    (feature_dim, horizon): (usize, usize),
+    policy_horizon: usize,
+    demos: &Demonstrations,
+    seq: usize,
+    settings: ParticleSettings,
+    replica_done: &dyn Fn(),
+    replica: impl Fn(&mut ChaCha8Rng) -> Result<f64>,
+) -> Result<ParticleEstimate> {
+    demos.check_fits(feature_dim, horizon)?;
+    if policy_horizon != horizon {
         return Err(Error::Invalid {
             what: "policy horizon".into(),
             step: None,
-            message: format!("is {}, the model has {}", policy.horizon(), model.horizon()),
+            message: format!("is {policy_horizon}, the model has {horizon}"),
         });
     }
     check_settings(settings)?;
     assert!(seq < demos.len(), "sequence {seq} out of range");
-    let logs: Vec<f64> = (0..settings.replicas)
+    let logs = (0..settings.replicas)
         .map(|r| {
             let mut rng = ChaCha8Rng::seed_from_u64(settings.seed);
             rng.set_stream(((seq as u64) << 32) + r as u64);
-            let l = replica(model, policy, demos, seq, settings.particles, &mut rng);
+            let l = replica(&mut rng)?;
             replica_done();
-            l
+            Ok(l)
         })
-        .collect();
+        .collect::<Result<Vec<f64>>>()?;
     combine(logs, seq)
 }
 

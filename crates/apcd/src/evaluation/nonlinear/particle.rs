@@ -3,14 +3,12 @@
 //! nonlinear transition and features.
 
 use nalgebra::{DMatrix, DVector};
-use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::demos::Demonstrations;
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::evaluation::particle::{
-    check_settings, combine, standard_normals, systematic_resample, ParticleEstimate,
-    ParticleSettings,
+    run_replicas, standard_normals, systematic_resample, ParticleEstimate, ParticleSettings,
 };
 use crate::linalg::LN_2PI;
 use crate::nonlinear::NonlinearModel;
@@ -142,24 +140,13 @@ pub fn nonlinear_particle_log_likelihood<P>(
 where
     P: Policy<State = DVector<f64>, Action = DVector<f64>> + ?Sized,
 {
-    demos.check_fits(model.feature_dim(), model.horizon())?;
-    if policy.horizon() != model.horizon() {
-        return Err(Error::Invalid {
-            what: "policy horizon".into(),
-            step: None,
-            message: format!("is {}, the model has {}", policy.horizon(), model.horizon()),
-        });
-    }
-    check_settings(settings)?;
-    assert!(seq < demos.len(), "sequence {seq} out of range");
-    let logs = (0..settings.replicas)
-        .map(|r| {
-            let mut rng = ChaCha8Rng::seed_from_u64(settings.seed);
-            rng.set_stream(((seq as u64) << 32) + r as u64);
-            let l = replica(model, policy, demos, seq, settings.particles, &mut rng)?;
-            replica_done();
-            Ok(l)
-        })
-        .collect::<Result<Vec<f64>>>()?;
-    combine(logs, seq)
+    run_replicas(
+        (model.feature_dim(), model.horizon()),
+        policy.horizon(),
+        demos,
+        seq,
+        settings,
+        replica_done,
+        |rng| replica(model, policy, demos, seq, settings.particles, rng),
+    )
 }
